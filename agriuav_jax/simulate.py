@@ -1,0 +1,297 @@
+"""Closed-loop rollouts: plant + PID position loop + T-S fuzzy attitude loop (SPEC §2, §6, §7).
+
+A rollout is one ``lax.scan`` over fixed steps (RK4 by default, dt = 1 ms, zero-order hold on
+the rotor speeds and the mass over each step). It is nested: the outer scan emits one saved
+sample every ``save_every`` steps, the inner scan (wrapped in ``jax.checkpoint``) runs those
+steps, so reverse-mode memory grows with the number of saved samples, not with the per-step
+intermediates. Metrics (SPEC §7) are accumulated at every step in the carry.
+
+Gains, mass profiles, references' numbers and initial states are traced arguments: a new
+value does not recompile. :class:`SimConfig` is static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from .controllers import ControllerConfig, ControllerState, Gains, attitude_control, position_control
+from .dynamics import allocate, euler, mixer_inverse, rk4, state_derivative
+from .mass import MassProfile, evaluate
+from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
+from .params import UAVParams
+
+__all__ = ["SimConfig", "Solution", "initial_state", "simulate", "simulate_batch", "INTEGRATORS"]
+
+INTEGRATORS = {"rk4": rk4, "euler": euler}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static rollout settings (hashable; changing one recompiles).
+
+    - ``T`` [s] horizon, a positive multiple of ``dt``; ``dt`` [s] step (> 0).
+    - ``save_every``: keep one sample every ``save_every`` steps (``T/dt`` must be a multiple).
+      It is also the checkpoint block length of the reverse pass.
+    - ``integrator``: ``"rk4"`` (default) or ``"euler"``.
+    - ``control_every``: the controller runs every ``control_every`` steps (ZOH between).
+    - ``controller``: :class:`ControllerConfig`; ``metrics``: :class:`MetricsConfig`.
+    - ``checkpoint``: rematerialise each block in the reverse pass (memory ∝ samples).
+    """
+
+    T: float = 50.0
+    dt: float = 1e-3
+    save_every: int = 10
+    integrator: str = "rk4"
+    control_every: int = 1
+    controller: ControllerConfig = ControllerConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    checkpoint: bool = True
+
+    def __post_init__(self):
+        if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"dt must be a finite number > 0 s, got {self.dt!r}")
+        if not (isinstance(self.T, int | float) and math.isfinite(self.T) and self.T > 0.0):
+            raise ValueError(f"T must be a finite number > 0 s, got {self.T!r}")
+        n = self.T / self.dt
+        if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
+            raise ValueError(f"T ({self.T} s) must be a positive multiple of dt ({self.dt} s)")
+        if not (isinstance(self.save_every, int) and self.save_every >= 1):
+            raise ValueError(f"save_every must be an integer >= 1, got {self.save_every!r}")
+        if round(n) % self.save_every:
+            raise ValueError(
+                f"save_every ({self.save_every}) must divide the number of steps T/dt = {round(n)}"
+            )
+        if not (isinstance(self.control_every, int) and self.control_every >= 1):
+            raise ValueError(f"control_every must be an integer >= 1, got {self.control_every!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got {self.integrator!r}")
+
+    @property
+    def n_steps(self) -> int:
+        """Number of integration steps ``T / dt``."""
+        return round(self.T / self.dt)
+
+    @property
+    def n_saved(self) -> int:
+        """Number of saved samples, both ends included: ``n_steps / save_every + 1``."""
+        return self.n_steps // self.save_every + 1
+
+
+class Solution(NamedTuple):
+    """Result of a rollout (leading batch axis under :func:`simulate_batch`).
+
+    - ``t``: (S,) sample times [s], ``0 .. T`` every ``save_every * dt``.
+    - ``state``: (S, 12) states (SPEC §2 order); ``ref``: (S, 3) reference positions [m].
+    - ``mass``: (S,) true mass [kg]; ``rotor_speeds``: (S, 4) speeds applied from t [rad/s].
+    - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
+    - ``final_state``: (12,).
+    """
+
+    t: Array
+    state: Array
+    ref: Array
+    mass: Array
+    rotor_speeds: Array
+    metrics: Metrics
+    final_state: Array
+
+
+class _Carry(NamedTuple):
+    k: Array  # shape=(), dtype=int32, step index
+    state: Array  # shape=(12,)
+    ctrl: ControllerState
+    speeds: Array  # shape=(4,), held rotor speeds [rad/s]
+    acc: Accumulator
+
+
+def initial_state(reference, dtype=None) -> Array:
+    """At rest and level at ``p_ref(0)`` (SPEC §5), (12,)."""
+    p0, _, _ = reference(jnp.zeros((), dtype or jnp.result_type(float)))
+    return jnp.concatenate([p0, jnp.zeros(9, p0.dtype)])
+
+
+def _hover_speeds(params: UAVParams, dtype) -> Array:
+    return jnp.full((4,), jnp.sqrt(params.m_hat * params.g / (4.0 * params.b)), dtype)
+
+
+def _rollout(
+    params: UAVParams,
+    gains: Gains,
+    profile: MassProfile,
+    reference,
+    x0: Array,
+    config: SimConfig,
+) -> Solution:
+    dtype = x0.dtype
+    dt = config.dt
+    ccfg, mcfg = config.controller, config.metrics
+    dt_ctrl = dt * config.control_every
+    mix_inv = mixer_inverse(params)
+    integrate = INTEGRATORS[config.integrator]
+
+    def step(c: _Carry, _) -> tuple[_Carry, None]:
+        t = c.k.astype(dtype) * dt
+        mass = evaluate(profile, t)  # ZOH over the step (SPEC §2)
+        ref = reference(t)
+        pos, vel, ang, rates = c.state[0:3], c.state[3:6], c.state[6:9], c.state[9:12]
+
+        # Controllers (SPEC §6): position loop -> thrust and attitude reference -> PDC torques.
+        u1, ang_ref = position_control(params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral)
+        torque, ang_err, out_of_box = attitude_control(
+            ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral
+        )
+        speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
+        lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
+        ctrl = ControllerState(
+            pos_integral=jnp.clip(c.ctrl.pos_integral + (pos - ref[0]) * dt_ctrl, -lim_p, lim_p),
+            att_integral=jnp.clip(c.ctrl.att_integral + ang_err * dt_ctrl, -lim_a, lim_a),
+        )
+        if config.control_every > 1:
+            run = (c.k % config.control_every) == 0
+            speeds = jnp.where(run, speeds, c.speeds)
+            ctrl = jax.tree.map(lambda new, old: jnp.where(run, new, old), ctrl, c.ctrl)
+            saturated = saturated & run
+            out_of_box = out_of_box & run
+
+        acc = accumulate(c.acc, mcfg, t, pos - ref[0], ang, saturated, out_of_box)
+
+        # Plant (SPEC §2): one integration step with held speeds and mass.
+        new = integrate(lambda x: state_derivative(params, x, speeds, mass), dt)(c.state)
+        err_new = new[0:3] - reference(t + dt)[0]
+        tilt_cos = jnp.cos(new[6]) * jnp.cos(new[7])
+        bad = (
+            ~jnp.all(jnp.isfinite(new))
+            | (jnp.max(jnp.abs(err_new)) > mcfg.max_position_error)
+            | (tilt_cos < math.cos(mcfg.max_tilt))
+        )
+        newly = bad & ~acc.diverged
+        acc = acc._replace(
+            diverged=acc.diverged | bad,
+            diverge_time=jnp.where(newly, t + dt, acc.diverge_time),
+        )
+        # Freeze a diverged rollout so that nothing downstream turns into NaN (SPEC §7).
+        new = jnp.where(acc.diverged, c.state, new)
+        return _Carry(c.k + 1, new, ctrl, speeds, acc), None
+
+    def block(c: _Carry, _) -> tuple[_Carry, tuple]:
+        t = c.k.astype(dtype) * dt
+        sample = (c.state, reference(t)[0], evaluate(profile, t), c.speeds)
+        run = lambda c0: jax.lax.scan(step, c0, None, length=config.save_every)[0]  # noqa: E731
+        if config.checkpoint:
+            run = jax.checkpoint(run)
+        return run(c), sample
+
+    carry0 = _Carry(
+        k=jnp.zeros((), jnp.int32),
+        state=x0,
+        ctrl=ControllerState(jnp.zeros(3, dtype), jnp.zeros(3, dtype)),
+        speeds=_hover_speeds(params, dtype),
+        acc=init_accumulator(dtype, config.T),
+    )
+    n_blocks = config.n_steps // config.save_every
+    last, (states, refs, masses, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
+    t_end = jnp.asarray(config.T, dtype)
+    ref_end = reference(t_end)[0]
+    append = lambda xs, x: jnp.concatenate([xs, x[None]])  # noqa: E731
+    metrics = finalize(last.acc, config.n_steps, last.state[0:3] - ref_end)
+    return Solution(
+        t=jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt),
+        state=append(states, last.state),
+        ref=append(refs, ref_end),
+        mass=append(masses, evaluate(profile, t_end)),
+        rotor_speeds=append(speeds, last.speeds),
+        metrics=metrics,
+        final_state=last.state,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _simulate(params, gains, profile, reference, x0, config):
+    return _rollout(params, gains, profile, reference, x0, config)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "batch_gains", "batch_x0"))
+def _simulate_batch(params, gains, profiles, reference, x0, config, batch_gains, batch_x0):
+    fn = functools.partial(_rollout, config=config)
+    in_axes = (None, 0 if batch_gains else None, 0, None, 0 if batch_x0 else None)
+    return jax.vmap(fn, in_axes=in_axes)(params, gains, profiles, reference, x0)
+
+
+def _as_gains(gains: Gains, dtype) -> Gains:
+    return Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
+
+
+def simulate(
+    params: UAVParams,
+    gains: Gains,
+    profile: MassProfile,
+    reference,
+    x0: Array | None = None,
+    *,
+    config: SimConfig = SimConfig(),
+) -> Solution:
+    """One jitted closed-loop rollout.
+
+    **Arguments:**
+
+    - ``params``: :class:`UAVParams`; ``gains``: :class:`Gains` (``K_pid`` (3, 9), ``K_ts`` (8, 3, 9)).
+    - ``profile``: unbatched :class:`MassProfile`; ``reference``: a reference pytree
+      (``Helix``, ``Hover``, ``Lawnmower``).
+    - ``x0``: (12,) initial state; default at rest at ``p_ref(0)``.
+    - ``config``: :class:`SimConfig` (static).
+
+    **Returns:** :class:`Solution`. A rollout that diverges is frozen and flagged
+    (``metrics.diverged``), never raised.
+    """
+    dtype = jnp.result_type(float)
+    x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
+    if x0.shape != (12,):
+        raise ValueError(f"x0 must have shape (12,), got {x0.shape}")
+    _check_gains_shape(gains, batched=False)
+    if profile.times.ndim != 1:
+        raise ValueError(f"simulate takes one mass profile; got times of shape {profile.times.shape}")
+    return _simulate(params, _as_gains(gains, dtype), profile, reference, x0, config)
+
+
+def simulate_batch(
+    params: UAVParams,
+    gains: Gains,
+    profiles: MassProfile,
+    reference,
+    x0: Array | None = None,
+    *,
+    config: SimConfig = SimConfig(),
+) -> Solution:
+    """:func:`simulate` ``vmap``ped over a batch of mass profiles (B, K).
+
+    ``gains`` may be one gain set or a batch (``K_pid`` (B, 3, 9), ``K_ts`` (B, 8, 3, 9));
+    ``x0`` may be (12,) or (B, 12). **Returns:** a :class:`Solution` with leading axis B.
+    """
+    dtype = jnp.result_type(float)
+    if profiles.times.ndim != 2:
+        raise ValueError(f"profiles must be batched (B, K); got times of shape {profiles.times.shape}")
+    batch = profiles.times.shape[0]
+    x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
+    batch_x0 = x0.ndim == 2
+    if x0.shape not in ((12,), (batch, 12)):
+        raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
+    batch_gains = jnp.ndim(gains.K_pid) == 3
+    _check_gains_shape(gains, batched=batch_gains, batch=batch)
+    return _simulate_batch(
+        params, _as_gains(gains, dtype), profiles, reference, x0, config, batch_gains, batch_x0
+    )
+
+
+def _check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:
+    lead = (batch,) if batched else ()
+    if jnp.shape(gains.K_pid) != lead + (3, 9):
+        raise ValueError(f"K_pid must have shape {lead + (3, 9)}, got {jnp.shape(gains.K_pid)}")
+    if jnp.shape(gains.K_ts) != lead + (8, 3, 9):
+        raise ValueError(f"K_ts must have shape {lead + (8, 3, 9)}, got {jnp.shape(gains.K_ts)}")
