@@ -26,13 +26,14 @@ _BIG = 1.0e6
 class MetricsConfig:
     """Static settings of the metrics.
 
-    - ``settle_time`` [s]: attitude statistics use ``t >= settle_time`` (SPEC §9.13).
+    - ``settle_time`` [s]: attitude statistics use ``t >= settle_time`` (SPEC §9.13); the
+      default 20 s lies after the start-up transient and the 10 s steps of the paper.
     - ``window`` ``(t0, t1)`` [s]: the z-error window (default 10–15 s, after the steps).
     - ``max_position_error`` [m]: beyond it a rollout is ``diverged``.
     - ``max_tilt`` [rad]: tilt ``arccos(cos phi cos theta)`` beyond it is ``diverged`` (80°).
     """
 
-    settle_time: float = 5.0
+    settle_time: float = 20.0
     window: tuple[float, float] = (10.0, 15.0)
     max_position_error: float = 50.0
     max_tilt: float = math.radians(80.0)

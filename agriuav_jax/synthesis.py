@@ -211,7 +211,7 @@ def solve_pdc_lmi(
     t0 = time.perf_counter()
     try:
         prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:  # pragma: no cover - solver crash
+    except cp.error.SolverError as exc:  # numerical breakdown, e.g. an absurd eta
         raise LMIError(f"LMI solver failed: {exc}") from exc
     solve_time = time.perf_counter() - t0
     status = str(prob.status)

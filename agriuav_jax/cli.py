@@ -1,0 +1,268 @@
+"""Command-line interface: ``agriuav synthesize | simulate | reproduce``.
+
+Every command validates its input before any work and exits with status 2 and a message
+naming the field on bad input; outputs are written to a temporary directory and renamed
+into place when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main", "build_parser"]
+
+
+def _positive_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0.0):
+            raise argparse.ArgumentTypeError(f"{name} must be finite and > 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _nonneg_float(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v >= 0.0):
+            raise argparse.ArgumentTypeError(f"{name} must be finite and >= 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _positive_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``agriuav`` argument parser (one sub-command per task)."""
+    from .mass import SCENARIOS
+    from .reference import TRAJECTORIES
+
+    p = argparse.ArgumentParser(
+        prog="agriuav",
+        description="Differentiable simulator of a load-carrying agricultural UAV: T-S fuzzy "
+        "PDC attitude control with LMI gains and a PID position loop (SI units throughout).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser(
+        "synthesize",
+        help="solve the LMIs (SPEC §6) and write K_pid, K_ts and their certificates as JSON",
+        description="Solve the corrected eq. 30 with Clarabel for the 8 attitude vertices "
+        "(K_ts, 8x3x9) and the translational error model (seed K_pid, 3x9), check the "
+        "certificate, and write {K_pid, K_ts, certificate} as JSON.",
+    )
+    s.add_argument("--eta", type=_nonneg_float("--eta"), default=0.5,
+                   help="attitude decay rate eta [1/s] (default 0.5)")
+    s.add_argument("--pid-eta", type=_nonneg_float("--pid-eta"), default=0.3,
+                   help="position-loop decay rate [1/s] (default 0.3)")
+    s.add_argument("--out", type=Path, default=Path("gains.json"),
+                   help="output JSON file (default gains.json)")
+
+    def add_sim_args(q):
+        q.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default="helix",
+                       help="reference trajectory (SPEC §5; default helix)")
+        q.add_argument("--T", type=_positive_float("--T"), default=50.0,
+                       help="horizon [s], a positive multiple of --dt (default 50)")
+        q.add_argument("--dt", type=_positive_float("--dt"), default=0.001,
+                       help="integration step [s] (default 0.001)")
+        q.add_argument("--save-every", type=_positive_int("--save-every"), default=None,
+                       help="keep every N-th step in trajectory.npz (default: 10, or a divisor "
+                       "of T/dt)")
+        q.add_argument("--gains", type=Path, default=None,
+                       help="gains JSON from 'agriuav synthesize' (default: synthesize now)")
+        q.add_argument("--force", action="store_true",
+                       help="replace a non-empty output directory")
+
+    s = sub.add_parser(
+        "simulate",
+        help="one closed-loop rollout of a paper scenario: metrics.json, trajectory.npz, figures",
+        description="Run one paper mass scenario (SPEC §4) on a reference trajectory and write "
+        "DIR/metrics.json (SPEC §7), DIR/trajectory.npz (t (N,), state (N,12), ref (N,3), "
+        "mass (N,), rotor_speeds (N,4)) and PNG figures.",
+    )
+    which = s.add_mutually_exclusive_group(required=True)
+    which.add_argument("--scenario", choices=sorted(SCENARIOS),
+                       help="mass scenario (paper §4)")
+    which.add_argument("--mass-file", type=Path, metavar="FILE",
+                       help='JSON {"times": [s], "masses": [kg]}: a piecewise-linear mass '
+                       "profile (SPEC §4; equal times make a jump)")
+    add_sim_args(s)
+    s.add_argument("--out", type=Path, default=None,
+                   help="output directory (default out/SCENARIO-TRAJECTORY)")
+
+    s = sub.add_parser(
+        "reproduce",
+        help="the paper's four scenarios: figures, metrics and the table",
+        description="Run the four paper scenarios with the LMI gains, and again without "
+        "integral action (the paper's lasting offset, SPEC §9.12); write per-case figures, "
+        "metrics.json and trajectory.npz, and table.md / table.csv / metrics.json.",
+    )
+    add_sim_args(s)
+    s.add_argument("--out", type=Path, default=Path("out/reproduce"),
+                   help="output directory (default out/reproduce)")
+    return p
+
+
+def _sim_config(args):
+    from .simulate import SimConfig
+
+    n = round(args.T / args.dt)
+    save_every = args.save_every if args.save_every is not None else math.gcd(n, 10)
+    return SimConfig(T=args.T, dt=args.dt, save_every=save_every)
+
+
+def _gains(args):
+    from .io import load_gains
+    from .synthesis import synthesize
+
+    if args.gains is not None:
+        return load_gains(args.gains), None
+    return synthesize()
+
+
+def _write_case(outdir: Path, name: str, sol, title: str) -> dict:
+    from .io import write_json, write_npz
+    from .paper import solution_metrics, trajectory_arrays
+    from .plots import save_figure, scenario_figures
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    metrics = solution_metrics(sol)
+    write_json(outdir / "metrics.json", metrics)
+    write_npz(outdir / "trajectory.npz", **trajectory_arrays(sol))
+    for stem, fig in scenario_figures(sol, title).items():
+        save_figure(fig, outdir / f"{stem}.png")
+    return metrics
+
+
+def cmd_synthesize(args) -> int:
+    from .io import save_gains
+    from .synthesis import synthesize
+
+    gains, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
+    save_gains(args.out, gains, certs)
+    for k, c in certs.items():
+        print(f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "
+              f"(eta={c.eta}) solve {c.solve_time_s * 1e3:.0f} ms")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    import jax
+
+    from .io import check_output_dir, load_mass_profile, output_dir
+    from .paper import run_scenarios
+    from .params import UAVParams
+    from .reference import make_reference
+    from .simulate import simulate
+
+    config = _sim_config(args)
+    name = args.scenario or args.mass_file.stem
+    out = args.out or Path("out") / f"{name}-{args.trajectory}"
+    check_output_dir(out, args.force)
+    profile = load_mass_profile(args.mass_file) if args.mass_file else None
+    gains, _ = _gains(args)
+    t0 = time.perf_counter()
+    if profile is None:
+        sol = run_scenarios(gains, names=(name,), trajectory=args.trajectory, config=config)[name]
+    else:
+        sol = simulate(UAVParams(), gains, profile, make_reference(args.trajectory), config=config)
+    jax.block_until_ready(sol)
+    wall = time.perf_counter() - t0
+    with output_dir(out, args.force) as tmp:
+        m = _write_case(tmp, name, sol, f"{name} / {args.trajectory}")
+    print(f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
+          f"diverged={m['diverged']} ({wall:.1f} s incl. compile)")
+    print(f"wrote {out}/")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from tqdm import tqdm
+
+    from .io import check_output_dir, output_dir, save_gains, write_json
+    from .mass import SCENARIOS
+    from .paper import metrics_table, run_scenarios, without_integral
+    from .plots import save_figure, z_error_comparison
+
+    config = _sim_config(args)
+    check_output_dir(args.out, args.force)
+    gains, certs = _gains(args)
+    names = tuple(SCENARIOS)
+    with tqdm(total=3, desc="reproduce", unit="stage") as bar:
+        bar.set_postfix_str("rollouts (LMI gains)")
+        runs = run_scenarios(gains, names=names, trajectory=args.trajectory, config=config)
+        bar.update()
+        bar.set_postfix_str("rollouts (no integral)")
+        runs_ni = run_scenarios(without_integral(gains), names=names,
+                                trajectory=args.trajectory, config=config)
+        bar.update()
+        bar.set_postfix_str("figures")
+        results = {}
+        with output_dir(args.out, args.force) as tmp:
+            for n in names:
+                results[n] = _write_case(tmp / n, n, runs[n], f"{n} (LMI gains)")
+            for n in names:
+                key = f"{n}-no-integral"
+                results[key] = _write_case(tmp / key, key, runs_ni[n], f"{n}, k_i = 0 (paper §4.2)")
+            save_figure(z_error_comparison(runs, "z error, LMI gains"), tmp / "z_error.png")
+            save_figure(z_error_comparison(runs_ni, "z error, k_i = 0"),
+                        tmp / "z_error_no_integral.png")
+            md, csv = metrics_table(results)
+            (tmp / "table.md").write_text(md)
+            (tmp / "table.csv").write_text(csv)
+            write_json(tmp / "metrics.json", {
+                "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
+                "cases": results,
+            })
+            save_gains(tmp / "gains.json", gains, certs)
+        bar.update()
+    print(md)
+    print(f"wrote {args.out}/")
+    return 0
+
+
+COMMANDS = {"synthesize": cmd_synthesize, "simulate": cmd_simulate, "reproduce": cmd_reproduce}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``agriuav`` console script. Returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if hasattr(args, "T"):
+            _sim_config(args)  # validate T, dt, save_every before any work
+        return COMMANDS[args.command](args)
+    except ValueError as exc:  # bad input, infeasible LMI, failed certificate
+        print(f"agriuav {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"agriuav {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

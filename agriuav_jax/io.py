@@ -1,0 +1,173 @@
+"""Reading and writing results without pickle, atomically (JSON for gains, NPZ for series).
+
+Every writer goes to a temporary path beside the target and renames it when complete, so
+an interrupted run leaves either the old result or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .controllers import Gains
+
+__all__ = [
+    "gains_to_dict", "save_gains", "load_gains", "write_json", "write_npz", "check_output_dir",
+    "output_dir", "load_mass_profile",
+]
+
+
+def gains_to_dict(gains: Gains, certificates: dict | None = None) -> dict:
+    """``{"K_pid": 3×9, "K_ts": 8×3×9, "certificate": {...}}`` as nested lists (SI units)."""
+    out = {
+        "K_pid": np.asarray(gains.K_pid, dtype=float).tolist(),
+        "K_ts": np.asarray(gains.K_ts, dtype=float).tolist(),
+    }
+    if certificates is not None:
+        out["certificate"] = {
+            k: (v.to_dict() if hasattr(v, "to_dict") else v) for k, v in certificates.items()
+        }
+    return out
+
+
+def _atomic_write(path: Path, write) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _finite(obj):
+    """Replace non-finite floats by None so the JSON stays standard."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    """Write ``obj`` as indented, standard JSON (non-finite floats become null), atomically."""
+    text = json.dumps(_finite(obj), indent=2, allow_nan=False) + "\n"
+    _atomic_write(Path(path), lambda f: f.write(text.encode()))
+
+
+def write_npz(path: str | os.PathLike, **arrays) -> None:
+    """Write plain numeric arrays to an ``.npz`` atomically (readable without pickle)."""
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
+
+
+def save_gains(path: str | os.PathLike, gains: Gains, certificates: dict | None = None) -> None:
+    """Write gains (and their certificates) in the ``agriuav synthesize`` JSON format."""
+    write_json(path, gains_to_dict(gains, certificates))
+
+
+def _array_field(data: dict, key: str, shape: tuple[int, ...], path) -> np.ndarray:
+    if key not in data:
+        raise ValueError(f"gains file {path}: missing field {key!r} (shape {shape})")
+    try:
+        arr = np.asarray(data[key], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"gains file {path}: field {key!r} must be numbers of shape {shape}") from exc
+    if arr.shape != shape:
+        raise ValueError(f"gains file {path}: field {key!r} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"gains file {path}: field {key!r} has non-finite entries")
+    return arr
+
+
+def load_gains(path: str | os.PathLike) -> Gains:
+    """Read a gains JSON file written by :func:`save_gains` (or by hand).
+
+    **Raises:** ``ValueError`` naming the field when the file is not JSON, a field is missing,
+    has the wrong shape, or holds non-finite numbers.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"gains file {path} does not exist") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"gains file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"gains file {path}: expected a JSON object with 'K_pid' and 'K_ts'")
+    return Gains(
+        K_pid=_array_field(data, "K_pid", (3, 9), path),
+        K_ts=_array_field(data, "K_ts", (8, 3, 9), path),
+    )
+
+
+def load_mass_profile(path: str | os.PathLike):
+    """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`.
+
+    **Raises:** ``ValueError`` naming the field (see :meth:`MassProfile.from_breakpoints`).
+    """
+    from .mass import MassProfile
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"mass file {path} does not exist") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"mass file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict) or set(data) - {"times", "masses"} or len(data) != 2:
+        raise ValueError(f'mass file {path}: expected exactly {{"times": [...], "masses": [...]}}')
+    try:
+        times = np.asarray(data["times"], dtype=float)
+        masses = np.asarray(data["masses"], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"mass file {path}: 'times' and 'masses' must be lists of numbers") from exc
+    if times.ndim != 1:
+        raise ValueError(f"mass file {path}: 'times' must be a flat list")
+    return MassProfile.from_breakpoints(times, masses)
+
+
+def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
+    """Refuse an existing, non-empty ``path`` unless ``force`` (nothing is overwritten by accident)."""
+    path = Path(path)
+    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not force:
+        raise ValueError(f"output directory {path} exists and is not empty (use --force to replace it)")
+    return path
+
+
+@contextlib.contextmanager
+def output_dir(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
+    """Yield a temporary directory that replaces ``path`` only when the block completes.
+
+    On any exception (Ctrl-C included) the temporary directory is removed and ``path`` is
+    untouched.
+    """
+    path = check_output_dir(path, force)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if path.exists():
+        old = path.with_name(f".{path.name}.old-{os.getpid()}")
+        os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, path)

@@ -1,0 +1,103 @@
+"""The paper's experiments (§4): its four mass scenarios on one batched call, and the table.
+
+SPEC §9.12: the paper's §4.2 claims a lasting z offset after the small step, which only a
+position loop without integral action shows. :func:`without_integral` gives that variant,
+so both the paper's behaviour and the default (recovering) one are reproduced.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .controllers import Gains
+from .mass import SCENARIOS, scenario, stack_profiles
+from .metrics import metrics_to_dict
+from .params import UAVParams
+from .reference import make_reference
+from .simulate import SimConfig, Solution, simulate_batch
+
+__all__ = ["without_integral", "run_scenarios", "metrics_table", "TABLE_COLUMNS"]
+
+
+def without_integral(gains: Gains) -> Gains:
+    """The same gains with the position loop's integral columns (eq. 34, columns 7–9) zeroed."""
+    k = jnp.asarray(gains.K_pid)
+    return Gains(K_pid=k.at[..., 6:9].set(0.0), K_ts=gains.K_ts)
+
+
+def run_scenarios(
+    gains: Gains,
+    *,
+    names: tuple[str, ...] = tuple(SCENARIOS),
+    trajectory: str = "helix",
+    config: SimConfig = SimConfig(),
+    params: UAVParams = UAVParams(),
+    large_mass: float = 2.5,
+) -> dict[str, Solution]:
+    """Run the named paper scenarios (SPEC §4) in one batched rollout.
+
+    **Returns:** ``{name: Solution}`` with unbatched solutions, in ``names`` order.
+    """
+    for n in names:
+        if n not in SCENARIOS:
+            raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got {n!r}")
+    profiles = stack_profiles(
+        [scenario(n, m_hat=float(params.m_hat), large_mass=large_mass) for n in names]
+    )
+    # pad to 5 breakpoints (the ramp's) so every call has the same shapes: no recompilation
+    profiles = profiles.padded(max(5, profiles.num_breakpoints))
+    batch = simulate_batch(params, gains, profiles, make_reference(trajectory), config=config)
+    return {n: jax.tree.map(lambda x, i=i: x[i], batch) for i, n in enumerate(names)}
+
+
+#: Columns of the reproduction table: (header, key path in metrics_to_dict, unit).
+TABLE_COLUMNS = [
+    ("RMSE x", ("rmse", "x"), "m"),
+    ("RMSE y", ("rmse", "y"), "m"),
+    ("RMSE z", ("rmse", "z"), "m"),
+    ("RMSE xyz", ("rmse", "xyz"), "m"),
+    ("max |e_z|", ("max_abs_error", "z"), "m"),
+    ("mean e_z 10-15 s", ("z_error_window", "mean"), "m"),
+    ("final e_z", ("final_error", "z"), "m"),
+    ("max |roll| settled", ("attitude_after_settle_deg", "roll"), "deg"),
+    ("max |pitch| settled", ("attitude_after_settle_deg", "pitch"), "deg"),
+    ("roll variation", ("attitude_variation_after_settle_deg", "roll"), "deg"),
+    ("pitch variation", ("attitude_variation_after_settle_deg", "pitch"), "deg"),
+    ("saturated", ("saturation_fraction",), "frac"),
+    ("premise out of box", ("premise_out_of_bounds_fraction",), "frac"),
+    ("diverged", ("diverged",), ""),
+]
+
+
+def _get(d: dict, path: tuple[str, ...]):
+    for k in path:
+        d = d[k]
+    return d
+
+
+def metrics_table(results: dict[str, dict]) -> tuple[str, str]:
+    """Markdown and CSV tables of ``{row name: metrics_to_dict(...)}``."""
+    heads = [f"{h} [{u}]" if u else h for h, _, u in TABLE_COLUMNS]
+    md = ["| case | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+    csv = ["case," + ",".join(heads)]
+    for name, m in results.items():
+        vals = []
+        for _, path, _ in TABLE_COLUMNS:
+            v = _get(m, path)
+            vals.append(str(v).lower() if isinstance(v, bool) else f"{v:.4g}")
+        md.append(f"| {name} | " + " | ".join(vals) + " |")
+        csv.append(name + "," + ",".join(vals))
+    return "\n".join(md) + "\n", "\n".join(csv) + "\n"
+
+
+def solution_metrics(sol: Solution) -> dict:
+    """``metrics_to_dict`` of an unbatched solution."""
+    return metrics_to_dict(sol.metrics)
+
+
+def trajectory_arrays(sol: Solution) -> dict[str, np.ndarray]:
+    """The arrays of ``trajectory.npz``: ``t`` (N,), ``state`` (N, 12), ``ref`` (N, 3),
+    ``mass`` (N,), ``rotor_speeds`` (N, 4)."""
+    return {k: np.asarray(getattr(sol, k)) for k in ("t", "state", "ref", "mass", "rotor_speeds")}

@@ -1,0 +1,131 @@
+"""Figures of rollouts, equivalent to the paper's Figs 5–15 (matplotlib, Agg backend).
+
+Each function takes NumPy-convertible arrays from a :class:`~agriuav_jax.simulate.Solution`
+(unbatched) and returns a ``matplotlib.figure.Figure``; :func:`save_figure` writes a PNG.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+__all__ = [
+    "trajectory_3d",
+    "position_tracking",
+    "attitude",
+    "mass_profile",
+    "scenario_figures",
+    "z_error_comparison",
+    "save_figure",
+]
+
+
+def _np(sol):
+    return {k: np.asarray(getattr(sol, k)) for k in ("t", "state", "ref", "mass", "rotor_speeds")}
+
+
+def trajectory_3d(sol, title: str = "") -> Figure:
+    """3-D flight path against the reference [m] (paper Figs 5, 8, 11, 14)."""
+    s = _np(sol)
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*s["ref"].T, "k--", lw=1.0, label="reference")
+    ax.plot(*s["state"][:, 0:3].T, "C0", lw=1.2, label="UAV")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title or "3-D trajectory")
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def position_tracking(sol, title: str = "") -> Figure:
+    """x, y, z against their references over time, with the errors [m] (paper Figs 6, 9, 12)."""
+    s = _np(sol)
+    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+    for j, name in enumerate("xyz"):
+        axes[j, 0].plot(s["t"], s["ref"][:, j], "k--", lw=1.0, label="reference")
+        axes[j, 0].plot(s["t"], s["state"][:, j], "C0", lw=1.2, label="UAV")
+        axes[j, 0].set_ylabel(f"{name} [m]")
+        axes[j, 1].plot(s["t"], s["state"][:, j] - s["ref"][:, j], "C3", lw=1.0)
+        axes[j, 1].set_ylabel(f"e_{name} [m]")
+        axes[j, 1].axhline(0.0, color="0.6", lw=0.6)
+    axes[0, 0].legend(loc="best")
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(title or "Position tracking")
+    fig.tight_layout()
+    return fig
+
+
+def attitude(sol, title: str = "") -> Figure:
+    """Roll, pitch and yaw over time [deg] (paper Figs 7, 10, 13, 15)."""
+    s = _np(sol)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for j, name in enumerate(("roll", "pitch", "yaw")):
+        axes[j].plot(s["t"], np.degrees(s["state"][:, 6 + j]), f"C{j}", lw=1.0)
+        axes[j].set_ylabel(f"{name} [deg]")
+        axes[j].axhline(0.0, color="0.6", lw=0.6)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title or "Attitude")
+    fig.tight_layout()
+    return fig
+
+
+def mass_profile(sol, title: str = "") -> Figure:
+    """The true mass m(t) [kg] and the rotor speeds [rad/s]."""
+    s = _np(sol)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    axes[0].plot(s["t"], s["mass"], "C2", lw=1.5)
+    axes[0].set_ylabel("mass [kg]")
+    for k in range(4):
+        axes[1].plot(s["t"], s["rotor_speeds"][:, k], lw=0.8, label=f"rotor {k + 1}")
+    axes[1].set_ylabel("rotor speed [rad/s]")
+    axes[1].set_xlabel("t [s]")
+    axes[1].legend(loc="best", ncol=4, fontsize="small")
+    fig.suptitle(title or "Mass profile and rotor speeds")
+    fig.tight_layout()
+    return fig
+
+
+def scenario_figures(sol, title: str = "") -> dict[str, Figure]:
+    """All four figures of one rollout, keyed by file stem."""
+    return {
+        "trajectory3d": trajectory_3d(sol, title),
+        "position": position_tracking(sol, title),
+        "attitude": attitude(sol, title),
+        "mass": mass_profile(sol, title),
+    }
+
+
+def z_error_comparison(solutions: dict, title: str = "z error across scenarios") -> Figure:
+    """z error [m] over time for several named rollouts on one axis, and the masses."""
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for i, (name, sol) in enumerate(solutions.items()):
+        s = _np(sol)
+        axes[0].plot(s["t"], s["state"][:, 2] - s["ref"][:, 2], f"C{i}", lw=1.0, label=name)
+        axes[1].plot(s["t"], s["mass"], f"C{i}", lw=1.2, label=name)
+    axes[0].set_ylabel("e_z [m]")
+    axes[0].axhline(0.0, color="0.6", lw=0.6)
+    axes[0].legend(loc="best", fontsize="small")
+    axes[1].set_ylabel("mass [kg]")
+    axes[1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> Path:
+    """Save ``fig`` as PNG at ``path`` and close it."""
+    path = Path(path)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
