@@ -9,35 +9,41 @@ modules whose imports point one way::
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """
 
-from .controllers import (
-    ControllerConfig as ControllerConfig,
-    ControllerState as ControllerState,
-    Gains as Gains,
-    attitude_control as attitude_control,
-    memberships as memberships,
-    pid_gain_matrix as pid_gain_matrix,
-    position_control as position_control,
-    rule_vertices as rule_vertices,
-)
-from .dynamics import (
-    allocate as allocate,
-    euler_rate_matrix as euler_rate_matrix,
-    mixer_inverse as mixer_inverse,
-    mixer_matrix as mixer_matrix,
-    rotation_matrix as rotation_matrix,
-    rotor_wrench as rotor_wrench,
-    state_derivative as state_derivative,
-)
-from .mass import SCENARIOS as SCENARIOS, MassProfile as MassProfile, scenario as scenario
+from .controllers import ControllerConfig as ControllerConfig
+from .controllers import ControllerState as ControllerState
+from .controllers import Gains as Gains
+from .controllers import attitude_control as attitude_control
+from .controllers import memberships as memberships
+from .controllers import pid_gain_matrix as pid_gain_matrix
+from .controllers import position_control as position_control
+from .controllers import rule_vertices as rule_vertices
+from .dynamics import allocate as allocate
+from .dynamics import euler_rate_matrix as euler_rate_matrix
+from .dynamics import mixer_inverse as mixer_inverse
+from .dynamics import mixer_matrix as mixer_matrix
+from .dynamics import rotation_matrix as rotation_matrix
+from .dynamics import rotor_wrench as rotor_wrench
+from .dynamics import state_derivative as state_derivative
+from .mass import SCENARIOS as SCENARIOS
+from .mass import MassProfile as MassProfile
+from .mass import scenario as scenario
 from .mass import stack_profiles as stack_profiles
-from .metrics import Metrics as Metrics, MetricsConfig as MetricsConfig
+from .metrics import Metrics as Metrics
+from .metrics import MetricsConfig as MetricsConfig
 from .metrics import metrics_to_dict as metrics_to_dict
 from .params import UAVParams as UAVParams
-from .reference import TRAJECTORIES as TRAJECTORIES, Helix as Helix, Hover as Hover
-from .reference import Lawnmower as Lawnmower, make_reference as make_reference
-from .simulate import SimConfig as SimConfig, Solution as Solution, initial_state as initial_state
-from .simulate import simulate as simulate, simulate_batch as simulate_batch
-from .synthesis import Certificate as Certificate, LMIError as LMIError
+from .reference import TRAJECTORIES as TRAJECTORIES
+from .reference import Helix as Helix
+from .reference import Hover as Hover
+from .reference import Lawnmower as Lawnmower
+from .reference import make_reference as make_reference
+from .simulate import SimConfig as SimConfig
+from .simulate import Solution as Solution
+from .simulate import initial_state as initial_state
+from .simulate import simulate as simulate
+from .simulate import simulate_batch as simulate_batch
+from .synthesis import Certificate as Certificate
+from .synthesis import LMIError as LMIError
 from .synthesis import synthesize as synthesize
 
 __version__ = "0.1.0"

@@ -74,27 +74,54 @@ def build_parser() -> argparse.ArgumentParser:
         "(K_ts, 8x3x9) and the translational error model (seed K_pid, 3x9), check the "
         "certificate, and write {K_pid, K_ts, certificate} as JSON.",
     )
-    s.add_argument("--eta", type=_nonneg_float("--eta"), default=0.5,
-                   help="attitude decay rate eta [1/s] (default 0.5)")
-    s.add_argument("--pid-eta", type=_nonneg_float("--pid-eta"), default=0.3,
-                   help="position-loop decay rate [1/s] (default 0.3)")
-    s.add_argument("--out", type=Path, default=Path("gains.json"),
-                   help="output JSON file (default gains.json)")
+    s.add_argument(
+        "--eta",
+        type=_nonneg_float("--eta"),
+        default=0.5,
+        help="attitude decay rate eta [1/s] (default 0.5)",
+    )
+    s.add_argument(
+        "--pid-eta",
+        type=_nonneg_float("--pid-eta"),
+        default=0.3,
+        help="position-loop decay rate [1/s] (default 0.3)",
+    )
+    s.add_argument(
+        "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
+    )
 
     def add_sim_args(q):
-        q.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default="helix",
-                       help="reference trajectory (SPEC §5; default helix)")
-        q.add_argument("--T", type=_positive_float("--T"), default=50.0,
-                       help="horizon [s], a positive multiple of --dt (default 50)")
-        q.add_argument("--dt", type=_positive_float("--dt"), default=0.001,
-                       help="integration step [s] (default 0.001)")
-        q.add_argument("--save-every", type=_positive_int("--save-every"), default=None,
-                       help="keep every N-th step in trajectory.npz (default: 10, or a divisor "
-                       "of T/dt)")
-        q.add_argument("--gains", type=Path, default=None,
-                       help="gains JSON from 'agriuav synthesize' (default: synthesize now)")
-        q.add_argument("--force", action="store_true",
-                       help="replace a non-empty output directory")
+        q.add_argument(
+            "--trajectory",
+            choices=sorted(TRAJECTORIES),
+            default="helix",
+            help="reference trajectory (SPEC §5; default helix)",
+        )
+        q.add_argument(
+            "--T",
+            type=_positive_float("--T"),
+            default=50.0,
+            help="horizon [s], a positive multiple of --dt (default 50)",
+        )
+        q.add_argument(
+            "--dt",
+            type=_positive_float("--dt"),
+            default=0.001,
+            help="integration step [s] (default 0.001)",
+        )
+        q.add_argument(
+            "--save-every",
+            type=_positive_int("--save-every"),
+            default=None,
+            help="keep every N-th step in trajectory.npz (default: 10, or a divisor of T/dt)",
+        )
+        q.add_argument(
+            "--gains",
+            type=Path,
+            default=None,
+            help="gains JSON from 'agriuav synthesize' (default: synthesize now)",
+        )
+        q.add_argument("--force", action="store_true", help="replace a non-empty output directory")
 
     s = sub.add_parser(
         "simulate",
@@ -104,14 +131,18 @@ def build_parser() -> argparse.ArgumentParser:
         "mass (N,), rotor_speeds (N,4)) and PNG figures.",
     )
     which = s.add_mutually_exclusive_group(required=True)
-    which.add_argument("--scenario", choices=sorted(SCENARIOS),
-                       help="mass scenario (paper §4)")
-    which.add_argument("--mass-file", type=Path, metavar="FILE",
-                       help='JSON {"times": [s], "masses": [kg]}: a piecewise-linear mass '
-                       "profile (SPEC §4; equal times make a jump)")
+    which.add_argument("--scenario", choices=sorted(SCENARIOS), help="mass scenario (paper §4)")
+    which.add_argument(
+        "--mass-file",
+        type=Path,
+        metavar="FILE",
+        help='JSON {"times": [s], "masses": [kg]}: a piecewise-linear mass '
+        "profile (SPEC §4; equal times make a jump)",
+    )
     add_sim_args(s)
-    s.add_argument("--out", type=Path, default=None,
-                   help="output directory (default out/SCENARIO-TRAJECTORY)")
+    s.add_argument(
+        "--out", type=Path, default=None, help="output directory (default out/SCENARIO-TRAJECTORY)"
+    )
 
     s = sub.add_parser(
         "reproduce",
@@ -121,8 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
         "metrics.json and trajectory.npz, and table.md / table.csv / metrics.json.",
     )
     add_sim_args(s)
-    s.add_argument("--out", type=Path, default=Path("out/reproduce"),
-                   help="output directory (default out/reproduce)")
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/reproduce"),
+        help="output directory (default out/reproduce)",
+    )
     return p
 
 
@@ -164,8 +199,10 @@ def cmd_synthesize(args) -> int:
     gains, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
     save_gains(args.out, gains, certs)
     for k, c in certs.items():
-        print(f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "
-              f"(eta={c.eta}) solve {c.solve_time_s * 1e3:.0f} ms")
+        print(
+            f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "
+            f"(eta={c.eta}) solve {c.solve_time_s * 1e3:.0f} ms"
+        )
     print(f"wrote {args.out}")
     return 0
 
@@ -194,8 +231,10 @@ def cmd_simulate(args) -> int:
     wall = time.perf_counter() - t0
     with output_dir(out, args.force) as tmp:
         m = _write_case(tmp, name, sol, f"{name} / {args.trajectory}")
-    print(f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
-          f"diverged={m['diverged']} ({wall:.1f} s incl. compile)")
+    print(
+        f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
+        f"diverged={m['diverged']} ({wall:.1f} s incl. compile)"
+    )
     print(f"wrote {out}/")
     return 0
 
@@ -217,8 +256,9 @@ def cmd_reproduce(args) -> int:
         runs = run_scenarios(gains, names=names, trajectory=args.trajectory, config=config)
         bar.update()
         bar.set_postfix_str("rollouts (no integral)")
-        runs_ni = run_scenarios(without_integral(gains), names=names,
-                                trajectory=args.trajectory, config=config)
+        runs_ni = run_scenarios(
+            without_integral(gains), names=names, trajectory=args.trajectory, config=config
+        )
         bar.update()
         bar.set_postfix_str("figures")
         results = {}
@@ -229,15 +269,19 @@ def cmd_reproduce(args) -> int:
                 key = f"{n}-no-integral"
                 results[key] = _write_case(tmp / key, key, runs_ni[n], f"{n}, k_i = 0 (paper §4.2)")
             save_figure(z_error_comparison(runs, "z error, LMI gains"), tmp / "z_error.png")
-            save_figure(z_error_comparison(runs_ni, "z error, k_i = 0"),
-                        tmp / "z_error_no_integral.png")
+            save_figure(
+                z_error_comparison(runs_ni, "z error, k_i = 0"), tmp / "z_error_no_integral.png"
+            )
             md, csv = metrics_table(results)
             (tmp / "table.md").write_text(md)
             (tmp / "table.csv").write_text(csv)
-            write_json(tmp / "metrics.json", {
-                "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
-                "cases": results,
-            })
+            write_json(
+                tmp / "metrics.json",
+                {
+                    "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
+                    "cases": results,
+                },
+            )
             save_gains(tmp / "gains.json", gains, certs)
         bar.update()
     print(md)
@@ -252,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
     try:
         if hasattr(args, "T"):
             _sim_config(args)  # validate T, dt, save_every before any work

@@ -82,7 +82,9 @@ class ControllerConfig:
                 f" ({self.premise_min}) [rad/s]"
             )
         if not 0.0 < self.tilt_max < math.pi / 2:
-            raise ValueError(f"ControllerConfig.tilt_max must lie in (0, pi/2) rad, got {self.tilt_max}")
+            raise ValueError(
+                f"ControllerConfig.tilt_max must lie in (0, pi/2) rad, got {self.tilt_max}"
+            )
         for name in ("min_vertical_accel", "pos_integral_limit", "att_integral_limit"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ControllerConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -115,9 +117,7 @@ def rule_vertices(cfg: ControllerConfig = ControllerConfig()) -> list[tuple[floa
     phi_dot the most significant.
     """
     lo, hi = cfg.premise_min, cfg.premise_max
-    return [
-        tuple(hi if (i >> (2 - j)) & 1 else lo for j in range(3)) for i in range(NUM_RULES)
-    ]
+    return [tuple(hi if (i >> (2 - j)) & 1 else lo for j in range(3)) for i in range(NUM_RULES)]
 
 
 def memberships(premise: Array, cfg: ControllerConfig = ControllerConfig()) -> Array:
@@ -197,8 +197,17 @@ def attitude_control(
     euler_rate = euler_rate_matrix(euler) @ body_rates  # premises P = Theta_dot
     err = (euler - euler_ref).at[2].set(_wrap_angle(euler[2] - euler_ref[2]))
     x_e = jnp.stack(
-        [err[0], euler_rate[0], err[1], euler_rate[1], err[2], euler_rate[2],
-         att_integral[0], att_integral[1], att_integral[2]]
+        [
+            err[0],
+            euler_rate[0],
+            err[1],
+            euler_rate[1],
+            err[2],
+            euler_rate[2],
+            att_integral[0],
+            att_integral[1],
+            att_integral[2],
+        ]
     )
     h = memberships(euler_rate, cfg)
     gain = jnp.tensordot(h, K_ts, axes=1)  # (3, 9): sum_i h_i K_i

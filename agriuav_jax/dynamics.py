@@ -192,9 +192,7 @@ def state_derivative(
         inertia = inertia * (mass / params.m_hat)
     # J w_dot = -w x (J w) + G_a + tau  (eq. 25, G_a per SPEC §9.3)
     omega_dot = (
-        -jnp.cross(omega, inertia * omega)
-        + gyroscopic_torque(params, omega, rotor_speeds)
-        + torque
+        -jnp.cross(omega, inertia * omega) + gyroscopic_torque(params, omega, rotor_speeds) + torque
     ) / inertia
     return jnp.concatenate([v, v_dot, euler_dot, omega_dot])
 

@@ -20,8 +20,14 @@ import numpy as np
 from .controllers import Gains
 
 __all__ = [
-    "gains_to_dict", "save_gains", "load_gains", "write_json", "write_npz", "check_output_dir",
-    "output_dir", "load_mass_profile",
+    "gains_to_dict",
+    "save_gains",
+    "load_gains",
+    "write_json",
+    "write_npz",
+    "check_output_dir",
+    "output_dir",
+    "load_mass_profile",
 ]
 
 
@@ -38,6 +44,12 @@ def gains_to_dict(gains: Gains, certificates: dict | None = None) -> dict:
     return out
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_write(path: Path, write) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -45,6 +57,7 @@ def _atomic_write(path: Path, write) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for sharing
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -86,9 +99,13 @@ def _array_field(data: dict, key: str, shape: tuple[int, ...], path) -> np.ndarr
     try:
         arr = np.asarray(data[key], dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"gains file {path}: field {key!r} must be numbers of shape {shape}") from exc
+        raise ValueError(
+            f"gains file {path}: field {key!r} must be numbers of shape {shape}"
+        ) from exc
     if arr.shape != shape:
-        raise ValueError(f"gains file {path}: field {key!r} must have shape {shape}, got {arr.shape}")
+        raise ValueError(
+            f"gains file {path}: field {key!r} must have shape {shape}, got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"gains file {path}: field {key!r} has non-finite entries")
     return arr
@@ -135,17 +152,21 @@ def load_mass_profile(path: str | os.PathLike):
         times = np.asarray(data["times"], dtype=float)
         masses = np.asarray(data["masses"], dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"mass file {path}: 'times' and 'masses' must be lists of numbers") from exc
+        raise ValueError(
+            f"mass file {path}: 'times' and 'masses' must be lists of numbers"
+        ) from exc
     if times.ndim != 1:
         raise ValueError(f"mass file {path}: 'times' must be a flat list")
     return MassProfile.from_breakpoints(times, masses)
 
 
 def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
-    """Refuse an existing, non-empty ``path`` unless ``force`` (nothing is overwritten by accident)."""
+    """Refuse an existing, non-empty ``path`` unless ``force`` (no accidental overwrite)."""
     path = Path(path)
     if path.exists() and (not path.is_dir() or any(path.iterdir())) and not force:
-        raise ValueError(f"output directory {path} exists and is not empty (use --force to replace it)")
+        raise ValueError(
+            f"output directory {path} exists and is not empty (use --force to replace it)"
+        )
     return path
 
 
@@ -159,6 +180,7 @@ def output_dir(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
     path = check_output_dir(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
     except BaseException:

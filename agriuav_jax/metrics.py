@@ -16,8 +16,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-__all__ = ["MetricsConfig", "Accumulator", "Metrics", "init_accumulator", "accumulate",
-           "finalize", "metrics_to_dict"]
+__all__ = [
+    "MetricsConfig",
+    "Accumulator",
+    "Metrics",
+    "init_accumulator",
+    "accumulate",
+    "finalize",
+    "metrics_to_dict",
+]
 
 _BIG = 1.0e6
 
@@ -93,10 +100,20 @@ def init_accumulator(dtype, T: float) -> Accumulator:
     z3 = jnp.zeros(3, dtype)
     z = jnp.zeros((), dtype)
     return Accumulator(
-        sq_err=z3, max_abs=z3, max_norm=z,
-        att_hi=jnp.full(3, -_BIG, dtype), att_lo=jnp.full(3, _BIG, dtype), att_abs=z3,
-        win_abs_z=z, win_sum_z=z, win_count=z, settled_count=z, sat_steps=z, oob_steps=z,
-        diverged=jnp.zeros((), bool), diverge_time=jnp.full((), T, dtype),
+        sq_err=z3,
+        max_abs=z3,
+        max_norm=z,
+        att_hi=jnp.full(3, -_BIG, dtype),
+        att_lo=jnp.full(3, _BIG, dtype),
+        att_abs=z3,
+        win_abs_z=z,
+        win_sum_z=z,
+        win_count=z,
+        settled_count=z,
+        sat_steps=z,
+        oob_steps=z,
+        diverged=jnp.zeros((), bool),
+        diverge_time=jnp.full((), T, dtype),
     )
 
 

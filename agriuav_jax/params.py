@@ -56,9 +56,7 @@ class UAVParams:
     d: float = 7.5e-7
     J_rp: float = 6.0e-5
     omega_max: float = 700.0
-    inertia_scales_with_mass: bool = dataclasses.field(
-        default=False, metadata=dict(static=True)
-    )
+    inertia_scales_with_mass: bool = dataclasses.field(default=False, metadata=dict(static=True))
 
     def validate(self) -> UAVParams:
         """Raise ``ValueError`` naming the field when a concrete value is not physical."""

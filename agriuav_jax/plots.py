@@ -1,4 +1,4 @@
-"""Figures of rollouts, equivalent to the paper's Figs 5–15 (matplotlib, Agg backend).
+"""Figures of rollouts, equivalent to the paper's Figs 5–15 (matplotlib).
 
 Each function takes NumPy-convertible arrays from a :class:`~agriuav_jax.simulate.Solution`
 (unbatched) and returns a ``matplotlib.figure.Figure``; :func:`save_figure` writes a PNG.
@@ -9,12 +9,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
 __all__ = [
     "trajectory_3d",

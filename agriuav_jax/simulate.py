@@ -21,7 +21,13 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .controllers import ControllerConfig, ControllerState, Gains, attitude_control, position_control
+from .controllers import (
+    ControllerConfig,
+    ControllerState,
+    Gains,
+    attitude_control,
+    position_control,
+)
 from .dynamics import allocate, euler, mixer_inverse, rk4, state_derivative
 from .mass import MassProfile, evaluate
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
@@ -71,7 +77,9 @@ class SimConfig:
         if not (isinstance(self.control_every, int) and self.control_every >= 1):
             raise ValueError(f"control_every must be an integer >= 1, got {self.control_every!r}")
         if self.integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {sorted(INTEGRATORS)}, got {self.integrator!r}")
+            raise ValueError(
+                f"integrator must be one of {sorted(INTEGRATORS)}, got {self.integrator!r}"
+            )
 
     @property
     def n_steps(self) -> int:
@@ -143,7 +151,9 @@ def _rollout(
         pos, vel, ang, rates = c.state[0:3], c.state[3:6], c.state[6:9], c.state[9:12]
 
         # Controllers (SPEC §6): position loop -> thrust and attitude reference -> PDC torques.
-        u1, ang_ref = position_control(params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral)
+        u1, ang_ref = position_control(
+            params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral
+        )
         torque, ang_err, out_of_box = attitude_control(
             ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral
         )
@@ -241,7 +251,8 @@ def simulate(
 
     **Arguments:**
 
-    - ``params``: :class:`UAVParams`; ``gains``: :class:`Gains` (``K_pid`` (3, 9), ``K_ts`` (8, 3, 9)).
+    - ``params``: :class:`UAVParams`;
+      ``gains``: :class:`Gains` (``K_pid`` (3, 9), ``K_ts`` (8, 3, 9)).
     - ``profile``: unbatched :class:`MassProfile`; ``reference``: a reference pytree
       (``Helix``, ``Hover``, ``Lawnmower``).
     - ``x0``: (12,) initial state; default at rest at ``p_ref(0)``.
@@ -256,7 +267,9 @@ def simulate(
         raise ValueError(f"x0 must have shape (12,), got {x0.shape}")
     _check_gains_shape(gains, batched=False)
     if profile.times.ndim != 1:
-        raise ValueError(f"simulate takes one mass profile; got times of shape {profile.times.shape}")
+        raise ValueError(
+            f"simulate takes one mass profile; got times of shape {profile.times.shape}"
+        )
     return _simulate(params, _as_gains(gains, dtype), profile, reference, x0, config)
 
 
@@ -276,7 +289,9 @@ def simulate_batch(
     """
     dtype = jnp.result_type(float)
     if profiles.times.ndim != 2:
-        raise ValueError(f"profiles must be batched (B, K); got times of shape {profiles.times.shape}")
+        raise ValueError(
+            f"profiles must be batched (B, K); got times of shape {profiles.times.shape}"
+        )
     batch = profiles.times.shape[0]
     x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
     batch_x0 = x0.ndim == 2

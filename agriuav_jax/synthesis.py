@@ -286,11 +286,12 @@ def synthesize_attitude_gains(
 def synthesize_pid_gains(
     *, eta: float = PID_ETA, R: np.ndarray | None = None, Q: np.ndarray | None = None
 ) -> tuple[np.ndarray, Certificate]:
-    """Seed ``K_pid`` (3, 9) from the translational error model (SPEC §6: R = I3, Q = I9, eta = 0.3)."""
+    """Seed ``K_pid`` (3, 9) from the translational error model.
+
+    SPEC §6 defaults: R = I3, Q = I9, eta = 0.3 [1/s].
+    """
     A, B = translational_error_model()
-    K, cert = solve_pdc_lmi(
-        A, B, np.eye(9) if Q is None else Q, np.eye(3) if R is None else R, eta
-    )
+    K, cert = solve_pdc_lmi(A, B, np.eye(9) if Q is None else Q, np.eye(3) if R is None else R, eta)
     return K[0], cert
 
 

@@ -4,8 +4,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import ControllerConfig, UAVParams, memberships, pid_gain_matrix
-from agriuav_jax import position_control, rule_vertices
+from agriuav_jax import (
+    ControllerConfig,
+    UAVParams,
+    memberships,
+    pid_gain_matrix,
+    position_control,
+    rule_vertices,
+)
 from agriuav_jax.controllers import attitude_control
 
 P = UAVParams()

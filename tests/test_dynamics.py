@@ -5,8 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import UAVParams, allocate, euler_rate_matrix, mixer_inverse, mixer_matrix
-from agriuav_jax import rotation_matrix, rotor_wrench, state_derivative
+from agriuav_jax import (
+    UAVParams,
+    allocate,
+    euler_rate_matrix,
+    mixer_inverse,
+    mixer_matrix,
+    rotation_matrix,
+    rotor_wrench,
+    state_derivative,
+)
 from agriuav_jax.dynamics import drag_force, euler, gyroscopic_torque, rk4
 
 P = UAVParams()
@@ -36,9 +44,11 @@ def test_rotation_is_orthogonal_with_det_one(seed):
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
     f, t, s = ang
-    spec_r_e3 = [np.cos(f) * np.sin(t) * np.cos(s) + np.sin(f) * np.sin(s),
-                 np.cos(f) * np.sin(t) * np.sin(s) - np.sin(f) * np.cos(s),
-                 np.cos(f) * np.cos(t)]  # SPEC §1
+    spec_r_e3 = [
+        np.cos(f) * np.sin(t) * np.cos(s) + np.sin(f) * np.sin(s),
+        np.cos(f) * np.sin(t) * np.sin(s) - np.sin(f) * np.cos(s),
+        np.cos(f) * np.cos(t),
+    ]  # SPEC §1
     np.testing.assert_allclose(r[:, 2], spec_r_e3, atol=1e-12)
 
 
@@ -50,10 +60,16 @@ def test_rotation_sign_conventions():
 
 def test_euler_rate_matrix_inverts_eq10():
     f, t = 0.4, -0.3
-    e10 = np.array([[1, 0, -np.sin(t)],
-                    [0, np.cos(f), np.cos(t) * np.sin(f)],
-                    [0, -np.sin(f), np.cos(f) * np.cos(t)]])
-    np.testing.assert_allclose(euler_rate_matrix(jnp.array([f, t, 0.7])) @ e10, np.eye(3), atol=1e-12)
+    e10 = np.array(
+        [
+            [1, 0, -np.sin(t)],
+            [0, np.cos(f), np.cos(t) * np.sin(f)],
+            [0, -np.sin(f), np.cos(f) * np.cos(t)],
+        ]
+    )
+    np.testing.assert_allclose(
+        euler_rate_matrix(jnp.array([f, t, 0.7])) @ e10, np.eye(3), atol=1e-12
+    )
 
 
 def test_drag_opposes_velocity():

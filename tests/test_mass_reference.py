@@ -11,8 +11,16 @@ from agriuav_jax.mass import evaluate
 
 def test_piecewise_linear_with_jump_and_constant_ends():
     prof = MassProfile.from_breakpoints([1.0, 2.0, 2.0, 4.0], [1.0, 2.0, 3.0, 1.0])
-    for t, m in [(0.0, 1.0), (1.0, 1.0), (1.5, 1.5), (1.999, 1.999), (2.0, 3.0), (3.0, 2.0),
-                 (4.0, 1.0), (9.0, 1.0)]:
+    for t, m in [
+        (0.0, 1.0),
+        (1.0, 1.0),
+        (1.5, 1.5),
+        (1.999, 1.999),
+        (2.0, 3.0),
+        (3.0, 2.0),
+        (4.0, 1.0),
+        (9.0, 1.0),
+    ]:
         assert float(prof(t)) == pytest.approx(m, abs=1e-9), t
 
 

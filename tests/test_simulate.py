@@ -7,8 +7,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import Gains, Helix, Hover, MassProfile, SimConfig, UAVParams, scenario
-from agriuav_jax import simulate, simulate_batch, stack_profiles
+from agriuav_jax import (
+    Gains,
+    Helix,
+    Hover,
+    MassProfile,
+    SimConfig,
+    UAVParams,
+    scenario,
+    simulate,
+    simulate_batch,
+    stack_profiles,
+)
 from agriuav_jax.paper import without_integral
 from agriuav_jax.simulate import _simulate
 
@@ -18,8 +28,9 @@ P = UAVParams()
 def test_closed_loop_hover_is_an_equilibrium(lmi_gains):
     gains, _ = lmi_gains
     sol = simulate(P, gains, MassProfile.constant(P.m_hat), Hover(), config=SimConfig(T=2.0))
-    np.testing.assert_allclose(sol.state[:, 0:3], np.tile([0.0, 0.0, 1.0], (sol.t.shape[0], 1)),
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        sol.state[:, 0:3], np.tile([0.0, 0.0, 1.0], (sol.t.shape[0], 1)), atol=1e-10
+    )
     np.testing.assert_allclose(sol.state[:, 3:], 0.0, atol=1e-10)
     assert not bool(sol.metrics.diverged)
 
@@ -45,8 +56,10 @@ def test_mass_step_offset_is_analytic_and_integral_removes_it(lmi_gains):
 def test_vmap_equals_a_python_loop(lmi_gains):
     gains, _ = lmi_gains
     cfg = SimConfig(T=1.0, save_every=50)
-    profs = [MassProfile.from_breakpoints([0.0, 0.3, 0.3], [P.m_hat, P.m_hat, m])
-             for m in (1.0, 1.6, 2.4)]
+    profs = [
+        MassProfile.from_breakpoints([0.0, 0.3, 0.3], [P.m_hat, P.m_hat, m])
+        for m in (1.0, 1.6, 2.4)
+    ]
     batch = simulate_batch(P, gains, stack_profiles(profs), Helix(), config=cfg)
     for i, prof in enumerate(profs):
         single = simulate(P, gains, prof.padded(3), Helix(), config=cfg)
@@ -118,7 +131,9 @@ def test_divergence_is_flagged_not_raised(lmi_gains):
     for leaf in jax.tree.leaves(sol):
         assert np.all(np.isfinite(np.asarray(leaf, dtype=float))), "a diverged rollout leaked NaN"
     # the good rollout is unaffected by its diverging neighbour
-    single = simulate(P, gains, scenario("constant"), Helix(), config=SimConfig(T=10.0, save_every=100))
+    single = simulate(
+        P, gains, scenario("constant"), Helix(), config=SimConfig(T=10.0, save_every=100)
+    )
     np.testing.assert_allclose(sol.metrics.rmse[0], single.metrics.rmse, rtol=1e-12)
 
 
@@ -126,8 +141,10 @@ def test_euler_integrator_and_slower_controller_agree_with_default(lmi_gains):
     gains, _ = lmi_gains
     prof = scenario("constant")
     base = simulate(P, gains, prof, Helix(), config=SimConfig(T=2.0, save_every=100))
-    for cfg in (SimConfig(T=2.0, save_every=100, integrator="euler"),
-                SimConfig(T=2.0, save_every=100, control_every=2)):
+    for cfg in (
+        SimConfig(T=2.0, save_every=100, integrator="euler"),
+        SimConfig(T=2.0, save_every=100, control_every=2),
+    ):
         other = simulate(P, gains, prof, Helix(), config=cfg)
         np.testing.assert_allclose(other.final_state[0:3], base.final_state[0:3], atol=5e-3)
         assert not np.allclose(other.final_state, base.final_state, atol=1e-12)

@@ -20,7 +20,9 @@ def test_one_vertex_zero_eta_is_lqr():
     R = ATTITUDE_R
     x_are = solve_continuous_are(a0, B, np.eye(9), R)
     k_lqr = -np.linalg.solve(R, B.T @ x_are)
-    K, cert = solve_pdc_lmi(a0[None], B, np.eye(9), R, 0.0, input_scale=np.array([0.03, 0.03, 0.06]))
+    K, cert = solve_pdc_lmi(
+        a0[None], B, np.eye(9), R, 0.0, input_scale=np.array([0.03, 0.03, 0.06])
+    )
     assert cert.mu == pytest.approx(np.trace(x_are), rel=1e-5)
     np.testing.assert_allclose(K[0], k_lqr, rtol=2e-3, atol=2e-3 * np.abs(k_lqr).max())
 
@@ -35,8 +37,17 @@ def test_translational_lqr_matches_are():
 
 def test_printed_homogeneous_eq30_collapses():
     A, B = attitude_vertex_models()
-    _, cert = solve_pdc_lmi(A, B, np.eye(9), ATTITUDE_R, 0.5, homogeneous=True, eps=1e-9,
-                            input_scale=np.array([0.03, 0.03, 0.06]), check=False)
+    _, cert = solve_pdc_lmi(
+        A,
+        B,
+        np.eye(9),
+        ATTITUDE_R,
+        0.5,
+        homogeneous=True,
+        eps=1e-9,
+        input_scale=np.array([0.03, 0.03, 0.06]),
+        check=False,
+    )
     assert cert.mu < 1e-5  # P, W, Y driven to zero: meaningless gains (SPEC §9.5)
 
 

@@ -1,0 +1,34 @@
+# Two commands on a fresh machine: `make demo` (set up, reproduce the paper) and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup demo test lint bench notebooks clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)  ## create .venv and install the package with its dev extra
+
+demo: $(STAMP)  ## the paper's four scenarios: figures, metrics and table in out/reproduce
+	$(BIN)/agriuav reproduce --out out/reproduce --force
+
+test: $(STAMP)  ## the test suite (what CI runs)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check agriuav_jax tests benchmarks notebooks
+	$(BIN)/ruff format --check agriuav_jax tests benchmarks notebooks
+
+bench: $(STAMP)  ## throughput figures into docs/performance.md
+	$(BIN)/python benchmarks/rollout_throughput.py --batch 1 1024 --T 50
+
+notebooks: $(STAMP)  ## re-execute the notebooks in place, full horizon, saving outputs
+	$(BIN)/python notebooks/run_notebooks.py --save
+
+clean:
+	rm -rf out .pytest_cache
