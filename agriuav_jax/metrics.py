@@ -66,6 +66,7 @@ class Accumulator(NamedTuple):
     att_hi: Array  # shape=(3,), max Euler angle for t >= settle [rad]
     att_lo: Array  # shape=(3,), min Euler angle for t >= settle [rad]
     att_abs: Array  # shape=(3,), max |Euler angle| for t >= settle [rad]
+    att_err_abs: Array  # shape=(3,), max |Theta - Theta_ref| for t >= settle [rad]
     win_abs_z: Array  # shape=(), max |e_z| in the window [m]
     win_sum_z: Array  # shape=(), sum of e_z in the window [m]
     win_count: Array  # shape=(), steps in the window
@@ -86,6 +87,7 @@ class Metrics(NamedTuple):
     final_error: Array  # (3,) p - p_ref at T [m]
     attitude_max_after_settle_deg: Array  # (3,) max |angle| for t >= settle [deg]
     attitude_variation_after_settle_deg: Array  # (3,) max - min for t >= settle [deg]
+    attitude_error_after_settle_deg: Array  # (3,) max |Theta - Theta_ref| for t >= settle [deg]
     window_max_abs_z: Array  # () [m]
     window_mean_z: Array  # () [m]
     saturation_fraction: Array  # () in [0, 1]
@@ -106,6 +108,7 @@ def init_accumulator(dtype, T: float) -> Accumulator:
         att_hi=jnp.full(3, -_BIG, dtype),
         att_lo=jnp.full(3, _BIG, dtype),
         att_abs=z3,
+        att_err_abs=z3,
         win_abs_z=z,
         win_sum_z=z,
         win_count=z,
@@ -123,10 +126,15 @@ def accumulate(
     t: Array,
     err: Array,
     euler: Array,
+    euler_err: Array,
     saturated: Array,
     out_of_box: Array,
 ) -> Accumulator:
-    """Add one step at time ``t`` [s]: position error ``err`` (3,) [m], ``euler`` (3,) [rad]."""
+    """Add one step at time ``t`` [s].
+
+    ``err`` (3,) position error [m]; ``euler`` (3,) attitude and ``euler_err`` (3,) its error
+    to the reference [rad]; ``saturated``, ``out_of_box`` () bool.
+    """
     settled = t >= cfg.settle_time
     in_win = (t >= cfg.window[0]) & (t < cfg.window[1])
     one = jnp.ones_like(t)
@@ -137,6 +145,9 @@ def accumulate(
         att_hi=jnp.where(settled, jnp.maximum(acc.att_hi, euler), acc.att_hi),
         att_lo=jnp.where(settled, jnp.minimum(acc.att_lo, euler), acc.att_lo),
         att_abs=jnp.where(settled, jnp.maximum(acc.att_abs, jnp.abs(euler)), acc.att_abs),
+        att_err_abs=jnp.where(
+            settled, jnp.maximum(acc.att_err_abs, jnp.abs(euler_err)), acc.att_err_abs
+        ),
         win_abs_z=jnp.where(in_win, jnp.maximum(acc.win_abs_z, jnp.abs(err[2])), acc.win_abs_z),
         win_sum_z=acc.win_sum_z + jnp.where(in_win, err[2], 0.0),
         win_count=acc.win_count + jnp.where(in_win, one, 0.0),
@@ -159,6 +170,7 @@ def finalize(acc: Accumulator, n_steps: int, final_error: Array) -> Metrics:
         final_error=final_error,
         attitude_max_after_settle_deg=acc.att_abs * rad2deg,
         attitude_variation_after_settle_deg=variation * rad2deg,
+        attitude_error_after_settle_deg=acc.att_err_abs * rad2deg,
         window_max_abs_z=acc.win_abs_z,
         window_mean_z=acc.win_sum_z / jnp.maximum(acc.win_count, 1.0),
         saturation_fraction=acc.sat_steps / n_steps,
@@ -186,6 +198,7 @@ def metrics_to_dict(m: Metrics) -> dict:
         "final_error": _xyz(m.final_error),
         "attitude_after_settle_deg": _rpy(m.attitude_max_after_settle_deg),
         "attitude_variation_after_settle_deg": _rpy(m.attitude_variation_after_settle_deg),
+        "attitude_error_after_settle_deg": _rpy(m.attitude_error_after_settle_deg),
         "z_error_window": {"max_abs": float(m.window_max_abs_z), "mean": float(m.window_mean_z)},
         "saturation_fraction": float(m.saturation_fraction),
         "premise_out_of_bounds_fraction": float(m.premise_out_of_bounds_fraction),

@@ -65,6 +65,8 @@ TABLE_COLUMNS = [
     ("max |pitch| settled", ("attitude_after_settle_deg", "pitch"), "deg"),
     ("roll variation", ("attitude_variation_after_settle_deg", "roll"), "deg"),
     ("pitch variation", ("attitude_variation_after_settle_deg", "pitch"), "deg"),
+    ("max |roll err| settled", ("attitude_error_after_settle_deg", "roll"), "deg"),
+    ("max |pitch err| settled", ("attitude_error_after_settle_deg", "pitch"), "deg"),
     ("saturated", ("saturation_fraction",), "frac"),
     ("premise out of box", ("premise_out_of_bounds_fraction",), "frac"),
     ("diverged", ("diverged",), ""),

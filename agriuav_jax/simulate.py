@@ -170,7 +170,7 @@ def _rollout(
             saturated = saturated & run
             out_of_box = out_of_box & run
 
-        acc = accumulate(c.acc, mcfg, t, pos - ref[0], ang, saturated, out_of_box)
+        acc = accumulate(c.acc, mcfg, t, pos - ref[0], ang, ang_err, saturated, out_of_box)
 
         # Plant (SPEC §2): one integration step with held speeds and mass.
         new = integrate(lambda x: state_derivative(params, x, speeds, mass), dt)(c.state)
