@@ -9,7 +9,9 @@
   ``(U2, U3, U4) = sum_i h_i K_i X_E`` (eq. 31, plus sign per SPEC §9.5).
 
 Both are pure functions; the gains are a pytree (:class:`Gains`) so ``jax.grad`` with
-respect to the gains works. Settings that change the program (bounds, limits) live in the
+respect to the gains works. Like :mod:`agriuav_jax.dynamics`, they take components on the
+leading axis and any trailing batch shape (``pos`` (3, *batch) ...); batched gains carry the
+batch last too (``K_pid`` (3, 9, *batch), ``K_ts`` (8, 3, 9, *batch)). Settings that change the program (bounds, limits) live in the
 hashable, static :class:`ControllerConfig`.
 """
 
@@ -23,7 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .dynamics import euler_rate_matrix
+from . import _math
+from .dynamics import euler_rates
 from .params import UAVParams
 
 __all__ = [
@@ -121,7 +124,7 @@ def rule_vertices(cfg: ControllerConfig = ControllerConfig()) -> list[tuple[floa
 
 
 def memberships(premise: Array, cfg: ControllerConfig = ControllerConfig()) -> Array:
-    """Rule memberships ``h`` (8,) of eq. 27–28 for premises ``P = Theta_dot`` (3,) [rad/s].
+    """Rule memberships ``h`` (8, *batch), eq. 27–28, for ``P = Theta_dot`` (3, *batch) [rad/s].
 
     ``w1_j = (P_j - alpha_min)/(alpha_max - alpha_min)`` (the "Max" weight), ``w0_j = 1 - w1_j``,
     with P clipped to the box; ``h_i = prod_j w_{i_j}^j`` in Table 1's order, so
@@ -136,7 +139,15 @@ def memberships(premise: Array, cfg: ControllerConfig = ControllerConfig()) -> A
         * jnp.stack([w0[1], w1[1]])[None, :, None]
         * jnp.stack([w0[2], w1[2]])[None, None, :]
     )
-    return h.reshape(NUM_RULES)
+    return h.reshape((NUM_RULES,) + h.shape[3:])
+
+
+def _gain_times(k: Array, x: Array, gain_ndim: int) -> Array:
+    """``K x`` contracting K's last gain axis with x's leading axis; K may carry batch axes."""
+    if k.ndim == gain_ndim:  # shared gains: one matmul for the whole batch
+        return jnp.matmul(k, x)
+    # per-rollout gains (..., n, *batch): x (n, *batch) broadcast against them
+    return jnp.sum(k * x[(None,) * (gain_ndim - 1)], axis=gain_ndim - 1)
 
 
 def position_control(
@@ -150,16 +161,17 @@ def position_control(
 ) -> tuple[Array, Array]:
     """PID position loop (eq. 32–34, corrected per SPEC §6 and §9.6–9.7).
 
-    **Arguments:** ``pos, vel`` (3,) [m, m/s]; ``reference`` = ``(p_ref, v_ref, a_ref)`` each
-    (3,); ``integral`` (3,) ``∫e`` [m s]; ``K_pid`` (3, 9).
+    **Arguments:** ``pos, vel`` (3, *batch) [m, m/s]; ``reference`` = ``(p_ref, v_ref, a_ref)``
+    each (3, *batch) or broadcastable to it; ``integral`` (3, *batch) ``∫e`` [m s]; ``K_pid``
+    (3, 9) or (3, 9, *batch).
 
-    **Returns:** ``(U1 () [N], euler_ref (3,) [rad])`` with ``psi_ref = 0``. Uses the nominal
-    mass ``m_hat``: the true mass is the unknown disturbance.
+    **Returns:** ``(U1 (*batch) [N], euler_ref (3, *batch) [rad])`` with ``psi_ref = 0``.
+    Uses the nominal mass ``m_hat``: the true mass is the unknown disturbance.
     """
     p_ref, v_ref, a_ref = reference
     e, ed = pos - p_ref, vel - v_ref
     xi = jnp.stack([e[0], ed[0], e[1], ed[1], e[2], ed[2], integral[0], integral[1], integral[2]])
-    a = a_ref + K_pid @ xi  # eq. 34
+    a = a_ref + _gain_times(K_pid, xi, 2)  # eq. 34
     ax, ay = a[0], a[1]
     az_g = jnp.maximum(a[2] + params.g, cfg.min_vertical_accel)  # a_z + g kept positive
     psi_ref = jnp.zeros_like(ax)
@@ -167,13 +179,14 @@ def position_control(
     u1 = params.m_hat * jnp.sqrt(ax * ax + ay * ay + az_g * az_g)
     sin_phi = params.m_hat * (ax * s - ay * c) / u1
     sin_lim = math.sin(cfg.tilt_max)
-    phi_ref = jnp.arcsin(jnp.clip(sin_phi, -sin_lim, sin_lim))
-    theta_ref = jnp.clip(jnp.arctan2(ax * c + ay * s, az_g), -cfg.tilt_max, cfg.tilt_max)
+    phi_ref = _math.asin(jnp.clip(sin_phi, -sin_lim, sin_lim))
+    theta_ref = jnp.clip(_math.atan2(ax * c + ay * s, az_g), -cfg.tilt_max, cfg.tilt_max)
     return u1, jnp.stack([phi_ref, theta_ref, psi_ref])
 
 
 def _wrap_angle(a: Array) -> Array:
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+    """Wrap to [-pi, pi) without trigonometric calls."""
+    return a - (2.0 * math.pi) * jnp.floor((a + math.pi) / (2.0 * math.pi))
 
 
 def attitude_control(
@@ -183,18 +196,22 @@ def attitude_control(
     body_rates: Array,
     euler_ref: Array,
     att_integral: Array,
+    euler_rate: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """T-S fuzzy PDC attitude loop (eq. 26–31).
 
-    **Arguments:** ``euler`` (3,) [rad]; ``body_rates`` (3,) [rad/s]; ``euler_ref`` (3,) [rad];
-    ``att_integral`` (3,) q [rad s]; ``K_ts`` (8, 3, 9).
+    **Arguments:** ``euler`` (3, *batch) [rad]; ``body_rates`` (3, *batch) [rad/s];
+    ``euler_ref`` (3, *batch) [rad]; ``att_integral`` (3, *batch) q [rad s]; ``K_ts`` (8, 3, 9)
+    or (8, 3, 9, *batch); ``euler_rate`` (3, *batch) [rad/s]: ``W(Theta) omega`` when the
+    caller has it already (the quaternion rollout), else computed here.
 
-    **Returns:** ``(torque (3,) [N m], error (3,) e = Theta - Theta_ref [rad],
-    out_of_box () bool)``; ``out_of_box`` is True when a premise left the box of eq. 27.
+    **Returns:** ``(torque (3, *batch) [N m], error (3, *batch) e = Theta - Theta_ref [rad],
+    out_of_box (*batch) bool)``; ``out_of_box`` is True when a premise left the box of eq. 27.
     The reference rate ``Theta_ref_dot`` is taken as 0 (SPEC §6 leaves it open; see
     ``docs/decisions.md``).
     """
-    euler_rate = euler_rate_matrix(euler) @ body_rates  # premises P = Theta_dot
+    if euler_rate is None:
+        euler_rate = euler_rates(euler, body_rates)  # premises P = Theta_dot
     err = (euler - euler_ref).at[2].set(_wrap_angle(euler[2] - euler_ref[2]))
     x_e = jnp.stack(
         [
@@ -210,7 +227,7 @@ def attitude_control(
         ]
     )
     h = memberships(euler_rate, cfg)
-    gain = jnp.tensordot(h, K_ts, axes=1)  # (3, 9): sum_i h_i K_i
-    torque = gain @ x_e  # eq. 31
-    out_of_box = jnp.any((euler_rate < cfg.premise_min) | (euler_rate > cfg.premise_max))
+    per_rule = _gain_times(K_ts, x_e, 3)  # (8, 3, *batch): K_i X_E
+    torque = jnp.sum(h[:, None] * per_rule, axis=0)  # eq. 31: sum_i h_i K_i X_E
+    out_of_box = jnp.any((euler_rate < cfg.premise_min) | (euler_rate > cfg.premise_max), axis=0)
     return torque, err, out_of_box

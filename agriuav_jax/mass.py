@@ -108,20 +108,28 @@ class MassProfile:
 
 
 def evaluate(profile: MassProfile, t: ArrayLike) -> Array:
-    """Piecewise-linear, right-continuous evaluation of ``profile`` (unbatched) at ``t`` [s]."""
-    times, masses = profile.times, profile.masses
-    k = times.shape[-1]
-    if k == 1:
-        return masses[0] + 0.0 * t
-    # Right side: at a jump (two equal times) the later breakpoint applies.
-    i = jnp.clip(jnp.searchsorted(times, t, side="right"), 1, k - 1)
-    t0, t1 = times[i - 1], times[i]
-    m0, m1 = masses[i - 1], masses[i]
+    """Mass [kg] of ``profile`` (batch axes leading, K last) at time ``t`` [s], shape (*batch).
+
+    Piecewise linear, right-continuous at jumps, constant outside the breakpoints.
+    """
+    return evaluate_kfirst(
+        jnp.moveaxis(profile.times, -1, 0), jnp.moveaxis(profile.masses, -1, 0), t
+    )
+
+
+def evaluate_kfirst(times: Array, masses: Array, t: ArrayLike) -> Array:
+    """As :func:`evaluate` for breakpoints laid out (K, *batch), the rollout's layout.
+
+    ``m(t) = m_0 + sum_k (m_{k+1} - m_k) * ramp_k(t)`` with ``ramp_k`` rising from 0 to 1 over
+    ``[t_k, t_{k+1}]`` (a unit step at ``t_k`` when the two are equal): no search and no
+    gather, so it vectorises across a batch, and it is differentiable in the masses.
+    """
+    t0, t1 = times[:-1], times[1:]
     span = t1 - t0
-    frac = jnp.clip((t - t0) / jnp.where(span > 0.0, span, 1.0), 0.0, 1.0)
-    frac = jnp.where(span > 0.0, frac, 1.0)
-    m = m0 + frac * (m1 - m0)
-    return jnp.where(t < times[0], masses[0], m)
+    has_span = span > 0.0
+    ramp = jnp.clip((t - t0) / jnp.where(has_span, span, 1.0), 0.0, 1.0)
+    ramp = jnp.where(has_span, ramp, (t >= t0).astype(ramp.dtype))
+    return masses[0] + jnp.sum((masses[1:] - masses[:-1]) * ramp, axis=0)
 
 
 def stack_profiles(profiles: list[MassProfile]) -> MassProfile:

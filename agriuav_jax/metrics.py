@@ -58,7 +58,10 @@ class MetricsConfig:
 
 
 class Accumulator(NamedTuple):
-    """Running sums and extrema of a rollout (all float unless said)."""
+    """Running sums and extrema of a rollout (all float unless said).
+
+    Shapes are given for one rollout; a batch appends its axes (``(3, B)``, ``(B,)``).
+    """
 
     sq_err: Array  # shape=(3,), sum over steps of (p - p_ref)^2 [m²]
     max_abs: Array  # shape=(3,), max |p - p_ref| [m]
@@ -97,16 +100,16 @@ class Metrics(NamedTuple):
     diverge_time: Array  # () [s]
 
 
-def init_accumulator(dtype, T: float) -> Accumulator:
-    """Empty accumulator for a rollout of horizon ``T`` [s]."""
-    z3 = jnp.zeros(3, dtype)
-    z = jnp.zeros((), dtype)
+def init_accumulator(dtype, T: float, batch_shape: tuple[int, ...] = ()) -> Accumulator:
+    """Empty accumulator for rollouts of horizon ``T`` [s] with trailing ``batch_shape``."""
+    z3 = jnp.zeros((3,) + batch_shape, dtype)
+    z = jnp.zeros(batch_shape, dtype)
     return Accumulator(
         sq_err=z3,
         max_abs=z3,
         max_norm=z,
-        att_hi=jnp.full(3, -_BIG, dtype),
-        att_lo=jnp.full(3, _BIG, dtype),
+        att_hi=jnp.full((3,) + batch_shape, -_BIG, dtype),
+        att_lo=jnp.full((3,) + batch_shape, _BIG, dtype),
         att_abs=z3,
         att_err_abs=z3,
         win_abs_z=z,
@@ -115,8 +118,8 @@ def init_accumulator(dtype, T: float) -> Accumulator:
         settled_count=z,
         sat_steps=z,
         oob_steps=z,
-        diverged=jnp.zeros((), bool),
-        diverge_time=jnp.full((), T, dtype),
+        diverged=jnp.zeros(batch_shape, bool),
+        diverge_time=jnp.full(batch_shape, T, dtype),
     )
 
 
@@ -132,8 +135,8 @@ def accumulate(
 ) -> Accumulator:
     """Add one step at time ``t`` [s].
 
-    ``err`` (3,) position error [m]; ``euler`` (3,) attitude and ``euler_err`` (3,) its error
-    to the reference [rad]; ``saturated``, ``out_of_box`` () bool.
+    ``err`` (3, *batch) position error [m]; ``euler`` (3, *batch) attitude and ``euler_err``
+    (3, *batch) its error to the reference [rad]; ``saturated``, ``out_of_box`` (*batch) bool.
     """
     settled = t >= cfg.settle_time
     in_win = (t >= cfg.window[0]) & (t < cfg.window[1])
@@ -141,7 +144,7 @@ def accumulate(
     return acc._replace(
         sq_err=acc.sq_err + err * err,
         max_abs=jnp.maximum(acc.max_abs, jnp.abs(err)),
-        max_norm=jnp.maximum(acc.max_norm, jnp.sqrt(jnp.sum(err * err))),
+        max_norm=jnp.maximum(acc.max_norm, jnp.sqrt(jnp.sum(err * err, axis=0))),
         att_hi=jnp.where(settled, jnp.maximum(acc.att_hi, euler), acc.att_hi),
         att_lo=jnp.where(settled, jnp.minimum(acc.att_lo, euler), acc.att_lo),
         att_abs=jnp.where(settled, jnp.maximum(acc.att_abs, jnp.abs(euler)), acc.att_abs),
@@ -158,13 +161,16 @@ def accumulate(
 
 
 def finalize(acc: Accumulator, n_steps: int, final_error: Array) -> Metrics:
-    """Metrics from an accumulator after ``n_steps`` steps and the error (3,) at T [m]."""
+    """Metrics from an accumulator after ``n_steps`` steps and the error (3, *batch) at T [m].
+
+    The fields keep the accumulator's layout (components first, batch last).
+    """
     rad2deg = 180.0 / math.pi
     has_settled = acc.settled_count > 0
-    variation = jnp.where(has_settled, acc.att_hi - acc.att_lo, 0.0)
+    variation = jnp.where(has_settled[None], acc.att_hi - acc.att_lo, 0.0)
     return Metrics(
         rmse=jnp.sqrt(acc.sq_err / n_steps),
-        rmse_xyz=jnp.sqrt(jnp.sum(acc.sq_err) / n_steps),
+        rmse_xyz=jnp.sqrt(jnp.sum(acc.sq_err, axis=0) / n_steps),
         max_abs_error=acc.max_abs,
         max_abs_error_xyz=acc.max_norm,
         final_error=final_error,
@@ -175,7 +181,7 @@ def finalize(acc: Accumulator, n_steps: int, final_error: Array) -> Metrics:
         window_mean_z=acc.win_sum_z / jnp.maximum(acc.win_count, 1.0),
         saturation_fraction=acc.sat_steps / n_steps,
         premise_out_of_bounds_fraction=acc.oob_steps / n_steps,
-        mean_squared_error=jnp.sum(acc.sq_err) / n_steps,
+        mean_squared_error=jnp.sum(acc.sq_err, axis=0) / n_steps,
         diverged=acc.diverged,
         diverge_time=acc.diverge_time,
     )

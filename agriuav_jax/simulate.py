@@ -28,8 +28,20 @@ from .controllers import (
     attitude_control,
     position_control,
 )
-from .dynamics import allocate, euler, mixer_inverse, rk4, state_derivative
-from .mass import MassProfile, evaluate
+from .dynamics import (
+    allocate,
+    euler,
+    euler_rates,
+    mixer_inverse,
+    normalize_quat_state,
+    quat_attitude,
+    rk4,
+    state_derivative,
+    state_derivative_quat,
+    to_euler_state,
+    to_quat_state,
+)
+from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .params import UAVParams
 
@@ -46,6 +58,9 @@ class SimConfig:
     - ``save_every``: keep one sample every ``save_every`` steps (``T/dt`` must be a multiple).
       It is also the checkpoint block length of the reverse pass.
     - ``integrator``: ``"rk4"`` (default) or ``"euler"``.
+    - ``attitude``: internal attitude coordinates, ``"quaternion"`` (default: no trigonometric
+      calls in the ODE, normalised after each step) or ``"euler"`` (the 12-state of SPEC §2
+      integrated as is). Outputs are Euler angles either way (SPEC §2, "Integration").
     - ``control_every``: the controller runs every ``control_every`` steps (ZOH between).
     - ``controller``: :class:`ControllerConfig`; ``metrics``: :class:`MetricsConfig`.
     - ``checkpoint``: rematerialise each block in the reverse pass (memory ∝ samples).
@@ -55,6 +70,7 @@ class SimConfig:
     dt: float = 1e-3
     save_every: int = 10
     integrator: str = "rk4"
+    attitude: str = "quaternion"
     control_every: int = 1
     controller: ControllerConfig = ControllerConfig()
     metrics: MetricsConfig = MetricsConfig()
@@ -76,6 +92,8 @@ class SimConfig:
             )
         if not (isinstance(self.control_every, int) and self.control_every >= 1):
             raise ValueError(f"control_every must be an integer >= 1, got {self.control_every!r}")
+        if self.attitude not in ("quaternion", "euler"):
+            raise ValueError(f"attitude must be 'quaternion' or 'euler', got {self.attitude!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(
                 f"integrator must be one of {sorted(INTEGRATORS)}, got {self.integrator!r}"
@@ -113,9 +131,9 @@ class Solution(NamedTuple):
 
 class _Carry(NamedTuple):
     k: Array  # shape=(), dtype=int32, step index
-    state: Array  # shape=(12,)
-    ctrl: ControllerState
-    speeds: Array  # shape=(4,), held rotor speeds [rad/s]
+    state: Array  # shape=(12, *batch)
+    ctrl: ControllerState  # fields (3, *batch)
+    speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
 
 
@@ -125,42 +143,62 @@ def initial_state(reference, dtype=None) -> Array:
     return jnp.concatenate([p0, jnp.zeros(9, p0.dtype)])
 
 
-def _hover_speeds(params: UAVParams, dtype) -> Array:
-    return jnp.full((4,), jnp.sqrt(params.m_hat * params.g / (4.0 * params.b)), dtype)
-
-
 def _rollout(
     params: UAVParams,
     gains: Gains,
-    profile: MassProfile,
+    times: Array,
+    masses: Array,
     reference,
     x0: Array,
     config: SimConfig,
 ) -> Solution:
+    """The rollout in the batch-last layout: ``x0`` (12, *batch), ``times``/``masses``
+    (K, *batch), gains shared or with trailing batch axes. Outputs keep that layout."""
     dtype = x0.dtype
+    batch_shape = x0.shape[1:]
+    col = (1,) * len(batch_shape)  # reference vectors broadcast against (3, *batch)
     dt = config.dt
     ccfg, mcfg = config.controller, config.metrics
     dt_ctrl = dt * config.control_every
     mix_inv = mixer_inverse(params)
     integrate = INTEGRATORS[config.integrator]
+    if config.attitude == "quaternion":
+        to_internal, to_public = to_quat_state, to_euler_state
+        deriv, project = state_derivative_quat, normalize_quat_state
+
+        def attitude_of(x):
+            return quat_attitude(x[6:10], x[10:13]) + (x[10:13],)
+
+    else:
+        to_internal = to_public = project = lambda x: x  # noqa: E731
+        deriv = state_derivative
+
+        def attitude_of(x):
+            ang, rates = x[6:9], x[9:12]
+            return ang, euler_rates(ang, rates), jnp.cos(ang[0]) * jnp.cos(ang[1]), rates
+
+    def ref_at(t):
+        return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
 
     def step(c: _Carry, _) -> tuple[_Carry, None]:
         t = c.k.astype(dtype) * dt
-        mass = evaluate(profile, t)  # ZOH over the step (SPEC §2)
-        ref = reference(t)
-        pos, vel, ang, rates = c.state[0:3], c.state[3:6], c.state[6:9], c.state[9:12]
+        mass = evaluate_kfirst(times, masses, t)  # ZOH over the step (SPEC §2)
+        ref = ref_at(t)
+        pos, vel = c.state[0:3], c.state[3:6]
+        ang, ang_rate, tilt_cos, rates = attitude_of(c.state)
 
         # Controllers (SPEC §6): position loop -> thrust and attitude reference -> PDC torques.
         u1, ang_ref = position_control(
             params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral
         )
         torque, ang_err, out_of_box = attitude_control(
-            ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral
+            ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral, ang_rate
         )
         speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
         lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
+        err = pos - ref[0]
         ctrl = ControllerState(
-            pos_integral=jnp.clip(c.ctrl.pos_integral + (pos - ref[0]) * dt_ctrl, -lim_p, lim_p),
+            pos_integral=jnp.clip(c.ctrl.pos_integral + err * dt_ctrl, -lim_p, lim_p),
             att_integral=jnp.clip(c.ctrl.att_integral + ang_err * dt_ctrl, -lim_a, lim_a),
         )
         if config.control_every > 1:
@@ -170,15 +208,16 @@ def _rollout(
             saturated = saturated & run
             out_of_box = out_of_box & run
 
-        acc = accumulate(c.acc, mcfg, t, pos - ref[0], ang, ang_err, saturated, out_of_box)
+        acc = accumulate(c.acc, mcfg, t, err, ang, ang_err, saturated, out_of_box)
 
         # Plant (SPEC §2): one integration step with held speeds and mass.
-        new = integrate(lambda x: state_derivative(params, x, speeds, mass), dt)(c.state)
-        err_new = new[0:3] - reference(t + dt)[0]
-        tilt_cos = jnp.cos(new[6]) * jnp.cos(new[7])
+        new = project(integrate(lambda x: deriv(params, x, speeds, mass), dt)(c.state))
+        # Divergence (SPEC §7), judged on the new state's position and finiteness and on the
+        # tilt at the step's start (its cosine is at hand): one step late at worst.
+        err_new = new[0:3] - ref_at(t + dt)[0]
         bad = (
-            ~jnp.all(jnp.isfinite(new))
-            | (jnp.max(jnp.abs(err_new)) > mcfg.max_position_error)
+            ~jnp.all(jnp.isfinite(new), axis=0)
+            | (jnp.max(jnp.abs(err_new), axis=0) > mcfg.max_position_error)
             | (tilt_cos < math.cos(mcfg.max_tilt))
         )
         newly = bad & ~acc.diverged
@@ -187,51 +226,80 @@ def _rollout(
             diverge_time=jnp.where(newly, t + dt, acc.diverge_time),
         )
         # Freeze a diverged rollout so that nothing downstream turns into NaN (SPEC §7).
-        new = jnp.where(acc.diverged, c.state, new)
+        new = jnp.where(acc.diverged[None], c.state, new)
         return _Carry(c.k + 1, new, ctrl, speeds, acc), None
 
     def block(c: _Carry, _) -> tuple[_Carry, tuple]:
         t = c.k.astype(dtype) * dt
-        sample = (c.state, reference(t)[0], evaluate(profile, t), c.speeds)
+        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), c.speeds)
         run = lambda c0: jax.lax.scan(step, c0, None, length=config.save_every)[0]  # noqa: E731
         if config.checkpoint:
             run = jax.checkpoint(run)
         return run(c), sample
 
+    hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
     carry0 = _Carry(
         k=jnp.zeros((), jnp.int32),
-        state=x0,
-        ctrl=ControllerState(jnp.zeros(3, dtype), jnp.zeros(3, dtype)),
-        speeds=_hover_speeds(params, dtype),
-        acc=init_accumulator(dtype, config.T),
+        state=to_internal(x0),
+        ctrl=ControllerState(
+            jnp.zeros((3,) + batch_shape, dtype), jnp.zeros((3,) + batch_shape, dtype)
+        ),
+        speeds=jnp.full((4,) + batch_shape, hover, dtype),
+        acc=init_accumulator(dtype, config.T, batch_shape),
     )
     n_blocks = config.n_steps // config.save_every
-    last, (states, refs, masses, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
+    last, (states, masses_s, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
+    t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)
+    refs = jax.vmap(lambda t: reference(t)[0].astype(dtype))(t_s)  # (S, 3), shared
     t_end = jnp.asarray(config.T, dtype)
-    ref_end = reference(t_end)[0]
     append = lambda xs, x: jnp.concatenate([xs, x[None]])  # noqa: E731
-    metrics = finalize(last.acc, config.n_steps, last.state[0:3] - ref_end)
+    metrics = finalize(last.acc, config.n_steps, last.state[0:3] - ref_at(t_end)[0])
+    final = to_public(last.state)
     return Solution(
-        t=jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt),
-        state=append(states, last.state),
-        ref=append(refs, ref_end),
-        mass=append(masses, evaluate(profile, t_end)),
+        t=t_s,
+        state=append(states, final),
+        ref=refs,
+        mass=append(masses_s, evaluate_kfirst(times, masses, t_end)),
         rotor_speeds=append(speeds, last.speeds),
         metrics=metrics,
-        final_state=last.state,
+        final_state=final,
+    )
+
+
+def _batch_first(sol: Solution, batch: int) -> Solution:
+    """Move the trailing batch axis of every output to the front (the public layout)."""
+    move = lambda x: jnp.moveaxis(x, -1, 0)  # noqa: E731
+    return Solution(
+        t=jnp.broadcast_to(sol.t, (batch,) + sol.t.shape),
+        state=move(sol.state),
+        ref=jnp.broadcast_to(sol.ref, (batch,) + sol.ref.shape),
+        mass=move(sol.mass),
+        rotor_speeds=move(sol.rotor_speeds),
+        metrics=jax.tree.map(move, sol.metrics),
+        final_state=move(sol.final_state),
     )
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _simulate(params, gains, profile, reference, x0, config):
-    return _rollout(params, gains, profile, reference, x0, config)
+    return _rollout(params, gains, profile.times, profile.masses, reference, x0, config)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "batch_gains", "batch_x0"))
-def _simulate_batch(params, gains, profiles, reference, x0, config, batch_gains, batch_x0):
-    fn = functools.partial(_rollout, config=config)
-    in_axes = (None, 0 if batch_gains else None, 0, None, 0 if batch_x0 else None)
-    return jax.vmap(fn, in_axes=in_axes)(params, gains, profiles, reference, x0)
+@functools.partial(jax.jit, static_argnames=("config",))
+def _simulate_batch(params, gains, profiles, reference, x0, config):
+    """Batched rollout: inputs batch-first (public layout), computed batch-last (SoA)."""
+    batch = profiles.times.shape[0]
+    last = lambda x: jnp.moveaxis(x, 0, -1)  # noqa: E731
+    if x0.ndim == 1:
+        x0 = jnp.broadcast_to(x0[:, None], (12, batch))
+    else:
+        x0 = last(x0)
+    if gains.K_pid.ndim == 3:
+        gains = Gains(K_pid=last(gains.K_pid), K_ts=last(gains.K_ts))
+    sol = _rollout(
+        params, gains, last(profiles.times), last(profiles.masses), reference, x0, config
+    )
+    return _batch_first(sol, batch)
 
 
 def _as_gains(gains: Gains, dtype) -> Gains:
@@ -294,14 +362,11 @@ def simulate_batch(
         )
     batch = profiles.times.shape[0]
     x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
-    batch_x0 = x0.ndim == 2
     if x0.shape not in ((12,), (batch, 12)):
         raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
     batch_gains = jnp.ndim(gains.K_pid) == 3
     _check_gains_shape(gains, batched=batch_gains, batch=batch)
-    return _simulate_batch(
-        params, _as_gains(gains, dtype), profiles, reference, x0, config, batch_gains, batch_x0
-    )
+    return _simulate_batch(params, _as_gains(gains, dtype), profiles, reference, x0, config)
 
 
 def _check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:

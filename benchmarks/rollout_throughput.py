@@ -53,7 +53,7 @@ def measure(batch: int, T: float, dt: float, repeats: int) -> dict:
     x0 = ag.initial_state(ref, jnp.float32)
     params = ag.UAVParams()
     t0 = time.perf_counter()
-    compiled = _simulate_batch.lower(params, gains, profiles, ref, x0, cfg, False, False).compile()
+    compiled = _simulate_batch.lower(params, gains, profiles, ref, x0, cfg).compile()
     compile_s = time.perf_counter() - t0
     walls = []
     for r in range(repeats):

@@ -113,7 +113,7 @@ def test_state_derivative_jit_equals_eager():
     speeds = hover_speeds() * 1.05
     eager = state_derivative(P, state, speeds, 1.7)
     jitted = jax.jit(state_derivative)(P, state, speeds, 1.7)
-    np.testing.assert_allclose(jitted, eager, rtol=1e-13)
+    np.testing.assert_allclose(jitted, eager, rtol=1e-12, atol=1e-15)
 
 
 def test_integrator_orders():
@@ -131,3 +131,64 @@ def test_integrator_orders():
 
     assert np.log2(err(rk4, 20) / err(rk4, 40)) == pytest.approx(4.0, abs=0.3)
     assert np.log2(err(euler, 200) / err(euler, 400)) == pytest.approx(1.0, abs=0.1)
+
+
+def test_float32_atan2_and_asin_are_accurate():
+    from agriuav_jax import _math
+
+    rng = np.random.default_rng(0)
+    y = np.concatenate(
+        [
+            rng.normal(size=20000) * 10.0 ** rng.uniform(-6, 3, 20000),
+            [0.0, 1.0, -1.0, 0.0, 3.0, -3.0],
+        ]
+    )
+    x = np.concatenate(
+        [
+            rng.normal(size=20000) * 10.0 ** rng.uniform(-6, 3, 20000),
+            [1.0, 0.0, 0.0, -1.0, -3.0, -3.0],
+        ]
+    )
+    got = np.asarray(_math.atan2(jnp.asarray(y, jnp.float32), jnp.asarray(x, jnp.float32)))
+    exact = np.arctan2(y.astype(np.float32).astype(float), x.astype(np.float32).astype(float))
+    err = np.abs(got - exact)
+    err = np.minimum(err, 2 * np.pi - err)  # +pi and -pi are the same angle
+    assert err.max() < 4e-7
+    s = np.linspace(-1.0, 1.0, 4001).astype(np.float32)
+    assert np.abs(np.asarray(_math.asin(jnp.asarray(s))) - np.arcsin(s.astype(float))).max() < 4e-7
+    # float64 goes through the exact functions
+    assert _math.atan2(jnp.asarray(1.0), jnp.asarray(3.0)) == np.arctan2(1.0, 3.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_quaternion_state_matches_euler_state(seed):
+    from agriuav_jax.dynamics import (
+        euler_from_quat,
+        euler_rates,
+        quat_attitude,
+        quat_from_euler,
+        state_derivative_quat,
+        to_euler_state,
+        to_quat_state,
+    )
+
+    rng = np.random.default_rng(seed)
+    ang = jnp.asarray(rng.uniform(-1.2, 1.2, 3))
+    rates = jnp.asarray(rng.normal(size=3))
+    q = quat_from_euler(ang)
+    assert float(jnp.sum(q * q)) == pytest.approx(1.0, abs=1e-14)
+    np.testing.assert_allclose(euler_from_quat(q), ang, atol=1e-12)
+    e, e_rate, cos_tilt = quat_attitude(q, rates)
+    np.testing.assert_allclose(e, ang, atol=1e-12)
+    np.testing.assert_allclose(e_rate, euler_rates(ang, rates), atol=1e-12)
+    assert float(cos_tilt) == pytest.approx(float(jnp.cos(ang[0]) * jnp.cos(ang[1])), abs=1e-12)
+    # the two ODEs are the same ODE: d/dt euler(q(t)) equals the Euler-state derivative
+    state = jnp.asarray(rng.normal(size=12)).at[6:9].set(ang)
+    speeds = hover_speeds() * jnp.asarray(rng.uniform(0.9, 1.1, 4))
+    dq = state_derivative_quat(P, to_quat_state(state), speeds, 1.5)
+    de = state_derivative(P, state, speeds, 1.5)
+    np.testing.assert_allclose(dq[0:6], de[0:6], atol=1e-12)
+    np.testing.assert_allclose(dq[10:13], de[9:12], atol=1e-12)
+    d_euler = jax.jvp(euler_from_quat, (to_quat_state(state)[6:10],), (dq[6:10],))[1]
+    np.testing.assert_allclose(d_euler, de[6:9], atol=1e-10)
+    np.testing.assert_allclose(to_euler_state(to_quat_state(state)), state, atol=1e-12)

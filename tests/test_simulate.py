@@ -174,3 +174,19 @@ def test_bad_shapes_are_refused(lmi_gains):
         simulate(P, Gains(K_pid=jnp.zeros((3, 8)), K_ts=gains.K_ts), scenario("constant"), Helix())
     with pytest.raises(ValueError, match="x0 must have shape"):
         simulate(P, gains, scenario("constant"), Helix(), jnp.zeros(11))
+
+
+def test_quaternion_rollout_agrees_with_euler_state_integration(lmi_gains):
+    """SPEC §2: the quaternion form is the same ODE; agreement to integration-error level."""
+    gains, _ = lmi_gains
+    prof = scenario("large-step", step_time=1.0)
+    runs = {
+        att: simulate(
+            P, gains, prof, Helix(), config=SimConfig(T=4.0, save_every=100, attitude=att)
+        )
+        for att in ("quaternion", "euler")
+    }
+    np.testing.assert_allclose(runs["quaternion"].state, runs["euler"].state, atol=1e-8)
+    np.testing.assert_allclose(
+        runs["quaternion"].metrics.rmse, runs["euler"].metrics.rmse, rtol=1e-8
+    )
