@@ -11,8 +11,8 @@
 Both are pure functions; the gains are a pytree (:class:`Gains`) so ``jax.grad`` with
 respect to the gains works. Like :mod:`agriuav_jax.dynamics`, they take components on the
 leading axis and any trailing batch shape (``pos`` (3, *batch) ...); batched gains carry the
-batch last too (``K_pid`` (3, 9, *batch), ``K_ts`` (8, 3, 9, *batch)). Settings that change the program (bounds, limits) live in the
-hashable, static :class:`ControllerConfig`.
+batch last too (``K_pid`` (3, 9, *batch), ``K_ts`` (8, 3, 9, *batch)). Settings that change
+the program (bounds, limits) live in the hashable, static :class:`ControllerConfig`.
 """
 
 from __future__ import annotations
