@@ -3,12 +3,14 @@
 The public API is re-exported here; the implementation lives in private-by-convention
 modules whose imports point one way::
 
-    cli -> plots, io -> simulate -> controllers, dynamics, mass, reference, metrics -> params
+    cli -> paper, montecarlo, plots, io -> simulate -> controllers, dynamics, mass, reference,
+    metrics -> params
     synthesis (NumPy/cvxpy, outside the jitted path) -> controllers, params
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """
 
+from . import montecarlo as montecarlo
 from .controllers import ControllerConfig as ControllerConfig
 from .controllers import ControllerState as ControllerState
 from .controllers import Gains as Gains

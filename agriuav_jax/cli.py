@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["main", "build_parser"]
 
 
@@ -37,6 +39,19 @@ def _nonneg_float(name: str):
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
         if not (math.isfinite(v) and v >= 0.0):
             raise argparse.ArgumentTypeError(f"{name} must be finite and >= 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _nonneg_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {text!r}")
         return v
 
     return parse
@@ -157,6 +172,51 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=Path("out/reproduce"),
         help="output directory (default out/reproduce)",
+    )
+
+    from .montecarlo import BLOCK, FAMILIES
+
+    s = sub.add_parser(
+        "montecarlo",
+        help="thousands of random payload histories: statistics, per-profile CSV, plots",
+        description="Sample N mass profiles of a family (SPEC §4) from a seed, simulate them in "
+        "chunks sharded across all JAX devices, and write DIR/summary.json (mean, std, median, "
+        "p95, p99, max of every SPEC §7 metric; diverged count and rate), DIR/profiles.csv (one "
+        "row per profile: family, parameters, metrics), DIR/run.json (timings, devices), "
+        "DIR/z_error_percentiles.npz and plots. On a CPU every core becomes a JAX device "
+        "unless XLA_FLAGS already sets --xla_force_host_platform_device_count.",
+    )
+    s.add_argument(
+        "--n",
+        type=_positive_int("--n"),
+        required=True,
+        help="number of mass profiles (rollouts), >= 1",
+    )
+    s.add_argument(
+        "--family", choices=FAMILIES, default="mixed", help="mass-profile family (default mixed)"
+    )
+    s.add_argument(
+        "--seed", type=_nonneg_int("--seed"), default=0, help="sampling seed, >= 0 (default 0)"
+    )
+    add_sim_args(s)
+    s.add_argument(
+        "--chunk",
+        type=_positive_int("--chunk"),
+        default=1024,
+        help="rollouts per call, >= 1 (memory grows with it; default 1024)",
+    )
+    s.add_argument(
+        "--block",
+        type=_positive_int("--block"),
+        default=BLOCK,
+        help=f"rollouts vectorised together on a device (default {BLOCK})",
+    )
+    s.add_argument("--x64", action="store_true", help="float64 (to check float32 results)")
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/montecarlo"),
+        help="output directory (default out/montecarlo)",
     )
     return p
 
@@ -289,13 +349,142 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
-COMMANDS = {"synthesize": cmd_synthesize, "simulate": cmd_simulate, "reproduce": cmd_reproduce}
+def cmd_montecarlo(args) -> int:
+    import jax
+    from tqdm import tqdm
+
+    from . import montecarlo as mc
+    from . import plots
+    from .io import check_output_dir, output_dir, write_csv, write_json
+    from .reference import make_reference
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    n_steps = round(args.T / args.dt)
+    save_every = args.save_every or math.gcd(n_steps, 100)
+    from .simulate import SimConfig
+
+    config = SimConfig(T=args.T, dt=args.dt, save_every=save_every)
+    check_output_dir(args.out, args.force)
+    gains, _ = _gains(args)
+    profiles, records = mc.sample_profiles(args.family, args.n, args.seed, T=args.T)
+    reference = make_reference(args.trajectory)
+    mesh = mc.make_mesh()
+    with tqdm(total=args.n, unit="rollout", desc="montecarlo", smoothing=0.3) as bar:
+        result = mc.run(
+            gains,
+            profiles,
+            reference,
+            config=config,
+            chunk=args.chunk,
+            block=args.block,
+            mesh=mesh,
+            progress=bar.update,
+        )
+    summary = mc.summarize(result, records)
+    summary = {
+        "family": args.family,
+        "seed": args.seed,
+        "T": args.T,
+        "dt": args.dt,
+        "trajectory": args.trajectory,
+        "x64": bool(args.x64),
+        "mass_range_kg": list(mc.FamilyConfig().mass_range),
+        **summary,
+    }
+    cols = mc.flat_metrics(result.metrics)
+    param_names: list[str] = []
+    for r in records:
+        param_names += [k for k in r if k != "family" and k not in param_names]
+    header = ["index", "family", *param_names, *cols]
+    rows = (
+        [i, r["family"], *(r.get(k) for k in param_names), *(v[i] for v in cols.values())]
+        for i, r in enumerate(records)
+    )
+    worst = mc.worst_indices(result, 5)
+    worst_sol = mc.rollouts_of(
+        gains,
+        profiles,
+        worst,
+        reference,
+        config=SimConfig(T=args.T, dt=args.dt, save_every=math.gcd(n_steps, 10)),
+    )
+    rate = args.n / result.wall_s
+    with output_dir(args.out, args.force) as tmp:
+        write_json(tmp / "summary.json", summary)
+        write_csv(tmp / "profiles.csv", header, rows)
+        write_json(
+            tmp / "run.json",
+            {
+                "wall_s": result.wall_s,
+                "rollouts_per_s": rate,
+                "vehicle_steps_per_s": rate * n_steps,
+                "devices": result.devices,
+                "device_kind": jax.devices()[0].device_kind,
+                "chunk": args.chunk,
+                "block": args.block,
+                "jax": jax.__version__,
+                "worst_indices": [int(i) for i in worst],
+            },
+        )
+        from .io import write_npz
+
+        q = np.percentile(result.z_error, [5, 25, 50, 75, 95], axis=0)
+        write_npz(
+            tmp / "z_error_percentiles.npz",
+            t=result.t,
+            percentiles=np.array([5, 25, 50, 75, 95]),
+            z_error=q,
+        )
+        plots.save_figure(
+            plots.histograms({"z-RMSE [m]": cols["rmse_z"], "xyz-RMSE [m]": cols["rmse_xyz"]}),
+            tmp / "rmse_histograms.png",
+        )
+        plots.save_figure(plots.fan_chart(result.t, result.z_error), tmp / "z_error_fan.png")
+        labels = [
+            f"#{i} {records[i]['family']}"
+            + (" (diverged)" if cols["diverged"][i] else f" xyz-RMSE {cols['rmse_xyz'][i]:.3f} m")
+            for i in worst
+        ]
+        plots.save_figure(plots.worst_cases(worst_sol, labels), tmp / "worst_cases.png")
+    d = summary["diverged"]
+    m = summary["metrics"]
+    print(
+        f"{args.n} rollouts in {result.wall_s:.1f} s ({rate:.0f} rollouts/s, "
+        f"{rate * n_steps:.3g} vehicle-steps/s on {result.devices} device(s))"
+    )
+    print(
+        f"z-RMSE mean {m['rmse_z']['mean']:.4f} m, p95 {m['rmse_z']['p95']:.4f} m; "
+        f"xyz-RMSE mean {m['rmse_xyz']['mean']:.4f} m; diverged {d['count']} ({d['rate']:.2%})"
+    )
+    print(f"wrote {args.out}/")
+    return 0
+
+
+COMMANDS = {
+    "synthesize": cmd_synthesize,
+    "simulate": cmd_simulate,
+    "reproduce": cmd_reproduce,
+    "montecarlo": cmd_montecarlo,
+}
+
+
+def _use_every_cpu_core() -> None:
+    """Make each CPU core a JAX device (before JAX starts its backend) for sharded runs."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        n = os.cpu_count() or 1
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command == "montecarlo":
+        _use_every_cpu_core()
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed

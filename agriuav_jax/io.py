@@ -7,6 +7,8 @@ an interrupted run leaves either the old result or the new one, never half of on
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import json
 import math
 import os
@@ -26,6 +28,7 @@ __all__ = [
     "write_json",
     "write_npz",
     "check_output_dir",
+    "write_csv",
     "output_dir",
     "load_mass_profile",
 ]
@@ -86,6 +89,30 @@ def write_npz(path: str | os.PathLike, **arrays) -> None:
     """Write plain numeric arrays to an ``.npz`` atomically (readable without pickle)."""
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
     _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
+
+
+def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
+    """Write a CSV (header + rows of str/int/float/bool/None) atomically.
+
+    Floats are written with 9 significant digits (exact for float32), ``None`` as empty.
+    """
+
+    def cell(v) -> str:
+        if v is None:
+            return ""
+        if isinstance(v, bool | np.bool_):
+            return "true" if v else "false"
+        if isinstance(v, float | np.floating):
+            return f"{float(v):.9g}"
+        return str(v)
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([cell(v) for v in row])
+    data = buf.getvalue().encode()
+    _atomic_write(Path(path), lambda f: f.write(data))
 
 
 def save_gains(path: str | os.PathLike, gains: Gains, certificates: dict | None = None) -> None:

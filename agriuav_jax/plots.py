@@ -21,6 +21,9 @@ __all__ = [
     "scenario_figures",
     "z_error_comparison",
     "save_figure",
+    "histograms",
+    "fan_chart",
+    "worst_cases",
 ]
 
 
@@ -126,3 +129,56 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> Path:
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def histograms(values: dict[str, np.ndarray], title: str = "", bins: int = 50) -> Figure:
+    """One histogram per named metric (e.g. z-RMSE and xyz-RMSE [m]) side by side."""
+    fig, axes = plt.subplots(1, len(values), figsize=(5 * len(values), 4), squeeze=False)
+    for ax, (name, v) in zip(axes[0], values.items(), strict=True):
+        v = np.asarray(v, dtype=float)
+        ax.hist(v, bins=bins, color="C0", alpha=0.85)
+        for q, style in ((50, "-"), (95, "--"), (99, ":")):
+            ax.axvline(np.percentile(v, q), color="C3", ls=style, lw=1.0, label=f"p{q}")
+        ax.set_xlabel(name)
+        ax.set_ylabel("rollouts")
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(title or f"{len(next(iter(values.values())))} rollouts")
+    fig.tight_layout()
+    return fig
+
+
+def fan_chart(t: np.ndarray, z_error: np.ndarray, title: str = "") -> Figure:
+    """Median and 5–95 % / 25–75 % bands of the z error [m] over time [s], (N, S) input."""
+    z = np.asarray(z_error, dtype=float)
+    q = np.percentile(z, [5, 25, 50, 75, 95], axis=0)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.fill_between(t, q[0], q[4], color="C0", alpha=0.2, label="5-95 %")
+    ax.fill_between(t, q[1], q[3], color="C0", alpha=0.35, label="25-75 %")
+    ax.plot(t, q[2], "C0", lw=1.5, label="median")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("e_z [m]")
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title or f"z error across {z.shape[0]} rollouts")
+    fig.tight_layout()
+    return fig
+
+
+def worst_cases(sol, labels: list[str], title: str = "Worst rollouts") -> Figure:
+    """z against reference (top) and the mass (bottom) of a few rollouts (batched ``sol``)."""
+    t = np.asarray(sol.t)[0]
+    state, ref, mass = (np.asarray(x) for x in (sol.state, sol.ref, sol.mass))
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for i, lab in enumerate(labels):
+        axes[0].plot(t, state[i, :, 2] - ref[i, :, 2], f"C{i}", lw=1.0, label=lab)
+        err = np.linalg.norm(state[i, :, 0:3] - ref[i, :, 0:3], axis=1)
+        axes[1].plot(t, err, f"C{i}", lw=1.0)
+        axes[2].plot(t, mass[i], f"C{i}", lw=1.2)
+    axes[0].set_ylabel("e_z [m]")
+    axes[0].legend(loc="best", fontsize="small")
+    axes[1].set_ylabel("||p - p_ref|| [m]")
+    axes[2].set_ylabel("mass [kg]")
+    axes[2].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

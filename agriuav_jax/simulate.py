@@ -45,7 +45,16 @@ from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .params import UAVParams
 
-__all__ = ["SimConfig", "Solution", "initial_state", "simulate", "simulate_batch", "INTEGRATORS"]
+__all__ = [
+    "SimConfig",
+    "Solution",
+    "initial_state",
+    "simulate",
+    "simulate_batch",
+    "batch_rollout",
+    "check_gains_shape",
+    "INTEGRATORS",
+]
 
 INTEGRATORS = {"rk4": rk4, "euler": euler}
 
@@ -285,9 +294,13 @@ def _simulate(params, gains, profile, reference, x0, config):
     return _rollout(params, gains, profile.times, profile.masses, reference, x0, config)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _simulate_batch(params, gains, profiles, reference, x0, config):
-    """Batched rollout: inputs batch-first (public layout), computed batch-last (SoA)."""
+def batch_rollout(params, gains, profiles, reference, x0, config: SimConfig) -> Solution:
+    """The un-jitted batched rollout (for ``jit``, ``shard_map`` or ``grad`` by the caller).
+
+    Inputs are batch-first (the public layout: ``profiles`` (B, K), ``x0`` (12,) or (B, 12),
+    gains shared or (B, ...)); the computation runs batch-last (SoA); the returned
+    :class:`Solution` is batch-first again. No input checks: see :func:`simulate_batch`.
+    """
     batch = profiles.times.shape[0]
     last = lambda x: jnp.moveaxis(x, 0, -1)  # noqa: E731
     if x0.ndim == 1:
@@ -300,6 +313,9 @@ def _simulate_batch(params, gains, profiles, reference, x0, config):
         params, gains, last(profiles.times), last(profiles.masses), reference, x0, config
     )
     return _batch_first(sol, batch)
+
+
+_simulate_batch = jax.jit(batch_rollout, static_argnames=("config",))
 
 
 def _as_gains(gains: Gains, dtype) -> Gains:
@@ -333,7 +349,7 @@ def simulate(
     x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
     if x0.shape != (12,):
         raise ValueError(f"x0 must have shape (12,), got {x0.shape}")
-    _check_gains_shape(gains, batched=False)
+    check_gains_shape(gains, batched=False)
     if profile.times.ndim != 1:
         raise ValueError(
             f"simulate takes one mass profile; got times of shape {profile.times.shape}"
@@ -365,11 +381,13 @@ def simulate_batch(
     if x0.shape not in ((12,), (batch, 12)):
         raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
     batch_gains = jnp.ndim(gains.K_pid) == 3
-    _check_gains_shape(gains, batched=batch_gains, batch=batch)
+    check_gains_shape(gains, batched=batch_gains, batch=batch)
     return _simulate_batch(params, _as_gains(gains, dtype), profiles, reference, x0, config)
 
 
-def _check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:
+def check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:
+    """Raise ``ValueError`` naming the field unless the gains have the shapes of :class:`Gains`
+    (with a leading batch axis of size ``batch`` when ``batched``)."""
     lead = (batch,) if batched else ()
     if jnp.shape(gains.K_pid) != lead + (3, 9):
         raise ValueError(f"K_pid must have shape {lead + (3, 9)}, got {jnp.shape(gains.K_pid)}")

@@ -1,12 +1,16 @@
 """Test settings: float64 and loud broadcasting, as in diffrax's test suite.
 
 Every test runs with ``jax_enable_x64`` (finite differences need it) and
-``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails.
+``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails, on four fake CPU
+devices (``--xla_force_host_platform_device_count=4``).
 """
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+# Four CPU devices, so that sharded runs are tested against one device (issue 3).
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -1,0 +1,400 @@
+"""Monte-Carlo over payload histories (SPEC §4 families): sampling, sharded chunks, statistics.
+
+This module sits beside :mod:`agriuav_jax.simulate` and calls it:
+
+- :func:`sample_profiles` draws N mass profiles of a family (``step``, ``ramp``, ``spray``,
+  ``drop``, ``mixed``) from a seed into one batched :class:`MassProfile` of fixed width
+  :data:`K_MAX`, and records each profile's parameters. Profile ``i`` depends only on
+  ``(seed, i)``, so a run of N profiles is a prefix of a run of more.
+- :func:`run` simulates them in chunks of C rollouts, each chunk sharded across all JAX
+  devices with ``shard_map`` over a named mesh axis ``"batch"``; it keeps only the metrics
+  and the decimated z error of each rollout, so memory stays flat in N.
+- :func:`summarize` turns the per-rollout metrics into the statistics of ``summary.json``.
+
+Rollouts are independent, element-wise computations: the result of a profile does not
+depend on the chunk size, on the device count or on its neighbours (tests check this).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from .controllers import Gains
+from .mass import MassProfile
+from .metrics import Metrics
+from .params import UAVParams
+from .simulate import SimConfig, Solution, batch_rollout, check_gains_shape, initial_state
+
+__all__ = [
+    "FAMILIES",
+    "K_MAX",
+    "FamilyConfig",
+    "sample_profiles",
+    "make_mesh",
+    "run",
+    "MonteCarloResult",
+    "flat_metrics",
+    "summarize",
+    "worst_indices",
+    "rollouts_of",
+]
+
+#: Families of mass profiles; ``mixed`` draws one of the others per profile.
+FAMILIES = ("step", "ramp", "spray", "drop", "mixed")
+_BASE_FAMILIES = FAMILIES[:-1]
+
+#: Breakpoints per sampled profile (the spray family with a refill needs 6; padded to 8).
+K_MAX = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class FamilyConfig:
+    """Ranges of the family parameters (SI units) and the declared valid mass range.
+
+    - ``m_hat`` [kg]: airframe mass, the lowest mass of every profile.
+    - ``m_max`` [kg]: the highest total mass; the valid range is ``[m_hat, m_max]``.
+    - ``min_payload`` [kg]: smallest payload or step size.
+    - ``spray_rate`` [kg/s]: range of the tank's flow rate.
+    - ``refill_probability``, ``refill_pause`` [s]: chance of a refill pause and its length.
+    """
+
+    m_hat: float = 1.121
+    m_max: float = 3.0
+    min_payload: float = 0.2
+    spray_rate: tuple[float, float] = (0.01, 0.08)
+    refill_probability: float = 0.5
+    refill_pause: tuple[float, float] = (2.0, 6.0)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.m_hat) and self.m_hat > 0):
+            raise ValueError(f"FamilyConfig.m_hat must be > 0 kg, got {self.m_hat}")
+        if not self.m_max >= self.m_hat + self.min_payload:
+            raise ValueError(
+                f"FamilyConfig.m_max must be >= m_hat + min_payload = "
+                f"{self.m_hat + self.min_payload} kg, got {self.m_max}"
+            )
+        lo, hi = self.spray_rate
+        if not 0 < lo <= hi:
+            raise ValueError(
+                f"FamilyConfig.spray_rate must satisfy 0 < lo <= hi, got {self.spray_rate}"
+            )
+        if not 0.0 <= self.refill_probability <= 1.0:
+            raise ValueError("FamilyConfig.refill_probability must lie in [0, 1]")
+
+    @property
+    def mass_range(self) -> tuple[float, float]:
+        """The declared valid range of every sampled mass [kg]."""
+        return (self.m_hat, self.m_max)
+
+
+def _step(rng, T, fc):
+    t = rng.uniform(0.1, 0.7) * T
+    size = rng.uniform(fc.min_payload, fc.m_max - fc.m_hat)
+    up = bool(rng.integers(2))
+    m0, m1 = (fc.m_hat, fc.m_hat + size) if up else (fc.m_hat + size, fc.m_hat)
+    params = {"step_time": t, "step_size": size, "step_up": up}
+    return [0.0, t, t], [m0, m0, m1], params
+
+
+def _ramp(rng, T, fc):
+    t1 = rng.uniform(0.05, 0.3) * T
+    rise, hold, fall = (rng.uniform(0.05, 0.2) * T for _ in range(3))
+    peak = rng.uniform(fc.m_hat + fc.min_payload, fc.m_max)
+    times = np.cumsum([0.0, t1, rise, hold, fall]).tolist()
+    params = {
+        "ramp_start": t1,
+        "ramp_rise": rise,
+        "ramp_hold": hold,
+        "ramp_fall": fall,
+        "ramp_peak": peak,
+    }
+    return times, [fc.m_hat, fc.m_hat, peak, peak, fc.m_hat], params
+
+
+def _spray(rng, T, fc):
+    fill = rng.uniform(fc.min_payload, fc.m_max - fc.m_hat)
+    rate = rng.uniform(*fc.spray_rate)
+    t0 = rng.uniform(0.0, 0.1) * T
+    full = fc.m_hat + fill
+    t_empty = t0 + fill / rate
+    refill = bool(rng.uniform() < fc.refill_probability)
+    params = {"spray_fill": fill, "spray_rate": rate, "spray_start": t0, "spray_refill": refill}
+    if not refill:
+        return [0.0, t0, t_empty], [full, full, fc.m_hat], params
+    # the UAV stops spraying, lands and refills, then sprays the full tank again
+    t_pause = t0 + rng.uniform(0.2, 0.8) * (t_empty - t0)
+    pause = rng.uniform(*fc.refill_pause)
+    m_pause = full - rate * (t_pause - t0)
+    t_back = t_pause + pause
+    params.update(refill_time=t_pause, refill_pause=pause)
+    return (
+        [0.0, t0, t_pause, t_back, t_back, t_back + fill / rate],
+        [full, full, m_pause, m_pause, full, fc.m_hat],
+        params,
+    )
+
+
+def _drop(rng, T, fc):
+    payload = rng.uniform(fc.min_payload, fc.m_max - fc.m_hat)
+    t = rng.uniform(0.1, 0.8) * T
+    params = {"drop_time": t, "drop_payload": payload}
+    return [0.0, t, t], [fc.m_hat + payload] * 2 + [fc.m_hat], params
+
+
+_SAMPLERS = {"step": _step, "ramp": _ramp, "spray": _spray, "drop": _drop}
+
+
+def sample_profiles(
+    family: str, n: int, seed: int, *, T: float = 50.0, config: FamilyConfig = FamilyConfig()
+) -> tuple[MassProfile, list[dict]]:
+    """Draw ``n`` mass profiles of ``family`` (SPEC §4) from ``seed``.
+
+    **Arguments:** ``family`` in :data:`FAMILIES`; ``n`` >= 1; ``seed`` an integer >= 0;
+    ``T`` [s] the horizon the event times are scaled to; ``config`` the parameter ranges.
+
+    **Returns:** ``(profiles, params)``: a validated :class:`MassProfile` of shape
+    (n, :data:`K_MAX`) whose masses all lie in ``config.mass_range``, and one dict per
+    profile with ``family`` and its parameters (SI units).
+    """
+    if family not in FAMILIES:
+        raise ValueError(f"family must be one of {list(FAMILIES)}, got {family!r}")
+    if not (isinstance(n, int | np.integer) and n >= 1):
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if not (isinstance(seed, int | np.integer) and seed >= 0):
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if not (math.isfinite(T) and T > 0):
+        raise ValueError(f"T must be finite and > 0 s, got {T!r}")
+    times = np.empty((n, K_MAX))
+    masses = np.empty((n, K_MAX))
+    records = []
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        fam = _BASE_FAMILIES[rng.integers(len(_BASE_FAMILIES))] if family == "mixed" else family
+        t, m, params = _SAMPLERS[fam](rng, T, config)
+        k = len(t)
+        times[i, :k], masses[i, :k] = t, m
+        times[i, k:], masses[i, k:] = t[-1], m[-1]
+        records.append({"family": fam, **params})
+    profiles = MassProfile.from_breakpoints(times, masses, valid_range=config.mass_range)
+    return profiles, records
+
+
+def make_mesh(devices=None) -> Mesh:
+    """A 1-D device mesh with axis ``"batch"`` over ``devices`` (default: all JAX devices)."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.asarray(devices), ("batch",))
+
+
+@dataclasses.dataclass
+class MonteCarloResult:
+    """Per-rollout results of :func:`run`, NumPy arrays with leading axis N.
+
+    - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` with (N, ...) arrays.
+    - ``t``: (S,) times of the decimated z error [s]; ``z_error``: (N, S) ``z - z_ref`` [m].
+    - ``wall_s``: wall time of the rollouts [s] (compile included); ``devices``: how many.
+    """
+
+    metrics: Metrics
+    t: np.ndarray
+    z_error: np.ndarray
+    wall_s: float
+    devices: int
+
+
+#: Rollouts per vectorised block on each device. Every block has this width whatever the
+#: chunk size and the device count, so every profile runs through the same compiled loop
+#: body: results are bitwise identical across chunkings (and the block stays in cache).
+BLOCK = 128
+
+
+def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
+    def one_block(params, gains, times, masses, reference, x0):
+        sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
+        z_err = sol.state[:, :, 2] - sol.ref[:, :, 2]
+        return sol.metrics, z_err
+
+    def local(params, gains, times, masses, reference, x0):
+        n_sub = times.shape[0] // block
+        split = lambda x: x.reshape((n_sub, block) + x.shape[1:])  # noqa: E731
+        out = jax.lax.map(
+            lambda tm: one_block(params, gains, tm[0], tm[1], reference, x0),
+            (split(times), split(masses)),
+        )
+        return jax.tree.map(lambda x: x.reshape((n_sub * block,) + x.shape[2:]), out)
+
+    batch = P("batch")
+    fn = jax.shard_map(
+        local,
+        mesh=mesh,
+        in_specs=(P(), P(), batch, batch, P(), P()),
+        out_specs=(batch, batch),
+        check_vma=False,  # rollouts are independent: no collectives, nothing to check
+    )
+    return jax.jit(fn)
+
+
+def run(
+    gains: Gains,
+    profiles: MassProfile,
+    reference,
+    *,
+    config: SimConfig = SimConfig(),
+    params: UAVParams = UAVParams(),
+    chunk: int = 1024,
+    mesh: Mesh | None = None,
+    block: int = BLOCK,
+    progress: Callable[[int], None] | None = None,
+) -> MonteCarloResult:
+    """Simulate every profile of a batched ``profiles`` (N, K), ``chunk`` rollouts at a time.
+
+    Each chunk is padded to a multiple of ``block`` × the device count (the padding is
+    dropped), sharded across ``mesh`` (default: all devices), and run ``block`` rollouts
+    at a time on each device. ``config.save_every`` sets the
+    decimation of the kept z error. ``progress(k)`` is called after each chunk with the
+    number of rollouts it finished.
+
+    **Raises:** ``ValueError`` for ``chunk`` < 1 or gains of the wrong shape.
+    """
+    if not (isinstance(chunk, int | np.integer) and chunk >= 1):
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    if not (isinstance(block, int | np.integer) and block >= 1):
+        raise ValueError(f"block must be an integer >= 1, got {block!r}")
+    check_gains_shape(gains, batched=False)
+    mesh = make_mesh() if mesh is None else mesh
+    n_dev = mesh.devices.size
+    dtype = jnp.result_type(float)
+    gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
+    x0 = initial_state(reference, dtype)
+    runner = _sharded_runner(config, mesh, block)
+    sharding = NamedSharding(mesh, P("batch"))
+    times = np.asarray(profiles.times)
+    masses = np.asarray(profiles.masses)
+    n = times.shape[0]
+    unit = block * n_dev
+    chunk = min(-(-chunk // unit), -(-n // unit)) * unit  # whole blocks, no more than needed
+    metric_chunks, z_chunks = [], []
+    start = time.perf_counter()
+    for lo in range(0, n, chunk):
+        hi = min(lo + chunk, n)
+        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
+        t_c = jax.device_put(jnp.asarray(times[idx], dtype), sharding)
+        m_c = jax.device_put(jnp.asarray(masses[idx], dtype), sharding)
+        metrics, z_err = runner(params, gains, t_c, m_c, reference, x0)
+        keep = hi - lo
+        metric_chunks.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], metrics))
+        z_chunks.append(np.asarray(z_err)[:keep])
+        if progress is not None:
+            progress(keep)
+    wall = time.perf_counter() - start
+    metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *metric_chunks)
+    t = np.arange(config.n_saved) * (config.save_every * config.dt)
+    return MonteCarloResult(metrics, t, np.concatenate(z_chunks), wall, n_dev)
+
+
+def flat_metrics(m: Metrics) -> dict[str, np.ndarray]:
+    """Per-rollout metrics as named (N,) columns (``rmse_z``, ``attitude_..._roll``, ...)."""
+    out: dict[str, np.ndarray] = {}
+    for name, value in m._asdict().items():
+        v = np.asarray(value)
+        if v.ndim == 2 and v.shape[1] == 3:
+            labels = ("roll", "pitch", "yaw") if name.startswith("attitude") else ("x", "y", "z")
+            for j, lab in enumerate(labels):
+                out[f"{name}_{lab}"] = v[:, j]
+        else:
+            out[name] = v
+    return out
+
+
+_STAT_KEYS = ("mean", "std", "median", "p95", "p99", "max", "min")
+
+
+def _stats(v: np.ndarray) -> dict:
+    v = np.asarray(v, dtype=float)
+    if v.size == 0:
+        return {k: None for k in _STAT_KEYS}
+    return {
+        "mean": float(np.mean(v)),
+        "std": float(np.std(v)),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(np.max(v)),
+        "min": float(np.min(v)),
+    }
+
+
+def summarize(result: MonteCarloResult, records: list[dict]) -> dict:
+    """``summary.json`` content: statistics of every metric over all rollouts (and over the
+    rollouts that did not diverge), the diverged count and rate, saturation and premise-box
+    statistics, and a per-family breakdown. Nothing is dropped: a diverged rollout's metrics
+    are finite (frozen at divergence) and counted in ``metrics``."""
+    cols = flat_metrics(result.metrics)
+    diverged = cols.pop("diverged").astype(bool)
+    n = diverged.size
+    ok = ~diverged
+    families = np.array([r["family"] for r in records])
+    per_family = {}
+    for fam in sorted(set(families.tolist())):
+        sel = families == fam
+        per_family[fam] = {
+            "n": int(sel.sum()),
+            "diverged": int(diverged[sel].sum()),
+            "rmse_z_mean": float(np.mean(cols["rmse_z"][sel])),
+            "rmse_xyz_mean": float(np.mean(cols["rmse_xyz"][sel])),
+            "rmse_xyz_p95": float(np.percentile(cols["rmse_xyz"][sel], 95)),
+        }
+    sat = cols["saturation_fraction"]
+    oob = cols["premise_out_of_bounds_fraction"]
+    return {
+        "n": int(n),
+        "diverged": {"count": int(diverged.sum()), "rate": float(diverged.mean())},
+        "saturation": {
+            "rollouts_with_any": int((sat > 0).sum()),
+            "rate_of_rollouts": float((sat > 0).mean()),
+            "time_fraction": _stats(sat),
+        },
+        "premise_box": {
+            "rollouts_with_any_excursion": int((oob > 0).sum()),
+            "rate_of_rollouts": float((oob > 0).mean()),
+            "time_fraction": _stats(oob),
+        },
+        "metrics": {k: _stats(v) for k, v in cols.items()},
+        "metrics_not_diverged": {k: _stats(v[ok]) for k, v in cols.items()},
+        "per_family": per_family,
+    }
+
+
+def worst_indices(result: MonteCarloResult, k: int = 5) -> np.ndarray:
+    """The ``k`` worst rollouts: diverged ones first, then by xyz RMSE, descending."""
+    m = result.metrics
+    score = np.where(np.asarray(m.diverged), np.inf, np.asarray(m.rmse_xyz))
+    order = np.lexsort((np.arange(score.size), -score))
+    return order[: min(k, score.size)]
+
+
+def rollouts_of(
+    gains: Gains,
+    profiles: MassProfile,
+    indices,
+    reference,
+    *,
+    config: SimConfig,
+    params: UAVParams = UAVParams(),
+) -> Solution:
+    """Full solutions (states, references, masses) of selected profiles, for plots."""
+    from .simulate import simulate_batch
+
+    idx = np.asarray(indices)
+    sub = MassProfile(
+        jnp.asarray(np.asarray(profiles.times)[idx]), jnp.asarray(np.asarray(profiles.masses)[idx])
+    )
+    return simulate_batch(params, gains, sub, reference, config=config)
