@@ -25,7 +25,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check agriuav_jax tests benchmarks notebooks
 
 bench: $(STAMP)  ## throughput figures into docs/performance.md
-	$(BIN)/python benchmarks/rollout_throughput.py --batch 1 1024 --T 50
+	$(BIN)/python benchmarks/throughput.py
 
 notebooks: $(STAMP)  ## re-execute the notebooks in place, full horizon, saving outputs
 	$(BIN)/python notebooks/run_notebooks.py --save

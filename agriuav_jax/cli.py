@@ -213,6 +213,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--x64", action="store_true", help="float64 (to check float32 results)")
     s.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize() first (several hosts; it reads the "
+        "coordinator address, process count and id from the environment, see "
+        "docs/monte-carlo.md)",
+    )
+    s.add_argument(
         "--out",
         type=Path,
         default=Path("out/montecarlo"),
@@ -360,6 +367,8 @@ def cmd_montecarlo(args) -> int:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
+    if args.distributed:
+        jax.distributed.initialize()
     n_steps = round(args.T / args.dt)
     save_every = args.save_every or math.gcd(n_steps, 100)
     from .simulate import SimConfig
@@ -381,6 +390,8 @@ def cmd_montecarlo(args) -> int:
             mesh=mesh,
             progress=bar.update,
         )
+    if jax.process_index() != 0:  # several hosts: the first one writes the results
+        return 0
     summary = mc.summarize(result, records)
     summary = {
         "family": args.family,

@@ -18,6 +18,7 @@ depend on the chunk size, on the device count or on its neighbours (tests check 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -216,7 +217,10 @@ class MonteCarloResult:
 BLOCK = 128
 
 
+@functools.lru_cache(maxsize=16)
 def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
+    """The jitted, sharded runner of one chunk; cached so repeated runs do not recompile."""
+
     def one_block(params, gains, times, masses, reference, x0):
         sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
         z_err = sol.state[:, :, 2] - sol.ref[:, :, 2]
@@ -240,6 +244,21 @@ def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
         check_vma=False,  # rollouts are independent: no collectives, nothing to check
     )
     return jax.jit(fn)
+
+
+def _global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """A sharded array from a host array that every process holds in full (the profiles are
+    sampled deterministically, so on several hosts each one samples the same N)."""
+    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+
+def _to_host(x: jax.Array) -> np.ndarray:
+    """The whole array on this host (gathered from the other processes on several hosts)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
 
 
 def run(
@@ -271,7 +290,7 @@ def run(
     check_gains_shape(gains, batched=False)
     mesh = make_mesh() if mesh is None else mesh
     n_dev = mesh.devices.size
-    dtype = jnp.result_type(float)
+    dtype = np.dtype(jnp.result_type(float))
     gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
     x0 = initial_state(reference, dtype)
     runner = _sharded_runner(config, mesh, block)
@@ -286,12 +305,12 @@ def run(
     for lo in range(0, n, chunk):
         hi = min(lo + chunk, n)
         idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
-        t_c = jax.device_put(jnp.asarray(times[idx], dtype), sharding)
-        m_c = jax.device_put(jnp.asarray(masses[idx], dtype), sharding)
+        t_c = _global_array(times[idx].astype(dtype), sharding)
+        m_c = _global_array(masses[idx].astype(dtype), sharding)
         metrics, z_err = runner(params, gains, t_c, m_c, reference, x0)
         keep = hi - lo
-        metric_chunks.append(jax.tree.map(lambda x, k=keep: np.asarray(x)[:k], metrics))
-        z_chunks.append(np.asarray(z_err)[:keep])
+        metric_chunks.append(jax.tree.map(lambda x, k=keep: _to_host(x)[:k], metrics))
+        z_chunks.append(_to_host(z_err)[:keep])
         if progress is not None:
             progress(keep)
     wall = time.perf_counter() - start
