@@ -225,6 +225,47 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path("out/montecarlo"),
         help="output directory (default out/montecarlo)",
     )
+
+    s = sub.add_parser(
+        "tune",
+        help="tune the PID gains from the LMI seed on random payload histories (a recipe)",
+        description="Gradient-based (optax Adam) tuning of K_pid from the LMI seed, robust across "
+        "mass-profile families, judged on held-out profiles; or the CMA-ES / random-search "
+        "baselines at the same budget. Writes DIR/gains.json (the synthesize format), "
+        "DIR/history.csv, DIR/report.json, plots, and DIR/checkpoint.npz every K steps.",
+    )
+    s.add_argument("--config", type=Path, required=True, help="recipe TOML (tuning/*.toml)")
+    s.add_argument(
+        "--method",
+        choices=("adam", "cmaes", "random"),
+        default="adam",
+        help="optimiser (default adam); the baselines spend the same rollout budget",
+    )
+    s.add_argument(
+        "--steps",
+        type=_positive_int("--steps"),
+        default=None,
+        help="training steps (default: the recipe's train.steps)",
+    )
+    s.add_argument(
+        "--batch",
+        type=_positive_int("--batch"),
+        default=None,
+        help="profiles per minibatch (default: the recipe's train.batch)",
+    )
+    s.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        help="seed gains JSON (default: synthesize the LMI gains now)",
+    )
+    s.add_argument(
+        "--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)"
+    )
+    s.add_argument(
+        "--resume", action="store_true", help="continue from DIR/checkpoint.npz (same recipe)"
+    )
+    s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
     return p
 
 
@@ -472,7 +513,139 @@ def cmd_montecarlo(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    import jax
+    from tqdm import tqdm
+
+    from . import plots, tuning
+    from .io import check_output_dir, gains_to_dict, write_csv, write_json
+    from .paper import run_scenarios
+    from .recipe import load_recipe
+    from .simulate import SimConfig
+
+    recipe = load_recipe(args.config)
+    out = args.out
+    ckpt = out / "checkpoint.npz"
+    if args.resume:
+        if not ckpt.exists():
+            raise ValueError(f"--resume: no checkpoint at {ckpt}")
+    else:
+        check_output_dir(out, args.force)
+    seed_gains, _ = _gains(args)
+    param, loss_cfg, sim, tc, reference, opt = tuning.build(
+        recipe, seed_gains, steps=args.steps, batch=args.batch
+    )
+    rid = tuning.recipe_digest(
+        {**recipe, "method": args.method, "steps": tc.steps, "batch": tc.batch}
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.resume and args.force:
+        for f in out.iterdir():
+            if f.is_file():
+                f.unlink()
+    t0 = time.perf_counter()
+    bar = tqdm(total=tc.steps, desc=f"tune ({args.method})", unit="step")
+    held = {"loss": float("nan")}
+
+    def progress(row):
+        if row["heldout_loss"] == row["heldout_loss"]:
+            held["loss"] = row["heldout_loss"]
+        bar.set_postfix(loss=f"{row['train_loss']:.4f}", heldout=f"{held['loss']:.4f}")
+        bar.update(1)
+
+    if args.method == "adam":
+        best, hist = tuning.train(
+            seed_gains,
+            param,
+            loss_cfg,
+            sim,
+            tc,
+            reference,
+            optimizer=opt,
+            grad_mode=recipe["run"]["grad_mode"],
+            checkpoint=ckpt,
+            resume=args.resume,
+            recipe_id=rid,
+            progress=progress,
+        )
+    else:
+        budget = (
+            recipe["baseline"]["budget_multiple"]
+            * tc.steps
+            * tc.batch
+            * tuning.GRAD_COST["reverse"]
+        )
+        bar.total = max(1, int(budget // (recipe["baseline"]["popsize"] * tc.batch)))
+        search = tuning.cmaes_search if args.method == "cmaes" else tuning.random_search
+        best, hist = search(
+            seed_gains,
+            param,
+            loss_cfg,
+            sim,
+            tc,
+            reference,
+            budget=budget,
+            popsize=recipe["baseline"]["popsize"],
+            sigma=recipe["baseline"]["sigma"],
+            rng_seed=tc.seed,
+            progress=progress,
+        )
+    bar.close()
+    wall = time.perf_counter() - t0
+    tuned = param.gains(seed_gains, best)
+    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference)
+    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference)
+    paper_cfg = SimConfig(T=50.0, save_every=10)
+    before = run_scenarios(seed_gains, config=paper_cfg)
+    after = run_scenarios(tuned, config=paper_cfg)
+    from .metrics import metrics_to_dict
+
+    report = {
+        "method": args.method,
+        "recipe": str(args.config),
+        "recipe_id": rid,
+        "steps": tc.steps,
+        "batch": tc.batch,
+        "wall_s": wall,
+        "rollouts_used": hist.rows[-1]["rollouts"],
+        "theta": {k: float(v) for k, v in zip(param.names(), np.asarray(best), strict=True)},
+        "heldout_seed_gains": ev_seed,
+        "heldout_tuned_gains": ev_tuned,
+        "rmse_z_reduction": 1.0 - ev_tuned["rmse_z_mean"] / ev_seed["rmse_z_mean"],
+        "paper_scenarios": {
+            n: {
+                "seed": metrics_to_dict(before[n].metrics),
+                "tuned": metrics_to_dict(after[n].metrics),
+            }
+            for n in before
+        },
+        "jax": jax.__version__,
+    }
+    g = gains_to_dict(tuned)
+    g["tuning"] = {
+        "method": args.method,
+        "recipe": str(args.config),
+        "theta": report["theta"],
+        "seed_K_pid": np.asarray(seed_gains.K_pid).tolist(),
+    }
+    write_json(out / "gains.json", g)
+    write_json(out / "report.json", report)
+    header = list(hist.rows[0])
+    write_csv(out / "history.csv", header, ([r[k] for k in header] for r in hist.rows))
+    plots.save_figure(plots.loss_curves(hist.rows), out / "loss_curves.png")
+    plots.save_figure(plots.before_after(before, after), out / "paper_before_after.png")
+    print(
+        f"held-out mean z-RMSE: seed {ev_seed['rmse_z_mean']:.4f} m -> tuned "
+        f"{ev_tuned['rmse_z_mean']:.4f} m ({report['rmse_z_reduction']:.1%} lower); diverged "
+        f"{ev_seed['diverged_rate']:.2%} -> {ev_tuned['diverged_rate']:.2%}; "
+        f"{report['rollouts_used']:.0f} rollouts, {wall:.0f} s"
+    )
+    print(f"wrote {out}/")
+    return 0
+
+
 COMMANDS = {
+    "tune": cmd_tune,
     "synthesize": cmd_synthesize,
     "simulate": cmd_simulate,
     "reproduce": cmd_reproduce,
@@ -494,7 +667,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command == "montecarlo":
+    if args.command in ("montecarlo", "tune"):
         _use_every_cpu_core()
     import matplotlib
 

@@ -74,6 +74,8 @@ class Accumulator(NamedTuple):
     win_sum_z: Array  # shape=(), sum of e_z in the window [m]
     win_count: Array  # shape=(), steps in the window
     settled_count: Array  # shape=(), steps with t >= settle
+    sq_effort: Array  # shape=(), sum of sum_k (w_k² / w_hover² - 1)² (rotor effort)
+    sq_premise_excess: Array  # shape=(), sum of squared premise excursions out of the box [rad²/s²]
     sat_steps: Array  # shape=(), steps with a rotor saturated
     oob_steps: Array  # shape=(), steps with a premise outside its box
     diverged: Array  # shape=(), dtype=bool, sticky
@@ -96,6 +98,8 @@ class Metrics(NamedTuple):
     saturation_fraction: Array  # () in [0, 1]
     premise_out_of_bounds_fraction: Array  # () in [0, 1]
     mean_squared_error: Array  # () mean over steps of ||p - p_ref||² [m²]
+    mean_control_effort: Array  # () mean of sum_k (w_k²/w_hover² - 1)², dimensionless
+    mean_premise_excess: Array  # () mean squared excursion of P out of its box [rad²/s²]
     diverged: Array  # () bool
     diverge_time: Array  # () [s]
 
@@ -116,6 +120,8 @@ def init_accumulator(dtype, T: float, batch_shape: tuple[int, ...] = ()) -> Accu
         win_sum_z=z,
         win_count=z,
         settled_count=z,
+        sq_effort=z,
+        sq_premise_excess=z,
         sat_steps=z,
         oob_steps=z,
         diverged=jnp.zeros(batch_shape, bool),
@@ -132,11 +138,14 @@ def accumulate(
     euler_err: Array,
     saturated: Array,
     out_of_box: Array,
+    effort: Array | float = 0.0,
+    premise_excess: Array | float = 0.0,
 ) -> Accumulator:
     """Add one step at time ``t`` [s].
 
     ``err`` (3, *batch) position error [m]; ``euler`` (3, *batch) attitude and ``euler_err``
-    (3, *batch) its error to the reference [rad]; ``saturated``, ``out_of_box`` (*batch) bool.
+    (3, *batch) its error to the reference [rad]; ``saturated``, ``out_of_box`` (*batch) bool;
+    ``effort`` and ``premise_excess`` (*batch): the per-step terms of the smooth penalties.
     """
     settled = t >= cfg.settle_time
     in_win = (t >= cfg.window[0]) & (t < cfg.window[1])
@@ -155,6 +164,8 @@ def accumulate(
         win_sum_z=acc.win_sum_z + jnp.where(in_win, err[2], 0.0),
         win_count=acc.win_count + jnp.where(in_win, one, 0.0),
         settled_count=acc.settled_count + jnp.where(settled, one, 0.0),
+        sq_effort=acc.sq_effort + effort,
+        sq_premise_excess=acc.sq_premise_excess + premise_excess,
         sat_steps=acc.sat_steps + jnp.where(saturated, one, 0.0),
         oob_steps=acc.oob_steps + jnp.where(out_of_box, one, 0.0),
     )
@@ -182,6 +193,8 @@ def finalize(acc: Accumulator, n_steps: int, final_error: Array) -> Metrics:
         saturation_fraction=acc.sat_steps / n_steps,
         premise_out_of_bounds_fraction=acc.oob_steps / n_steps,
         mean_squared_error=jnp.sum(acc.sq_err, axis=0) / n_steps,
+        mean_control_effort=acc.sq_effort / n_steps,
+        mean_premise_excess=acc.sq_premise_excess / n_steps,
         diverged=acc.diverged,
         diverge_time=acc.diverge_time,
     )
@@ -209,6 +222,8 @@ def metrics_to_dict(m: Metrics) -> dict:
         "saturation_fraction": float(m.saturation_fraction),
         "premise_out_of_bounds_fraction": float(m.premise_out_of_bounds_fraction),
         "mean_squared_error": float(m.mean_squared_error),
+        "mean_control_effort": float(m.mean_control_effort),
+        "mean_premise_excess": float(m.mean_premise_excess),
         "diverged": bool(m.diverged),
         "diverge_time": float(m.diverge_time),
     }

@@ -24,6 +24,8 @@ __all__ = [
     "histograms",
     "fan_chart",
     "worst_cases",
+    "loss_curves",
+    "before_after",
 ]
 
 
@@ -179,6 +181,44 @@ def worst_cases(sol, labels: list[str], title: str = "Worst rollouts") -> Figure
     axes[1].set_ylabel("||p - p_ref|| [m]")
     axes[2].set_ylabel("mass [kg]")
     axes[2].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def loss_curves(rows: list[dict], title: str = "Tuning loss") -> Figure:
+    """Training and held-out loss [m²] against step and against rollouts used."""
+    step = np.array([r["step"] for r in rows], float)
+    train = np.array([r["train_loss"] for r in rows], float)
+    held = np.array([r["heldout_loss"] for r in rows], float)
+    used = np.array([r["rollouts"] for r in rows], float)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    ok = np.isfinite(held)
+    axes[0].semilogy(step, train, "C0", lw=1.0, label="train (minibatch)")
+    axes[0].semilogy(step[ok], held[ok], "C3o-", ms=3, label="held-out")
+    axes[0].set_xlabel("step")
+    axes[1].semilogy(used[ok], held[ok], "C3o-", ms=3)
+    axes[1].set_xlabel("rollouts used (rollout-equivalents)")
+    for ax in axes:
+        ax.set_ylabel("loss [m²]")
+    axes[0].legend(loc="best", fontsize="small")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def before_after(before: dict, after: dict, title: str = "z error: LMI seed vs tuned") -> Figure:
+    """z error [m] of each paper scenario with the seed and the tuned gains."""
+    names = list(before)
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.2 * len(names)), sharex=True)
+    for ax, n in zip(np.atleast_1d(axes), names, strict=True):
+        for sol, lab, c in ((before[n], "LMI seed", "C0"), (after[n], "tuned", "C3")):
+            t, s, r = np.asarray(sol.t), np.asarray(sol.state), np.asarray(sol.ref)
+            ax.plot(t, s[:, 2] - r[:, 2], c, lw=1.0, label=lab)
+        ax.set_ylabel(f"e_z [m]\n{n}")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+    np.atleast_1d(axes)[0].legend(loc="best", fontsize="small")
+    np.atleast_1d(axes)[-1].set_xlabel("t [s]")
     fig.suptitle(title)
     fig.tight_layout()
     return fig

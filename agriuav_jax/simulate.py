@@ -170,6 +170,7 @@ def _rollout(
     ccfg, mcfg = config.controller, config.metrics
     dt_ctrl = dt * config.control_every
     mix_inv = mixer_inverse(params)
+    inv_hover2 = 4.0 * params.b / (params.m_hat * params.g)  # 1 / w_hover²
     integrate = INTEGRATORS[config.integrator]
     if config.attitude == "quaternion":
         to_internal, to_public = to_quat_state, to_euler_state
@@ -217,7 +218,22 @@ def _rollout(
             saturated = saturated & run
             out_of_box = out_of_box & run
 
-        acc = accumulate(c.acc, mcfg, t, err, ang, ang_err, saturated, out_of_box)
+        w2_rel = speeds * speeds * inv_hover2 - 1.0
+        excess = jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
+            ccfg.premise_min - ang_rate, 0.0
+        )
+        acc = accumulate(
+            c.acc,
+            mcfg,
+            t,
+            err,
+            ang,
+            ang_err,
+            saturated,
+            out_of_box,
+            effort=jnp.sum(w2_rel * w2_rel, axis=0),
+            premise_excess=jnp.sum(excess * excess, axis=0),
+        )
 
         # Plant (SPEC §2): one integration step with held speeds and mass.
         new = project(integrate(lambda x: deriv(params, x, speeds, mass), dt)(c.state))
@@ -241,7 +257,8 @@ def _rollout(
     def block(c: _Carry, _) -> tuple[_Carry, tuple]:
         t = c.k.astype(dtype) * dt
         sample = (to_public(c.state), evaluate_kfirst(times, masses, t), c.speeds)
-        run = lambda c0: jax.lax.scan(step, c0, None, length=config.save_every)[0]  # noqa: E731
+        body = jax.checkpoint(step) if config.checkpoint else step
+        run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
         if config.checkpoint:
             run = jax.checkpoint(run)
         return run(c), sample

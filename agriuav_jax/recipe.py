@@ -1,0 +1,149 @@
+"""Tuning recipes: TOML files (``tuning/*.toml``) read into validated settings.
+
+Every section and key is checked: an unknown key, a wrong type or an out-of-range value is
+refused with a ``ValueError`` that names ``section.key``. The schema, with defaults, is
+:data:`SCHEMA`; ``tuning/paper_robust.toml`` is the documented example.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+__all__ = ["SCHEMA", "load_recipe", "validate_recipe"]
+
+#: section -> key -> (type, default). ``float`` accepts integers too.
+SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
+    "sim": {"T": (float, 20.0), "dt": (float, 0.001), "trajectory": (str, "helix")},
+    "train": {
+        "family": (str, "mixed"),
+        "batch": (int, 32),
+        "steps": (int, 80),
+        "seed": (int, 0),
+        "curriculum": (list, []),
+    },
+    "heldout": {
+        "family": (str, "mixed"),
+        "n": (int, 256),
+        "seed": (int, 10_000),
+        "eval_every": (int, 10),
+    },
+    "evaluate": {"n": (int, 1024), "seed": (int, 20_000), "T": (float, 50.0)},
+    "loss": {
+        "effort_weight": (float, 0.0),
+        "premise_weight": (float, 0.0),
+        "cvar_alpha": (float, 0.0),
+    },
+    "params": {"mode": (str, "pid9"), "tune_ts_scale": (bool, False), "log_bound": (float, 1.6)},
+    "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},
+    "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "reverse")},
+    "baseline": {"popsize": (int, 8), "sigma": (float, 0.3), "budget_multiple": (float, 1.0)},
+}
+
+_CHOICES = {
+    ("sim", "trajectory"): ("helix", "hover", "lawnmower"),
+    ("train", "family"): ("step", "ramp", "spray", "drop", "mixed"),
+    ("heldout", "family"): ("step", "ramp", "spray", "drop", "mixed"),
+    ("params", "mode"): ("pid9", "full"),
+    ("run", "grad_mode"): ("reverse", "forward"),
+}
+_POSITIVE = {
+    ("sim", "T"),
+    ("sim", "dt"),
+    ("train", "batch"),
+    ("train", "steps"),
+    ("heldout", "n"),
+    ("heldout", "eval_every"),
+    ("evaluate", "n"),
+    ("evaluate", "T"),
+    ("params", "log_bound"),
+    ("optimizer", "learning_rate"),
+    ("optimizer", "clip_norm"),
+    ("run", "checkpoint_every"),
+    ("baseline", "popsize"),
+    ("baseline", "sigma"),
+    ("baseline", "budget_multiple"),
+}
+_NONNEG = {
+    ("train", "seed"),
+    ("heldout", "seed"),
+    ("evaluate", "seed"),
+    ("loss", "effort_weight"),
+    ("loss", "premise_weight"),
+    ("loss", "cvar_alpha"),
+}
+
+
+def _check_type(where: str, value, kind: type):
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"recipe: {where} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"recipe: {where} must be finite, got {value!r}")
+        return float(value)
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ValueError(f"recipe: {where} must be an integer, got {value!r}")
+    if kind is not int and not isinstance(value, kind):
+        raise ValueError(f"recipe: {where} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def validate_recipe(raw: dict) -> dict:
+    """A complete recipe (defaults filled in) from a parsed TOML table.
+
+    **Raises:** ``ValueError`` naming ``section.key`` for an unknown section or key, a wrong
+    type, or a value out of range.
+    """
+    if not isinstance(raw, dict):
+        raise ValueError("recipe: expected a TOML table")
+    out: dict[str, dict] = {}
+    for section in raw:
+        if section not in SCHEMA:
+            raise ValueError(f"recipe: unknown section [{section}] (allowed: {sorted(SCHEMA)})")
+        if not isinstance(raw[section], dict):
+            raise ValueError(f"recipe: [{section}] must be a table")
+        for key in raw[section]:
+            if key not in SCHEMA[section]:
+                raise ValueError(
+                    f"recipe: unknown key {section}.{key} (allowed: {sorted(SCHEMA[section])})"
+                )
+    for section, keys in SCHEMA.items():
+        out[section] = {}
+        for key, (kind, default) in keys.items():
+            where = f"{section}.{key}"
+            value = raw.get(section, {}).get(key, default)
+            value = _check_type(where, value, kind)
+            choices = _CHOICES.get((section, key))
+            if choices is not None and value not in choices:
+                raise ValueError(f"recipe: {where} must be one of {list(choices)}, got {value!r}")
+            if (section, key) in _POSITIVE and not value > 0:
+                raise ValueError(f"recipe: {where} must be > 0, got {value!r}")
+            if (section, key) in _NONNEG and not value >= 0:
+                raise ValueError(f"recipe: {where} must be >= 0, got {value!r}")
+            out[section][key] = value
+    if not out["loss"]["cvar_alpha"] < 1.0:
+        raise ValueError(f"recipe: loss.cvar_alpha must be < 1, got {out['loss']['cvar_alpha']}")
+    curriculum = []
+    for item in out["train"]["curriculum"]:
+        if not (isinstance(item, list) and len(item) == 2):
+            raise ValueError("recipe: train.curriculum must be a list of [step, T] pairs")
+        step = _check_type("train.curriculum step", item[0], int)
+        T = _check_type("train.curriculum T", item[1], float)
+        if step < 0 or T <= 0:
+            raise ValueError("recipe: train.curriculum needs step >= 0 and T > 0")
+        curriculum.append([step, T])
+    out["train"]["curriculum"] = curriculum
+    return out
+
+
+def load_recipe(path: str | Path) -> dict:
+    """Read and validate a TOML recipe. **Raises:** ``ValueError`` (file, syntax or content)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"recipe {path} does not exist") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"recipe {path} is not valid TOML: {exc}") from exc
+    return validate_recipe(raw)

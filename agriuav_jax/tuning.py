@@ -1,0 +1,701 @@
+"""Gradient-based tuning of the PID gains, seeded by the LMI, robust across mass profiles.
+
+This module sits beside :mod:`agriuav_jax.simulate` and :mod:`agriuav_jax.montecarlo` and
+calls them. Its pieces:
+
+- :class:`GainParametrization`: ``K = K_seed ⊙ exp(θ)`` (sign-preserving, a multiplicative
+  step in every direction), θ clipped to ``[-log_bound, log_bound]``. What is tuned: the 9
+  per-axis PID gains (default), or all 27 entries of ``K_pid``, optionally with one log-scale
+  on the attitude gains ``K_ts``.
+- :class:`LossConfig` and :func:`batch_loss`: the time average of ``‖p − p_ref‖²`` per rollout,
+  plus optional weights on rotor effort and on excursions out of the fuzzy premise box,
+  averaged over the batch or taken as CVaR (the mean of the worst ``1 − alpha`` fraction).
+- :func:`train`: any ``optax.GradientTransformation`` on fresh minibatches (profile seeds are
+  step-indexed, so a resumed run sees the same batches), with a guard that rejects a step
+  whose loss or gradient is non-finite or whose rollouts diverge more than the last accepted
+  gains', atomic checkpoints every K steps, and resume.
+- :func:`cmaes_search` and :func:`random_search`: derivative-free baselines on the same
+  parametrisation, bounds and minibatches, with the budget counted in rollout-equivalents.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .controllers import Gains
+from .mass import MassProfile
+from .montecarlo import FamilyConfig, sample_profiles
+from .params import UAVParams
+from .simulate import SimConfig, batch_rollout
+
+__all__ = [
+    "GainParametrization",
+    "LossConfig",
+    "batch_loss",
+    "make_objective",
+    "default_optimizer",
+    "TrainConfig",
+    "train",
+    "cmaes_search",
+    "random_search",
+    "History",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class GainParametrization:
+    """``K_pid = K_seed ⊙ exp(θ)`` around the seed gains, with ``|θ| <= log_bound``.
+
+    - ``mode``: ``"pid9"`` (θ (9,): k_p, k_d, k_i of x, y, z; the other entries of K_pid stay
+      zero) or ``"full"`` (θ (27,): every entry of K_pid scales its seed entry).
+    - ``tune_ts_scale``: append one θ that scales all of K_ts by ``exp(θ)``.
+    - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed).
+    """
+
+    mode: str = "pid9"
+    tune_ts_scale: bool = False
+    log_bound: float = 1.6
+
+    def __post_init__(self):
+        if self.mode not in ("pid9", "full"):
+            raise ValueError(f"mode must be 'pid9' or 'full', got {self.mode!r}")
+        if not (math.isfinite(self.log_bound) and self.log_bound > 0):
+            raise ValueError(f"log_bound must be finite and > 0, got {self.log_bound!r}")
+
+    @property
+    def size(self) -> int:
+        """Number of tuned parameters."""
+        return (9 if self.mode == "pid9" else 27) + int(self.tune_ts_scale)
+
+    def init(self) -> jax.Array:
+        """θ = 0: the seed gains."""
+        return jnp.zeros(self.size)
+
+    def clip(self, theta: jax.Array) -> jax.Array:
+        """θ projected into the bounds."""
+        return jnp.clip(theta, -self.log_bound, self.log_bound)
+
+    def gains(self, seed: Gains, theta: jax.Array) -> Gains:
+        """The gains at ``theta`` (clipped), for the seed gains ``seed``."""
+        theta = self.clip(theta)
+        k_seed = jnp.asarray(seed.K_pid)
+        if self.mode == "pid9":
+            scale = jnp.ones((3, 9), theta.dtype)
+            for j in range(3):
+                scale = scale.at[j, 2 * j].set(jnp.exp(theta[3 * j]))
+                scale = scale.at[j, 2 * j + 1].set(jnp.exp(theta[3 * j + 1]))
+                scale = scale.at[j, 6 + j].set(jnp.exp(theta[3 * j + 2]))
+            mask = jnp.zeros((3, 9)).at[jnp.arange(3), 2 * jnp.arange(3)].set(1.0)
+            mask = mask.at[jnp.arange(3), 2 * jnp.arange(3) + 1].set(1.0)
+            mask = mask.at[jnp.arange(3), 6 + jnp.arange(3)].set(1.0)
+            k_pid = k_seed * mask * scale
+        else:
+            k_pid = k_seed * jnp.exp(theta[:27].reshape(3, 9))
+        k_ts = jnp.asarray(seed.K_ts)
+        if self.tune_ts_scale:
+            k_ts = k_ts * jnp.exp(theta[-1])
+        return Gains(K_pid=k_pid, K_ts=k_ts)
+
+    def names(self) -> list[str]:
+        """Labels of the θ entries (for ``history.csv``)."""
+        if self.mode == "pid9":
+            out = [f"{g}_{a}" for a in "xyz" for g in ("kp", "kd", "ki")]
+        else:
+            out = [f"K_pid_{i}_{j}" for i in range(3) for j in range(9)]
+        return out + (["ts_scale"] if self.tune_ts_scale else [])
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Weights of the tuning loss (dimensionless unless said).
+
+    - ``effort_weight``: weight on the mean rotor effort ``Σ_k (ω_k²/ω_hover² − 1)²``.
+    - ``premise_weight``: weight on the mean squared excursion out of the premise box
+      [(rad/s)⁻² · m²].
+    - ``cvar_alpha``: 0 for the batch mean; in (0, 1) for CVaR, the mean of the worst
+      ``1 − alpha`` fraction of the per-rollout losses.
+    """
+
+    effort_weight: float = 0.0
+    premise_weight: float = 0.0
+    cvar_alpha: float = 0.0
+
+    def __post_init__(self):
+        for name in ("effort_weight", "premise_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"loss.{name} must be finite and >= 0, got {v!r}")
+        if not 0.0 <= self.cvar_alpha < 1.0:
+            raise ValueError(f"loss.cvar_alpha must lie in [0, 1), got {self.cvar_alpha!r}")
+
+
+def batch_loss(metrics, cfg: LossConfig) -> jax.Array:
+    """Scalar loss [m²] of a batch of rollouts from their (B,)-shaped metrics."""
+    per = (
+        metrics.mean_squared_error
+        + cfg.effort_weight * metrics.mean_control_effort
+        + cfg.premise_weight * metrics.mean_premise_excess
+    )
+    if cfg.cvar_alpha == 0.0:
+        return jnp.mean(per)
+    k = max(1, int(math.ceil((1.0 - cfg.cvar_alpha) * per.shape[0])))
+    return jnp.mean(jax.lax.top_k(per, k)[0])
+
+
+def make_objective(
+    seed_gains: Gains,
+    param: GainParametrization,
+    loss_cfg: LossConfig,
+    config: SimConfig,
+    reference,
+    params: UAVParams = UAVParams(),
+) -> tuple[Callable, Callable]:
+    """Jitted ``value(θ, times, masses)`` and ``value_and_grad(θ, times, masses)``.
+
+    Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K).
+    """
+
+    def objective(theta, times, masses):
+        gains = param.gains(seed_gains, theta)
+        x0 = jnp.concatenate([reference(jnp.zeros(()))[0], jnp.zeros(9)]).astype(times.dtype)
+        sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
+        m = sol.metrics
+        aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
+        return batch_loss(m, loss_cfg), aux
+
+    return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
+
+
+def make_forward_objective(seed_gains, param, loss_cfg, config, reference, params=UAVParams()):
+    """As :func:`make_objective`'s gradient, in forward mode (``jax.jacfwd``): memory does not
+    grow with the horizon, cost grows with the number of tuned parameters."""
+    value, _ = make_objective(seed_gains, param, loss_cfg, config, reference, params)
+
+    def vg(theta, times, masses):
+        loss, aux = value(theta, times, masses)
+        grad = jax.jacfwd(lambda th: value(th, times, masses)[0])(theta)
+        return (loss, aux), grad
+
+    return value, jax.jit(vg)
+
+
+def default_optimizer(learning_rate: float = 0.05, clip_norm: float = 1.0):
+    """Zero NaNs, clip by global norm, Adam (the default of the tuning recipes)."""
+    return optax.chain(
+        optax.zero_nans(), optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate)
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run (SI units): what the recipe's ``[train]``/``[heldout]``/``[run]`` say.
+
+    - ``family``, ``batch``, ``steps``, ``seed``: minibatch ``t`` is profiles
+      ``sample_profiles(family, batch, seed + t)``.
+    - ``heldout_family``, ``heldout_n``, ``heldout_seed``: the fixed held-out set.
+    - ``eval_every``: steps between held-out evaluations; ``checkpoint_every``: between
+      checkpoints.
+    - ``curriculum``: ``((step, T), ...)``: the horizon from each step on (static shapes, so
+      each phase compiles once); empty for the fixed ``sim.T``.
+    """
+
+    family: str = "mixed"
+    batch: int = 32
+    steps: int = 100
+    seed: int = 0
+    heldout_family: str = "mixed"
+    heldout_n: int = 256
+    heldout_seed: int = 10_000
+    eval_every: int = 10
+    checkpoint_every: int = 10
+    curriculum: tuple[tuple[int, float], ...] = ()
+
+    def __post_init__(self):
+        for name in ("batch", "steps", "heldout_n", "eval_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"train.{name} must be an integer >= 1, got {v!r}")
+        for name in ("seed", "heldout_seed"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"train.{name} must be an integer >= 0, got {v!r}")
+
+
+@dataclasses.dataclass
+class History:
+    """Rows of ``history.csv`` (one per step) and the held-out evaluations."""
+
+    rows: list[dict] = dataclasses.field(default_factory=list)
+
+    def to_json(self) -> list[dict]:
+        return self.rows
+
+
+def _profiles(family, n, seed, T, dtype):
+    """Profiles (n, K) as arrays, sharded over all devices when n divides evenly (GSPMD then
+    splits the batched rollout and its gradient across them)."""
+    prof, _ = sample_profiles(family, n, seed, T=T, config=FamilyConfig())
+    times, masses = jnp.asarray(prof.times, dtype), jnp.asarray(prof.masses, dtype)
+    n_dev = len(jax.devices())
+    if n_dev > 1 and n % n_dev == 0:
+        from .montecarlo import make_mesh
+
+        sharding = jax.sharding.NamedSharding(make_mesh(), jax.sharding.PartitionSpec("batch"))
+        times, masses = jax.device_put(times, sharding), jax.device_put(masses, sharding)
+    return times, masses
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    """Atomic checkpoint: arrays in an NPZ, the rest in its JSON sidecar field."""
+    from .io import write_npz
+
+    arrays = ("theta", "good_theta", "best_theta")
+    leaves = {f"opt_{i}": np.asarray(x) for i, x in enumerate(state["opt_leaves"])}
+    meta = {k: v for k, v in state.items() if k not in ("opt_leaves", *arrays)}
+    write_npz(
+        path,
+        **{k: np.asarray(state[k]) for k in arrays},
+        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        **leaves,
+    )
+
+
+def _load_checkpoint(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(bytes(z["meta"]).decode())
+        n = sum(1 for k in z.files if k.startswith("opt_"))
+        meta["opt_leaves"] = [z[f"opt_{i}"] for i in range(n)]
+        for k in ("theta", "good_theta", "best_theta"):
+            meta[k] = z[k]
+    return meta
+
+
+def train(
+    seed_gains: Gains,
+    param: GainParametrization,
+    loss_cfg: LossConfig,
+    sim: SimConfig,
+    tc: TrainConfig,
+    reference,
+    *,
+    optimizer: optax.GradientTransformation | None = None,
+    grad_mode: str = "reverse",
+    grad_cost: float | None = None,
+    checkpoint: Path | None = None,
+    resume: bool = False,
+    recipe_id: str = "",
+    progress: Callable[[dict], None] | None = None,
+    stop_after: int | None = None,
+) -> tuple[jax.Array, History]:
+    """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
+
+    Step ``t`` evaluates the loss and its gradient at the current θ on minibatch ``t``. If the
+    loss or the gradient is non-finite, or a rollout of the minibatch diverged, the current θ
+    is rejected: θ and the optimiser state go back to the last accepted ones and a step-size
+    factor on the updates halves (it grows back by 1.25× per accepted step, up to 1). Else θ
+    is accepted and updated.
+
+    **Arguments:** ``grad_mode``: ``"reverse"`` (checkpointed scan) or ``"forward"``
+    (``jax.jacfwd``, for few parameters); ``grad_cost``: the cost of one value-and-gradient in
+    forward batches, for the rollout budget (default :data:`GRAD_COST`); ``checkpoint``: path
+    of the atomic checkpoint written every ``tc.checkpoint_every`` steps; ``resume``: continue
+    from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step.
+
+    **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
+    no held-out divergence, and one history row per step.
+
+    **Raises:** ``ValueError`` for a missing or foreign checkpoint on ``resume``.
+    """
+    optimizer = optimizer or default_optimizer()
+    dtype = jnp.result_type(float)
+    if grad_mode not in ("reverse", "forward"):
+        raise ValueError(f"grad_mode must be 'reverse' or 'forward', got {grad_mode!r}")
+    cost = grad_cost if grad_cost is not None else _grad_cost(grad_mode, param.size)
+    maker = make_objective if grad_mode == "reverse" else make_forward_objective
+    phases = sorted(tc.curriculum) or [(0, sim.T)]
+    cache: dict = {}
+
+    def fns(step):
+        T = max(((s_, t_) for s_, t_ in phases if s_ <= step), default=phases[0])[1]
+        cfg = dataclasses.replace(sim, T=T, save_every=_block_len(T, sim.dt))
+        if cfg not in cache:
+            cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference)
+        return cfg, cache[cfg]
+
+    full_cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
+    heldout_value, _ = make_objective(seed_gains, param, loss_cfg, full_cfg, reference)
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, sim.T, dtype)
+
+    def evaluate(th):
+        loss, (div, rmse_z) = heldout_value(th, h_times, h_masses)
+        return float(loss), int(div), float(rmse_z)
+
+    theta = param.init().astype(dtype)
+    opt_state = optimizer.init(theta)
+    treedef = jax.tree.structure(opt_state)
+    good_theta, good_state = theta, opt_state
+    start, factor, history, rollouts = 0, 1.0, History(), 0.0
+    if resume:
+        if checkpoint is None or not Path(checkpoint).exists():
+            raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+        st = _load_checkpoint(Path(checkpoint))
+        if st.get("recipe_id") != recipe_id:
+            raise ValueError(
+                f"--resume: the checkpoint {checkpoint} was written by another recipe "
+                f"({st.get('recipe_id')!r}; this one is {recipe_id!r})"
+            )
+        n_leaves = treedef.num_leaves
+        theta, good_theta = jnp.asarray(st["theta"]), jnp.asarray(st["good_theta"])
+        opt_state = jax.tree.unflatten(
+            treedef, [jnp.asarray(x) for x in st["opt_leaves"][:n_leaves]]
+        )
+        good_state = jax.tree.unflatten(
+            treedef, [jnp.asarray(x) for x in st["opt_leaves"][n_leaves:]]
+        )
+        best_theta = jnp.asarray(st["best_theta"])
+        start, factor, best_heldout = st["step"], st["factor"], st["best_heldout"]
+        history.rows, rollouts = st["history"], st["rollouts"]
+    else:
+        h_loss, h_div, h_rmse = evaluate(theta)
+        best_heldout, best_theta = h_loss, theta
+        history.rows.append(
+            _row(
+                0,
+                float("nan"),
+                h_loss,
+                h_rmse,
+                float("nan"),
+                True,
+                0,
+                h_div,
+                theta,
+                param,
+                rollouts,
+            )
+        )
+
+    last = tc.steps if stop_after is None else min(tc.steps, stop_after)
+    for step in range(start, last):
+        cfg, (_, vg) = fns(step)
+        times, masses = _profiles(tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype)
+        (loss, (div, _)), grad = vg(theta, times, masses)
+        loss, div = float(loss), int(div)
+        gnorm = float(jnp.linalg.norm(grad))
+        rollouts += tc.batch * cost
+        ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
+        evaluated = theta
+        if ok:
+            good_theta, good_state = theta, opt_state
+            updates, opt_state = optimizer.update(grad, opt_state, theta)
+            theta = param.clip(theta + factor * updates)
+            factor = min(1.0, factor * 1.25)
+        else:
+            theta, opt_state = good_theta, good_state
+            factor *= 0.5
+        h_loss = h_rmse = float("nan")
+        h_div = -1
+        if ok and ((step + 1) % tc.eval_every == 0 or step + 1 == tc.steps):
+            h_loss, h_div, h_rmse = evaluate(evaluated)
+            if h_div == 0 and h_loss < best_heldout:
+                best_heldout, best_theta = h_loss, evaluated
+        row = _row(
+            step + 1, loss, h_loss, h_rmse, gnorm, ok, div, h_div, evaluated, param, rollouts
+        )
+        history.rows.append(row)
+        if progress is not None:
+            progress(row)
+        if checkpoint is not None and ((step + 1) % tc.checkpoint_every == 0 or step + 1 == last):
+            _save_checkpoint(
+                Path(checkpoint),
+                {
+                    "step": step + 1,
+                    "factor": factor,
+                    "theta": theta,
+                    "good_theta": good_theta,
+                    "best_theta": best_theta,
+                    "best_heldout": best_heldout,
+                    "opt_leaves": jax.tree.leaves(opt_state) + jax.tree.leaves(good_state),
+                    "history": history.rows,
+                    "rollouts": rollouts,
+                    "recipe_id": recipe_id,
+                },
+            )
+    return best_theta, history
+
+
+def _block_len(T: float, dt: float) -> int:
+    """Checkpoint block ≈ √(steps), dividing the step count."""
+    n = round(T / dt)
+    target = max(1, int(math.sqrt(n)))
+    for k in range(target, 0, -1):
+        if n % k == 0:
+            return k
+    return 1
+
+
+#: Cost of one reverse-mode value-and-gradient in forward batches, measured by
+#: ``benchmarks/tuning.py`` (which passes its own measurement to the runs it compares).
+GRAD_COST = {"reverse": 3.0}
+
+
+def _grad_cost(mode: str, n_params: int) -> float:
+    if mode == "reverse":
+        return GRAD_COST["reverse"]
+    return 1.0 + n_params  # a forward pass plus one tangent per parameter
+
+
+def _row(step, loss, h_loss, h_rmse, gnorm, ok, div, h_div, theta, param, rollouts) -> dict:
+    row = {
+        "step": step,
+        "train_loss": loss,
+        "heldout_loss": h_loss,
+        "heldout_rmse_z": h_rmse,
+        "grad_norm": gnorm,
+        "accepted": bool(ok),
+        "diverged": div,
+        "heldout_diverged": h_div,
+        "rollouts": rollouts,
+    }
+    for name, v in zip(param.names(), np.asarray(theta).tolist(), strict=True):
+        row[f"theta_{name}"] = v
+    return row
+
+
+def _search(
+    kind: str,
+    seed_gains,
+    param,
+    loss_cfg,
+    sim,
+    tc,
+    reference,
+    *,
+    budget: float,
+    popsize: int,
+    sigma: float,
+    rng_seed: int,
+    progress=None,
+):
+    """Shared loop of the derivative-free baselines: same minibatches, same budget unit."""
+    dtype = jnp.result_type(float)
+    cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
+    value, _ = make_objective(seed_gains, param, loss_cfg, cfg, reference)
+    h_value = value
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, sim.T, dtype)
+    rng = np.random.default_rng(rng_seed)
+    history = History()
+    best = np.zeros(param.size)
+    h0 = float(h_value(jnp.asarray(best, dtype), h_times, h_masses)[0])
+    best_heldout, best_theta = h0, best.copy()
+    history.rows.append(
+        _row(
+            0,
+            float("nan"),
+            h0,
+            float("nan"),
+            float("nan"),
+            True,
+            0,
+            0,
+            jnp.asarray(best),
+            param,
+            0.0,
+        )
+    )
+    rollouts, gen = 0.0, 0
+    if kind == "cmaes":
+        from cmaes import CMA
+
+        bounds = np.tile([-param.log_bound, param.log_bound], (param.size, 1))
+        opt = CMA(
+            mean=np.zeros(param.size),
+            sigma=sigma,
+            bounds=bounds,
+            seed=rng_seed,
+            population_size=popsize,
+        )
+    while rollouts + popsize * tc.batch <= budget:
+        times, masses = _profiles(tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype)
+        if kind == "cmaes":
+            cands = [opt.ask() for _ in range(opt.population_size)]
+        else:
+            cands = [
+                np.clip(best + rng.normal(0, sigma, param.size), -param.log_bound, param.log_bound)
+                for _ in range(popsize - 1)
+            ] + [best]
+        losses = []
+        for c in cands:
+            loss, (div, _) = value(jnp.asarray(c, dtype), times, masses)
+            loss = float(loss)
+            losses.append(loss if (math.isfinite(loss) and int(div) == 0) else 1e6)
+        rollouts += len(cands) * tc.batch
+        if kind == "cmaes":
+            opt.tell(list(zip(cands, losses, strict=True)))
+            incumbent = opt.mean.copy()
+        else:
+            incumbent = cands[int(np.argmin(losses))]
+            best = incumbent
+        gen += 1
+        h_loss = h_rmse = float("nan")
+        h_div = -1
+        if gen % tc.eval_every == 0 or rollouts + popsize * tc.batch > budget:
+            hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses)
+            h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
+            if h_div == 0 and h_loss < best_heldout:
+                best_heldout, best_theta = h_loss, incumbent.copy()
+        row = _row(
+            gen,
+            float(np.min(losses)),
+            h_loss,
+            h_rmse,
+            float("nan"),
+            True,
+            0,
+            h_div,
+            jnp.asarray(incumbent),
+            param,
+            rollouts,
+        )
+        history.rows.append(row)
+        if progress is not None:
+            progress(row)
+    return jnp.asarray(best_theta, dtype), history
+
+
+def cmaes_search(
+    seed_gains,
+    param,
+    loss_cfg,
+    sim,
+    tc,
+    reference,
+    *,
+    budget: float,
+    popsize: int = 8,
+    sigma: float = 0.3,
+    rng_seed: int = 0,
+    progress=None,
+):
+    """CMA-ES (the ``cmaes`` library) on θ within the bounds, one minibatch per generation
+    (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent."""
+    return _search(
+        "cmaes",
+        seed_gains,
+        param,
+        loss_cfg,
+        sim,
+        tc,
+        reference,
+        budget=budget,
+        popsize=popsize,
+        sigma=sigma,
+        rng_seed=rng_seed,
+        progress=progress,
+    )
+
+
+def random_search(
+    seed_gains,
+    param,
+    loss_cfg,
+    sim,
+    tc,
+    reference,
+    *,
+    budget: float,
+    popsize: int = 8,
+    sigma: float = 0.3,
+    rng_seed: int = 0,
+    progress=None,
+):
+    """(1 + λ) random search: Gaussian perturbations of the incumbent, kept when better on
+    the generation's minibatch; same bounds, batches and budget unit as :func:`cmaes_search`."""
+    return _search(
+        "random",
+        seed_gains,
+        param,
+        loss_cfg,
+        sim,
+        tc,
+        reference,
+        budget=budget,
+        popsize=popsize,
+        sigma=sigma,
+        rng_seed=rng_seed,
+        progress=progress,
+    )
+
+
+def recipe_digest(recipe: dict) -> str:
+    """A short stable hash of a recipe (what a checkpoint is tied to)."""
+    return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def wall_clock() -> float:
+    """``time.perf_counter`` (kept here so callers time runs the same way)."""
+    return time.perf_counter()
+
+
+def evaluate_gains(gains: Gains, recipe: dict, reference) -> dict:
+    """Held-out statistics of ``gains`` on the recipe's ``[evaluate]`` set (Monte-Carlo,
+    sharded): mean and p95 z-RMSE [m], diverged rate, and the share of time inside the
+    premise box."""
+    from . import montecarlo as mc
+
+    ev = recipe["evaluate"]
+    cfg = SimConfig(
+        T=ev["T"], dt=recipe["sim"]["dt"], save_every=_block_len(ev["T"], recipe["sim"]["dt"])
+    )
+    prof, _ = sample_profiles(recipe["heldout"]["family"], ev["n"], ev["seed"], T=ev["T"])
+    res = mc.run(gains, prof, reference, config=cfg)
+    rmse_z = np.asarray(res.metrics.rmse)[:, 2]
+    oob = np.asarray(res.metrics.premise_out_of_bounds_fraction)
+    return {
+        "n": int(ev["n"]),
+        "T": ev["T"],
+        "seed": ev["seed"],
+        "rmse_z_mean": float(rmse_z.mean()),
+        "rmse_z_p95": float(np.percentile(rmse_z, 95)),
+        "rmse_xyz_mean": float(np.asarray(res.metrics.rmse_xyz).mean()),
+        "diverged_rate": float(np.asarray(res.metrics.diverged).mean()),
+        "premise_in_box_time_fraction": float(1.0 - oob.mean()),
+    }
+
+
+def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: int | None = None):
+    """The pieces of a recipe: ``(param, loss_cfg, sim, train_cfg, reference, optimizer)``."""
+    from .reference import make_reference
+
+    r = recipe
+    param = GainParametrization(
+        r["params"]["mode"], r["params"]["tune_ts_scale"], r["params"]["log_bound"]
+    )
+    loss_cfg = LossConfig(**r["loss"])
+    sim = SimConfig(
+        T=r["sim"]["T"], dt=r["sim"]["dt"], save_every=_block_len(r["sim"]["T"], r["sim"]["dt"])
+    )
+    tc = TrainConfig(
+        family=r["train"]["family"],
+        batch=batch or r["train"]["batch"],
+        steps=steps or r["train"]["steps"],
+        seed=r["train"]["seed"],
+        heldout_family=r["heldout"]["family"],
+        heldout_n=r["heldout"]["n"],
+        heldout_seed=r["heldout"]["seed"],
+        eval_every=r["heldout"]["eval_every"],
+        checkpoint_every=r["run"]["checkpoint_every"],
+        curriculum=tuple((int(s), float(t)) for s, t in r["train"]["curriculum"]),
+    )
+    opt = default_optimizer(r["optimizer"]["learning_rate"], r["optimizer"]["clip_norm"])
+    return param, loss_cfg, sim, tc, make_reference(r["sim"]["trajectory"]), opt

@@ -1,0 +1,162 @@
+"""Tuning (issue 4): loss gradients, a short run, resume, the guard, recipes, checked-in gains."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import agriuav_jax as ag
+from agriuav_jax import tuning as tn
+from agriuav_jax.io import load_gains
+from agriuav_jax.recipe import load_recipe, validate_recipe
+
+ROOT = Path(__file__).parents[1]
+
+
+def small(tc_kw=None, sim_T=1.0):
+    param = tn.GainParametrization()
+    lc = tn.LossConfig()
+    sim = ag.SimConfig(T=sim_T, save_every=100)
+    kw = {"batch": 4, "steps": 6, "heldout_n": 8, "eval_every": 2, "checkpoint_every": 2}
+    tc = tn.TrainConfig(**{**kw, **(tc_kw or {})})
+    return param, lc, sim, tc
+
+
+def test_loss_gradient_matches_finite_differences(lmi_gains):
+    gains, _ = lmi_gains
+    param = tn.GainParametrization(tune_ts_scale=True)
+    for lc in (tn.LossConfig(), tn.LossConfig(effort_weight=0.01, premise_weight=1.0,
+                                              cvar_alpha=0.5)):
+        value, vg = tn.make_objective(gains, param, lc, ag.SimConfig(T=0.5, save_every=50),
+                                      ag.Helix())
+        times, masses = tn._profiles("mixed", 4, 2, 0.5, jnp.float64)
+        theta = jnp.linspace(-0.2, 0.3, param.size)
+        (loss, _), grad = vg(theta, times, masses)
+        h = 1e-5
+        for i in (0, 4, 8, 9):
+            e = jnp.zeros(param.size).at[i].set(h)
+            fd = (value(theta + e, times, masses)[0] - value(theta - e, times, masses)[0]) / (2 * h)
+            assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-9), i
+    # forward mode gives the same gradient
+    _, fg = tn.make_forward_objective(gains, param, lc, ag.SimConfig(T=0.5, save_every=50),
+                                      ag.Helix())
+    np.testing.assert_allclose(fg(theta, times, masses)[1], grad, rtol=1e-8)
+
+
+def test_parametrization_preserves_signs_and_bounds(lmi_gains):
+    gains, _ = lmi_gains
+    param = tn.GainParametrization(log_bound=1.0)
+    g = param.gains(gains, jnp.full(9, 5.0))  # clipped to +1
+    seed = np.asarray(gains.K_pid)
+    tuned = np.asarray(g.K_pid)
+    for j in range(3):
+        for c in (2 * j, 2 * j + 1, 6 + j):
+            assert tuned[j, c] == pytest.approx(seed[j, c] * np.e)
+            assert np.sign(tuned[j, c]) == np.sign(seed[j, c])
+    assert np.count_nonzero(tuned) == 9
+    np.testing.assert_allclose(param.gains(gains, param.init()).K_ts, gains.K_ts)
+
+
+def test_short_tuning_lowers_heldout_loss(lmi_gains):
+    gains, _ = lmi_gains
+    param, lc, sim, tc = small({"steps": 8}, sim_T=2.0)
+    best, hist = tn.train(gains, param, lc, sim, tc, ag.Helix(),
+                          optimizer=tn.default_optimizer(0.2))
+    held = [r["heldout_loss"] for r in hist.rows if np.isfinite(r["heldout_loss"])]
+    assert held[-1] < 0.9 * held[0]
+    assert not np.allclose(best, 0.0)
+
+
+def test_resume_equals_uninterrupted(tmp_path, lmi_gains):
+    gains, _ = lmi_gains
+    param, lc, sim, tc = small()
+    full_theta, full = tn.train(gains, param, lc, sim, tc, ag.Helix(), recipe_id="r")
+    ck = tmp_path / "checkpoint.npz"
+    tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, recipe_id="r", stop_after=3)
+    theta, resumed = tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck,
+                              resume=True, recipe_id="r")
+    np.testing.assert_allclose(theta, full_theta, rtol=1e-12, atol=1e-14)
+    assert [r["step"] for r in resumed.rows] == [r["step"] for r in full.rows]
+    np.testing.assert_allclose([r["train_loss"] for r in resumed.rows[1:]],
+                               [r["train_loss"] for r in full.rows[1:]], rtol=1e-12)
+    with pytest.raises(ValueError, match="another recipe"):
+        tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True,
+                 recipe_id="other")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=tmp_path / "none.npz",
+                 resume=True, recipe_id="r")
+
+
+def test_guard_rejects_a_step_into_instability(lmi_gains):
+    """An optimiser that jumps to huge gains: the rollouts diverge, the step is rejected and
+    theta returns to the last accepted value; the result never holds the unstable gains."""
+    gains, _ = lmi_gains
+    param = tn.GainParametrization(log_bound=12.0)  # allow absurd gains
+    _, lc, sim, tc = small({"steps": 3}, sim_T=3.0)
+    import optax
+
+    jump = optax.GradientTransformation(
+        lambda p: optax.EmptyState(), lambda g, s, p=None: (jnp.full_like(g, 10.0), s)
+    )
+    best, hist = tn.train(gains, param, lc, sim, tc, ag.Helix(), optimizer=jump)
+    accepted = [r["accepted"] for r in hist.rows[1:]]
+    assert accepted[0] and not accepted[1]  # the seed is fine; the jump diverges
+    assert hist.rows[2]["diverged"] > 0
+    np.testing.assert_allclose(best, 0.0)  # the best held-out theta is still the seed
+    assert all(np.isfinite(r["train_loss"]) for r in hist.rows[1:])
+
+
+@pytest.mark.parametrize(
+    "raw, message",
+    [
+        ({"train": {"bach": 3}}, "unknown key train.bach"),
+        ({"trian": {}}, r"unknown section \[trian\]"),
+        ({"train": {"batch": "32"}}, "train.batch must be an integer"),
+        ({"train": {"batch": 0}}, "train.batch must be > 0"),
+        ({"sim": {"T": -1.0}}, "sim.T must be > 0"),
+        ({"params": {"mode": "all"}}, "params.mode must be one of"),
+        ({"loss": {"cvar_alpha": 1.0}}, "loss.cvar_alpha must be < 1"),
+        ({"loss": {"effort_weight": -1.0}}, "loss.effort_weight must be >= 0"),
+        ({"train": {"curriculum": [[0]]}}, "train.curriculum"),
+        ({"optimizer": {"learning_rate": float("nan")}}, "optimizer.learning_rate must be finite"),
+    ],
+)
+def test_bad_recipes_are_refused(raw, message):
+    with pytest.raises(ValueError, match=message):
+        validate_recipe(raw)
+
+
+def test_default_recipe_is_valid():
+    r = load_recipe(ROOT / "tuning" / "paper_robust.toml")
+    assert r["params"]["mode"] == "pid9" and r["evaluate"]["n"] >= 1024
+
+
+def test_cli_tune_bad_input(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nbach = 3\n")
+    assert main(["tune", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown key train.bach" in capsys.readouterr().err
+    good = ROOT / "tuning" / "paper_robust.toml"
+    assert main(["tune", "--config", str(good), "--resume", "--out", str(tmp_path / "o")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_checked_in_tuned_gains_beat_the_seed_on_the_large_step(lmi_gains):
+    path = ROOT / "tuning" / "results" / "paper_robust" / "gains.json"
+    tuned = load_gains(path)
+    seed, _ = lmi_gains
+    cfg = ag.SimConfig(T=30.0, save_every=100)
+    prof = ag.scenario("large-step")
+    a = ag.simulate(ag.UAVParams(), seed, prof, ag.Helix(), config=cfg).metrics
+    b = ag.simulate(ag.UAVParams(), tuned, prof, ag.Helix(), config=cfg).metrics
+    assert not bool(b.diverged)
+    assert float(b.rmse[2]) < 0.8 * float(a.rmse[2])
+    report = json.loads((path.parent / "report.json").read_text())
+    assert report["heldout_tuned_gains"]["rmse_z_mean"] < report["heldout_seed_gains"]["rmse_z_mean"]
