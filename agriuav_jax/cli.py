@@ -18,56 +18,40 @@ import numpy as np
 __all__ = ["main", "build_parser"]
 
 
-def _positive_float(name: str):
-    def parse(text: str) -> float:
+def _number(name: str, kind: type, minimum: float, strict: bool):
+    """An argparse type: a finite ``kind`` (int or float) above ``minimum`` (``>`` if strict)."""
+    op = ">" if strict else ">="
+
+    def parse(text: str):
         try:
-            v = float(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and v > 0.0):
-            raise argparse.ArgumentTypeError(f"{name} must be finite and > 0, got {text!r}")
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        if not (math.isfinite(v) and (v > minimum if strict else v >= minimum)):
+            prefix = "finite and " if kind is float else ""
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {prefix}{op} {minimum:g}, got {text!r}"
+            )
         return v
 
     return parse
+
+
+def _positive_float(name: str):
+    return _number(name, float, 0.0, strict=True)
 
 
 def _nonneg_float(name: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and v >= 0.0):
-            raise argparse.ArgumentTypeError(f"{name} must be finite and >= 0, got {text!r}")
-        return v
-
-    return parse
-
-
-def _nonneg_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {text!r}")
-        return v
-
-    return parse
+    return _number(name, float, 0.0, strict=False)
 
 
 def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
-        return v
+    return _number(name, int, 1, strict=False)
 
-    return parse
+
+def _nonneg_int(name: str):
+    return _number(name, int, 0, strict=False)
 
 
 def build_parser() -> argparse.ArgumentParser:

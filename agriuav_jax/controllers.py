@@ -146,8 +146,11 @@ def _gain_times(k: Array, x: Array, gain_ndim: int) -> Array:
     """``K x`` contracting K's last gain axis with x's leading axis; K may carry batch axes."""
     if k.ndim == gain_ndim:  # shared gains: one matmul for the whole batch
         return jnp.matmul(k, x)
-    # per-rollout gains (..., n, *batch): x (n, *batch) broadcast against them
-    return jnp.sum(k * x[(None,) * (gain_ndim - 1)], axis=gain_ndim - 1)
+    # per-rollout gains (..., n, *batch): unrolled over n so every term is an element-wise
+    # product of batch-last arrays (a reduction over a middle axis vectorises poorly on CPUs)
+    lead = (slice(None),) * (gain_ndim - 1)
+    pad = (None,) * (gain_ndim - 1)
+    return sum(k[lead + (j,)] * x[j][pad] for j in range(x.shape[0]))
 
 
 def position_control(

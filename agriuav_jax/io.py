@@ -138,6 +138,16 @@ def _array_field(data: dict, key: str, shape: tuple[int, ...], path) -> np.ndarr
     return arr
 
 
+def _read_json(path: Path, what: str):
+    """Parsed JSON of ``path``; ``ValueError`` naming ``what`` when missing or malformed."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"{what} {path} does not exist") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
+
+
 def load_gains(path: str | os.PathLike) -> Gains:
     """Read a gains JSON file written by :func:`save_gains` (or by hand).
 
@@ -145,12 +155,7 @@ def load_gains(path: str | os.PathLike) -> Gains:
     has the wrong shape, or holds non-finite numbers.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"gains file {path} does not exist") from exc
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"gains file {path} is not valid JSON: {exc}") from exc
+    data = _read_json(path, "gains file")
     if not isinstance(data, dict):
         raise ValueError(f"gains file {path}: expected a JSON object with 'K_pid' and 'K_ts'")
     return Gains(
@@ -167,12 +172,7 @@ def load_mass_profile(path: str | os.PathLike):
     from .mass import MassProfile
 
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"mass file {path} does not exist") from exc
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"mass file {path} is not valid JSON: {exc}") from exc
+    data = _read_json(path, "mass file")
     if not isinstance(data, dict) or set(data) - {"times", "masses"} or len(data) != 2:
         raise ValueError(f'mass file {path}: expected exactly {{"times": [...], "masses": [...]}}')
     try:

@@ -26,6 +26,7 @@ __all__ = [
     "worst_cases",
     "loss_curves",
     "before_after",
+    "tuning_comparison",
 ]
 
 
@@ -220,5 +221,22 @@ def before_after(before: dict, after: dict, title: str = "z error: LMI seed vs t
     np.atleast_1d(axes)[0].legend(loc="best", fontsize="small")
     np.atleast_1d(axes)[-1].set_xlabel("t [s]")
     fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def tuning_comparison(curves: dict[str, list[list[tuple[float, float]]]]) -> Figure:
+    """Held-out loss [m²] against rollouts used, one line per (method, seed)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, (method, runs) in enumerate(curves.items()):
+        for k, run in enumerate(runs):
+            if not run:
+                continue
+            r, loss = zip(*run, strict=True)
+            ax.semilogy(r, loss, f"C{i}", lw=1.0, alpha=0.8, label=method if k == 0 else None)
+    ax.set_xlabel("rollouts used (rollout-equivalents)")
+    ax.set_ylabel("held-out loss [m²]")
+    ax.legend(loc="best")
+    ax.set_title("Held-out loss against budget")
     fig.tight_layout()
     return fig

@@ -44,6 +44,7 @@ __all__ = [
     "LossConfig",
     "batch_loss",
     "make_objective",
+    "make_population_objective",
     "default_optimizer",
     "TrainConfig",
     "train",
@@ -177,6 +178,34 @@ def make_objective(
     return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
 
 
+def make_population_objective(
+    seed_gains, param, loss_cfg, config, reference, params: UAVParams = UAVParams()
+):
+    """Jitted ``value_many(thetas (P, n), times, masses)`` -> ``(losses (P,), (diverged (P,),
+    mean z-RMSE (P,)))``: all P candidates on the same B profiles as one batch of P·B
+    rollouts with per-rollout gains (the fast layout for the derivative-free baselines)."""
+
+    def value_many(thetas, times, masses):
+        n_pop, batch = thetas.shape[0], times.shape[0]
+        gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
+        rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
+        tile = lambda x: jnp.tile(x, (n_pop,) + (1,) * (x.ndim - 1))  # noqa: E731
+        x0 = jnp.concatenate([reference(jnp.zeros(()))[0], jnp.zeros(9)]).astype(times.dtype)
+        sol = batch_rollout(
+            params,
+            Gains(rep(gains.K_pid), rep(gains.K_ts)),
+            MassProfile(tile(times), tile(masses)),
+            reference,
+            x0,
+            config,
+        )
+        m = jax.tree.map(lambda x: x.reshape((n_pop, batch) + x.shape[1:]), sol.metrics)
+        losses = jax.vmap(lambda mm: batch_loss(mm, loss_cfg))(m)
+        return losses, (jnp.sum(m.diverged, axis=1), jnp.mean(m.rmse[..., 2], axis=1))
+
+    return jax.jit(value_many)
+
+
 def make_forward_objective(seed_gains, param, loss_cfg, config, reference, params=UAVParams()):
     """As :func:`make_objective`'s gradient, in forward mode (``jax.jacfwd``): memory does not
     grow with the horizon, cost grows with the number of tuned parameters."""
@@ -208,6 +237,8 @@ class TrainConfig:
       checkpoints.
     - ``curriculum``: ``((step, T), ...)``: the horizon from each step on (static shapes, so
       each phase compiles once); empty for the fixed ``sim.T``.
+    - ``heldout_T`` [s]: horizon of the held-out evaluations (default ``sim.T``); longer than
+      the training horizon, it keeps gains that are unstable over long runs from being chosen.
     """
 
     family: str = "mixed"
@@ -220,6 +251,7 @@ class TrainConfig:
     eval_every: int = 10
     checkpoint_every: int = 10
     curriculum: tuple[tuple[int, float], ...] = ()
+    heldout_T: float | None = None
 
     def __post_init__(self):
         for name in ("batch", "steps", "heldout_n", "eval_every", "checkpoint_every"):
@@ -333,9 +365,10 @@ def train(
             cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference)
         return cfg, cache[cfg]
 
-    full_cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
+    h_T = tc.heldout_T or sim.T
+    full_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
     heldout_value, _ = make_objective(seed_gains, param, loss_cfg, full_cfg, reference)
-    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, sim.T, dtype)
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
 
     def evaluate(th):
         loss, (div, rmse_z) = heldout_value(th, h_times, h_masses)
@@ -490,9 +523,11 @@ def _search(
     """Shared loop of the derivative-free baselines: same minibatches, same budget unit."""
     dtype = jnp.result_type(float)
     cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
-    value, _ = make_objective(seed_gains, param, loss_cfg, cfg, reference)
-    h_value = value
-    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, sim.T, dtype)
+    value_many = make_population_objective(seed_gains, param, loss_cfg, cfg, reference)
+    h_T = tc.heldout_T or sim.T
+    h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
+    h_value, _ = make_objective(seed_gains, param, loss_cfg, h_cfg, reference)
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
     rng = np.random.default_rng(rng_seed)
     history = History()
     best = np.zeros(param.size)
@@ -514,6 +549,8 @@ def _search(
         )
     )
     rollouts, gen = 0.0, 0
+    # about ten held-out evaluations per run, as many as a gradient run of 10 x eval_every steps
+    eval_every = max(tc.eval_every, int(budget // (popsize * tc.batch)) // 10)
     if kind == "cmaes":
         from cmaes import CMA
 
@@ -534,11 +571,12 @@ def _search(
                 np.clip(best + rng.normal(0, sigma, param.size), -param.log_bound, param.log_bound)
                 for _ in range(popsize - 1)
             ] + [best]
-        losses = []
-        for c in cands:
-            loss, (div, _) = value(jnp.asarray(c, dtype), times, masses)
-            loss = float(loss)
-            losses.append(loss if (math.isfinite(loss) and int(div) == 0) else 1e6)
+        # all candidates of a generation in one vectorised call (vmap over theta)
+        c_loss, (c_div, _) = value_many(jnp.asarray(np.stack(cands), dtype), times, masses)
+        losses = [
+            float(v) if (math.isfinite(float(v)) and int(d) == 0) else 1e6
+            for v, d in zip(np.asarray(c_loss), np.asarray(c_div), strict=True)
+        ]
         rollouts += len(cands) * tc.batch
         if kind == "cmaes":
             opt.tell(list(zip(cands, losses, strict=True)))
@@ -549,7 +587,7 @@ def _search(
         gen += 1
         h_loss = h_rmse = float("nan")
         h_div = -1
-        if gen % tc.eval_every == 0 or rollouts + popsize * tc.batch > budget:
+        if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
             hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses)
             h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
             if h_div == 0 and h_loss < best_heldout:
@@ -573,68 +611,19 @@ def _search(
     return jnp.asarray(best_theta, dtype), history
 
 
-def cmaes_search(
-    seed_gains,
-    param,
-    loss_cfg,
-    sim,
-    tc,
-    reference,
-    *,
-    budget: float,
-    popsize: int = 8,
-    sigma: float = 0.3,
-    rng_seed: int = 0,
-    progress=None,
-):
+def cmaes_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
     """CMA-ES (the ``cmaes`` library) on θ within the bounds, one minibatch per generation
-    (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent."""
-    return _search(
-        "cmaes",
-        seed_gains,
-        param,
-        loss_cfg,
-        sim,
-        tc,
-        reference,
-        budget=budget,
-        popsize=popsize,
-        sigma=sigma,
-        rng_seed=rng_seed,
-        progress=progress,
-    )
+    (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent.
+    Keywords: ``budget`` (rollouts), ``popsize`` (8), ``sigma`` (0.3), ``rng_seed``,
+    ``progress``."""
+    return _search("cmaes", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)
 
 
-def random_search(
-    seed_gains,
-    param,
-    loss_cfg,
-    sim,
-    tc,
-    reference,
-    *,
-    budget: float,
-    popsize: int = 8,
-    sigma: float = 0.3,
-    rng_seed: int = 0,
-    progress=None,
-):
+def random_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
     """(1 + λ) random search: Gaussian perturbations of the incumbent, kept when better on
-    the generation's minibatch; same bounds, batches and budget unit as :func:`cmaes_search`."""
-    return _search(
-        "random",
-        seed_gains,
-        param,
-        loss_cfg,
-        sim,
-        tc,
-        reference,
-        budget=budget,
-        popsize=popsize,
-        sigma=sigma,
-        rng_seed=rng_seed,
-        progress=progress,
-    )
+    the generation's minibatch; same bounds, batches, budget unit and keywords as
+    :func:`cmaes_search`."""
+    return _search("random", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)
 
 
 def recipe_digest(recipe: dict) -> str:
@@ -695,6 +684,7 @@ def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: i
         heldout_seed=r["heldout"]["seed"],
         eval_every=r["heldout"]["eval_every"],
         checkpoint_every=r["run"]["checkpoint_every"],
+        heldout_T=r["heldout"]["T"] or None,
         curriculum=tuple((int(s), float(t)) for s, t in r["train"]["curriculum"]),
     )
     opt = default_optimizer(r["optimizer"]["learning_rate"], r["optimizer"]["clip_norm"])

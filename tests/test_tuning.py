@@ -1,10 +1,8 @@
 """Tuning (issue 4): loss gradients, a short run, resume, the guard, recipes, checked-in gains."""
 
-import dataclasses
 import json
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -29,10 +27,13 @@ def small(tc_kw=None, sim_T=1.0):
 def test_loss_gradient_matches_finite_differences(lmi_gains):
     gains, _ = lmi_gains
     param = tn.GainParametrization(tune_ts_scale=True)
-    for lc in (tn.LossConfig(), tn.LossConfig(effort_weight=0.01, premise_weight=1.0,
-                                              cvar_alpha=0.5)):
-        value, vg = tn.make_objective(gains, param, lc, ag.SimConfig(T=0.5, save_every=50),
-                                      ag.Helix())
+    for lc in (
+        tn.LossConfig(),
+        tn.LossConfig(effort_weight=0.01, premise_weight=1.0, cvar_alpha=0.5),
+    ):
+        value, vg = tn.make_objective(
+            gains, param, lc, ag.SimConfig(T=0.5, save_every=50), ag.Helix()
+        )
         times, masses = tn._profiles("mixed", 4, 2, 0.5, jnp.float64)
         theta = jnp.linspace(-0.2, 0.3, param.size)
         (loss, _), grad = vg(theta, times, masses)
@@ -42,8 +43,9 @@ def test_loss_gradient_matches_finite_differences(lmi_gains):
             fd = (value(theta + e, times, masses)[0] - value(theta - e, times, masses)[0]) / (2 * h)
             assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-9), i
     # forward mode gives the same gradient
-    _, fg = tn.make_forward_objective(gains, param, lc, ag.SimConfig(T=0.5, save_every=50),
-                                      ag.Helix())
+    _, fg = tn.make_forward_objective(
+        gains, param, lc, ag.SimConfig(T=0.5, save_every=50), ag.Helix()
+    )
     np.testing.assert_allclose(fg(theta, times, masses)[1], grad, rtol=1e-8)
 
 
@@ -64,8 +66,9 @@ def test_parametrization_preserves_signs_and_bounds(lmi_gains):
 def test_short_tuning_lowers_heldout_loss(lmi_gains):
     gains, _ = lmi_gains
     param, lc, sim, tc = small({"steps": 8}, sim_T=2.0)
-    best, hist = tn.train(gains, param, lc, sim, tc, ag.Helix(),
-                          optimizer=tn.default_optimizer(0.2))
+    best, hist = tn.train(
+        gains, param, lc, sim, tc, ag.Helix(), optimizer=tn.default_optimizer(0.2)
+    )
     held = [r["heldout_loss"] for r in hist.rows if np.isfinite(r["heldout_loss"])]
     assert held[-1] < 0.9 * held[0]
     assert not np.allclose(best, 0.0)
@@ -77,18 +80,32 @@ def test_resume_equals_uninterrupted(tmp_path, lmi_gains):
     full_theta, full = tn.train(gains, param, lc, sim, tc, ag.Helix(), recipe_id="r")
     ck = tmp_path / "checkpoint.npz"
     tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, recipe_id="r", stop_after=3)
-    theta, resumed = tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck,
-                              resume=True, recipe_id="r")
+    theta, resumed = tn.train(
+        gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True, recipe_id="r"
+    )
     np.testing.assert_allclose(theta, full_theta, rtol=1e-12, atol=1e-14)
     assert [r["step"] for r in resumed.rows] == [r["step"] for r in full.rows]
-    np.testing.assert_allclose([r["train_loss"] for r in resumed.rows[1:]],
-                               [r["train_loss"] for r in full.rows[1:]], rtol=1e-12)
+    np.testing.assert_allclose(
+        [r["train_loss"] for r in resumed.rows[1:]],
+        [r["train_loss"] for r in full.rows[1:]],
+        rtol=1e-12,
+    )
     with pytest.raises(ValueError, match="another recipe"):
-        tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True,
-                 recipe_id="other")
+        tn.train(
+            gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True, recipe_id="other"
+        )
     with pytest.raises(ValueError, match="no checkpoint"):
-        tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=tmp_path / "none.npz",
-                 resume=True, recipe_id="r")
+        tn.train(
+            gains,
+            param,
+            lc,
+            sim,
+            tc,
+            ag.Helix(),
+            checkpoint=tmp_path / "none.npz",
+            resume=True,
+            recipe_id="r",
+        )
 
 
 def test_guard_rejects_a_step_into_instability(lmi_gains):
@@ -159,4 +176,7 @@ def test_checked_in_tuned_gains_beat_the_seed_on_the_large_step(lmi_gains):
     assert not bool(b.diverged)
     assert float(b.rmse[2]) < 0.8 * float(a.rmse[2])
     report = json.loads((path.parent / "report.json").read_text())
-    assert report["heldout_tuned_gains"]["rmse_z_mean"] < report["heldout_seed_gains"]["rmse_z_mean"]
+    seed_z, tuned_z = (
+        report[k]["rmse_z_mean"] for k in ("heldout_seed_gains", "heldout_tuned_gains")
+    )
+    assert tuned_z < seed_z

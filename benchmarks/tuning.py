@@ -1,0 +1,237 @@
+"""Gradient tuning against CMA-ES and random search at equal budget, and the gradient's cost.
+
+Usage::
+
+    python benchmarks/tuning.py [--seeds 5] [--steps 30] [--batch 16] [--T 5] [--no-doc]
+
+For each seed: Adam (``agriuav_jax.tuning.train``), CMA-ES (the ``cmaes`` library) and
+(1 + λ) random search, from the same LMI seed gains, same parametrisation and bounds, same
+minibatch sequence; the baselines get 5× the gradient run's budget, counted in
+rollout-equivalents (a value-and-gradient counts at the cost multiple measured here).
+Reports held-out mean and p95 z-RMSE, diverged rate, rollouts used and wall time (median and
+spread over seeds), whether Adam reaches CMA-ES's final held-out loss within 1/5 of CMA-ES's
+budget, and the cost and peak memory of one value-and-gradient on 256 profiles of 50 s.
+Writes ``docs/tuning.md``'s measured block and ``docs/figures/tuning_heldout.png``.
+"""
+
+from __future__ import annotations
+
+import os
+
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
+    )
+
+import argparse  # noqa: E402
+import re  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import agriuav_jax as ag  # noqa: E402
+from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax import plots  # noqa: E402
+from agriuav_jax import tuning as tn  # noqa: E402
+
+BEGIN, END = "<!-- tuning:begin -->", "<!-- tuning:end -->"
+ROOT = Path(__file__).parents[1]
+
+
+def cost_ratio(gains, batch: int, T: float) -> tuple[float, float, float]:
+    """(value-and-grad time / value time, value time [s], vg time [s]) on one minibatch."""
+    param, lc = tn.GainParametrization(), tn.LossConfig()
+    cfg = ag.SimConfig(T=T, save_every=tn._block_len(T, 1e-3))
+    value, vg = tn.make_objective(gains, param, lc, cfg, ag.Helix())
+    th = param.init().astype(jnp.float32)
+    times, masses = tn._profiles("mixed", batch, 1, T, jnp.float32)
+    jax.block_until_ready(value(th, times, masses))
+    jax.block_until_ready(vg(th, times, masses))
+    tv = min(_timed(value, th, times, masses) for _ in range(2))
+    tg = min(_timed(vg, th, times, masses) for _ in range(2))
+    return tg / tv, tv, tg
+
+
+def _timed(f, *args) -> float:
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    return time.perf_counter() - t0
+
+
+def memory_child() -> None:
+    """Run in a fresh process: one value-and-gradient, 256 profiles, 50 s; print peak RSS."""
+    gains = ag.synthesize()[0]
+    ratio, tv, tg = cost_ratio(gains, 256, 50.0)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{ratio} {tv} {tg} {peak_mb}")
+
+
+def heldout(gains, theta, param, n=1024, T=50.0):
+    prof, _ = mc.sample_profiles("mixed", n, 20_000, T=T)
+    res = mc.run(
+        param.gains(gains, theta), prof, ag.Helix(), config=ag.SimConfig(T=T, save_every=100)
+    )
+    z = np.asarray(res.metrics.rmse)[:, 2]
+    return (
+        float(z.mean()),
+        float(np.percentile(z, 95)),
+        float(np.asarray(res.metrics.diverged).mean()),
+    )
+
+
+def main() -> None:
+    if "--memory-child" in sys.argv:
+        memory_child()
+        return
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--T", type=float, default=5.0, help="training horizon [s]")
+    ap.add_argument("--eval-n", type=int, default=1024)
+    ap.add_argument("--no-doc", action="store_true")
+    args = ap.parse_args()
+
+    gains = ag.synthesize()[0]
+    ratio, tv, tg = cost_ratio(gains, args.batch, args.T)
+    param, lc = tn.GainParametrization(), tn.LossConfig()
+    sim = ag.SimConfig(T=args.T, save_every=tn._block_len(args.T, 1e-3))
+    results = {"adam": [], "cmaes": [], "random": []}
+    curves = {"adam": [], "cmaes": [], "random": []}
+    for seed in range(args.seeds):
+        tc = tn.TrainConfig(
+            batch=args.batch,
+            steps=args.steps,
+            seed=1000 * seed,
+            heldout_n=128,
+            heldout_seed=10_000,
+            eval_every=3,
+            heldout_T=50.0,
+        )
+        budget_adam = args.steps * args.batch * ratio
+        for method in results:
+            t0 = time.perf_counter()
+            if method == "adam":
+                theta, hist = tn.train(
+                    gains,
+                    param,
+                    lc,
+                    sim,
+                    tc,
+                    ag.Helix(),
+                    optimizer=tn.default_optimizer(0.08),
+                    grad_cost=ratio,
+                )
+            else:
+                search = tn.cmaes_search if method == "cmaes" else tn.random_search
+                theta, hist = search(
+                    gains,
+                    param,
+                    lc,
+                    sim,
+                    tc,
+                    ag.Helix(),
+                    budget=5 * budget_adam,
+                    popsize=8,
+                    sigma=0.3,
+                    rng_seed=seed,
+                )
+            wall = time.perf_counter() - t0
+            mean, p95, div = heldout(gains, theta, param, n=args.eval_n)
+            results[method].append(
+                {
+                    "mean": mean,
+                    "p95": p95,
+                    "div": div,
+                    "wall": wall,
+                    "rollouts": hist.rows[-1]["rollouts"],
+                }
+            )
+            curves[method].append(
+                [
+                    (r["rollouts"], r["heldout_loss"])
+                    for r in hist.rows
+                    if np.isfinite(r["heldout_loss"])
+                ]
+            )
+            print(seed, method, results[method][-1], flush=True)
+
+    seed_mean, seed_p95, seed_div = heldout(gains, param.init(), param, n=args.eval_n)
+    # does Adam reach CMA-ES's final held-out (monitoring) loss within 1/5 of CMA-ES's budget?
+    reach = []
+    for a, c in zip(curves["adam"], curves["cmaes"], strict=True):
+        target, budget_c = c[-1][1], c[-1][0]
+        hit = [r for r, l in a if l <= target]
+        reach.append(hit[0] / budget_c if hit else float("inf"))
+
+    child = subprocess.run(
+        [sys.executable, __file__, "--memory-child"], capture_output=True, text=True, check=True
+    )
+    m_ratio, m_tv, m_tg, m_peak = (float(x) for x in child.stdout.split()[-4:])
+
+    fmt_reach = ["never" if not np.isfinite(x) else f"{x:.2f}" for x in reach]
+
+    def med(xs):
+        xs = np.asarray(xs, float)
+        return f"{np.median(xs):.4g} [{xs.min():.4g}, {xs.max():.4g}]"
+
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')} on {os.cpu_count()} CPU cores, "
+        f"{len(jax.devices())} JAX devices, JAX {jax.__version__}, float32.",
+        f"Command: `python benchmarks/tuning.py --seeds {args.seeds} --steps {args.steps} "
+        f"--batch {args.batch} --T {args.T:g}`",
+        "",
+        f"Training: mixed profiles, {args.batch} per minibatch, T = {args.T:g} s; Adam "
+        f"{args.steps} steps (lr 0.08, clip 1); held-out monitoring on 128 profiles of 50 s; "
+        f"CMA-ES and random search (population 8, "
+        f"σ = 0.3) get 5× Adam's budget. One value-and-gradient = {ratio:.1f} forward batches "
+        f"(measured here: {tv:.3f} s vs {tg:.3f} s). Held-out: {args.eval_n} mixed profiles of "
+        "50 s from another seed. Median [min, max] over "
+        f"{args.seeds} seeds.",
+        "",
+        "| method | held-out mean z-RMSE [m] | p95 z-RMSE [m] | diverged rate | rollouts used "
+        "| wall [s] |",
+        "|---|---|---|---|---|---|",
+        f"| LMI seed (no tuning) | {seed_mean:.4g} | {seed_p95:.4g} | {seed_div:.3g} | 0 | 0 |",
+    ]
+    for method, rs in results.items():
+        lines.append(
+            f"| {method} | {med([r['mean'] for r in rs])} | {med([r['p95'] for r in rs])} "
+            f"| {med([r['div'] for r in rs])} | {med([r['rollouts'] for r in rs])} "
+            f"| {med([r['wall'] for r in rs])} |"
+        )
+    best_adam = np.median([r["mean"] for r in results["adam"]])
+    lines += [
+        "",
+        f"- Mean z-RMSE reduction of Adam against the seed: {1 - best_adam / seed_mean:.1%} "
+        "(median over seeds).",
+        f"- Budget Adam needs to reach CMA-ES's final monitoring loss, as a fraction of CMA-ES's "
+        f"budget, per seed: {', '.join(fmt_reach)}.",
+        f"- One value-and-gradient on 256 profiles of 50 s at 1 kHz: {m_ratio:.1f}× one forward "
+        f"batch ({m_tv:.2f} s vs {m_tg:.2f} s), peak RSS {m_peak / 1024:.2f} GB (fresh process).",
+        "",
+    ]
+    text = "\n".join(lines)
+    print(text)
+    fig = plots.tuning_comparison(curves)
+    plots.save_figure(fig, ROOT / "docs" / "figures" / "tuning_heldout.png")
+    if not args.no_doc:
+        doc = ROOT / "docs" / "tuning.md"
+        old = doc.read_text()
+        block = f"{BEGIN}\n{text}{END}"
+        new = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, old, flags=re.S)
+        doc.write_text(new)
+        print(f"wrote {doc}")
+
+
+if __name__ == "__main__":
+    main()
