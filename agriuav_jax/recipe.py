@@ -28,6 +28,7 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "n": (int, 256),
         "seed": (int, 10_000),
         "eval_every": (int, 10),
+        "T": (float, 0.0),  # held-out horizon [s]; 0: the training horizon
     },
     "evaluate": {"n": (int, 1024), "seed": (int, 20_000), "T": (float, 50.0)},
     "loss": {
@@ -68,6 +69,7 @@ _POSITIVE = {
 _NONNEG = {
     ("train", "seed"),
     ("heldout", "seed"),
+    ("heldout", "T"),
     ("evaluate", "seed"),
     ("loss", "effort_weight"),
     ("loss", "premise_weight"),

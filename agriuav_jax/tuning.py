@@ -479,7 +479,7 @@ def _block_len(T: float, dt: float) -> int:
 
 #: Cost of one reverse-mode value-and-gradient in forward batches, measured by
 #: ``benchmarks/tuning.py`` (which passes its own measurement to the runs it compares).
-GRAD_COST = {"reverse": 3.0}
+GRAD_COST = {"reverse": 10.8}  # 16 profiles of 5 s, 2-core CPU (docs/tuning.md)
 
 
 def _grad_cost(mode: str, n_params: int) -> float:
@@ -515,9 +515,9 @@ def _search(
     reference,
     *,
     budget: float,
-    popsize: int,
-    sigma: float,
-    rng_seed: int,
+    popsize: int = 8,
+    sigma: float = 0.3,
+    rng_seed: int = 0,
     progress=None,
 ):
     """Shared loop of the derivative-free baselines: same minibatches, same budget unit."""

@@ -169,7 +169,9 @@ def main() -> None:
     # does Adam reach CMA-ES's final held-out (monitoring) loss within 1/5 of CMA-ES's budget?
     reach = []
     for a, c in zip(curves["adam"], curves["cmaes"], strict=True):
-        target, budget_c = c[-1][1], c[-1][0]
+        # CMA-ES's best monitoring loss (its returned theta), not its last evaluation, which
+        # can be of a mean that diverges on a held-out profile
+        target, budget_c = min(loss for _, loss in c), c[-1][0]
         hit = [r for r, l in a if l <= target]
         reach.append(hit[0] / budget_c if hit else float("inf"))
 
@@ -214,7 +216,7 @@ def main() -> None:
         "",
         f"- Mean z-RMSE reduction of Adam against the seed: {1 - best_adam / seed_mean:.1%} "
         "(median over seeds).",
-        f"- Budget Adam needs to reach CMA-ES's final monitoring loss, as a fraction of CMA-ES's "
+        f"- Budget Adam needs to reach CMA-ES's best monitoring loss, as a fraction of CMA-ES's "
         f"budget, per seed: {', '.join(fmt_reach)}.",
         f"- One value-and-gradient on 256 profiles of 50 s at 1 kHz: {m_ratio:.1f}× one forward "
         f"batch ({m_tv:.2f} s vs {m_tg:.2f} s), peak RSS {m_peak / 1024:.2f} GB (fresh process).",

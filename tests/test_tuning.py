@@ -180,3 +180,28 @@ def test_checked_in_tuned_gains_beat_the_seed_on_the_large_step(lmi_gains):
         report[k]["rmse_z_mean"] for k in ("heldout_seed_gains", "heldout_tuned_gains")
     )
     assert tuned_z < seed_z
+
+
+def test_population_objective_equals_one_candidate_at_a_time(lmi_gains):
+    gains, _ = lmi_gains
+    param, lc = tn.GainParametrization(), tn.LossConfig(cvar_alpha=0.5)
+    cfg = ag.SimConfig(T=0.5, save_every=50)
+    value, _ = tn.make_objective(gains, param, lc, cfg, ag.Helix())
+    many = tn.make_population_objective(gains, param, lc, cfg, ag.Helix())
+    times, masses = tn._profiles("mixed", 4, 3, 0.5, jnp.float64)
+    thetas = jnp.asarray(np.random.default_rng(0).normal(0, 0.5, (3, param.size)))
+    losses, (div, _) = many(thetas, times, masses)
+    for i in range(3):
+        assert float(losses[i]) == pytest.approx(
+            float(value(thetas[i], times, masses)[0]), rel=1e-12
+        )
+    assert div.shape == (3,)
+
+
+def test_cmaes_and_random_search_spend_the_budget(lmi_gains):
+    gains, _ = lmi_gains
+    param, lc, sim, tc = small(sim_T=0.5)
+    for search in (tn.cmaes_search, tn.random_search):
+        theta, hist = search(gains, param, lc, sim, tc, ag.Helix(), budget=100, popsize=4)
+        assert hist.rows[-1]["rollouts"] <= 100 and len(hist.rows) > 1
+        assert np.all(np.abs(np.asarray(theta)) <= param.log_bound)
