@@ -13,7 +13,7 @@ functions), and reports the largest differences of the metrics. Writes the block
 from __future__ import annotations
 
 import argparse
-import re
+import sys
 import time
 from pathlib import Path
 
@@ -24,7 +24,8 @@ import agriuav_jax as ag
 from agriuav_jax import montecarlo as mc
 from agriuav_jax.paper import run_scenarios
 
-BEGIN, END = "<!-- precision:begin -->", "<!-- precision:end -->"
+sys.path.insert(0, str(Path(__file__).parent))
+from _docblock import write_block  # noqa: E402
 
 
 def roll_err(m: dict) -> float:
@@ -82,20 +83,9 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if not args.no_doc:
-        old = args.doc.read_text()
-        block = f"{BEGIN}\n{text}{END}"
-        if BEGIN in old:
-            new = re.sub(
-                re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, old, flags=re.S
-            )
-        else:
-            new = (
-                old.rstrip()
-                + "\n\n## Float32 against float64 (`benchmarks/precision.py`)\n\n"
-                + block
-                + "\n"
-            )
-        args.doc.write_text(new)
+        write_block(
+            args.doc, "precision", text, "## Float32 against float64 (`benchmarks/precision.py`)"
+        )
         print(f"wrote {args.doc}")
 
 

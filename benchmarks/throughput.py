@@ -39,7 +39,6 @@ except ImportError:
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import platform  # noqa: E402
-import re  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -52,9 +51,8 @@ import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _docblock import write_block  # noqa: E402
 from numpy_reference import NumpyClosedLoop, helix, mass_at  # noqa: E402
-
-BEGIN, END = "<!-- throughput:begin -->", "<!-- throughput:end -->"
 
 
 def f32(gains: ag.Gains) -> ag.Gains:
@@ -238,18 +236,6 @@ def crazyflow_run(batch: int, T: float) -> dict | str:
         return f"failed: {exc.__class__.__name__}: {exc}"
 
 
-def write_doc(text: str, path: Path) -> None:
-    block = f"{BEGIN}\n{text}{END}"
-    old = path.read_text() if path.exists() else "# Performance\n"
-    if BEGIN in old:
-        new = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, old, flags=re.S)
-    else:
-        new = old.rstrip() + "\n\n" + block + "\n"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(new)
-    os.replace(tmp, path)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -342,7 +328,7 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if not args.no_doc:
-        write_doc(text, args.doc)
+        write_block(args.doc, "throughput", text, "## Throughput (`benchmarks/throughput.py`)")
         print(f"wrote {args.doc}")
 
 

@@ -25,7 +25,6 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     )
 
 import argparse  # noqa: E402
-import re  # noqa: E402
 import resource  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -41,7 +40,9 @@ from agriuav_jax import montecarlo as mc  # noqa: E402
 from agriuav_jax import plots  # noqa: E402
 from agriuav_jax import tuning as tn  # noqa: E402
 
-BEGIN, END = "<!-- tuning:begin -->", "<!-- tuning:end -->"
+sys.path.insert(0, str(Path(__file__).parent))
+from _docblock import write_block  # noqa: E402
+
 ROOT = Path(__file__).parents[1]
 
 
@@ -227,12 +228,8 @@ def main() -> None:
     fig = plots.tuning_comparison(curves)
     plots.save_figure(fig, ROOT / "docs" / "figures" / "tuning_heldout.png")
     if not args.no_doc:
-        doc = ROOT / "docs" / "tuning.md"
-        old = doc.read_text()
-        block = f"{BEGIN}\n{text}{END}"
-        new = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: block, old, flags=re.S)
-        doc.write_text(new)
-        print(f"wrote {doc}")
+        write_block(ROOT / "docs" / "tuning.md", "tuning", text)
+        print("wrote docs/tuning.md")
 
 
 if __name__ == "__main__":
