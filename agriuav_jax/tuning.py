@@ -24,7 +24,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -37,7 +36,7 @@ from .controllers import Gains
 from .mass import MassProfile
 from .montecarlo import FamilyConfig, sample_profiles
 from .params import UAVParams
-from .simulate import SimConfig, batch_rollout
+from .simulate import SimConfig, batch_rollout, initial_state
 
 __all__ = [
     "GainParametrization",
@@ -169,7 +168,7 @@ def make_objective(
 
     def objective(theta, times, masses):
         gains = param.gains(seed_gains, theta)
-        x0 = jnp.concatenate([reference(jnp.zeros(()))[0], jnp.zeros(9)]).astype(times.dtype)
+        x0 = initial_state(reference, times.dtype)
         sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
         m = sol.metrics
         aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
@@ -190,7 +189,7 @@ def make_population_objective(
         gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
         rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
         tile = lambda x: jnp.tile(x, (n_pop,) + (1,) * (x.ndim - 1))  # noqa: E731
-        x0 = jnp.concatenate([reference(jnp.zeros(()))[0], jnp.zeros(9)]).astype(times.dtype)
+        x0 = initial_state(reference, times.dtype)
         sol = batch_rollout(
             params,
             Gains(rep(gains.K_pid), rep(gains.K_ts)),
@@ -269,9 +268,6 @@ class History:
     """Rows of ``history.csv`` (one per step) and the held-out evaluations."""
 
     rows: list[dict] = dataclasses.field(default_factory=list)
-
-    def to_json(self) -> list[dict]:
-        return self.rows
 
 
 def _profiles(family, n, seed, T, dtype):
@@ -629,11 +625,6 @@ def random_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
 def recipe_digest(recipe: dict) -> str:
     """A short stable hash of a recipe (what a checkpoint is tied to)."""
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def wall_clock() -> float:
-    """``time.perf_counter`` (kept here so callers time runs the same way)."""
-    return time.perf_counter()
 
 
 def evaluate_gains(gains: Gains, recipe: dict, reference) -> dict:
