@@ -557,7 +557,7 @@ def cmd_tune(args) -> int:
             recipe["baseline"]["budget_multiple"]
             * tc.steps
             * tc.batch
-            * tuning.GRAD_COST["reverse"]
+            * tuning.gradient_cost(recipe["run"]["grad_mode"], param.size)
         )
         bar.total = max(1, int(budget // (recipe["baseline"]["popsize"] * tc.batch)))
         search = tuning.cmaes_search if args.method == "cmaes" else tuning.random_search
@@ -586,6 +586,11 @@ def cmd_tune(args) -> int:
 
     report = {
         "method": args.method,
+        "grad_mode": (
+            tuning.resolve_grad_mode(recipe["run"]["grad_mode"], param.size)
+            if args.method == "adam"
+            else None
+        ),
         "recipe": str(args.config),
         "recipe_id": rid,
         "steps": tc.steps,

@@ -38,7 +38,7 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
     },
     "params": {"mode": (str, "pid9"), "tune_ts_scale": (bool, False), "log_bound": (float, 1.6)},
     "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},
-    "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "reverse")},
+    "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "auto")},
     "baseline": {"popsize": (int, 8), "sigma": (float, 0.3), "budget_multiple": (float, 1.0)},
 }
 
@@ -47,7 +47,7 @@ _CHOICES = {
     ("train", "family"): ("step", "ramp", "spray", "drop", "mixed"),
     ("heldout", "family"): ("step", "ramp", "spray", "drop", "mixed"),
     ("params", "mode"): ("pid9", "full"),
-    ("run", "grad_mode"): ("reverse", "forward"),
+    ("run", "grad_mode"): ("auto", "reverse", "forward"),
 }
 _POSITIVE = {
     ("sim", "T"),

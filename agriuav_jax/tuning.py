@@ -47,6 +47,8 @@ __all__ = [
     "default_optimizer",
     "TrainConfig",
     "train",
+    "gradient_cost",
+    "resolve_grad_mode",
     "cmaes_search",
     "random_search",
     "History",
@@ -58,7 +60,11 @@ class GainParametrization:
     """``K_pid = K_seed ⊙ exp(θ)`` around the seed gains, with ``|θ| <= log_bound``.
 
     - ``mode``: ``"pid9"`` (θ (9,): k_p, k_d, k_i of x, y, z; the other entries of K_pid stay
-      zero) or ``"full"`` (θ (27,): every entry of K_pid scales its seed entry).
+      zero) or ``"full"`` (θ (27,), one per entry of K_pid: a nonzero seed entry is scaled by
+      ``exp(θ)`` as in ``pid9``; an entry that is zero in the seed (below 1e-6 of its column's
+      largest: the cross-axis couplings of the per-axis LMI seed) becomes
+      ``θ · max_i |K_seed[i, j]|``, an additive coupling in units of its column's seed gain,
+      of either sign, zero at θ = 0).
     - ``tune_ts_scale``: append one θ that scales all of K_ts by ``exp(θ)``.
     - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed).
     """
@@ -101,7 +107,11 @@ class GainParametrization:
             mask = mask.at[jnp.arange(3), 6 + jnp.arange(3)].set(1.0)
             k_pid = k_seed * mask * scale
         else:
-            k_pid = k_seed * jnp.exp(theta[:27].reshape(3, 9))
+            th = theta[:27].reshape(3, 9)
+            col = jnp.max(jnp.abs(k_seed), axis=0, keepdims=True)  # (1, 9) column scale
+            # the LMI's structural zeros come out as ~1e-17, not 0: judge them relatively
+            coupling = jnp.abs(k_seed) <= 1e-6 * col
+            k_pid = jnp.where(coupling, th * col, k_seed * jnp.exp(th))
         k_ts = jnp.asarray(seed.K_ts)
         if self.tune_ts_scale:
             k_ts = k_ts * jnp.exp(theta[-1])
@@ -206,13 +216,23 @@ def make_population_objective(
 
 
 def make_forward_objective(seed_gains, param, loss_cfg, config, reference, params=UAVParams()):
-    """As :func:`make_objective`'s gradient, in forward mode (``jax.jacfwd``): memory does not
-    grow with the horizon, cost grows with the number of tuned parameters."""
+    """As :func:`make_objective`, the gradient in forward mode: one rollout carries the primal
+    and one tangent per tuned parameter (``vmap`` of ``jvp``), so memory does not grow with the
+    horizon and cost grows with the number of parameters (:data:`GRAD_COST`)."""
     value, _ = make_objective(seed_gains, param, loss_cfg, config, reference, params)
+    objective = value.__wrapped__
 
     def vg(theta, times, masses):
-        loss, aux = value(theta, times, masses)
-        grad = jax.jacfwd(lambda th: value(th, times, masses)[0])(theta)
+        # One rollout carrying the n tangents of the unit directions beside the primal (vmap
+        # of jvp: the primal is computed once, the tangents as one (n, ...) batch).
+        def directional(v):
+            loss, dloss, aux = jax.jvp(
+                lambda th: objective(th, times, masses), (theta,), (v,), has_aux=True
+            )
+            return loss, aux, dloss
+
+        basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+        loss, aux, grad = jax.vmap(directional, out_axes=(None, None, 0))(basis)
         return (loss, aux), grad
 
     return value, jax.jit(vg)
@@ -318,7 +338,7 @@ def train(
     reference,
     *,
     optimizer: optax.GradientTransformation | None = None,
-    grad_mode: str = "reverse",
+    grad_mode: str = "auto",
     grad_cost: float | None = None,
     checkpoint: Path | None = None,
     resume: bool = False,
@@ -334,9 +354,10 @@ def train(
     factor on the updates halves (it grows back by 1.25× per accepted step, up to 1). Else θ
     is accepted and updated.
 
-    **Arguments:** ``grad_mode``: ``"reverse"`` (checkpointed scan) or ``"forward"``
-    (``jax.jacfwd``, for few parameters); ``grad_cost``: the cost of one value-and-gradient in
-    forward batches, for the rollout budget (default :data:`GRAD_COST`); ``checkpoint``: path
+    **Arguments:** ``grad_mode``: ``"reverse"`` (checkpointed scan), ``"forward"`` (one
+    tangent per parameter) or ``"auto"`` (the cheaper by :func:`gradient_cost`);
+    ``grad_cost``: the cost of one value-and-gradient in forward batches, for the rollout
+    budget (default :func:`gradient_cost`); ``checkpoint``: path
     of the atomic checkpoint written every ``tc.checkpoint_every`` steps; ``resume``: continue
     from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step.
 
@@ -347,9 +368,8 @@ def train(
     """
     optimizer = optimizer or default_optimizer()
     dtype = jnp.result_type(float)
-    if grad_mode not in ("reverse", "forward"):
-        raise ValueError(f"grad_mode must be 'reverse' or 'forward', got {grad_mode!r}")
-    cost = grad_cost if grad_cost is not None else _grad_cost(grad_mode, param.size)
+    grad_mode = resolve_grad_mode(grad_mode, param.size)
+    cost = grad_cost if grad_cost is not None else gradient_cost(grad_mode, param.size)
     maker = make_objective if grad_mode == "reverse" else make_forward_objective
     phases = sorted(tc.curriculum) or [(0, sim.T)]
     cache: dict = {}
@@ -473,15 +493,34 @@ def _block_len(T: float, dt: float) -> int:
     return 1
 
 
-#: Cost of one reverse-mode value-and-gradient in forward batches, measured by
-#: ``benchmarks/tuning.py`` (which passes its own measurement to the runs it compares).
-GRAD_COST = {"reverse": 10.8}  # 16 profiles of 5 s, 2-core CPU (docs/tuning.md)
+#: Cost of one value-and-gradient in forward batches on the project's 2-core CPU, measured by
+#: ``benchmarks/tuning.py`` on minibatches of 16 profiles of 5 s (``docs/tuning.md``; the
+#: benchmark passes its own fresh measurement to the runs it compares). Reverse mode costs the
+#: same for any number of tuned parameters; forward mode one forward pass plus
+#: ``forward_per_param`` per parameter (fitted at 9 parameters: 8.2; at 27 it measured 15.4,
+#: not 22.6, so the model over-counts forward mode for many parameters, where "auto" takes
+#: reverse mode anyway).
+GRAD_COST = {"reverse": 13.3, "forward_per_param": 0.8}
 
 
-def _grad_cost(mode: str, n_params: int) -> float:
+def gradient_cost(mode: str, n_params: int) -> float:
+    """Rollout-equivalents of one value-and-gradient in ``mode`` with ``n_params`` tuned
+    parameters (:data:`GRAD_COST`); the budgets of the derivative-free baselines use it."""
+    mode = resolve_grad_mode(mode, n_params)
     if mode == "reverse":
         return GRAD_COST["reverse"]
-    return 1.0 + n_params  # a forward pass plus one tangent per parameter
+    return 1.0 + GRAD_COST["forward_per_param"] * n_params
+
+
+def resolve_grad_mode(mode: str, n_params: int) -> str:
+    """``"reverse"`` or ``"forward"``; ``"auto"`` is the cheaper of the two by
+    :data:`GRAD_COST` (forward for the 9 PID gains, reverse for the 27 entries of K_pid)."""
+    if mode not in ("reverse", "forward", "auto"):
+        raise ValueError(f"grad_mode must be 'reverse', 'forward' or 'auto', got {mode!r}")
+    if mode == "auto":
+        forward = 1.0 + GRAD_COST["forward_per_param"] * n_params
+        return "forward" if forward < GRAD_COST["reverse"] else "reverse"
+    return mode
 
 
 def _row(step, loss, h_loss, h_rmse, gnorm, ok, div, h_div, theta, param, rollouts) -> dict:

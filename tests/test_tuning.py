@@ -49,6 +49,21 @@ def test_loss_gradient_matches_finite_differences(lmi_gains):
     np.testing.assert_allclose(fg(theta, times, masses)[1], grad, rtol=1e-8)
 
 
+def test_auto_grad_mode_takes_the_cheaper_by_the_measured_costs():
+    cost = tn.GRAD_COST
+    for n in (1, 9, 10, 27, 28):
+        forward = 1.0 + cost["forward_per_param"] * n
+        expect = "forward" if forward < cost["reverse"] else "reverse"
+        assert tn.resolve_grad_mode("auto", n) == expect
+        assert tn.gradient_cost("auto", n) == pytest.approx(min(forward, cost["reverse"]))
+    assert tn.resolve_grad_mode("reverse", 1) == "reverse"
+    assert tn.gradient_cost("forward", 9) == pytest.approx(1.0 + 9 * cost["forward_per_param"])
+    with pytest.raises(ValueError, match="grad_mode must be"):
+        tn.resolve_grad_mode("backward", 9)
+    with pytest.raises(ValueError, match="run.grad_mode must be one of"):
+        validate_recipe({"run": {"grad_mode": "backward"}})
+
+
 def test_parametrization_preserves_signs_and_bounds(lmi_gains):
     gains, _ = lmi_gains
     param = tn.GainParametrization(log_bound=1.0)
@@ -61,6 +76,17 @@ def test_parametrization_preserves_signs_and_bounds(lmi_gains):
             assert np.sign(tuned[j, c]) == np.sign(seed[j, c])
     assert np.count_nonzero(tuned) == 9
     np.testing.assert_allclose(param.gains(gains, param.init()).K_ts, gains.K_ts)
+
+    # full: the seed at θ = 0; seed entries scale, zero entries become signed couplings
+    full = tn.GainParametrization(mode="full", log_bound=1.0)
+    np.testing.assert_allclose(full.gains(gains, full.init()).K_pid, seed, atol=1e-12)
+    theta = np.zeros((3, 9))
+    theta[0, 0], theta[0, 4], theta[1, 2] = 0.5, -0.25, 3.0  # k_p of x; e_z -> x; k_p of y
+    k = np.asarray(full.gains(gains, jnp.asarray(theta.ravel())).K_pid)
+    assert k[0, 0] == pytest.approx(seed[0, 0] * np.exp(0.5))
+    assert k[0, 4] == pytest.approx(-0.25 * abs(seed[2, 4]))  # coupling, in units of k_p of z
+    assert k[1, 2] == pytest.approx(seed[1, 2] * np.e)  # clipped to +1
+    assert np.sum(np.abs(k) > 1e-9) == 10  # the seed's zeros are ~1e-17 from the LMI
 
 
 def test_short_tuning_lowers_heldout_loss(lmi_gains):
