@@ -2,16 +2,21 @@
 
 Usage::
 
-    python benchmarks/tuning.py [--seeds 5] [--steps 30] [--batch 16] [--T 5] [--no-doc]
+    python benchmarks/tuning.py [--mode pid9|full] [--grad-mode auto|reverse|forward]
+                                [--seeds 5] [--steps 30] [--batch 16] [--T 5] [--lr 0.08]
+                                [--no-doc]
 
+First the cost of one value-and-gradient, in forward batches, in reverse and in forward mode,
+on one training minibatch (``auto`` then trains Adam with the cheaper, at its measured cost).
 For each seed: Adam (``agriuav_jax.tuning.train``), CMA-ES (the ``cmaes`` library) and
 (1 + λ) random search, from the same LMI seed gains, same parametrisation and bounds, same
 minibatch sequence; the baselines get 5× the gradient run's budget, counted in
 rollout-equivalents (a value-and-gradient counts at the cost multiple measured here).
 Reports held-out mean and p95 z-RMSE, diverged rate, rollouts used and wall time (median and
 spread over seeds), whether Adam reaches CMA-ES's final held-out loss within 1/5 of CMA-ES's
-budget, and the cost and peak memory of one value-and-gradient on 256 profiles of 50 s.
-Writes ``docs/tuning.md``'s measured block and ``docs/figures/tuning_heldout.png``.
+budget, and the cost and peak memory of one value-and-gradient on 256 profiles of 50 s in both
+modes (each in a fresh process). Writes ``docs/tuning.md``'s measured block (``tuning`` for
+``--mode pid9``, ``tuning-full`` for ``full``) and ``docs/figures/tuning_heldout[_full].png``.
 """
 
 from __future__ import annotations
@@ -44,19 +49,21 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _docblock import write_block  # noqa: E402
 
 ROOT = Path(__file__).parents[1]
+GRAD_MODES = ("reverse", "forward")
 
 
-def cost_ratio(gains, batch: int, T: float) -> tuple[float, float, float]:
+def cost_ratio(gains, batch: int, T: float, mode: str, grad_mode: str):
     """(value-and-grad time / value time, value time [s], vg time [s]) on one minibatch."""
-    param, lc = tn.GainParametrization(), tn.LossConfig()
+    param, lc = tn.GainParametrization(mode=mode), tn.LossConfig()
     cfg = ag.SimConfig(T=T, save_every=tn._block_len(T, 1e-3))
-    value, vg = tn.make_objective(gains, param, lc, cfg, ag.Helix())
+    maker = tn.make_objective if grad_mode == "reverse" else tn.make_forward_objective
+    value, vg = maker(gains, param, lc, cfg, ag.Helix())
     th = param.init().astype(jnp.float32)
     times, masses = tn._profiles("mixed", batch, 1, T, jnp.float32)
     jax.block_until_ready(value(th, times, masses))
     jax.block_until_ready(vg(th, times, masses))
-    tv = min(_timed(value, th, times, masses) for _ in range(2))
-    tg = min(_timed(vg, th, times, masses) for _ in range(2))
+    tv = min(_timed(value, th, times, masses) for _ in range(3))
+    tg = min(_timed(vg, th, times, masses) for _ in range(3))
     return tg / tv, tv, tg
 
 
@@ -66,10 +73,10 @@ def _timed(f, *args) -> float:
     return time.perf_counter() - t0
 
 
-def memory_child() -> None:
+def memory_child(mode: str, grad_mode: str) -> None:
     """Run in a fresh process: one value-and-gradient, 256 profiles, 50 s; print peak RSS."""
     gains = ag.synthesize()[0]
-    ratio, tv, tg = cost_ratio(gains, 256, 50.0)
+    ratio, tv, tg = cost_ratio(gains, 256, 50.0, mode, grad_mode)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"{ratio} {tv} {tg} {peak_mb}")
 
@@ -89,11 +96,14 @@ def heldout(gains, theta, param, n=1024, T=50.0):
 
 def main() -> None:
     if "--memory-child" in sys.argv:
-        memory_child()
+        memory_child(*sys.argv[sys.argv.index("--memory-child") + 1 :][:2])
         return
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    ap.add_argument("--mode", choices=("pid9", "full"), default="pid9", help="what is tuned")
+    ap.add_argument("--grad-mode", choices=("auto", "reverse", "forward"), default="auto")
+    ap.add_argument("--lr", type=float, default=0.08, help="Adam's learning rate")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--batch", type=int, default=16)
@@ -103,8 +113,14 @@ def main() -> None:
     args = ap.parse_args()
 
     gains = ag.synthesize()[0]
-    ratio, tv, tg = cost_ratio(gains, args.batch, args.T)
-    param, lc = tn.GainParametrization(), tn.LossConfig()
+    costs = {gm: cost_ratio(gains, args.batch, args.T, args.mode, gm) for gm in GRAD_MODES}
+    for gm, (r, a, b) in costs.items():
+        print(f"{gm}: value-and-gradient = {r:.2f} forward batches ({a:.3f} s vs {b:.3f} s)")
+    grad_mode = args.grad_mode
+    if grad_mode == "auto":
+        grad_mode = min(GRAD_MODES, key=lambda gm: costs[gm][0])
+    ratio, tv, tg = costs[grad_mode]
+    param, lc = tn.GainParametrization(mode=args.mode), tn.LossConfig()
     sim = ag.SimConfig(T=args.T, save_every=tn._block_len(args.T, 1e-3))
     results = {"adam": [], "cmaes": [], "random": []}
     curves = {"adam": [], "cmaes": [], "random": []}
@@ -129,7 +145,8 @@ def main() -> None:
                     sim,
                     tc,
                     ag.Helix(),
-                    optimizer=tn.default_optimizer(0.08),
+                    optimizer=tn.default_optimizer(args.lr),
+                    grad_mode=grad_mode,
                     grad_cost=ratio,
                 )
             else:
@@ -176,10 +193,15 @@ def main() -> None:
         hit = [r for r, l in a if l <= target]
         reach.append(hit[0] / budget_c if hit else float("inf"))
 
-    child = subprocess.run(
-        [sys.executable, __file__, "--memory-child"], capture_output=True, text=True, check=True
-    )
-    m_ratio, m_tv, m_tg, m_peak = (float(x) for x in child.stdout.split()[-4:])
+    big = {}
+    for gm in GRAD_MODES:
+        child = subprocess.run(
+            [sys.executable, __file__, "--memory-child", args.mode, gm],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        big[gm] = tuple(float(x) for x in child.stdout.split()[-4:])
 
     fmt_reach = ["never" if not np.isfinite(x) else f"{x:.2f}" for x in reach]
 
@@ -190,16 +212,22 @@ def main() -> None:
     lines = [
         f"Measured {time.strftime('%Y-%m-%d %H:%M')} on {os.cpu_count()} CPU cores, "
         f"{len(jax.devices())} JAX devices, JAX {jax.__version__}, float32.",
-        f"Command: `python benchmarks/tuning.py --seeds {args.seeds} --steps {args.steps} "
-        f"--batch {args.batch} --T {args.T:g}`",
+        f"Command: `python benchmarks/tuning.py --mode {args.mode} --grad-mode "
+        f"{args.grad_mode} --seeds {args.seeds} --steps {args.steps} --batch {args.batch} "
+        f"--T {args.T:g} --lr {args.lr:g}`",
         "",
-        f"Training: mixed profiles, {args.batch} per minibatch, T = {args.T:g} s; Adam "
-        f"{args.steps} steps (lr 0.08, clip 1); held-out monitoring on 128 profiles of 50 s; "
-        f"CMA-ES and random search (population 8, "
-        f"σ = 0.3) get 5× Adam's budget. One value-and-gradient = {ratio:.1f} forward batches "
-        f"(measured here: {tv:.3f} s vs {tg:.3f} s). Held-out: {args.eval_n} mixed profiles of "
-        "50 s from another seed. Median [min, max] over "
-        f"{args.seeds} seeds.",
+        f"Tuned: `{args.mode}` ({param.size} parameters). Training: mixed profiles, "
+        f"{args.batch} per minibatch, T = {args.T:g} s; Adam {args.steps} steps (lr "
+        f"{args.lr:g}, clip 1, {grad_mode} mode); held-out monitoring on 128 profiles of 50 s; "
+        "CMA-ES and random search (population 8, σ = 0.3) get 5× Adam's budget. One "
+        "value-and-gradient on a training minibatch, measured here: "
+        + "; ".join(
+            f"{gm} mode {costs[gm][0]:.1f} forward batches ({costs[gm][1]:.3f} s vs "
+            f"{costs[gm][2]:.3f} s)"
+            for gm in GRAD_MODES
+        )
+        + f"; Adam's budget counts {ratio:.1f} per step and profile. Held-out: {args.eval_n} "
+        f"mixed profiles of 50 s from another seed. Median [min, max] over {args.seeds} seeds.",
         "",
         "| method | held-out mean z-RMSE [m] | p95 z-RMSE [m] | diverged rate | rollouts used "
         "| wall [s] |",
@@ -219,16 +247,22 @@ def main() -> None:
         "(median over seeds).",
         f"- Budget Adam needs to reach CMA-ES's best monitoring loss, as a fraction of CMA-ES's "
         f"budget, per seed: {', '.join(fmt_reach)}.",
-        f"- One value-and-gradient on 256 profiles of 50 s at 1 kHz: {m_ratio:.1f}× one forward "
-        f"batch ({m_tv:.2f} s vs {m_tg:.2f} s), peak RSS {m_peak / 1024:.2f} GB (fresh process).",
+        *(
+            f"- One value-and-gradient on 256 profiles of 50 s at 1 kHz, {gm} mode: "
+            f"{big[gm][0]:.1f}× one forward batch ({big[gm][1]:.2f} s vs {big[gm][2]:.2f} s), "
+            f"peak RSS {big[gm][3] / 1024:.2f} GB (fresh process)."
+            for gm in GRAD_MODES
+        ),
         "",
     ]
     text = "\n".join(lines)
     print(text)
+    suffix = "" if args.mode == "pid9" else f"_{args.mode}"
     fig = plots.tuning_comparison(curves)
-    plots.save_figure(fig, ROOT / "docs" / "figures" / "tuning_heldout.png")
+    plots.save_figure(fig, ROOT / "docs" / "figures" / f"tuning_heldout{suffix}.png")
     if not args.no_doc:
-        write_block(ROOT / "docs" / "tuning.md", "tuning", text)
+        block = "tuning" if args.mode == "pid9" else f"tuning-{args.mode}"
+        write_block(ROOT / "docs" / "tuning.md", block, text)
         print("wrote docs/tuning.md")
 
 
