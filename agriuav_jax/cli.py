@@ -642,22 +642,14 @@ COMMANDS = {
 }
 
 
-def _use_every_cpu_core() -> None:
-    """Make each CPU core a JAX device (before JAX starts its backend) for sharded runs."""
-    import os
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        n = os.cpu_count() or 1
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command in ("montecarlo", "tune"):
-        _use_every_cpu_core()
+        from .montecarlo import use_every_cpu_core
+
+        use_every_cpu_core()
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed

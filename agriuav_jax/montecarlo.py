@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import time
 from collections.abc import Callable
 
@@ -41,6 +42,7 @@ __all__ = [
     "FamilyConfig",
     "sample_profiles",
     "make_mesh",
+    "use_every_cpu_core",
     "run",
     "MonteCarloResult",
     "flat_metrics",
@@ -187,6 +189,17 @@ def sample_profiles(
         records.append({"family": fam, **params})
     profiles = MassProfile.from_breakpoints(times, masses, valid_range=config.mass_range)
     return profiles, records
+
+
+def use_every_cpu_core() -> None:
+    """Make each CPU core a JAX device, for :func:`run`'s sharding, unless ``XLA_FLAGS``
+    already sets ``--xla_force_host_platform_device_count``. Call it before JAX starts its
+    backend (importing this package does not start it; the first array or device query does).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        n = os.cpu_count() or 1
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
 def make_mesh(devices=None) -> Mesh:

@@ -17,28 +17,24 @@ bodies. Writes the ``gradient`` block of ``docs/performance.md``.
 
 from __future__ import annotations
 
+import argparse
 import os
+import re
+import sys
+import time
+from pathlib import Path
 
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "")
-        + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}"
-    )
+import jax
+import jax.numpy as jnp
 
-import argparse  # noqa: E402
-import re  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import tuning as tn  # noqa: E402
+import agriuav_jax as ag
+from agriuav_jax import montecarlo as mc
+from agriuav_jax import tuning as tn
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import write_block
+
+mc.use_every_cpu_core()  # before JAX starts its backend
 
 ROOT = Path(__file__).parents[1]
 
