@@ -66,7 +66,8 @@ class GainParametrization:
       ``θ · max_i |K_seed[i, j]|``, an additive coupling in units of its column's seed gain,
       of either sign, zero at θ = 0).
     - ``tune_ts_scale``: append one θ that scales all of K_ts by ``exp(θ)``.
-    - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed).
+    - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed; a coupling of
+      ``full`` at most ``log_bound`` times its column's seed gain).
     """
 
     mode: str = "pid9"
@@ -171,10 +172,17 @@ def make_objective(
     reference,
     params: UAVParams = UAVParams(),
 ) -> tuple[Callable, Callable]:
-    """Jitted ``value(θ, times, masses)`` and ``value_and_grad(θ, times, masses)``.
+    """Jitted ``value(θ, times, masses)`` and ``value_and_grad(θ, times, masses)`` (reverse
+    mode).
 
     Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K).
     """
+    objective = _objective(seed_gains, param, loss_cfg, config, reference, params)
+    return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
+
+
+def _objective(seed_gains, param, loss_cfg, config, reference, params):
+    """The un-jitted ``objective(θ, times, masses) -> (loss, aux)`` of :func:`make_objective`."""
 
     def objective(theta, times, masses):
         gains = param.gains(seed_gains, theta)
@@ -184,7 +192,7 @@ def make_objective(
         aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
         return batch_loss(m, loss_cfg), aux
 
-    return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
+    return objective
 
 
 def make_population_objective(
@@ -219,8 +227,7 @@ def make_forward_objective(seed_gains, param, loss_cfg, config, reference, param
     """As :func:`make_objective`, the gradient in forward mode: one rollout carries the primal
     and one tangent per tuned parameter (``vmap`` of ``jvp``), so memory does not grow with the
     horizon and cost grows with the number of parameters (:data:`GRAD_COST`)."""
-    value, _ = make_objective(seed_gains, param, loss_cfg, config, reference, params)
-    objective = value.__wrapped__
+    objective = _objective(seed_gains, param, loss_cfg, config, reference, params)
 
     def vg(theta, times, masses):
         # One rollout carrying the n tangents of the unit directions beside the primal (vmap
@@ -235,7 +242,7 @@ def make_forward_objective(seed_gains, param, loss_cfg, config, reference, param
         loss, aux, grad = jax.vmap(directional, out_axes=(None, None, 0))(basis)
         return (loss, aux), grad
 
-    return value, jax.jit(vg)
+    return jax.jit(objective), jax.jit(vg)
 
 
 def default_optimizer(learning_rate: float = 0.05, clip_norm: float = 1.0):
@@ -503,13 +510,15 @@ def _block_len(T: float, dt: float) -> int:
 GRAD_COST = {"reverse": 13.3, "forward_per_param": 0.8}
 
 
+def _mode_costs(n_params: int) -> dict[str, float]:
+    per = GRAD_COST["forward_per_param"]
+    return {"reverse": GRAD_COST["reverse"], "forward": 1.0 + per * n_params}
+
+
 def gradient_cost(mode: str, n_params: int) -> float:
     """Rollout-equivalents of one value-and-gradient in ``mode`` with ``n_params`` tuned
     parameters (:data:`GRAD_COST`); the budgets of the derivative-free baselines use it."""
-    mode = resolve_grad_mode(mode, n_params)
-    if mode == "reverse":
-        return GRAD_COST["reverse"]
-    return 1.0 + GRAD_COST["forward_per_param"] * n_params
+    return _mode_costs(n_params)[resolve_grad_mode(mode, n_params)]
 
 
 def resolve_grad_mode(mode: str, n_params: int) -> str:
@@ -518,8 +527,8 @@ def resolve_grad_mode(mode: str, n_params: int) -> str:
     if mode not in ("reverse", "forward", "auto"):
         raise ValueError(f"grad_mode must be 'reverse', 'forward' or 'auto', got {mode!r}")
     if mode == "auto":
-        forward = 1.0 + GRAD_COST["forward_per_param"] * n_params
-        return "forward" if forward < GRAD_COST["reverse"] else "reverse"
+        costs = _mode_costs(n_params)
+        return "forward" if costs["forward"] < costs["reverse"] else "reverse"
     return mode
 
 
