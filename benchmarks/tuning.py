@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/tuning.py [--mode pid9|full] [--grad-mode auto|reverse|forward]
-                                [--seeds 5] [--steps 30] [--batch 16] [--T 5] [--lr 0.08]
+                                [--seeds 5] [--steps 30] [--batch 16] [--T 5] [--lr 0.2]
                                 [--no-doc]
 
 First the cost of one value-and-gradient, in forward batches, in reverse and in forward mode,
@@ -98,7 +98,7 @@ def main() -> None:
     )
     ap.add_argument("--mode", choices=("pid9", "full"), default="pid9", help="what is tuned")
     ap.add_argument("--grad-mode", choices=("auto", "reverse", "forward"), default="auto")
-    ap.add_argument("--lr", type=float, default=0.08, help="Adam's learning rate")
+    ap.add_argument("--lr", type=float, default=0.2, help="Adam's learning rate")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--batch", type=int, default=16)
