@@ -27,7 +27,10 @@ __all__ = [
     "load_gains",
     "write_json",
     "write_npz",
+    "write_npy",
     "check_output_dir",
+    "check_output_file",
+    "read_text_file",
     "write_csv",
     "output_dir",
     "load_mass_profile",
@@ -91,9 +94,16 @@ def write_npz(path: str | os.PathLike, **arrays) -> None:
     _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
 
 
-def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
-    """Write a CSV (header + rows of str/int/float/bool/None) atomically.
+def write_npy(path: str | os.PathLike, array) -> None:
+    """Write one array to a ``.npy`` atomically (memory-mappable with ``np.load(mmap_mode=)``)."""
+    arr = np.ascontiguousarray(np.asarray(array))
+    _atomic_write(Path(path), lambda f: np.save(f, arr, allow_pickle=False))
 
+
+def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
+    """Write a CSV (header + rows of str/int/float/bool/None) atomically, row by row.
+
+    ``rows`` may be any iterable (a generator streams: memory does not grow with its length).
     Floats are written with 9 significant digits (exact for float32), ``None`` as empty.
     """
 
@@ -106,13 +116,16 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
             return f"{float(v):.9g}"
         return str(v)
 
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    for row in rows:
-        w.writerow([cell(v) for v in row])
-    data = buf.getvalue().encode()
-    _atomic_write(Path(path), lambda f: f.write(data))
+    def write(f):
+        text = io.TextIOWrapper(f, encoding="utf-8", newline="")
+        w = csv.writer(text, lineterminator="\n")
+        w.writerow(header)
+        for row in rows:
+            w.writerow([cell(v) for v in row])
+        text.flush()
+        text.detach()
+
+    _atomic_write(Path(path), write)
 
 
 def save_gains(path: str | os.PathLike, gains: Gains, certificates: dict | None = None) -> None:
@@ -138,14 +151,33 @@ def _array_field(data: dict, key: str, shape: tuple[int, ...], path) -> np.ndarr
     return arr
 
 
-def _read_json(path: Path, what: str):
-    """Parsed JSON of ``path``; ``ValueError`` naming ``what`` when missing or malformed."""
+def read_text_file(path: str | os.PathLike, what: str) -> str:
+    """The UTF-8 text of an input file ``path``, or a ``ValueError`` naming ``what`` and the
+    path when it is missing, a directory, unreadable or not text (a binary file)."""
+    path = Path(path)
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"{what} {path} does not exist") from exc
+        return path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise ValueError(f"{what} {path} is a directory, not a file") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{what} {path} is not a text file (byte {exc.start} is not UTF-8)"
+        ) from None
+    except OSError as exc:
+        raise ValueError(f"{what} {path} cannot be read: {exc.strerror}") from None
+
+
+def _read_json(path: Path, what: str):
+    """Parsed JSON of ``path``; ``ValueError`` naming ``what`` and the path when it is
+    missing, a directory, binary, truncated or otherwise malformed."""
+    text = read_text_file(path, what)
+    try:
+        return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
+        hint = " (truncated?)" if exc.pos >= len(text.rstrip()) else ""
+        raise ValueError(f"{what} {path} is not valid JSON{hint}: {exc}") from None
 
 
 def load_gains(path: str | os.PathLike) -> Gains:
@@ -187,13 +219,50 @@ def load_mass_profile(path: str | os.PathLike):
     return MassProfile.from_breakpoints(times, masses)
 
 
-def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
-    """Refuse an existing, non-empty ``path`` unless ``force`` (no accidental overwrite)."""
-    path = Path(path)
-    if path.exists() and (not path.is_dir() or any(path.iterdir())) and not force:
+def _check_creatable(path: Path, what: str) -> None:
+    """``ValueError`` naming ``path`` unless it could be created: its nearest existing
+    ancestor is a directory in which a file can really be made (a probe, removed at once:
+    permission bits do not stop root, a read-only or virtual file system does)."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{what} {path} cannot be created: {parent} is not a directory")
+    try:
+        probe = tempfile.mkdtemp(prefix=".agriuav-probe-", dir=parent)
+    except OSError as exc:
         raise ValueError(
-            f"output directory {path} exists and is not empty (use --force to replace it)"
-        )
+            f"{what} {path} cannot be created or written: {exc.strerror} in {parent}"
+        ) from None
+    os.rmdir(probe)
+
+
+def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
+    """Refuse an output directory ``path`` before any work: an existing file, a non-empty
+    directory (unless ``force``: no accidental overwrite), or a path that cannot be created
+    or written. **Raises:** ``ValueError`` naming the path. Creates nothing."""
+    path = Path(path)
+    what = "output directory"
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is an existing file, not a directory")
+    if path.is_dir():
+        if any(path.iterdir()) and not force:
+            raise ValueError(f"{what} {path} exists and is not empty (use --force to replace it)")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise ValueError(f"{what} {path} cannot be written")
+        _check_creatable(path / "probe", what)
+    else:
+        _check_creatable(path, what)
+    return path
+
+
+def check_output_file(path: str | os.PathLike) -> Path:
+    """Refuse an output file ``path`` that is a directory or cannot be created or written.
+    **Raises:** ``ValueError`` naming the path. Creates nothing."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"output file {path} is a directory")
+    _check_creatable(path, "output file")
     return path
 
 

@@ -141,11 +141,11 @@ def validate_recipe(raw: dict) -> dict:
 
 def load_recipe(path: str | Path) -> dict:
     """Read and validate a TOML recipe. **Raises:** ``ValueError`` (file, syntax or content)."""
+    from .io import read_text_file
+
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"recipe {path} does not exist") from exc
+        raw = tomllib.loads(read_text_file(path, "recipe"))
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"recipe {path} is not valid TOML: {exc}") from exc
+        raise ValueError(f"recipe {path} is not valid TOML: {exc}") from None
     return validate_recipe(raw)
