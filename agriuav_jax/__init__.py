@@ -3,13 +3,15 @@
 The public API is re-exported here; the implementation lives in private-by-convention
 modules whose imports point one way::
 
-    cli -> tuning, recipe, paper, montecarlo, plots, io
+    cli -> tuning, recipe, paper, campaign, montecarlo, plots, io
+    campaign -> montecarlo, io
     tuning -> montecarlo -> simulate -> controllers, dynamics, mass, reference, metrics -> params
     synthesis (NumPy/cvxpy, outside the jitted path) -> controllers, params
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """
 
+from . import campaign as campaign
 from . import montecarlo as montecarlo
 from . import tuning as tuning
 from .controllers import ControllerConfig as ControllerConfig

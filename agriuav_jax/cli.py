@@ -199,15 +199,40 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--distributed",
         action="store_true",
-        help="call jax.distributed.initialize() first (several hosts; it reads the "
-        "coordinator address, process count and id from the environment, see "
-        "docs/monte-carlo.md)",
+        help="join JAX's multi-process runtime, with the coordinator, process count and id "
+        "detected from a cluster launcher (SLURM, Open MPI, Kubernetes; docs/monte-carlo.md)",
+    )
+    s.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        default=None,
+        help="several processes: address of process 0's coordinator (with --num-processes "
+        "and --process-id); every process runs the same command, process 0 writes",
+    )
+    s.add_argument(
+        "--num-processes",
+        type=_positive_int("--num-processes"),
+        default=None,
+        help="several processes: how many take part, >= 1",
+    )
+    s.add_argument(
+        "--process-id",
+        type=_nonneg_int("--process-id"),
+        default=None,
+        help="several processes: this one's id in [0, --num-processes)",
     )
     s.add_argument(
         "--out",
         type=Path,
         default=Path("out/montecarlo"),
-        help="output directory (default out/montecarlo)",
+        help="output directory (default out/montecarlo); finished chunks are kept in "
+        "DIR/chunks until the run completes",
+    )
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish an interrupted run in --out (killed, or stopped with Ctrl-C): same "
+        "arguments required; the result equals an uninterrupted run's",
     )
 
     s = sub.add_parser(
@@ -285,9 +310,10 @@ def _write_case(outdir: Path, name: str, sol, title: str) -> dict:
 
 
 def cmd_synthesize(args) -> int:
-    from .io import save_gains
+    from .io import check_output_file, save_gains
     from .synthesis import synthesize
 
+    check_output_file(args.out)
     gains, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
     save_gains(args.out, gains, certs)
     for k, c in certs.items():
@@ -386,108 +412,69 @@ def cmd_montecarlo(args) -> int:
     from tqdm import tqdm
 
     from . import montecarlo as mc
-    from . import plots
-    from .io import check_output_dir, output_dir, write_csv, write_json
+    from .campaign import Campaign, gains_digest, run_campaign
     from .reference import make_reference
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    if args.distributed:
-        jax.distributed.initialize()
+    if args.distributed or args.coordinator is not None:
+        mc.init_distributed(args.coordinator, args.num_processes, args.process_id)
     n_steps = round(args.T / args.dt)
-    save_every = args.save_every or math.gcd(n_steps, 100)
-    from .simulate import SimConfig
-
-    config = SimConfig(T=args.T, dt=args.dt, save_every=save_every)
-    check_output_dir(args.out, args.force)
     gains, _ = _gains(args)
+    campaign = Campaign(
+        family=args.family,
+        n=args.n,
+        seed=args.seed,
+        T=args.T,
+        dt=args.dt,
+        save_every=args.save_every or math.gcd(n_steps, 100),
+        trajectory=args.trajectory,
+        chunk=args.chunk,
+        block=args.block,
+        x64=bool(args.x64),
+        gains=gains_digest(gains),
+    )
     profiles, records = mc.sample_profiles(args.family, args.n, args.seed, T=args.T)
-    reference = make_reference(args.trajectory)
-    mesh = mc.make_mesh()
-    with tqdm(total=args.n, unit="rollout", desc="montecarlo", smoothing=0.3) as bar:
-        result = mc.run(
+    bars = []  # the progress bar, opened once the output directory is accepted
+
+    def on_start(done: int, total: int) -> None:
+        bars.append(
+            tqdm(
+                total=total,
+                initial=done,
+                unit="rollout",
+                desc="montecarlo",
+                smoothing=0.3,
+                disable=jax.process_index() != 0,
+            )
+        )
+        if done:
+            bars[0].write(f"resuming: {done} of {total} rollouts already done")
+
+    try:
+        summary, run = run_campaign(
+            args.out,
+            campaign,
             gains,
             profiles,
-            reference,
-            config=config,
-            chunk=args.chunk,
-            block=args.block,
-            mesh=mesh,
-            progress=bar.update,
+            records,
+            make_reference(args.trajectory),
+            resume=args.resume,
+            force=args.force,
+            progress=lambda k: bars[0].update(k),
+            on_start=on_start,
         )
-    if jax.process_index() != 0:  # several hosts: the first one writes the results
+    finally:
+        for bar in bars:
+            bar.close()
+    if summary is None:  # several processes: the first one writes the results
         return 0
-    summary = mc.summarize(result, records)
-    summary = {
-        "family": args.family,
-        "seed": args.seed,
-        "T": args.T,
-        "dt": args.dt,
-        "trajectory": args.trajectory,
-        "x64": bool(args.x64),
-        "mass_range_kg": list(mc.FamilyConfig().mass_range),
-        **summary,
-    }
-    cols = mc.flat_metrics(result.metrics)
-    param_names: list[str] = []
-    for r in records:
-        param_names += [k for k in r if k != "family" and k not in param_names]
-    header = ["index", "family", *param_names, *cols]
-    rows = (
-        [i, r["family"], *(r.get(k) for k in param_names), *(v[i] for v in cols.values())]
-        for i, r in enumerate(records)
-    )
-    worst = mc.worst_indices(result, 5)
-    worst_sol = mc.rollouts_of(
-        gains,
-        profiles,
-        worst,
-        reference,
-        config=SimConfig(T=args.T, dt=args.dt, save_every=math.gcd(n_steps, 10)),
-    )
-    rate = args.n / result.wall_s
-    with output_dir(args.out, args.force) as tmp:
-        write_json(tmp / "summary.json", summary)
-        write_csv(tmp / "profiles.csv", header, rows)
-        write_json(
-            tmp / "run.json",
-            {
-                "wall_s": result.wall_s,
-                "rollouts_per_s": rate,
-                "vehicle_steps_per_s": rate * n_steps,
-                "devices": result.devices,
-                "device_kind": jax.devices()[0].device_kind,
-                "chunk": args.chunk,
-                "block": args.block,
-                "jax": jax.__version__,
-                "worst_indices": [int(i) for i in worst],
-            },
-        )
-        from .io import write_npz
-
-        q = np.percentile(result.z_error, [5, 25, 50, 75, 95], axis=0)
-        write_npz(
-            tmp / "z_error_percentiles.npz",
-            t=result.t,
-            percentiles=np.array([5, 25, 50, 75, 95]),
-            z_error=q,
-        )
-        plots.save_figure(
-            plots.histograms({"z-RMSE [m]": cols["rmse_z"], "xyz-RMSE [m]": cols["rmse_xyz"]}),
-            tmp / "rmse_histograms.png",
-        )
-        plots.save_figure(plots.fan_chart(result.t, result.z_error), tmp / "z_error_fan.png")
-        labels = [
-            f"#{i} {records[i]['family']}"
-            + (" (diverged)" if cols["diverged"][i] else f" xyz-RMSE {cols['rmse_xyz'][i]:.3f} m")
-            for i in worst
-        ]
-        plots.save_figure(plots.worst_cases(worst_sol, labels), tmp / "worst_cases.png")
     d = summary["diverged"]
     m = summary["metrics"]
     print(
-        f"{args.n} rollouts in {result.wall_s:.1f} s ({rate:.0f} rollouts/s, "
-        f"{rate * n_steps:.3g} vehicle-steps/s on {result.devices} device(s))"
+        f"{run['rollouts_this_session']} rollouts in {run['wall_s']:.1f} s "
+        f"({run['rollouts_per_s']:.0f} rollouts/s, {run['vehicle_steps_per_s']:.3g} "
+        f"vehicle-steps/s on {run['devices']} device(s), {run['processes']} process(es))"
     )
     print(
         f"z-RMSE mean {m['rmse_z']['mean']:.4f} m, p95 {m['rmse_z']['p95']:.4f} m; "
@@ -660,8 +647,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # bad input, infeasible LMI, failed certificate
         print(f"agriuav {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file system failure that no check foresaw (disk full ...)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"agriuav {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
-        print(f"agriuav {args.command}: interrupted; nothing was written", file=sys.stderr)
+        if args.command == "montecarlo":
+            msg = f"interrupted; finished chunks are in {args.out}/chunks (--resume finishes)"
+        else:
+            msg = "interrupted; nothing was written"
+        print(f"agriuav {args.command}: {msg}", file=sys.stderr)
         return 130
 
 

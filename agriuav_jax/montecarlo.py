@@ -22,7 +22,7 @@ import functools
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Container
 
 import jax
 import jax.numpy as jnp
@@ -43,10 +43,15 @@ __all__ = [
     "sample_profiles",
     "make_mesh",
     "use_every_cpu_core",
+    "init_distributed",
+    "chunk_size",
+    "iter_chunks",
     "run",
+    "saved_times",
     "MonteCarloResult",
     "flat_metrics",
     "summarize",
+    "summarize_metrics",
     "worst_indices",
     "rollouts_of",
 ]
@@ -208,6 +213,42 @@ def make_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), ("batch",))
 
 
+def init_distributed(
+    coordinator: str | None = None,
+    num_processes: int | None = None,
+    process_id: int | None = None,
+) -> None:
+    """Join JAX's multi-process runtime (one call per process, before any computation).
+
+    With all three arguments (``coordinator`` as ``HOST:PORT``, the process count and this
+    process's id in ``[0, num_processes)``) they are passed to
+    ``jax.distributed.initialize``; with none, JAX detects a cluster launcher (SLURM, Open
+    MPI, Kubernetes ...). CPU collectives use gloo, so that hosts without accelerators can
+    gather results as well as GPUs can.
+
+    **Raises:** ``ValueError`` when only some of the three are given or they are out of range.
+    """
+    given = [a is not None for a in (coordinator, num_processes, process_id)]
+    if any(given) and not all(given):
+        raise ValueError(
+            "--coordinator, --num-processes and --process-id go together: give all three "
+            "(or none, to let a cluster launcher set them)"
+        )
+    if all(given):
+        host, _, port = coordinator.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f"--coordinator must be HOST:PORT, got {coordinator!r}")
+        if num_processes < 1:
+            raise ValueError(f"--num-processes must be >= 1, got {num_processes}")
+        if not 0 <= process_id < num_processes:
+            raise ValueError(f"--process-id must lie in [0, {num_processes - 1}], got {process_id}")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    if all(given):
+        jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
+    else:
+        jax.distributed.initialize()
+
+
 @dataclasses.dataclass
 class MonteCarloResult:
     """Per-rollout results of :func:`run`, NumPy arrays with leading axis N.
@@ -274,6 +315,61 @@ def _to_host(x: jax.Array) -> np.ndarray:
     return np.asarray(x)
 
 
+def chunk_size(n: int, chunk: int, block: int, n_devices: int) -> int:
+    """The chunk :func:`iter_chunks` really uses for ``n`` rollouts: ``chunk`` rounded up to
+    whole blocks on every device, and no more than ``n`` needs."""
+    unit = block * n_devices
+    return min(-(-chunk // unit), -(-n // unit)) * unit
+
+
+def iter_chunks(
+    gains: Gains,
+    profiles: MassProfile,
+    reference,
+    *,
+    config: SimConfig = SimConfig(),
+    params: UAVParams = UAVParams(),
+    chunk: int = 1024,
+    mesh: Mesh | None = None,
+    block: int = BLOCK,
+    skip: Container[int] = (),
+):
+    """Simulate a batched ``profiles`` (N, K) chunk by chunk, yielding each as it finishes.
+
+    Yields ``(k, lo, hi, metrics, z_error)`` for chunk ``k`` of profiles ``[lo, hi)``, with
+    :class:`Metrics` of (hi − lo, ...) NumPy arrays and the decimated z error (hi − lo, S)
+    [m], on every process. Chunks whose index is in ``skip`` are not run (a resumed run);
+    on several processes every one must pass the same ``skip``. The chunk boundaries depend
+    on ``n``, ``chunk``, ``block`` and the device count (:func:`chunk_size`).
+    """
+    if not (isinstance(chunk, int | np.integer) and chunk >= 1):
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    if not (isinstance(block, int | np.integer) and block >= 1):
+        raise ValueError(f"block must be an integer >= 1, got {block!r}")
+    check_gains_shape(gains, batched=False)
+    mesh = make_mesh() if mesh is None else mesh
+    dtype = np.dtype(jnp.result_type(float))
+    gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
+    x0 = initial_state(reference, dtype)
+    runner = _sharded_runner(config, mesh, block)
+    sharding = NamedSharding(mesh, P("batch"))
+    times = np.asarray(profiles.times)
+    masses = np.asarray(profiles.masses)
+    n = times.shape[0]
+    chunk = chunk_size(n, chunk, block, mesh.devices.size)
+    for k, lo in enumerate(range(0, n, chunk)):
+        if k in skip:
+            continue
+        hi = min(lo + chunk, n)
+        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
+        t_c = _global_array(times[idx].astype(dtype), sharding)
+        m_c = _global_array(masses[idx].astype(dtype), sharding)
+        metrics, z_err = runner(params, gains, t_c, m_c, reference, x0)
+        keep = hi - lo
+        metrics = jax.tree.map(lambda x, k=keep: _to_host(x)[:k], metrics)
+        yield k, lo, hi, metrics, _to_host(z_err)[:keep]
+
+
 def run(
     gains: Gains,
     profiles: MassProfile,
@@ -286,7 +382,9 @@ def run(
     block: int = BLOCK,
     progress: Callable[[int], None] | None = None,
 ) -> MonteCarloResult:
-    """Simulate every profile of a batched ``profiles`` (N, K), ``chunk`` rollouts at a time.
+    """Simulate every profile of a batched ``profiles`` (N, K), ``chunk`` rollouts at a time,
+    and keep every result in memory (see :mod:`agriuav_jax.campaign` for runs that stream to
+    disk and resume).
 
     Each chunk is padded to a multiple of ``block`` × the device count (the padding is
     dropped), sharded across ``mesh`` (default: all devices), and run ``block`` rollouts
@@ -296,40 +394,33 @@ def run(
 
     **Raises:** ``ValueError`` for ``chunk`` < 1 or gains of the wrong shape.
     """
-    if not (isinstance(chunk, int | np.integer) and chunk >= 1):
-        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
-    if not (isinstance(block, int | np.integer) and block >= 1):
-        raise ValueError(f"block must be an integer >= 1, got {block!r}")
-    check_gains_shape(gains, batched=False)
     mesh = make_mesh() if mesh is None else mesh
-    n_dev = mesh.devices.size
-    dtype = np.dtype(jnp.result_type(float))
-    gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
-    x0 = initial_state(reference, dtype)
-    runner = _sharded_runner(config, mesh, block)
-    sharding = NamedSharding(mesh, P("batch"))
-    times = np.asarray(profiles.times)
-    masses = np.asarray(profiles.masses)
-    n = times.shape[0]
-    unit = block * n_dev
-    chunk = min(-(-chunk // unit), -(-n // unit)) * unit  # whole blocks, no more than needed
     metric_chunks, z_chunks = [], []
     start = time.perf_counter()
-    for lo in range(0, n, chunk):
-        hi = min(lo + chunk, n)
-        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
-        t_c = _global_array(times[idx].astype(dtype), sharding)
-        m_c = _global_array(masses[idx].astype(dtype), sharding)
-        metrics, z_err = runner(params, gains, t_c, m_c, reference, x0)
-        keep = hi - lo
-        metric_chunks.append(jax.tree.map(lambda x, k=keep: _to_host(x)[:k], metrics))
-        z_chunks.append(_to_host(z_err)[:keep])
+    for _, lo, hi, metrics, z_err in iter_chunks(
+        gains,
+        profiles,
+        reference,
+        config=config,
+        params=params,
+        chunk=chunk,
+        mesh=mesh,
+        block=block,
+    ):
+        metric_chunks.append(metrics)
+        z_chunks.append(z_err)
         if progress is not None:
-            progress(keep)
+            progress(hi - lo)
     wall = time.perf_counter() - start
     metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *metric_chunks)
-    t = np.arange(config.n_saved) * (config.save_every * config.dt)
-    return MonteCarloResult(metrics, t, np.concatenate(z_chunks), wall, n_dev)
+    return MonteCarloResult(
+        metrics, saved_times(config), np.concatenate(z_chunks), wall, mesh.devices.size
+    )
+
+
+def saved_times(config: SimConfig) -> np.ndarray:
+    """(S,) times [s] of the decimated z error that :func:`run` keeps."""
+    return np.arange(config.n_saved) * (config.save_every * config.dt)
 
 
 def flat_metrics(m: Metrics) -> dict[str, np.ndarray]:
@@ -365,11 +456,17 @@ def _stats(v: np.ndarray) -> dict:
 
 
 def summarize(result: MonteCarloResult, records: list[dict]) -> dict:
-    """``summary.json`` content: statistics of every metric over all rollouts (and over the
-    rollouts that did not diverge), the diverged count and rate, saturation and premise-box
-    statistics, and a per-family breakdown. Nothing is dropped: a diverged rollout's metrics
-    are finite (frozen at divergence) and counted in ``metrics``."""
-    cols = flat_metrics(result.metrics)
+    """``summary.json`` content of a :class:`MonteCarloResult` (:func:`summarize_metrics`)."""
+    return summarize_metrics(result.metrics, records)
+
+
+def summarize_metrics(metrics: Metrics, records: list[dict]) -> dict:
+    """``summary.json`` content: statistics of every metric (N rollouts) over all rollouts
+    (and over the rollouts that did not diverge), the diverged count and rate, saturation
+    and premise-box statistics, and a per-family breakdown. Quantiles are exact (NumPy's
+    linear interpolation over all N values). Nothing is dropped: a diverged rollout's
+    metrics are finite (frozen at divergence) and counted in ``metrics``."""
+    cols = flat_metrics(metrics)
     diverged = cols.pop("diverged").astype(bool)
     n = diverged.size
     ok = ~diverged
@@ -405,9 +502,10 @@ def summarize(result: MonteCarloResult, records: list[dict]) -> dict:
     }
 
 
-def worst_indices(result: MonteCarloResult, k: int = 5) -> np.ndarray:
-    """The ``k`` worst rollouts: diverged ones first, then by xyz RMSE, descending."""
-    m = result.metrics
+def worst_indices(result: MonteCarloResult | Metrics, k: int = 5) -> np.ndarray:
+    """The ``k`` worst rollouts of a result (or of its metrics): diverged ones first, then by
+    xyz RMSE, descending (ties by index)."""
+    m = result.metrics if isinstance(result, MonteCarloResult) else result
     score = np.where(np.asarray(m.diverged), np.inf, np.asarray(m.rmse_xyz))
     order = np.lexsort((np.arange(score.size), -score))
     return order[: min(k, score.size)]

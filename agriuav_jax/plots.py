@@ -23,6 +23,7 @@ __all__ = [
     "save_figure",
     "histograms",
     "fan_chart",
+    "fan_chart_percentiles",
     "worst_cases",
     "loss_curves",
     "before_after",
@@ -153,7 +154,16 @@ def histograms(values: dict[str, np.ndarray], title: str = "", bins: int = 50) -
 def fan_chart(t: np.ndarray, z_error: np.ndarray, title: str = "") -> Figure:
     """Median and 5–95 % / 25–75 % bands of the z error [m] over time [s], (N, S) input."""
     z = np.asarray(z_error, dtype=float)
-    q = np.percentile(z, [5, 25, 50, 75, 95], axis=0)
+    pct = (5, 25, 50, 75, 95)
+    q = np.percentile(z, pct, axis=0)
+    return fan_chart_percentiles(t, q, pct, title or f"z error across {z.shape[0]} rollouts")
+
+
+def fan_chart_percentiles(t: np.ndarray, q: np.ndarray, percentiles, title: str = "") -> Figure:
+    """The fan chart of :func:`fan_chart` from percentiles already taken: ``q`` (5, S) [m]
+    at ``percentiles`` = (5, 25, 50, 75, 95) over time ``t`` (S,) [s]."""
+    if tuple(percentiles) != (5, 25, 50, 75, 95):
+        raise ValueError(f"percentiles must be (5, 25, 50, 75, 95), got {tuple(percentiles)}")
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.fill_between(t, q[0], q[4], color="C0", alpha=0.2, label="5-95 %")
     ax.fill_between(t, q[1], q[3], color="C0", alpha=0.35, label="25-75 %")
@@ -162,7 +172,7 @@ def fan_chart(t: np.ndarray, z_error: np.ndarray, title: str = "") -> Figure:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("e_z [m]")
     ax.legend(loc="best", fontsize="small")
-    ax.set_title(title or f"z error across {z.shape[0]} rollouts")
+    ax.set_title(title or "z error across rollouts")
     fig.tight_layout()
     return fig
 

@@ -1,0 +1,324 @@
+"""A Monte-Carlo run on disk: chunks persisted as they finish, resumable, in bounded memory.
+
+:func:`agriuav_jax.montecarlo.iter_chunks` yields the results of one chunk of rollouts
+at a time; this module keeps them in the output directory and turns them into the run's
+files at the end. Layout of ``DIR`` while a run is under way::
+
+    DIR/chunks/manifest.json     the arguments that define the run (Campaign), chunk count
+    DIR/chunks/000012.z.npy      (C, S) decimated z error [m] of chunk 12, written first
+    DIR/chunks/000012.npz        its per-rollout metrics, written last: the chunk's commit
+
+Every file is written to a temporary name and renamed, so a ``kill -9`` at any moment
+leaves whole chunks (or none): ``--resume`` runs the chunks that have no ``.npz`` and then
+writes the same ``summary.json`` and ``profiles.csv`` as an uninterrupted run (a chunk's
+numbers do not depend on which process, device count or session computed it). When the
+run's files are all written, ``DIR/chunks`` is removed.
+
+Memory does not grow with the rollouts' time series: per rollout, the metrics (≈ 40
+numbers) are read back for the statistics, and the z-error percentiles over time are
+computed exactly, a block of time samples at a time, from the memory-mapped chunk files.
+``profiles.csv`` is streamed row by row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import montecarlo as mc
+from .controllers import Gains
+from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
+from .mass import MassProfile
+from .metrics import Metrics
+from .simulate import SimConfig
+
+__all__ = ["Campaign", "gains_digest", "prepare", "run_campaign", "PERCENTILES"]
+
+#: Percentiles of the z error over time in ``z_error_percentiles.npz``.
+PERCENTILES = (5, 25, 50, 75, 95)
+
+_MANIFEST = "manifest.json"
+_TIME_BLOCK = 64  # time samples per pass over the chunk files when taking percentiles
+
+
+@dataclasses.dataclass(frozen=True)
+class Campaign:
+    """What defines a Monte-Carlo run: two runs with equal campaigns give the same
+    ``summary.json`` and ``profiles.csv``. A ``--resume`` must match the stored one.
+
+    ``T``, ``dt`` [s]; ``save_every`` steps between kept z-error samples; ``chunk`` and
+    ``block`` rollouts; ``gains`` the SHA-256 of the gain arrays (:func:`gains_digest`).
+    """
+
+    family: str
+    n: int
+    seed: int
+    T: float
+    dt: float
+    save_every: int
+    trajectory: str
+    chunk: int
+    block: int
+    x64: bool
+    gains: str
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def gains_digest(gains: Gains) -> str:
+    """SHA-256 of the gains as float64 (K_pid then K_ts): equal gains, equal digest."""
+    h = hashlib.sha256()
+    for a in (gains.K_pid, gains.K_ts):
+        h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
+    return h.hexdigest()
+
+
+def _chunks_dir(out: Path) -> Path:
+    return Path(out) / "chunks"
+
+
+def _rollouts_in(chunks, chunk: int, n: int) -> int:
+    """How many rollouts the chunks ``chunks`` (indices) of ``chunk`` rollouts hold."""
+    return sum(min(chunk, n - k * chunk) for k in chunks)
+
+
+def _done(out: Path, n_chunks: int) -> list[int]:
+    d = _chunks_dir(out)
+    return [k for k in range(n_chunks) if (d / f"{k:06d}.npz").exists()]
+
+
+def prepare(out: Path, campaign: Campaign, chunk: int, *, resume: bool, force: bool) -> list:
+    """Check ``out`` and open its chunk store; the indices of the chunks already done.
+
+    Without ``resume`` the directory must be absent or empty (``force`` empties it first).
+    With ``resume`` it must hold a store whose manifest equals ``campaign``.
+
+    **Raises:** ``ValueError`` naming the path, or the first argument that differs.
+    """
+    out = Path(out)
+    store = _chunks_dir(out)
+    n_chunks = -(-campaign.n // chunk)
+    manifest = {"campaign": campaign.to_dict(), "chunk_size": chunk, "chunks": n_chunks}
+    if resume:
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--resume: output directory {out} is an existing file")
+        path = store / _MANIFEST
+        if not path.exists():
+            raise ValueError(
+                f"--resume: {out} holds no unfinished run (no {path}); start it without --resume"
+            )
+        try:
+            stored = json.loads(read_text_file(path, "run manifest"))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--resume: run manifest {path} is not valid JSON: {exc}") from None
+        old = stored.get("campaign", {}) if isinstance(stored, dict) else {}
+        for key, value in manifest["campaign"].items():
+            if old.get(key) != value:
+                flag = "--gains" if key == "gains" else f"--{key.replace('_', '-')}"
+                raise ValueError(
+                    f"--resume: {out} was started with {key}={old.get(key)!r}, not {value!r} "
+                    f"({flag}); resume with the same arguments, or start anew with --force"
+                )
+        if stored.get("chunk_size") != chunk:
+            raise ValueError(
+                f"--resume: {out} was run in chunks of {stored.get('chunk_size')} rollouts, "
+                f"this run would use {chunk} (--chunk rounded to whole --block on every "
+                "device: use as many devices as the first run)"
+            )
+        return _done(out, n_chunks)
+    check_output_dir(out, force)
+    if out.is_dir() and force:
+        for entry in out.iterdir():
+            shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+    store.mkdir(parents=True, exist_ok=True)
+    write_json(store / _MANIFEST, manifest)
+    return []
+
+
+def _write_chunk(out: Path, k: int, lo: int, hi: int, metrics: Metrics, z: np.ndarray) -> None:
+    d = _chunks_dir(out)
+    write_npy(d / f"{k:06d}.z.npy", z)
+    write_npz(d / f"{k:06d}.npz", lo=lo, hi=hi, **metrics._asdict())  # the commit
+
+
+def _read_metrics(out: Path, n_chunks: int) -> Metrics:
+    d = _chunks_dir(out)
+    parts = []
+    for k in range(n_chunks):
+        with np.load(d / f"{k:06d}.npz", allow_pickle=False) as f:
+            parts.append(Metrics(**{name: f[name] for name in Metrics._fields}))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+
+
+def _z_percentiles(out: Path, n_chunks: int, n_saved: int) -> np.ndarray:
+    """(len(PERCENTILES), S) exact percentiles over all rollouts of the z error, from the
+    memory-mapped chunk files, ``_TIME_BLOCK`` time samples at a time (memory N × block)."""
+    d = _chunks_dir(out)
+    zs = [np.load(d / f"{k:06d}.z.npy", mmap_mode="r") for k in range(n_chunks)]
+    q = np.empty((len(PERCENTILES), n_saved))
+    for a in range(0, n_saved, _TIME_BLOCK):
+        b = min(a + _TIME_BLOCK, n_saved)
+        block = np.concatenate([np.asarray(z[:, a:b]) for z in zs])
+        q[:, a:b] = np.percentile(block, PERCENTILES, axis=0)
+    return q
+
+
+def run_campaign(
+    out: Path,
+    campaign: Campaign,
+    gains: Gains,
+    profiles: MassProfile,
+    records: list[dict],
+    reference,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    mesh=None,
+    progress: Callable[[int], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> tuple[dict, dict] | tuple[None, None]:
+    """Run (or finish) a Monte-Carlo campaign into ``out``; on several processes every one
+    calls it with the same arguments and only process 0 touches the disk.
+
+    ``profiles`` (N, K) and ``records`` come from :func:`~agriuav_jax.montecarlo.
+    sample_profiles` with the campaign's family, N and seed. ``progress(k)`` is called
+    after each chunk with its rollout count, ``on_start(done, total)`` once with the
+    rollouts already done (a resumed run) and N. Writes ``summary.json``, ``profiles.csv``,
+    ``run.json``, ``z_error_percentiles.npz`` and plots (see ``docs/monte-carlo.md``).
+
+    **Returns:** ``(summary, run)``, the contents of ``summary.json`` and ``run.json``, on
+    process 0; ``(None, None)`` on the others.
+    **Raises:** ``ValueError`` for a bad output directory or a mismatched resume (every
+    process raises it, so none is left waiting).
+    """
+    from . import plots
+
+    out = Path(out)
+    mesh = mc.make_mesh() if mesh is None else mesh
+    n = campaign.n
+    chunk = mc.chunk_size(n, campaign.chunk, campaign.block, mesh.devices.size)
+    n_chunks = -(-n // chunk)
+    config = SimConfig(T=campaign.T, dt=campaign.dt, save_every=campaign.save_every)
+    writer = jax.process_index() == 0
+    error, done = "", []
+    if writer:
+        try:
+            done = prepare(out, campaign, chunk, resume=resume, force=force)
+        except ValueError as exc:
+            error = str(exc)
+    done = _share(done, error, n_chunks)
+    if on_start is not None:
+        on_start(_rollouts_in(done, chunk, n), n)
+    start = time.perf_counter()
+    for k, lo, hi, metrics, z in mc.iter_chunks(
+        gains,
+        profiles,
+        reference,
+        config=config,
+        chunk=campaign.chunk,
+        block=campaign.block,
+        mesh=mesh,
+        skip=set(done),
+    ):
+        if writer:
+            _write_chunk(out, k, lo, hi, metrics, z)
+        if progress is not None:
+            progress(hi - lo)
+    wall = time.perf_counter() - start
+    if not writer:
+        return None, None
+
+    metrics = _read_metrics(out, n_chunks)
+    summary = {**campaign.to_dict(), "mass_range_kg": list(mc.FamilyConfig().mass_range)}
+    del summary["chunk"], summary["block"], summary["gains"]  # they do not change results
+    summary.update(mc.summarize_metrics(metrics, records))
+    cols = mc.flat_metrics(metrics)
+    param_names: list[str] = []
+    for r in records:
+        param_names += [k for k in r if k != "family" and k not in param_names]
+    header = ["index", "family", *param_names, *cols]
+    rows = (
+        [i, r["family"], *(r.get(k) for k in param_names), *(v[i] for v in cols.values())]
+        for i, r in enumerate(records)
+    )
+    worst = mc.worst_indices(metrics, 5)
+    steps = round(campaign.T / campaign.dt)
+    worst_sol = mc.rollouts_of(
+        gains,
+        profiles,
+        worst,
+        reference,
+        config=SimConfig(T=campaign.T, dt=campaign.dt, save_every=math.gcd(steps, 10)),
+    )
+    t = mc.saved_times(config)
+    q = _z_percentiles(out, n_chunks, t.size)
+    ran = n - _rollouts_in(done, chunk, n)
+    rate = ran / wall if wall > 0 else float("nan")
+
+    write_json(out / "summary.json", summary)
+    write_csv(out / "profiles.csv", header, rows)
+    write_npz(out / "z_error_percentiles.npz", t=t, percentiles=np.array(PERCENTILES), z_error=q)
+    run = {
+        "campaign": campaign.to_dict(),
+        "wall_s": wall,
+        "rollouts_this_session": ran,
+        "chunks_resumed": len(done),
+        "rollouts_per_s": rate,
+        "vehicle_steps_per_s": rate * steps,
+        "devices": int(mesh.devices.size),
+        "processes": jax.process_count(),
+        "device_kind": jax.devices()[0].device_kind,
+        "chunk": chunk,
+        "jax": jax.__version__,
+        "worst_indices": [int(i) for i in worst],
+    }
+    write_json(out / "run.json", run)
+    plots.save_figure(
+        plots.histograms({"z-RMSE [m]": cols["rmse_z"], "xyz-RMSE [m]": cols["rmse_xyz"]}),
+        out / "rmse_histograms.png",
+    )
+    plots.save_figure(plots.fan_chart_percentiles(t, q, PERCENTILES), out / "z_error_fan.png")
+    labels = [
+        f"#{i} {records[i]['family']}"
+        + (" (diverged)" if cols["diverged"][i] else f" xyz-RMSE {cols['rmse_xyz'][i]:.3f} m")
+        for i in worst
+    ]
+    plots.save_figure(plots.worst_cases(worst_sol, labels), out / "worst_cases.png")
+    # every result is in place: drop the chunk files, the manifest last
+    store = _chunks_dir(out)
+    for k in range(n_chunks):
+        for name in (f"{k:06d}.z.npy", f"{k:06d}.npz"):
+            (store / name).unlink(missing_ok=True)
+    (store / _MANIFEST).unlink(missing_ok=True)
+    shutil.rmtree(store, ignore_errors=True)  # and what a killed write left behind
+    return summary, run
+
+
+def _share(done: list[int], error: str, n_chunks: int) -> list[int]:
+    """Process 0's verdict (an error, or the chunks already done) on every process."""
+    if jax.process_count() == 1:
+        if error:
+            raise ValueError(error)
+        return done
+    from jax.experimental import multihost_utils
+
+    msg = np.zeros(1024, np.uint8)
+    raw = error.encode()[:1024]
+    msg[: len(raw)] = np.frombuffer(raw, np.uint8)
+    mask = np.zeros(n_chunks, np.int32)
+    mask[done] = 1
+    msg, mask = multihost_utils.broadcast_one_to_all((msg, mask))
+    text = bytes(np.asarray(msg)).rstrip(b"\0").decode(errors="replace")
+    if text:
+        raise ValueError(text if jax.process_index() == 0 else f"process 0 refused: {text}")
+    return [int(k) for k in np.flatnonzero(np.asarray(mask))]
