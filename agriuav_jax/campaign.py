@@ -35,6 +35,7 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
+from .conditions import IDEAL, Conditions, conditions_to_dict
 from .controllers import Gains
 from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
 from .mass import MassProfile
@@ -56,7 +57,9 @@ class Campaign:
     ``summary.json`` and ``profiles.csv``. A ``--resume`` must match the stored one.
 
     ``T``, ``dt`` [s]; ``save_every`` steps between kept z-error samples; ``chunk`` and
-    ``block`` rollouts; ``gains`` the SHA-256 of the gain arrays (:func:`gains_digest`).
+    ``block`` rollouts; ``gains`` the SHA-256 of the gain arrays (:func:`gains_digest`);
+    ``conditions`` the field conditions as :func:`~agriuav_jax.conditions.conditions_to_dict`
+    writes them.
     """
 
     family: str
@@ -70,6 +73,7 @@ class Campaign:
     block: int
     x64: bool
     gains: str
+    conditions: dict = dataclasses.field(default_factory=lambda: conditions_to_dict(IDEAL))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -186,15 +190,18 @@ def run_campaign(
     mesh=None,
     progress: Callable[[int], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    conditions: Conditions = IDEAL,
 ) -> tuple[dict, dict] | tuple[None, None]:
     """Run (or finish) a Monte-Carlo campaign into ``out``; on several processes every one
     calls it with the same arguments and only process 0 touches the disk.
 
     ``profiles`` (N, K) and ``records`` come from :func:`~agriuav_jax.montecarlo.
-    sample_profiles` with the campaign's family, N and seed. ``progress(k)`` is called
-    after each chunk with its rollout count, ``on_start(done, total)`` once with the
-    rollouts already done (a resumed run) and N. Writes ``summary.json``, ``profiles.csv``,
-    ``run.json``, ``z_error_percentiles.npz`` and plots (see ``docs/monte-carlo.md``).
+    sample_profiles` with the campaign's family, N and seed; ``conditions`` are those that
+    ``campaign.conditions`` records (rollout i draws its noise from ``(seed, i)``).
+    ``progress(k)`` is called after each chunk with its rollout count, ``on_start(done,
+    total)`` once with the rollouts already done (a resumed run) and N. Writes
+    ``summary.json``, ``profiles.csv``, ``run.json``, ``z_error_percentiles.npz`` and
+    plots (see ``docs/monte-carlo.md``).
 
     **Returns:** ``(summary, run)``, the contents of ``summary.json`` and ``run.json``, on
     process 0; ``(None, None)`` on the others.
@@ -229,6 +236,8 @@ def run_campaign(
         block=campaign.block,
         mesh=mesh,
         skip=set(done),
+        conditions=conditions,
+        seed=campaign.seed,
     ):
         if writer:
             _write_chunk(out, k, lo, hi, metrics, z)
@@ -259,6 +268,8 @@ def run_campaign(
         worst,
         reference,
         config=SimConfig(T=campaign.T, dt=campaign.dt, save_every=math.gcd(steps, 10)),
+        conditions=conditions,
+        seed=campaign.seed,
     )
     t = mc.saved_times(config)
     q = _z_percentiles(out, n_chunks, t.size)

@@ -89,6 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
     )
 
+    def add_conditions(q):
+        q.add_argument(
+            "--conditions",
+            default="ideal",
+            metavar="{ideal,field,PATH.toml}",
+            help="field conditions: motor lag, loop rates, GNSS/IMU sensing, estimator, wind "
+            "(a preset or a TOML file naming what differs; docs/field-conditions.md; "
+            "default ideal, the paper's plant)",
+        )
+
     def add_sim_args(q):
         q.add_argument(
             "--trajectory",
@@ -121,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
             help="gains JSON from 'agriuav synthesize' (default: synthesize now)",
         )
         q.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+        add_conditions(q)
 
     s = sub.add_parser(
         "simulate",
@@ -245,6 +256,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--config", type=Path, required=True, help="recipe TOML (tuning/*.toml)")
     s.add_argument(
+        "--conditions",
+        default=None,
+        metavar="{ideal,field,PATH.toml}",
+        help="field conditions for training and evaluation (default: the recipe's "
+        "[conditions], else ideal; docs/field-conditions.md)",
+    )
+    s.add_argument(
         "--method",
         choices=("adam", "cmaes", "random"),
         default="adam",
@@ -284,6 +302,16 @@ def _sim_config(args):
     n = round(args.T / args.dt)
     save_every = args.save_every if args.save_every is not None else math.gcd(n, 10)
     return SimConfig(T=args.T, dt=args.dt, save_every=save_every)
+
+
+def _conditions(args, config=None):
+    """The ``--conditions`` of a command, checked against ``config.dt`` when given."""
+    from .conditions import load_conditions, schedule
+
+    cond = load_conditions(args.conditions)
+    if config is not None:
+        schedule(cond, config.dt)
+    return cond
 
 
 def _gains(args):
@@ -335,6 +363,7 @@ def cmd_simulate(args) -> int:
     from .simulate import simulate
 
     config = _sim_config(args)
+    cond = _conditions(args, config)
     name = args.scenario or args.mass_file.stem
     out = args.out or Path("out") / f"{name}-{args.trajectory}"
     check_output_dir(out, args.force)
@@ -342,9 +371,18 @@ def cmd_simulate(args) -> int:
     gains, _ = _gains(args)
     t0 = time.perf_counter()
     if profile is None:
-        sol = run_scenarios(gains, names=(name,), trajectory=args.trajectory, config=config)[name]
+        sol = run_scenarios(
+            gains, names=(name,), trajectory=args.trajectory, config=config, conditions=cond
+        )[name]
     else:
-        sol = simulate(UAVParams(), gains, profile, make_reference(args.trajectory), config=config)
+        sol = simulate(
+            UAVParams(),
+            gains,
+            profile,
+            make_reference(args.trajectory),
+            config=config,
+            conditions=cond,
+        )
     jax.block_until_ready(sol)
     wall = time.perf_counter() - t0
     with output_dir(out, args.force) as tmp:
@@ -360,22 +398,30 @@ def cmd_simulate(args) -> int:
 def cmd_reproduce(args) -> int:
     from tqdm import tqdm
 
+    from .conditions import conditions_to_dict
     from .io import check_output_dir, output_dir, save_gains, write_json
     from .mass import SCENARIOS
     from .paper import metrics_table, run_scenarios, without_integral
     from .plots import save_figure, z_error_comparison
 
     config = _sim_config(args)
+    cond = _conditions(args, config)
     check_output_dir(args.out, args.force)
     gains, certs = _gains(args)
     names = tuple(SCENARIOS)
     with tqdm(total=3, desc="reproduce", unit="stage") as bar:
         bar.set_postfix_str("rollouts (LMI gains)")
-        runs = run_scenarios(gains, names=names, trajectory=args.trajectory, config=config)
+        runs = run_scenarios(
+            gains, names=names, trajectory=args.trajectory, config=config, conditions=cond
+        )
         bar.update()
         bar.set_postfix_str("rollouts (no integral)")
         runs_ni = run_scenarios(
-            without_integral(gains), names=names, trajectory=args.trajectory, config=config
+            without_integral(gains),
+            names=names,
+            trajectory=args.trajectory,
+            config=config,
+            conditions=cond,
         )
         bar.update()
         bar.set_postfix_str("figures")
@@ -397,6 +443,7 @@ def cmd_reproduce(args) -> int:
                 tmp / "metrics.json",
                 {
                     "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
+                    "conditions": conditions_to_dict(cond),
                     "cases": results,
                 },
             )
@@ -413,6 +460,7 @@ def cmd_montecarlo(args) -> int:
 
     from . import montecarlo as mc
     from .campaign import Campaign, gains_digest, run_campaign
+    from .conditions import conditions_to_dict
     from .reference import make_reference
 
     if args.x64:
@@ -420,6 +468,7 @@ def cmd_montecarlo(args) -> int:
     if args.distributed or args.coordinator is not None:
         mc.init_distributed(args.coordinator, args.num_processes, args.process_id)
     n_steps = round(args.T / args.dt)
+    cond = _conditions(args, _sim_config(args))
     gains, _ = _gains(args)
     campaign = Campaign(
         family=args.family,
@@ -433,6 +482,7 @@ def cmd_montecarlo(args) -> int:
         block=args.block,
         x64=bool(args.x64),
         gains=gains_digest(gains),
+        conditions=conditions_to_dict(cond),
     )
     profiles, records = mc.sample_profiles(args.family, args.n, args.seed, T=args.T)
     bars = []  # the progress bar, opened once the output directory is accepted
@@ -463,6 +513,7 @@ def cmd_montecarlo(args) -> int:
             force=args.force,
             progress=lambda k: bars[0].update(k),
             on_start=on_start,
+            conditions=cond,
         )
     finally:
         for bar in bars:
@@ -489,12 +540,18 @@ def cmd_tune(args) -> int:
     from tqdm import tqdm
 
     from . import plots, tuning
+    from .conditions import conditions_from_dict, conditions_to_dict, schedule
     from .io import check_output_dir, gains_to_dict, write_csv, write_json
     from .paper import run_scenarios
     from .recipe import load_recipe
     from .simulate import SimConfig
 
     recipe = load_recipe(args.config)
+    cond = conditions_from_dict(recipe["conditions"])
+    if args.conditions is not None:
+        cond = _conditions(args)
+    schedule(cond, recipe["sim"]["dt"])
+    recipe["conditions"] = conditions_to_dict(cond)
     out = args.out
     ckpt = out / "checkpoint.npz"
     if args.resume:
@@ -538,6 +595,7 @@ def cmd_tune(args) -> int:
             resume=args.resume,
             recipe_id=rid,
             progress=progress,
+            conditions=cond,
         )
     else:
         budget = (
@@ -560,15 +618,16 @@ def cmd_tune(args) -> int:
             sigma=recipe["baseline"]["sigma"],
             rng_seed=tc.seed,
             progress=progress,
+            conditions=cond,
         )
     bar.close()
     wall = time.perf_counter() - t0
     tuned = param.gains(seed_gains, best)
-    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference)
-    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference)
+    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference, cond)
+    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference, cond)
     paper_cfg = SimConfig(T=50.0, save_every=10)
-    before = run_scenarios(seed_gains, config=paper_cfg)
-    after = run_scenarios(tuned, config=paper_cfg)
+    before = run_scenarios(seed_gains, config=paper_cfg, conditions=cond)
+    after = run_scenarios(tuned, config=paper_cfg, conditions=cond)
     from .metrics import metrics_to_dict
 
     report = {
@@ -580,6 +639,7 @@ def cmd_tune(args) -> int:
         ),
         "recipe": str(args.config),
         "recipe_id": rid,
+        "conditions": recipe["conditions"],
         "steps": tc.steps,
         "batch": tc.batch,
         "wall_s": wall,

@@ -210,14 +210,15 @@ def allocate(
     return speeds, saturated
 
 
-def _forces_and_torques(params, v, r_e3, omega, rotor_speeds, mass):
-    """Translational and rotational accelerations (3, *batch) each, given R e3 (3, *batch)."""
+def _forces_and_torques(params, v, r_e3, omega, rotor_speeds, mass, wind=None):
+    """Translational and rotational accelerations (3, *batch) each, given R e3 (3, *batch).
+    ``wind`` (3, *batch) [m/s]: the air's inertial velocity; drag acts on ``v - wind``."""
     wrench = rotor_wrench(params, rotor_speeds)
     thrust, torque = wrench[0], wrench[1:]
 
     # eq. 12/23 corrected (SPEC §9.1–9.2): thrust along R e3, gravity -g e3, drag -D/m.
     inv_m = 1.0 / mass
-    drag = drag_force(params, v)
+    drag = drag_force(params, v if wind is None else v - wind)
     gravity = jnp.stack([0.0, 0.0, params.g]).reshape((3,) + (1,) * (v.ndim - 1))
     v_dot = jnp.stack([(thrust * r_e3[i] - drag[i]) * inv_m for i in range(3)]) - gravity
 
@@ -239,7 +240,11 @@ def _forces_and_torques(params, v, r_e3, omega, rotor_speeds, mass):
 
 
 def state_derivative(
-    params: UAVParams, state: ArrayLike, rotor_speeds: ArrayLike, mass: ArrayLike
+    params: UAVParams,
+    state: ArrayLike,
+    rotor_speeds: ArrayLike,
+    mass: ArrayLike,
+    wind: ArrayLike | None = None,
 ) -> Array:
     """Time derivative of the 12-state (SPEC §2, paper eq. 25 with the §9 corrections).
 
@@ -249,13 +254,15 @@ def state_derivative(
     - ``state``: (12, *batch) ``(p, v, Theta, omega)`` as in the module docstring.
     - ``rotor_speeds``: (4, *batch) rotor speeds [rad/s] (already saturated).
     - ``mass``: (*batch) true mass m(t) [kg].
+    - ``wind``: (3, *batch) inertial air velocity [m/s] (``None``: still air); the drag acts
+      on the air-relative velocity (field conditions, ``docs/field-conditions.md``).
 
     **Returns:** (12, *batch) ``(p_dot, v_dot, Theta_dot, omega_dot)``.
     """
     state = jnp.asarray(state)
     v, euler, omega = state[3:6], state[6:9], state[9:12]
     v_dot, omega_dot = _forces_and_torques(
-        params, v, thrust_direction(euler), omega, rotor_speeds, mass
+        params, v, thrust_direction(euler), omega, rotor_speeds, mass, wind
     )
     euler_dot = euler_rates(euler, omega)  # eq. 21
     return jnp.concatenate([v, v_dot, euler_dot, omega_dot])
@@ -339,7 +346,11 @@ def normalize_quat_state(state: Array) -> Array:
 
 
 def state_derivative_quat(
-    params: UAVParams, state: ArrayLike, rotor_speeds: ArrayLike, mass: ArrayLike
+    params: UAVParams,
+    state: ArrayLike,
+    rotor_speeds: ArrayLike,
+    mass: ArrayLike,
+    wind: ArrayLike | None = None,
 ) -> Array:
     """:func:`state_derivative` for the (13, *batch) quaternion state ``(p, v, q, omega)``.
 
@@ -358,7 +369,9 @@ def state_derivative_quat(
             w * r + x * qb - y * p,
         ]
     )
-    v_dot, omega_dot = _forces_and_torques(params, state[3:6], r_e3, omega, rotor_speeds, mass)
+    v_dot, omega_dot = _forces_and_torques(
+        params, state[3:6], r_e3, omega, rotor_speeds, mass, wind
+    )
     return jnp.concatenate([state[3:6], v_dot, q_dot, omega_dot])
 
 

@@ -30,9 +30,11 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from .conditions import IDEAL, Conditions, schedule
 from .controllers import Gains
 from .mass import MassProfile
 from .metrics import Metrics
+from .noise import rollout_keys
 from .params import UAVParams
 from .simulate import SimConfig, Solution, batch_rollout, check_gains_shape, initial_state
 
@@ -275,17 +277,20 @@ BLOCK = 128
 def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
     """The jitted, sharded runner of one chunk; cached so repeated runs do not recompile."""
 
-    def one_block(params, gains, times, masses, reference, x0):
-        sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
+    def one_block(params, gains, times, masses, key_data, reference, x0, conditions):
+        keys = jax.random.wrap_key_data(key_data)
+        sol = batch_rollout(
+            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
+        )
         z_err = sol.state[:, :, 2] - sol.ref[:, :, 2]
         return sol.metrics, z_err
 
-    def local(params, gains, times, masses, reference, x0):
+    def local(params, gains, times, masses, key_data, reference, x0, conditions):
         n_sub = times.shape[0] // block
         split = lambda x: x.reshape((n_sub, block) + x.shape[1:])  # noqa: E731
         out = jax.lax.map(
-            lambda tm: one_block(params, gains, tm[0], tm[1], reference, x0),
-            (split(times), split(masses)),
+            lambda tmk: one_block(params, gains, tmk[0], tmk[1], tmk[2], reference, x0, conditions),
+            (split(times), split(masses), split(key_data)),
         )
         return jax.tree.map(lambda x: x.reshape((n_sub * block,) + x.shape[2:]), out)
 
@@ -293,7 +298,7 @@ def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
     fn = jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(P(), P(), batch, batch, P(), P()),
+        in_specs=(P(), P(), batch, batch, batch, P(), P(), P()),
         out_specs=(batch, batch),
         check_vma=False,  # rollouts are independent: no collectives, nothing to check
     )
@@ -333,20 +338,25 @@ def iter_chunks(
     mesh: Mesh | None = None,
     block: int = BLOCK,
     skip: Container[int] = (),
+    conditions: Conditions = IDEAL,
+    seed: int = 0,
 ):
     """Simulate a batched ``profiles`` (N, K) chunk by chunk, yielding each as it finishes.
 
     Yields ``(k, lo, hi, metrics, z_error)`` for chunk ``k`` of profiles ``[lo, hi)``, with
     :class:`Metrics` of (hi − lo, ...) NumPy arrays and the decimated z error (hi − lo, S)
-    [m], on every process. Chunks whose index is in ``skip`` are not run (a resumed run);
-    on several processes every one must pass the same ``skip``. The chunk boundaries depend
-    on ``n``, ``chunk``, ``block`` and the device count (:func:`chunk_size`).
+    [m], on every process. Under field ``conditions`` the noise and turbulence of profile
+    i come from ``rollout_keys(seed, i)``: independent of chunks and devices. Chunks whose
+    index is in ``skip`` are not run (a resumed run); on several processes every one must
+    pass the same ``skip``. The chunk boundaries depend on ``n``, ``chunk``, ``block`` and
+    the device count (:func:`chunk_size`).
     """
     if not (isinstance(chunk, int | np.integer) and chunk >= 1):
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
     if not (isinstance(block, int | np.integer) and block >= 1):
         raise ValueError(f"block must be an integer >= 1, got {block!r}")
     check_gains_shape(gains, batched=False)
+    schedule(conditions, config.dt)
     mesh = make_mesh() if mesh is None else mesh
     dtype = np.dtype(jnp.result_type(float))
     gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
@@ -364,7 +374,8 @@ def iter_chunks(
         idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
         t_c = _global_array(times[idx].astype(dtype), sharding)
         m_c = _global_array(masses[idx].astype(dtype), sharding)
-        metrics, z_err = runner(params, gains, t_c, m_c, reference, x0)
+        k_c = _global_array(np.asarray(jax.random.key_data(rollout_keys(seed, idx))), sharding)
+        metrics, z_err = runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
         keep = hi - lo
         metrics = jax.tree.map(lambda x, k=keep: _to_host(x)[:k], metrics)
         yield k, lo, hi, metrics, _to_host(z_err)[:keep]
@@ -381,6 +392,8 @@ def run(
     mesh: Mesh | None = None,
     block: int = BLOCK,
     progress: Callable[[int], None] | None = None,
+    conditions: Conditions = IDEAL,
+    seed: int = 0,
 ) -> MonteCarloResult:
     """Simulate every profile of a batched ``profiles`` (N, K), ``chunk`` rollouts at a time,
     and keep every result in memory (see :mod:`agriuav_jax.campaign` for runs that stream to
@@ -390,9 +403,11 @@ def run(
     dropped), sharded across ``mesh`` (default: all devices), and run ``block`` rollouts
     at a time on each device. ``config.save_every`` sets the
     decimation of the kept z error. ``progress(k)`` is called after each chunk with the
-    number of rollouts it finished.
+    number of rollouts it finished. ``conditions`` (default ideal) apply to every rollout;
+    rollout i draws its noise from ``rollout_keys(seed, i)``.
 
-    **Raises:** ``ValueError`` for ``chunk`` < 1 or gains of the wrong shape.
+    **Raises:** ``ValueError`` for ``chunk`` < 1, gains of the wrong shape or conditions
+    whose rates do not fit ``config.dt``.
     """
     mesh = make_mesh() if mesh is None else mesh
     metric_chunks, z_chunks = [], []
@@ -406,6 +421,8 @@ def run(
         chunk=chunk,
         mesh=mesh,
         block=block,
+        conditions=conditions,
+        seed=seed,
     ):
         metric_chunks.append(metrics)
         z_chunks.append(z_err)
@@ -519,12 +536,23 @@ def rollouts_of(
     *,
     config: SimConfig,
     params: UAVParams = UAVParams(),
+    conditions: Conditions = IDEAL,
+    seed: int = 0,
 ) -> Solution:
-    """Full solutions (states, references, masses) of selected profiles, for plots."""
+    """Full solutions (states, references, masses) of selected profiles, for plots; under
+    ``conditions`` each with the noise it had in :func:`run` with ``seed``."""
     from .simulate import simulate_batch
 
     idx = np.asarray(indices)
     sub = MassProfile(
         jnp.asarray(np.asarray(profiles.times)[idx]), jnp.asarray(np.asarray(profiles.masses)[idx])
     )
-    return simulate_batch(params, gains, sub, reference, config=config)
+    return simulate_batch(
+        params,
+        gains,
+        sub,
+        reference,
+        config=config,
+        conditions=conditions,
+        keys=rollout_keys(seed, idx),
+    )

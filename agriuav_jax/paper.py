@@ -11,9 +11,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .conditions import IDEAL, Conditions
 from .controllers import Gains
 from .mass import SCENARIOS, scenario, stack_profiles
 from .metrics import metrics_to_dict
+from .noise import rollout_keys
 from .params import UAVParams
 from .reference import make_reference
 from .simulate import SimConfig, Solution, simulate_batch
@@ -35,8 +37,12 @@ def run_scenarios(
     config: SimConfig = SimConfig(),
     params: UAVParams = UAVParams(),
     large_mass: float = 2.5,
+    conditions: Conditions = IDEAL,
+    seed: int = 0,
 ) -> dict[str, Solution]:
-    """Run the named paper scenarios (SPEC §4) in one batched rollout.
+    """Run the named paper scenarios (SPEC §4) in one batched rollout, under ``conditions``
+    (default ideal: the paper's plant); scenario i draws its noise from
+    ``rollout_keys(seed, i)``.
 
     **Returns:** ``{name: Solution}`` with unbatched solutions, in ``names`` order.
     """
@@ -48,7 +54,15 @@ def run_scenarios(
     )
     # pad to 5 breakpoints (the ramp's) so every call has the same shapes: no recompilation
     profiles = profiles.padded(max(5, profiles.num_breakpoints))
-    batch = simulate_batch(params, gains, profiles, make_reference(trajectory), config=config)
+    batch = simulate_batch(
+        params,
+        gains,
+        profiles,
+        make_reference(trajectory),
+        config=config,
+        conditions=conditions,
+        keys=rollout_keys(seed, range(len(names))),
+    )
     return {n: jax.tree.map(lambda x, i=i: x[i], batch) for i, n in enumerate(names)}
 
 

@@ -99,6 +99,8 @@ def validate_recipe(raw: dict) -> dict:
     """
     if not isinstance(raw, dict):
         raise ValueError("recipe: expected a TOML table")
+    raw = dict(raw)
+    conditions = raw.pop("conditions", "ideal")
     out: dict[str, dict] = {}
     for section in raw:
         if section not in SCHEMA:
@@ -136,7 +138,24 @@ def validate_recipe(raw: dict) -> dict:
             raise ValueError("recipe: train.curriculum needs step >= 0 and T > 0")
         curriculum.append([step, T])
     out["train"]["curriculum"] = curriculum
+    out["conditions"] = _conditions(conditions)
     return out
+
+
+def _conditions(value) -> dict:
+    """A recipe's ``conditions``: a preset name (``conditions = "field"``) or a table in the
+    conditions-file format (``[conditions]`` with ``preset`` and sections as sub-tables),
+    validated and written out in full (what the recipe's digest covers)."""
+    from .conditions import conditions_from_dict, conditions_to_dict
+
+    if isinstance(value, str):
+        value = {"preset": value}
+    if not isinstance(value, dict):
+        raise ValueError("recipe: conditions must be a preset name or a [conditions] table")
+    try:
+        return conditions_to_dict(conditions_from_dict(value))
+    except ValueError as exc:
+        raise ValueError(f"recipe: {exc}".replace("conditions: ", "[conditions] ", 1)) from None
 
 
 def load_recipe(path: str | Path) -> dict:

@@ -21,10 +21,14 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from . import estimator, sensors
+from .actuators import with_motor_lag
+from .conditions import IDEAL, Conditions, schedule
 from .controllers import (
     ControllerConfig,
     ControllerState,
     Gains,
+    _wrap_angle,
     attitude_control,
     position_control,
 )
@@ -43,7 +47,9 @@ from .dynamics import (
 )
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
+from .noise import rollout_keys
 from .params import UAVParams
+from .wind import init_wind_state, wind_filter, wind_step
 
 __all__ = [
     "SimConfig",
@@ -138,12 +144,23 @@ class Solution(NamedTuple):
     final_state: Array
 
 
+class _Field(NamedTuple):
+    """Carry of the field stages (absent parts are ``None``; nothing at all under ideal)."""
+
+    hold: tuple  # (U1 (*batch) [N], Theta_ref (3, *batch) [rad], saturated (*batch)), ZOH
+    wind: Array | None  # shape=(5, *batch), Dryden filter states
+    sens: sensors.SensorState | None
+    est: estimator.KalmanState | None
+    rotor: Array | None  # shape=(4, *batch), rotor speeds under motor lag [rad/s]
+
+
 class _Carry(NamedTuple):
     k: Array  # shape=(), dtype=int32, step index
     state: Array  # shape=(12, *batch)
     ctrl: ControllerState  # fields (3, *batch)
     speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
+    field: _Field | None
 
 
 def initial_state(reference, dtype=None) -> Array:
@@ -160,9 +177,16 @@ def _rollout(
     reference,
     x0: Array,
     config: SimConfig,
+    cond: Conditions = IDEAL,
+    keys: Array | None = None,
 ) -> Solution:
     """The rollout in the batch-last layout: ``x0`` (12, *batch), ``times``/``masses``
-    (K, *batch), gains shared or with trailing batch axes. Outputs keep that layout."""
+    (K, *batch), gains shared or with trailing batch axes, ``keys`` (*batch) PRNG keys (for
+    noise and turbulence). Outputs keep that layout.
+
+    One step is the pipeline environment (wind) → sense → estimate → control → actuate →
+    integrate → record; under ideal conditions the field stages are absent (static).
+    """
     dtype = x0.dtype
     batch_shape = x0.shape[1:]
     col = (1,) * len(batch_shape)  # reference vectors broadcast against (3, *batch)
@@ -190,14 +214,30 @@ def _rollout(
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
 
-    def step(c: _Carry, _) -> tuple[_Carry, None]:
-        t = c.k.astype(dtype) * dt
-        mass = evaluate_kfirst(times, masses, t)  # ZOH over the step (SPEC §2)
-        ref = ref_at(t)
-        pos, vel = c.state[0:3], c.state[3:6]
-        ang, ang_rate, tilt_cos, rates = attitude_of(c.state)
+    field = not cond.ideal
+    sched = schedule(cond, dt)
+    if field and config.control_every != 1:
+        raise ValueError(
+            "SimConfig.control_every must be 1 with field conditions: set the loop rates "
+            "in the conditions' [rates] instead"
+        )
+    if keys is None:
+        keys = jax.random.key(0) if not batch_shape else rollout_keys(0, range(batch_shape[0]))
+    turbulent = cond.wind.on and cond.wind.turbulence != "none"
+    filt = None
+    if turbulent:
+        filt = jax.tree.map(lambda x: jnp.asarray(x, dtype), wind_filter(cond.wind, dt))
+    kalman = cond.estimator.kind == "kalman"
+    dt_pos, dt_att = dt * sched.position, dt * sched.attitude
+    lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
 
-        # Controllers (SPEC §6): position loop -> thrust and attitude reference -> PDC torques.
+    def premise_excess(ang_rate):
+        return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
+            ccfg.premise_min - ang_rate, 0.0
+        )
+
+    def control_ideal(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
+        """Controllers on the true state at every step (or every control_every): SPEC §6."""
         u1, ang_ref = position_control(
             params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral
         )
@@ -205,7 +245,6 @@ def _rollout(
             ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral, ang_rate
         )
         speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
-        lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
         err = pos - ref[0]
         ctrl = ControllerState(
             pos_integral=jnp.clip(c.ctrl.pos_integral + err * dt_ctrl, -lim_p, lim_p),
@@ -217,11 +256,90 @@ def _rollout(
             ctrl = jax.tree.map(lambda new, old: jnp.where(run, new, old), ctrl, c.ctrl)
             saturated = saturated & run
             out_of_box = out_of_box & run
+        return speeds, saturated, out_of_box, ang_err, ctrl, c.field
 
-        w2_rel = speeds * speeds * inv_hover2 - 1.0
-        excess = jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
-            ccfg.premise_min - ang_rate, 0.0
+    def position_update(c: _Carry, f: _Field, ctrl, ref, pos, vel):
+        """sense (GNSS, accelerometer) → estimate → PID, at a position-loop update."""
+        sens, est = f.sens, f.est
+        p_est, v_est = pos, vel
+        if cond.sensing:
+            fix, sens = sensors.gnss_fix(cond, sched, sens, pos, vel, keys, c.k)
+            p_est, v_est = fix[0:3], fix[3:6]
+            if kalman:
+                acc_m, sens = sensors.accelerometer(cond, sched, sens, vel, keys, c.k, dt)
+                est = estimator.kalman_update(cond, sched, est, acc_m, sens.pending, c.k, dt)
+                p_est, v_est = est.x[0], est.x[1]
+        u1, ang_ref = position_control(
+            params, ccfg, gains.K_pid, p_est, v_est, ref, ctrl.pos_integral
         )
+        ctrl = ctrl._replace(
+            pos_integral=jnp.clip(ctrl.pos_integral + (p_est - ref[0]) * dt_pos, -lim_p, lim_p)
+        )
+        return ctrl, f._replace(hold=(u1, ang_ref, f.hold[2]), sens=sens, est=est)
+
+    def attitude_update(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
+        """(position update when due) → IMU → PDC → mixer, at an attitude-loop update."""
+        f, ctrl = c.field, c.ctrl
+        if sched.position == sched.attitude:
+            ctrl, f = position_update(c, f, ctrl, ref, pos, vel)
+        else:
+            ctrl, f = jax.lax.cond(
+                c.k % sched.position == 0,
+                lambda a: position_update(c, a[1], a[0], ref, pos, vel),
+                lambda a: a,
+                (ctrl, f),
+            )
+        u1, ang_ref, _ = f.hold
+        ang_m, rates_m, ang_rate_m = sensors.imu(cond, ang, rates, ang_rate, keys, c.k)
+        torque, ang_err, _ = attitude_control(
+            ccfg, gains.K_ts, ang_m, rates_m, ang_ref, ctrl.att_integral, ang_rate_m
+        )
+        ctrl = ctrl._replace(
+            att_integral=jnp.clip(ctrl.att_integral + ang_err * dt_att, -lim_a, lim_a)
+        )
+        speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
+        return speeds, ctrl, f._replace(hold=(u1, ang_ref, saturated))
+
+    def control_field(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
+        """Multi-rate controllers on what the sensors and the estimator give (ZOH)."""
+        args = (ref, pos, vel, ang, ang_rate, rates)
+        if sched.attitude == 1:
+            speeds, ctrl, f = attitude_update(c, *args)
+        else:
+            speeds, ctrl, f = jax.lax.cond(
+                c.k % sched.attitude == 0,
+                lambda: attitude_update(c, *args),
+                lambda: (c.speeds, c.ctrl, c.field),
+            )
+        # metrics judge the true attitude against the held reference
+        ang_ref = f.hold[1]
+        ang_err = (ang - ang_ref).at[2].set(_wrap_angle(ang[2] - ang_ref[2]))
+        out_of_box = jnp.any((ang_rate < ccfg.premise_min) | (ang_rate > ccfg.premise_max), axis=0)
+        return speeds, f.hold[2], out_of_box, ang_err, ctrl, f
+
+    def step(c: _Carry, _) -> tuple[_Carry, None]:
+        t = c.k.astype(dtype) * dt
+        mass = evaluate_kfirst(times, masses, t)  # ZOH over the step (SPEC §2)
+        ref = ref_at(t)
+        pos, vel = c.state[0:3], c.state[3:6]
+        ang, ang_rate, tilt_cos, rates = attitude_of(c.state)
+        truth = (ref, pos, vel, ang, ang_rate, rates)
+
+        # environment: the air's velocity over the step (wind.py)
+        wind = None
+        f = c.field
+        if cond.wind.on:
+            wind, wind_state = wind_step(cond, filt, f.wind, keys, c.k, t)
+            f = f._replace(wind=wind_state)
+            c = c._replace(field=f)
+        # sense → estimate → control (sensors.py, estimator.py, controllers.py; SPEC §6)
+        control = control_field if field else control_ideal
+        speeds, saturated, out_of_box, ang_err, ctrl, f = control(c, *truth)
+
+        # record (metrics.py, SPEC §7)
+        err = pos - ref[0]
+        w2_rel = speeds * speeds * inv_hover2 - 1.0
+        excess = premise_excess(ang_rate)
         acc = accumulate(
             c.acc,
             mcfg,
@@ -235,8 +353,19 @@ def _rollout(
             premise_excess=jnp.sum(excess * excess, axis=0),
         )
 
-        # Plant (SPEC §2): one integration step with held speeds and mass.
-        new = project(integrate(lambda x: deriv(params, x, speeds, mass), dt)(c.state))
+        # actuate → integrate (actuators.py, dynamics.py, SPEC §2): one step with held
+        # commands, mass and wind
+        def plant(x, w):
+            return deriv(params, x, w, mass, wind)
+
+        if cond.motor.lag:
+            n = c.state.shape[0]
+            z = integrate(with_motor_lag(cond, plant, speeds, n), dt)(
+                jnp.concatenate([c.state, f.rotor])
+            )
+            new, rotor = project(z[:n]), z[n:]
+        else:
+            new = project(integrate(lambda x: plant(x, speeds), dt)(c.state))
         # Divergence (SPEC §7), judged on the new state's position and finiteness and on the
         # tilt at the step's start (its cosine is at hand): one step late at worst.
         err_new = new[0:3] - ref_at(t + dt)[0]
@@ -252,11 +381,16 @@ def _rollout(
         )
         # Freeze a diverged rollout so that nothing downstream turns into NaN (SPEC §7).
         new = jnp.where(acc.diverged[None], c.state, new)
-        return _Carry(c.k + 1, new, ctrl, speeds, acc), None
+        if cond.motor.lag:
+            f = f._replace(rotor=jnp.where(acc.diverged[None], f.rotor, rotor))
+        return _Carry(c.k + 1, new, ctrl, speeds, acc, f), None
+
+    def applied_speeds(c: _Carry) -> Array:
+        return c.field.rotor if cond.motor.lag else c.speeds
 
     def block(c: _Carry, _) -> tuple[_Carry, tuple]:
         t = c.k.astype(dtype) * dt
-        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), c.speeds)
+        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), applied_speeds(c))
         body = jax.checkpoint(step) if config.checkpoint else step
         run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
         if config.checkpoint:
@@ -264,6 +398,21 @@ def _rollout(
         return run(c), sample
 
     hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
+    zeros3 = jnp.zeros((3,) + batch_shape, dtype)
+    field0 = None
+    if field:
+        hover_speeds = jnp.full((4,) + batch_shape, hover, dtype)
+        field0 = _Field(
+            hold=(
+                jnp.full(batch_shape, params.m_hat * params.g, dtype),
+                zeros3,
+                jnp.zeros(batch_shape, bool),
+            ),
+            wind=init_wind_state(filt, keys, dtype) if turbulent else None,
+            sens=sensors.init_sensors(x0[0:3], x0[3:6]) if cond.sensing else None,
+            est=estimator.init_kalman(cond, x0[0:3], x0[3:6]) if kalman else None,
+            rotor=hover_speeds if cond.motor.lag else None,
+        )
     carry0 = _Carry(
         k=jnp.zeros((), jnp.int32),
         state=to_internal(x0),
@@ -272,6 +421,7 @@ def _rollout(
         ),
         speeds=jnp.full((4,) + batch_shape, hover, dtype),
         acc=init_accumulator(dtype, config.T, batch_shape),
+        field=field0,
     )
     n_blocks = config.n_steps // config.save_every
     last, (states, masses_s, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
@@ -286,7 +436,7 @@ def _rollout(
         state=append(states, final),
         ref=refs,
         mass=append(masses_s, evaluate_kfirst(times, masses, t_end)),
-        rotor_speeds=append(speeds, last.speeds),
+        rotor_speeds=append(speeds, applied_speeds(last)),
         metrics=metrics,
         final_state=final,
     )
@@ -307,15 +457,27 @@ def _batch_first(sol: Solution, batch: int) -> Solution:
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def _simulate(params, gains, profile, reference, x0, config):
-    return _rollout(params, gains, profile.times, profile.masses, reference, x0, config)
+def _simulate(params, gains, profile, reference, x0, config, conditions, key):
+    return _rollout(
+        params, gains, profile.times, profile.masses, reference, x0, config, conditions, key
+    )
 
 
-def batch_rollout(params, gains, profiles, reference, x0, config: SimConfig) -> Solution:
+def batch_rollout(
+    params,
+    gains,
+    profiles,
+    reference,
+    x0,
+    config: SimConfig,
+    conditions: Conditions = IDEAL,
+    keys: Array | None = None,
+) -> Solution:
     """The un-jitted batched rollout (for ``jit``, ``shard_map`` or ``grad`` by the caller).
 
     Inputs are batch-first (the public layout: ``profiles`` (B, K), ``x0`` (12,) or (B, 12),
-    gains shared or (B, ...)); the computation runs batch-last (SoA); the returned
+    gains shared or (B, ...), ``keys`` (B,) PRNG keys, default those of
+    ``rollout_keys(0, range(B))``); the computation runs batch-last (SoA); the returned
     :class:`Solution` is batch-first again. No input checks: see :func:`simulate_batch`.
     """
     batch = profiles.times.shape[0]
@@ -327,7 +489,15 @@ def batch_rollout(params, gains, profiles, reference, x0, config: SimConfig) -> 
     if gains.K_pid.ndim == 3:
         gains = Gains(K_pid=last(gains.K_pid), K_ts=last(gains.K_ts))
     sol = _rollout(
-        params, gains, last(profiles.times), last(profiles.masses), reference, x0, config
+        params,
+        gains,
+        last(profiles.times),
+        last(profiles.masses),
+        reference,
+        x0,
+        config,
+        conditions,
+        keys,
     )
     return _batch_first(sol, batch)
 
@@ -347,6 +517,8 @@ def simulate(
     x0: Array | None = None,
     *,
     config: SimConfig = SimConfig(),
+    conditions: Conditions = IDEAL,
+    key: Array | None = None,
 ) -> Solution:
     """One jitted closed-loop rollout.
 
@@ -358,9 +530,13 @@ def simulate(
       (``Helix``, ``Hover``, ``Lawnmower``).
     - ``x0``: (12,) initial state; default at rest at ``p_ref(0)``.
     - ``config``: :class:`SimConfig` (static).
+    - ``conditions``: :class:`~agriuav_jax.conditions.Conditions` (default ideal: the
+      paper's plant); ``key``: the PRNG key of its noise and turbulence (default
+      ``jax.random.key(0)``).
 
     **Returns:** :class:`Solution`. A rollout that diverges is frozen and flagged
     (``metrics.diverged``), never raised.
+    **Raises:** ``ValueError`` for bad shapes or conditions whose rates do not fit ``dt``.
     """
     dtype = jnp.result_type(float)
     x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
@@ -371,7 +547,11 @@ def simulate(
         raise ValueError(
             f"simulate takes one mass profile; got times of shape {profile.times.shape}"
         )
-    return _simulate(params, _as_gains(gains, dtype), profile, reference, x0, config)
+    schedule(conditions, config.dt)  # rates against dt, before tracing
+    key = jax.random.key(0) if key is None else key
+    return _simulate(
+        params, _as_gains(gains, dtype), profile, reference, x0, config, conditions, key
+    )
 
 
 def simulate_batch(
@@ -382,11 +562,15 @@ def simulate_batch(
     x0: Array | None = None,
     *,
     config: SimConfig = SimConfig(),
+    conditions: Conditions = IDEAL,
+    keys: Array | None = None,
 ) -> Solution:
     """:func:`simulate` ``vmap``ped over a batch of mass profiles (B, K).
 
     ``gains`` may be one gain set or a batch (``K_pid`` (B, 3, 9), ``K_ts`` (B, 8, 3, 9));
-    ``x0`` may be (12,) or (B, 12). **Returns:** a :class:`Solution` with leading axis B.
+    ``x0`` may be (12,) or (B, 12); ``keys`` (B,) PRNG keys of the rollouts' noise
+    (default ``rollout_keys(0, range(B))``). **Returns:** a :class:`Solution` with leading
+    axis B.
     """
     dtype = jnp.result_type(float)
     if profiles.times.ndim != 2:
@@ -399,7 +583,11 @@ def simulate_batch(
         raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
     batch_gains = jnp.ndim(gains.K_pid) == 3
     check_gains_shape(gains, batched=batch_gains, batch=batch)
-    return _simulate_batch(params, _as_gains(gains, dtype), profiles, reference, x0, config)
+    schedule(conditions, config.dt)
+    keys = rollout_keys(0, range(batch)) if keys is None else keys
+    return _simulate_batch(
+        params, _as_gains(gains, dtype), profiles, reference, x0, config, conditions, keys
+    )
 
 
 def check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:

@@ -32,9 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .conditions import IDEAL, Conditions
 from .controllers import Gains
 from .mass import MassProfile
 from .montecarlo import FamilyConfig, sample_profiles
+from .noise import rollout_keys
 from .params import UAVParams
 from .simulate import SimConfig, batch_rollout, initial_state
 
@@ -44,6 +46,7 @@ __all__ = [
     "batch_loss",
     "make_objective",
     "make_population_objective",
+    "minibatch_keys",
     "default_optimizer",
     "TrainConfig",
     "train",
@@ -171,23 +174,34 @@ def make_objective(
     config: SimConfig,
     reference,
     params: UAVParams = UAVParams(),
+    conditions: Conditions = IDEAL,
 ) -> tuple[Callable, Callable]:
-    """Jitted ``value(θ, times, masses)`` and ``value_and_grad(θ, times, masses)`` (reverse
-    mode).
+    """Jitted ``value(θ, times, masses, keys=None)`` and ``value_and_grad(θ, times, masses,
+    keys=None)`` (reverse mode) under ``conditions`` (default ideal).
 
-    Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K).
+    Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K),
+    ``keys`` (B,) the rollouts' PRNG keys (:func:`minibatch_keys`; unused under ideal).
     """
-    objective = _objective(seed_gains, param, loss_cfg, config, reference, params)
+    objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
     return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
 
 
-def _objective(seed_gains, param, loss_cfg, config, reference, params):
-    """The un-jitted ``objective(θ, times, masses) -> (loss, aux)`` of :func:`make_objective`."""
+def minibatch_keys(seed: int, n: int) -> jax.Array:
+    """PRNG keys (n,) of a minibatch sampled with ``seed``: rollout i gets the noise that
+    Monte-Carlo gives profile i of that seed (``rollout_keys(seed, range(n))``)."""
+    return rollout_keys(seed, range(n))
 
-    def objective(theta, times, masses):
+
+def _objective(seed_gains, param, loss_cfg, config, reference, params, conditions=IDEAL):
+    """The un-jitted ``objective(θ, times, masses, keys) -> (loss, aux)`` of
+    :func:`make_objective`."""
+
+    def objective(theta, times, masses, keys=None):
         gains = param.gains(seed_gains, theta)
         x0 = initial_state(reference, times.dtype)
-        sol = batch_rollout(params, gains, MassProfile(times, masses), reference, x0, config)
+        sol = batch_rollout(
+            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
+        )
         m = sol.metrics
         aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
         return batch_loss(m, loss_cfg), aux
@@ -196,13 +210,20 @@ def _objective(seed_gains, param, loss_cfg, config, reference, params):
 
 
 def make_population_objective(
-    seed_gains, param, loss_cfg, config, reference, params: UAVParams = UAVParams()
+    seed_gains,
+    param,
+    loss_cfg,
+    config,
+    reference,
+    params: UAVParams = UAVParams(),
+    conditions: Conditions = IDEAL,
 ):
-    """Jitted ``value_many(thetas (P, n), times, masses)`` -> ``(losses (P,), (diverged (P,),
-    mean z-RMSE (P,)))``: all P candidates on the same B profiles as one batch of P·B
-    rollouts with per-rollout gains (the fast layout for the derivative-free baselines)."""
+    """Jitted ``value_many(thetas (P, n), times, masses, keys=None)`` -> ``(losses (P,),
+    (diverged (P,), mean z-RMSE (P,)))``: all P candidates on the same B profiles (and the
+    same noise) as one batch of P·B rollouts with per-rollout gains (the fast layout for
+    the derivative-free baselines)."""
 
-    def value_many(thetas, times, masses):
+    def value_many(thetas, times, masses, keys=None):
         n_pop, batch = thetas.shape[0], times.shape[0]
         gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
         rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
@@ -215,6 +236,8 @@ def make_population_objective(
             reference,
             x0,
             config,
+            conditions,
+            None if keys is None else tile(keys),
         )
         m = jax.tree.map(lambda x: x.reshape((n_pop, batch) + x.shape[1:]), sol.metrics)
         losses = jax.vmap(lambda mm: batch_loss(mm, loss_cfg))(m)
@@ -223,18 +246,20 @@ def make_population_objective(
     return jax.jit(value_many)
 
 
-def make_forward_objective(seed_gains, param, loss_cfg, config, reference, params=UAVParams()):
+def make_forward_objective(
+    seed_gains, param, loss_cfg, config, reference, params=UAVParams(), conditions=IDEAL
+):
     """As :func:`make_objective`, the gradient in forward mode: one rollout carries the primal
     and one tangent per tuned parameter (``vmap`` of ``jvp``), so memory does not grow with the
     horizon and cost grows with the number of parameters (:data:`GRAD_COST`)."""
-    objective = _objective(seed_gains, param, loss_cfg, config, reference, params)
+    objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
 
-    def vg(theta, times, masses):
+    def vg(theta, times, masses, keys=None):
         # One rollout carrying the n tangents of the unit directions beside the primal (vmap
         # of jvp: the primal is computed once, the tangents as one (n, ...) batch).
         def directional(v):
             loss, dloss, aux = jax.jvp(
-                lambda th: objective(th, times, masses), (theta,), (v,), has_aux=True
+                lambda th: objective(th, times, masses, keys), (theta,), (v,), has_aux=True
             )
             return loss, aux, dloss
 
@@ -352,6 +377,7 @@ def train(
     recipe_id: str = "",
     progress: Callable[[dict], None] | None = None,
     stop_after: int | None = None,
+    conditions: Conditions = IDEAL,
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -366,7 +392,9 @@ def train(
     ``grad_cost``: the cost of one value-and-gradient in forward batches, for the rollout
     budget (default :func:`gradient_cost`); ``checkpoint``: path
     of the atomic checkpoint written every ``tc.checkpoint_every`` steps; ``resume``: continue
-    from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step.
+    from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step;
+    ``conditions``: the field conditions of every rollout (minibatch t's noise from its
+    sampling seed, :func:`minibatch_keys`).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -385,16 +413,19 @@ def train(
         T = max(((s_, t_) for s_, t_ in phases if s_ <= step), default=phases[0])[1]
         cfg = dataclasses.replace(sim, T=T, save_every=_block_len(T, sim.dt))
         if cfg not in cache:
-            cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference)
+            cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference, conditions=conditions)
         return cfg, cache[cfg]
 
     h_T = tc.heldout_T or sim.T
     full_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
-    heldout_value, _ = make_objective(seed_gains, param, loss_cfg, full_cfg, reference)
+    heldout_value, _ = make_objective(
+        seed_gains, param, loss_cfg, full_cfg, reference, conditions=conditions
+    )
     h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
 
     def evaluate(th):
-        loss, (div, rmse_z) = heldout_value(th, h_times, h_masses)
+        loss, (div, rmse_z) = heldout_value(th, h_times, h_masses, h_keys)
         return float(loss), int(div), float(rmse_z)
 
     theta = param.init().astype(dtype)
@@ -445,7 +476,8 @@ def train(
     for step in range(start, last):
         cfg, (_, vg) = fns(step)
         times, masses = _profiles(tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype)
-        (loss, (div, _)), grad = vg(theta, times, masses)
+        keys = minibatch_keys(tc.seed + step + 1, tc.batch)
+        (loss, (div, _)), grad = vg(theta, times, masses, keys)
         loss, div = float(loss), int(div)
         gnorm = float(jnp.linalg.norm(grad))
         rollouts += tc.batch * cost
@@ -563,19 +595,26 @@ def _search(
     sigma: float = 0.3,
     rng_seed: int = 0,
     progress=None,
+    conditions: Conditions = IDEAL,
 ):
-    """Shared loop of the derivative-free baselines: same minibatches, same budget unit."""
+    """Shared loop of the derivative-free baselines: same minibatches (and noise), same
+    budget unit."""
     dtype = jnp.result_type(float)
     cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
-    value_many = make_population_objective(seed_gains, param, loss_cfg, cfg, reference)
+    value_many = make_population_objective(
+        seed_gains, param, loss_cfg, cfg, reference, conditions=conditions
+    )
     h_T = tc.heldout_T or sim.T
     h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
-    h_value, _ = make_objective(seed_gains, param, loss_cfg, h_cfg, reference)
+    h_value, _ = make_objective(
+        seed_gains, param, loss_cfg, h_cfg, reference, conditions=conditions
+    )
     h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
     rng = np.random.default_rng(rng_seed)
     history = History()
     best = np.zeros(param.size)
-    h0 = float(h_value(jnp.asarray(best, dtype), h_times, h_masses)[0])
+    h0 = float(h_value(jnp.asarray(best, dtype), h_times, h_masses, h_keys)[0])
     best_heldout, best_theta = h0, best.copy()
     history.rows.append(
         _row(
@@ -608,6 +647,7 @@ def _search(
         )
     while rollouts + popsize * tc.batch <= budget:
         times, masses = _profiles(tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype)
+        keys = minibatch_keys(tc.seed + gen + 1, tc.batch)
         if kind == "cmaes":
             cands = [opt.ask() for _ in range(opt.population_size)]
         else:
@@ -616,7 +656,7 @@ def _search(
                 for _ in range(popsize - 1)
             ] + [best]
         # all candidates of a generation in one vectorised call (vmap over theta)
-        c_loss, (c_div, _) = value_many(jnp.asarray(np.stack(cands), dtype), times, masses)
+        c_loss, (c_div, _) = value_many(jnp.asarray(np.stack(cands), dtype), times, masses, keys)
         losses = [
             float(v) if (math.isfinite(float(v)) and int(d) == 0) else 1e6
             for v, d in zip(np.asarray(c_loss), np.asarray(c_div), strict=True)
@@ -632,7 +672,7 @@ def _search(
         h_loss = h_rmse = float("nan")
         h_div = -1
         if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
-            hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses)
+            hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses, h_keys)
             h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
             if h_div == 0 and h_loss < best_heldout:
                 best_heldout, best_theta = h_loss, incumbent.copy()
@@ -659,7 +699,7 @@ def cmaes_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
     """CMA-ES (the ``cmaes`` library) on θ within the bounds, one minibatch per generation
     (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent.
     Keywords: ``budget`` (rollouts), ``popsize`` (8), ``sigma`` (0.3), ``rng_seed``,
-    ``progress``."""
+    ``progress``, ``conditions``."""
     return _search("cmaes", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)
 
 
@@ -675,10 +715,10 @@ def recipe_digest(recipe: dict) -> str:
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def evaluate_gains(gains: Gains, recipe: dict, reference) -> dict:
+def evaluate_gains(gains: Gains, recipe: dict, reference, conditions: Conditions = IDEAL) -> dict:
     """Held-out statistics of ``gains`` on the recipe's ``[evaluate]`` set (Monte-Carlo,
-    sharded): mean and p95 z-RMSE [m], diverged rate, and the share of time inside the
-    premise box."""
+    sharded, under ``conditions``): mean and p95 z-RMSE [m], diverged rate, and the share of
+    time inside the premise box."""
     from . import montecarlo as mc
 
     ev = recipe["evaluate"]
@@ -686,7 +726,7 @@ def evaluate_gains(gains: Gains, recipe: dict, reference) -> dict:
         T=ev["T"], dt=recipe["sim"]["dt"], save_every=_block_len(ev["T"], recipe["sim"]["dt"])
     )
     prof, _ = sample_profiles(recipe["heldout"]["family"], ev["n"], ev["seed"], T=ev["T"])
-    res = mc.run(gains, prof, reference, config=cfg)
+    res = mc.run(gains, prof, reference, config=cfg, conditions=conditions, seed=ev["seed"])
     rmse_z = np.asarray(res.metrics.rmse)[:, 2]
     oob = np.asarray(res.metrics.premise_out_of_bounds_fraction)
     return {

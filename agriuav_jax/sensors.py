@@ -1,0 +1,100 @@
+"""Sensing stage: GNSS fixes (rate, exact delay, noise) and the IMU (rates, attitude,
+accelerometer), batch last like the rollout state.
+
+- GNSS: a fix of the true position and velocity plus white noise (``gnss.position_noise``,
+  ``velocity_noise``, 1σ per axis) is taken every ``Schedule.gnss`` steps and becomes
+  available ``Schedule.delay`` steps later, exactly (the delay is shorter than the fix
+  period, so one fix is in flight at a time). It is read at position-loop updates.
+- IMU, at attitude-loop updates: body rates + ``imu.rate_noise``, Euler angles +
+  ``imu.attitude_noise_deg``; the premises (Euler rates ``W(Θ) ω``) are computed from
+  the measured values, as a flight controller would.
+- Accelerometer, at position-loop updates: the mean inertial acceleration since the last
+  update, ``(v_k − v_{k−P}) / (P dt)`` (a delta-velocity reading, gravity removed with
+  the true attitude) + ``imu.accel_noise``.
+
+Noise comes from the rollout's key (:mod:`agriuav_jax.noise`), one stream per sensor.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import noise
+from .conditions import Conditions, Schedule
+from .dynamics import euler_rates
+
+__all__ = ["SensorState", "init_sensors", "gnss_fix", "accelerometer", "imu"]
+
+
+class SensorState(NamedTuple):
+    """What the sensors carry between steps (batch last)."""
+
+    pending: Array  # shape=(6, *batch), the fix in flight: position [m], velocity [m/s]
+    fix: Array  # shape=(6, *batch), the latest available fix
+    last_vel: Array  # shape=(3, *batch), true velocity at the last position update [m/s]
+
+
+def init_sensors(pos: Array, vel: Array) -> SensorState:
+    """At t = 0 the vehicle holds a perfect fix of its initial state (3, *batch) each."""
+    pv = jnp.concatenate([pos, vel])
+    return SensorState(pending=pv, fix=pv, last_vel=vel)
+
+
+def _col(values, dtype, ndim: int) -> Array:
+    return jnp.stack([jnp.asarray(v, dtype) for v in values]).reshape((-1,) + (1,) * ndim)
+
+
+def gnss_fix(
+    cond: Conditions, sched: Schedule, s: SensorState, pos, vel, keys, k
+) -> tuple[Array, SensorState]:
+    """Capture (every ``sched.gnss`` steps) and release (``sched.delay`` later) GNSS fixes;
+    called at position-loop updates. **Returns:** ``(fix (6, *batch), state)``."""
+    dtype = pos.dtype
+    nb = pos.ndim - 1
+
+    def capture(pending):
+        pv = jnp.concatenate([pos, vel])
+        if not cond.noise:
+            return pv
+        sigma = jnp.concatenate(
+            [_col(cond.gnss.position_noise, dtype, nb), _col(cond.gnss.velocity_noise, dtype, nb)]
+        )
+        return pv + sigma * noise.normals(keys, noise.GNSS, k, 6, dtype)
+
+    phase = k % sched.gnss
+    if sched.gnss == 1:
+        pending = capture(s.pending)
+    else:
+        pending = jax.lax.cond(phase == 0, capture, lambda p: p, s.pending)
+    fix = jnp.where(phase >= sched.delay, pending, s.fix)
+    return fix, s._replace(pending=pending, fix=fix)
+
+
+def accelerometer(
+    cond: Conditions, sched: Schedule, s: SensorState, vel, keys, k, dt: float
+) -> tuple[Array, SensorState]:
+    """Mean acceleration (3, *batch) [m/s²] since the previous position update, with noise."""
+    acc = (vel - s.last_vel) / (sched.position * dt)
+    if cond.noise:
+        acc = acc + jnp.asarray(cond.imu.accel_noise, vel.dtype) * noise.normals(
+            keys, noise.ACCEL, k, 3, vel.dtype
+        )
+    return acc, s._replace(last_vel=vel)
+
+
+def imu(cond: Conditions, ang: Array, rates: Array, ang_rate: Array, keys, k):
+    """Measured Euler angles, body rates and premises ``W(Θ) ω`` (3, *batch) each.
+
+    Without noise the true values pass through (``ang_rate`` as the rollout has it)."""
+    if not cond.noise:
+        return ang, rates, ang_rate
+    dtype = ang.dtype
+    n = noise.normals(keys, noise.IMU, k, 6, dtype)
+    ang_m = ang + jnp.asarray(cond.imu.attitude_noise_deg, dtype) * (math.pi / 180.0) * n[0:3]
+    rates_m = rates + jnp.asarray(cond.imu.rate_noise, dtype) * n[3:6]
+    return ang_m, rates_m, euler_rates(ang_m, rates_m)
