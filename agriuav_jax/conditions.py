@@ -430,9 +430,9 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
     from .io import read_text_file
 
     path = Path(name_or_path)
-    if path.suffix != ".toml" and not path.exists():
+    if not path.exists():
         raise ValueError(
-            f"conditions {name_or_path!r} is neither a preset ({', '.join(PRESETS)}) nor a file"
+            f"conditions file {path} does not exist (nor is it a preset: {', '.join(PRESETS)})"
         )
     text = read_text_file(path, "conditions file")
     try:

@@ -69,7 +69,9 @@ def dryden_params(wind: Wind) -> DrydenParams:
     sigma_uv = sigma_w / base**0.4
     l_uv = jnp.asarray(wind.altitude) / base**1.2
     mean = jnp.asarray(wind.mean)
-    speed = jnp.maximum(jnp.sqrt(jnp.sum(mean * mean) + 1e-12), V_FLOOR)
+    s2 = jnp.sum(mean * mean)
+    norm = jnp.where(s2 > 0, jnp.sqrt(jnp.where(s2 > 0, s2, 1.0)), 0.0)  # finite gradient at 0
+    speed = jnp.maximum(norm, V_FLOOR)
     return DrydenParams(
         sigma=jnp.stack([sigma_uv, sigma_uv, sigma_w]),
         length=jnp.stack([l_uv, l_uv, jnp.asarray(wind.altitude) * 1.0]),

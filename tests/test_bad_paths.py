@@ -38,6 +38,14 @@ FILE_ARGS = [
     ("montecarlo", "--gains", lambda g: ["--n", "2", *SIM]),
     ("tune", "--gains", lambda g: ["--config", str(RECIPE)]),
     ("tune", "--config", lambda g: ["--gains", str(g["gains"])]),
+    (
+        "simulate",
+        "--conditions",
+        lambda g: ["--scenario", "constant", "--gains", str(g["gains"]), *SIM],
+    ),
+    ("reproduce", "--conditions", lambda g: ["--gains", str(g["gains"]), *SIM]),
+    ("montecarlo", "--conditions", lambda g: ["--n", "2", "--gains", str(g["gains"]), *SIM]),
+    ("tune", "--conditions", lambda g: ["--config", str(RECIPE), "--gains", str(g["gains"])]),
 ]
 BAD_FILES = [
     ("missing.json", "does not exist"),
@@ -53,7 +61,7 @@ BAD_FILES = [
 )
 def test_bad_input_file(tmp_path, capsys, lmi_gains, command, flag, others, bad, message):
     inputs = _inputs(tmp_path, lmi_gains)
-    if flag == "--config" and bad == "truncated.json":
+    if flag in ("--config", "--conditions") and bad == "truncated.json":
         bad, message = "truncated.toml", "is not valid TOML"
     path = tmp_path / bad
     before = sorted(p.name for p in tmp_path.iterdir())
