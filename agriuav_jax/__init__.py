@@ -6,6 +6,7 @@ modules whose imports point one way::
     cli -> tuning, recipe, paper, campaign, montecarlo, plots, io
     campaign -> montecarlo, io
     tuning -> montecarlo -> simulate -> controllers, dynamics, mass, reference, metrics -> params
+    simulate -> wind, sensors, estimator, actuators (the field stages) -> conditions, noise
     synthesis (NumPy/cvxpy, outside the jitted path) -> controllers, params
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
@@ -14,6 +15,11 @@ See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 from . import campaign as campaign
 from . import montecarlo as montecarlo
 from . import tuning as tuning
+from .conditions import IDEAL as IDEAL
+from .conditions import Conditions as Conditions
+from .conditions import conditions_from_dict as conditions_from_dict
+from .conditions import conditions_to_dict as conditions_to_dict
+from .conditions import load_conditions as load_conditions
 from .controllers import ControllerConfig as ControllerConfig
 from .controllers import ControllerState as ControllerState
 from .controllers import Gains as Gains
@@ -36,6 +42,7 @@ from .mass import stack_profiles as stack_profiles
 from .metrics import Metrics as Metrics
 from .metrics import MetricsConfig as MetricsConfig
 from .metrics import metrics_to_dict as metrics_to_dict
+from .noise import rollout_keys as rollout_keys
 from .params import UAVParams as UAVParams
 from .reference import TRAJECTORIES as TRAJECTORIES
 from .reference import Helix as Helix
@@ -50,5 +57,6 @@ from .simulate import simulate_batch as simulate_batch
 from .synthesis import Certificate as Certificate
 from .synthesis import LMIError as LMIError
 from .synthesis import synthesize as synthesize
+from .wind import sample_wind as sample_wind
 
 __version__ = "0.1.0"

@@ -474,10 +474,16 @@ def schedule(c: Conditions, dt: float) -> Schedule:
     """The loops' and sensors' step counts at integration step ``dt`` [s].
 
     **Raises:** ``ValueError`` naming the key when a rate does not divide ``1/dt``, the
-    position loop is not a whole number of attitude periods, or (with ``kalman``) a fix
+    motor time constant is under 2 dt (stiff for RK4), the position loop is not a whole number of attitude periods, or (with ``kalman``) a fix
     would not be used before the next one is taken.
     """
     r, g = c.rates, c.gnss
+    tau = c.motor.time_constant
+    if c.motor.lag and isinstance(tau, int | float) and tau < 2.0 * dt:
+        raise ValueError(
+            f"conditions: motor.time_constant ({tau:g} s) must be 0 (no lag) or >= 2 dt = "
+            f"{2.0 * dt:g} s: a faster lag is stiff for the fixed-step integrator"
+        )
     att = 1 if r.attitude_hz is None else _steps("rates.attitude_hz", 1.0 / r.attitude_hz, dt)
     pos = 1 if r.position_hz is None else _steps("rates.position_hz", 1.0 / r.position_hz, dt)
     if pos % att:

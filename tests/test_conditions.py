@@ -61,6 +61,7 @@ def test_conditions_are_a_pytree_with_static_structure():
         ('[motor]\ntime_constant = "fast"\n', "motor.time_constant must be a number"),
         ("[motor]\ntime_constant = nan\n", "motor.time_constant must be finite"),
         ("[motor]\ntime_constant = -0.1\n", "motor.time_constant must be >= 0"),
+        ("[motor]\ntime_constant = 0.0015\n", "motor.time_constant (0.0015 s) must be 0"),
         ("[rates]\nposition_hz = 0\n", "rates.position_hz must be > 0"),
         ("[rates]\nposition_hz = 300\n", "rates.position_hz gives a period"),
         ("[rates]\nposition_hz = 40\nattitude_hz = 100\n", "rates.position_hz (40.0) must divide"),
