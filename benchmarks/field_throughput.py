@@ -1,0 +1,140 @@
+"""Throughput under field conditions, side by side with the ideal plant and with the code
+before the field stages existed (issue 8 §11).
+
+Each measurement runs in a fresh process (``mc.run`` at one batch, warm-up then the best
+of ``--repeat`` timed runs, every CPU core a JAX device); the three cases are interleaved
+so that the machine's noise hits them alike. ``--baseline-rev`` checks out that revision in
+a temporary git worktree for the "before" case. Writes the ``field-throughput`` block of
+``docs/performance.md``::
+
+    python benchmarks/field_throughput.py --batch 4096 --T 20 --baseline-rev 06d1488
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from _docblock import write_block
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_MEASURE = r"""
+import json, os, sys, time
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+import jax, numpy as np
+import agriuav_jax as ag
+from agriuav_jax import montecarlo as mc
+batch, T, repeat, name = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+gains, _ = ag.synthesize()
+prof, _ = mc.sample_profiles("mixed", batch, 0, T=T)
+cfg = ag.SimConfig(T=T, save_every=100)
+kw = {}
+if name != "before":
+    from agriuav_jax.conditions import load_conditions
+    kw["conditions"] = load_conditions(name)
+t0 = time.perf_counter()
+mc.run(gains, prof, ag.Helix(), config=cfg, chunk=batch, **kw)
+compile_s = time.perf_counter() - t0
+best = float("inf")
+for _ in range(repeat):
+    t0 = time.perf_counter()
+    res = mc.run(gains, prof, ag.Helix(), config=cfg, chunk=batch, **kw)
+    best = min(best, time.perf_counter() - t0)
+print(json.dumps({"run_s": best, "first_s": compile_s, "devices": len(jax.devices()),
+                  "diverged": int(np.sum(res.metrics.diverged)), "jax": jax.__version__,
+                  "rate": batch * round(T / 1e-3) / best}))
+"""
+
+
+def measure(name: str, batch: int, T: float, repeat: int, path: Path) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(path)}
+    out = subprocess.run(
+        [sys.executable, "-c", _MEASURE, str(batch), str(T), str(repeat), name],
+        env=env,
+        cwd=path,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4096, help="rollouts per call (default 4096)")
+    ap.add_argument("--T", type=float, default=20.0, help="horizon [s] (default 20)")
+    ap.add_argument("--repeat", type=int, default=2, help="timed runs per process (best)")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (best)")
+    ap.add_argument(
+        "--baseline-rev", default=None, help="git revision before the field stages (the 'before')"
+    )
+    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
+    args = ap.parse_args()
+
+    cases = {"ideal": ROOT, "field": ROOT}
+    tmp = None
+    if args.baseline_rev:
+        tmp = Path(tempfile.mkdtemp(prefix="agriuav-before-")) / "wt"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", "-q", str(tmp), args.baseline_rev],
+            cwd=ROOT,
+            check=True,
+        )
+        cases = {"before": tmp, **cases}
+    best: dict[str, dict] = {}
+    try:
+        for _ in range(args.rounds):
+            for name, path in cases.items():
+                r = measure(name, args.batch, args.T, args.repeat, path)
+                print(name, f"{r['rate']:.3g} vehicle-steps/s", flush=True)
+                if name not in best or r["rate"] > best[name]["rate"]:
+                    best[name] = r
+    finally:
+        if tmp is not None:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp)], cwd=ROOT)
+
+    ref = best.get("before")
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')} on {os.cpu_count()} CPU cores "
+        f"({platform.machine()}), {best['ideal']['devices']} JAX devices, JAX "
+        f"{best['ideal']['jax']}, float32; best of {args.rounds} interleaved rounds × "
+        f"{args.repeat} runs, each case in a fresh process.",
+        f"Command: `python benchmarks/field_throughput.py --batch {args.batch} --T {args.T:g}"
+        + (f" --baseline-rev {args.baseline_rev}`" if args.baseline_rev else "`"),
+        "",
+        "| case | batch | first call [s] | run [s] | vehicle-steps/s | vs before | diverged |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    labels = {
+        "before": f"ideal, code before the field stages ({args.baseline_rev})",
+        "ideal": "ideal (default)",
+        "field": "field preset",
+    }
+    for name, r in best.items():
+        vs = f"{r['rate'] / ref['rate']:.3f}" if ref else "–"
+        lines.append(
+            f"| {labels[name]} | {args.batch} | {r['first_s']:.1f} | {r['run_s']:.2f} | "
+            f"{r['rate']:.3g} | {vs} | {r['diverged']} |"
+        )
+    lines.append("")
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_doc:
+        write_block(
+            ROOT / "docs" / "performance.md",
+            "field-throughput",
+            text,
+            "## Field conditions (`benchmarks/field_throughput.py`)",
+        )
+
+
+if __name__ == "__main__":
+    main()
