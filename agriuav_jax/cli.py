@@ -356,7 +356,8 @@ def cmd_synthesize(args) -> int:
 def cmd_simulate(args) -> int:
     import jax
 
-    from .io import check_output_dir, load_mass_profile, output_dir
+    from .conditions import conditions_to_dict
+    from .io import check_output_dir, load_mass_profile, output_dir, write_json
     from .paper import run_scenarios
     from .params import UAVParams
     from .reference import make_reference
@@ -387,6 +388,7 @@ def cmd_simulate(args) -> int:
     wall = time.perf_counter() - t0
     with output_dir(out, args.force) as tmp:
         m = _write_case(tmp, name, sol, f"{name} / {args.trajectory}")
+        write_json(tmp / "metrics.json", {**m, "conditions": conditions_to_dict(cond)})
     print(
         f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
         f"diverged={m['diverged']} ({wall:.1f} s incl. compile)"

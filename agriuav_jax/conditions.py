@@ -474,8 +474,9 @@ def schedule(c: Conditions, dt: float) -> Schedule:
     """The loops' and sensors' step counts at integration step ``dt`` [s].
 
     **Raises:** ``ValueError`` naming the key when a rate does not divide ``1/dt``, the
-    motor time constant is under 2 dt (stiff for RK4), the position loop is not a whole number of attitude periods, or (with ``kalman``) a fix
-    would not be used before the next one is taken.
+    motor time constant is under 2 dt (stiff for RK4), the position loop is not a whole
+    number of attitude periods, or (with ``kalman``) a fix would not be used before the
+    next one is taken.
     """
     r, g = c.rates, c.gnss
     tau = c.motor.time_constant

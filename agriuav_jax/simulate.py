@@ -130,7 +130,9 @@ class Solution(NamedTuple):
 
     - ``t``: (S,) sample times [s], ``0 .. T`` every ``save_every * dt``.
     - ``state``: (S, 12) states (SPEC §2 order); ``ref``: (S, 3) reference positions [m].
-    - ``mass``: (S,) true mass [kg]; ``rotor_speeds``: (S, 4) speeds applied from t [rad/s].
+    - ``mass``: (S,) true mass [kg]; ``rotor_speeds``: (S, 4) rotor speeds at t [rad/s]:
+      under motor lag the rotors' own state, else the command held over the step before t
+      (hover at t = 0).
     - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
     - ``final_state``: (12,).
     """

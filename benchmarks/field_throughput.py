@@ -107,7 +107,8 @@ def main() -> None:
         f"({platform.machine()}), {best['ideal']['devices']} JAX devices, JAX "
         f"{best['ideal']['jax']}, float32; best of {args.rounds} interleaved rounds × "
         f"{args.repeat} runs, each case in a fresh process.",
-        f"Command: `python benchmarks/field_throughput.py --batch {args.batch} --T {args.T:g}"
+        f"Command: `python benchmarks/field_throughput.py --batch {args.batch} --T {args.T:g} "
+        f"--rounds {args.rounds} --repeat {args.repeat}"
         + (f" --baseline-rev {args.baseline_rev}`" if args.baseline_rev else "`"),
         "",
         "| case | batch | first call [s] | run [s] | vehicle-steps/s | vs before | diverged |",
