@@ -7,12 +7,15 @@ modules whose imports point one way::
     campaign -> montecarlo, io
     tuning -> montecarlo -> simulate -> controllers, dynamics, mass, reference, metrics -> params
     simulate -> wind, sensors, estimator, actuators (the field stages) -> conditions, noise
+    certify -> linearize -> simulate  (python-control, cvxpy outside the jitted path)
     synthesis (NumPy/cvxpy, outside the jitted path) -> controllers, params
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """
 
 from . import campaign as campaign
+from . import certify as certify
+from . import linearize as linearize
 from . import montecarlo as montecarlo
 from . import tuning as tuning
 from .conditions import IDEAL as IDEAL

@@ -24,6 +24,7 @@ __all__ = [
     "histograms",
     "fan_chart",
     "fan_chart_percentiles",
+    "certificate_figures",
     "worst_cases",
     "loss_curves",
     "before_after",
@@ -250,3 +251,46 @@ def tuning_comparison(curves: dict[str, list[list[tuple[float, float]]]]) -> Fig
     ax.set_title("Held-out loss against budget")
     fig.tight_layout()
     return fig
+
+
+def certificate_figures(report: dict) -> dict[str, Figure]:
+    """``decay_vs_mass`` (decay rate [1/s] and spectral radius against mass [kg], with the
+    required decay) and, where the loop is single-rate, ``disk_margin_vs_frequency`` (the
+    loop-at-a-time disk gain margin [dB] of each wrench channel at the end masses)."""
+    out = {}
+    fig, ax = plt.subplots(figsize=(7, 4))
+    m = np.asarray(report["masses"])
+    ax.plot(m, report["decay_rate"], "o-", label="decay rate")
+    req = report["requirements"]["decay_rate"]["required"]
+    ax.axhline(req, color="C3", ls="--", lw=1, label=f"required {req:g} /s")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlabel("mass [kg]")
+    ax.set_ylabel("decay rate −ln ρ / T_h [1/s]")
+    ax.set_title("closed-loop decay rate over the mass range")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    out["decay_vs_mass"] = fig
+    if report.get("omega_rad_s") and any("disk_margins" in r for r in report["per_mass"]):
+        w = np.asarray(report["omega_rad_s"])
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for row, ls in ((report["per_mass"][0], "-"), (report["per_mass"][-1], "--")):
+            if "disk_margins" not in row:
+                continue
+            for j, (ch, d) in enumerate(row["disk_margins"]["loops"].items()):
+                ax.semilogx(
+                    w,
+                    d["disk_gain_margin_db_vs_omega"],
+                    ls,
+                    color=f"C{j}",
+                    label=f"{ch}, {row['mass']:.2f} kg",
+                )
+        req = report["requirements"]["gain_margin_db"]["required"]
+        ax.axhline(req, color="C3", ls=":", lw=1)
+        ax.set_ylim(0, 40)
+        ax.set_xlabel("ω [rad/s]")
+        ax.set_ylabel("disk gain margin [dB]")
+        ax.set_title("loop-at-a-time disk margins at the plant input")
+        ax.legend(fontsize="x-small", ncol=2)
+        fig.tight_layout()
+        out["disk_margin_vs_frequency"] = fig
+    return out

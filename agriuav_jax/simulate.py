@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -171,7 +172,18 @@ def initial_state(reference, dtype=None) -> Array:
     return jnp.concatenate([p0, jnp.zeros(9, p0.dtype)])
 
 
-def _rollout(
+class Stepper(NamedTuple):
+    """The pieces of a rollout (:func:`make_stepper`): its initial carry, the one-step map
+    ``step(carry, None) -> (carry, None)``, and the conversions the outputs need."""
+
+    carry0: _Carry
+    step: Callable
+    to_public: Callable  # internal state -> (12, *batch) Euler state
+    applied_speeds: Callable  # carry -> (4, *batch) rotor speeds at its time [rad/s]
+    ref_at: Callable  # t -> (p_ref, v_ref, a_ref), each (3, *batch)
+
+
+def make_stepper(
     params: UAVParams,
     gains: Gains,
     times: Array,
@@ -181,13 +193,16 @@ def _rollout(
     config: SimConfig,
     cond: Conditions = IDEAL,
     keys: Array | None = None,
-) -> Solution:
-    """The rollout in the batch-last layout: ``x0`` (12, *batch), ``times``/``masses``
+    wrench_map: Callable | None = None,
+) -> Stepper:
+    """The simulator's closed-loop step, batch last: ``x0`` (12, *batch), ``times``/``masses``
     (K, *batch), gains shared or with trailing batch axes, ``keys`` (*batch) PRNG keys (for
-    noise and turbulence). Outputs keep that layout.
+    noise and turbulence).
 
     One step is the pipeline environment (wind) → sense → estimate → control → actuate →
     integrate → record; under ideal conditions the field stages are absent (static).
+    ``wrench_map(u)`` (default none) maps the controllers' wanted wrench (4, *batch) to the
+    one the mixer receives: the point where :mod:`agriuav_jax.linearize` breaks the loop.
     """
     dtype = x0.dtype
     batch_shape = x0.shape[1:]
@@ -232,6 +247,7 @@ def _rollout(
     kalman = cond.estimator.kind == "kalman"
     dt_pos, dt_att = dt * sched.position, dt * sched.attitude
     lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
+    to_mixer = (lambda u: u) if wrench_map is None else wrench_map
 
     def premise_excess(ang_rate):
         return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
@@ -246,7 +262,7 @@ def _rollout(
         torque, ang_err, out_of_box = attitude_control(
             ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral, ang_rate
         )
-        speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
+        speeds, saturated = allocate(params, to_mixer(jnp.concatenate([u1[None], torque])), mix_inv)
         err = pos - ref[0]
         ctrl = ControllerState(
             pos_integral=jnp.clip(c.ctrl.pos_integral + err * dt_ctrl, -lim_p, lim_p),
@@ -299,7 +315,7 @@ def _rollout(
         ctrl = ctrl._replace(
             att_integral=jnp.clip(ctrl.att_integral + ang_err * dt_att, -lim_a, lim_a)
         )
-        speeds, saturated = allocate(params, jnp.concatenate([u1[None], torque]), mix_inv)
+        speeds, saturated = allocate(params, to_mixer(jnp.concatenate([u1[None], torque])), mix_inv)
         return speeds, ctrl, f._replace(hold=(u1, ang_ref, saturated))
 
     def control_field(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
@@ -390,15 +406,6 @@ def _rollout(
     def applied_speeds(c: _Carry) -> Array:
         return c.field.rotor if cond.motor.lag else c.speeds
 
-    def block(c: _Carry, _) -> tuple[_Carry, tuple]:
-        t = c.k.astype(dtype) * dt
-        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), applied_speeds(c))
-        body = jax.checkpoint(step) if config.checkpoint else step
-        run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
-        if config.checkpoint:
-            run = jax.checkpoint(run)
-        return run(c), sample
-
     hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
     zeros3 = jnp.zeros((3,) + batch_shape, dtype)
     field0 = None
@@ -425,6 +432,35 @@ def _rollout(
         acc=init_accumulator(dtype, config.T, batch_shape),
         field=field0,
     )
+    return Stepper(carry0, step, to_public, applied_speeds, ref_at)
+
+
+def _rollout(
+    params: UAVParams,
+    gains: Gains,
+    times: Array,
+    masses: Array,
+    reference,
+    x0: Array,
+    config: SimConfig,
+    cond: Conditions = IDEAL,
+    keys: Array | None = None,
+) -> Solution:
+    """The rollout in the batch-last layout (:func:`make_stepper`); outputs keep it."""
+    dtype, dt = x0.dtype, config.dt
+    carry0, step, to_public, applied_speeds, ref_at = make_stepper(
+        params, gains, times, masses, reference, x0, config, cond, keys
+    )
+
+    def block(c: _Carry, _) -> tuple[_Carry, tuple]:
+        t = c.k.astype(dtype) * dt
+        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), applied_speeds(c))
+        body = jax.checkpoint(step) if config.checkpoint else step
+        run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
+        if config.checkpoint:
+            run = jax.checkpoint(run)
+        return run(c), sample
+
     n_blocks = config.n_steps // config.save_every
     last, (states, masses_s, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
     t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)

@@ -46,6 +46,8 @@ FILE_ARGS = [
     ("reproduce", "--conditions", lambda g: ["--gains", str(g["gains"]), *SIM]),
     ("montecarlo", "--conditions", lambda g: ["--n", "2", "--gains", str(g["gains"]), *SIM]),
     ("tune", "--conditions", lambda g: ["--config", str(RECIPE), "--gains", str(g["gains"])]),
+    ("certify", "--gains", lambda g: ["--masses", "2"]),
+    ("certify", "--conditions", lambda g: ["--gains", str(g["gains"]), "--masses", "2"]),
 ]
 BAD_FILES = [
     ("missing.json", "does not exist"),
@@ -80,6 +82,7 @@ OUT_ARGS = [
     ("reproduce", lambda g: ["--gains", str(g["gains"]), *SIM]),
     ("montecarlo", lambda g: ["--n", "2", "--gains", str(g["gains"]), *SIM]),
     ("tune", lambda g: ["--config", str(RECIPE), "--gains", str(g["gains"])]),
+    ("certify", lambda g: ["--gains", str(g["gains"]), "--masses", "2"]),
 ]
 BAD_OUTS = [
     # an --out that is an existing file (for synthesize, whose --out is a file: a directory)

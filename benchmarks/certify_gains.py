@@ -1,0 +1,78 @@
+"""Re-judge gain sets with the closed-loop certificate under ideal and field conditions
+(issue 9 §6): the LMI seed and the checked-in ``tuning/results/paper_robust`` gains.
+
+Runs ``agriuav_jax.certify.certify`` for each gain set and preset over the Monte-Carlo
+families' mass range and rewrites the ``certify`` block of ``docs/tuning.md``::
+
+    python benchmarks/certify_gains.py --masses 9
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from _docblock import write_block  # noqa: E402
+
+import agriuav_jax as ag  # noqa: E402
+from agriuav_jax.certify import certify  # noqa: E402
+from agriuav_jax.io import load_gains  # noqa: E402
+from agriuav_jax.montecarlo import FamilyConfig  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--masses", type=int, default=9, help="grid points (default 9)")
+    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
+    args = ap.parse_args()
+    seed, _ = ag.synthesize()
+    tuned = load_gains(ROOT / "tuning" / "results" / "paper_robust" / "gains.json")
+    lo, hi = FamilyConfig().mass_range
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')}, float64, masses {lo:g}–{hi:g} kg "
+        f"({args.masses} points). Command: `python benchmarks/certify_gains.py --masses "
+        f"{args.masses}` (each row is `agriuav certify --gains G --conditions C`).",
+        "",
+        "| gains | conditions | certified | decay rate min [1/s] (at kg) | unstable masses [kg] "
+        "| gain margin min [dB] (kind) | Lyapunov | wall [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for gname, g in (("LMI seed", seed), ("paper_robust (tuned, ideal)", tuned)):
+        for cname in ("ideal", "field"):
+            t0 = time.perf_counter()
+            r = certify(
+                g, conditions=ag.load_conditions(cname), mass_range=(lo, hi), n_masses=args.masses
+            )
+            wall = time.perf_counter() - t0
+            d = r["decay_rate"]
+            i = min(range(len(d)), key=d.__getitem__)
+            unstable = [f"{m:.2f}" for m, x in zip(r["masses"], d, strict=True) if x < 0]
+            gm = r["requirements"]["gain_margin_db"]
+            gm_txt = "–" if gm["value"] is None else f"{gm['value']:.2f}"
+            lines.append(
+                f"| {gname} | {cname} | {r['certified']} | {d[i]:.3f} ({r['masses'][i]:.2f}) | "
+                f"{', '.join(unstable) or 'none'} | {gm_txt} ({gm['kind']}) | "
+                f"{r['requirements']['lyapunov']['value']} | {wall:.0f} |"
+            )
+            print(lines[-1], flush=True)
+    lines.append("")
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_doc:
+        write_block(
+            ROOT / "docs" / "tuning.md",
+            "certify",
+            text,
+            "## The closed-loop certificate of the gains (`benchmarks/certify_gains.py`)",
+        )
+
+
+if __name__ == "__main__":
+    main()
