@@ -1,0 +1,85 @@
+"""The tuned parameters θ and the gains they give (:class:`GainParametrization`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from ..controllers import Gains
+
+__all__ = ["GainParametrization"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GainParametrization:
+    """``K_pid = K_seed ⊙ exp(θ)`` around the seed gains, with ``|θ| <= log_bound``.
+
+    - ``mode``: ``"pid9"`` (θ (9,): k_p, k_d, k_i of x, y, z; the other entries of K_pid stay
+      zero) or ``"full"`` (θ (27,), one per entry of K_pid: a nonzero seed entry is scaled by
+      ``exp(θ)`` as in ``pid9``; an entry that is zero in the seed (below 1e-6 of its column's
+      largest: the cross-axis couplings of the per-axis LMI seed) becomes
+      ``θ · max_i |K_seed[i, j]|``, an additive coupling in units of its column's seed gain,
+      of either sign, zero at θ = 0).
+    - ``tune_ts_scale``: append one θ that scales all of K_ts by ``exp(θ)``.
+    - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed; a coupling of
+      ``full`` at most ``log_bound`` times its column's seed gain).
+    """
+
+    mode: str = "pid9"
+    tune_ts_scale: bool = False
+    log_bound: float = 1.6
+
+    def __post_init__(self):
+        if self.mode not in ("pid9", "full"):
+            raise ValueError(f"mode must be 'pid9' or 'full', got {self.mode!r}")
+        if not (math.isfinite(self.log_bound) and self.log_bound > 0):
+            raise ValueError(f"log_bound must be finite and > 0, got {self.log_bound!r}")
+
+    @property
+    def size(self) -> int:
+        """Number of tuned parameters."""
+        return (9 if self.mode == "pid9" else 27) + int(self.tune_ts_scale)
+
+    def init(self) -> jax.Array:
+        """θ = 0: the seed gains."""
+        return jnp.zeros(self.size)
+
+    def clip(self, theta: jax.Array) -> jax.Array:
+        """θ projected into the bounds."""
+        return jnp.clip(theta, -self.log_bound, self.log_bound)
+
+    def gains(self, seed: Gains, theta: jax.Array) -> Gains:
+        """The gains at ``theta`` (clipped), for the seed gains ``seed``."""
+        theta = self.clip(theta)
+        k_seed = jnp.asarray(seed.K_pid)
+        if self.mode == "pid9":
+            scale = jnp.ones((3, 9), theta.dtype)
+            for j in range(3):
+                scale = scale.at[j, 2 * j].set(jnp.exp(theta[3 * j]))
+                scale = scale.at[j, 2 * j + 1].set(jnp.exp(theta[3 * j + 1]))
+                scale = scale.at[j, 6 + j].set(jnp.exp(theta[3 * j + 2]))
+            mask = jnp.zeros((3, 9)).at[jnp.arange(3), 2 * jnp.arange(3)].set(1.0)
+            mask = mask.at[jnp.arange(3), 2 * jnp.arange(3) + 1].set(1.0)
+            mask = mask.at[jnp.arange(3), 6 + jnp.arange(3)].set(1.0)
+            k_pid = k_seed * mask * scale
+        else:
+            th = theta[:27].reshape(3, 9)
+            col = jnp.max(jnp.abs(k_seed), axis=0, keepdims=True)  # (1, 9) column scale
+            # the LMI's structural zeros come out as ~1e-17, not 0: judge them relatively
+            coupling = jnp.abs(k_seed) <= 1e-6 * col
+            k_pid = jnp.where(coupling, th * col, k_seed * jnp.exp(th))
+        k_ts = jnp.asarray(seed.K_ts)
+        if self.tune_ts_scale:
+            k_ts = k_ts * jnp.exp(theta[-1])
+        return Gains(K_pid=k_pid, K_ts=k_ts)
+
+    def names(self) -> list[str]:
+        """Labels of the θ entries (for ``history.csv``)."""
+        if self.mode == "pid9":
+            out = [f"{g}_{a}" for a in "xyz" for g in ("kp", "kd", "ki")]
+        else:
+            out = [f"K_pid_{i}_{j}" for i in range(3) for j in range(9)]
+        return out + (["ts_scale"] if self.tune_ts_scale else [])

@@ -1,0 +1,145 @@
+"""Derivative-free baselines (CMA-ES, random search) on the same parametrisation, bounds,
+minibatches and rollout budget as the gradient tuner."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..conditions import IDEAL, Conditions
+from .batches import History, _block_len, _profiles, _row
+from .objective import make_objective, make_population_objective, minibatch_keys
+
+__all__ = ["cmaes_search", "random_search"]
+
+
+def _search(
+    kind: str,
+    seed_gains,
+    param,
+    loss_cfg,
+    sim,
+    tc,
+    reference,
+    *,
+    budget: float,
+    popsize: int = 8,
+    sigma: float = 0.3,
+    rng_seed: int = 0,
+    progress=None,
+    conditions: Conditions = IDEAL,
+):
+    """Shared loop of the derivative-free baselines: same minibatches (and noise), same
+    budget unit."""
+    dtype = jnp.result_type(float)
+    cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
+    value_many = make_population_objective(
+        seed_gains, param, loss_cfg, cfg, reference, conditions=conditions
+    )
+    h_T = tc.heldout_T or sim.T
+    h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
+    h_value, _ = make_objective(
+        seed_gains, param, loss_cfg, h_cfg, reference, conditions=conditions
+    )
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
+    rng = np.random.default_rng(rng_seed)
+    history = History()
+    best = np.zeros(param.size)
+    h0 = float(h_value(jnp.asarray(best, dtype), h_times, h_masses, h_keys)[0])
+    best_heldout, best_theta = h0, best.copy()
+    history.rows.append(
+        _row(
+            0,
+            float("nan"),
+            h0,
+            float("nan"),
+            float("nan"),
+            True,
+            0,
+            0,
+            jnp.asarray(best),
+            param,
+            0.0,
+        )
+    )
+    rollouts, gen = 0.0, 0
+    # about ten held-out evaluations per run, as many as a gradient run of 10 x eval_every steps
+    eval_every = max(tc.eval_every, int(budget // (popsize * tc.batch)) // 10)
+    if kind == "cmaes":
+        from cmaes import CMA
+
+        bounds = np.tile([-param.log_bound, param.log_bound], (param.size, 1))
+        opt = CMA(
+            mean=np.zeros(param.size),
+            sigma=sigma,
+            bounds=bounds,
+            seed=rng_seed,
+            population_size=popsize,
+        )
+    while rollouts + popsize * tc.batch <= budget:
+        times, masses = _profiles(tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype)
+        keys = minibatch_keys(tc.seed + gen + 1, tc.batch)
+        if kind == "cmaes":
+            cands = [opt.ask() for _ in range(opt.population_size)]
+        else:
+            cands = [
+                np.clip(best + rng.normal(0, sigma, param.size), -param.log_bound, param.log_bound)
+                for _ in range(popsize - 1)
+            ] + [best]
+        # all candidates of a generation in one vectorised call (vmap over theta)
+        c_loss, (c_div, _) = value_many(jnp.asarray(np.stack(cands), dtype), times, masses, keys)
+        losses = [
+            float(v) if (math.isfinite(float(v)) and int(d) == 0) else 1e6
+            for v, d in zip(np.asarray(c_loss), np.asarray(c_div), strict=True)
+        ]
+        rollouts += len(cands) * tc.batch
+        if kind == "cmaes":
+            opt.tell(list(zip(cands, losses, strict=True)))
+            incumbent = opt.mean.copy()
+        else:
+            incumbent = cands[int(np.argmin(losses))]
+            best = incumbent
+        gen += 1
+        h_loss = h_rmse = float("nan")
+        h_div = -1
+        if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
+            hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses, h_keys)
+            h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
+            if h_div == 0 and h_loss < best_heldout:
+                best_heldout, best_theta = h_loss, incumbent.copy()
+        row = _row(
+            gen,
+            float(np.min(losses)),
+            h_loss,
+            h_rmse,
+            float("nan"),
+            True,
+            0,
+            h_div,
+            jnp.asarray(incumbent),
+            param,
+            rollouts,
+        )
+        history.rows.append(row)
+        if progress is not None:
+            progress(row)
+    return jnp.asarray(best_theta, dtype), history
+
+
+def cmaes_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
+    """CMA-ES (the ``cmaes`` library) on θ within the bounds, one minibatch per generation
+    (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent.
+    Keywords: ``budget`` (rollouts), ``popsize`` (8), ``sigma`` (0.3), ``rng_seed``,
+    ``progress``, ``conditions``."""
+    return _search("cmaes", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)
+
+
+def random_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
+    """(1 + λ) random search: Gaussian perturbations of the incumbent, kept when better on
+    the generation's minibatch; same bounds, batches, budget unit and keywords as
+    :func:`cmaes_search`."""
+    return _search("random", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)

@@ -1,0 +1,256 @@
+"""The gradient tuner: an optax optimiser on fresh minibatches with a guard, atomic
+checkpoints and resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..conditions import IDEAL, Conditions
+from ..controllers import Gains
+from ..simulate import SimConfig
+from .batches import History, _block_len, _profiles, _row
+from .cost import gradient_cost, resolve_grad_mode
+from .objective import LossConfig, make_forward_objective, make_objective, minibatch_keys
+from .parametrization import GainParametrization
+
+__all__ = ["default_optimizer", "TrainConfig", "train"]
+
+
+def default_optimizer(learning_rate: float = 0.05, clip_norm: float = 1.0):
+    """Zero NaNs, clip by global norm, Adam (the default of the tuning recipes)."""
+    return optax.chain(
+        optax.zero_nans(), optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate)
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run (SI units): what the recipe's ``[train]``/``[heldout]``/``[run]`` say.
+
+    - ``family``, ``batch``, ``steps``, ``seed``: minibatch ``t`` is profiles
+      ``sample_profiles(family, batch, seed + t)``.
+    - ``heldout_family``, ``heldout_n``, ``heldout_seed``: the fixed held-out set.
+    - ``eval_every``: steps between held-out evaluations; ``checkpoint_every``: between
+      checkpoints.
+    - ``curriculum``: ``((step, T), ...)``: the horizon from each step on (static shapes, so
+      each phase compiles once); empty for the fixed ``sim.T``.
+    - ``heldout_T`` [s]: horizon of the held-out evaluations (default ``sim.T``); longer than
+      the training horizon, it keeps gains that are unstable over long runs from being chosen.
+    """
+
+    family: str = "mixed"
+    batch: int = 32
+    steps: int = 100
+    seed: int = 0
+    heldout_family: str = "mixed"
+    heldout_n: int = 256
+    heldout_seed: int = 10_000
+    eval_every: int = 10
+    checkpoint_every: int = 10
+    curriculum: tuple[tuple[int, float], ...] = ()
+    heldout_T: float | None = None
+
+    def __post_init__(self):
+        for name in ("batch", "steps", "heldout_n", "eval_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"train.{name} must be an integer >= 1, got {v!r}")
+        for name in ("seed", "heldout_seed"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"train.{name} must be an integer >= 0, got {v!r}")
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    """Atomic checkpoint: arrays in an NPZ, the rest in its JSON sidecar field."""
+    from ..io import write_npz
+
+    arrays = ("theta", "good_theta", "best_theta")
+    leaves = {f"opt_{i}": np.asarray(x) for i, x in enumerate(state["opt_leaves"])}
+    meta = {k: v for k, v in state.items() if k not in ("opt_leaves", *arrays)}
+    write_npz(
+        path,
+        **{k: np.asarray(state[k]) for k in arrays},
+        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+        **leaves,
+    )
+
+
+def _load_checkpoint(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(bytes(z["meta"]).decode())
+        n = sum(1 for k in z.files if k.startswith("opt_"))
+        meta["opt_leaves"] = [z[f"opt_{i}"] for i in range(n)]
+        for k in ("theta", "good_theta", "best_theta"):
+            meta[k] = z[k]
+    return meta
+
+
+def train(
+    seed_gains: Gains,
+    param: GainParametrization,
+    loss_cfg: LossConfig,
+    sim: SimConfig,
+    tc: TrainConfig,
+    reference,
+    *,
+    optimizer: optax.GradientTransformation | None = None,
+    grad_mode: str = "auto",
+    grad_cost: float | None = None,
+    checkpoint: Path | None = None,
+    resume: bool = False,
+    recipe_id: str = "",
+    progress: Callable[[dict], None] | None = None,
+    stop_after: int | None = None,
+    conditions: Conditions = IDEAL,
+) -> tuple[jax.Array, History]:
+    """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
+
+    Step ``t`` evaluates the loss and its gradient at the current θ on minibatch ``t``. If the
+    loss or the gradient is non-finite, or a rollout of the minibatch diverged, the current θ
+    is rejected: θ and the optimiser state go back to the last accepted ones and a step-size
+    factor on the updates halves (it grows back by 1.25× per accepted step, up to 1). Else θ
+    is accepted and updated.
+
+    **Arguments:** ``grad_mode``: ``"reverse"`` (checkpointed scan), ``"forward"`` (one
+    tangent per parameter) or ``"auto"`` (the cheaper by :func:`gradient_cost`);
+    ``grad_cost``: the cost of one value-and-gradient in forward batches, for the rollout
+    budget (default :func:`gradient_cost`); ``checkpoint``: path
+    of the atomic checkpoint written every ``tc.checkpoint_every`` steps; ``resume``: continue
+    from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step;
+    ``conditions``: the field conditions of every rollout (minibatch t's noise from its
+    sampling seed, :func:`minibatch_keys`).
+
+    **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
+    no held-out divergence, and one history row per step.
+
+    **Raises:** ``ValueError`` for a missing or foreign checkpoint on ``resume``.
+    """
+    optimizer = optimizer or default_optimizer()
+    dtype = jnp.result_type(float)
+    grad_mode = resolve_grad_mode(grad_mode, param.size)
+    cost = grad_cost if grad_cost is not None else gradient_cost(grad_mode, param.size)
+    maker = make_objective if grad_mode == "reverse" else make_forward_objective
+    phases = sorted(tc.curriculum) or [(0, sim.T)]
+    cache: dict = {}
+
+    def fns(step):
+        T = max(((s_, t_) for s_, t_ in phases if s_ <= step), default=phases[0])[1]
+        cfg = dataclasses.replace(sim, T=T, save_every=_block_len(T, sim.dt))
+        if cfg not in cache:
+            cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference, conditions=conditions)
+        return cfg, cache[cfg]
+
+    h_T = tc.heldout_T or sim.T
+    full_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
+    heldout_value, _ = make_objective(
+        seed_gains, param, loss_cfg, full_cfg, reference, conditions=conditions
+    )
+    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
+
+    def evaluate(th):
+        loss, (div, rmse_z) = heldout_value(th, h_times, h_masses, h_keys)
+        return float(loss), int(div), float(rmse_z)
+
+    theta = param.init().astype(dtype)
+    opt_state = optimizer.init(theta)
+    treedef = jax.tree.structure(opt_state)
+    good_theta, good_state = theta, opt_state
+    start, factor, history, rollouts = 0, 1.0, History(), 0.0
+    if resume:
+        if checkpoint is None or not Path(checkpoint).exists():
+            raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+        st = _load_checkpoint(Path(checkpoint))
+        if st.get("recipe_id") != recipe_id:
+            raise ValueError(
+                f"--resume: the checkpoint {checkpoint} was written by another recipe "
+                f"({st.get('recipe_id')!r}; this one is {recipe_id!r})"
+            )
+        n_leaves = treedef.num_leaves
+        theta, good_theta = jnp.asarray(st["theta"]), jnp.asarray(st["good_theta"])
+        opt_state = jax.tree.unflatten(
+            treedef, [jnp.asarray(x) for x in st["opt_leaves"][:n_leaves]]
+        )
+        good_state = jax.tree.unflatten(
+            treedef, [jnp.asarray(x) for x in st["opt_leaves"][n_leaves:]]
+        )
+        best_theta = jnp.asarray(st["best_theta"])
+        start, factor, best_heldout = st["step"], st["factor"], st["best_heldout"]
+        history.rows, rollouts = st["history"], st["rollouts"]
+    else:
+        h_loss, h_div, h_rmse = evaluate(theta)
+        best_heldout, best_theta = h_loss, theta
+        history.rows.append(
+            _row(
+                0,
+                float("nan"),
+                h_loss,
+                h_rmse,
+                float("nan"),
+                True,
+                0,
+                h_div,
+                theta,
+                param,
+                rollouts,
+            )
+        )
+
+    last = tc.steps if stop_after is None else min(tc.steps, stop_after)
+    for step in range(start, last):
+        cfg, (_, vg) = fns(step)
+        times, masses = _profiles(tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype)
+        keys = minibatch_keys(tc.seed + step + 1, tc.batch)
+        (loss, (div, _)), grad = vg(theta, times, masses, keys)
+        loss, div = float(loss), int(div)
+        gnorm = float(jnp.linalg.norm(grad))
+        rollouts += tc.batch * cost
+        ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
+        evaluated = theta
+        if ok:
+            good_theta, good_state = theta, opt_state
+            updates, opt_state = optimizer.update(grad, opt_state, theta)
+            theta = param.clip(theta + factor * updates)
+            factor = min(1.0, factor * 1.25)
+        else:
+            theta, opt_state = good_theta, good_state
+            factor *= 0.5
+        h_loss = h_rmse = float("nan")
+        h_div = -1
+        if ok and ((step + 1) % tc.eval_every == 0 or step + 1 == tc.steps):
+            h_loss, h_div, h_rmse = evaluate(evaluated)
+            if h_div == 0 and h_loss < best_heldout:
+                best_heldout, best_theta = h_loss, evaluated
+        row = _row(
+            step + 1, loss, h_loss, h_rmse, gnorm, ok, div, h_div, evaluated, param, rollouts
+        )
+        history.rows.append(row)
+        if progress is not None:
+            progress(row)
+        if checkpoint is not None and ((step + 1) % tc.checkpoint_every == 0 or step + 1 == last):
+            _save_checkpoint(
+                Path(checkpoint),
+                {
+                    "step": step + 1,
+                    "factor": factor,
+                    "theta": theta,
+                    "good_theta": good_theta,
+                    "best_theta": best_theta,
+                    "best_heldout": best_heldout,
+                    "opt_leaves": jax.tree.leaves(opt_state) + jax.tree.leaves(good_state),
+                    "history": history.rows,
+                    "rollouts": rollouts,
+                    "recipe_id": recipe_id,
+                },
+            )
+    return best_theta, history
