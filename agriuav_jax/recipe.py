@@ -36,7 +36,12 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "premise_weight": (float, 0.0),
         "cvar_alpha": (float, 0.0),
     },
-    "params": {"mode": (str, "pid9"), "tune_ts_scale": (bool, False), "log_bound": (float, 1.6)},
+    "params": {
+        "mode": (str, "pid9"),
+        "tune_ts_scale": (bool, False),
+        "ts_axis_scales": (bool, False),
+        "log_bound": (float, 1.6),
+    },
     "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},
     "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "auto")},
     "baseline": {"popsize": (int, 8), "sigma": (float, 0.3), "budget_multiple": (float, 1.0)},

@@ -231,3 +231,28 @@ def test_cmaes_and_random_search_spend_the_budget(lmi_gains):
         theta, hist = search(gains, param, lc, sim, tc, ag.Helix(), budget=100, popsize=4)
         assert hist.rows[-1]["rollouts"] <= 100 and len(hist.rows) > 1
         assert np.all(np.abs(np.asarray(theta)) <= param.log_bound)
+
+
+def test_attitude_gains_tuned_per_axis(lmi_gains):
+    """ts_axis_scales: three θ scale the roll, pitch and yaw rows of K_ts (every rule); the
+    tracking loss depends on them (their gradient is not zero)."""
+    gains, _ = lmi_gains
+    param = tn.GainParametrization("pid9", ts_axis_scales=True)
+    assert param.size == 12 and param.names()[-3:] == [
+        "ts_scale_roll",
+        "ts_scale_pitch",
+        "ts_scale_yaw",
+    ]
+    theta = jnp.zeros(12).at[9].set(0.5).at[11].set(-0.2)
+    g = param.gains(gains, theta)
+    K = np.asarray(gains.K_ts)
+    np.testing.assert_allclose(np.asarray(g.K_ts)[:, 0], K[:, 0] * np.exp(0.5))
+    np.testing.assert_allclose(np.asarray(g.K_ts)[:, 1], K[:, 1])
+    np.testing.assert_allclose(np.asarray(g.K_ts)[:, 2], K[:, 2] * np.exp(-0.2))
+    with pytest.raises(ValueError, match="exclude each other"):
+        tn.GainParametrization("pid9", tune_ts_scale=True, ts_axis_scales=True)
+    cfg = ag.SimConfig(T=0.5, save_every=50)
+    _, vg = tn.make_objective(gains, param, tn.LossConfig(), cfg, ag.Helix())
+    times, masses = tn._profiles("mixed", 2, 2, 0.5, jnp.float64)
+    (_, _), grad = vg(jnp.zeros(12), times, masses)
+    assert np.all(np.abs(np.asarray(grad)[9:11]) > 0)  # roll and pitch gains matter

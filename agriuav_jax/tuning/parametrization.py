@@ -24,6 +24,9 @@ class GainParametrization:
       ``θ · max_i |K_seed[i, j]|``, an additive coupling in units of its column's seed gain,
       of either sign, zero at θ = 0).
     - ``tune_ts_scale``: append one θ that scales all of K_ts by ``exp(θ)``.
+    - ``ts_axis_scales``: instead, append three θ that scale the roll, pitch and yaw torque
+      rows of K_ts (``K_ts[:, j, :]``, every rule) by ``exp(θ_j)``: the attitude loop tuned
+      per axis.
     - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed; a coupling of
       ``full`` at most ``log_bound`` times its column's seed gain).
     """
@@ -31,17 +34,24 @@ class GainParametrization:
     mode: str = "pid9"
     tune_ts_scale: bool = False
     log_bound: float = 1.6
+    ts_axis_scales: bool = False
 
     def __post_init__(self):
         if self.mode not in ("pid9", "full"):
             raise ValueError(f"mode must be 'pid9' or 'full', got {self.mode!r}")
+        if self.tune_ts_scale and self.ts_axis_scales:
+            raise ValueError("tune_ts_scale and ts_axis_scales exclude each other: pick one")
         if not (math.isfinite(self.log_bound) and self.log_bound > 0):
             raise ValueError(f"log_bound must be finite and > 0, got {self.log_bound!r}")
 
     @property
     def size(self) -> int:
         """Number of tuned parameters."""
-        return (9 if self.mode == "pid9" else 27) + int(self.tune_ts_scale)
+        return (
+            (9 if self.mode == "pid9" else 27)
+            + int(self.tune_ts_scale)
+            + 3 * int(self.ts_axis_scales)
+        )
 
     def init(self) -> jax.Array:
         """θ = 0: the seed gains."""
@@ -74,6 +84,8 @@ class GainParametrization:
         k_ts = jnp.asarray(seed.K_ts)
         if self.tune_ts_scale:
             k_ts = k_ts * jnp.exp(theta[-1])
+        if self.ts_axis_scales:
+            k_ts = k_ts * jnp.exp(theta[-3:])[None, :, None]
         return Gains(K_pid=k_pid, K_ts=k_ts)
 
     def names(self) -> list[str]:
@@ -82,4 +94,6 @@ class GainParametrization:
             out = [f"{g}_{a}" for a in "xyz" for g in ("kp", "kd", "ki")]
         else:
             out = [f"K_pid_{i}_{j}" for i in range(3) for j in range(9)]
+        if self.ts_axis_scales:
+            return out + ["ts_scale_roll", "ts_scale_pitch", "ts_scale_yaw"]
         return out + (["ts_scale"] if self.tune_ts_scale else [])

@@ -56,7 +56,10 @@ def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: i
 
     r = recipe
     param = GainParametrization(
-        r["params"]["mode"], r["params"]["tune_ts_scale"], r["params"]["log_bound"]
+        r["params"]["mode"],
+        r["params"]["tune_ts_scale"],
+        r["params"]["log_bound"],
+        r["params"]["ts_axis_scales"],
     )
     loss_cfg = LossConfig(**r["loss"])
     sim = SimConfig(
