@@ -341,13 +341,13 @@ def _sim_config(args):
     return SimConfig(T=args.T, dt=args.dt, save_every=save_every)
 
 
-def _conditions(args, config=None):
-    """The ``--conditions`` of a command, checked against ``config.dt`` when given."""
+def _conditions(args, dt: float | None = None):
+    """The ``--conditions`` of a command, checked against the step ``dt`` [s] when given."""
     from .conditions import load_conditions, schedule
 
     cond = load_conditions(args.conditions)
-    if config is not None:
-        schedule(cond, config.dt)
+    if dt is not None:
+        schedule(cond, dt)
     return cond
 
 
@@ -401,7 +401,7 @@ def cmd_simulate(args) -> int:
     from .simulate import simulate
 
     config = _sim_config(args)
-    cond = _conditions(args, config)
+    cond = _conditions(args, config.dt)
     name = args.scenario or args.mass_file.stem
     out = args.out or Path("out") / f"{name}-{args.trajectory}"
     check_output_dir(out, args.force)
@@ -444,7 +444,7 @@ def cmd_reproduce(args) -> int:
     from .plots import save_figure, z_error_comparison
 
     config = _sim_config(args)
-    cond = _conditions(args, config)
+    cond = _conditions(args, config.dt)
     check_output_dir(args.out, args.force)
     gains, certs = _gains(args)
     names = tuple(SCENARIOS)
@@ -507,7 +507,7 @@ def cmd_montecarlo(args) -> int:
     if args.distributed or args.coordinator is not None:
         mc.init_distributed(args.coordinator, args.num_processes, args.process_id)
     n_steps = round(args.T / args.dt)
-    cond = _conditions(args, _sim_config(args))
+    cond = _conditions(args, _sim_config(args).dt)
     gains, _ = _gains(args)
     campaign = Campaign(
         family=args.family,
@@ -728,7 +728,7 @@ def cmd_certify(args) -> int:
     from .montecarlo import FamilyConfig
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64
-    cond = _conditions(args, _SimDt())
+    cond = _conditions(args, 1e-3)
     lo, hi = args.mass_range or FamilyConfig().mass_range
     if not lo < hi:
         raise ValueError(f"--mass-range must satisfy LO < HI, got {lo} {hi}")
@@ -744,10 +744,6 @@ def cmd_certify(args) -> int:
         print(f"{name}: {r['value']} (required {r['required']}) {'pass' if r['pass'] else 'FAIL'}")
     print(f"certified: {report['certified']}; wrote {args.out}/")
     return 0 if report["certified"] else 3
-
-
-class _SimDt:
-    dt = 1e-3
 
 
 COMMANDS = {
