@@ -63,13 +63,6 @@ def _eig(A):
     return lam, vec
 
 
-def _trim_wrench(loop, z, mass, gains, params) -> np.ndarray:
-    """The wrench (4,) [N, N m] the mixer receives at the trim."""
-    idx = [loop.names.index(f"speeds[{k}]") for k in range(4)]
-    z_next = np.asarray(loop.phi(z, mass, gains, jnp.ones(4)))
-    return np.asarray(mixer_matrix(params)) @ (z_next[idx] ** 2)
-
-
 def _gain_margins(loop, z, mass, gains, u_trim, channel, stable) -> tuple[float, float]:
     """(lower, upper) factors on ``channel``'s deviation from the trim wrench between which
     ρ < 1 (bisection on log k; the trim does not move)."""
@@ -109,7 +102,7 @@ def _loop_transfer(loop, z, mass, gains, params, channels):
     M = np.asarray(mixer_matrix(params))
     ones = jnp.ones(4)
     z_next = np.asarray(loop.phi(z, mass, gains, ones))
-    offset = jnp.asarray(_trim_wrench(loop, z, mass, gains, params))
+    offset = jnp.asarray(lin.trim_wrench(loop, z, mass, gains, params))
     A = np.asarray(lin.jacobian(loop, z, mass, gains, ones, brk, offset))
     B = np.asarray(lin.input_matrix(loop, z, mass, gains, brk, offset))[:, list(channels)]
     J = np.asarray(lin.jacobian(loop, z, mass, gains))
@@ -241,7 +234,7 @@ def certify(
         v = np.abs(vec[:, i])
         dominant = [loop.names[k] for k in np.argsort(-v)[:3]]
         stable = rho < 1.0
-        u_trim = _trim_wrench(loop, z, float(m), gains, params)
+        u_trim = lin.trim_wrench(loop, z, float(m), gains, params)
         gm = [_gain_margins(loop, z, float(m), gains, u_trim, j, stable) for j in range(4)]
         row = {
             "mass": float(m),

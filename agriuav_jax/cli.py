@@ -602,6 +602,28 @@ def cmd_tune(args) -> int:
     param, loss_cfg, sim, tc, reference, opt = tuning.build(
         recipe, seed_gains, steps=args.steps, batch=args.batch
     )
+    from .montecarlo import FamilyConfig
+    from .tuning.constraints import Constraints
+    from .tuning.constraints import check as check_constraints
+
+    rc = recipe["constraints"]
+    constraints = Constraints(
+        min_decay_rate=rc["min_decay_rate"],
+        min_gain_margin_db=rc["min_gain_margin_db"],
+        mass_range=tuple(rc["mass_range"]) or FamilyConfig().mass_range,
+        n_masses=rc["n_masses"],
+        conditions=cond,
+    )
+    if constraints.active:
+        jax.config.update("jax_enable_x64", True)  # the linearisation wants float64
+        ok, values = check_constraints(constraints, seed_gains)
+        if not ok:
+            print(
+                f"agriuav tune: the constraints cannot be met: the seed gains violate them "
+                f"({values}); nothing written",
+                file=sys.stderr,
+            )
+            return 3
     rid = tuning.recipe_digest(
         {**recipe, "method": args.method, "steps": tc.steps, "batch": tc.batch}
     )
@@ -635,6 +657,7 @@ def cmd_tune(args) -> int:
             recipe_id=rid,
             progress=progress,
             conditions=cond,
+            constraints=constraints,
         )
     else:
         budget = (
@@ -658,6 +681,7 @@ def cmd_tune(args) -> int:
             rng_seed=tc.seed,
             progress=progress,
             conditions=cond,
+            constraints=constraints,
         )
     bar.close()
     wall = time.perf_counter() - t0
@@ -697,6 +721,27 @@ def cmd_tune(args) -> int:
         "jax": jax.__version__,
     }
     g = gains_to_dict(tuned)
+    if constraints.active:  # verify the final gains with the full certificate
+        from .certify import Requirements, certify
+
+        cert = certify(
+            tuned,
+            conditions=cond,
+            mass_range=constraints.mass_range,
+            n_masses=constraints.n_masses,
+            requirements=Requirements(
+                min_decay_rate=constraints.min_decay_rate,
+                min_gain_margin_db=constraints.min_gain_margin_db,
+                lyapunov=False,
+            ),
+        )
+        g["closed_loop_certificate"] = {
+            "certified": cert["certified"],
+            "requirements": cert["requirements"],
+            "masses": cert["masses"],
+            "decay_rate": cert["decay_rate"],
+        }
+        report["closed_loop_certificate"] = g["closed_loop_certificate"]
     g["tuning"] = {
         "method": args.method,
         "recipe": str(args.config),

@@ -47,6 +47,7 @@ __all__ = [
     "trim",
     "jacobian",
     "input_matrix",
+    "trim_wrench",
     "decay_rate",
     "CHANNELS",
 ]
@@ -259,6 +260,16 @@ def _jac(phi, argnums=0):
 def input_matrix(loop: ClosedLoop, z, mass, gains: Gains, brk, offset) -> jax.Array:
     """``∂Φ/∂offset`` (n, 4): how the broken channels' inputs move the state."""
     return _jac(loop.phi, 5)(z, mass, gains, jnp.ones(4), jnp.asarray(brk), jnp.asarray(offset))
+
+
+def trim_wrench(loop: ClosedLoop, z, mass, gains: Gains, params: UAVParams = UAVParams()):
+    """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (from the rotor speeds
+    the next step commands: ``M ω²``)."""
+    from .dynamics import mixer_matrix
+
+    idx = [loop.names.index(f"speeds[{k}]") for k in range(4)]
+    z_next = np.asarray(loop.phi(z, mass, gains, jnp.ones(4)))
+    return np.asarray(mixer_matrix(params)) @ (z_next[idx] ** 2)
 
 
 def decay_rate(

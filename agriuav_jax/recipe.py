@@ -45,6 +45,13 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
     "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},
     "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "auto")},
     "baseline": {"popsize": (int, 8), "sigma": (float, 0.3), "budget_multiple": (float, 1.0)},
+    # closed-loop constraints kept at every accepted step (0: off; mass_range [] = [m̂, 3 kg])
+    "constraints": {
+        "min_decay_rate": (float, 0.0),
+        "min_gain_margin_db": (float, 0.0),
+        "mass_range": (list, []),
+        "n_masses": (int, 5),
+    },
 }
 
 _CHOICES = {
@@ -79,6 +86,8 @@ _NONNEG = {
     ("loss", "effort_weight"),
     ("loss", "premise_weight"),
     ("loss", "cvar_alpha"),
+    ("constraints", "min_decay_rate"),
+    ("constraints", "min_gain_margin_db"),
 }
 
 
@@ -143,6 +152,19 @@ def validate_recipe(raw: dict) -> dict:
             raise ValueError("recipe: train.curriculum needs step >= 0 and T > 0")
         curriculum.append([step, T])
     out["train"]["curriculum"] = curriculum
+    mr = out["constraints"]["mass_range"]
+    if mr:
+        if not (
+            len(mr) == 2
+            and all(isinstance(x, int | float) and not isinstance(x, bool) for x in mr)
+            and 0 < mr[0] < mr[1]
+        ):
+            raise ValueError(
+                f"recipe: constraints.mass_range must be [lo, hi] with 0 < lo < hi [kg], got {mr!r}"
+            )
+        out["constraints"]["mass_range"] = [float(x) for x in mr]
+    if out["constraints"]["n_masses"] < 2:
+        raise ValueError("recipe: constraints.n_masses must be >= 2")
     out["conditions"] = _conditions(conditions)
     return out
 

@@ -256,3 +256,39 @@ def test_attitude_gains_tuned_per_axis(lmi_gains):
     times, masses = tn._profiles("mixed", 2, 2, 0.5, jnp.float64)
     (_, _), grad = vg(jnp.zeros(12), times, masses)
     assert np.all(np.abs(np.asarray(grad)[9:11]) > 0)  # roll and pitch gains matter
+
+
+def test_constraint_guard_never_accepts_a_violating_step(lmi_gains):
+    """A decay-rate floor just below the seed's (0.206 /s at m̂ over [m̂, 3 kg]): the tuner
+    raises the gains, which slows the slowest mode, so steps get rejected; every accepted
+    step's gains (and the best) meet the constraint, and the baselines' best does too."""
+    from agriuav_jax.tuning.constraints import Constraints, check
+
+    gains, _ = lmi_gains
+    c = Constraints(min_decay_rate=0.19, mass_range=(1.121, 3.0), n_masses=2)
+    assert check(c, gains)[0]
+    param, lc, sim, tc = small({"steps": 4}, sim_T=1.0)
+    best, hist = tn.train(
+        gains, param, lc, sim, tc, ag.Helix(), optimizer=tn.default_optimizer(0.4), constraints=c
+    )
+    names = [f"theta_{n}" for n in param.names()]
+    accepted = [r for r in hist.rows[1:] if r["accepted"]]
+    rejected = [r for r in hist.rows[1:] if not r["accepted"]]
+    assert rejected, "the floor should have rejected a step"
+    for r in accepted:
+        theta = jnp.asarray([r[n] for n in names])
+        assert check(c, param.gains(gains, theta))[0], r["step"]
+    assert check(c, param.gains(gains, best))[0]
+    best_r, _ = tn.random_search(
+        gains,
+        param,
+        lc,
+        sim,
+        tc,
+        ag.Helix(),
+        budget=2 * 4 * tc.batch,
+        popsize=4,
+        sigma=0.5,
+        constraints=c,
+    )
+    assert check(c, param.gains(gains, best_r))[0]

@@ -11,6 +11,8 @@ import numpy as np
 
 from ..conditions import IDEAL, Conditions
 from .batches import History, _block_len, _profiles, _row
+from .constraints import Constraints
+from .constraints import check as check_constraints
 from .objective import make_objective, make_population_objective, minibatch_keys
 
 __all__ = ["cmaes_search", "random_search"]
@@ -31,6 +33,7 @@ def _search(
     rng_seed: int = 0,
     progress=None,
     conditions: Conditions = IDEAL,
+    constraints: Constraints | None = None,
 ):
     """Shared loop of the derivative-free baselines: same minibatches (and noise), same
     budget unit."""
@@ -96,20 +99,36 @@ def _search(
             float(v) if (math.isfinite(float(v)) and int(d) == 0) else 1e6
             for v, d in zip(np.asarray(c_loss), np.asarray(c_div), strict=True)
         ]
+        if constraints is not None and constraints.active:  # infeasible: rejected
+            losses = [
+                v
+                if v < 1e6 and check_constraints(constraints, param.gains(seed_gains, th))[0]
+                else 1e6
+                for v, th in zip(losses, cands, strict=True)
+            ]
         rollouts += len(cands) * tc.batch
         if kind == "cmaes":
             opt.tell(list(zip(cands, losses, strict=True)))
             incumbent = opt.mean.copy()
-        else:
+        elif min(losses) < 1e6:  # else every candidate was rejected: keep the incumbent
             incumbent = cands[int(np.argmin(losses))]
             best = incumbent
+        else:
+            incumbent = best
         gen += 1
         h_loss = h_rmse = float("nan")
         h_div = -1
         if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
             hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses, h_keys)
             h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
-            if h_div == 0 and h_loss < best_heldout:
+            feasible = (
+                constraints is None
+                or not constraints.active
+                or check_constraints(constraints, param.gains(seed_gains, jnp.asarray(incumbent)))[
+                    0
+                ]
+            )
+            if h_div == 0 and h_loss < best_heldout and feasible:
                 best_heldout, best_theta = h_loss, incumbent.copy()
         row = _row(
             gen,

@@ -18,6 +18,8 @@ from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
 from ..simulate import SimConfig
 from .batches import History, _block_len, _profiles, _row
+from .constraints import Constraints
+from .constraints import check as check_constraints
 from .cost import gradient_cost, resolve_grad_mode
 from .objective import LossConfig, make_forward_objective, make_objective, minibatch_keys
 from .parametrization import GainParametrization
@@ -112,6 +114,7 @@ def train(
     progress: Callable[[dict], None] | None = None,
     stop_after: int | None = None,
     conditions: Conditions = IDEAL,
+    constraints: Constraints | None = None,
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -128,7 +131,9 @@ def train(
     of the atomic checkpoint written every ``tc.checkpoint_every`` steps; ``resume``: continue
     from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step;
     ``conditions``: the field conditions of every rollout (minibatch t's noise from its
-    sampling seed, :func:`minibatch_keys`).
+    sampling seed, :func:`minibatch_keys`); ``constraints``: closed-loop requirements
+    (:mod:`.constraints`) that the evaluated gains must meet for their step to be accepted,
+    so every accepted θ is feasible (the seed must be: check it first).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -216,6 +221,8 @@ def train(
         gnorm = float(jnp.linalg.norm(grad))
         rollouts += tc.batch * cost
         ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
+        if ok and constraints is not None and constraints.active:
+            ok = check_constraints(constraints, param.gains(seed_gains, theta))[0]
         evaluated = theta
         if ok:
             good_theta, good_state = theta, opt_state
