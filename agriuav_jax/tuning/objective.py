@@ -16,6 +16,7 @@ from ..mass import MassProfile
 from ..noise import rollout_keys
 from ..params import UAVParams
 from ..simulate import SimConfig, batch_rollout, initial_state
+from .batches import _block_len, _profiles
 from .parametrization import GainParametrization
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "make_forward_objective",
     "make_population_objective",
     "minibatch_keys",
+    "make_heldout_evaluator",
 ]
 
 
@@ -166,3 +168,23 @@ def make_forward_objective(
         return (loss, aux), grad
 
     return jax.jit(objective), jax.jit(vg)
+
+
+def make_heldout_evaluator(
+    seed_gains, param, loss_cfg, sim: SimConfig, tc, reference, conditions: Conditions = IDEAL
+) -> Callable:
+    """``evaluate(θ) -> (loss, diverged count, mean z-RMSE [m])`` on the fixed held-out set of
+    ``tc`` (its family, size and seed, horizon ``tc.heldout_T or sim.T``), with the noise that
+    Monte-Carlo gives those profiles: the one yardstick of the tuner and the baselines."""
+    dtype = jnp.result_type(float)
+    h_T = tc.heldout_T or sim.T
+    h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
+    value, _ = make_objective(seed_gains, param, loss_cfg, h_cfg, reference, conditions=conditions)
+    times, masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
+
+    def evaluate(theta):
+        loss, (div, rmse_z) = value(jnp.asarray(theta, dtype), times, masses, keys)
+        return float(loss), int(div), float(rmse_z)
+
+    return evaluate

@@ -13,7 +13,7 @@ from ..conditions import IDEAL, Conditions
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints
 from .constraints import check as check_constraints
-from .objective import make_objective, make_population_objective, minibatch_keys
+from .objective import make_heldout_evaluator, make_population_objective, minibatch_keys
 
 __all__ = ["cmaes_search", "random_search"]
 
@@ -42,17 +42,13 @@ def _search(
     value_many = make_population_objective(
         seed_gains, param, loss_cfg, cfg, reference, conditions=conditions
     )
-    h_T = tc.heldout_T or sim.T
-    h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
-    h_value, _ = make_objective(
-        seed_gains, param, loss_cfg, h_cfg, reference, conditions=conditions
+    evaluate = make_heldout_evaluator(
+        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions
     )
-    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
-    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
     rng = np.random.default_rng(rng_seed)
     history = History()
     best = np.zeros(param.size)
-    h0 = float(h_value(jnp.asarray(best, dtype), h_times, h_masses, h_keys)[0])
+    h0 = evaluate(best)[0]
     best_heldout, best_theta = h0, best.copy()
     history.rows.append(
         _row(
@@ -119,8 +115,7 @@ def _search(
         h_loss = h_rmse = float("nan")
         h_div = -1
         if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
-            hl, (hd, hr) = h_value(jnp.asarray(incumbent, dtype), h_times, h_masses, h_keys)
-            h_loss, h_div, h_rmse = float(hl), int(hd), float(hr)
+            h_loss, h_div, h_rmse = evaluate(incumbent)
             feasible = (
                 constraints is None
                 or not constraints.active

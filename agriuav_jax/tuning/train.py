@@ -21,7 +21,13 @@ from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints
 from .constraints import check as check_constraints
 from .cost import gradient_cost, resolve_grad_mode
-from .objective import LossConfig, make_forward_objective, make_objective, minibatch_keys
+from .objective import (
+    LossConfig,
+    make_forward_objective,
+    make_heldout_evaluator,
+    make_objective,
+    minibatch_keys,
+)
 from .parametrization import GainParametrization
 
 __all__ = ["default_optimizer", "TrainConfig", "train"]
@@ -155,17 +161,9 @@ def train(
             cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference, conditions=conditions)
         return cfg, cache[cfg]
 
-    h_T = tc.heldout_T or sim.T
-    full_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
-    heldout_value, _ = make_objective(
-        seed_gains, param, loss_cfg, full_cfg, reference, conditions=conditions
+    evaluate = make_heldout_evaluator(
+        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions
     )
-    h_times, h_masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
-    h_keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
-
-    def evaluate(th):
-        loss, (div, rmse_z) = heldout_value(th, h_times, h_masses, h_keys)
-        return float(loss), int(div), float(rmse_z)
 
     theta = param.init().astype(dtype)
     opt_state = optimizer.init(theta)
