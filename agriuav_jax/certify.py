@@ -58,22 +58,12 @@ class Requirements:
     lyapunov: bool = True
 
 
-def _eig(A):
-    lam, vec = np.linalg.eig(A)
-    return lam, vec
-
-
 def _gain_margins(loop, z, mass, gains, u_trim, channel, stable) -> tuple[float, float]:
     """(lower, upper) factors on ``channel``'s deviation from the trim wrench between which
     ρ < 1 (bisection on log k; the trim does not move)."""
-    brk = jnp.zeros(4)
-    offset = jnp.asarray(u_trim)
 
     def rho(k):
-        scale = np.ones(4)
-        scale[channel] = k
-        A = np.asarray(lin.jacobian(loop, z, mass, gains, scale, brk, offset))
-        return float(np.max(np.abs(np.linalg.eigvals(A))))
+        return lin.channel_radius(loop, z, mass, gains, u_trim, channel, k)
 
     if not stable:
         return float("nan"), float("nan")
@@ -98,16 +88,14 @@ def _loop_transfer(loop, z, mass, gains, params, channels):
     them, output the controllers' wanted wrench on them (one step, time-invariant)."""
     brk = np.zeros(4)
     brk[list(channels)] = 1.0
-    idx = [loop.names.index(f"speeds[{k}]") for k in range(4)]
     M = np.asarray(mixer_matrix(params))
-    ones = jnp.ones(4)
-    z_next = np.asarray(loop.phi(z, mass, gains, ones))
-    offset = jnp.asarray(lin.trim_wrench(loop, z, mass, gains, params))
-    A = np.asarray(lin.jacobian(loop, z, mass, gains, ones, brk, offset))
+    idx, speeds = lin.next_speeds(loop, z, mass, gains)
+    offset = jnp.asarray(M @ speeds**2)  # the trim wrench (lin.trim_wrench)
+    A = np.asarray(lin.jacobian(loop, z, mass, gains, jnp.ones(4), brk, offset))
     B = np.asarray(lin.input_matrix(loop, z, mass, gains, brk, offset))[:, list(channels)]
     J = np.asarray(lin.jacobian(loop, z, mass, gains))
     # u = M s'², s' the speeds the step commands: C = 2 M diag(s') ∂s'/∂z (loop closed)
-    C = (2.0 * M * z_next[idx][None, :]) @ J[idx, :]
+    C = (2.0 * M * speeds[None, :]) @ J[idx, :]
     return A, B, C[list(channels), :]
 
 
@@ -228,7 +216,7 @@ def certify(
         z, res = lin.trim(loop, float(m), gains)
         A = np.asarray(lin.jacobian(loop, z, float(m), gains))
         As.append(A)
-        lam, vec = _eig(A)
+        lam, vec = np.linalg.eig(A)
         i = int(np.argmax(np.abs(lam)))
         rho = float(np.abs(lam[i]))
         v = np.abs(vec[:, i])

@@ -48,6 +48,8 @@ __all__ = [
     "jacobian",
     "input_matrix",
     "trim_wrench",
+    "next_speeds",
+    "channel_radius",
     "decay_rate",
     "CHANNELS",
 ]
@@ -262,14 +264,29 @@ def input_matrix(loop: ClosedLoop, z, mass, gains: Gains, brk, offset) -> jax.Ar
     return _jac(loop.phi, 5)(z, mass, gains, jnp.ones(4), jnp.asarray(brk), jnp.asarray(offset))
 
 
+def next_speeds(loop: ClosedLoop, z, mass, gains: Gains) -> tuple[list[int], np.ndarray]:
+    """The indices of the held rotor-speed commands in ``z`` and the speeds (4,) [rad/s] the
+    step from ``z`` commands."""
+    idx = [loop.names.index(f"speeds[{k}]") for k in range(4)]
+    return idx, np.asarray(loop.phi(z, mass, gains, jnp.ones(4)))[idx]
+
+
 def trim_wrench(loop: ClosedLoop, z, mass, gains: Gains, params: UAVParams = UAVParams()):
-    """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (from the rotor speeds
-    the next step commands: ``M ω²``)."""
+    """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (``M ω²`` of the rotor
+    speeds the next step commands)."""
     from .dynamics import mixer_matrix
 
-    idx = [loop.names.index(f"speeds[{k}]") for k in range(4)]
-    z_next = np.asarray(loop.phi(z, mass, gains, jnp.ones(4)))
-    return np.asarray(mixer_matrix(params)) @ (z_next[idx] ** 2)
+    _, speeds = next_speeds(loop, z, mass, gains)
+    return np.asarray(mixer_matrix(params)) @ (speeds**2)
+
+
+def channel_radius(loop: ClosedLoop, z, mass, gains: Gains, offset, channel: int, factor: float):
+    """Spectral radius of the hyperperiod matrix at ``z`` with wrench ``channel``'s deviation
+    from the trim wrench ``offset`` (4,) multiplied by ``factor`` (a gain at the plant input)."""
+    scale = np.ones(4)
+    scale[channel] = factor
+    A = np.asarray(jacobian(loop, z, mass, gains, scale, np.zeros(4), jnp.asarray(offset)))
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
 def decay_rate(

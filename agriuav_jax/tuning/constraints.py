@@ -66,12 +66,10 @@ def check(c: Constraints, gains: Gains) -> tuple[bool, dict]:
         if c.min_gain_margin_db > 0.0 and margin_ok:
             offset = lin.trim_wrench(loop, z, m, gains)
             k = 10.0 ** (c.min_gain_margin_db / 20.0)
-            for j in range(4):
-                for factor in (1.0 / k, k):
-                    scale = np.ones(4)
-                    scale[j] = factor
-                    A = np.asarray(lin.jacobian(loop, z, m, gains, scale, np.zeros(4), offset))
-                    if float(np.max(np.abs(np.linalg.eigvals(A)))) >= 1.0:
-                        margin_ok = False
+            margin_ok = all(
+                lin.channel_radius(loop, z, m, gains, offset, j, factor) < 1.0
+                for j in range(4)
+                for factor in (1.0 / k, k)
+            )
     ok = worst >= c.min_decay_rate and (c.min_gain_margin_db == 0.0 or margin_ok)
     return ok, {"decay_rate_min": worst, "gain_margin_ok": margin_ok}
