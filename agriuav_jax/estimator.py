@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from .conditions import Conditions, Schedule
+from .sensors import gnss_sigma
 
 __all__ = ["KalmanState", "init_kalman", "kalman_predict", "kalman_capture", "kalman_correct"]
 
@@ -45,9 +46,8 @@ class KalmanState(NamedTuple):
 
 
 def _noise(cond: Conditions, dtype, ndim: int):
-    shape = (3,) + (1,) * ndim
-    sp = jnp.stack([jnp.asarray(v, dtype) for v in cond.gnss.position_noise]).reshape(shape)
-    sv = jnp.stack([jnp.asarray(v, dtype) for v in cond.gnss.velocity_noise]).reshape(shape)
+    """The fix's noise variances (R's diagonal), floored."""
+    sp, sv = gnss_sigma(cond, dtype, ndim)
     return jnp.maximum(sp * sp, _R_FLOOR), jnp.maximum(sv * sv, _R_FLOOR)
 
 

@@ -28,7 +28,7 @@ from . import noise
 from .conditions import Conditions, Schedule
 from .dynamics import euler_rates
 
-__all__ = ["SensorState", "init_sensors", "gnss_fix", "accelerometer", "imu"]
+__all__ = ["SensorState", "init_sensors", "gnss_sigma", "gnss_fix", "accelerometer", "imu"]
 
 
 class SensorState(NamedTuple):
@@ -45,8 +45,15 @@ def init_sensors(pos: Array, vel: Array) -> SensorState:
     return SensorState(pending=pv, fix=pv, last_vel=vel)
 
 
-def _col(values, dtype, ndim: int) -> Array:
-    return jnp.stack([jnp.asarray(v, dtype) for v in values]).reshape((-1,) + (1,) * ndim)
+def gnss_sigma(cond: Conditions, dtype, ndim: int) -> tuple[Array, Array]:
+    """The GNSS noise levels σ_p [m] and σ_v [m/s] as (3, 1, ...) columns that broadcast
+    against (3, *batch) with ``ndim`` batch axes."""
+    shape = (3,) + (1,) * ndim
+
+    def col(values):
+        return jnp.stack([jnp.asarray(v, dtype) for v in values]).reshape(shape)
+
+    return col(cond.gnss.position_noise), col(cond.gnss.velocity_noise)
 
 
 def gnss_fix(
@@ -61,9 +68,7 @@ def gnss_fix(
         pv = jnp.concatenate([pos, vel])
         if not cond.noise:
             return pv
-        sigma = jnp.concatenate(
-            [_col(cond.gnss.position_noise, dtype, nb), _col(cond.gnss.velocity_noise, dtype, nb)]
-        )
+        sigma = jnp.concatenate(gnss_sigma(cond, dtype, nb))
         return pv + sigma * noise.normals(keys, noise.GNSS, k, 6, dtype)
 
     phase = k % sched.gnss
