@@ -193,8 +193,8 @@ def _closed_loop(cond, params, reference, dt) -> ClosedLoop:
 
     def phi(z, mass, gains, scale, brk=None, offset=None):
         st = carry(mass, gains, scale, brk, offset)
-        c0 = guess_tree(mass, gains)
-        c = _join(unravel(z), dynamic(c0)[1])._replace(k=c0.k, acc=st.carry0.acc)
+        c0 = st.carry0  # its non-float leaves, step 0 and empty metrics; z holds the rest
+        c = _join(unravel(z), dynamic(c0)[1])._replace(k=c0.k, acc=c0.acc)
         c, _ = jax.lax.scan(st.step, c, None, length=H)
         return ravel_pytree(dynamic(c)[0])[0]
 
