@@ -614,12 +614,24 @@ def cmd_tune(args) -> int:
         n_masses=rc["n_masses"],
         conditions=cond,
     )
+    theta0, phase1 = None, None
     if constraints.active:
         jax.config.update("jax_enable_x64", True)  # the linearisation wants float64
         ok, values = check_constraints(constraints, seed_gains)
+        if not ok and rc["restore"]:
+            from .tuning.constraints import restore
+
+            print(
+                "agriuav tune: the seed gains violate the constraints; phase 1 climbs into "
+                "the feasible set",
+                file=sys.stderr,
+            )
+            theta0, phase1 = restore(constraints, param, seed_gains, target=rc["restore_target"])
+            ok, values = check_constraints(constraints, param.gains(seed_gains, theta0))
         if not ok:
             print(
-                f"agriuav tune: the constraints cannot be met: the seed gains violate them "
+                f"agriuav tune: the constraints cannot be met: the "
+                f"{'phase-1 gains' if phase1 else 'seed gains'} violate them "
                 f"({values}); nothing written",
                 file=sys.stderr,
             )
@@ -658,6 +670,7 @@ def cmd_tune(args) -> int:
             progress=progress,
             conditions=cond,
             constraints=constraints,
+            theta0=theta0,
         )
     else:
         budget = (
@@ -682,6 +695,7 @@ def cmd_tune(args) -> int:
             progress=progress,
             conditions=cond,
             constraints=constraints,
+            theta0=theta0,
         )
     bar.close()
     wall = time.perf_counter() - t0
@@ -742,6 +756,13 @@ def cmd_tune(args) -> int:
             "decay_rate": cert["decay_rate"],
         }
         report["closed_loop_certificate"] = g["closed_loop_certificate"]
+        if phase1 is not None:
+            report["phase1"] = {
+                "theta": {
+                    k: float(v) for k, v in zip(param.names(), np.asarray(theta0), strict=True)
+                },
+                "iterations": phase1,
+            }
     g["tuning"] = {
         "method": args.method,
         "recipe": str(args.config),

@@ -290,12 +290,43 @@ def channel_radius(loop: ClosedLoop, z, mass, gains: Gains, offset, channel: int
 
 
 def decay_rate(
-    gains: Gains, mass, loop: ClosedLoop | None = None, iterations: int = 10
+    gains: Gains,
+    mass,
+    loop: ClosedLoop | None = None,
+    *,
+    channel: int | None = None,
+    factor=1.0,
+    params: UAVParams = UAVParams(),
 ) -> jax.Array:
     """``−ln ρ(∂Φ/∂z) / T_h`` [1/s] at the hover trim with ``mass`` [kg] (default loop:
-    the ideal plant): a differentiable function of the gains (negative when the closed loop
-    is unstable); ``iterations`` of the trim's Newton method are differentiated through."""
+    the ideal plant), negative when the closed loop is unstable: a differentiable function
+    of the gains, with an exact gradient.
+
+    With ``channel`` (0..3, :data:`CHANNELS`), the wrench channel's deviation from the trim
+    wrench is multiplied by ``factor`` at the plant input (as in :func:`channel_radius`): the
+    loop keeps a gain margin of ``factor`` on that channel exactly when this is > 0, so a
+    margin requirement is a smooth constraint too.
+
+    The trim is found by Newton's method without derivatives; one more Newton step from it,
+    differentiated, carries the trim's dependence on the gains (the implicit function
+    theorem: ``dz*/dK = (I − ∂Φ/∂z)⁻¹ ∂Φ/∂K`` at the fixed point). Forward mode
+    (``jax.jacfwd``) is the quicker here for a few tuned parameters.
+    """
     loop = closed_loop() if loop is None else loop
-    z, _ = trim(loop, mass, gains, iterations=iterations)
-    lam = jnp.linalg.eigvals(jacobian(loop, z, mass, gains))
-    return -jnp.log(jnp.max(jnp.abs(lam))) / loop.period
+    ones = jnp.ones(4)
+    fixed = jax.lax.stop_gradient(gains)
+    z0, _ = trim(loop, mass, fixed)
+    z0 = jax.lax.stop_gradient(z0)
+    eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
+    J0 = jacobian(loop, z0, mass, fixed)
+    z = z0 - jnp.linalg.lstsq(J0 - eye, loop.phi(z0, mass, gains, ones) - z0)[0]
+    if channel is None:
+        A = jacobian(loop, z, mass, gains)
+    else:
+        from .dynamics import mixer_matrix
+
+        idx = jnp.asarray([loop.names.index(f"speeds[{k}]") for k in range(4)])
+        offset = jnp.asarray(mixer_matrix(params)) @ loop.phi(z, mass, gains, ones)[idx] ** 2
+        scale = ones.at[channel].set(factor)
+        A = jacobian(loop, z, mass, gains, scale, jnp.zeros(4), offset)
+    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period

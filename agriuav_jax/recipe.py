@@ -51,6 +51,10 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "min_gain_margin_db": (float, 0.0),
         "mass_range": (list, []),
         "n_masses": (int, 5),
+        # phase 1: an infeasible seed first climbs into the feasible set (gradient ascent on
+        # the smallest slack, tuning.constraints.restore); false: an infeasible seed exits 3
+        "restore": (bool, True),
+        "restore_target": (float, 0.01),  # smallest slack [1/s] phase 1 ends at
     },
 }
 
@@ -88,6 +92,7 @@ _NONNEG = {
     ("loss", "cvar_alpha"),
     ("constraints", "min_decay_rate"),
     ("constraints", "min_gain_margin_db"),
+    ("constraints", "restore_target"),
 }
 
 

@@ -60,18 +60,42 @@ def test_tuned_gains_lose_stability_below_the_nominal_mass(lmi_gains):
     assert d["tuned", 0.9] < 0 and d["tuned", 0.8] < 0 and d["seed", 0.9] > 0
 
 
-def test_decay_rate_gradient_matches_finite_differences(lmi_gains):
+def test_decay_rate_and_margin_gradients_match_finite_differences(lmi_gains):
+    """The decay rate, nominal and with the roll-torque channel's gain halved (a 6 dB gain
+    margin as a smooth constraint), against central differences that re-trim at every
+    point: the implicit trim derivative is exact."""
     seed, _ = lmi_gains
     loop = lin.closed_loop()
+    for channel, factor in ((None, 1.0), (1, 0.5)):
 
-    def f(s):
-        g = ag.Gains(K_pid=seed.K_pid * s, K_ts=seed.K_ts)
-        return lin.decay_rate(g, 1.5, loop, iterations=1)
+        def f(s, channel=channel, factor=factor):
+            g = ag.Gains(K_pid=seed.K_pid * s, K_ts=seed.K_ts)
+            return lin.decay_rate(g, 1.5, loop, channel=channel, factor=factor)
 
-    grad = float(jax.jacfwd(f)(1.0))  # forward mode: exact, and quicker to compile here
-    h = 1e-5
-    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
-    assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-3
+        grad = float(jax.jacfwd(f)(1.0))  # forward mode: exact, and quicker to compile here
+        h = 1e-5
+        fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+        assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-3, (channel, grad, fd)
+
+
+def test_phase1_restore_climbs_from_an_infeasible_seed_into_the_feasible_set(lmi_gains):
+    """Over [0.9 m̂, 3 kg] the seed loses stability when its roll torque is halved (a 6 dB
+    gain margin fails at 1.01 kg); restore's projected gradient ascent on the smallest slack
+    ends feasible, inside the bounds, each accepted iteration raising the smallest slack."""
+    from agriuav_jax.tuning import GainParametrization
+    from agriuav_jax.tuning.constraints import Constraints, check, restore, slacks
+
+    seed, _ = lmi_gains
+    c = Constraints(min_gain_margin_db=6.0, mass_range=(0.9 * 1.121, 3.0), n_masses=2)
+    worst = min(slacks(c, seed), key=lambda s: s.value)
+    assert not check(c, seed)[0] and worst.channel == 1 and worst.factor < 1.0
+    param = GainParametrization("pid9", ts_axis_scales=True)
+    theta, rows = restore(c, param, seed, target=0.01)
+    assert rows[-1]["feasible"] and rows[-1]["min_slack"] >= 0.01
+    assert check(c, param.gains(seed, jax.numpy.asarray(theta)))[0]
+    assert np.all(np.abs(theta) <= param.log_bound)
+    lows = [r["min_slack"] for r in rows]
+    assert all(b > a for a, b in zip(lows, lows[1:], strict=False))
 
 
 def test_certify_report_and_a_destabilising_gain_set_exits_3(tmp_path, capsys, lmi_gains):

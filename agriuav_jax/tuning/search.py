@@ -34,6 +34,7 @@ def _search(
     progress=None,
     conditions: Conditions = IDEAL,
     constraints: Constraints | None = None,
+    theta0=None,
 ):
     """Shared loop of the derivative-free baselines: same minibatches (and noise), same
     budget unit."""
@@ -47,7 +48,7 @@ def _search(
     )
     rng = np.random.default_rng(rng_seed)
     history = History()
-    best = np.zeros(param.size)
+    best = np.zeros(param.size) if theta0 is None else np.asarray(theta0, float).copy()
     h0 = evaluate(best)[0]
     best_heldout, best_theta = h0, best.copy()
     history.rows.append(
@@ -73,7 +74,7 @@ def _search(
 
         bounds = np.tile([-param.log_bound, param.log_bound], (param.size, 1))
         opt = CMA(
-            mean=np.zeros(param.size),
+            mean=best.copy(),
             sigma=sigma,
             bounds=bounds,
             seed=rng_seed,
@@ -148,7 +149,7 @@ def cmaes_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
     """CMA-ES (the ``cmaes`` library) on θ within the bounds, one minibatch per generation
     (the same minibatch sequence as :func:`train`), until ``budget`` rollouts are spent.
     Keywords: ``budget`` (rollouts), ``popsize`` (8), ``sigma`` (0.3), ``rng_seed``,
-    ``progress``, ``conditions``."""
+    ``progress``, ``conditions``, ``constraints``, ``theta0`` (the start, default θ = 0)."""
     return _search("cmaes", seed_gains, param, loss_cfg, sim, tc, reference, **kwargs)
 
 

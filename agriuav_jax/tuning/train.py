@@ -121,6 +121,7 @@ def train(
     stop_after: int | None = None,
     conditions: Conditions = IDEAL,
     constraints: Constraints | None = None,
+    theta0=None,
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -139,7 +140,9 @@ def train(
     ``conditions``: the field conditions of every rollout (minibatch t's noise from its
     sampling seed, :func:`minibatch_keys`); ``constraints``: closed-loop requirements
     (:mod:`.constraints`) that the evaluated gains must meet for their step to be accepted,
-    so every accepted θ is feasible (the seed must be: check it first).
+    so every accepted θ is feasible (the start must be: check it first, or climb into the
+    feasible set with :func:`.constraints.restore`); ``theta0``: the start (default θ = 0,
+    the seed gains).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -165,7 +168,7 @@ def train(
         seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions
     )
 
-    theta = param.init().astype(dtype)
+    theta = (param.init() if theta0 is None else jnp.asarray(theta0)).astype(dtype)
     opt_state = optimizer.init(theta)
     treedef = jax.tree.structure(opt_state)
     good_theta, good_state = theta, opt_state
