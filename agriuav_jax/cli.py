@@ -289,7 +289,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Gradient-based (optax Adam) tuning of K_pid from the LMI seed, robust across "
         "mass-profile families, judged on held-out profiles; or the CMA-ES / random-search "
         "baselines at the same budget. Writes DIR/gains.json (the synthesize format), "
-        "DIR/history.csv, DIR/report.json, plots, and DIR/checkpoint.npz every K steps.",
+        "DIR/history.csv, DIR/report.json, plots, and DIR/checkpoint.npz every K steps. "
+        "A recipe's [constraints] (decay floor [1/s], gain margin [dB], mass range [kg]) hold "
+        "at every accepted step; if the seed violates them, phase 1 first climbs into the "
+        "feasible set along their gradients. Exit 3 when they cannot be met (nothing "
+        "written), 2 for bad input.",
     )
     s.add_argument("--config", type=Path, required=True, help="recipe TOML (tuning/*.toml)")
     s.add_argument(

@@ -233,13 +233,18 @@ def trim(
     loop: ClosedLoop, mass, gains: Gains, scale=None, iterations: int = 10
 ) -> tuple[jax.Array, jax.Array]:
     """The fixed point ``Φ(z*) = z*`` at ``mass`` [kg] near the hover guess, by Newton's
-    method (least-squares steps, so a neutral direction does not stop it). **Returns:**
+    method (least-squares steps, so a neutral direction does not stop it), at most
+    ``iterations`` steps, fewer once the residual is at rounding level. **Returns:**
     ``(z*, residual)`` with the residual ``max |Φ(z*) − z*|``."""
     scale = jnp.ones(4) if scale is None else jnp.asarray(scale)
     z = loop.guess(mass, gains)
     eye = jnp.eye(z.shape[0], dtype=z.dtype)
     for _ in range(iterations):
         r = loop.phi(z, mass, gains, scale) - z
+        if not isinstance(r, jax.core.Tracer) and float(jnp.max(jnp.abs(r))) <= 1e-13 * float(
+            jnp.max(jnp.abs(z))
+        ):
+            break  # converged to rounding (not under a transformation: the steps unroll there)
         J = jacobian(loop, z, mass, gains, scale)
         z = z - jnp.linalg.lstsq(J - eye, r)[0]
     return z, jnp.max(jnp.abs(loop.phi(z, mass, gains, scale) - z))

@@ -97,12 +97,7 @@ def _search(
             for v, d in zip(np.asarray(c_loss), np.asarray(c_div), strict=True)
         ]
         if constraints is not None and constraints.active:  # infeasible: rejected
-            losses = [
-                v
-                if v < 1e6 and check_constraints(constraints, param.gains(seed_gains, th))[0]
-                else 1e6
-                for v, th in zip(losses, cands, strict=True)
-            ]
+            losses = _feasible_losses(kind, losses, cands, constraints, param, seed_gains)
         rollouts += len(cands) * tc.batch
         if kind == "cmaes":
             opt.tell(list(zip(cands, losses, strict=True)))
@@ -143,6 +138,24 @@ def _search(
         if progress is not None:
             progress(row)
     return jnp.asarray(best_theta, dtype), history
+
+
+def _feasible_losses(kind, losses, cands, constraints, param, seed_gains) -> list[float]:
+    """The losses with infeasible candidates' set to the rejected 1e6. CMA-ES ranks every
+    candidate, so each is checked; random search keeps only the best feasible one, so its
+    candidates are checked best first until one is feasible (the rest keep their loss but
+    are never taken: a better one was infeasible, a worse one is not the best)."""
+    out = list(losses)
+    order = np.argsort(out) if kind == "random" else range(len(out))
+    for i in order:
+        if out[i] >= 1e6:
+            continue
+        if check_constraints(constraints, param.gains(seed_gains, cands[i]))[0]:
+            if kind == "random":
+                break
+        else:
+            out[i] = 1e6
+    return out
 
 
 def cmaes_search(seed_gains, param, loss_cfg, sim, tc, reference, **kwargs):
