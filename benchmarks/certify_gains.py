@@ -1,10 +1,13 @@
 """Re-judge gain sets with the closed-loop certificate under ideal and field conditions
-(issue 9 §6): the LMI seed and the checked-in ``tuning/results/paper_robust`` gains.
+(issue 9 §6): the LMI seed and the checked-in ``tuning/results/paper_robust`` (tuned on the
+ideal plant) and ``tuning/results/field_robust`` (tuned under field with the constraints)
+gains.
 
-Runs ``agriuav_jax.certify.certify`` for each gain set and preset over the Monte-Carlo
-families' mass range and rewrites the ``certify`` block of ``docs/tuning.md``::
+Runs ``agriuav_jax.certify.certify`` for each gain set and preset over the mass range
+(default: the Monte-Carlo families') and rewrites the ``certify`` block of
+``docs/tuning.md``::
 
-    python benchmarks/certify_gains.py --masses 9
+    python benchmarks/certify_gains.py --masses 9 [--mass-range 1.0089 3.0]
 """
 
 from __future__ import annotations
@@ -30,21 +33,33 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--masses", type=int, default=9, help="grid points (default 9)")
+    ap.add_argument(
+        "--mass-range", type=float, nargs=2, default=None, metavar=("LO", "HI"), help="[kg]"
+    )
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
     seed, _ = ag.synthesize()
-    tuned = load_gains(ROOT / "tuning" / "results" / "paper_robust" / "gains.json")
-    lo, hi = FamilyConfig().mass_range
+    results = ROOT / "tuning" / "results"
+    sets = (
+        ("LMI seed", seed),
+        ("paper_robust (tuned, ideal)", load_gains(results / "paper_robust" / "gains.json")),
+        (
+            "field_robust (tuned, field, constrained)",
+            load_gains(results / "field_robust" / "gains.json"),
+        ),
+    )
+    lo, hi = args.mass_range or FamilyConfig().mass_range
+    rng = "" if args.mass_range is None else f" --mass-range {lo:g} {hi:g}"
     lines = [
         f"Measured {time.strftime('%Y-%m-%d %H:%M')}, float64, masses {lo:g}–{hi:g} kg "
         f"({args.masses} points). Command: `python benchmarks/certify_gains.py --masses "
-        f"{args.masses}` (each row is `agriuav certify --gains G --conditions C`).",
+        f"{args.masses}{rng}` (each row is `agriuav certify --gains G --conditions C`).",
         "",
         "| gains | conditions | certified | decay rate min [1/s] (at kg) | unstable masses [kg] "
         "| gain margin min [dB] (kind) | Lyapunov | wall [s] |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for gname, g in (("LMI seed", seed), ("paper_robust (tuned, ideal)", tuned)):
+    for gname, g in sets:
         for cname in ("ideal", "field"):
             t0 = time.perf_counter()
             r = certify(

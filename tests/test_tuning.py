@@ -191,6 +191,27 @@ def test_cli_tune_bad_input(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_checked_in_field_robust_gains_meet_their_recipes_constraints(lmi_gains):
+    """tuning/results/field_robust: the recipe tunes under field with constraints the seed
+    violates; the checked-in gains meet them with the code as it is (linearised here)."""
+    from agriuav_jax.tuning.constraints import Constraints, check
+
+    r = load_recipe(ROOT / "tuning" / "field_robust.toml")
+    rc = r["constraints"]
+    assert r["conditions"]["wind"]["turbulence"] == "dryden" and rc["min_gain_margin_db"] >= 6
+    c = Constraints(
+        min_decay_rate=rc["min_decay_rate"],
+        min_gain_margin_db=rc["min_gain_margin_db"],
+        mass_range=tuple(rc["mass_range"]),
+        n_masses=rc["n_masses"],
+        conditions=ag.load_conditions("field"),
+    )
+    tuned = load_gains(ROOT / "tuning" / "results" / "field_robust" / "gains.json")
+    ok, values = check(c, tuned)
+    assert ok and values["decay_rate_min"] > 0.15, values
+    assert not check(c, lmi_gains[0])[0]  # the seed does not: phase 1 was needed
+
+
 def test_checked_in_tuned_gains_beat_the_seed_on_the_large_step(lmi_gains):
     path = ROOT / "tuning" / "results" / "paper_robust" / "gains.json"
     tuned = load_gains(path)
