@@ -148,14 +148,18 @@ def _lmi_value(A, P, gamma) -> float:
     return float(np.max(np.linalg.eigvalsh(0.5 * (M + M.T)))) / float(np.max(np.linalg.eigvalsh(P)))
 
 
-def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | None]:
-    """A common P ≻ 0 with Aᵀ P A ⪯ γ² P for every A in ``As``: an LMI in balanced
-    coordinates over the states that influence the future (held values that the next step
-    overwrites have zero columns and eigenvalue 0); P is returned on all states."""
+def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | None, np.ndarray]:
+    """A common P ≻ 0 with Aᵀ P A ⪯ γ² P for every A in ``As``, on the states that influence
+    the future. **Returns:** ``(status, P, keep)``: P on the states ``keep`` (None when the
+    LMI has no solution).
+
+    Held values that the next step overwrites have zero columns: they influence nothing, the
+    other states evolve on their own (``x_k' = A_kk x_k``) and the held ones follow as a
+    function of them, so a Lyapunov function of the kept block proves the whole loop stable.
+    The LMI is solved in balanced coordinates."""
     import cvxpy as cp
     import scipy.linalg
 
-    n_all = As[0].shape[0]
     keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in As) > 1e-12)
     Bs = [A[np.ix_(keep, keep)] for A in As]
     _, (scale, _) = scipy.linalg.matrix_balance(Bs[0], permute=False, separate=True)
@@ -171,14 +175,19 @@ def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | Non
     try:
         prob.solve(solver=cp.CLARABEL)
     except cp.SolverError:
-        return "solver_error", None
+        return "solver_error", None, keep
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
-        return str(prob.status), None
-    full = np.zeros((n_all, n_all))
-    full[np.ix_(keep, keep)] = Ti.T @ P.value @ Ti  # back to the original coordinates
-    big = float(np.max(np.abs(full)))
-    full[np.diag_indices(n_all)] += np.where(np.isin(np.arange(n_all), keep), 0.0, big)
-    return str(prob.status), full
+        return str(prob.status), None, keep
+    return str(prob.status), Ti.T @ P.value @ Ti, keep  # back to the original coordinates
+
+
+def _holds(A: np.ndarray, P: np.ndarray, keep: np.ndarray, gamma: float) -> bool:
+    """Whether the kept-states P proves A: A's other columns are zero, and the LMI holds on
+    the kept block."""
+    rest = np.setdiff1d(np.arange(A.shape[0]), keep)
+    if rest.size and np.max(np.abs(A[:, rest])) > 1e-12:
+        return False
+    return _lmi_value(A[np.ix_(keep, keep)], P, gamma) < 0.0
 
 
 def certify(
@@ -257,10 +266,10 @@ def certify(
         n_win = max(1, round(window / loop.period))
         gamma = math.exp(-requirements.min_decay_rate * n_win * loop.period)
         Aw = [np.linalg.matrix_power(A, n_win) for A in As]
-        status, P = _lyapunov([Aw[0], Aw[-1]], gamma)
+        status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
         if P is None:
             continue
-        holds = max(_lmi_value(A, P, gamma) for A in Aw) < 0.0
+        holds = all(_holds(A, P, keep, gamma) for A in Aw)
         lyap = {
             "status": status,
             "decay_rate": requirements.min_decay_rate,

@@ -98,6 +98,21 @@ def test_phase1_restore_climbs_from_an_infeasible_seed_into_the_feasible_set(lmi
     assert all(b > a for a, b in zip(lows, lows[1:], strict=False))
 
 
+def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
+    """State 3 is a held value (written from states 1 and 2, read by nothing): the kept
+    block diag(0.5, 0.6) has P = I with γ = 0.7, and its P must prove the full matrix; a
+    state that is read (column nonzero) cannot be dropped."""
+    from agriuav_jax.certify import _holds, _lyapunov
+
+    A = np.array([[0.5, 0.0, 0.0], [0.0, 0.6, 0.0], [3.0, 5.0, 0.0]])
+    status, P, keep = _lyapunov([A, A], 0.7)
+    assert P is not None and list(keep) == [0, 1] and _holds(A, P, keep, 0.7)
+    assert not _holds(A, P, keep, 0.55)  # 0.6 > 0.55: the P cannot prove it
+    read = A.copy()
+    read[0, 2] = 0.1  # the held value now feeds state 1: not a held value any more
+    assert not _holds(read, P, keep, 0.7)
+
+
 def test_certify_report_and_a_destabilising_gain_set_exits_3(tmp_path, capsys, lmi_gains):
     seed, certs = lmi_gains
     r = certify(seed, mass_range=(1.121, 3.0), n_masses=2)
