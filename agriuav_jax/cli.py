@@ -284,6 +284,52 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
 
     s = sub.add_parser(
+        "falsify",
+        help="search a family's payload histories for the worst case (gradient ascent)",
+        description="Multi-start projected gradient ascent over a mass-profile family's "
+        "parameters (within the ranges Monte-Carlo draws them from) for the histories that "
+        "maximise the z tracking error, or most violate an STL requirement (agriuav_jax.stl, "
+        "e.g. 'always[2,T] |e_z| <= 0.5'). The budget counts rollouts (a value-and-gradient "
+        "at its measured cost). Writes DIR/worst/00.json, 01.json ... (mass-file format, "
+        "worst first: agriuav simulate --mass-file reproduces each), DIR/report.json "
+        "(objective, value, values, robustness, rollouts_used, wall_s, parameters) and "
+        "DIR/worst_cases.png.",
+    )
+    s.add_argument(
+        "--family",
+        required=True,
+        choices=("step", "ramp", "spray", "drop"),
+        help="the family whose parameters are searched (docs/falsification.md)",
+    )
+    what = s.add_mutually_exclusive_group(required=True)
+    what.add_argument(
+        "--objective", choices=("z_rmse", "max_abs_z"), help="maximise this z error [m]"
+    )
+    what.add_argument("--requirement", metavar="STL", help="minimise this requirement's robustness")
+    s.add_argument(
+        "--budget",
+        type=_positive_int("--budget"),
+        required=True,
+        help="rollouts to spend, >= --starts (a value-and-gradient costs its measured multiple)",
+    )
+    s.add_argument(
+        "--starts", type=_positive_int("--starts"), default=8, help="starts, vmapped (default 8)"
+    )
+    s.add_argument(
+        "--seed",
+        type=_number("--seed", int, 0, strict=False),
+        default=0,
+        help="seed of the random starts (default 0)",
+    )
+    add_sim_args(s)
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/falsify"),
+        help="output directory (default out/falsify)",
+    )
+
+    s = sub.add_parser(
         "tune",
         help="tune the PID gains from the LMI seed on random payload histories (a recipe)",
         description="Gradient-based (optax Adam) tuning of K_pid from the LMI seed, robust across "
@@ -816,7 +862,94 @@ def cmd_certify(args) -> int:
     return 0 if report["certified"] else 3
 
 
+def cmd_falsify(args) -> int:
+    import jax.numpy as jnp
+    import numpy as np
+    from tqdm import tqdm
+
+    from . import plots, stl
+    from .conditions import conditions_to_dict
+    from .falsify import falsify
+    from .io import check_output_dir, output_dir, write_json
+    from .mass import MassProfile
+    from .params import UAVParams
+    from .reference import make_reference
+    from .simulate import simulate_batch
+
+    config = _sim_config(args)
+    cond = _conditions(args, config.dt)
+    requirement = stl.parse(args.requirement) if args.requirement is not None else None
+    if args.budget < args.starts:
+        raise ValueError(
+            f"--budget must be >= --starts ({args.starts}) rollouts, got {args.budget}"
+        )
+    check_output_dir(args.out, args.force)
+    gains, _ = _gains(args)
+    reference = make_reference(args.trajectory)
+    bar = tqdm(desc=f"falsify ({args.family})", unit="iter")
+
+    def progress(row):
+        bar.set_postfix(worst=f"{row['best']:.4g}", rollouts=f"{row['rollouts']:.0f}")
+        bar.update(1)
+
+    r = falsify(
+        gains,
+        args.family,
+        objective=args.objective,
+        requirement=requirement,
+        budget=args.budget,
+        starts=args.starts,
+        seed=args.seed,
+        reference=reference,
+        config=config,
+        conditions=cond,
+        progress=progress,
+    )
+    bar.close()
+    k = min(4, len(r["values"]))
+    prof = MassProfile(jnp.asarray(r["times"][:k]), jnp.asarray(r["masses"][:k]))
+    sols = simulate_batch(UAVParams(), gains, prof, reference, config=config, conditions=cond)
+    z_err = np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
+    report = {
+        "objective": r["objective"],
+        "requirement": args.requirement,
+        "family": args.family,
+        "value": r["values"][0],
+        "values": r["values"],
+        "robustness": r.get("robustness"),
+        "rollouts_used": r["rollouts_used"],
+        "budget": args.budget,
+        "grad_cost": r["grad_cost"],
+        "wall_s": r["wall_s"],
+        "starts": args.starts,
+        "seed": args.seed,
+        "T": config.T,
+        "dt": config.dt,
+        "trajectory": args.trajectory,
+        "gains": str(args.gains) if args.gains else "LMI seed (synthesize)",
+        "conditions": conditions_to_dict(cond),
+        "bounds": r["bounds"],
+        "params": r["params"],
+        "step_up": r["up"] if args.family == "step" else None,
+        "trace": r["trace"],
+    }
+    with output_dir(args.out, args.force) as tmp:
+        (tmp / "worst").mkdir()
+        for i, (t, m) in enumerate(zip(r["times"], r["masses"], strict=True)):
+            write_json(tmp / "worst" / f"{i:02d}.json", {"times": t, "masses": m})
+        write_json(tmp / "report.json", report)
+        fig = plots.falsification_figure(r, np.asarray(sols.t)[0], z_err)
+        plots.save_figure(fig, tmp / "worst_cases.png")
+    what = args.requirement or args.objective
+    print(
+        f"worst {args.family} history for {what}: {r['values'][0]:.6g} "
+        f"({r['rollouts_used']:.0f} rollouts, {r['wall_s']:.0f} s); wrote {args.out}/"
+    )
+    return 0
+
+
 COMMANDS = {
+    "falsify": cmd_falsify,
     "certify": cmd_certify,
     "tune": cmd_tune,
     "synthesize": cmd_synthesize,

@@ -294,3 +294,34 @@ def certificate_figures(report: dict) -> dict[str, Figure]:
         fig.tight_layout()
         out["disk_margin_vs_frequency"] = fig
     return out
+
+
+def falsification_figure(result: dict, t: np.ndarray, z_error: np.ndarray) -> Figure:
+    """The worst payload histories a falsification found (mass [kg] against t [s]), their z
+    error [m] (``t`` (S,), ``z_error`` (k, S), worst first), and the search: the worst value
+    found against the rollouts spent."""
+    fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(16, 4))
+    k = z_error.shape[0]
+    for i in range(k):
+        times, masses = np.asarray(result["times"][i]), np.asarray(result["masses"][i])
+        a0.plot(
+            np.append(times, t[-1]),
+            np.append(masses, masses[-1]),
+            color=f"C{i}",
+            label=f"#{i}: {result['values'][i]:.4g}",
+        )
+        a1.plot(t, z_error[i], color=f"C{i}", lw=0.8)
+    a0.set_xlabel("t [s]")
+    a0.set_ylabel("mass [kg]")
+    a0.set_title(f"worst {result['family']} histories ({result['objective']})")
+    a0.legend(fontsize="small")
+    a1.set_xlabel("t [s]")
+    a1.set_ylabel("z error [m]")
+    a1.set_title("their z tracking error")
+    tr = result["trace"]
+    a2.plot([r["rollouts"] for r in tr], [r["best"] for r in tr], "o-")
+    a2.set_xlabel("rollouts used")
+    a2.set_ylabel("worst value found")
+    a2.set_title("the search")
+    fig.tight_layout()
+    return fig

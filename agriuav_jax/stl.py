@@ -265,9 +265,10 @@ def parse(text: str) -> Requirement:
     return Requirement(text, tree)
 
 
-def signals(sol, params: UAVParams = UAVParams()) -> dict:
+def signals(sol, params: UAVParams = UAVParams(), h: float | None = None) -> dict:
     """The requirement signals of a :class:`~agriuav_jax.simulate.Solution` (or a batch of
-    them: leading axes kept), each (..., S), and the sample step ``h`` [s]."""
+    them: leading axes kept), each (..., S), and the sample step ``h`` [s] (read from
+    ``sol.t`` unless given: give it under a transformation, ``save_every · dt``)."""
     st = jnp.asarray(sol.state)
     e = st[..., 0:3] - jnp.asarray(sol.ref)
     roll, pitch = st[..., 6], st[..., 7]
@@ -290,8 +291,10 @@ def signals(sol, params: UAVParams = UAVParams()) -> dict:
         "mass": jnp.asarray(sol.mass),
         "saturation": jnp.max(jnp.asarray(sol.rotor_speeds), axis=-1) / params.omega_max - 1.0,
     }
-    h = float(t.reshape(-1, t.shape[-1])[0, 1] - t.reshape(-1, t.shape[-1])[0, 0])
-    return {"h": h, **out}
+    if h is None:
+        flat = t.reshape(-1, t.shape[-1])
+        h = float(flat[0, 1] - flat[0, 0])
+    return {"h": float(h), **out}
 
 
 def _reduce(x, reduce: str, tau: float | None, axis: int = -1):

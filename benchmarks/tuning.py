@@ -299,7 +299,7 @@ def main() -> None:
             f"- One value-and-gradient on 256 profiles of 50 s at 1 kHz, {gm} mode: "
             f"{big[gm][0]:.1f}× one forward batch ({big[gm][1]:.2f} s vs {big[gm][2]:.2f} s), "
             f"peak RSS {big[gm][3] / 1024:.2f} GB (fresh process)."
-            for gm in GRAD_MODES
+            for gm in big
         ),
         "",
     ]

@@ -1,0 +1,282 @@
+"""Worst payload histories by gradient: falsification over a family's parameters (issue 10).
+
+A mass-profile family (SPEC §4, :mod:`agriuav_jax.montecarlo`) is a box of parameters: the
+step's time and size, the ramp's times and peak, the spray's fill, flow rate and start, the
+drop's time and payload, each within the range the Monte-Carlo sampler draws it from
+(:func:`family_box`). :func:`breakpoints` turns a parameter vector into the profile's
+breakpoints as a JAX function, so the simulator's objective is differentiable in them, and
+:func:`falsify` climbs it: multi-start projected gradient ascent in the box (normalised to
+[0, 1] per parameter, clipped after every step, so the bounds always hold), all starts in
+one vectorised rollout, forward-mode gradients (a few parameters), a per-start step size
+that halves when a step does not raise the objective.
+
+What is maximised: the z tracking error (``z_rmse`` [m], ``max_abs_z`` [m]) or the violation
+of an STL requirement (:mod:`agriuav_jax.stl`: the smooth robustness is descended, the exact
+robustness reported). The budget counts rollouts: a value costs one per start, a
+value-and-gradient its measured cost in rollouts (timed on the first iteration, as the
+tuner's baselines count it).
+
+Events that the sampler makes instantaneous (a step, a drop) take ``EVENT_S`` = 20 ms here
+(a linear change), so that their time has a derivative; the written profile is the one that
+was simulated, so ``agriuav simulate --mass-file`` reproduces its value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .conditions import IDEAL, Conditions
+from .controllers import Gains
+from .mass import MassProfile
+from .montecarlo import _BASE_FAMILIES, K_MAX, FamilyConfig
+from .params import UAVParams
+from .simulate import SimConfig, batch_rollout, initial_state
+
+__all__ = ["EVENT_S", "OBJECTIVES", "Box", "family_box", "breakpoints", "falsify"]
+
+#: Duration of a step or a drop in the falsifier's profiles [s].
+EVENT_S = 0.02
+#: The objectives (maximised), besides ``--requirement``.
+OBJECTIVES = ("z_rmse", "max_abs_z")
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    """A family's parameters: ``names``, bounds ``lo`` and ``hi`` (SI units), and the
+    discrete choice each start keeps (``up``: the step's direction)."""
+
+    family: str
+    names: tuple[str, ...]
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def to_params(self, s):
+        """Parameters from normalised coordinates ``s`` in [0, 1] (..., P)."""
+        s = jnp.asarray(s)
+        lo = jnp.broadcast_to(jnp.asarray(self.lo, s.dtype), s.shape)
+        hi = jnp.broadcast_to(jnp.asarray(self.hi, s.dtype), s.shape)
+        return lo + (hi - lo) * s
+
+
+def family_box(family: str, T: float, config: FamilyConfig = FamilyConfig()) -> Box:
+    """The parameter box of ``family`` for a horizon ``T`` [s]: the ranges
+    :func:`agriuav_jax.montecarlo.sample_profiles` draws from (the spray without its refill:
+    a discrete choice the gradient cannot take). **Raises:** ``ValueError`` for ``mixed`` or
+    an unknown family."""
+    fc, pay = config, (config.min_payload, config.m_max - config.m_hat)
+    boxes = {
+        "step": (("step_time", 0.1 * T, 0.7 * T), ("step_size", *pay)),
+        "ramp": (
+            ("ramp_start", 0.05 * T, 0.3 * T),
+            ("ramp_rise", 0.05 * T, 0.2 * T),
+            ("ramp_hold", 0.05 * T, 0.2 * T),
+            ("ramp_fall", 0.05 * T, 0.2 * T),
+            ("ramp_peak", fc.m_hat + fc.min_payload, fc.m_max),
+        ),
+        "spray": (
+            ("spray_fill", *pay),
+            ("spray_rate", *fc.spray_rate),
+            ("spray_start", 0.0, 0.1 * T),
+        ),
+        "drop": (("drop_time", 0.1 * T, 0.8 * T), ("drop_payload", *pay)),
+    }
+    if family not in boxes:
+        raise ValueError(
+            f"family must be one of {list(_BASE_FAMILIES)} (falsify searches one family's "
+            f"parameters), got {family!r}"
+        )
+    rows = boxes[family]
+    return Box(
+        family,
+        tuple(r[0] for r in rows),
+        np.array([r[1] for r in rows], float),
+        np.array([r[2] for r in rows], float),
+    )
+
+
+def breakpoints(box: Box, u, up, config: FamilyConfig = FamilyConfig()):
+    """Breakpoints ``(times, masses)``, each (..., K_MAX), of the profiles with parameters
+    ``u`` (..., P) [SI]; ``up`` (...,) bool: the step's direction (step family only)."""
+    m_hat = config.m_hat
+    u = jnp.asarray(u)
+    zero = jnp.zeros(u.shape[:-1], u.dtype)
+    if box.family == "step":
+        t, size = u[..., 0], u[..., 1]
+        lo, hi = zero + m_hat, m_hat + size
+        m0, m1 = jnp.where(up, lo, hi), jnp.where(up, hi, lo)
+        times, masses = [zero, t, t + EVENT_S], [m0, m0, m1]
+    elif box.family == "drop":
+        t, p = u[..., 0], u[..., 1]
+        times, masses = [zero, t, t + EVENT_S], [m_hat + p, m_hat + p, zero + m_hat]
+    elif box.family == "ramp":
+        t1, rise, hold, fall, peak = (u[..., i] for i in range(5))
+        times = [zero, t1, t1 + rise, t1 + rise + hold, t1 + rise + hold + fall]
+        masses = [zero + m_hat, zero + m_hat, peak, peak, zero + m_hat]
+    else:  # spray
+        fill, rate, t0 = u[..., 0], u[..., 1], u[..., 2]
+        times, masses = [zero, t0, t0 + fill / rate], [m_hat + fill, m_hat + fill, zero + m_hat]
+    k = len(times)
+    times = times + [times[-1]] * (K_MAX - k)
+    masses = masses + [masses[-1]] * (K_MAX - k)
+    return jnp.stack(times, axis=-1), jnp.stack(masses, axis=-1)
+
+
+def _objective_fn(objective: str | None, requirement, tau: float, h: float, params) -> Callable:
+    """``f(solution) -> (smooth value to maximise (B,), exact value (B,))``."""
+    if requirement is not None:
+        from . import stl
+
+        def f(sol):
+            sig = stl.signals(sol, params, h)
+            return -stl.smooth_robustness(requirement, sig, tau), -stl.robustness(requirement, sig)
+
+        return f
+    if objective == "z_rmse":
+        return lambda sol: (sol.metrics.rmse[:, 2], sol.metrics.rmse[:, 2])
+    if objective == "max_abs_z":
+        return lambda sol: (sol.metrics.max_abs_error[:, 2], sol.metrics.max_abs_error[:, 2])
+    raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+
+
+def falsify(
+    gains: Gains,
+    family: str,
+    *,
+    objective: str | None = "z_rmse",
+    requirement=None,
+    budget: int = 200,
+    starts: int = 8,
+    seed: int = 0,
+    reference=None,
+    config: SimConfig = SimConfig(T=50.0, save_every=10),
+    conditions: Conditions = IDEAL,
+    params: UAVParams = UAVParams(),
+    family_config: FamilyConfig = FamilyConfig(),
+    tau: float = 0.01,
+    step: float = 0.1,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
+    """Search ``family``'s parameter box for the payload histories that maximise
+    ``objective`` (or most violate the STL ``requirement``) for ``gains``.
+
+    **Arguments:** ``budget`` [rollouts] ≥ the cost of one value of all ``starts``;
+    ``seed`` draws the starts (uniform in the box) and, under ``conditions`` with noise,
+    every rollout shares the noise of ``jax.random.key(0)`` (what ``agriuav simulate``
+    uses), so a written profile reproduces; ``tau``: the smooth robustness's temperature;
+    ``step``: the first step length in normalised coordinates.
+
+    **Returns:** a dict: ``values`` (K,) the best value of each start, worst first, with
+    ``params`` (K dicts, SI units), ``times``/``masses`` (K, K_MAX) their breakpoints,
+    ``up`` (K,), ``robustness`` (the exact robustness of each, requirement only), ``trace``
+    (per iteration: rollouts used, best value so far), ``rollouts_used``, ``grad_cost`` (a
+    value-and-gradient in rollouts, measured), ``wall_s``.
+
+    **Raises:** ``ValueError`` for a bad family, objective, budget or start count.
+    """
+    from .reference import Helix
+
+    if not (isinstance(starts, int) and starts >= 1):
+        raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
+    if not (isinstance(budget, int) and budget >= starts):
+        raise ValueError(
+            f"budget must be an integer >= starts ({starts}) [rollouts], got {budget!r}"
+        )
+    if not (math.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau must be > 0, got {tau!r}")
+    box = family_box(family, config.T, family_config)
+    f_obj = _objective_fn(objective, requirement, tau, config.dt * config.save_every, params)
+    reference = reference or Helix()
+    dtype = jnp.result_type(float)
+    x0 = initial_state(reference, dtype)
+    key_data = jax.random.key_data(jax.random.key(0))  # one noise realisation, every start
+    keys = jax.random.wrap_key_data(jnp.broadcast_to(key_data, (starts, *key_data.shape)))
+    rng = np.random.default_rng(seed)
+    up = jnp.asarray(np.arange(starts) % 2 == 0)  # steps alternate up and down
+    P = len(box.names)
+
+    def rollout(s):
+        times, masses = breakpoints(box, box.to_params(s), up, family_config)
+        sol = batch_rollout(
+            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
+        )
+        return f_obj(sol)
+
+    value = jax.jit(rollout)
+
+    @jax.jit
+    def value_and_grad(s):
+        basis = jnp.eye(P, dtype=s.dtype)[:, None, :] * jnp.ones_like(s)[None]  # (P, K, P)
+        # one jvp per parameter direction, all starts at once (each start's objective
+        # depends on its own parameters only); the primal comes with each
+        (smooth, exact), (tangent, _) = jax.vmap(lambda v: jax.jvp(rollout, (s,), (v,)))(basis)
+        return (smooth[0], exact[0]), tangent.T  # (K,), (K,), (K, P)
+
+    t_start = time.perf_counter()
+    s = jnp.asarray(rng.uniform(size=(starts, P)), dtype)
+    jax.block_until_ready(value(s))  # compile both, then time one of each for the budget
+    jax.block_until_ready(value_and_grad(s))
+    t0 = time.perf_counter()
+    jax.block_until_ready(value(s))
+    t1 = time.perf_counter()
+    (smooth, exact), grad = value_and_grad(s)
+    jax.block_until_ready(grad)
+    t2 = time.perf_counter()
+    grad_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
+
+    used = float(starts * grad_cost)
+    best_s, best_exact = s, np.asarray(exact)
+    cur_s, cur_smooth, cur_grad = s, np.asarray(smooth), np.asarray(grad)
+    eta = np.full(starts, step)
+    trace = [{"rollouts": used, "best": float(np.nanmax(best_exact))}]
+    while used + starts * grad_cost <= budget:
+        g = np.nan_to_num(cur_grad)
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        d = np.where(norm > 0, g / np.maximum(norm, 1e-30), 0.0)
+        cand = jnp.asarray(np.clip(np.asarray(cur_s) + eta[:, None] * d, 0.0, 1.0), dtype)
+        (smooth, exact), grad = value_and_grad(cand)
+        used += starts * grad_cost
+        smooth, exact, grad = np.asarray(smooth), np.asarray(exact), np.asarray(grad)
+        better = np.isfinite(smooth) & (smooth > cur_smooth)
+        cur_s = jnp.where(jnp.asarray(better)[:, None], cand, cur_s)
+        cur_smooth = np.where(better, smooth, cur_smooth)
+        cur_grad = np.where(better[:, None], grad, cur_grad)
+        eta = np.where(better, np.minimum(0.5, eta * 1.5), eta * 0.5)
+        improved = np.isfinite(exact) & ~(exact <= best_exact)
+        best_s = jnp.where(jnp.asarray(improved)[:, None], cand, best_s)
+        best_exact = np.where(improved, exact, best_exact)
+        trace.append({"rollouts": used, "best": float(np.nanmax(best_exact))})
+        if progress is not None:
+            progress(trace[-1])
+        if np.all(eta < 1e-4):
+            break
+    order = np.argsort(-np.nan_to_num(best_exact, nan=-np.inf))
+    u = np.asarray(box.to_params(best_s))[order]
+    times, masses = breakpoints(
+        box, jnp.asarray(u), jnp.asarray(np.asarray(up)[order]), family_config
+    )
+    out = {
+        "family": family,
+        "objective": objective if requirement is None else "requirement",
+        "values": best_exact[order].tolist(),
+        "params": [dict(zip(box.names, map(float, row), strict=True)) for row in u],
+        "up": np.asarray(up)[order].tolist(),
+        "times": np.asarray(times).tolist(),
+        "masses": np.asarray(masses).tolist(),
+        "trace": trace,
+        "rollouts_used": used,
+        "grad_cost": grad_cost,
+        "wall_s": time.perf_counter() - t_start,
+        "bounds": {
+            n: [float(a), float(b)] for n, a, b in zip(box.names, box.lo, box.hi, strict=True)
+        },
+    }
+    if requirement is not None:
+        out["robustness"] = [-v for v in out["values"]]
+    return out

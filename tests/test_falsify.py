@@ -1,0 +1,106 @@
+"""The falsifier: bounds always hold, a written worst case reproduces with `agriuav
+simulate --mass-file`, the profile map's gradient is right, an STL requirement's
+robustness reproduces, bad input exits 2 naming the problem."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import agriuav_jax as ag
+from agriuav_jax import stl
+from agriuav_jax.cli import main
+from agriuav_jax.falsify import breakpoints, falsify, family_box
+from agriuav_jax.mass import MassProfile
+from agriuav_jax.montecarlo import FamilyConfig
+from agriuav_jax.simulate import batch_rollout
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("falsify") / "out"
+    argv = ["falsify", "--family", "drop", "--objective", "z_rmse", "--budget", "40"]
+    argv += ["--starts", "3", "--T", "3", "--seed", "1", "--out", str(out)]
+    assert main(argv) == 0
+    return out, json.loads((out / "report.json").read_text())
+
+
+def test_bounds_hold_and_the_report_is_complete(run):
+    out, r = run
+    for key in ("objective", "value", "values", "robustness", "rollouts_used", "wall_s"):
+        assert key in r
+    assert r["values"] == sorted(r["values"], reverse=True) and r["value"] == r["values"][0]
+    assert r["rollouts_used"] <= r["budget"]
+    for p in r["params"]:
+        for name, v in p.items():
+            lo, hi = r["bounds"][name]
+            assert lo <= v <= hi, (name, v, lo, hi)
+    fc = FamilyConfig()
+    for i in range(len(r["values"])):
+        prof = json.loads((out / "worst" / f"{i:02d}.json").read_text())
+        m = np.asarray(prof["masses"])
+        assert np.all(m >= fc.m_hat - 1e-6) and np.all(m <= fc.m_max + 1e-6)
+        assert np.all(np.diff(prof["times"]) >= 0)
+    assert (out / "worst_cases.png").stat().st_size > 0
+
+
+def test_the_worst_profile_reproduces_with_simulate(run, tmp_path):
+    out, r = run
+    sim = tmp_path / "sim"
+    argv = ["simulate", "--mass-file", str(out / "worst" / "00.json"), "--T", "3"]
+    assert main(argv + ["--out", str(sim)]) == 0
+    z = json.loads((sim / "metrics.json").read_text())["rmse"]["z"]
+    assert abs(z - r["value"]) <= 1e-3 * abs(z), (z, r["value"])
+
+
+def test_profile_map_gradient_matches_finite_differences(lmi_gains):
+    """d z-RMSE / d (drop time, payload) through the breakpoints and the simulator."""
+    seed, _ = lmi_gains
+    box = family_box("drop", 2.0)
+    cfg = ag.SimConfig(T=2.0, save_every=10)
+    x0 = ag.initial_state(ag.Hover(), jnp.float64)
+
+    def f(u):
+        times, masses = breakpoints(box, u[None], jnp.asarray([True]))
+        sol = batch_rollout(ag.UAVParams(), seed, MassProfile(times, masses), ag.Hover(), x0, cfg)
+        return sol.metrics.rmse[0, 2]
+
+    u = jnp.asarray([0.7003, 0.9])  # off the 1 ms grid: no sample on a kink of the ramp
+    grad = jax.jacfwd(f)(u)
+    for j, h in ((0, 1e-6), (1, 1e-6)):
+        e = jnp.zeros(2).at[j].set(h)
+        fd = (f(u + e) - f(u - e)) / (2 * h)
+        assert abs(float(grad[j]) - float(fd)) < 1e-4 * abs(float(fd)) and abs(float(fd)) > 1e-4
+
+
+def test_requirement_robustness_reproduces(lmi_gains):
+    seed, _ = lmi_gains
+    req = "always[0.5,T] |e_z| <= 0.05"
+    cfg = ag.SimConfig(T=2.0, save_every=10)
+    r = falsify(seed, "step", objective=None, requirement=req, budget=12, starts=2, config=cfg)
+    assert r["robustness"][0] == min(r["robustness"])
+    prof = MassProfile.from_breakpoints(np.asarray(r["times"][0]), np.asarray(r["masses"][0]))
+    sol = ag.simulate(ag.UAVParams(), seed, prof, ag.Helix(), config=cfg)
+    again = float(stl.robustness(req, stl.signals(sol)))
+    assert abs(again - r["robustness"][0]) <= 1e-6 + 1e-3 * abs(again)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--requirement", "always |e_q| <= 1"], "unknown signal 'e_q'"),
+        (["--requirement", "always[2,1] e_z <= 1"], "interval"),
+        (
+            ["--objective", "z_rmse", "--starts", "8", "--budget", "4"],
+            "--budget must be >= --starts",
+        ),
+    ],
+)
+def test_bad_arguments_exit_2_naming_the_problem(tmp_path, capsys, extra, message):
+    argv = ["falsify", "--family", "step", "--budget", "10", "--T", "2"]
+    argv += extra + ["--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
