@@ -90,7 +90,7 @@ def _loop_transfer(loop, z, mass, gains, params, channels):
     brk[list(channels)] = 1.0
     M = np.asarray(mixer_matrix(params))
     idx, speeds = lin.next_speeds(loop, z, mass, gains)
-    offset = jnp.asarray(M @ speeds**2)  # the trim wrench (lin.trim_wrench)
+    offset = lin.trim_wrench(loop, z, mass, gains, params)
     A = np.asarray(lin.jacobian(loop, z, mass, gains, jnp.ones(4), brk, offset))
     B = np.asarray(lin.input_matrix(loop, z, mass, gains, brk, offset))[:, list(channels)]
     J = np.asarray(lin.jacobian(loop, z, mass, gains))

@@ -278,11 +278,12 @@ def next_speeds(loop: ClosedLoop, z, mass, gains: Gains) -> tuple[list[int], np.
 
 def trim_wrench(loop: ClosedLoop, z, mass, gains: Gains, params: UAVParams = UAVParams()):
     """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (``M ω²`` of the rotor
-    speeds the next step commands)."""
+    speeds the next step commands): a JAX function of ``z`` and the gains."""
     from .dynamics import mixer_matrix
 
-    _, speeds = next_speeds(loop, z, mass, gains)
-    return np.asarray(mixer_matrix(params)) @ (speeds**2)
+    idx = jnp.asarray([loop.names.index(f"speeds[{k}]") for k in range(4)])
+    speeds = loop.phi(z, mass, gains, jnp.ones(4))[idx]
+    return jnp.asarray(mixer_matrix(params)) @ speeds**2
 
 
 def channel_radius(loop: ClosedLoop, z, mass, gains: Gains, offset, channel: int, factor: float):
@@ -328,10 +329,6 @@ def decay_rate(
     if channel is None:
         A = jacobian(loop, z, mass, gains)
     else:
-        from .dynamics import mixer_matrix
-
-        idx = jnp.asarray([loop.names.index(f"speeds[{k}]") for k in range(4)])
-        offset = jnp.asarray(mixer_matrix(params)) @ loop.phi(z, mass, gains, ones)[idx] ** 2
-        scale = ones.at[channel].set(factor)
-        A = jacobian(loop, z, mass, gains, scale, jnp.zeros(4), offset)
+        offset = trim_wrench(loop, z, mass, gains, params)
+        A = jacobian(loop, z, mass, gains, ones.at[channel].set(factor), jnp.zeros(4), offset)
     return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period
