@@ -652,18 +652,11 @@ def cmd_tune(args) -> int:
     param, loss_cfg, sim, tc, reference, opt = tuning.build(
         recipe, seed_gains, steps=args.steps, batch=args.batch
     )
-    from .montecarlo import FamilyConfig
     from .tuning.constraints import Constraints
     from .tuning.constraints import check as check_constraints
 
     rc = recipe["constraints"]
-    constraints = Constraints(
-        min_decay_rate=rc["min_decay_rate"],
-        min_gain_margin_db=rc["min_gain_margin_db"],
-        mass_range=tuple(rc["mass_range"]) or FamilyConfig().mass_range,
-        n_masses=rc["n_masses"],
-        conditions=cond,
-    )
+    constraints = Constraints.from_recipe(recipe, cond)
     theta0, phase1 = None, None
     if constraints.active:
         jax.config.update("jax_enable_x64", True)  # the linearisation wants float64

@@ -199,13 +199,8 @@ def test_checked_in_field_robust_gains_meet_their_recipes_constraints(lmi_gains)
     r = load_recipe(ROOT / "tuning" / "field_robust.toml")
     rc = r["constraints"]
     assert r["conditions"]["wind"]["turbulence"] == "dryden" and rc["min_gain_margin_db"] >= 6
-    c = Constraints(
-        min_decay_rate=rc["min_decay_rate"],
-        min_gain_margin_db=rc["min_gain_margin_db"],
-        mass_range=tuple(rc["mass_range"]),
-        n_masses=rc["n_masses"],
-        conditions=ag.load_conditions("field"),
-    )
+    c = Constraints.from_recipe(r, ag.load_conditions("field"))
+    assert c.mass_range == (1.0089, 3.0) and c.n_masses == rc["n_masses"]
     tuned = load_gains(ROOT / "tuning" / "results" / "field_robust" / "gains.json")
     ok, values = check(c, tuned)
     assert ok and values["decay_rate_min"] > 0.15, values

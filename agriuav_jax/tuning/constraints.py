@@ -49,6 +49,21 @@ class Constraints:
         if self.min_decay_rate < 0.0 or self.min_gain_margin_db < 0.0:
             raise ValueError("constraints: min_decay_rate and min_gain_margin_db must be >= 0")
 
+    @classmethod
+    def from_recipe(cls, recipe: dict, conditions: Conditions = IDEAL) -> Constraints:
+        """The validated recipe's ``[constraints]`` (an empty ``mass_range``: the
+        Monte-Carlo families' declared range), under ``conditions``."""
+        from ..montecarlo import FamilyConfig
+
+        rc = recipe["constraints"]
+        return cls(
+            min_decay_rate=rc["min_decay_rate"],
+            min_gain_margin_db=rc["min_gain_margin_db"],
+            mass_range=tuple(rc["mass_range"]) or FamilyConfig().mass_range,
+            n_masses=rc["n_masses"],
+            conditions=conditions,
+        )
+
     @property
     def active(self) -> bool:
         return self.min_decay_rate > 0.0 or self.min_gain_margin_db > 0.0
