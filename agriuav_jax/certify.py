@@ -10,13 +10,14 @@ hover trim. From its transition matrix A(m):
 - **robust quadratic stability**: a common Lyapunov matrix P ≻ 0 with
   ``A(m)ᵀ P A(m) ⪯ γ² P``, γ = exp(−η T_h), for the two end-point models (an LMI, cvxpy +
   Clarabel), then checked at every mass of the grid;
-- **margins with the loop broken at the plant input** (the wrench channels U1, τx, τy, τz):
-  classical gain margins per channel, exact for the periodic multi-rate loop (the largest
-  and smallest factor on the channel's deviation from its trim value that keep ρ < 1, by
-  bisection on the eigenvalues).
-  Where every loop runs at every step (a time-invariant loop at dt), also the disk margins
-  (python-control ``disk_margins``), loop-at-a-time and multi-loop, the phase margins and
-  the delay margins per channel.
+- **margins with the loop broken at the plant input** (the wrench channels U1, τx, τy, τz),
+  from the loop lifted over the hyperperiod (:func:`agriuav_jax.linearize.lifted_sensitivity`,
+  :mod:`agriuav_jax.margins`), exact for the periodic multi-rate loop: per channel the
+  classical gain margins (the real factors on the channel that bring ρ to 1), the phase
+  margin (the unit complex factors), the delay margin (whole updates of extra delay) and
+  the loop-at-a-time disk margin (repeated-scalar disk). Where every loop runs at every
+  step (a time-invariant loop at dt) the disk margins are python-control's
+  ``disk_margins``, loop-at-a-time and multi-loop (the lifted ones equal them there).
 
 ``certified`` is true when every requirement holds (:class:`Requirements`).
 """
@@ -25,12 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 
 import jax.numpy as jnp
 import numpy as np
 
 from . import linearize as lin
+from . import margins
 from .conditions import IDEAL, Conditions, conditions_to_dict
 from .controllers import Gains
 from .dynamics import mixer_matrix
@@ -48,39 +49,13 @@ class Requirements:
 
     - ``min_decay_rate`` [1/s]: at every mass (0.1: e-folding ≤ 10 s).
     - ``min_gain_margin_db`` [dB]: loop-at-a-time disk gain margin at every mass (6 dB:
-      disk α ≥ 0.667, ±36.9°); the classical gain margins stand in where the loop is
-      multi-rate (no time-invariant loop transfer at dt).
+      disk α ≥ 0.667, ±36.9°), lifted over the hyperperiod where the loop is multi-rate.
     - ``lyapunov``: require a common Lyapunov matrix for the end points, holding on the grid.
     """
 
     min_decay_rate: float = 0.1
     min_gain_margin_db: float = 6.0
     lyapunov: bool = True
-
-
-def _gain_margins(loop, z, mass, gains, u_trim, channel, stable) -> tuple[float, float]:
-    """(lower, upper) factors on ``channel``'s deviation from the trim wrench between which
-    ρ < 1 (bisection on log k; the trim does not move)."""
-
-    def rho(k):
-        return lin.channel_radius(loop, z, mass, gains, u_trim, channel, k)
-
-    if not stable:
-        return float("nan"), float("nan")
-    out = []
-    for far in (1e-3, 1e3):
-        if rho(far) < 1.0:
-            out.append(far)
-            continue
-        lo, hi = 0.0, math.log(far)  # log k: stable at 0, unstable at log(far)
-        for _ in range(9):  # log k to ±0.014: ±0.12 dB
-            mid = 0.5 * (lo + hi)
-            if rho(math.exp(mid)) < 1.0:
-                lo = mid
-            else:
-                hi = mid
-        out.append(math.exp(lo))
-    return out[0], out[1]
 
 
 def _loop_transfer(loop, z, mass, gains, params, channels):
@@ -99,7 +74,8 @@ def _loop_transfer(loop, z, mass, gains, params, channels):
     return A, B, C[list(channels), :]
 
 
-def _disk_margins(loop, z, mass, gains, params, dt):
+def _python_control_disk(loop, z, mass, gains, params, dt):
+    """Loop-at-a-time and multi-loop disk margins of a single-rate loop (python-control)."""
     import control as ct
 
     per_loop = []
@@ -107,19 +83,12 @@ def _disk_margins(loop, z, mass, gains, params, dt):
         A, B, C = _loop_transfer(loop, z, mass, gains, params, [j])
         L = ct.ss(A, B, -C, np.zeros((1, 1)), dt)  # negative feedback: u_p = -L(-u)
         dm, dgm, dpm = ct.disk_margins(L, OMEGA)
-        with warnings.catch_warnings():  # python-control notes its fallback to 'frd'
-            warnings.simplefilter("ignore", UserWarning)
-            gm, pm, _, wpc, wgc, _ = ct.stability_margins(L)
-        delay = math.radians(pm) / wgc if np.isfinite(pm) and np.isfinite(wgc) and wgc > 0 else None
         _, dgm_w, _ = ct.disk_margins(L, OMEGA, returnall=True)
         per_loop.append(
             {
                 "disk_margin": float(dm),
                 "disk_gain_margin_db": float(dgm),
                 "disk_phase_margin_deg": float(dpm),
-                "classical_gain_margin_db": float(20 * np.log10(gm)) if np.isfinite(gm) else None,
-                "phase_margin_deg": float(pm) if np.isfinite(pm) else None,
-                "delay_margin_s": delay,
                 "disk_gain_margin_db_vs_omega": np.asarray(dgm_w, float).tolist(),
             }
         )
@@ -136,6 +105,48 @@ def _disk_margins(loop, z, mass, gains, params, dt):
     except ct.ControlMIMONotImplemented:  # slycot missing: loop-at-a-time only
         multi = None
     return per_loop, multi
+
+
+def _finite(x):
+    return float(x) if math.isfinite(x) else None
+
+
+def _margins(loop, z, mass, gains, params, dt) -> dict:
+    """Every margin at the plant input of the stable loop at trim ``z`` (lifted)."""
+    A, B, C, D = lin.lifted_sensitivity(loop, z, mass, gains)
+    N = B.shape[1] // 4
+    update_s = loop.period / N
+    single_rate = N == 1 and loop.steps == 1
+    omega = OMEGA if single_rate else margins.frequency_grid(loop.period)
+    loops = {}
+    for j, ch in enumerate(lin.CHANNELS):
+        sl = slice(j * N, (j + 1) * N)
+        G = margins.broken_loop(A, B[:, sl], C[sl], D[sl, sl])
+        lo, hi = margins.gain_margins(G)
+        row = {
+            "gain_margins_db": [20 * math.log10(lo), 20 * math.log10(hi)],
+            "phase_margin_deg": _finite(margins.phase_margin(G)),
+            "delay_margin_s": margins.delay_margin(G, update_s),
+        }
+        if not single_rate:
+            alpha, alpha_w, w_worst = margins.disk_margin(
+                A, B[:, sl], C[sl], D[sl, sl], loop.period, omega
+            )
+            gm_db, pm_deg = margins.disk_gain_phase(alpha)
+            row.update(
+                disk_margin=alpha,
+                disk_gain_margin_db=gm_db,
+                disk_phase_margin_deg=pm_deg,
+                worst_omega_rad_s=w_worst,
+                disk_gain_margin_db_vs_omega=[margins.disk_gain_phase(a)[0] for a in alpha_w],
+            )
+        loops[ch] = row
+    multi = None
+    if single_rate:
+        per_loop, multi = _python_control_disk(loop, z, mass, gains, params, dt)
+        for ch, d in zip(lin.CHANNELS, per_loop, strict=True):
+            loops[ch].update(d)
+    return {"loops": loops, "multi_loop": multi, "lifted_updates": N, "omega": omega}
 
 
 #: Windows [s] tried, shortest first, for the common Lyapunov matrix (whole hyperperiods).
@@ -207,7 +218,8 @@ def certify(
     ``spectral_radius``, ``decay_rate`` [1/s], ``slowest_mode`` (frequency [Hz], dominant
     states), ``gain_margins_db`` (per mass and channel, lower and upper), disk margins
     (``disk_gain_margin_db``, ``disk_phase_margin_deg``: per mass the smallest over the
-    loops; ``None`` for multi-rate loops), ``delay_margin_s``, ``lyapunov`` and
+    loops, lifted for multi-rate loops; ``None`` where the loop is unstable),
+    ``delay_margin_s``, ``lyapunov`` and
     ``requirements`` with each one's value and pass/fail.
 
     **Raises:** ``ValueError`` for a bad range or grid.
@@ -218,9 +230,8 @@ def certify(
     if not (isinstance(n_masses, int) and n_masses >= 2):
         raise ValueError(f"n_masses must be an integer >= 2, got {n_masses!r}")
     loop = lin.closed_loop(conditions=conditions, params=params, dt=dt)
-    single_rate = loop.steps == 1
     masses = np.linspace(lo, hi, n_masses)
-    rows, As = [], []
+    rows, As, omega = [], [], None
     for m in masses:
         z, res = lin.trim(loop, float(m), gains)
         A = np.asarray(lin.jacobian(loop, z, float(m), gains))
@@ -231,8 +242,6 @@ def certify(
         v = np.abs(vec[:, i])
         dominant = [loop.names[k] for k in np.argsort(-v)[:3]]
         stable = rho < 1.0
-        u_trim = lin.trim_wrench(loop, z, float(m), gains, params)
-        gm = [_gain_margins(loop, z, float(m), gains, u_trim, j, stable) for j in range(4)]
         row = {
             "mass": float(m),
             "trim_residual": float(res),
@@ -240,15 +249,13 @@ def certify(
             "decay_rate": -math.log(rho) / loop.period,
             "slowest_mode_hz": abs(float(np.angle(lam[i]))) / (2 * math.pi * loop.period),
             "slowest_mode_states": dominant,
-            "gain_margins_db": {
-                ch: [20 * math.log10(a) if a == a else None, 20 * math.log10(b) if b == b else None]
-                for ch, (a, b) in zip(lin.CHANNELS, gm, strict=True)
-            },
+            "gain_margins_db": {ch: [None, None] for ch in lin.CHANNELS},
         }
-        if single_rate and stable:
-            per_loop, multi = _disk_margins(loop, z, float(m), gains, params, dt)
-            row["disk_margins"] = {"loops": dict(zip(lin.CHANNELS, per_loop, strict=True))}
-            row["disk_margins"]["multi_loop"] = multi
+        if stable:
+            mg = _margins(loop, z, float(m), gains, params, dt)
+            omega = mg.pop("omega")
+            row["gain_margins_db"] = {ch: d["gain_margins_db"] for ch, d in mg["loops"].items()}
+            row["disk_margins"] = mg
         rows.append(row)
 
     # A common quadratic Lyapunov function of the per-step models does not exist even for the
@@ -282,14 +289,9 @@ def certify(
     holds = lyap["holds_on_grid"]
 
     def smallest_margin(r):
-        if "disk_margins" in r:
-            return min(x["disk_gain_margin_db"] for x in r["disk_margins"]["loops"].values())
-        values = [
-            min(abs(v) for v in pair if v is not None)
-            for pair in r["gain_margins_db"].values()
-            if None not in pair
-        ]
-        return min(values) if values else None
+        if "disk_margins" not in r:
+            return None  # unstable: no margin
+        return min(x["disk_gain_margin_db"] for x in r["disk_margins"]["loops"].values())
 
     decay = [r["decay_rate"] for r in rows]
     margin = [smallest_margin(r) for r in rows]
@@ -301,7 +303,8 @@ def certify(
         },
         "gain_margin_db": {
             "required": requirements.min_gain_margin_db,
-            "kind": "disk, loop-at-a-time" if single_rate else "classical (multi-rate loop)",
+            "kind": "disk, loop-at-a-time"
+            + ("" if loop.steps == 1 else ", lifted over the hyperperiod (multi-rate loop)"),
             "value": None if None in margin else min(margin),
             "pass": None not in margin and min(margin) >= requirements.min_gain_margin_db,
         },
@@ -332,16 +335,11 @@ def certify(
             for d in disk
         ],
         "delay_margin_s": [
-            None
-            if d is None
-            else min(
-                (x["delay_margin_s"] for x in d["loops"].values() if x["delay_margin_s"]),
-                default=None,
-            )
+            None if d is None else min(x["delay_margin_s"] for x in d["loops"].values())
             for d in disk
         ],
         "lyapunov": lyap,
         "requirements": req,
         "per_mass": rows,
-        "omega_rad_s": OMEGA.tolist() if single_rate else None,
+        "omega_rad_s": None if omega is None else np.asarray(omega).tolist(),
     }

@@ -51,6 +51,9 @@ __all__ = [
     "next_speeds",
     "channel_radius",
     "decay_rate",
+    "lifted_matrices",
+    "lifted_sensitivity",
+    "disk_margin_at",
     "CHANNELS",
 ]
 
@@ -71,6 +74,11 @@ class ClosedLoop(NamedTuple):
       at rest, hover speeds for the mass, integrals that carry its weight).
     - ``names``: n state names (``state.vx``, ``ctrl.pos_integral.z``, ``field.est.P[4]``
       ...); ``period`` T_h = H dt [s]; ``steps`` H.
+    - ``lifted(z, mass, gains, w) -> (z', u)``: the lifted loop at the plant input, for the
+      margins of a periodic loop (:func:`lifted_sensitivity`). The hyperperiod holds
+      N = H / ``update_every`` updates of the wrench (the attitude loop's rate); ``w``
+      (N, 4) [N, N m] is added to the controllers' wanted wrench at each update, ``u``
+      (N, 4) is the wrench the mixer then produces (``M ω²`` of the commanded speeds).
     """
 
     phi: Callable
@@ -78,6 +86,8 @@ class ClosedLoop(NamedTuple):
     names: list[str]
     period: float
     steps: int
+    lifted: Callable
+    update_every: int
 
 
 def analysis_conditions(cond: Conditions) -> Conditions:
@@ -126,24 +136,33 @@ def closed_loop(
     params: UAVParams = UAVParams(),
     reference=None,
     dt: float = 1e-3,
+    periods: int = 1,
 ) -> ClosedLoop:
     """The hyperperiod map of the closed loop under ``conditions`` (noise and turbulence
     removed, :func:`analysis_conditions`), hovering at ``reference`` (default ``Hover()``)
-    at constant mass, integration step ``dt`` [s]. Cached: one compiled program per setting.
+    at constant mass, integration step ``dt`` [s], composed over ``periods`` hyperperiods
+    (default 1; more only to check that lifting a loop does not change its margins).
+    Cached: one compiled program per setting.
 
     **Raises:** ``ValueError`` for conditions whose rates do not fit ``dt``.
     """
     from .reference import Hover
 
-    return _closed_loop(analysis_conditions(conditions), params, reference or Hover(), dt)
+    if not (isinstance(periods, int) and periods >= 1):
+        raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
+    return _closed_loop(analysis_conditions(conditions), params, reference or Hover(), dt, periods)
 
 
 @functools.lru_cache(maxsize=32)
-def _closed_loop(cond, params, reference, dt) -> ClosedLoop:
-    H = hyperperiod(cond, dt)
-    config = SimConfig(T=H * dt, dt=dt, save_every=H, attitude="euler", checkpoint=False)
+def _closed_loop(cond, params, reference, dt, periods=1) -> ClosedLoop:
+    from .dynamics import mixer_matrix
 
-    def carry(mass, gains, scale, brk=None, offset=None):
+    H = hyperperiod(cond, dt) * periods
+    every = schedule(cond, dt).attitude if not cond.ideal else 1
+    config = SimConfig(T=H * dt, dt=dt, save_every=H, attitude="euler", checkpoint=False)
+    mixer = jnp.asarray(mixer_matrix(params))
+
+    def carry(mass, gains, scale, brk=None, offset=None, inject=None):
         dtype = jnp.result_type(float)
         mass = jnp.asarray(mass, dtype)
         prof = MassProfile(jnp.zeros((2,), dtype), jnp.stack([mass, mass]))
@@ -157,7 +176,7 @@ def _closed_loop(cond, params, reference, dt) -> ClosedLoop:
             config,
             cond,
             jax.random.key(0),
-            _wrench_map(scale, brk, offset),
+            _wrench_map(scale, brk, offset, inject, H),
         )
         return st
 
@@ -198,19 +217,42 @@ def _closed_loop(cond, params, reference, dt) -> ClosedLoop:
         c, _ = jax.lax.scan(st.step, c, None, length=H)
         return ravel_pytree(dynamic(c)[0])[0]
 
+    def lifted(z, mass, gains, w):
+        inject = jnp.zeros((H, 4), w.dtype).at[::every].set(w)
+        st = carry(mass, gains, jnp.ones(4), inject=inject)
+        c0 = st.carry0
+        c = _join(unravel(z), dynamic(c0)[1])._replace(k=c0.k, acc=c0.acc)
+
+        def step(c, _):
+            c, _ = st.step(c, None)
+            return c, c.speeds  # the speeds commanded over the step just taken
+
+        c, speeds = jax.lax.scan(step, c, None, length=H)
+        u = (mixer @ (speeds[::every] ** 2).T).T  # (N, 4) at the updates
+        return ravel_pytree(dynamic(c)[0])[0], u
+
     return ClosedLoop(
-        phi=jax.jit(phi), guess=jax.jit(guess), names=_names(floats0), period=H * dt, steps=H
+        phi=jax.jit(phi),
+        guess=jax.jit(guess),
+        names=_names(floats0),
+        period=H * dt,
+        steps=H,
+        lifted=jax.jit(lifted),
+        update_every=every,
     )
 
 
-def _wrench_map(scale, brk, offset):
-    """``u ↦ offset + scale ⊙ (u − offset)``, or ``offset`` where ``brk``: a gain on each
-    channel's deviation from the operating point ``offset``, or the loop broken there."""
+def _wrench_map(scale, brk, offset, inject=None, H=1):
+    """``(u, k) ↦ offset + scale ⊙ (u − offset)``, or ``offset`` where ``brk``: a gain on
+    each channel's deviation from the operating point ``offset``, or the loop broken there;
+    plus ``inject[k mod H]`` (H, 4) when given."""
 
-    def wrench(u):
+    def wrench(u, k):
         if brk is None:
-            return u * scale
-        return jnp.where(brk > 0, offset, offset + scale * (u - offset))
+            out = u * scale
+        else:
+            out = jnp.where(brk > 0, offset, offset + scale * (u - offset))
+        return out if inject is None else out + inject[k % H]
 
     return wrench
 
@@ -295,40 +337,85 @@ def channel_radius(loop: ClosedLoop, z, mass, gains: Gains, offset, channel: int
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
-def decay_rate(
-    gains: Gains,
-    mass,
-    loop: ClosedLoop | None = None,
-    *,
-    channel: int | None = None,
-    factor=1.0,
-    params: UAVParams = UAVParams(),
-) -> jax.Array:
+def decay_rate(gains: Gains, mass, loop: ClosedLoop | None = None) -> jax.Array:
     """``−ln ρ(∂Φ/∂z) / T_h`` [1/s] at the hover trim with ``mass`` [kg] (default loop:
     the ideal plant), negative when the closed loop is unstable: a differentiable function
     of the gains, with an exact gradient.
 
-    With ``channel`` (0..3, :data:`CHANNELS`), the wrench channel's deviation from the trim
-    wrench is multiplied by ``factor`` at the plant input (as in :func:`channel_radius`): the
-    loop keeps a gain margin of ``factor`` on that channel exactly when this is > 0, so a
-    margin requirement is a smooth constraint too.
-
     The trim is found by Newton's method without derivatives; one more Newton step from it,
-    differentiated, carries the trim's dependence on the gains (the implicit function
-    theorem: ``dz*/dK = (I − ∂Φ/∂z)⁻¹ ∂Φ/∂K`` at the fixed point). Forward mode
-    (``jax.jacfwd``) is the quicker here for a few tuned parameters.
+    differentiated, carries the trim's dependence on the gains (:func:`_trim_step`).
+    Forward mode (``jax.jacfwd``) is the quicker here for a few tuned parameters.
     """
     loop = closed_loop() if loop is None else loop
+    z = _trim_step(loop, mass, gains)
+    A = jacobian(loop, z, mass, gains)
+    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period
+
+
+def lifted_matrices(loop: ClosedLoop, z, mass, gains: Gains):
+    """The realisation ``(A, B, C, D)`` of :func:`lifted_sensitivity` as JAX arrays: a JAX
+    function of ``z`` and the gains (channel-major, see there)."""
+    w0 = jnp.zeros((loop.steps // loop.update_every, 4), z.dtype)
+    f = lambda z, w: loop.lifted(z, mass, gains, w)  # noqa: E731
+    (A, B), (C, D) = jax.jacfwd(f, argnums=(0, 1))(z, w0)
+    n, N = z.shape[0], w0.shape[0]
+    # (.., N, 4) → channel-major (.., 4N)
+    B = B.reshape(n, N, 4).transpose(0, 2, 1).reshape(n, 4 * N)
+    C = C.reshape(N, 4, n).transpose(1, 0, 2).reshape(4 * N, n)
+    D = D.reshape(N, 4, N, 4).transpose(1, 0, 3, 2).reshape(4 * N, 4 * N)
+    return A, B, C, D
+
+
+def lifted_sensitivity(loop: ClosedLoop, z, mass, gains: Gains):
+    """The input sensitivity of the lifted loop at the plant input, as a state-space
+    realisation over one hyperperiod (numpy, float64).
+
+    Over a hyperperiod the wrench is updated N = H / ``update_every`` times. A wrench ``w``
+    (4N,) [N, N m] added to the controllers' wanted wrench at the updates (channel-major:
+    index ``j N + i`` is channel j at update i) moves the state and the wrench ``u`` the
+    mixer produces::
+
+        z' = A z + B w,   u = C z + D w,   S(ζ) = C (ζ I − A)⁻¹ B + D
+
+    with A (n, n) the closed-loop hyperperiod matrix, B (n, 4N), C (4N, n), D (4N, 4N)
+    (identity plus the strictly causal response within the period). S maps the injected
+    wrench to the plant's input, ``(I − G)⁻¹`` for G the loop broken there: the lifted
+    counterpart of a single-rate loop's ``S = (I + L)⁻¹``; :mod:`agriuav_jax.margins` takes
+    the margins from it, and for a time-invariant loop they equal the usual ones
+    (``tests/test_certify.py``).
+    """
+    return tuple(np.asarray(x) for x in lifted_matrices(loop, z, mass, gains))
+
+
+def _trim_step(loop: ClosedLoop, mass, gains: Gains):
+    """The trim as a function of the gains: Newton's method without derivatives, then one
+    differentiated Newton step from it (the implicit function theorem:
+    ``dz*/dK = (I − ∂Φ/∂z)⁻¹ ∂Φ/∂K`` at the fixed point)."""
     ones = jnp.ones(4)
     fixed = jax.lax.stop_gradient(gains)
     z0, _ = trim(loop, mass, fixed)
     z0 = jax.lax.stop_gradient(z0)
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
     J0 = jacobian(loop, z0, mass, fixed)
-    z = z0 - jnp.linalg.lstsq(J0 - eye, loop.phi(z0, mass, gains, ones) - z0)[0]
-    if channel is None:
-        A = jacobian(loop, z, mass, gains)
-    else:
-        offset = trim_wrench(loop, z, mass, gains, params)
-        A = jacobian(loop, z, mass, gains, ones.at[channel].set(factor), jnp.zeros(4), offset)
-    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period
+    return z0 - jnp.linalg.lstsq(J0 - eye, loop.phi(z0, mass, gains, ones) - z0)[0]
+
+
+def disk_margin_at(gains: Gains, mass, loop: ClosedLoop, channel: int, omega) -> jax.Array:
+    """The balanced loop-at-a-time disk margin α of wrench ``channel`` (0..3) at the
+    lifted frequency ``omega`` [rad/s], ``1 / ρ(S_jj(exp(iΩT_h)) − I/2)``, hovering with
+    ``mass`` [kg]: a JAX function of the gains with an exact gradient (the trim's
+    dependence by :func:`_trim_step`).
+
+    At the frequency where the margin is smallest (found by
+    :func:`agriuav_jax.margins.disk_margin`, held fixed) its gradient is the gradient of
+    the disk margin itself (the envelope theorem, while that minimum is unique).
+    """
+    z = _trim_step(loop, mass, gains)
+    A, B, C, D = lifted_matrices(loop, z, mass, gains)
+    N = B.shape[1] // 4
+    sl = slice(channel * N, (channel + 1) * N)
+    zeta = jnp.exp(1j * omega * loop.period)
+    eye = jnp.eye(A.shape[0], dtype=complex)
+    S = C[sl] @ jnp.linalg.solve(zeta * eye - A, B[:, sl].astype(complex)) + D[sl, sl]
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(S - 0.5 * jnp.eye(N))))
+    return 1.0 / rho

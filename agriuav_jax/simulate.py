@@ -201,8 +201,9 @@ def make_stepper(
 
     One step is the pipeline environment (wind) → sense → estimate → control → actuate →
     integrate → record; under ideal conditions the field stages are absent (static).
-    ``wrench_map(u)`` (default none) maps the controllers' wanted wrench (4, *batch) to the
-    one the mixer receives: the point where :mod:`agriuav_jax.linearize` breaks the loop.
+    ``wrench_map(u, k)`` (default none) maps the controllers' wanted wrench (4, *batch) at
+    step ``k`` (int32 scalar) to the one the mixer receives: the point where
+    :mod:`agriuav_jax.linearize` breaks the loop (and injects a step-indexed wrench).
     """
     dtype = x0.dtype
     batch_shape = x0.shape[1:]
@@ -247,7 +248,7 @@ def make_stepper(
     kalman = cond.estimator.kind == "kalman"
     dt_pos, dt_att = dt * sched.position, dt * sched.attitude
     lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
-    to_mixer = (lambda u: u) if wrench_map is None else wrench_map
+    to_mixer = (lambda u, k: u) if wrench_map is None else wrench_map
 
     def premise_excess(ang_rate):
         return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
@@ -262,7 +263,9 @@ def make_stepper(
         torque, ang_err, out_of_box = attitude_control(
             ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral, ang_rate
         )
-        speeds, saturated = allocate(params, to_mixer(jnp.concatenate([u1[None], torque])), mix_inv)
+        speeds, saturated = allocate(
+            params, to_mixer(jnp.concatenate([u1[None], torque]), c.k), mix_inv
+        )
         err = pos - ref[0]
         ctrl = ControllerState(
             pos_integral=jnp.clip(c.ctrl.pos_integral + err * dt_ctrl, -lim_p, lim_p),
@@ -315,7 +318,9 @@ def make_stepper(
         ctrl = ctrl._replace(
             att_integral=jnp.clip(ctrl.att_integral + ang_err * dt_att, -lim_a, lim_a)
         )
-        speeds, saturated = allocate(params, to_mixer(jnp.concatenate([u1[None], torque])), mix_inv)
+        speeds, saturated = allocate(
+            params, to_mixer(jnp.concatenate([u1[None], torque]), c.k), mix_inv
+        )
         return speeds, ctrl, f._replace(hold=(u1, ang_ref, saturated))
 
     def control_field(c: _Carry, ref, pos, vel, ang, ang_rate, rates):

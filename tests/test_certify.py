@@ -60,35 +60,32 @@ def test_tuned_gains_lose_stability_below_the_nominal_mass(lmi_gains):
     assert d["tuned", 0.9] < 0 and d["tuned", 0.8] < 0 and d["seed", 0.9] > 0
 
 
-def test_decay_rate_and_margin_gradients_match_finite_differences(lmi_gains):
-    """The decay rate, nominal and with the roll-torque channel's gain halved (a 6 dB gain
-    margin as a smooth constraint), against central differences that re-trim at every
+def test_decay_rate_gradient_matches_finite_differences(lmi_gains):
+    """The decay rate's derivative against central differences that re-trim at every
     point: the implicit trim derivative is exact."""
     seed, _ = lmi_gains
     loop = lin.closed_loop()
-    for channel, factor in ((None, 1.0), (1, 0.5)):
 
-        def f(s, channel=channel, factor=factor):
-            g = ag.Gains(K_pid=seed.K_pid * s, K_ts=seed.K_ts)
-            return lin.decay_rate(g, 1.5, loop, channel=channel, factor=factor)
+    def f(s):
+        return lin.decay_rate(ag.Gains(K_pid=seed.K_pid * s, K_ts=seed.K_ts), 1.5, loop)
 
-        grad = float(jax.jacfwd(f)(1.0))  # forward mode: exact, and quicker to compile here
-        h = 1e-5
-        fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
-        assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-3, (channel, grad, fd)
+    grad = float(jax.jacfwd(f)(1.0))  # forward mode: exact, and quicker to compile here
+    h = 1e-5
+    fd = (float(f(1.0 + h)) - float(f(1.0 - h))) / (2 * h)
+    assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-3, (grad, fd)
 
 
 def test_phase1_restore_climbs_from_an_infeasible_seed_into_the_feasible_set(lmi_gains):
-    """Over [0.9 m̂, 3 kg] the seed loses stability when its roll torque is halved (a 6 dB
-    gain margin fails at 1.01 kg); restore's projected gradient ascent on the smallest slack
-    ends feasible, inside the bounds, each accepted iteration raising the smallest slack."""
+    """Over [0.9 m̂, 3 kg] the seed's thrust channel has a disk margin under 6 dB at 3 kg
+    (4.97 dB); restore's projected gradient ascent on the smallest slack ends feasible,
+    inside the bounds, each accepted iteration raising the smallest slack."""
     from agriuav_jax.tuning import GainParametrization
     from agriuav_jax.tuning.constraints import Constraints, check, restore, slacks
 
     seed, _ = lmi_gains
     c = Constraints(min_gain_margin_db=6.0, mass_range=(0.9 * 1.121, 3.0), n_masses=2)
     worst = min(slacks(c, seed), key=lambda s: s.value)
-    assert not check(c, seed)[0] and worst.channel == 1 and worst.factor < 1.0
+    assert not check(c, seed)[0] and worst.channel is not None and worst.omega > 0
     param = GainParametrization("pid9", ts_axis_scales=True)
     theta, rows = restore(c, param, seed, target=0.01)
     assert rows[-1]["feasible"] and rows[-1]["min_slack"] >= 0.01
@@ -96,6 +93,119 @@ def test_phase1_restore_climbs_from_an_infeasible_seed_into_the_feasible_set(lmi
     assert np.all(np.abs(theta) <= param.log_bound)
     lows = [r["min_slack"] for r in rows]
     assert all(b > a for a, b in zip(lows, lows[1:], strict=False))
+
+
+def test_margins_of_an_integrator_loop_are_the_analytic_ones():
+    """L(z) = k / (z − 1) at T = 1 s (negative feedback), as the lifted sensitivity
+    S = (z − 1) / (z − 1 + k): realisation A = 1 − k, B = 1, C = −k, D = 1. Upper gain
+    margin 2 / k; phase margin 90° − θ/2 with 2 sin(θ/2) = k; delay margin the whole
+    samples d < (π/2 − θ/2) / θ; disk margin 1 / max |S − 1/2| on the unit circle."""
+    from agriuav_jax import margins as mg
+
+    k = 0.5
+    A, B, C, D = (np.array([[v]]) for v in (1 - k, 1.0, -k, 1.0))
+    G = mg.broken_loop(A, B, C, D)
+    assert np.allclose(G[0], 1.0) and np.allclose(G[3], 0.0)
+    assert abs(mg.closed_radius(G) - (1 - k)) < 1e-12
+    assert abs(mg.gain_margins(G)[1] - 2 / k) < 1e-6 * (2 / k)
+    theta = 2 * np.arcsin(k / 2)
+    assert abs(mg.phase_margin(G) - (90 - np.degrees(theta) / 2)) < 1e-4
+    assert mg.delay_margin(G, 1.0, max_s=10.0) == np.floor((np.pi / 2 - theta / 2) / theta) == 2
+    th = np.linspace(1e-6, np.pi, 200001)
+    z = np.exp(1j * th)
+    alpha = 1 / np.max(np.abs((z - 1) / (z - 1 + k) - 0.5))
+    assert abs(mg.disk_margin(A, B, C, D, 1.0)[0] - alpha) < 1e-6
+    # lifted over N = 3 samples (period 3 s): one repeated scalar gives the same margins
+    N, a, b, c, d = 3, 1 - k, 1.0, -k, 1.0
+    AL = np.array([[a**N]])
+    BL = np.array([[a ** (N - 1 - i) * b for i in range(N)]])
+    CL = np.array([[c * a**i] for i in range(N)])
+    DL = np.array(
+        [
+            [d if i == j else c * a ** (i - j - 1) * b if i > j else 0.0 for j in range(N)]
+            for i in range(N)
+        ]
+    )
+    GL = mg.broken_loop(AL, BL, CL, DL)
+    assert abs(mg.disk_margin(AL, BL, CL, DL, 3.0)[0] - alpha) < 1e-6
+    assert abs(mg.phase_margin(GL) - mg.phase_margin(G)) < 1e-4
+    assert abs(mg.gain_margins(GL)[1] - 2 / k) < 1e-6 * (2 / k)
+    assert mg.delay_margin(GL, 1.0, max_s=10.0) == 2
+
+
+def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
+    """The ideal loop is single-rate (N = 1 update per hyperperiod): the disk margins from
+    its lifted realisation equal python-control's ``disk_margins`` per channel, and the
+    lifted realisation closes back to the Jacobian."""
+    from agriuav_jax import margins as mg
+    from agriuav_jax.certify import _python_control_disk
+    from agriuav_jax.params import UAVParams
+
+    seed, _ = lmi_gains
+    m = 3.0
+    loop = lin.closed_loop()
+    z, _ = lin.trim(loop, m, seed)
+    ref, _ = _python_control_disk(loop, z, m, seed, UAVParams(), 1e-3)
+    A, B, C, D = lin.lifted_sensitivity(loop, z, m, seed)
+    assert np.allclose(A, np.asarray(lin.jacobian(loop, z, m, seed)), atol=1e-12)
+    assert B.shape == (A.shape[0], 4)
+    for j in range(4):
+        sl = slice(j, j + 1)
+        alpha = mg.disk_margin(A, B[:, sl], C[sl], D[sl, sl], loop.period)[0]
+        # python-control's coarser grid can only miss the peak: never below ours
+        assert 0 <= ref[j]["disk_margin"] - alpha < 1e-3 * alpha, j
+        G = mg.broken_loop(A, B[:, sl], C[sl], D[sl, sl])
+        assert abs(mg.closed_radius(G) - np.max(np.abs(np.linalg.eigvals(A)))) < 1e-9
+
+
+def test_lifted_gain_margin_of_the_multi_rate_loop_is_where_the_channel_loses_stability(
+    lmi_gains,
+):
+    """Under field (500 Hz attitude updates in a 100 ms hyperperiod): the lifted loop's
+    upper gain margin on the pitch torque is where the simulator's own loop, with that
+    channel scaled (:func:`linearize.channel_radius`), crosses ρ = 1."""
+    from agriuav_jax import margins as mg
+
+    seed, _ = lmi_gains
+    m = 3.0
+    loop = lin.closed_loop(conditions=ag.load_conditions("field"))
+    z, _ = lin.trim(loop, m, seed)
+    A, B, C, D = lin.lifted_sensitivity(loop, z, m, seed)
+    N = B.shape[1] // 4
+    assert N == 50
+    j = 2
+    sl = slice(j * N, (j + 1) * N)
+    G = mg.broken_loop(A, B[:, sl], C[sl], D[sl, sl])
+    hi = mg.gain_margins(G)[1]
+    u = lin.trim_wrench(loop, z, m, seed)
+    assert lin.channel_radius(loop, z, m, seed, u, j, hi * 0.999) < 1.0
+    assert lin.channel_radius(loop, z, m, seed, u, j, hi * 1.001) > 1.0
+
+
+def test_disk_margin_gradient_matches_finite_differences(lmi_gains):
+    """d α / d(pitch T-S gain scale) at the worst frequency, against central differences
+    of the whole disk margin (re-trimmed, re-searched over frequency)."""
+    import jax.numpy as jnp
+
+    from agriuav_jax import margins as mg
+
+    seed, _ = lmi_gains
+    loop, m, j = lin.closed_loop(), 3.0, 2
+
+    def gains(s):
+        return ag.Gains(seed.K_pid, jnp.asarray(seed.K_ts).at[:, 1, :].multiply(s))
+
+    def alpha(s):
+        g = gains(s)
+        z, _ = lin.trim(loop, m, g)
+        A, B, C, D = lin.lifted_sensitivity(loop, z, m, g)
+        return mg.disk_margin(A, B[:, j : j + 1], C[j : j + 1], D[j : j + 1, j : j + 1], 1e-3)
+
+    a0, _, w = alpha(1.0)
+    grad = float(jax.jacfwd(lambda s: lin.disk_margin_at(gains(s), m, loop, j, w))(1.0))
+    h = 1e-4
+    fd = (alpha(1 + h)[0] - alpha(1 - h)[0]) / (2 * h)
+    assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-2, (grad, fd)
 
 
 def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():

@@ -2,10 +2,11 @@
 
 A gain set is feasible when, at every mass of a grid over ``mass_range`` (both ends), the
 closed loop linearised at its hover trim (:mod:`agriuav_jax.linearize`, the tuner's
-conditions) decays at least at ``min_decay_rate`` [1/s] and stays stable with every wrench
-channel's deviation at the plant input multiplied by ``10^(±min_gain_margin_db / 20)`` (a
-classical gain margin of that many dB on each channel, exact for multi-rate loops too). The
-gradient tuner rejects a step whose gains are infeasible (as it rejects a diverging one), the
+conditions) decays at least at ``min_decay_rate`` [1/s] and every wrench channel keeps a
+loop-at-a-time disk gain margin of ``min_gain_margin_db`` at the plant input (balanced
+disk, lifted over the hyperperiod for multi-rate loops: :mod:`agriuav_jax.margins`; it
+implies the classical gain margins of as many dB and a phase margin). The gradient tuner
+rejects a step whose gains are infeasible (as it rejects a diverging one), the
 derivative-free baselines give infeasible candidates the rejected loss, so every accepted
 step is feasible; the final gains are then certified by :func:`agriuav_jax.certify.certify`.
 """
@@ -22,10 +23,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import linearize as lin
+from .. import margins
 from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
 
-__all__ = ["Constraints", "Slack", "slacks", "check", "slack_value_and_grad", "restore"]
+__all__ = [
+    "Constraints",
+    "Slack",
+    "required_alpha",
+    "slacks",
+    "check",
+    "slack_value_and_grad",
+    "restore",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,57 +81,74 @@ class Constraints:
 
 class Slack(NamedTuple):
     """One requirement at one mass: ``channel`` None is the decay requirement (slack
-    ``decay − min_decay_rate``), else the gain ``factor`` on that wrench channel (slack: the
-    perturbed loop's decay rate, > 0 while it stays stable). Units: kg, 1/s."""
+    ``decay − min_decay_rate`` [1/s]), else the disk margin of that wrench channel (slack
+    ``α / α_required − 1``, dimensionless; α smallest at the lifted frequency ``omega``
+    [rad/s]). Units: kg."""
 
     mass: float
     channel: int | None
-    factor: float
     value: float
+    omega: float | None = None
+
+
+def required_alpha(gain_margin_db: float) -> float:
+    """The balanced disk size α whose gain range is ±``gain_margin_db`` [dB]:
+    ``2 (g − 1) / (g + 1)``, g = 10^(dB/20) (6 dB: α = 0.666)."""
+    g = 10.0 ** (gain_margin_db / 20.0)
+    return 2.0 * (g - 1.0) / (g + 1.0)
 
 
 def slacks(c: Constraints, gains: Gains) -> list[Slack]:
-    """Every requirement's slack at every grid mass [1/s]: feasible when the decay slacks
-    are ≥ 0 and the margin slacks > 0 (:func:`check`)."""
+    """Every requirement's slack at every grid mass: feasible when all are ≥ 0
+    (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
     loop = lin.closed_loop(conditions=c.conditions)
     out = []
-    k = 10.0 ** (c.min_gain_margin_db / 20.0)
+    alpha_req = required_alpha(c.min_gain_margin_db)
     for m in np.linspace(*c.mass_range, c.n_masses):
         m = float(m)
         z, _ = lin.trim(loop, m, gains)
         rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(lin.jacobian(loop, z, m, gains))))))
-        out.append(Slack(m, None, 1.0, -math.log(rho) / loop.period - c.min_decay_rate))
+        out.append(Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate))
         if c.min_gain_margin_db > 0.0:
-            offset = lin.trim_wrench(loop, z, m, gains)
+            if rho >= 1.0:  # no margin to speak of: the loop is unstable
+                out += [Slack(m, j, -1.0) for j in range(4)]
+                continue
+            A, B, C, D = lin.lifted_sensitivity(loop, z, m, gains)
+            N = B.shape[1] // 4
             for j in range(4):
-                for f in (1.0 / k, k):
-                    r = lin.channel_radius(loop, z, m, gains, offset, j, f)
-                    out.append(Slack(m, j, f, -math.log(r) / loop.period))
+                sl = slice(j * N, (j + 1) * N)
+                alpha, _, w = margins.disk_margin(A, B[:, sl], C[sl], D[sl, sl], loop.period)
+                out.append(Slack(m, j, alpha / alpha_req - 1.0, w))
     return out
 
 
 def _feasible(s: list[Slack]) -> bool:
-    return all(x.value >= 0.0 if x.channel is None else x.value > 0.0 for x in s)
+    return all(x.value >= 0.0 for x in s)
 
 
 def check(c: Constraints, gains: Gains) -> tuple[bool, dict]:
     """Whether ``gains`` are feasible, with the worst decay rate [1/s] over the grid and
-    whether every channel's ±margin factors keep the loop stable."""
+    the smallest disk margin α over masses and channels (None when not required)."""
     s = slacks(c, gains)
     worst = min(x.value for x in s if x.channel is None) + c.min_decay_rate
-    margin_ok = all(x.value > 0.0 for x in s if x.channel is not None)
-    return _feasible(s), {"decay_rate_min": worst, "gain_margin_ok": margin_ok}
+    disks = [x.value for x in s if x.channel is not None]
+    alpha = (min(disks) + 1.0) * required_alpha(c.min_gain_margin_db) if disks else None
+    return _feasible(s), {"decay_rate_min": worst, "disk_margin_min": alpha}
 
 
 def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Slack):
-    """The slack ``s`` [1/s] at θ and its exact gradient with respect to θ
-    (:func:`agriuav_jax.linearize.decay_rate`, forward mode)."""
+    """The slack ``s`` at θ and its exact gradient with respect to θ (forward mode):
+    :func:`agriuav_jax.linearize.decay_rate` for the decay, and for a margin
+    :func:`agriuav_jax.linearize.disk_margin_at` at the slack's worst frequency (the
+    gradient of the margin itself there)."""
     loop = lin.closed_loop(conditions=c.conditions)
-    shift = c.min_decay_rate if s.channel is None else 0.0
+    alpha_req = required_alpha(c.min_gain_margin_db)
 
     def f(th):
         g = param.gains(seed_gains, th)
-        return lin.decay_rate(g, s.mass, loop, channel=s.channel, factor=s.factor) - shift
+        if s.channel is None:
+            return lin.decay_rate(g, s.mass, loop) - c.min_decay_rate
+        return lin.disk_margin_at(g, s.mass, loop, s.channel, s.omega) / alpha_req - 1.0
 
     return float(f(theta)), np.asarray(jax.jacfwd(f)(jnp.asarray(theta, jnp.float64)))
 
@@ -144,7 +171,8 @@ def restore(
     parametrisation's bounds: each iteration differentiates the ``active`` smallest slacks
     (:func:`slack_value_and_grad`), steps by ``step`` (in θ, the log of the gains) along the
     normalised gradient of their soft minimum, and keeps the step only if the smallest slack
-    grows (else the step halves). Ends when every slack is at least ``target`` [1/s] (a
+    grows (else the step halves). Ends when every slack is at least ``target`` (1/s for the
+    decay, relative for the disk margins: a
     buffer, so the guarded tuning that follows does not start on the boundary).
 
     **Returns:** ``(theta, rows)``: the last accepted θ (feasible when the last row says
@@ -157,7 +185,8 @@ def restore(
     for it in range(1, max_iter + 1):
         if low >= target:
             break
-        worst = sorted(s, key=lambda x: x.value)[:active]
+        smooth = [x for x in s if x.channel is None or x.omega is not None]  # differentiable
+        worst = sorted(smooth, key=lambda x: x.value)[:active]
         vg = [slack_value_and_grad(c, param, seed_gains, theta, x) for x in worst]
         v = np.array([a for a, _ in vg])
         w = np.exp(-(v - v.min()) / max(1e-3, 0.5 * abs(v.min())))

@@ -1,0 +1,212 @@
+"""Stability margins of a periodic (multi-rate) loop at the plant input, from its lifted
+realisation (:func:`agriuav_jax.linearize.lifted_sensitivity`).
+
+A multi-rate loop (the ``field`` preset: position loop at 50 Hz, attitude loop at 500 Hz,
+GNSS fixes at 10 Hz) is periodic, with no transfer function at the step for python-control's
+``disk_margins``. Over a hyperperiod T_h it is time-invariant: lifted, a wrench channel is N
+samples per period (the updates of the attitude loop) and a gain or phase on the channel,
+the same at every update, is the **repeated scalar** f I_N. For one channel j, with S_jj
+the lifted input sensitivity (N, N) at ζ = exp(iΩT_h), Ω ∈ [0, π/T_h]:
+
+- **disk margin** (balanced, skew 0): the loop stays stable for every f in the disk of
+  size α exactly when ``α ρ(S_jj(ζ) − I/2) < 1`` for every Ω: for a repeated complex scalar
+  the structured singular value is the spectral radius ρ, where a full block would give the
+  largest singular value. For a time-invariant loop the lifted value equals the usual one
+  (the lifting diagonalises into the N aliased frequencies), which the tests check against
+  python-control;
+- **gain and phase margins**: the real factors, and the unit complex factors exp(±iφ), on
+  the channel at which the closed loop's hyperperiod matrix first reaches ρ = 1;
+- **delay margin**: the largest extra delay of the channel, in whole updates, that keeps
+  ρ < 1 (the mixer receives the wrench wanted d updates before).
+
+The multi-loop disk margin (all four channels at once) uses four full N × N blocks in
+SLICOT's μ upper bound (``ab13md``): conservative beside repeated scalars.
+
+All functions take numpy arrays (float64 or complex128); ``(A, B, C, D)`` is a lifted
+realisation with A (n, n), B (n, m), C (m, n), D (m, m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "frequency_grid",
+    "sensitivity_response",
+    "disk_margin",
+    "disk_gain_phase",
+    "broken_loop",
+    "closed_radius",
+    "gain_margins",
+    "phase_margin",
+    "delay_margin",
+]
+
+
+def frequency_grid(period: float, n: int = 300) -> np.ndarray:
+    """Lifted frequencies Ω [rad/s], ``n`` points, logarithmic from 1e-3 of the Nyquist
+    frequency π / ``period`` up to just below it (the lifted response is periodic in Ω with
+    period 2π / T_h and conjugate-symmetric, so [0, π/T_h] covers every base frequency)."""
+    top = math.pi / period
+    return np.logspace(math.log10(top) - 4.0, math.log10(top) - 1e-4, n)
+
+
+def sensitivity_response(A, B, C, D, omega, period) -> np.ndarray:
+    """``S(ζ) = C (ζ I − A)⁻¹ B + D`` at ζ = exp(iΩT_h) for each Ω in ``omega`` [rad/s]:
+    (F, m, m) complex. Through A's eigenvectors where they are well conditioned (one
+    decomposition for every frequency), else by a solve per frequency."""
+    zeta = np.exp(1j * np.asarray(omega, float) * period)
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) < 1e8:
+        CV, ViB = C @ V, np.linalg.solve(V, B)
+        return np.einsum("mk,fk,kn->fmn", CV, 1.0 / (zeta[:, None] - lam), ViB) + D
+    lhs = zeta[:, None, None] * np.eye(A.shape[0]) - A  # (F, n, n)
+    return C @ np.linalg.solve(lhs, np.broadcast_to(B, (len(zeta),) + B.shape)) + D
+
+
+def _rho_shifted(S: np.ndarray) -> np.ndarray:
+    """ρ(S − I/2) (..., m, m) → (...): the inverse of the repeated-scalar disk margin."""
+    return np.max(np.abs(np.linalg.eigvals(S - 0.5 * np.eye(S.shape[-1]))), axis=-1)
+
+
+def disk_margin(A, B, C, D, period, omega=None) -> tuple[float, np.ndarray, float]:
+    """The balanced disk margin α of the lifted loop whose input sensitivity is (A, B, C, D),
+    one repeated scalar on all m inputs (one channel lifted).
+
+    **Returns:** ``(alpha, alpha_vs_omega, omega_worst)``: the margin (the smallest over Ω,
+    refined around the worst grid point by a bounded scalar search), the margin at each
+    grid frequency (F,) and the frequency [rad/s] where it is smallest.
+    """
+    from scipy.optimize import minimize_scalar
+
+    omega = frequency_grid(period) if omega is None else np.asarray(omega)
+    rho = _rho_shifted(sensitivity_response(A, B, C, D, omega, period))
+    k = int(np.argmax(rho))
+    lo, hi = omega[max(k - 1, 0)], omega[min(k + 1, len(omega) - 1)]
+
+    def neg(w):
+        return -float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period))[0])
+
+    best = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi})
+    rho_max, w_max = (-best.fun, best.x) if -best.fun > rho[k] else (rho[k], omega[k])
+    return 1.0 / rho_max, 1.0 / rho, float(w_max)
+
+
+def disk_gain_phase(alpha) -> tuple[float, float]:
+    """The gain margin [dB] and phase margin [deg] of a balanced disk of size ``alpha``
+    (skew 0, python-control's convention): gains ``(1 ± α/2) / (1 ∓ α/2)``; ``inf`` and 90°
+    for α ≥ 2."""
+    if alpha >= 2.0:
+        return math.inf, 90.0
+    g_max = (1 + 0.5 * alpha) / (1 - 0.5 * alpha)
+    g_min = 1.0 / g_max
+    cos_pm = (1 + g_min * g_max) / (g_min + g_max)
+    return 20.0 * math.log10(g_max), math.degrees(math.acos(min(cos_pm, 1.0)))
+
+
+def multi_loop_disk_margin(S_response: np.ndarray, blocks: int) -> float:
+    """A lower bound on the multi-loop disk margin of a lifted loop from its input
+    sensitivity's response (F, bN, bN): ``1 / max_Ω μ(S − I/2)`` with ``blocks`` full
+    complex N × N blocks (SLICOT ``ab13md``; full blocks bound the repeated scalars)."""
+    from slycot import ab13md
+
+    m = S_response.shape[1]
+    size = m // blocks
+    mu = 0.0
+    for S in S_response:
+        Z = np.asfortranarray(S - 0.5 * np.eye(m))
+        mu = max(mu, ab13md(Z, np.full(blocks, size), np.full(blocks, 2))[0])
+    return 1.0 / mu
+
+
+def broken_loop(A, B, C, D):
+    """The loop broken at the lifted plant input, ``G = I − S⁻¹`` (input: the wrench the
+    plant receives; output: the wrench the controllers want), from the realisation of S:
+    ``(A − B D⁻¹ C, B D⁻¹, D⁻¹ C, I − D⁻¹)``. Closing it with the identity gives A back."""
+    Di = np.linalg.inv(D)
+    return A - B @ Di @ C, B @ Di, Di @ C, np.eye(D.shape[0]) - Di
+
+
+def closed_radius(G, f=1.0, delay: int = 0) -> float:
+    """Spectral radius of the hyperperiod matrix of ``G`` (:func:`broken_loop`) closed
+    through the channel operator ``u = f · y`` (``f`` real or complex) delayed by ``delay``
+    samples of the lifted signal (updates; the mixer receives the wanted wrench of
+    ``delay`` updates before, scaled by f)."""
+    Ag, Bg, Cg, Dg = G
+    n, N = Ag.shape[0], Dg.shape[0]
+    d = int(delay)
+    # v = [b; y] of length d + N (b: the last d wanted samples); u = f v[:N], b' = v[N:]
+    P = np.zeros((N, N))  # u's dependence on this period's y
+    E = np.zeros((N, d))  # ... and on the buffer
+    for i in range(N):
+        if i < d:
+            E[i, i] = 1.0
+        else:
+            P[i, i - d] = 1.0
+    K = np.linalg.inv(np.eye(N) - f * P @ Dg)  # P Dg is strictly lower triangular
+    Ux = f * K @ P @ Cg  # u = Ux x + Ub b
+    Ub = f * K @ E
+    Y = (Cg + Dg @ Ux, Dg @ Ub)  # y = Yx x + Yb b
+    top = np.hstack([Ag + Bg @ Ux, Bg @ Ub])
+    if d == 0:
+        M = top
+    else:
+        V = np.vstack([np.hstack([np.zeros((d, n)), np.eye(d)]), np.hstack(Y)])  # v = V [x; b]
+        M = np.vstack([top, V[N:]])
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def gain_margins(G, far: float = 1e3, steps: int = 30) -> tuple[float, float]:
+    """(lower, upper) real factors on the channel between which the loop stays stable
+    (bisection on log f from the nominal f = 1; ``1/far`` or ``far`` where none is found)."""
+    out = []
+    for end in (1.0 / far, far):
+        if closed_radius(G, end) < 1.0:
+            out.append(end)
+            continue
+        lo, hi = 0.0, math.log(end)
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if closed_radius(G, math.exp(mid)) < 1.0 else (lo, mid)
+        out.append(math.exp(lo))
+    return out[0], out[1]
+
+
+def phase_margin(G, resolution_deg: float = 1.0, steps: int = 20) -> float:
+    """The smallest phase φ [deg] with the channel multiplied by exp(iφ) that makes the loop
+    unstable (a scan in ``resolution_deg`` then bisection; the conjugate −φ gives the
+    conjugate spectrum). ``inf`` when no φ ≤ 180° does."""
+    grid = np.arange(resolution_deg, 180.0 + 1e-9, resolution_deg)
+    prev = 0.0
+    for phi in grid:
+        if closed_radius(G, np.exp(1j * math.radians(phi))) >= 1.0:
+            lo, hi = prev, phi
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                unstable = closed_radius(G, np.exp(1j * math.radians(mid))) >= 1.0
+                lo, hi = (lo, mid) if unstable else (mid, hi)
+            return lo
+        prev = phi
+    return math.inf
+
+
+def delay_margin(G, update_s: float, max_s: float = 1.0) -> float:
+    """The largest extra delay [s] of the channel, in whole updates of ``update_s`` [s],
+    that keeps the loop stable, up to ``max_s`` (returned when every delay up to it is
+    stable). Doubling then bisection on the delay: it assumes the stable delays form one
+    interval from zero, as they do for a loop whose phase falls with frequency."""
+    d_max = max(1, int(round(max_s / update_s)))
+    good, d = 0, 1
+    while d <= d_max and closed_radius(G, 1.0, d) < 1.0:
+        good, d = d, 2 * d
+    if d > d_max:
+        if closed_radius(G, 1.0, d_max) < 1.0:
+            return d_max * update_s
+        d = d_max
+    lo, hi = good, d  # stable at lo, unstable at hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if closed_radius(G, 1.0, mid) < 1.0 else (lo, mid)
+    return lo * update_s
