@@ -54,7 +54,7 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         # phase 1: an infeasible seed first climbs into the feasible set (gradient ascent on
         # the smallest slack, tuning.constraints.restore); false: an infeasible seed exits 3
         "restore": (bool, True),
-        "restore_target": (float, 0.01),  # smallest slack [1/s] phase 1 ends at
+        "restore_target": (float, 0.01),  # smallest slack phase 1 ends at (1/s, or relative)
     },
 }
 

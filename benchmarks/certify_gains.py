@@ -30,6 +30,22 @@ from agriuav_jax.montecarlo import FamilyConfig  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _worst(report: dict, key: str, fmt: str, scale: float = 1.0) -> str:
+    """The smallest per-channel margin ``key`` over the masses where the loop is stable,
+    with its channel and mass ("–" where it is unstable at every mass)."""
+    rows = [
+        (x[key] * scale, ch, r["mass"])
+        for r in report["per_mass"]
+        if "disk_margins" in r
+        for ch, x in r["disk_margins"]["loops"].items()
+        if x[key] is not None
+    ]
+    if not rows:
+        return "–"
+    v, ch, m = min(rows)
+    return f"{v:{fmt}} ({ch}, {m:.2f})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--masses", type=int, default=9, help="grid points (default 9)")
@@ -56,8 +72,9 @@ def main() -> None:
         f"{args.masses}{rng}` (each row is `agriuav certify --gains G --conditions C`).",
         "",
         "| gains | conditions | certified | decay rate min [1/s] (at kg) | unstable masses [kg] "
-        "| gain margin min [dB] (kind) | Lyapunov | wall [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| disk gain margin min [dB] (channel, kg) | phase margin min [deg] | delay margin min "
+        "[ms] | Lyapunov | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for gname, g in sets:
         for cname in ("ideal", "field"):
@@ -69,11 +86,11 @@ def main() -> None:
             d = r["decay_rate"]
             i = min(range(len(d)), key=d.__getitem__)
             unstable = [f"{m:.2f}" for m, x in zip(r["masses"], d, strict=True) if x < 0]
-            gm = r["requirements"]["gain_margin_db"]
-            gm_txt = "–" if gm["value"] is None else f"{gm['value']:.2f}"
             lines.append(
                 f"| {gname} | {cname} | {r['certified']} | {d[i]:.3f} ({r['masses'][i]:.2f}) | "
-                f"{', '.join(unstable) or 'none'} | {gm_txt} ({gm['kind']}) | "
+                f"{', '.join(unstable) or 'none'} | {_worst(r, 'disk_gain_margin_db', '.2f')} | "
+                f"{_worst(r, 'phase_margin_deg', '.1f')} | "
+                f"{_worst(r, 'delay_margin_s', '.0f', 1e3)} | "
                 f"{r['requirements']['lyapunov']['value']} | {wall:.0f} |"
             )
             print(lines[-1], flush=True)

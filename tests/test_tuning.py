@@ -276,8 +276,9 @@ def test_attitude_gains_tuned_per_axis(lmi_gains):
 
 def test_constraint_guard_never_accepts_a_violating_step(lmi_gains):
     """A decay-rate floor just below the seed's (0.206 /s at m̂ over [m̂, 3 kg]): the tuner
-    raises the gains, which slows the slowest mode, so steps get rejected; every accepted
-    step's gains (and the best) meet the constraint, and the baselines' best does too."""
+    raises the gains, which slows the slowest mode, so its updates get projected along the
+    constraint; every evaluated step's gains (and the best) meet the constraint, and the
+    baselines' best does too."""
     from agriuav_jax.tuning.constraints import Constraints, check
 
     gains, _ = lmi_gains
@@ -288,10 +289,8 @@ def test_constraint_guard_never_accepts_a_violating_step(lmi_gains):
         gains, param, lc, sim, tc, ag.Helix(), optimizer=tn.default_optimizer(0.4), constraints=c
     )
     names = [f"theta_{n}" for n in param.names()]
-    accepted = [r for r in hist.rows[1:] if r["accepted"]]
-    rejected = [r for r in hist.rows[1:] if not r["accepted"]]
-    assert rejected, "the floor should have rejected a step"
-    for r in accepted:
+    assert any(r["projected"] for r in hist.rows[1:]), "the floor should have bound a step"
+    for r in hist.rows[1:]:
         theta = jnp.asarray([r[n] for n in names])
         assert check(c, param.gains(gains, theta))[0], r["step"]
     assert check(c, param.gains(gains, best))[0]

@@ -55,7 +55,11 @@ def _block_len(T: float, dt: float) -> int:
 #: reverse mode anyway).
 
 
-def _row(step, loss, h_loss, h_rmse, gnorm, ok, div, h_div, theta, param, rollouts) -> dict:
+def _row(
+    step, loss, h_loss, h_rmse, gnorm, ok, div, h_div, theta, param, rollouts, projected=0
+) -> dict:
+    """One ``history.csv`` row; ``projected``: 1 when the step's update was projected to
+    keep the closed-loop constraints (:func:`.constraints.feasible_step`)."""
     row = {
         "step": step,
         "train_loss": loss,
@@ -63,6 +67,7 @@ def _row(step, loss, h_loss, h_rmse, gnorm, ok, div, h_div, theta, param, rollou
         "heldout_rmse_z": h_rmse,
         "grad_norm": gnorm,
         "accepted": bool(ok),
+        "projected": int(projected),
         "diverged": div,
         "heldout_diverged": h_div,
         "rollouts": rollouts,

@@ -34,6 +34,7 @@ __all__ = [
     "slacks",
     "check",
     "slack_value_and_grad",
+    "feasible_step",
     "restore",
 ]
 
@@ -151,6 +152,43 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
         return lin.disk_margin_at(g, s.mass, loop, s.channel, s.omega) / alpha_req - 1.0
 
     return float(f(theta)), np.asarray(jax.jacfwd(f)(jnp.asarray(theta, jnp.float64)))
+
+
+def feasible_step(
+    c: Constraints, param, seed_gains: Gains, theta, candidate, *, active: int = 3, tries: int = 4
+) -> tuple[np.ndarray, bool]:
+    """The step from the feasible ``theta`` towards ``candidate``, kept feasible.
+
+    If ``candidate`` is feasible it is returned. Else the step ``u = candidate − θ`` is
+    projected onto the half-spaces ``∇s · u ≥ 0`` of the (up to ``active``) slacks it
+    violates, their exact gradients taken at θ (:func:`slack_value_and_grad`): the step
+    slides along the constraint boundary instead of crossing it. The projected step is
+    tried at full length, then halved, up to ``tries`` times; if none is feasible θ stays.
+
+    **Returns:** ``(theta', projected)``: a feasible θ (``theta`` itself at worst) and
+    whether the step was projected.
+    """
+    theta = np.asarray(theta, float)
+    cand = np.asarray(candidate, float)
+    s = slacks(c, param.gains(seed_gains, jnp.asarray(cand)))
+    if _feasible(s):
+        return cand, False
+    bad = sorted(
+        (x for x in s if x.value < 0 and (x.channel is None or x.omega is not None)),
+        key=lambda x: x.value,
+    )[:active]
+    grads = [slack_value_and_grad(c, param, seed_gains, theta, x)[1] for x in bad]
+    u = cand - theta
+    for _ in range(3):  # a few passes of successive projections onto the half-spaces
+        for g in grads:
+            gg = float(g @ g)
+            if gg > 0 and float(g @ u) < 0:
+                u = u - (float(g @ u) / gg) * g
+    for k in range(tries):
+        trial = np.asarray(param.clip(jnp.asarray(theta + 0.5**k * u)))
+        if _feasible(slacks(c, param.gains(seed_gains, jnp.asarray(trial)))):
+            return trial, True
+    return theta, True
 
 
 def restore(

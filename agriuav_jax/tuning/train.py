@@ -18,8 +18,7 @@ from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
 from ..simulate import SimConfig
 from .batches import History, _block_len, _profiles, _row
-from .constraints import Constraints
-from .constraints import check as check_constraints
+from .constraints import Constraints, feasible_step
 from .cost import gradient_cost, resolve_grad_mode
 from .objective import (
     LossConfig,
@@ -139,10 +138,11 @@ def train(
     from it (it must come from the recipe ``recipe_id``); ``stop_after``: end after that step;
     ``conditions``: the field conditions of every rollout (minibatch t's noise from its
     sampling seed, :func:`minibatch_keys`); ``constraints``: closed-loop requirements
-    (:mod:`.constraints`) that the evaluated gains must meet for their step to be accepted,
-    so every accepted θ is feasible (the start must be: check it first, or climb into the
-    feasible set with :func:`.constraints.restore`); ``theta0``: the start (default θ = 0,
-    the seed gains).
+    (:mod:`.constraints`) that every θ must meet: an update that would leave the feasible
+    set is projected along it (:func:`.constraints.feasible_step`; the row's ``projected``
+    is 1), so every evaluated θ is feasible (the start must be: check it first, or climb
+    into the feasible set with :func:`.constraints.restore`); ``theta0``: the start
+    (default θ = 0, the seed gains).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -222,13 +222,14 @@ def train(
         gnorm = float(jnp.linalg.norm(grad))
         rollouts += tc.batch * cost
         ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
-        if ok and constraints is not None and constraints.active:
-            ok = check_constraints(constraints, param.gains(seed_gains, theta))[0]
-        evaluated = theta
+        evaluated, projected = theta, False
         if ok:
             good_theta, good_state = theta, opt_state
             updates, opt_state = optimizer.update(grad, opt_state, theta)
             theta = param.clip(theta + factor * updates)
+            if constraints is not None and constraints.active:  # keep the next θ feasible
+                theta, projected = feasible_step(constraints, param, seed_gains, good_theta, theta)
+                theta = jnp.asarray(theta, dtype)
             factor = min(1.0, factor * 1.25)
         else:
             theta, opt_state = good_theta, good_state
@@ -240,7 +241,18 @@ def train(
             if h_div == 0 and h_loss < best_heldout:
                 best_heldout, best_theta = h_loss, evaluated
         row = _row(
-            step + 1, loss, h_loss, h_rmse, gnorm, ok, div, h_div, evaluated, param, rollouts
+            step + 1,
+            loss,
+            h_loss,
+            h_rmse,
+            gnorm,
+            ok,
+            div,
+            h_div,
+            evaluated,
+            param,
+            rollouts,
+            projected,
         )
         history.rows.append(row)
         if progress is not None:
