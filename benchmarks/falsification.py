@@ -15,7 +15,7 @@ random search spends until its first violation. Prints the figures and rewrites 
 ``falsification`` block of ``docs/falsification.md``::
 
     python benchmarks/falsification.py [--families ramp drop] [--seeds 5] [--budget 400]
-        [--T 10] [--requirement "always[1,T] |e_z| <= 0.5"] [--no-doc]
+        [--T 10] [--requirement "always[1,T] |e_z| <= 3.46"] [--no-doc]
 """
 
 from __future__ import annotations
@@ -45,14 +45,14 @@ ROOT = Path(__file__).resolve().parents[1]
 CHUNK = 8  # rollouts per evaluation call (the gradient search's starts)
 
 
-def make_evaluator(gains, config, objective, requirement):
+def make_evaluator(gains, config, objective, requirement, chunk_size=CHUNK):
     """``f(times, masses) -> exact values (B,)``: the objective (or −robustness) of each
-    profile, rollouts in chunks of ``CHUNK`` under one compiled program."""
+    profile, rollouts in chunks of ``chunk_size`` under one compiled program."""
     reference = ag.Helix()
     x0 = initial_state(reference, jnp.float64)
     f_obj = _objective_fn(objective, requirement, 0.01, config.dt * config.save_every, UAVParams())
     data = jax.random.key_data(jax.random.key(0))  # the noise falsify uses, every rollout
-    keys = jax.random.wrap_key_data(jnp.broadcast_to(data, (CHUNK, *data.shape)))
+    keys = jax.random.wrap_key_data(jnp.broadcast_to(data, (chunk_size, *data.shape)))
 
     @jax.jit
     def chunk(times, masses):
@@ -64,13 +64,17 @@ def make_evaluator(gains, config, objective, requirement):
     def f(times, masses):
         times, masses = np.asarray(times), np.asarray(masses)
         n = times.shape[0]
-        pad = (-n) % CHUNK
+        pad = (-n) % chunk_size
         if pad:
             times = np.concatenate([times, np.repeat(times[-1:], pad, 0)])
             masses = np.concatenate([masses, np.repeat(masses[-1:], pad, 0)])
         out = [
-            np.asarray(chunk(jnp.asarray(times[i : i + CHUNK]), jnp.asarray(masses[i : i + CHUNK])))
-            for i in range(0, times.shape[0], CHUNK)
+            np.asarray(
+                chunk(
+                    jnp.asarray(times[i : i + chunk_size]), jnp.asarray(masses[i : i + chunk_size])
+                )
+            )
+            for i in range(0, times.shape[0], chunk_size)
         ]
         return np.concatenate(out)[:n]
 
@@ -120,11 +124,14 @@ def main() -> None:
     ap.add_argument("--T", type=float, default=10.0, help="horizon [s] (10)")
     ap.add_argument("--objective", default="z_rmse", choices=["z_rmse", "max_abs_z"])
     ap.add_argument(
-        "--requirement", default="always[1,T] |e_z| <= 0.5", help="for the first-violation test"
+        "--requirement", default="always[1,T] |e_z| <= 3.46", help="for the first-violation test"
     )
     ap.add_argument("--req-family", default="ramp", help="family of the first-violation test")
     ap.add_argument(
-        "--req-budget", type=int, default=2000, help="random draws allowed to find a violation"
+        "--req-budget", type=int, default=4000, help="random draws allowed to find a violation"
+    )
+    ap.add_argument(
+        "--req-grad-budget", type=int, default=800, help="the gradient search's budget there"
     )
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
@@ -172,7 +179,7 @@ def main() -> None:
 
     # budget to the first violation of the requirement
     req = stl.parse(args.requirement)
-    f_req = make_evaluator(gains, config, None, req)
+    f_req = make_evaluator(gains, config, None, req, chunk_size=250)
     viol = []
     for s in range(args.seeds):
         g = falsify(
@@ -232,7 +239,7 @@ def main() -> None:
     lines += [
         "",
         f"Requirement `{args.requirement}` on the `{args.req_family}` family: rollouts until "
-        f"the first violation (gradient: budget {args.budget}; random: up to "
+        f"the first violation (gradient: budget {args.req_grad_budget}; random: up to "
         f"{args.req_budget} draws, another seed).",
         "",
         "| seed | gradient [rollouts] | random [rollouts] | random's violation rate | "
