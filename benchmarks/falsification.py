@@ -131,7 +131,7 @@ def main() -> None:
         "--req-budget", type=int, default=4000, help="random draws allowed to find a violation"
     )
     ap.add_argument(
-        "--req-grad-budget", type=int, default=800, help="the gradient search's budget there"
+        "--req-grad-budget", type=int, default=400, help="the gradient search's budget there"
     )
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
