@@ -263,12 +263,13 @@ def main() -> None:
         "",
         *(
             [
-                "Constraints at every accepted step (all three methods), ideal plant: decay "
-                f"≥ {cons.min_decay_rate:g} /s and a {cons.min_gain_margin_db:g} dB gain margin "
-                f"per wrench channel over [{cons.mass_range[0]:.4g}, {cons.mass_range[1]:g}] kg "
-                f"({cons.n_masses} masses); every method "
-                "starts from the phase-1 point (the seed violates the margin at 0.9 m̂), the "
-                "first row. 'feasible': final gains meeting the constraints, of the seeds."
+                "Constraints at every evaluated step (all three methods), ideal plant: decay "
+                f"≥ {cons.min_decay_rate:g} /s and a {cons.min_gain_margin_db:g} dB "
+                "loop-at-a-time disk gain margin per wrench channel over "
+                f"[{cons.mass_range[0]:.4g}, {cons.mass_range[1]:g}] kg ({cons.n_masses} "
+                "masses); every method starts from the phase-1 point (the seed violates the "
+                "disk margin at 3 kg), the first row; Adam's updates are projected along the "
+                "constraints. 'feasible': final gains meeting the constraints, of the seeds."
             ]
             if cons is not None
             else []
