@@ -19,8 +19,10 @@ the lifted input sensitivity (N, N) at ζ = exp(iΩT_h), Ω ∈ [0, π/T_h]:
 - **delay margin**: the largest extra delay of the channel, in whole updates, that keeps
   ρ < 1 (the mixer receives the wrench wanted d updates before).
 
-The multi-loop disk margin (all four channels at once) uses four full N × N blocks in
-SLICOT's μ upper bound (``ab13md``): conservative beside repeated scalars.
+The multi-loop disk margin (all four channels at once) of a lifted loop is not computed
+here: four repeated N × N scalar blocks need a structured μ bound (SLICOT's ``ab13md`` takes
+full blocks only, and about 3 s per frequency at 200 × 200); single-rate loops get
+python-control's.
 
 All functions take numpy arrays (float64 or complex128); ``(A, B, C, D)`` is a lifted
 realisation with A (n, n), B (n, m), C (m, n), D (m, m).
@@ -104,21 +106,6 @@ def disk_gain_phase(alpha) -> tuple[float, float]:
     g_min = 1.0 / g_max
     cos_pm = (1 + g_min * g_max) / (g_min + g_max)
     return 20.0 * math.log10(g_max), math.degrees(math.acos(min(cos_pm, 1.0)))
-
-
-def multi_loop_disk_margin(S_response: np.ndarray, blocks: int) -> float:
-    """A lower bound on the multi-loop disk margin of a lifted loop from its input
-    sensitivity's response (F, bN, bN): ``1 / max_Ω μ(S − I/2)`` with ``blocks`` full
-    complex N × N blocks (SLICOT ``ab13md``; full blocks bound the repeated scalars)."""
-    from slycot import ab13md
-
-    m = S_response.shape[1]
-    size = m // blocks
-    mu = 0.0
-    for S in S_response:
-        Z = np.asfortranarray(S - 0.5 * np.eye(m))
-        mu = max(mu, ab13md(Z, np.full(blocks, size), np.full(blocks, 2))[0])
-    return 1.0 / mu
 
 
 def broken_loop(A, B, C, D):
