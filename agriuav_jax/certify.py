@@ -17,7 +17,9 @@ hover trim. From its transition matrix A(m):
   margin (the unit complex factors), the delay margin (whole updates of extra delay) and
   the loop-at-a-time disk margin (repeated-scalar disk). Where every loop runs at every
   step (a time-invariant loop at dt) the disk margins are python-control's
-  ``disk_margins``, loop-at-a-time and multi-loop (the lifted ones equal them there).
+  ``disk_margins``, loop-at-a-time and multi-loop (the lifted ones equal them there); for
+  a multi-rate loop the multi-loop disk margin is a certified lower bound
+  (:func:`agriuav_jax.margins.multi_loop_disk_margin`).
 
 ``certified`` is true when every requirement holds (:class:`Requirements`).
 """
@@ -141,11 +143,23 @@ def _margins(loop, z, mass, gains, params, dt) -> dict:
                 disk_gain_margin_db_vs_omega=[margins.disk_gain_phase(a)[0] for a in alpha_w],
             )
         loops[ch] = row
-    multi = None
     if single_rate:
         per_loop, multi = _python_control_disk(loop, z, mass, gains, params, dt)
         for ch, d in zip(lin.CHANNELS, per_loop, strict=True):
             loops[ch].update(d)
+        if multi is not None:
+            multi["method"] = "python-control disk_margins (SLICOT ab13md)"
+    else:
+        alpha, _, w_worst = margins.multi_loop_disk_margin(A, B, C, D, loop.period, 4, omega)
+        gm_db, pm_deg = margins.disk_gain_phase(alpha)
+        multi = {
+            "disk_margin": alpha,
+            "disk_gain_margin_db": gm_db,
+            "disk_phase_margin_deg": pm_deg,
+            "worst_omega_rad_s": w_worst,
+            "method": "lower bound: 1 / max over the grid of inf_D sigma_max(D (S - I/2) D^-1), "
+            "D one scale per channel (lifted repeated scalars)",
+        }
     return {"loops": loops, "multi_loop": multi, "lifted_updates": N, "omega": omega}
 
 
@@ -332,6 +346,10 @@ def certify(
         ],
         "disk_phase_margin_deg": [
             None if d is None else min(x["disk_phase_margin_deg"] for x in d["loops"].values())
+            for d in disk
+        ],
+        "multi_loop_disk_gain_margin_db": [
+            None if d is None or d["multi_loop"] is None else d["multi_loop"]["disk_gain_margin_db"]
             for d in disk
         ],
         "delay_margin_s": [

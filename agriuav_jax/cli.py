@@ -8,6 +8,7 @@ into place when complete.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -377,6 +378,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)"
     )
     s.add_argument(
+        "--no-adversary",
+        action="store_true",
+        help="ignore the recipe's [adversary] (tune on the mean alone: the comparison of a "
+        "min-max recipe)",
+    )
+    s.add_argument(
         "--resume", action="store_true", help="continue from DIR/checkpoint.npz (same recipe)"
     )
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
@@ -679,8 +686,20 @@ def cmd_tune(args) -> int:
                 file=sys.stderr,
             )
             return 3
+    from .tuning.adversary import Adversary, AdversaryConfig
+
+    if args.no_adversary:
+        recipe["adversary"]["starts"] = 0
+    adv_cfg = AdversaryConfig.from_recipe(recipe)
+    adversary = Adversary(adv_cfg, reference, cond) if adv_cfg.active else None
+    if adversary is not None and args.method != "adam":
+        raise ValueError(
+            "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
+            "for a derivative-free baseline"
+        )
+    digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
     rid = tuning.recipe_digest(
-        {**recipe, "method": args.method, "steps": tc.steps, "batch": tc.batch}
+        {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}
     )
     out.mkdir(parents=True, exist_ok=True)
     if not args.resume and args.force:
@@ -714,6 +733,7 @@ def cmd_tune(args) -> int:
             conditions=cond,
             constraints=constraints,
             theta0=theta0,
+            adversary=adversary,
         )
     else:
         budget = (
@@ -777,6 +797,12 @@ def cmd_tune(args) -> int:
         },
         "jax": jax.__version__,
     }
+    if adversary is not None:
+        report["adversary"] = {
+            **dataclasses.asdict(adv_cfg),
+            "grad_cost": adversary.grad_cost,
+            "worst_z_rmse_last_step": hist.rows[-1]["adversary_worst"],
+        }
     g = gains_to_dict(tuned)
     if constraints.active:  # verify the final gains with the full certificate
         from .certify import Requirements, certify
@@ -851,6 +877,9 @@ def cmd_certify(args) -> int:
             plots.save_figure(fig, tmp / f"{stem}.png")
     for name, r in report["requirements"].items():
         print(f"{name}: {r['value']} (required {r['required']}) {'pass' if r['pass'] else 'FAIL'}")
+    multi = [x for x in report["multi_loop_disk_gain_margin_db"] if x is not None]
+    if multi:
+        print(f"multi-loop disk gain margin (reported, not required): {min(multi):.2f} dB")
     print(f"certified: {report['certified']}; wrote {args.out}/")
     return 0 if report["certified"] else 3
 

@@ -19,10 +19,16 @@ the lifted input sensitivity (N, N) at ζ = exp(iΩT_h), Ω ∈ [0, π/T_h]:
 - **delay margin**: the largest extra delay of the channel, in whole updates, that keeps
   ρ < 1 (the mixer receives the wrench wanted d updates before).
 
-The multi-loop disk margin (all four channels at once) of a lifted loop is not computed
-here: four repeated N × N scalar blocks need a structured μ bound (SLICOT's ``ab13md`` takes
-full blocks only, and about 3 s per frequency at 200 × 200); single-rate loops get
-python-control's.
+- **multi-loop disk margin** (the same disk on every channel at once, independent factors):
+  the perturbation is ``diag(f_1 I_N, …, f_m I_N)``, m repeated scalars. Its structured
+  singular value has no closed form; :func:`multi_loop_disk_margin` bounds it from above by
+  ``inf_D σ̄(D (S − I/2) D⁻¹)`` over ``D = diag(d_1 I_N, …, d_m I_N) > 0`` (each d_j I_N
+  commutes with its block, so every such D gives a bound; convex in log d, Sezginer and
+  Overton 1990; started at the Perron scaling of the block-norm matrix, Safonov 1982), so
+  the margin it reports is **a lower bound**: the loop is certified stable for it, and the
+  true margin lies between it and the smallest loop-at-a-time margin. For N = 1 this is
+  the usual D-scaled μ bound of complex scalars, which python-control's ``disk_margins``
+  (SLICOT ``ab13md``) computes; the tests compare the two.
 
 All functions take numpy arrays (float64 or complex128); ``(A, B, C, D)`` is a lifted
 realisation with A (n, n), B (n, m), C (m, n), D (m, m).
@@ -39,6 +45,8 @@ __all__ = [
     "sensitivity_response",
     "disk_margin",
     "disk_gain_phase",
+    "mu_upper_bound",
+    "multi_loop_disk_margin",
     "broken_loop",
     "closed_radius",
     "gain_margins",
@@ -63,7 +71,7 @@ def sensitivity_response(A, B, C, D, omega, period) -> np.ndarray:
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) < 1e8:
         CV, ViB = C @ V, np.linalg.solve(V, B)
-        return np.einsum("mk,fk,kn->fmn", CV, 1.0 / (zeta[:, None] - lam), ViB) + D
+        return (CV[None, :, :] / (zeta[:, None] - lam)[:, None, :]) @ ViB + D
     lhs = zeta[:, None, None] * np.eye(A.shape[0]) - A  # (F, n, n)
     return C @ np.linalg.solve(lhs, np.broadcast_to(B, (len(zeta),) + B.shape)) + D
 
@@ -94,6 +102,89 @@ def disk_margin(A, B, C, D, period, omega=None) -> tuple[float, np.ndarray, floa
     best = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi})
     rho_max, w_max = (-best.fun, best.x) if -best.fun > rho[k] else (rho[k], omega[k])
     return 1.0 / rho_max, 1.0 / rho, float(w_max)
+
+
+def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
+    """``inf_D σ̄(D M D⁻¹)`` for M (m N, m N) complex and ``D = diag(d_1 I_N, …, d_m I_N)``,
+    ``blocks`` = m equal channel-major blocks: an upper bound of the structured singular
+    value of m repeated complex scalars.
+
+    Minimised over log d (d_1 = 1) by L-BFGS-B with the exact gradient
+    ``∂σ̄/∂log d_j = σ̄ (‖u_j‖² − ‖v_j‖²)`` (u, v the top singular vectors, restricted to
+    block j), started at ``log_d0`` or at the Perron scaling ``d = sqrt(x / y)`` of the
+    block-norm matrix ``[σ̄(M_ij)]`` (x, y its right and left Perron vectors), whose σ̄ is at
+    most the Perron root. **Returns:** ``(bound, log_d)`` with log_d (m,).
+    """
+    from scipy.optimize import minimize
+
+    M = np.asarray(M)
+    N = M.shape[0] // blocks
+    if blocks == 1:
+        return float(np.linalg.norm(M, 2)), np.zeros(1)
+    if log_d0 is None:
+        hat = np.array(
+            [
+                [
+                    np.linalg.norm(M[i * N : (i + 1) * N, j * N : (j + 1) * N], 2)
+                    for j in range(blocks)
+                ]
+                for i in range(blocks)
+            ]
+        )
+        hat = hat + 1e-12 * np.max(hat)  # irreducible, so the Perron vectors are positive
+        lam, X = np.linalg.eig(hat)
+        lamT, Y = np.linalg.eig(hat.T)
+        x = np.abs(X[:, np.argmax(lam.real)].real)
+        y = np.abs(Y[:, np.argmax(lamT.real)].real)
+        log_d0 = 0.5 * (np.log(x) - np.log(y))
+    log_d0 = np.asarray(log_d0, float) - log_d0[0]
+
+    def value_and_grad(t):
+        ld = np.concatenate([[0.0], t])
+        d = np.repeat(np.exp(ld), N)
+        U, sv, Vh = np.linalg.svd(d[:, None] * M / d[None, :])
+        u, v = np.abs(U[:, 0]) ** 2, np.abs(Vh[0]) ** 2
+        g = sv[0] * ((u - v).reshape(blocks, N).sum(axis=1))
+        return float(sv[0]), g[1:]
+
+    start = value_and_grad(log_d0[1:])[0]
+    res = minimize(value_and_grad, log_d0[1:], jac=True, method="L-BFGS-B")
+    best, t = (float(res.fun), res.x) if res.fun <= start else (start, log_d0[1:])
+    return best, np.concatenate([[0.0], t])
+
+
+def multi_loop_disk_margin(
+    A, B, C, D, period, blocks: int, omega=None
+) -> tuple[float, np.ndarray, float]:
+    """A lower bound of the balanced multi-loop disk margin: the same disk of size α on
+    each of the ``blocks`` channels at once (independent factors, each repeated over its N
+    lifted samples), from ``α = 1 / max_Ω inf_D σ̄(D (S − I/2) D⁻¹)``
+    (:func:`mu_upper_bound`). Every grid frequency's bound is taken with D optimised,
+    warm-started from its neighbour's scaling, then the worst one is refined by a bounded
+    scalar search, as in :func:`disk_margin`.
+
+    **Returns:** ``(alpha, alpha_vs_omega, omega_worst)`` as :func:`disk_margin`: α is
+    certified (the loop is stable for every such perturbation of size below it).
+    """
+    from scipy.optimize import minimize_scalar
+
+    omega = frequency_grid(period) if omega is None else np.asarray(omega)
+    S = sensitivity_response(A, B, C, D, omega, period)
+    shift = 0.5 * np.eye(S.shape[-1])
+    bound = np.empty(len(omega))
+    log_d = None
+    for k in range(len(omega)):
+        bound[k], log_d = mu_upper_bound(S[k] - shift, blocks, log_d)
+    k = int(np.argmax(bound))
+    lo, hi = omega[max(k - 1, 0)], omega[min(k + 1, len(omega) - 1)]
+
+    def neg(w):
+        Sw = sensitivity_response(A, B, C, D, [w], period)[0]
+        return -mu_upper_bound(Sw - shift, blocks)[0]
+
+    best = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi})
+    mu_max, w_max = (-best.fun, best.x) if -best.fun > bound[k] else (bound[k], omega[k])
+    return 1.0 / mu_max, 1.0 / bound, float(w_max)
 
 
 def disk_gain_phase(alpha) -> tuple[float, float]:

@@ -46,6 +46,17 @@ def _worst(report: dict, key: str, fmt: str, scale: float = 1.0) -> str:
     return f"{v:{fmt}} ({ch}, {m:.2f})"
 
 
+def _multi(report: dict) -> str:
+    """The smallest multi-loop disk gain margin over the masses, with its mass (python-
+    control's for a single-rate loop, the certified lower bound for a multi-rate one)."""
+    rows = [
+        (x, m)
+        for x, m in zip(report["multi_loop_disk_gain_margin_db"], report["masses"], strict=True)
+        if x is not None
+    ]
+    return "–" if not rows else "{:.2f} ({:.2f})".format(*min(rows))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--masses", type=int, default=9, help="grid points (default 9)")
@@ -73,8 +84,8 @@ def main() -> None:
         "",
         "| gains | conditions | certified | decay rate min [1/s] (at kg) | unstable masses [kg] "
         "| disk gain margin min [dB] (channel, kg) | phase margin min [deg] | delay margin min "
-        "[ms] | Lyapunov | wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "[ms] | multi-loop disk gain margin min [dB] (kg) | Lyapunov | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for gname, g in sets:
         for cname in ("ideal", "field"):
@@ -90,7 +101,7 @@ def main() -> None:
                 f"| {gname} | {cname} | {r['certified']} | {d[i]:.3f} ({r['masses'][i]:.2f}) | "
                 f"{', '.join(unstable) or 'none'} | {_worst(r, 'disk_gain_margin_db', '.2f')} | "
                 f"{_worst(r, 'phase_margin_deg', '.1f')} | "
-                f"{_worst(r, 'delay_margin_s', '.0f', 1e3)} | "
+                f"{_worst(r, 'delay_margin_s', '.0f', 1e3)} | {_multi(r)} | "
                 f"{r['requirements']['lyapunov']['value']} | {wall:.0f} |"
             )
             print(lines[-1], flush=True)

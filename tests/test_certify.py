@@ -158,6 +158,43 @@ def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
         assert abs(mg.closed_radius(G) - np.max(np.abs(np.linalg.eigvals(A)))) < 1e-9
 
 
+def test_mu_bound_of_a_rank_one_matrix_is_the_analytic_one():
+    """For M = a bᴴ and one scale per block, inf_D σ̄(D M D⁻¹) = Σ_j ‖a_j‖ ‖b_j‖
+    (Cauchy–Schwarz), reached from the Perron start; never below μ = Σ_j |b_jᴴ a_j|."""
+    from agriuav_jax import margins as mg
+
+    rng = np.random.default_rng(3)
+    for N in (1, 5):
+        a = rng.normal(size=4 * N) + 1j * rng.normal(size=4 * N)
+        b = rng.normal(size=4 * N) * np.repeat([1.0, 30.0, 0.1, 2.0], N)
+        bound, _ = mg.mu_upper_bound(np.outer(a, b.conj()), 4)
+        an, bn = a.reshape(4, N), b.reshape(4, N)
+        exact = np.sum(np.linalg.norm(an, axis=1) * np.linalg.norm(bn, axis=1))
+        assert abs(bound - exact) < 1e-6 * exact, N
+        assert bound >= np.sum(np.abs(np.sum(bn.conj() * an, axis=1))) - 1e-9
+
+
+def test_multi_loop_disk_margin_is_python_controls_on_a_single_rate_loop(lmi_gains):
+    """On the ideal loop (N = 1) the D-scaled bound at each of python-control's grid
+    frequencies gives its multi-loop disk margin (SLICOT's ``ab13md``, the same bound for
+    complex scalars); the refined search can only find a smaller margin, and the
+    multi-loop margin is below every loop-at-a-time one."""
+    from agriuav_jax import margins as mg
+    from agriuav_jax.certify import OMEGA, _python_control_disk
+    from agriuav_jax.params import UAVParams
+
+    seed, _ = lmi_gains
+    m = 1.0
+    loop = lin.closed_loop()
+    z, _ = lin.trim(loop, m, seed)
+    per_loop, multi = _python_control_disk(loop, z, m, seed, UAVParams(), 1e-3)
+    A, B, C, D = lin.lifted_sensitivity(loop, z, m, seed)
+    alpha, alpha_w, _ = mg.multi_loop_disk_margin(A, B, C, D, loop.period, 4, OMEGA)
+    assert abs(alpha_w.min() - multi["disk_margin"]) < 1e-6 * multi["disk_margin"]
+    assert alpha <= alpha_w.min() + 1e-12
+    assert alpha <= min(d["disk_margin"] for d in per_loop) + 1e-9
+
+
 def test_lifted_gain_margin_of_the_multi_rate_loop_is_where_the_channel_loses_stability(
     lmi_gains,
 ):
