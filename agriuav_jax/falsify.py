@@ -39,7 +39,17 @@ from .montecarlo import _BASE_FAMILIES, K_MAX, FamilyConfig
 from .params import UAVParams
 from .simulate import SimConfig, batch_rollout, initial_state
 
-__all__ = ["EVENT_S", "OBJECTIVES", "Box", "family_box", "breakpoints", "falsify"]
+__all__ = [
+    "EVENT_S",
+    "OBJECTIVES",
+    "Box",
+    "Search",
+    "family_box",
+    "breakpoints",
+    "make_search",
+    "Ascent",
+    "falsify",
+]
 
 #: Duration of a step or a drop in the falsifier's profiles [s].
 EVENT_S = 0.02
@@ -145,6 +155,125 @@ def _objective_fn(objective: str | None, requirement, tau: float, h: float, para
     raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """The compiled objective of a falsification, the gains an argument (so a tuner can
+    call it at every step without recompiling).
+
+    - ``value(gains, s) -> (smooth (K,), exact (K,))``: the objective of the K starts at
+      normalised parameters ``s`` (K, P) in [0, 1];
+    - ``value_and_grad(gains, s) -> ((smooth, exact), d smooth / d s (K, P))``: forward
+      mode, one tangent per parameter, all starts at once;
+    - ``box``, ``up`` (K,) (the step's direction per start), ``keys`` (one noise
+      realisation, ``jax.random.key(0)``, for every start), ``dtype``.
+    """
+
+    box: Box
+    up: jax.Array
+    keys: jax.Array
+    dtype: object
+    value: Callable
+    value_and_grad: Callable
+    family_config: FamilyConfig
+
+    def profiles(self, s):
+        """Breakpoints ``(times, masses)`` (K, K_MAX) of the starts at ``s`` (K, P)."""
+        return breakpoints(self.box, self.box.to_params(s), self.up, self.family_config)
+
+
+def make_search(
+    family: str,
+    starts: int,
+    *,
+    objective: str | None = "z_rmse",
+    requirement=None,
+    reference=None,
+    config: SimConfig = SimConfig(T=50.0, save_every=10),
+    conditions: Conditions = IDEAL,
+    params: UAVParams = UAVParams(),
+    family_config: FamilyConfig = FamilyConfig(),
+    tau: float = 0.01,
+) -> Search:
+    """The :class:`Search` of ``family``'s box over ``config.T`` with ``starts`` starts
+    (arguments as :func:`falsify`). **Raises:** ``ValueError`` for a bad family or
+    objective."""
+    from .reference import Helix
+
+    box = family_box(family, config.T, family_config)
+    f_obj = _objective_fn(objective, requirement, tau, config.dt * config.save_every, params)
+    reference = reference or Helix()
+    dtype = jnp.result_type(float)
+    x0 = initial_state(reference, dtype)
+    key_data = jax.random.key_data(jax.random.key(0))  # one noise realisation, every start
+    keys = jax.random.wrap_key_data(jnp.broadcast_to(key_data, (starts, *key_data.shape)))
+    up = jnp.asarray(np.arange(starts) % 2 == 0)  # steps alternate up and down
+    P = len(box.names)
+
+    def rollout(gains, s):
+        times, masses = breakpoints(box, box.to_params(s), up, family_config)
+        sol = batch_rollout(
+            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
+        )
+        return f_obj(sol)
+
+    @jax.jit
+    def value_and_grad(gains, s):
+        basis = jnp.eye(P, dtype=s.dtype)[:, None, :] * jnp.ones_like(s)[None]  # (P, K, P)
+        # one jvp per parameter direction, all starts at once (each start's objective
+        # depends on its own parameters only); the primal comes with each
+        (smooth, exact), (tangent, _) = jax.vmap(
+            lambda v: jax.jvp(lambda s_: rollout(gains, s_), (s,), (v,))
+        )(basis)
+        return (smooth[0], exact[0]), tangent.T  # (K,), (K,), (K, P)
+
+    return Search(box, up, keys, dtype, jax.jit(rollout), value_and_grad, family_config)
+
+
+class Ascent:
+    """Multi-start projected gradient ascent in a :class:`Search`'s normalised box: the
+    state of every start (numpy), advanced by :meth:`step`.
+
+    Each start moves ``eta`` along its normalised gradient, clipped to [0, 1] (so the
+    bounds always hold); a move that raises the smooth objective is kept and its step grows
+    1.5× (up to 0.5), else the start stays and its step halves. ``best_s`` and
+    ``best_exact`` (K,) keep each start's largest exact value.
+    """
+
+    def __init__(self, search: Search, gains: Gains, s, first=None, grad=None, step=0.1):
+        self.search = search
+        if first is None:
+            first, grad = search.value_and_grad(gains, jnp.asarray(s, search.dtype))
+        smooth, exact = (np.asarray(x) for x in first)
+        self.s = np.asarray(s, float)
+        self.smooth, self.grad = smooth, np.asarray(grad)
+        self.eta = np.full(len(self.s), float(step))
+        self.best_s, self.best_exact = self.s.copy(), exact
+
+    @property
+    def best(self) -> float:
+        """The largest exact value found so far."""
+        return float(np.nanmax(self.best_exact))
+
+    def step(self, gains: Gains) -> None:
+        """One ascent iteration of every start (one value-and-gradient of all starts)."""
+        g = np.nan_to_num(self.grad)
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        d = np.where(norm > 0, g / np.maximum(norm, 1e-30), 0.0)
+        cand = np.clip(self.s + self.eta[:, None] * d, 0.0, 1.0)
+        (smooth, exact), grad = self.search.value_and_grad(
+            gains, jnp.asarray(cand, self.search.dtype)
+        )
+        smooth, exact, grad = np.asarray(smooth), np.asarray(exact), np.asarray(grad)
+        better = np.isfinite(smooth) & (smooth > self.smooth)
+        self.s = np.where(better[:, None], cand, self.s)
+        self.smooth = np.where(better, smooth, self.smooth)
+        self.grad = np.where(better[:, None], grad, self.grad)
+        self.eta = np.where(better, np.minimum(0.5, self.eta * 1.5), self.eta * 0.5)
+        improved = np.isfinite(exact) & ~(exact <= self.best_exact)
+        self.best_s = np.where(improved[:, None], cand, self.best_s)
+        self.best_exact = np.where(improved, exact, self.best_exact)
+
+
 def falsify(
     gains: Gains,
     family: str,
@@ -180,7 +309,6 @@ def falsify(
 
     **Raises:** ``ValueError`` for a bad family, objective, budget or start count.
     """
-    from .reference import Helix
 
     if not (isinstance(starts, int) and starts >= 1):
         raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
@@ -190,33 +318,26 @@ def falsify(
         )
     if not (math.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be > 0, got {tau!r}")
-    box = family_box(family, config.T, family_config)
-    f_obj = _objective_fn(objective, requirement, tau, config.dt * config.save_every, params)
-    reference = reference or Helix()
-    dtype = jnp.result_type(float)
-    x0 = initial_state(reference, dtype)
-    key_data = jax.random.key_data(jax.random.key(0))  # one noise realisation, every start
-    keys = jax.random.wrap_key_data(jnp.broadcast_to(key_data, (starts, *key_data.shape)))
+    search = make_search(
+        family,
+        starts,
+        objective=objective,
+        requirement=requirement,
+        reference=reference,
+        config=config,
+        conditions=conditions,
+        params=params,
+        family_config=family_config,
+        tau=tau,
+    )
+    box, up, P, dtype = search.box, search.up, len(search.box.names), search.dtype
     rng = np.random.default_rng(seed)
-    up = jnp.asarray(np.arange(starts) % 2 == 0)  # steps alternate up and down
-    P = len(box.names)
 
-    def rollout(s):
-        times, masses = breakpoints(box, box.to_params(s), up, family_config)
-        sol = batch_rollout(
-            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
-        )
-        return f_obj(sol)
+    def value(s):
+        return search.value(gains, s)
 
-    value = jax.jit(rollout)
-
-    @jax.jit
     def value_and_grad(s):
-        basis = jnp.eye(P, dtype=s.dtype)[:, None, :] * jnp.ones_like(s)[None]  # (P, K, P)
-        # one jvp per parameter direction, all starts at once (each start's objective
-        # depends on its own parameters only); the primal comes with each
-        (smooth, exact), (tangent, _) = jax.vmap(lambda v: jax.jvp(rollout, (s,), (v,)))(basis)
-        return (smooth[0], exact[0]), tangent.T  # (K,), (K,), (K, P)
+        return search.value_and_grad(gains, s)
 
     t_start = time.perf_counter()
     s = jnp.asarray(rng.uniform(size=(starts, P)), dtype)
@@ -231,31 +352,17 @@ def falsify(
     grad_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
 
     used = float(starts * grad_cost)
-    best_s, best_exact = s, np.asarray(exact)
-    cur_s, cur_smooth, cur_grad = s, np.asarray(smooth), np.asarray(grad)
-    eta = np.full(starts, step)
-    trace = [{"rollouts": used, "best": float(np.nanmax(best_exact))}]
+    asc = Ascent(search, gains, s, (smooth, exact), grad, step)
+    trace = [{"rollouts": used, "best": asc.best}]
     while used + starts * grad_cost <= budget:
-        g = np.nan_to_num(cur_grad)
-        norm = np.linalg.norm(g, axis=1, keepdims=True)
-        d = np.where(norm > 0, g / np.maximum(norm, 1e-30), 0.0)
-        cand = jnp.asarray(np.clip(np.asarray(cur_s) + eta[:, None] * d, 0.0, 1.0), dtype)
-        (smooth, exact), grad = value_and_grad(cand)
+        asc.step(gains)
         used += starts * grad_cost
-        smooth, exact, grad = np.asarray(smooth), np.asarray(exact), np.asarray(grad)
-        better = np.isfinite(smooth) & (smooth > cur_smooth)
-        cur_s = jnp.where(jnp.asarray(better)[:, None], cand, cur_s)
-        cur_smooth = np.where(better, smooth, cur_smooth)
-        cur_grad = np.where(better[:, None], grad, cur_grad)
-        eta = np.where(better, np.minimum(0.5, eta * 1.5), eta * 0.5)
-        improved = np.isfinite(exact) & ~(exact <= best_exact)
-        best_s = jnp.where(jnp.asarray(improved)[:, None], cand, best_s)
-        best_exact = np.where(improved, exact, best_exact)
-        trace.append({"rollouts": used, "best": float(np.nanmax(best_exact))})
+        trace.append({"rollouts": used, "best": asc.best})
         if progress is not None:
             progress(trace[-1])
-        if np.all(eta < 1e-4):
+        if np.all(asc.eta < 1e-4):
             break
+    best_s, best_exact = asc.best_s, asc.best_exact
     order = np.argsort(-np.nan_to_num(best_exact, nan=-np.inf))
     u = np.asarray(box.to_params(best_s))[order]
     times, masses = breakpoints(

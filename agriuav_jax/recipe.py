@@ -45,6 +45,15 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
     "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},
     "run": {"checkpoint_every": (int, 10), "grad_mode": (str, "auto")},
     "baseline": {"popsize": (int, 8), "sigma": (float, 0.3), "budget_multiple": (float, 1.0)},
+    # min-max tuning (agriuav_jax.tuning.adversary): starts 0 = off
+    "adversary": {
+        "family": (str, "ramp"),
+        "starts": (int, 0),
+        "ascent_steps": (int, 2),
+        "weight": (float, 0.5),
+        "step": (float, 0.1),
+        "seed": (int, 0),
+    },
     # closed-loop constraints kept at every accepted step (0: off; mass_range [] = [m̂, 3 kg])
     "constraints": {
         "min_decay_rate": (float, 0.0),
@@ -64,6 +73,7 @@ _CHOICES = {
     ("heldout", "family"): ("step", "ramp", "spray", "drop", "mixed"),
     ("params", "mode"): ("pid9", "full"),
     ("run", "grad_mode"): ("auto", "reverse", "forward"),
+    ("adversary", "family"): ("step", "ramp", "spray", "drop"),
 }
 _POSITIVE = {
     ("sim", "T"),
@@ -93,6 +103,8 @@ _NONNEG = {
     ("constraints", "min_decay_rate"),
     ("constraints", "min_gain_margin_db"),
     ("constraints", "restore_target"),
+    ("adversary", "starts"),
+    ("adversary", "seed"),
 }
 
 
@@ -145,6 +157,13 @@ def validate_recipe(raw: dict) -> dict:
             if (section, key) in _NONNEG and not value >= 0:
                 raise ValueError(f"recipe: {where} must be >= 0, got {value!r}")
             out[section][key] = value
+    a = out["adversary"]
+    if not a["ascent_steps"] >= 1:
+        raise ValueError(f"recipe: adversary.ascent_steps must be >= 1, got {a['ascent_steps']}")
+    if not 0.0 < a["weight"] < 1.0:
+        raise ValueError(f"recipe: adversary.weight must lie in (0, 1), got {a['weight']}")
+    if not 0.0 < a["step"] <= 1.0:
+        raise ValueError(f"recipe: adversary.step must lie in (0, 1], got {a['step']}")
     if not out["loss"]["cvar_alpha"] < 1.0:
         raise ValueError(f"recipe: loss.cvar_alpha must be < 1, got {out['loss']['cvar_alpha']}")
     curriculum = []

@@ -104,3 +104,76 @@ def test_bad_arguments_exit_2_naming_the_problem(tmp_path, capsys, extra, messag
     assert main(argv) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
+    """With an adversary the step's loss is (1 − w) loss(minibatch) + w loss(worst
+    profiles), the worst profiles lie in the family's box, their reported z-RMSE is the
+    simulator's, and each start's value never falls (the ascent keeps its best)."""
+    from agriuav_jax import tuning as tn
+    from agriuav_jax.tuning.adversary import Adversary, AdversaryConfig
+
+    gains, _ = lmi_gains
+    sim = ag.SimConfig(T=2.0, save_every=100)
+    param = tn.GainParametrization()
+    tc = tn.TrainConfig(batch=2, steps=1, heldout_n=2, eval_every=1)
+    cfg = AdversaryConfig(family="drop", starts=2, ascent_steps=2, weight=0.25, seed=3)
+    ref = ag.Helix()
+
+    # the same adversary, alone: its first worst profiles at the seed gains
+    adv = Adversary(cfg, ref)
+    before = adv.worst(gains, sim)[2]
+    adv = Adversary(cfg, ref)
+    times, masses, values, cost = adv.worst(gains, sim)
+    assert cost >= (1 + cfg.ascent_steps) * cfg.starts
+    np.testing.assert_allclose(values, before)  # deterministic
+    box = family_box("drop", sim.T)
+    assert np.all(masses >= FamilyConfig().m_hat - 1e-6)
+    assert np.all(masses <= FamilyConfig().m_hat + box.hi[1] + 1e-6)
+    assert np.all((times[:, 1] >= box.lo[0] - 1e-6) & (times[:, 1] <= box.hi[0] + 1e-6))
+    sol = batch_rollout(
+        ag.UAVParams(),
+        gains,
+        MassProfile(jnp.asarray(times), jnp.asarray(masses)),
+        ref,
+        ag.initial_state(ref, jnp.result_type(float)),
+        sim,
+    )
+    np.testing.assert_allclose(np.asarray(sol.metrics.rmse)[:, 2], values, rtol=1e-4)
+    fresh = Adversary(cfg, ref)._search(sim)
+    s0 = np.random.default_rng(cfg.seed).uniform(size=(cfg.starts, 2))
+    v0 = np.sort(np.asarray(fresh.value(gains, jnp.asarray(s0, fresh.dtype))[1]))[::-1]
+    assert values[0] >= v0[0] - 1e-6
+
+    _, vg = tn.make_forward_objective(gains, param, tn.LossConfig(), sim, ref)
+    theta = param.init()
+    b_times, b_masses = tn._profiles(tc.family, tc.batch, tc.seed + 1, sim.T, theta.dtype)
+    keys = tn.minibatch_keys(tc.seed + 1, tc.batch)
+    (l_batch, _), _ = vg(theta, b_times, b_masses, keys)
+    (l_adv, _), _ = vg(
+        theta,
+        jnp.asarray(times, theta.dtype),
+        jnp.asarray(masses, theta.dtype),
+        tn.minibatch_keys(tc.seed + 1, cfg.starts),
+    )
+    _, hist = tn.train(gains, param, tn.LossConfig(), sim, tc, ref, adversary=Adversary(cfg, ref))
+    row = hist.rows[1]
+    expected = 0.75 * float(l_batch) + 0.25 * float(l_adv)
+    assert abs(row["train_loss"] - expected) < 1e-5 * expected
+    assert row["adversary_worst"] == pytest.approx(values[0], rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    "raw, message",
+    [
+        ({"adversary": {"weight": 1.0}}, r"adversary.weight must lie in \(0, 1\)"),
+        ({"adversary": {"family": "mixed"}}, "adversary.family must be one of"),
+        ({"adversary": {"starts": -1}}, "adversary.starts must be >= 0"),
+        ({"adversary": {"ascent_steps": 0}}, "adversary.ascent_steps must be >= 1"),
+    ],
+)
+def test_bad_adversary_recipes_are_refused(raw, message):
+    from agriuav_jax.recipe import validate_recipe
+
+    with pytest.raises(ValueError, match=message):
+        validate_recipe(raw)

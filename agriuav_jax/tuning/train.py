@@ -17,6 +17,7 @@ import optax
 from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
 from ..simulate import SimConfig
+from .adversary import Adversary
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints, feasible_step
 from .cost import gradient_cost, resolve_grad_mode
@@ -121,6 +122,7 @@ def train(
     conditions: Conditions = IDEAL,
     constraints: Constraints | None = None,
     theta0=None,
+    adversary: Adversary | None = None,
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -142,7 +144,10 @@ def train(
     set is projected along it (:func:`.constraints.feasible_step`; the row's ``projected``
     is 1), so every evaluated θ is feasible (the start must be: check it first, or climb
     into the feasible set with :func:`.constraints.restore`); ``theta0``: the start
-    (default θ = 0, the seed gains).
+    (default θ = 0, the seed gains); ``adversary``: min–max tuning
+    (:class:`.adversary.Adversary`): each step's loss and gradient also take the worst
+    profiles the adversary finds against the current gains, weighted by its ``weight``
+    (the row's ``adversary_worst`` is the largest z-RMSE [m] it found).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -193,6 +198,8 @@ def train(
         best_theta = jnp.asarray(st["best_theta"])
         start, factor, best_heldout = st["step"], st["factor"], st["best_heldout"]
         history.rows, rollouts = st["history"], st["rollouts"]
+        if adversary is not None and st.get("adversary_s") is not None:
+            adversary._s = np.asarray(st["adversary_s"], float)
     else:
         h_loss, h_div, h_rmse = evaluate(theta)
         best_heldout, best_theta = h_loss, theta
@@ -211,6 +218,8 @@ def train(
                 rollouts,
             )
         )
+        if adversary is not None:
+            history.rows[0]["adversary_worst"] = float("nan")
 
     last = tc.steps if stop_after is None else min(tc.steps, stop_after)
     for step in range(start, last):
@@ -218,6 +227,23 @@ def train(
         times, masses = _profiles(tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype)
         keys = minibatch_keys(tc.seed + step + 1, tc.batch)
         (loss, (div, _)), grad = vg(theta, times, masses, keys)
+        worst = float("nan")
+        if adversary is not None:  # min-max: the worst profiles against the current gains
+            a_times, a_masses, a_values, a_cost = adversary.worst(
+                param.gains(seed_gains, theta), cfg
+            )
+            k = len(a_values)
+            (a_loss, (a_div, _)), a_grad = vg(
+                theta,
+                jnp.asarray(a_times, dtype),
+                jnp.asarray(a_masses, dtype),
+                minibatch_keys(tc.seed + step + 1, k),
+            )
+            w = adversary.cfg.weight
+            loss, grad = (1 - w) * loss + w * a_loss, (1 - w) * grad + w * a_grad
+            div = div + a_div
+            worst = float(a_values[0])
+            rollouts += a_cost + k * cost
         loss, div = float(loss), int(div)
         gnorm = float(jnp.linalg.norm(grad))
         rollouts += tc.batch * cost
@@ -254,6 +280,8 @@ def train(
             rollouts,
             projected,
         )
+        if adversary is not None:
+            row["adversary_worst"] = worst
         history.rows.append(row)
         if progress is not None:
             progress(row)
@@ -271,6 +299,11 @@ def train(
                     "history": history.rows,
                     "rollouts": rollouts,
                     "recipe_id": recipe_id,
+                    "adversary_s": (
+                        None
+                        if adversary is None or adversary._s is None
+                        else np.asarray(adversary._s).tolist()
+                    ),
                 },
             )
     return best_theta, history

@@ -1,0 +1,136 @@
+"""Adversarial (min–max) tuning: worst payload histories against the current gains, found
+by the falsifier's gradient ascent (:mod:`agriuav_jax.falsify`), added to every minibatch.
+
+A recipe's ``[adversary]`` (:class:`AdversaryConfig`) names a family (its parameter box,
+:func:`agriuav_jax.falsify.family_box`), a number of ``starts`` and of ``ascent_steps`` per
+tuning step, and a ``weight``. The adversary is persistent: its K starts keep their place in
+the box between tuning steps, so each step re-evaluates them at the new gains and climbs
+``ascent_steps`` further (a few ascent steps per descent step, as in adversarial training,
+instead of a fresh search each time). The tuning loss of a step is then
+
+    (1 − weight) · loss(minibatch) + weight · loss(the K worst profiles)
+
+with the same :func:`agriuav_jax.tuning.batch_loss`; the adversary's objective is the z-RMSE
+[m] of each profile (the falsifier's ``z_rmse``). Rollouts are counted as the falsifier
+counts them: a value-and-gradient of the K starts costs K × its measured cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import numpy as np
+
+from ..conditions import IDEAL, Conditions
+from ..controllers import Gains
+from ..simulate import SimConfig
+
+__all__ = ["AdversaryConfig", "Adversary"]
+
+
+@dataclasses.dataclass(frozen=True)
+class AdversaryConfig:
+    """The recipe's ``[adversary]``: ``family`` (step, ramp, spray or drop), ``starts`` (K;
+    0 turns the adversary off), ``ascent_steps`` per tuning step (≥ 1), ``weight`` in (0, 1)
+    of the worst profiles in the loss, ``step``: the ascent's first step length
+    (normalised box), ``seed``: draws the starts."""
+
+    family: str = "ramp"
+    starts: int = 0
+    ascent_steps: int = 2
+    weight: float = 0.5
+    step: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (isinstance(self.starts, int) and self.starts >= 0):
+            raise ValueError(f"adversary.starts must be an integer >= 0, got {self.starts!r}")
+        if not (isinstance(self.ascent_steps, int) and self.ascent_steps >= 1):
+            raise ValueError(
+                f"adversary.ascent_steps must be an integer >= 1, got {self.ascent_steps!r}"
+            )
+        if not (math.isfinite(self.weight) and 0.0 < self.weight < 1.0):
+            raise ValueError(f"adversary.weight must lie in (0, 1), got {self.weight!r}")
+        if not (math.isfinite(self.step) and 0.0 < self.step <= 1.0):
+            raise ValueError(f"adversary.step must lie in (0, 1], got {self.step!r}")
+
+    @property
+    def active(self) -> bool:
+        return self.starts > 0
+
+    @classmethod
+    def from_recipe(cls, recipe: dict) -> AdversaryConfig:
+        return cls(**recipe["adversary"])
+
+
+class Adversary:
+    """The persistent adversary of a tuning run (numpy state; the search compiles once per
+    horizon).
+
+    :meth:`worst` moves the starts against the given gains and returns their profiles.
+    """
+
+    def __init__(
+        self,
+        cfg: AdversaryConfig,
+        reference,
+        conditions: Conditions = IDEAL,
+    ):
+        self.cfg = cfg
+        self.reference = reference
+        self.conditions = conditions
+        self._searches: dict = {}
+        self._s = None  # the starts' normalised parameters (K, P), kept between steps
+        self.grad_cost: float | None = None
+
+    def _search(self, config: SimConfig):
+        from ..falsify import make_search
+
+        if config not in self._searches:
+            self._searches[config] = make_search(
+                self.cfg.family,
+                self.cfg.starts,
+                objective="z_rmse",
+                reference=self.reference,
+                config=config,
+                conditions=self.conditions,
+            )
+        return self._searches[config]
+
+    def worst(self, gains: Gains, config: SimConfig):
+        """Climb ``ascent_steps`` from the kept starts against ``gains`` over
+        ``config.T``. **Returns:** ``(times, masses, values, rollouts)``: the K profiles'
+        breakpoints (K, K_MAX) at each start's best point of this step (worst first), their
+        z-RMSE [m] (K,) and the rollouts this cost."""
+        from ..falsify import Ascent
+
+        search = self._search(config)
+        if self._s is None:
+            rng = np.random.default_rng(self.cfg.seed)
+            self._s = rng.uniform(size=(self.cfg.starts, len(search.box.names)))
+        if self.grad_cost is None:  # measured once: a value-and-gradient against a value
+            s = jax.numpy.asarray(self._s, search.dtype)
+            jax.block_until_ready(search.value(gains, s))
+            jax.block_until_ready(search.value_and_grad(gains, s))
+            t0 = time.perf_counter()
+            jax.block_until_ready(search.value(gains, s))
+            t1 = time.perf_counter()
+            jax.block_until_ready(search.value_and_grad(gains, s))
+            t2 = time.perf_counter()
+            self.grad_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
+        asc = Ascent(search, gains, self._s, step=self.cfg.step)
+        for _ in range(self.cfg.ascent_steps):
+            asc.step(gains)
+        self._s = asc.best_s
+        order = np.argsort(-np.nan_to_num(asc.best_exact, nan=-np.inf))
+        times, masses = search.profiles(jax.numpy.asarray(asc.best_s, search.dtype))
+        rollouts = (1 + self.cfg.ascent_steps) * self.cfg.starts * self.grad_cost
+        return (
+            np.asarray(times)[order],
+            np.asarray(masses)[order],
+            asc.best_exact[order],
+            rollouts,
+        )
