@@ -294,7 +294,17 @@ def build_parser() -> argparse.ArgumentParser:
         "at its measured cost). Writes DIR/worst/00.json, 01.json ... (mass-file format, "
         "worst first: agriuav simulate --mass-file reproduces each), DIR/report.json "
         "(objective, value, values, robustness, rollouts_used, wall_s, parameters) and "
-        "DIR/worst_cases.png.",
+        "DIR/worst_cases.png. Under conditions with wind (field) the mean wind's speed and "
+        "heading are searched too, and each worst case comes with DIR/worst/NN.conditions.json "
+        "(simulate it with --conditions that file).",
+    )
+    s.add_argument(
+        "--wind-max",
+        type=float,
+        default=None,
+        metavar="M_PER_S",
+        help="top of the searched mean wind speed [m/s], 0-30 (default 6; conditions with "
+        "wind only)",
     )
     s.add_argument(
         "--family",
@@ -905,6 +915,11 @@ def cmd_falsify(args) -> int:
         raise ValueError(
             f"--budget must be >= --starts ({args.starts}) rollouts, got {args.budget}"
         )
+    if args.wind_max is not None:
+        if not cond.wind.on:
+            raise ValueError("--wind-max needs conditions with wind (e.g. --conditions field)")
+        if not (math.isfinite(args.wind_max) and 0.0 <= args.wind_max <= 30.0):
+            raise ValueError(f"--wind-max must lie in [0, 30] m/s, got {args.wind_max}")
     check_output_dir(args.out, args.force)
     gains, _ = _gains(args)
     reference = make_reference(args.trajectory)
@@ -926,12 +941,31 @@ def cmd_falsify(args) -> int:
         config=config,
         conditions=cond,
         progress=progress,
+        **({} if args.wind_max is None else {"wind_speed_max": args.wind_max}),
     )
     bar.close()
     k = min(4, len(r["values"]))
     prof = MassProfile(jnp.asarray(r["times"][:k]), jnp.asarray(r["masses"][:k]))
-    sols = simulate_batch(UAVParams(), gains, prof, reference, config=config, conditions=cond)
-    z_err = np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
+    if "conditions" in r:  # each under its own mean wind
+        sols = [
+            simulate_batch(
+                UAVParams(),
+                gains,
+                MassProfile(prof.times[i : i + 1], prof.masses[i : i + 1]),
+                reference,
+                config=config,
+                conditions=r["conditions"][i],
+            )
+            for i in range(k)
+        ]
+        t_s = np.asarray(sols[0].t)[0]
+        z_err = np.concatenate(
+            [np.asarray(x.state)[..., 2] - np.asarray(x.ref)[..., 2] for x in sols]
+        )
+    else:
+        sols = simulate_batch(UAVParams(), gains, prof, reference, config=config, conditions=cond)
+        t_s = np.asarray(sols.t)[0]
+        z_err = np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
     report = {
         "objective": r["objective"],
         "requirement": args.requirement,
@@ -950,6 +984,7 @@ def cmd_falsify(args) -> int:
         "trajectory": args.trajectory,
         "gains": str(args.gains) if args.gains else "LMI seed (synthesize)",
         "conditions": conditions_to_dict(cond),
+        "wind_searched": "conditions" in r,
         "bounds": r["bounds"],
         "params": r["params"],
         "step_up": r["up"] if args.family == "step" else None,
@@ -959,8 +994,13 @@ def cmd_falsify(args) -> int:
         (tmp / "worst").mkdir()
         for i, (t, m) in enumerate(zip(r["times"], r["masses"], strict=True)):
             write_json(tmp / "worst" / f"{i:02d}.json", {"times": t, "masses": m})
+            if "conditions" in r:  # its mean wind: simulate with --conditions this file
+                write_json(
+                    tmp / "worst" / f"{i:02d}.conditions.json",
+                    conditions_to_dict(r["conditions"][i]),
+                )
         write_json(tmp / "report.json", report)
-        fig = plots.falsification_figure(r, np.asarray(sols.t)[0], z_err)
+        fig = plots.falsification_figure(r, t_s, z_err)
         plots.save_figure(fig, tmp / "worst_cases.png")
     what = args.requirement or args.objective
     print(

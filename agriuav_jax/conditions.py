@@ -419,7 +419,8 @@ def conditions_to_dict(c: Conditions) -> dict:
 
 
 def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
-    """A preset (``"ideal"``, ``"field"``) or a TOML file of conditions, validated.
+    """A preset (``"ideal"``, ``"field"``) or a TOML file of conditions, validated (a
+    ``.json`` file of the same tables, as :func:`conditions_to_dict` writes them, too).
 
     **Raises:** ``ValueError`` naming the file or ``section.key``.
     """
@@ -435,10 +436,20 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
             f"conditions file {path} does not exist (nor is it a preset: {', '.join(PRESETS)})"
         )
     text = read_text_file(path, "conditions file")
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"conditions file {path} is not valid TOML: {exc}") from None
+    if path.suffix == ".json":
+        import json
+
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"conditions file {path} is not valid JSON: {exc}") from None
+        if not isinstance(raw, dict):
+            raise ValueError(f"conditions file {path}: expected a JSON object of tables")
+    else:
+        try:
+            raw = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"conditions file {path} is not valid TOML: {exc}") from None
     try:
         return conditions_from_dict(raw)
     except ValueError as exc:

@@ -16,6 +16,13 @@ robustness reported). The budget counts rollouts: a value costs one per start, a
 value-and-gradient its measured cost in rollouts (timed on the first iteration, as the
 tuner's baselines count it).
 
+Under conditions with wind (``field``) the search also takes the **mean wind**: its
+horizontal speed in [0, ``wind_speed_max``] [m/s] (default :data:`WIND_SPEED_MAX`) and the
+heading it blows toward in [0, 2π] [rad] (from +x, counterclockwise), its vertical part
+as the conditions give it; the turbulence is advected by that mean wind (its filters
+follow the speed). Every start then rolls out under its own conditions (``vmap``), and a
+worst case comes with its conditions (:func:`with_mean_wind`).
+
 Events that the sampler makes instantaneous (a step, a drop) take ``EVENT_S`` = 20 ms here
 (a linear change), so that their time has a derivative; the written profile is the one that
 was simulated, so ``agriuav simulate --mass-file`` reproduces its value.
@@ -41,6 +48,8 @@ from .simulate import SimConfig, batch_rollout, initial_state
 
 __all__ = [
     "EVENT_S",
+    "WIND_SPEED_MAX",
+    "with_mean_wind",
     "OBJECTIVES",
     "Box",
     "Search",
@@ -53,6 +62,9 @@ __all__ = [
 
 #: Duration of a step or a drop in the falsifier's profiles [s].
 EVENT_S = 0.02
+#: Upper bound of the searched mean wind speed [m/s]: 6 m/s (Beaufort 4, the top of
+#: what spraying operations fly in); ``falsify(..., wind_speed_max=...)`` changes it.
+WIND_SPEED_MAX = 6.0
 #: The objectives (maximised), besides ``--requirement``.
 OBJECTIVES = ("z_rmse", "max_abs_z")
 
@@ -155,6 +167,15 @@ def _objective_fn(objective: str | None, requirement, tau: float, h: float, para
     raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
 
 
+def with_mean_wind(conditions: Conditions, speed, heading) -> Conditions:
+    """``conditions`` with the horizontal mean wind of ``speed`` [m/s] toward ``heading``
+    [rad] (from +x, counterclockwise), the vertical part kept; traceable (the mean is a
+    leaf of the conditions' pytree)."""
+    w = conditions.wind
+    mean = (speed * jnp.cos(heading), speed * jnp.sin(heading), jnp.asarray(w.mean[2]) * 1.0)
+    return dataclasses.replace(conditions, wind=dataclasses.replace(w, mean=mean))
+
+
 @dataclasses.dataclass(frozen=True)
 class Search:
     """The compiled objective of a falsification, the gains an argument (so a tuner can
@@ -193,13 +214,25 @@ def make_search(
     params: UAVParams = UAVParams(),
     family_config: FamilyConfig = FamilyConfig(),
     tau: float = 0.01,
+    wind_speed_max: float = WIND_SPEED_MAX,
 ) -> Search:
     """The :class:`Search` of ``family``'s box over ``config.T`` with ``starts`` starts
-    (arguments as :func:`falsify`). **Raises:** ``ValueError`` for a bad family or
-    objective."""
+    (arguments as :func:`falsify`), with the mean wind's speed and heading appended to the
+    box where ``conditions`` have wind. **Raises:** ``ValueError`` for a bad family or
+    objective, or a ``wind_speed_max`` outside [0, 30] m/s."""
     from .reference import Helix
 
     box = family_box(family, config.T, family_config)
+    windy = conditions.wind.on
+    if windy:
+        if not (math.isfinite(wind_speed_max) and 0.0 <= wind_speed_max <= 30.0):
+            raise ValueError(f"wind_speed_max must lie in [0, 30] m/s, got {wind_speed_max!r}")
+        box = Box(
+            box.family,
+            box.names + ("wind_speed", "wind_heading"),
+            np.concatenate([box.lo, [0.0, 0.0]]),
+            np.concatenate([box.hi, [wind_speed_max, 2.0 * math.pi]]),
+        )
     f_obj = _objective_fn(objective, requirement, tau, config.dt * config.save_every, params)
     reference = reference or Helix()
     dtype = jnp.result_type(float)
@@ -210,11 +243,21 @@ def make_search(
     P = len(box.names)
 
     def rollout(gains, s):
-        times, masses = breakpoints(box, box.to_params(s), up, family_config)
-        sol = batch_rollout(
-            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
-        )
-        return f_obj(sol)
+        u = box.to_params(s)
+        times, masses = breakpoints(box, u, up, family_config)
+        if not windy:
+            sol = batch_rollout(
+                params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
+            )
+            return f_obj(sol)
+
+        def one(t_i, m_i, u_i, key):  # a rollout under its own mean wind
+            cond = with_mean_wind(conditions, u_i[-2], u_i[-1])
+            prof = MassProfile(t_i[None], m_i[None])
+            sol = batch_rollout(params, gains, prof, reference, x0, config, cond, key[None])
+            return jax.tree.map(lambda x: x[0], sol)
+
+        return f_obj(jax.vmap(one)(times, masses, u, keys))
 
     @jax.jit
     def value_and_grad(gains, s):
@@ -291,6 +334,7 @@ def falsify(
     tau: float = 0.01,
     step: float = 0.1,
     progress: Callable[[dict], None] | None = None,
+    wind_speed_max: float = WIND_SPEED_MAX,
 ) -> dict:
     """Search ``family``'s parameter box for the payload histories that maximise
     ``objective`` (or most violate the STL ``requirement``) for ``gains``.
@@ -299,11 +343,14 @@ def falsify(
     ``seed`` draws the starts (uniform in the box) and, under ``conditions`` with noise,
     every rollout shares the noise of ``jax.random.key(0)`` (what ``agriuav simulate``
     uses), so a written profile reproduces; ``tau``: the smooth robustness's temperature;
-    ``step``: the first step length in normalised coordinates.
+    ``step``: the first step length in normalised coordinates; ``wind_speed_max`` [m/s]:
+    the top of the searched mean wind speed (conditions with wind only).
 
     **Returns:** a dict: ``values`` (K,) the best value of each start, worst first, with
     ``params`` (K dicts, SI units), ``times``/``masses`` (K, K_MAX) their breakpoints,
-    ``up`` (K,), ``robustness`` (the exact robustness of each, requirement only), ``trace``
+    ``up`` (K,), ``robustness`` (the exact robustness of each, requirement only),
+    ``conditions`` (K :class:`Conditions`, each with its worst case's mean wind; conditions
+    with wind only), ``trace``
     (per iteration: rollouts used, best value so far), ``rollouts_used``, ``grad_cost`` (a
     value-and-gradient in rollouts, measured), ``wall_s``.
 
@@ -329,6 +376,7 @@ def falsify(
         params=params,
         family_config=family_config,
         tau=tau,
+        wind_speed_max=wind_speed_max,
     )
     box, up, P, dtype = search.box, search.up, len(search.box.names), search.dtype
     rng = np.random.default_rng(seed)
@@ -386,4 +434,6 @@ def falsify(
     }
     if requirement is not None:
         out["robustness"] = [-v for v in out["values"]]
+    if conditions.wind.on:  # each worst case's conditions: its own mean wind
+        out["conditions"] = [with_mean_wind(conditions, row[-2], row[-1]) for row in u]
     return out

@@ -96,6 +96,11 @@ def test_requirement_robustness_reproduces(lmi_gains):
             ["--objective", "z_rmse", "--starts", "8", "--budget", "4"],
             "--budget must be >= --starts",
         ),
+        (["--objective", "z_rmse", "--wind-max", "3"], "--wind-max needs conditions with wind"),
+        (
+            ["--objective", "z_rmse", "--conditions", "field", "--wind-max", "40"],
+            "--wind-max must lie in [0, 30] m/s",
+        ),
     ],
 )
 def test_bad_arguments_exit_2_naming_the_problem(tmp_path, capsys, extra, message):
@@ -177,3 +182,26 @@ def test_bad_adversary_recipes_are_refused(raw, message):
 
     with pytest.raises(ValueError, match=message):
         validate_recipe(raw)
+
+
+def test_under_field_the_mean_wind_is_searched_and_each_worst_case_reproduces(tmp_path):
+    """Under field the box takes the mean wind's speed and heading; both stay in their
+    bounds, every worst case comes with its conditions, and simulating the first with them
+    reproduces its value."""
+    out = tmp_path / "out"
+    argv = ["falsify", "--family", "drop", "--objective", "z_rmse", "--conditions", "field"]
+    argv += ["--budget", "12", "--starts", "2", "--T", "1", "--wind-max", "5"]
+    assert main(argv + ["--out", str(out)]) == 0
+    r = json.loads((out / "report.json").read_text())
+    assert r["wind_searched"] and r["bounds"]["wind_speed"] == [0.0, 5.0]
+    for i, p in enumerate(r["params"]):
+        assert 0.0 <= p["wind_speed"] <= 5.0 and 0.0 <= p["wind_heading"] <= 2 * np.pi
+        wind = json.loads((out / "worst" / f"{i:02d}.conditions.json").read_text())["wind"]
+        h = np.hypot(wind["mean"][0], wind["mean"][1])
+        assert abs(h - p["wind_speed"]) < 1e-4 * max(1.0, h)
+    sim = tmp_path / "sim"
+    argv = ["simulate", "--mass-file", str(out / "worst" / "00.json"), "--T", "1"]
+    argv += ["--conditions", str(out / "worst" / "00.conditions.json")]
+    assert main(argv + ["--out", str(sim)]) == 0
+    z = json.loads((sim / "metrics.json").read_text())["rmse"]["z"]
+    assert abs(z - r["value"]) <= 1e-3 * abs(z), (z, r["value"])
