@@ -18,7 +18,7 @@ demo: $(STAMP)  ## the paper's four scenarios: figures, metrics and table in out
 	$(BIN)/agriuav reproduce --out out/reproduce --force
 
 test: $(STAMP)  ## the test suite (what CI runs)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check agriuav_jax tests benchmarks notebooks

@@ -25,3 +25,13 @@ def lmi_gains():
     from agriuav_jax import synthesize
 
     return synthesize()
+
+
+def pytest_collection_modifyitems(config, items):
+    """For pytest-xdist's ``--dist loadgroup`` (``make test``): each test file is one group,
+    run on one worker (its module fixtures and compiled programs are shared), except the
+    notebooks, the longest and independent tests, which go one by one to whichever worker
+    is free."""
+    for item in items:
+        if item.path.name != "test_notebooks.py":
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
