@@ -39,7 +39,7 @@ from .controllers import Gains
 from .dynamics import mixer_matrix
 from .params import UAVParams
 
-__all__ = ["Requirements", "certify", "OMEGA"]
+__all__ = ["Requirements", "certify", "common_lyapunov", "OMEGA"]
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -215,6 +215,45 @@ def _holds(A: np.ndarray, P: np.ndarray, keep: np.ndarray, gamma: float) -> bool
     return _lmi_value(A[np.ix_(keep, keep)], P, gamma) < 0.0
 
 
+def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> dict:
+    """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
+    grid (its ends first and last), decaying at ``decay_rate`` [1/s], over the shortest
+    window of :data:`LYAPUNOV_WINDOWS` that works.
+
+    A common quadratic Lyapunov function of the per-step models does not exist even for the
+    LMI seed gains (their two end-point models differ too much; tested). Over a window of
+    W seconds it does: P with (A^N)ᵀ P A^N ⪯ e^{-2 η W} P for the end points, N = W / T_h,
+    so every W seconds the state's P-norm shrinks by e^{-η W} whichever mass (of the end
+    points; then checked at every grid mass).
+
+    **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
+    None when no window works).
+    """
+    lyap = {
+        "status": "infeasible",
+        "decay_rate": decay_rate,
+        "window_s": None,
+        "holds_on_grid": None,
+    }
+    for window in LYAPUNOV_WINDOWS:
+        n_win = max(1, round(window / period))
+        gamma = math.exp(-decay_rate * n_win * period)
+        Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+        status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
+        if P is None:
+            continue
+        holds = all(_holds(A, P, keep, gamma) for A in Aw)
+        lyap = {
+            "status": status,
+            "decay_rate": decay_rate,
+            "window_s": n_win * period,
+            "holds_on_grid": bool(holds),
+        }
+        if holds:
+            break
+    return lyap
+
+
 def certify(
     gains: Gains,
     *,
@@ -272,33 +311,7 @@ def certify(
             row["disk_margins"] = mg
         rows.append(row)
 
-    # A common quadratic Lyapunov function of the per-step models does not exist even for the
-    # LMI seed gains (their two end-point models differ too much; tested). Over a window of
-    # W seconds it does: P with (A^N)ᵀ P A^N ⪯ e^{-2 η W} P for the end points, N = W / T_h,
-    # so every W seconds the state's P-norm shrinks by e^{-η W} whichever mass (of the end
-    # points; then checked at every grid mass). The shortest window that works is reported.
-    lyap = {
-        "status": "infeasible",
-        "decay_rate": requirements.min_decay_rate,
-        "window_s": None,
-        "holds_on_grid": None,
-    }
-    for window in LYAPUNOV_WINDOWS:
-        n_win = max(1, round(window / loop.period))
-        gamma = math.exp(-requirements.min_decay_rate * n_win * loop.period)
-        Aw = [np.linalg.matrix_power(A, n_win) for A in As]
-        status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
-        if P is None:
-            continue
-        holds = all(_holds(A, P, keep, gamma) for A in Aw)
-        lyap = {
-            "status": status,
-            "decay_rate": requirements.min_decay_rate,
-            "window_s": n_win * loop.period,
-            "holds_on_grid": bool(holds),
-        }
-        if holds:
-            break
+    lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
     status = lyap["status"]
     holds = lyap["holds_on_grid"]
 

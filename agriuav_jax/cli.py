@@ -825,7 +825,7 @@ def cmd_tune(args) -> int:
             requirements=Requirements(
                 min_decay_rate=constraints.min_decay_rate,
                 min_gain_margin_db=constraints.min_gain_margin_db,
-                lyapunov=False,
+                lyapunov=constraints.lyapunov,
             ),
         )
         g["closed_loop_certificate"] = {

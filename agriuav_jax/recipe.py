@@ -64,6 +64,8 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         # the smallest slack, tuning.constraints.restore); false: an infeasible seed exits 3
         "restore": (bool, True),
         "restore_target": (float, 0.01),  # smallest slack phase 1 ends at (1/s, or relative)
+        # the certificate's common Lyapunov matrix too (a yes/no check at every step)
+        "lyapunov": (bool, False),
     },
 }
 

@@ -307,3 +307,25 @@ def test_constraint_guard_never_accepts_a_violating_step(lmi_gains):
         constraints=c,
     )
     assert check(c, param.gains(gains, best_r))[0]
+
+
+def test_lyapunov_requirement_in_the_constraints(lmi_gains):
+    """``lyapunov = true`` adds one yes/no slack: the certificate's common Lyapunov matrix
+    over the grid (the same verdict as ``certify``); it holds for the seed and fails for a
+    loop that diverges (the height gain's sign flipped), and it is never differentiated."""
+    from agriuav_jax.certify import common_lyapunov
+    from agriuav_jax.linearize import closed_loop, jacobian, trim
+    from agriuav_jax.tuning.constraints import LYAPUNOV, Constraints, check, slacks
+
+    gains, _ = lmi_gains
+    c = Constraints(min_decay_rate=0.1, mass_range=(1.121, 3.0), n_masses=2, lyapunov=True)
+    ok, values = check(c, gains)
+    assert ok and values["lyapunov"] is True
+    loop = closed_loop()
+    As = [np.asarray(jacobian(loop, trim(loop, m, gains)[0], m, gains)) for m in (1.121, 3.0)]
+    assert common_lyapunov(As, loop.period, 0.1)["holds_on_grid"]
+    s = slacks(c, gains)
+    assert [x.channel for x in s].count(LYAPUNOV) == 1 and s[-1].omega is None
+    flipped = ag.Gains(jnp.asarray(gains.K_pid).at[2, 4].multiply(-1.0), gains.K_ts)
+    ok, values = check(c, flipped)
+    assert not ok and values["lyapunov"] is False

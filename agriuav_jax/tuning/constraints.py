@@ -30,6 +30,7 @@ from ..controllers import Gains
 __all__ = [
     "Constraints",
     "Slack",
+    "LYAPUNOV",
     "required_alpha",
     "slacks",
     "check",
@@ -41,13 +42,17 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class Constraints:
-    """What feasible means (``0`` switches a requirement off). Units: 1/s, dB, kg."""
+    """What feasible means (``0`` switches a requirement off). Units: 1/s, dB, kg.
+    ``lyapunov``: also require the certificate's common Lyapunov matrix over the grid
+    (:func:`agriuav_jax.certify.common_lyapunov`, decaying at ``min_decay_rate``): a
+    yes/no requirement without a gradient, which a step can only be halved away from."""
 
     min_decay_rate: float = 0.0
     min_gain_margin_db: float = 0.0
     mass_range: tuple[float, float] = (1.121, 3.0)
     n_masses: int = 5
     conditions: Conditions = IDEAL
+    lyapunov: bool = False
 
     def __post_init__(self):
         lo, hi = self.mass_range
@@ -73,23 +78,29 @@ class Constraints:
             mass_range=tuple(rc["mass_range"]) or FamilyConfig().mass_range,
             n_masses=rc["n_masses"],
             conditions=conditions,
+            lyapunov=rc["lyapunov"],
         )
 
     @property
     def active(self) -> bool:
-        return self.min_decay_rate > 0.0 or self.min_gain_margin_db > 0.0
+        return self.min_decay_rate > 0.0 or self.min_gain_margin_db > 0.0 or self.lyapunov
 
 
 class Slack(NamedTuple):
     """One requirement at one mass: ``channel`` None is the decay requirement (slack
-    ``decay − min_decay_rate`` [1/s]), else the disk margin of that wrench channel (slack
-    ``α / α_required − 1``, dimensionless; α smallest at the lifted frequency ``omega``
-    [rad/s]). Units: kg."""
+    ``decay − min_decay_rate`` [1/s]), :data:`LYAPUNOV` the common Lyapunov matrix over the
+    grid (+1 found and holding, −1 not; ``mass`` NaN; no gradient), else the disk margin of
+    that wrench channel (slack ``α / α_required − 1``, dimensionless; α smallest at the
+    lifted frequency ``omega`` [rad/s]). Units: kg."""
 
     mass: float
     channel: int | None
     value: float
     omega: float | None = None
+
+
+#: The ``channel`` of the Lyapunov requirement's :class:`Slack`.
+LYAPUNOV = -1
 
 
 def required_alpha(gain_margin_db: float) -> float:
@@ -103,12 +114,13 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     """Every requirement's slack at every grid mass: feasible when all are ≥ 0
     (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
     loop = lin.closed_loop(conditions=c.conditions)
-    out = []
+    out, As = [], []
     alpha_req = required_alpha(c.min_gain_margin_db)
     for m in np.linspace(*c.mass_range, c.n_masses):
         m = float(m)
         z, _ = lin.trim(loop, m, gains)
-        rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(lin.jacobian(loop, z, m, gains))))))
+        As.append(np.asarray(lin.jacobian(loop, z, m, gains)))
+        rho = float(np.max(np.abs(np.linalg.eigvals(As[-1]))))
         out.append(Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate))
         if c.min_gain_margin_db > 0.0:
             if rho >= 1.0:  # no margin to speak of: the loop is unstable
@@ -120,6 +132,12 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
                 sl = slice(j * N, (j + 1) * N)
                 alpha, _, w = margins.disk_margin(A, B[:, sl], C[sl], D[sl, sl], loop.period)
                 out.append(Slack(m, j, alpha / alpha_req - 1.0, w))
+    if c.lyapunov:
+        from ..certify import common_lyapunov
+
+        stable = all(x.value + c.min_decay_rate > 0.0 for x in out if x.channel is None)
+        holds = stable and bool(common_lyapunov(As, loop.period, c.min_decay_rate)["holds_on_grid"])
+        out.append(Slack(math.nan, LYAPUNOV, 1.0 if holds else -1.0))
     return out
 
 
@@ -128,13 +146,19 @@ def _feasible(s: list[Slack]) -> bool:
 
 
 def check(c: Constraints, gains: Gains) -> tuple[bool, dict]:
-    """Whether ``gains`` are feasible, with the worst decay rate [1/s] over the grid and
-    the smallest disk margin α over masses and channels (None when not required)."""
+    """Whether ``gains`` are feasible, with the worst decay rate [1/s] over the grid, the
+    smallest disk margin α over masses and channels and whether the common Lyapunov matrix
+    holds (each None when not required)."""
     s = slacks(c, gains)
     worst = min(x.value for x in s if x.channel is None) + c.min_decay_rate
-    disks = [x.value for x in s if x.channel is not None]
+    disks = [x.value for x in s if x.channel is not None and x.channel != LYAPUNOV]
     alpha = (min(disks) + 1.0) * required_alpha(c.min_gain_margin_db) if disks else None
-    return _feasible(s), {"decay_rate_min": worst, "disk_margin_min": alpha}
+    lyap = [x.value > 0 for x in s if x.channel == LYAPUNOV]
+    return _feasible(s), {
+        "decay_rate_min": worst,
+        "disk_margin_min": alpha,
+        "lyapunov": lyap[0] if lyap else None,
+    }
 
 
 def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Slack):
