@@ -125,10 +125,17 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     cfg = AdversaryConfig(family="drop", starts=2, ascent_steps=2, weight=0.25, seed=3)
     ref = ag.Helix()
 
-    # the same adversary, alone: its first worst profiles at the seed gains
-    adv = Adversary(cfg, ref)
-    before = adv.worst(gains, sim)[2]
-    adv = Adversary(cfg, ref)
+    # the same adversary, alone: its first worst profiles at the seed gains (the adversaries
+    # below share its compiled search)
+    first = Adversary(cfg, ref)
+    before = first.worst(gains, sim)[2]
+
+    def fresh_adversary():
+        adv = Adversary(cfg, ref)
+        adv._searches = first._searches
+        return adv
+
+    adv = fresh_adversary()
     times, masses, values, cost = adv.worst(gains, sim)
     assert cost >= (1 + cfg.ascent_steps) * cfg.starts
     np.testing.assert_allclose(values, before)  # deterministic
@@ -145,7 +152,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
         sim,
     )
     np.testing.assert_allclose(np.asarray(sol.metrics.rmse)[:, 2], values, rtol=1e-4)
-    fresh = Adversary(cfg, ref)._search(sim)
+    fresh = first._search(sim)
     s0 = np.random.default_rng(cfg.seed).uniform(size=(cfg.starts, 2))
     v0 = np.sort(np.asarray(fresh.value(gains, jnp.asarray(s0, fresh.dtype))[1]))[::-1]
     assert values[0] >= v0[0] - 1e-6
@@ -161,7 +168,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
         jnp.asarray(masses, theta.dtype),
         tn.minibatch_keys(tc.seed + 1, cfg.starts),
     )
-    _, hist = tn.train(gains, param, tn.LossConfig(), sim, tc, ref, adversary=Adversary(cfg, ref))
+    _, hist = tn.train(gains, param, tn.LossConfig(), sim, tc, ref, adversary=fresh_adversary())
     row = hist.rows[1]
     expected = 0.75 * float(l_batch) + 0.25 * float(l_adv)
     assert abs(row["train_loss"] - expected) < 1e-5 * expected
