@@ -19,8 +19,10 @@ calls them. Its pieces:
 
 One module per idea: :mod:`.parametrization` (θ and the gains it gives), :mod:`.objective`
 (loss and jitted objectives), :mod:`.cost` (gradient cost by mode), :mod:`.batches`
-(minibatches, history), :mod:`.train` (the gradient tuner), :mod:`.search` (the baselines),
-:mod:`.recipes` (a recipe's pieces and the held-out evaluation).
+(minibatches, history), :mod:`.train` (the gradient tuner), :mod:`.constraints` (the
+closed-loop requirements it keeps), :mod:`.adversary` (the worst profiles of min–max
+tuning), :mod:`.search` (the baselines), :mod:`.recipes` (a recipe's pieces and the held-out
+evaluation).
 """
 
 from .batches import History as History
