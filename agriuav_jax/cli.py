@@ -669,6 +669,17 @@ def cmd_tune(args) -> int:
     param, loss_cfg, sim, tc, reference, opt = tuning.build(
         recipe, seed_gains, steps=args.steps, batch=args.batch
     )
+    from .tuning.adversary import Adversary, AdversaryConfig
+
+    if args.no_adversary:
+        recipe["adversary"]["starts"] = 0
+    adv_cfg = AdversaryConfig.from_recipe(recipe)
+    adversary = Adversary(adv_cfg, reference, cond) if adv_cfg.active else None
+    if adversary is not None and args.method != "adam":
+        raise ValueError(
+            "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
+            "for a derivative-free baseline"
+        )
     from .tuning.constraints import Constraints
     from .tuning.constraints import check as check_constraints
 
@@ -696,17 +707,6 @@ def cmd_tune(args) -> int:
                 file=sys.stderr,
             )
             return 3
-    from .tuning.adversary import Adversary, AdversaryConfig
-
-    if args.no_adversary:
-        recipe["adversary"]["starts"] = 0
-    adv_cfg = AdversaryConfig.from_recipe(recipe)
-    adversary = Adversary(adv_cfg, reference, cond) if adv_cfg.active else None
-    if adversary is not None and args.method != "adam":
-        raise ValueError(
-            "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
-            "for a derivative-free baseline"
-        )
     digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
     rid = tuning.recipe_digest(
         {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}

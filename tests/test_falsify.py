@@ -3,6 +3,7 @@ simulate --mass-file`, the profile map's gradient is right, an STL requirement's
 robustness reproduces, bad input exits 2 naming the problem."""
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -212,3 +213,12 @@ def test_under_field_the_mean_wind_is_searched_and_each_worst_case_reproduces(tm
     assert main(argv + ["--out", str(sim)]) == 0
     z = json.loads((sim / "metrics.json").read_text())["rmse"]["z"]
     assert abs(z - r["value"]) <= 1e-3 * abs(z), (z, r["value"])
+
+
+def test_an_adversary_with_a_derivative_free_method_exits_2_writing_nothing(tmp_path, capsys):
+    out = tmp_path / "tune"
+    recipe = Path(__file__).parents[1] / "tuning" / "adversarial.toml"
+    argv = ["tune", "--config", str(recipe), "--method", "cmaes", "--out", str(out)]
+    assert main(argv) == 2
+    assert "needs --method adam" in capsys.readouterr().err
+    assert not out.exists()
