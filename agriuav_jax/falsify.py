@@ -201,6 +201,20 @@ class Search:
         """Breakpoints ``(times, masses)`` (K, K_MAX) of the starts at ``s`` (K, P)."""
         return breakpoints(self.box, self.box.to_params(s), self.up, self.family_config)
 
+    def measure(self, gains: Gains, s):
+        """The cost of a value-and-gradient in values (≥ 1), measured at ``s`` (K, P): both
+        compiled and run once, then one of each timed (what the budget charges).
+        **Returns:** ``(cost, value_and_grad(gains, s))``."""
+        s = jnp.asarray(s, self.dtype)
+        jax.block_until_ready(self.value(gains, s))
+        jax.block_until_ready(self.value_and_grad(gains, s))
+        t0 = time.perf_counter()
+        jax.block_until_ready(self.value(gains, s))
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(self.value_and_grad(gains, s))
+        t2 = time.perf_counter()
+        return max(1.0, (t2 - t1) / max(t1 - t0, 1e-9)), out
+
 
 def make_search(
     family: str,
@@ -381,26 +395,11 @@ def falsify(
     box, up, P, dtype = search.box, search.up, len(search.box.names), search.dtype
     rng = np.random.default_rng(seed)
 
-    def value(s):
-        return search.value(gains, s)
-
-    def value_and_grad(s):
-        return search.value_and_grad(gains, s)
-
     t_start = time.perf_counter()
     s = jnp.asarray(rng.uniform(size=(starts, P)), dtype)
-    jax.block_until_ready(value(s))  # compile both, then time one of each for the budget
-    jax.block_until_ready(value_and_grad(s))
-    t0 = time.perf_counter()
-    jax.block_until_ready(value(s))
-    t1 = time.perf_counter()
-    (smooth, exact), grad = value_and_grad(s)
-    jax.block_until_ready(grad)
-    t2 = time.perf_counter()
-    grad_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
-
+    grad_cost, (first, grad) = search.measure(gains, s)
     used = float(starts * grad_cost)
-    asc = Ascent(search, gains, s, (smooth, exact), grad, step)
+    asc = Ascent(search, gains, s, first, grad, step)
     trace = [{"rollouts": used, "best": asc.best}]
     while used + starts * grad_cost <= budget:
         asc.step(gains)

@@ -89,19 +89,27 @@ def disk_margin(A, B, C, D, period, omega=None) -> tuple[float, np.ndarray, floa
     refined around the worst grid point by a bounded scalar search), the margin at each
     grid frequency (F,) and the frequency [rad/s] where it is smallest.
     """
-    from scipy.optimize import minimize_scalar
-
     omega = frequency_grid(period) if omega is None else np.asarray(omega)
     rho = _rho_shifted(sensitivity_response(A, B, C, D, omega, period))
-    k = int(np.argmax(rho))
+    rho_max, w_max = _refined_peak(
+        lambda w: float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period))[0]), omega, rho
+    )
+    return 1.0 / rho_max, 1.0 / rho, w_max
+
+
+def _refined_peak(f, omega, values) -> tuple[float, float]:
+    """The largest of ``values`` (F,) = f on the grid ``omega``, refined by a bounded scalar
+    search of ``f`` between the worst point's neighbours: ``(peak, its frequency)``."""
+    from scipy.optimize import minimize_scalar
+
+    k = int(np.argmax(values))
     lo, hi = omega[max(k - 1, 0)], omega[min(k + 1, len(omega) - 1)]
-
-    def neg(w):
-        return -float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period))[0])
-
-    best = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi})
-    rho_max, w_max = (-best.fun, best.x) if -best.fun > rho[k] else (rho[k], omega[k])
-    return 1.0 / rho_max, 1.0 / rho, float(w_max)
+    best = minimize_scalar(
+        lambda w: -f(w), bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi}
+    )
+    if -best.fun > values[k]:
+        return float(-best.fun), float(best.x)
+    return float(values[k]), float(omega[k])
 
 
 def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
@@ -166,8 +174,6 @@ def multi_loop_disk_margin(
     **Returns:** ``(alpha, alpha_vs_omega, omega_worst)`` as :func:`disk_margin`: α is
     certified (the loop is stable for every such perturbation of size below it).
     """
-    from scipy.optimize import minimize_scalar
-
     omega = frequency_grid(period) if omega is None else np.asarray(omega)
     S = sensitivity_response(A, B, C, D, omega, period)
     shift = 0.5 * np.eye(S.shape[-1])
@@ -175,16 +181,12 @@ def multi_loop_disk_margin(
     log_d = None
     for k in range(len(omega)):
         bound[k], log_d = mu_upper_bound(S[k] - shift, blocks, log_d)
-    k = int(np.argmax(bound))
-    lo, hi = omega[max(k - 1, 0)], omega[min(k + 1, len(omega) - 1)]
 
-    def neg(w):
-        Sw = sensitivity_response(A, B, C, D, [w], period)[0]
-        return -mu_upper_bound(Sw - shift, blocks)[0]
+    def at(w):
+        return mu_upper_bound(sensitivity_response(A, B, C, D, [w], period)[0] - shift, blocks)[0]
 
-    best = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi})
-    mu_max, w_max = (-best.fun, best.x) if -best.fun > bound[k] else (bound[k], omega[k])
-    return 1.0 / mu_max, 1.0 / bound, float(w_max)
+    mu_max, w_max = _refined_peak(at, omega, bound)
+    return 1.0 / mu_max, 1.0 / bound, w_max
 
 
 def disk_gain_phase(alpha) -> tuple[float, float]:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import jax
 import numpy as np
@@ -111,17 +110,10 @@ class Adversary:
         if self._s is None:
             rng = np.random.default_rng(self.cfg.seed)
             self._s = rng.uniform(size=(self.cfg.starts, len(search.box.names)))
-        if self.grad_cost is None:  # measured once: a value-and-gradient against a value
-            s = jax.numpy.asarray(self._s, search.dtype)
-            jax.block_until_ready(search.value(gains, s))
-            jax.block_until_ready(search.value_and_grad(gains, s))
-            t0 = time.perf_counter()
-            jax.block_until_ready(search.value(gains, s))
-            t1 = time.perf_counter()
-            jax.block_until_ready(search.value_and_grad(gains, s))
-            t2 = time.perf_counter()
-            self.grad_cost = max(1.0, (t2 - t1) / max(t1 - t0, 1e-9))
-        asc = Ascent(search, gains, self._s, step=self.cfg.step)
+        first = grad = None
+        if self.grad_cost is None:  # measured once, at the first step
+            self.grad_cost, (first, grad) = search.measure(gains, self._s)
+        asc = Ascent(search, gains, self._s, first, grad, self.cfg.step)
         for _ in range(self.cfg.ascent_steps):
             asc.step(gains)
         self._s = asc.best_s
