@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "PRESETS",
     "Schedule",
     "conditions_from_dict",
+    "with_mean_wind",
     "conditions_to_dict",
     "load_conditions",
     "schedule",
@@ -524,3 +526,12 @@ def schedule(c: Conditions, dt: float) -> Schedule:
                 "period must be < 1 / gnss.rate_hz)"
             )
     return Schedule(position=pos, attitude=att, gnss=gnss, delay=delay, release=release)
+
+
+def with_mean_wind(conditions: Conditions, speed, heading) -> Conditions:
+    """``conditions`` with the horizontal mean wind of ``speed`` [m/s] toward ``heading``
+    [rad] (from +x, counterclockwise), the vertical part kept; traceable (the mean is a
+    leaf of the conditions' pytree)."""
+    w = conditions.wind
+    mean = (speed * jnp.cos(heading), speed * jnp.sin(heading), jnp.asarray(w.mean[2]) * 1.0)
+    return dataclasses.replace(conditions, wind=dataclasses.replace(w, mean=mean))

@@ -21,7 +21,7 @@ horizontal speed in [0, ``wind_speed_max``] [m/s] (default :data:`WIND_SPEED_MAX
 heading it blows toward in [0, 2π] [rad] (from +x, counterclockwise), its vertical part
 as the conditions give it; the turbulence is advected by that mean wind (its filters
 follow the speed). Every start then rolls out under its own conditions (``vmap``), and a
-worst case comes with its conditions (:func:`with_mean_wind`).
+worst case comes with its conditions (:func:`agriuav_jax.conditions.with_mean_wind`).
 
 Events that the sampler makes instantaneous (a step, a drop) take ``EVENT_S`` = 20 ms here
 (a linear change), so that their time has a derivative; the written profile is the one that
@@ -39,17 +39,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conditions import IDEAL, Conditions
+from .conditions import IDEAL, Conditions, with_mean_wind
 from .controllers import Gains
 from .mass import MassProfile
 from .montecarlo import _BASE_FAMILIES, K_MAX, FamilyConfig
 from .params import UAVParams
-from .simulate import SimConfig, batch_rollout, initial_state
+from .simulate import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
 
 __all__ = [
     "EVENT_S",
     "WIND_SPEED_MAX",
-    "with_mean_wind",
     "OBJECTIVES",
     "Box",
     "Search",
@@ -167,15 +166,6 @@ def _objective_fn(objective: str | None, requirement, tau: float, h: float, para
     raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
 
 
-def with_mean_wind(conditions: Conditions, speed, heading) -> Conditions:
-    """``conditions`` with the horizontal mean wind of ``speed`` [m/s] toward ``heading``
-    [rad] (from +x, counterclockwise), the vertical part kept; traceable (the mean is a
-    leaf of the conditions' pytree)."""
-    w = conditions.wind
-    mean = (speed * jnp.cos(heading), speed * jnp.sin(heading), jnp.asarray(w.mean[2]) * 1.0)
-    return dataclasses.replace(conditions, wind=dataclasses.replace(w, mean=mean))
-
-
 @dataclasses.dataclass(frozen=True)
 class Search:
     """The compiled objective of a falsification, the gains an argument (so a tuner can
@@ -265,13 +255,18 @@ def make_search(
             )
             return f_obj(sol)
 
-        def one(t_i, m_i, u_i, key):  # a rollout under its own mean wind
-            cond = with_mean_wind(conditions, u_i[-2], u_i[-1])
-            prof = MassProfile(t_i[None], m_i[None])
-            sol = batch_rollout(params, gains, prof, reference, x0, config, cond, key[None])
-            return jax.tree.map(lambda x: x[0], sol)
-
-        return f_obj(jax.vmap(one)(times, masses, u, keys))
+        sol = batch_rollout_in_winds(  # each start under its own mean wind
+            params,
+            gains,
+            MassProfile(times, masses),
+            reference,
+            x0,
+            config,
+            conditions,
+            keys,
+            u[:, -2:],
+        )
+        return f_obj(sol)
 
     @jax.jit
     def value_and_grad(gains, s):

@@ -24,7 +24,7 @@ from jax import Array
 
 from . import estimator, sensors
 from .actuators import with_motor_lag
-from .conditions import IDEAL, Conditions, schedule
+from .conditions import IDEAL, Conditions, schedule, with_mean_wind
 from .controllers import (
     ControllerConfig,
     ControllerState,
@@ -59,6 +59,7 @@ __all__ = [
     "simulate",
     "simulate_batch",
     "batch_rollout",
+    "batch_rollout_in_winds",
     "check_gains_shape",
     "INTEGRATORS",
 ]
@@ -543,6 +544,24 @@ def batch_rollout(
         keys,
     )
     return _batch_first(sol, batch)
+
+
+def batch_rollout_in_winds(
+    params, gains, profiles, reference, x0, config: SimConfig, conditions, keys, wind
+) -> Solution:
+    """:func:`batch_rollout` with each rollout under its own horizontal mean wind:
+    ``wind`` (B, 2) is (speed [m/s], heading [rad] toward, from +x counterclockwise) per
+    rollout (:func:`agriuav_jax.conditions.with_mean_wind`; the turbulence is advected by
+    it). ``gains`` shared, ``x0`` (12,), ``keys`` (B,). Traceable in ``wind`` (the searched
+    mean wind of :mod:`agriuav_jax.falsify` and of min–max tuning)."""
+
+    def one(t_i, m_i, w_i, key):
+        cond = with_mean_wind(conditions, w_i[0], w_i[1])
+        prof = MassProfile(t_i[None], m_i[None])
+        sol = batch_rollout(params, gains, prof, reference, x0, config, cond, key[None])
+        return jax.tree.map(lambda x: x[0], sol)
+
+    return jax.vmap(one)(profiles.times, profiles.masses, wind, keys)
 
 
 _simulate_batch = jax.jit(batch_rollout, static_argnames=("config",))

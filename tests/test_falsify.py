@@ -129,7 +129,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     # the same adversary, alone: its first worst profiles at the seed gains (the adversaries
     # below share its compiled search)
     first = Adversary(cfg, ref)
-    before = first.worst(gains, sim)[2]
+    before = first.worst(gains, sim)[3]
 
     def fresh_adversary():
         adv = Adversary(cfg, ref)
@@ -137,7 +137,8 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
         return adv
 
     adv = fresh_adversary()
-    times, masses, values, cost = adv.worst(gains, sim)
+    times, masses, wind, values, cost = adv.worst(gains, sim)
+    assert wind is None  # ideal: no wind in the box
     assert cost >= (1 + cfg.ascent_steps) * cfg.starts
     np.testing.assert_allclose(values, before)  # deterministic
     box = family_box("drop", sim.T)
@@ -222,3 +223,48 @@ def test_an_adversary_with_a_derivative_free_method_exits_2_writing_nothing(tmp_
     assert main(argv) == 2
     assert "needs --method adam" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_min_max_tuning_under_field_trains_each_worst_case_under_its_own_wind(lmi_gains):
+    """Per-profile mean winds (the adversary's worst cases under field): the rollout of a
+    batch in its winds equals one rollout per profile under conditions carrying that wind
+    (vmap against a loop), and the tuning objective with ``wind`` is their mean."""
+    from agriuav_jax import tuning as tn
+    from agriuav_jax.conditions import PRESETS, conditions_from_dict, with_mean_wind
+    from agriuav_jax.simulate import _simulate_batch, batch_rollout_in_winds, initial_state
+    from agriuav_jax.tuning.objective import LossConfig, make_objective, minibatch_keys
+
+    gains, _ = lmi_gains
+    field = conditions_from_dict(PRESETS["field"])
+    sim = ag.SimConfig(T=0.5, save_every=50)
+    ref = ag.Helix()
+    x0 = initial_state(ref, jnp.float64)
+    times = jnp.asarray([[0.0, 0.2, 0.22, 0.5], [0.0, 0.1, 0.12, 0.5]])
+    masses = jnp.asarray([[1.121, 1.121, 2.5, 2.5], [1.121, 1.121, 1.9, 1.9]])
+    wind = jnp.asarray([[5.0, 0.3], [1.0, 4.0]])
+    keys = minibatch_keys(7, 2)
+    batch = jax.jit(batch_rollout_in_winds, static_argnames=("config",))(
+        ag.UAVParams(), gains, MassProfile(times, masses), ref, x0, sim, field, keys, wind
+    )
+    loop = [
+        _simulate_batch(
+            ag.UAVParams(),
+            gains,
+            MassProfile(times[i : i + 1], masses[i : i + 1]),
+            ref,
+            x0,
+            sim,
+            with_mean_wind(field, wind[i, 0], wind[i, 1]),
+            keys[i : i + 1],
+        ).metrics.rmse[0]
+        for i in range(2)
+    ]
+    np.testing.assert_allclose(batch.metrics.rmse, np.stack(loop), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(loop[0], loop[1])  # the winds differ, so do the rollouts
+    value, _ = make_objective(
+        gains, tn.GainParametrization(), LossConfig(), sim, ref, conditions=field
+    )
+    theta = jnp.zeros(tn.GainParametrization().size)
+    _, (div, zbar) = value(theta, times, masses, keys, wind)
+    assert int(div) == 0
+    np.testing.assert_allclose(zbar, np.mean(np.stack(loop)[:, 2]), rtol=1e-9)

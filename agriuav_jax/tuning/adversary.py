@@ -101,9 +101,11 @@ class Adversary:
 
     def worst(self, gains: Gains, config: SimConfig):
         """Climb ``ascent_steps`` from the kept starts against ``gains`` over
-        ``config.T``. **Returns:** ``(times, masses, values, rollouts)``: the K profiles'
-        breakpoints (K, K_MAX) at each start's best point of this step (worst first), their
-        z-RMSE [m] (K,) and the rollouts this cost."""
+        ``config.T``. **Returns:** ``(times, masses, wind, values, rollouts)``: the K
+        profiles' breakpoints (K, K_MAX) at each start's best point of this step (worst
+        first), their mean wind (K, 2) (speed [m/s], heading [rad]) where the conditions
+        have wind (the search's box then holds it), else ``None``, their z-RMSE [m] (K,)
+        and the rollouts this cost."""
         from ..falsify import Ascent
 
         search = self._search(config)
@@ -119,10 +121,14 @@ class Adversary:
         self._s = asc.best_s
         order = np.argsort(-np.nan_to_num(asc.best_exact, nan=-np.inf))
         times, masses = search.profiles(jax.numpy.asarray(asc.best_s, search.dtype))
+        wind = None
+        if self.conditions.wind.on:  # the box's last two parameters: the mean wind
+            wind = search.box.to_params(np.asarray(asc.best_s))[:, -2:][order]
         rollouts = (1 + self.cfg.ascent_steps) * self.cfg.starts * self.grad_cost
         return (
             np.asarray(times)[order],
             np.asarray(masses)[order],
+            wind,
             asc.best_exact[order],
             rollouts,
         )

@@ -15,7 +15,7 @@ from ..controllers import Gains
 from ..mass import MassProfile
 from ..noise import rollout_keys
 from ..params import UAVParams
-from ..simulate import SimConfig, batch_rollout, initial_state
+from ..simulate import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
 from .batches import _block_len, _profiles
 from .parametrization import GainParametrization
 
@@ -76,11 +76,14 @@ def make_objective(
     params: UAVParams = UAVParams(),
     conditions: Conditions = IDEAL,
 ) -> tuple[Callable, Callable]:
-    """Jitted ``value(θ, times, masses, keys=None)`` and ``value_and_grad(θ, times, masses,
-    keys=None)`` (reverse mode) under ``conditions`` (default ideal).
+    """Jitted ``value(θ, times, masses, keys=None, wind=None)`` and ``value_and_grad(θ,
+    times, masses, keys=None, wind=None)`` (reverse mode) under ``conditions`` (default
+    ideal).
 
     Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K),
-    ``keys`` (B,) the rollouts' PRNG keys (:func:`minibatch_keys`; unused under ideal).
+    ``keys`` (B,) the rollouts' PRNG keys (:func:`minibatch_keys`; unused under ideal),
+    ``wind`` (B, 2) an optional mean wind per profile (speed [m/s], heading [rad];
+    :func:`agriuav_jax.simulate.batch_rollout_in_winds`), else the conditions' own.
     """
     objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
     return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
@@ -96,12 +99,16 @@ def _objective(seed_gains, param, loss_cfg, config, reference, params, condition
     """The un-jitted ``objective(θ, times, masses, keys) -> (loss, aux)`` of
     :func:`make_objective`."""
 
-    def objective(theta, times, masses, keys=None):
+    def objective(theta, times, masses, keys=None, wind=None):
         gains = param.gains(seed_gains, theta)
         x0 = initial_state(reference, times.dtype)
-        sol = batch_rollout(
-            params, gains, MassProfile(times, masses), reference, x0, config, conditions, keys
-        )
+        prof = MassProfile(times, masses)
+        if wind is None:
+            sol = batch_rollout(params, gains, prof, reference, x0, config, conditions, keys)
+        else:  # each profile under its own mean wind (the adversary's worst cases)
+            sol = batch_rollout_in_winds(
+                params, gains, prof, reference, x0, config, conditions, keys, wind
+            )
         m = sol.metrics
         aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
         return batch_loss(m, loss_cfg), aux
@@ -154,12 +161,12 @@ def make_forward_objective(
     horizon and cost grows with the number of parameters (:data:`GRAD_COST`)."""
     objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
 
-    def vg(theta, times, masses, keys=None):
+    def vg(theta, times, masses, keys=None, wind=None):
         # One rollout carrying the n tangents of the unit directions beside the primal (vmap
         # of jvp: the primal is computed once, the tangents as one (n, ...) batch).
         def directional(v):
             loss, dloss, aux = jax.jvp(
-                lambda th: objective(th, times, masses, keys), (theta,), (v,), has_aux=True
+                lambda th: objective(th, times, masses, keys, wind), (theta,), (v,), has_aux=True
             )
             return loss, aux, dloss
 

@@ -229,7 +229,7 @@ def train(
         (loss, (div, _)), grad = vg(theta, times, masses, keys)
         worst = float("nan")
         if adversary is not None:  # min-max: the worst profiles against the current gains
-            a_times, a_masses, a_values, a_cost = adversary.worst(
+            a_times, a_masses, a_wind, a_values, a_cost = adversary.worst(
                 param.gains(seed_gains, theta), cfg
             )
             k = len(a_values)
@@ -238,6 +238,7 @@ def train(
                 jnp.asarray(a_times, dtype),
                 jnp.asarray(a_masses, dtype),
                 minibatch_keys(tc.seed + step + 1, k),
+                None if a_wind is None else jnp.asarray(a_wind, dtype),
             )
             w = adversary.cfg.weight
             loss, grad = (1 - w) * loss + w * a_loss, (1 - w) * grad + w * a_grad
