@@ -307,6 +307,15 @@ def build_parser() -> argparse.ArgumentParser:
         "wind only)",
     )
     s.add_argument(
+        "--airframe-min",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="also search the airframe's mass in [KG, m_hat = 1.121 kg] (default: the "
+        "airframe is m_hat, as in the Monte-Carlo families); the controller still believes "
+        "m_hat. 1.0089 = 0.9 m_hat, the certificate's lower mass",
+    )
+    s.add_argument(
         "--family",
         required=True,
         choices=("step", "ramp", "spray", "drop"),
@@ -708,6 +717,10 @@ def cmd_tune(args) -> int:
             )
             return 3
     digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
+    if adv_cfg.active and not recipe["adversary"]["airframe_min"]:  # the digest before the key
+        digest_of["adversary"] = {
+            k: v for k, v in recipe["adversary"].items() if k != "airframe_min"
+        }
     rid = tuning.recipe_digest(
         {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}
     )
@@ -904,6 +917,7 @@ def cmd_falsify(args) -> int:
     from .falsify import falsify
     from .io import check_output_dir, output_dir, write_json
     from .mass import MassProfile
+    from .montecarlo import FamilyConfig
     from .params import UAVParams
     from .reference import make_reference
     from .simulate import simulate_batch
@@ -920,6 +934,11 @@ def cmd_falsify(args) -> int:
             raise ValueError("--wind-max needs conditions with wind (e.g. --conditions field)")
         if not (math.isfinite(args.wind_max) and 0.0 <= args.wind_max <= 30.0):
             raise ValueError(f"--wind-max must lie in [0, 30] m/s, got {args.wind_max}")
+    m_hat = FamilyConfig().m_hat
+    if args.airframe_min is not None and not (
+        math.isfinite(args.airframe_min) and 0.0 < args.airframe_min <= m_hat
+    ):
+        raise ValueError(f"--airframe-min must lie in (0, {m_hat:g}] kg, got {args.airframe_min}")
     check_output_dir(args.out, args.force)
     gains, _ = _gains(args)
     reference = make_reference(args.trajectory)
@@ -942,6 +961,7 @@ def cmd_falsify(args) -> int:
         conditions=cond,
         progress=progress,
         **({} if args.wind_max is None else {"wind_speed_max": args.wind_max}),
+        airframe_min=args.airframe_min,
     )
     bar.close()
     k = min(4, len(r["values"]))

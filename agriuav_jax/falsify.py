@@ -124,7 +124,10 @@ def family_box(family: str, T: float, config: FamilyConfig = FamilyConfig()) -> 
 
 def breakpoints(box: Box, u, up, config: FamilyConfig = FamilyConfig()):
     """Breakpoints ``(times, masses)``, each (..., K_MAX), of the profiles with parameters
-    ``u`` (..., P) [SI]; ``up`` (...,) bool: the step's direction (step family only)."""
+    ``u`` (..., P) [SI]; ``up`` (...,) bool: the step's direction (step family only). Where
+    the box holds ``airframe_mass`` [kg] (:func:`make_search`'s ``airframe_min``) every mass
+    of the profile is shifted by ``airframe_mass − m_hat``: the same payload history on an
+    airframe lighter than the controller's m̂ believes."""
     m_hat = config.m_hat
     u = jnp.asarray(u)
     zero = jnp.zeros(u.shape[:-1], u.dtype)
@@ -143,6 +146,9 @@ def breakpoints(box: Box, u, up, config: FamilyConfig = FamilyConfig()):
     else:  # spray
         fill, rate, t0 = u[..., 0], u[..., 1], u[..., 2]
         times, masses = [zero, t0, t0 + fill / rate], [m_hat + fill, m_hat + fill, zero + m_hat]
+    if "airframe_mass" in box.names:  # a lighter airframe than the controller's m̂
+        shift = u[..., box.names.index("airframe_mass")] - m_hat
+        masses = [m + shift for m in masses]
     k = len(times)
     times = times + [times[-1]] * (K_MAX - k)
     masses = masses + [masses[-1]] * (K_MAX - k)
@@ -219,14 +225,30 @@ def make_search(
     family_config: FamilyConfig = FamilyConfig(),
     tau: float = 0.01,
     wind_speed_max: float = WIND_SPEED_MAX,
+    airframe_min: float | None = None,
 ) -> Search:
     """The :class:`Search` of ``family``'s box over ``config.T`` with ``starts`` starts
-    (arguments as :func:`falsify`), with the mean wind's speed and heading appended to the
-    box where ``conditions`` have wind. **Raises:** ``ValueError`` for a bad family or
-    objective, or a ``wind_speed_max`` outside [0, 30] m/s."""
+    (arguments as :func:`falsify`), with the airframe mass in [``airframe_min``, m_hat]
+    appended where ``airframe_min`` is below m_hat, and the mean wind's speed and heading
+    last where ``conditions`` have wind. **Raises:** ``ValueError`` for a bad family or
+    objective, a ``wind_speed_max`` outside [0, 30] m/s or an ``airframe_min`` outside
+    (0, m_hat] kg."""
     from .reference import Helix
 
     box = family_box(family, config.T, family_config)
+    if airframe_min is not None:
+        m_hat = family_config.m_hat
+        if not (math.isfinite(airframe_min) and 0.0 < airframe_min <= m_hat):
+            raise ValueError(
+                f"airframe_min must lie in (0, m_hat = {m_hat:g}] kg, got {airframe_min!r}"
+            )
+        if airframe_min < m_hat:
+            box = Box(
+                box.family,
+                box.names + ("airframe_mass",),
+                np.concatenate([box.lo, [airframe_min]]),
+                np.concatenate([box.hi, [m_hat]]),
+            )
     windy = conditions.wind.on
     if windy:
         if not (math.isfinite(wind_speed_max) and 0.0 <= wind_speed_max <= 30.0):
@@ -344,6 +366,7 @@ def falsify(
     step: float = 0.1,
     progress: Callable[[dict], None] | None = None,
     wind_speed_max: float = WIND_SPEED_MAX,
+    airframe_min: float | None = None,
 ) -> dict:
     """Search ``family``'s parameter box for the payload histories that maximise
     ``objective`` (or most violate the STL ``requirement``) for ``gains``.
@@ -353,7 +376,10 @@ def falsify(
     every rollout shares the noise of ``jax.random.key(0)`` (what ``agriuav simulate``
     uses), so a written profile reproduces; ``tau``: the smooth robustness's temperature;
     ``step``: the first step length in normalised coordinates; ``wind_speed_max`` [m/s]:
-    the top of the searched mean wind speed (conditions with wind only).
+    the top of the searched mean wind speed (conditions with wind only); ``airframe_min``
+    [kg]: also search the airframe's mass in [``airframe_min``, m_hat] (default: the
+    airframe is m_hat, as in the Monte-Carlo families), the controller still believing
+    m_hat (SPEC §6: the position loop uses m̂); the certificate's range starts at 0.9 m_hat.
 
     **Returns:** a dict: ``values`` (K,) the best value of each start, worst first, with
     ``params`` (K dicts, SI units), ``times``/``masses`` (K, K_MAX) their breakpoints,
@@ -386,6 +412,7 @@ def falsify(
         family_config=family_config,
         tau=tau,
         wind_speed_max=wind_speed_max,
+        airframe_min=airframe_min,
     )
     box, up, P, dtype = search.box, search.up, len(search.box.names), search.dtype
     rng = np.random.default_rng(seed)

@@ -53,6 +53,7 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "weight": (float, 0.5),
         "step": (float, 0.1),
         "seed": (int, 0),
+        "airframe_min": (float, 0.0),  # [kg]; 0: the airframe is m̂ (not searched)
     },
     # closed-loop constraints kept at every accepted step (0: off; mass_range [] = [m̂, 3 kg])
     "constraints": {
@@ -166,6 +167,14 @@ def validate_recipe(raw: dict) -> dict:
         raise ValueError(f"recipe: adversary.weight must lie in (0, 1), got {a['weight']}")
     if not 0.0 < a["step"] <= 1.0:
         raise ValueError(f"recipe: adversary.step must lie in (0, 1], got {a['step']}")
+    from .montecarlo import FamilyConfig
+
+    m_hat = FamilyConfig().m_hat  # the controller's mass m̂ (SPEC §3)
+    if a["airframe_min"] != 0.0 and not 0.0 < a["airframe_min"] <= m_hat:
+        raise ValueError(
+            f"recipe: adversary.airframe_min must be 0 (off) or lie in (0, {m_hat:g}] kg, "
+            f"got {a['airframe_min']}"
+        )
     if not out["loss"]["cvar_alpha"] < 1.0:
         raise ValueError(f"recipe: loss.cvar_alpha must be < 1, got {out['loss']['cvar_alpha']}")
     curriculum = []

@@ -3,14 +3,29 @@
 Every test runs with ``jax_enable_x64`` (finite differences need it) and
 ``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails, on four fake CPU
 devices (``--xla_force_host_platform_device_count=4``).
+
+Compiled programs are shared through JAX's persistent compilation cache in a temporary
+directory of this session (removed at the end; ``JAX_COMPILATION_CACHE_DIR`` set by the user
+wins): the tuner, the falsifier and the notebooks each build their jitted functions afresh,
+and identical programs (same HLO) then compile once per run instead of once per test, on
+every pytest-xdist worker and notebook kernel (they inherit the environment). The cache
+starts empty, so a fresh clone's run still compiles everything once.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 
 # Four CPU devices, so that sharded runs are tested against one device (issue 3).
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
 ).strip()
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: the xdist controller
+    _cache = tempfile.mkdtemp(prefix="agriuav-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

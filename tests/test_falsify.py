@@ -18,13 +18,15 @@ from agriuav_jax.mass import MassProfile
 from agriuav_jax.montecarlo import FamilyConfig
 from agriuav_jax.simulate import batch_rollout
 
+AIRFRAME_MIN = 1.0089  # [kg], 0.9 m̂: the searched airframe may be lighter than m̂
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("falsify") / "out"
     argv = ["falsify", "--family", "drop", "--objective", "z_rmse", "--budget", "40"]
-    argv += ["--starts", "3", "--T", "3", "--seed", "1", "--out", str(out)]
-    assert main(argv) == 0
+    argv += ["--starts", "3", "--T", "3", "--seed", "1", "--airframe-min", str(AIRFRAME_MIN)]
+    assert main(argv + ["--out", str(out)]) == 0
     return out, json.loads((out / "report.json").read_text())
 
 
@@ -39,10 +41,14 @@ def test_bounds_hold_and_the_report_is_complete(run):
             lo, hi = r["bounds"][name]
             assert lo <= v <= hi, (name, v, lo, hi)
     fc = FamilyConfig()
-    for i in range(len(r["values"])):
+    assert r["bounds"]["airframe_mass"] == [AIRFRAME_MIN, fc.m_hat]
+    for i, p in enumerate(r["params"]):
         prof = json.loads((out / "worst" / f"{i:02d}.json").read_text())
         m = np.asarray(prof["masses"])
-        assert np.all(m >= fc.m_hat - 1e-6) and np.all(m <= fc.m_max + 1e-6)
+        assert np.all(m >= AIRFRAME_MIN - 1e-6) and np.all(m <= fc.m_max + 1e-6)
+        # the payload drops onto the airframe: its mass is the profile's last
+        assert abs(m[-1] - p["airframe_mass"]) < 1e-9
+        assert abs(m[0] - m[-1] - p["drop_payload"]) < 1e-9
         assert np.all(np.diff(prof["times"]) >= 0)
     assert (out / "worst_cases.png").stat().st_size > 0
 
@@ -102,6 +108,10 @@ def test_requirement_robustness_reproduces(lmi_gains):
             ["--objective", "z_rmse", "--conditions", "field", "--wind-max", "40"],
             "--wind-max must lie in [0, 30] m/s",
         ),
+        (
+            ["--objective", "z_rmse", "--airframe-min", "2"],
+            "--airframe-min must lie in (0, 1.121] kg",
+        ),
     ],
 )
 def test_bad_arguments_exit_2_naming_the_problem(tmp_path, capsys, extra, message):
@@ -123,7 +133,9 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     sim = ag.SimConfig(T=2.0, save_every=100)
     param = tn.GainParametrization()
     tc = tn.TrainConfig(batch=2, steps=1, heldout_n=2, eval_every=1)
-    cfg = AdversaryConfig(family="drop", starts=2, ascent_steps=2, weight=0.25, seed=3)
+    cfg = AdversaryConfig(
+        family="drop", starts=2, ascent_steps=2, weight=0.25, seed=3, airframe_min=AIRFRAME_MIN
+    )
     ref = ag.Helix()
 
     # the same adversary, alone: its first worst profiles at the seed gains (the adversaries
@@ -142,7 +154,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     assert cost >= (1 + cfg.ascent_steps) * cfg.starts
     np.testing.assert_allclose(values, before)  # deterministic
     box = family_box("drop", sim.T)
-    assert np.all(masses >= FamilyConfig().m_hat - 1e-6)
+    assert np.all(masses >= AIRFRAME_MIN - 1e-6)
     assert np.all(masses <= FamilyConfig().m_hat + box.hi[1] + 1e-6)
     assert np.all((times[:, 1] >= box.lo[0] - 1e-6) & (times[:, 1] <= box.hi[0] + 1e-6))
     sol = batch_rollout(
@@ -155,7 +167,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     )
     np.testing.assert_allclose(np.asarray(sol.metrics.rmse)[:, 2], values, rtol=1e-4)
     fresh = first._search(sim)
-    s0 = np.random.default_rng(cfg.seed).uniform(size=(cfg.starts, 2))
+    s0 = np.random.default_rng(cfg.seed).uniform(size=(cfg.starts, 3))  # time, payload, airframe
     v0 = np.sort(np.asarray(fresh.value(gains, jnp.asarray(s0, fresh.dtype))[1]))[::-1]
     assert values[0] >= v0[0] - 1e-6
 
@@ -184,6 +196,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
         ({"adversary": {"family": "mixed"}}, "adversary.family must be one of"),
         ({"adversary": {"starts": -1}}, "adversary.starts must be >= 0"),
         ({"adversary": {"ascent_steps": 0}}, "adversary.ascent_steps must be >= 1"),
+        ({"adversary": {"airframe_min": 1.5}}, r"adversary.airframe_min must be 0 \(off\)"),
     ],
 )
 def test_bad_adversary_recipes_are_refused(raw, message):

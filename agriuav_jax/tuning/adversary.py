@@ -25,6 +25,7 @@ import numpy as np
 
 from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
+from ..montecarlo import FamilyConfig
 from ..simulate import SimConfig
 
 __all__ = ["AdversaryConfig", "Adversary"]
@@ -35,7 +36,9 @@ class AdversaryConfig:
     """The recipe's ``[adversary]``: ``family`` (step, ramp, spray or drop), ``starts`` (K;
     0 turns the adversary off), ``ascent_steps`` per tuning step (≥ 1), ``weight`` in (0, 1)
     of the worst profiles in the loss, ``step``: the ascent's first step length
-    (normalised box), ``seed``: draws the starts."""
+    (normalised box), ``seed``: draws the starts, ``airframe_min`` [kg]: also search the
+    airframe's mass in [airframe_min, m_hat] (:func:`agriuav_jax.falsify.make_search`;
+    default ``None``: the airframe is m_hat)."""
 
     family: str = "ramp"
     starts: int = 0
@@ -43,6 +46,7 @@ class AdversaryConfig:
     weight: float = 0.5
     step: float = 0.1
     seed: int = 0
+    airframe_min: float | None = None
 
     def __post_init__(self):
         if not (isinstance(self.starts, int) and self.starts >= 0):
@@ -55,6 +59,15 @@ class AdversaryConfig:
             raise ValueError(f"adversary.weight must lie in (0, 1), got {self.weight!r}")
         if not (math.isfinite(self.step) and 0.0 < self.step <= 1.0):
             raise ValueError(f"adversary.step must lie in (0, 1], got {self.step!r}")
+        m_hat = FamilyConfig().m_hat
+        if self.airframe_min is not None and not (
+            isinstance(self.airframe_min, float | int)
+            and math.isfinite(self.airframe_min)
+            and 0.0 < self.airframe_min <= m_hat
+        ):
+            raise ValueError(
+                f"adversary.airframe_min must lie in (0, {m_hat:g}] kg, got {self.airframe_min!r}"
+            )
 
     @property
     def active(self) -> bool:
@@ -62,14 +75,19 @@ class AdversaryConfig:
 
     @classmethod
     def from_recipe(cls, recipe: dict) -> AdversaryConfig:
-        return cls(**recipe["adversary"])
+        """From a validated recipe's ``[adversary]`` (``airframe_min = 0``: off)."""
+        raw = dict(recipe["adversary"])
+        raw["airframe_min"] = raw.get("airframe_min") or None
+        return cls(**raw)
 
 
 class Adversary:
     """The persistent adversary of a tuning run (numpy state; the search compiles once per
     horizon).
 
-    :meth:`worst` moves the starts against the given gains and returns their profiles.
+    :meth:`worst` moves the starts against the given gains and returns their profiles;
+    ``state`` holds the starts between calls (normalised parameters (K, P), ``None`` before
+    the first).
     """
 
     def __init__(
@@ -82,7 +100,9 @@ class Adversary:
         self.reference = reference
         self.conditions = conditions
         self._searches: dict = {}
-        self._s = None  # the starts' normalised parameters (K, P), kept between steps
+        # the starts' normalised parameters (K, P) in [0, 1], kept between steps (a tuning
+        # checkpoint saves and restores it)
+        self.state: np.ndarray | None = None
         self.grad_cost: float | None = None
 
     def _search(self, config: SimConfig):
@@ -96,6 +116,7 @@ class Adversary:
                 reference=self.reference,
                 config=config,
                 conditions=self.conditions,
+                airframe_min=self.cfg.airframe_min,
             )
         return self._searches[config]
 
@@ -109,16 +130,16 @@ class Adversary:
         from ..falsify import Ascent
 
         search = self._search(config)
-        if self._s is None:
+        if self.state is None:
             rng = np.random.default_rng(self.cfg.seed)
-            self._s = rng.uniform(size=(self.cfg.starts, len(search.box.names)))
+            self.state = rng.uniform(size=(self.cfg.starts, len(search.box.names)))
         first = grad = None
         if self.grad_cost is None:  # measured once, at the first step
-            self.grad_cost, (first, grad) = search.measure(gains, self._s)
-        asc = Ascent(search, gains, self._s, first, grad, self.cfg.step)
+            self.grad_cost, (first, grad) = search.measure(gains, self.state)
+        asc = Ascent(search, gains, self.state, first, grad, self.cfg.step)
         for _ in range(self.cfg.ascent_steps):
             asc.step(gains)
-        self._s = asc.best_s
+        self.state = asc.best_s
         order = np.argsort(-np.nan_to_num(asc.best_exact, nan=-np.inf))
         times, masses = search.profiles(jax.numpy.asarray(asc.best_s, search.dtype))
         wind = None

@@ -199,7 +199,7 @@ def train(
         start, factor, best_heldout = st["step"], st["factor"], st["best_heldout"]
         history.rows, rollouts = st["history"], st["rollouts"]
         if adversary is not None and st.get("adversary_s") is not None:
-            adversary._s = np.asarray(st["adversary_s"], float)
+            adversary.state = np.asarray(st["adversary_s"], float)
     else:
         h_loss, h_div, h_rmse = evaluate(theta)
         best_heldout, best_theta = h_loss, theta
@@ -302,8 +302,8 @@ def train(
                     "recipe_id": recipe_id,
                     "adversary_s": (
                         None
-                        if adversary is None or adversary._s is None
-                        else np.asarray(adversary._s).tolist()
+                        if adversary is None or adversary.state is None
+                        else np.asarray(adversary.state).tolist()
                     ),
                 },
             )
