@@ -123,8 +123,10 @@ def main() -> None:
         per_seed = sum(
             a < m for a, m in zip(worst["adversarial", f], worst["mean only", f], strict=True)
         )
+        r = 1 - wa / wm
         lines.append(
-            f"- {f}: adversarial worst case {1 - wa / wm:.1%} below the mean-only gains' "
+            f"- {f}: adversarial worst case {abs(r):.1%} {'below' if r >= 0 else 'above'} the "
+            f"mean-only gains' "
             f"({wa:.4f} vs {wm:.4f} m; lower in {per_seed} of {args.seeds} seeds)."
         )
     lines.append(
