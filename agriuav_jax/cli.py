@@ -717,10 +717,6 @@ def cmd_tune(args) -> int:
             )
             return 3
     digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
-    if adv_cfg.active and not recipe["adversary"]["airframe_min"]:  # the digest before the key
-        digest_of["adversary"] = {
-            k: v for k, v in recipe["adversary"].items() if k != "airframe_min"
-        }
     rid = tuning.recipe_digest(
         {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}
     )
