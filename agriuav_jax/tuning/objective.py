@@ -96,8 +96,8 @@ def minibatch_keys(seed: int, n: int) -> jax.Array:
 
 
 def _objective(seed_gains, param, loss_cfg, config, reference, params, conditions=IDEAL):
-    """The un-jitted ``objective(θ, times, masses, keys) -> (loss, aux)`` of
-    :func:`make_objective`."""
+    """The un-jitted ``objective(θ, times, masses, keys=None, wind=None) -> (loss, aux)``
+    of :func:`make_objective`."""
 
     def objective(theta, times, masses, keys=None, wind=None):
         gains = param.gains(seed_gains, theta)
