@@ -37,6 +37,7 @@ import numpy as np
 from . import montecarlo as mc
 from .conditions import IDEAL, Conditions, conditions_to_dict
 from .controllers import Gains
+from .flight import controller_of
 from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
 from .mass import MassProfile
 from .metrics import Metrics
@@ -80,9 +81,14 @@ class Campaign:
 
 
 def gains_digest(gains: Gains) -> str:
-    """SHA-256 of the gains as float64 (K_pid then K_ts): equal gains, equal digest."""
+    """SHA-256 of the gains as float64 (their leaves in order: K_pid then K_ts for ``paper``,
+    whose digest is the one of every release before the controller registry; another
+    controller's name goes first): equal gains, equal digest."""
     h = hashlib.sha256()
-    for a in (gains.K_pid, gains.K_ts):
+    name = controller_of(gains).name
+    if name != "paper":
+        h.update(name.encode())
+    for a in jax.tree.leaves(gains):
         h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
     return h.hexdigest()
 

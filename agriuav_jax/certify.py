@@ -37,6 +37,7 @@ from . import margins
 from .conditions import IDEAL, Conditions, conditions_to_dict
 from .controllers import Gains
 from .dynamics import mixer_matrix
+from .flight import controller_of
 from .params import UAVParams
 
 __all__ = ["Requirements", "certify", "common_lyapunov", "OMEGA"]
@@ -282,7 +283,9 @@ def certify(
         raise ValueError(f"mass_range must satisfy 0 < lo < hi [kg], got {mass_range}")
     if not (isinstance(n_masses, int) and n_masses >= 2):
         raise ValueError(f"n_masses must be an integer >= 2, got {n_masses!r}")
-    loop = lin.closed_loop(conditions=conditions, params=params, dt=dt)
+    loop = lin.closed_loop(
+        conditions=conditions, params=params, dt=dt, controller=controller_of(gains).name
+    )
     masses = np.linspace(lo, hi, n_masses)
     rows, As, omega = [], [], None
     for m in masses:

@@ -161,6 +161,7 @@ def position_control(
     vel: Array,
     reference: tuple[Array, Array, Array],
     integral: Array,
+    mass: Array | None = None,
 ) -> tuple[Array, Array]:
     """PID position loop (eq. 32–34, corrected per SPEC §6 and §9.6–9.7).
 
@@ -168,9 +169,13 @@ def position_control(
     each (3, *batch) or broadcastable to it; ``integral`` (3, *batch) ``∫e`` [m s]; ``K_pid``
     (3, 9) or (3, 9, *batch).
 
+    ``mass`` (*batch) [kg]: the mass the thrust is computed for, default the nominal
+    ``m_hat`` (the paper: the true mass is the unknown disturbance); an online estimate
+    (:mod:`agriuav_jax.flight.mass_estimator`) goes here.
+
     **Returns:** ``(U1 (*batch) [N], euler_ref (3, *batch) [rad])`` with ``psi_ref = 0``.
-    Uses the nominal mass ``m_hat``: the true mass is the unknown disturbance.
     """
+    m = params.m_hat if mass is None else mass
     p_ref, v_ref, a_ref = reference
     e, ed = pos - p_ref, vel - v_ref
     xi = jnp.stack([e[0], ed[0], e[1], ed[1], e[2], ed[2], integral[0], integral[1], integral[2]])
@@ -179,8 +184,8 @@ def position_control(
     az_g = jnp.maximum(a[2] + params.g, cfg.min_vertical_accel)  # a_z + g kept positive
     psi_ref = jnp.zeros_like(ax)
     c, s = jnp.cos(psi_ref), jnp.sin(psi_ref)
-    u1 = params.m_hat * jnp.sqrt(ax * ax + ay * ay + az_g * az_g)
-    sin_phi = params.m_hat * (ax * s - ay * c) / u1
+    u1 = m * jnp.sqrt(ax * ax + ay * ay + az_g * az_g)
+    sin_phi = m * (ax * s - ay * c) / u1
     sin_lim = math.sin(cfg.tilt_max)
     phi_ref = _math.asin(jnp.clip(sin_phi, -sin_lim, sin_lim))
     theta_ref = jnp.clip(_math.atan2(ax * c + ay * s, az_g), -cfg.tilt_max, cfg.tilt_max)

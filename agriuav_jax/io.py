@@ -19,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import Gains
+from .flight import CONTROLLERS, DEFAULT, controller_of, get_controller
 
 __all__ = [
+    "GAINS_METADATA",
     "gains_to_dict",
     "save_gains",
     "load_gains",
@@ -37,12 +38,16 @@ __all__ = [
 ]
 
 
-def gains_to_dict(gains: Gains, certificates: dict | None = None) -> dict:
-    """``{"K_pid": 3×9, "K_ts": 8×3×9, "certificate": {...}}`` as nested lists (SI units)."""
-    out = {
-        "K_pid": np.asarray(gains.K_pid, dtype=float).tolist(),
-        "K_ts": np.asarray(gains.K_ts, dtype=float).tolist(),
-    }
+#: Keys of a gains file that are not parameters: the controller's name and what tools add.
+GAINS_METADATA = ("controller", "certificate", "closed_loop_certificate", "tuning")
+
+
+def gains_to_dict(gains, certificates: dict | None = None) -> dict:
+    """``{"controller": NAME, <its fields>, "certificate": {...}}`` as nested lists (SI
+    units): for ``paper`` the fields are ``K_pid`` (3×9) and ``K_ts`` (8×3×9); every
+    controller's are in ``docs/controllers.md``."""
+    fsw = controller_of(gains)
+    out = {"controller": fsw.name, **fsw.to_dict(gains)}
     if certificates is not None:
         out["certificate"] = {
             k: (v.to_dict() if hasattr(v, "to_dict") else v) for k, v in certificates.items()
@@ -128,27 +133,9 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
     _atomic_write(Path(path), write)
 
 
-def save_gains(path: str | os.PathLike, gains: Gains, certificates: dict | None = None) -> None:
+def save_gains(path: str | os.PathLike, gains, certificates: dict | None = None) -> None:
     """Write gains (and their certificates) in the ``agriuav synthesize`` JSON format."""
     write_json(path, gains_to_dict(gains, certificates))
-
-
-def _array_field(data: dict, key: str, shape: tuple[int, ...], path) -> np.ndarray:
-    if key not in data:
-        raise ValueError(f"gains file {path}: missing field {key!r} (shape {shape})")
-    try:
-        arr = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"gains file {path}: field {key!r} must be numbers of shape {shape}"
-        ) from exc
-    if arr.shape != shape:
-        raise ValueError(
-            f"gains file {path}: field {key!r} must have shape {shape}, got {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"gains file {path}: field {key!r} has non-finite entries")
-    return arr
 
 
 def read_text_file(path: str | os.PathLike, what: str) -> str:
@@ -180,20 +167,27 @@ def _read_json(path: Path, what: str):
         raise ValueError(f"{what} {path} is not valid JSON{hint}: {exc}") from None
 
 
-def load_gains(path: str | os.PathLike) -> Gains:
-    """Read a gains JSON file written by :func:`save_gains` (or by hand).
+def load_gains(path: str | os.PathLike):
+    """Read a gains JSON file written by :func:`save_gains` (or by hand): the parameters of
+    the controller its ``"controller"`` field names (default ``"paper"``, as in every file
+    written before the registry), e.g. :class:`~agriuav_jax.controllers.Gains`.
 
-    **Raises:** ``ValueError`` naming the field when the file is not JSON, a field is missing,
-    has the wrong shape, or holds non-finite numbers.
+    **Raises:** ``ValueError`` naming the field when the file is not JSON, names an unknown
+    controller, or a field is missing, extra, of the wrong shape, non-finite or out of range.
     """
     path = Path(path)
     data = _read_json(path, "gains file")
+    where = f"gains file {path}"
     if not isinstance(data, dict):
-        raise ValueError(f"gains file {path}: expected a JSON object with 'K_pid' and 'K_ts'")
-    return Gains(
-        K_pid=_array_field(data, "K_pid", (3, 9), path),
-        K_ts=_array_field(data, "K_ts", (8, 3, 9), path),
-    )
+        raise ValueError(f"{where}: expected a JSON object with 'K_pid' and 'K_ts'")
+    name = data.get("controller", DEFAULT)
+    if not isinstance(name, str) or name not in CONTROLLERS:
+        raise ValueError(
+            f"{where}: field 'controller' = {name!r} is not a registered controller "
+            f"({', '.join(sorted(CONTROLLERS))})"
+        )
+    fields = {k: v for k, v in data.items() if k not in GAINS_METADATA}
+    return get_controller(name).from_dict(fields, where)
 
 
 def load_mass_profile(path: str | os.PathLike):

@@ -35,6 +35,7 @@ from jax.flatten_util import ravel_pytree
 
 from .conditions import IDEAL, Conditions, schedule
 from .controllers import Gains
+from .flight import PAPER, controller_of, get_controller
 from .mass import MassProfile
 from .params import UAVParams
 from .simulate import SimConfig, initial_state, make_stepper
@@ -137,11 +138,14 @@ def closed_loop(
     reference=None,
     dt: float = 1e-3,
     periods: int = 1,
+    controller: str = "paper",
 ) -> ClosedLoop:
     """The hyperperiod map of the closed loop under ``conditions`` (noise and turbulence
     removed, :func:`analysis_conditions`), hovering at ``reference`` (default ``Hover()``)
     at constant mass, integration step ``dt`` [s], composed over ``periods`` hyperperiods
-    (default 1; more only to check that lifting a loop does not change its margins).
+    (default 1; more only to check that lifting a loop does not change its margins), with
+    the registered ``controller`` (its state, estimators included, is part of ``z``; the
+    loop's functions then take that controller's parameters as ``gains``).
     Cached: one compiled program per setting.
 
     **Raises:** ``ValueError`` for conditions whose rates do not fit ``dt``.
@@ -150,11 +154,13 @@ def closed_loop(
 
     if not (isinstance(periods, int) and periods >= 1):
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
-    return _closed_loop(analysis_conditions(conditions), params, reference or Hover(), dt, periods)
+    fsw = get_controller(controller)
+    cond = analysis_conditions(conditions)
+    return _closed_loop(cond, params, reference or Hover(), dt, periods, fsw)
 
 
 @functools.lru_cache(maxsize=32)
-def _closed_loop(cond, params, reference, dt, periods=1) -> ClosedLoop:
+def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoop:
     from .dynamics import mixer_matrix
 
     H = hyperperiod(cond, dt) * periods
@@ -184,18 +190,15 @@ def _closed_loop(cond, params, reference, dt, periods=1) -> ClosedLoop:
         st = carry(mass, gains, jnp.ones(4))
         c0 = st.carry0
         dtype = c0.state.dtype
-        # speeds that carry the mass, integrals that ask the controller for that thrust
+        # speeds that carry the mass, a controller state that asks for that thrust
         hover = jnp.sqrt(mass * params.g / (4.0 * params.b)).astype(dtype)
-        a_z = params.g * (mass / params.m_hat - 1.0)
-        K_i = jnp.asarray(gains.K_pid)[:, 6:9]
-        integral = jnp.linalg.lstsq(K_i, jnp.stack([0.0 * a_z, 0.0 * a_z, a_z]))[0]
         c0 = c0._replace(
-            ctrl=c0.ctrl._replace(pos_integral=integral.astype(dtype)),
+            ctrl=fsw.trim_guess(gains, params, mass, c0.ctrl),
             speeds=jnp.full((4,), hover, dtype),
         )
         if c0.field is not None:
             f = c0.field
-            hold = (jnp.asarray(mass * params.g, dtype), f.hold[1], f.hold[2])
+            hold = (fsw.hover_setpoint(gains, params, mass, (), dtype), f.hold[1])
             rotor = None if f.rotor is None else jnp.full((4,), hover, dtype)
             c0 = c0._replace(field=f._replace(hold=hold, rotor=rotor))
         return c0
@@ -203,7 +206,7 @@ def _closed_loop(cond, params, reference, dt, periods=1) -> ClosedLoop:
     def dynamic(c):
         return _split(c._replace(k=None, acc=None))
 
-    probe = guess_tree(1.0, Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9))))
+    probe = guess_tree(1.0, fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9)))))
     floats0, _ = dynamic(probe)
     _, unravel = ravel_pytree(floats0)
 
@@ -346,7 +349,7 @@ def decay_rate(gains: Gains, mass, loop: ClosedLoop | None = None) -> jax.Array:
     differentiated, carries the trim's dependence on the gains (:func:`_trim_step`).
     Forward mode (``jax.jacfwd``) is the quicker here for a few tuned parameters.
     """
-    loop = closed_loop() if loop is None else loop
+    loop = closed_loop(controller=controller_of(gains).name) if loop is None else loop
     z = _trim_step(loop, mass, gains)
     A = jacobian(loop, z, mass, gains)
     return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period

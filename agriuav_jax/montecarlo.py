@@ -359,7 +359,7 @@ def iter_chunks(
     schedule(conditions, config.dt)
     mesh = make_mesh() if mesh is None else mesh
     dtype = np.dtype(jnp.result_type(float))
-    gains = Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
+    gains = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
     x0 = initial_state(reference, dtype)
     runner = _sharded_runner(config, mesh, block)
     sharding = NamedSharding(mesh, P("batch"))

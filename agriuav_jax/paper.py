@@ -7,6 +7,8 @@ so both the paper's behaviour and the default (recovering) one are reproduced.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,7 +28,7 @@ __all__ = ["without_integral", "run_scenarios", "metrics_table", "TABLE_COLUMNS"
 def without_integral(gains: Gains) -> Gains:
     """The same gains with the position loop's integral columns (eq. 34, columns 7–9) zeroed."""
     k = jnp.asarray(gains.K_pid)
-    return Gains(K_pid=k.at[..., 6:9].set(0.0), K_ts=gains.K_ts)
+    return dataclasses.replace(gains, K_pid=k.at[..., 6:9].set(0.0))
 
 
 def run_scenarios(

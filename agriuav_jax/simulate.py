@@ -25,14 +25,7 @@ from jax import Array
 from . import estimator, sensors
 from .actuators import with_motor_lag
 from .conditions import IDEAL, Conditions, schedule, with_mean_wind
-from .controllers import (
-    ControllerConfig,
-    ControllerState,
-    Gains,
-    _wrap_angle,
-    attitude_control,
-    position_control,
-)
+from .controllers import ControllerConfig, Gains, _wrap_angle
 from .dynamics import (
     allocate,
     euler,
@@ -46,6 +39,7 @@ from .dynamics import (
     to_euler_state,
     to_quat_state,
 )
+from .flight import AttitudeInput, PositionInput, controller_of
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .noise import rollout_keys
@@ -132,7 +126,9 @@ class Solution(NamedTuple):
 
     - ``t``: (S,) sample times [s], ``0 .. T`` every ``save_every * dt``.
     - ``state``: (S, 12) states (SPEC §2 order); ``ref``: (S, 3) reference positions [m].
-    - ``mass``: (S,) true mass [kg]; ``rotor_speeds``: (S, 4) rotor speeds at t [rad/s]:
+    - ``mass``: (S,) true mass [kg]; ``mass_estimate``: (S,) the mass the flight software
+      believes [kg] (its online estimate, or m̂ for a controller without one), as a
+      position-loop update left it; ``rotor_speeds``: (S, 4) rotor speeds at t [rad/s]:
       under motor lag the rotors' own state, else the command held over the step before t
       (hover at t = 0).
     - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
@@ -146,12 +142,13 @@ class Solution(NamedTuple):
     rotor_speeds: Array
     metrics: Metrics
     final_state: Array
+    mass_estimate: Array
 
 
 class _Field(NamedTuple):
     """Carry of the field stages (absent parts are ``None``; nothing at all under ideal)."""
 
-    hold: tuple  # (U1 (*batch) [N], Theta_ref (3, *batch) [rad], saturated (*batch)), ZOH
+    hold: tuple  # (the controller's setpoint pytree, saturated (*batch) bool), held (ZOH)
     wind: Array | None  # shape=(5, *batch), Dryden filter states
     sens: sensors.SensorState | None
     est: estimator.KalmanState | None
@@ -161,7 +158,7 @@ class _Field(NamedTuple):
 class _Carry(NamedTuple):
     k: Array  # shape=(), dtype=int32, step index
     state: Array  # shape=(12, *batch)
-    ctrl: ControllerState  # fields (3, *batch)
+    ctrl: object  # the controller's state pytree (flight.Controller.init), batch last
     speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
     field: _Field | None
@@ -182,11 +179,12 @@ class Stepper(NamedTuple):
     to_public: Callable  # internal state -> (12, *batch) Euler state
     applied_speeds: Callable  # carry -> (4, *batch) rotor speeds at its time [rad/s]
     ref_at: Callable  # t -> (p_ref, v_ref, a_ref), each (3, *batch)
+    mass_belief: Callable  # carry -> (*batch) the mass the flight software believes [kg]
 
 
 def make_stepper(
     params: UAVParams,
-    gains: Gains,
+    gains,
     times: Array,
     masses: Array,
     reference,
@@ -197,12 +195,16 @@ def make_stepper(
     wrench_map: Callable | None = None,
 ) -> Stepper:
     """The simulator's closed-loop step, batch last: ``x0`` (12, *batch), ``times``/``masses``
-    (K, *batch), gains shared or with trailing batch axes, ``keys`` (*batch) PRNG keys (for
-    noise and turbulence).
+    (K, *batch), gains (any registered controller's parameters,
+    :func:`agriuav_jax.flight.controller_of`) shared or with trailing batch axes, ``keys``
+    (*batch) PRNG keys (for noise and turbulence).
 
-    One step is the pipeline environment (wind) → sense → estimate → control → actuate →
-    integrate → record; under ideal conditions the field stages are absent (static).
-    ``wrench_map(u, k)`` (default none) maps the controllers' wanted wrench (4, *batch) at
+    One step is the pipeline environment (wind) → sense → flight software (estimate →
+    position loop → attitude loop → mixer) → actuate → integrate → record; under ideal
+    conditions the field stages are absent (static) and both loops run on the true state.
+    The controller is a :class:`~agriuav_jax.flight.Controller`, called through its
+    interface at the loops' rates: the stepper never branches on which one runs.
+    ``wrench_map(u, k)`` (default none) maps the controller's wanted wrench (4, *batch) at
     step ``k`` (int32 scalar) to the one the mixer receives: the point where
     :mod:`agriuav_jax.linearize` breaks the loop (and injects a step-indexed wrench).
     """
@@ -211,6 +213,7 @@ def make_stepper(
     col = (1,) * len(batch_shape)  # reference vectors broadcast against (3, *batch)
     dt = config.dt
     ccfg, mcfg = config.controller, config.metrics
+    fsw = controller_of(gains)
     dt_ctrl = dt * config.control_every
     mix_inv = mixer_inverse(params)
     inv_hover2 = 4.0 * params.b / (params.m_hat * params.g)  # 1 / w_hover²
@@ -247,99 +250,85 @@ def make_stepper(
     if turbulent:
         filt = jax.tree.map(lambda x: jnp.asarray(x, dtype), wind_filter(cond.wind, dt))
     kalman = cond.estimator.kind == "kalman"
+    accelerometer = kalman or fsw.needs_accel
     dt_pos, dt_att = dt * sched.position, dt * sched.attitude
-    lim_p, lim_a = ccfg.pos_integral_limit, ccfg.att_integral_limit
     to_mixer = (lambda u, k: u) if wrench_map is None else wrench_map
 
-    def premise_excess(ang_rate):
-        return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
-            ccfg.premise_min - ang_rate, 0.0
-        )
+    def applied_speeds(c: _Carry) -> Array:
+        return c.field.rotor if cond.motor.lag else c.speeds
 
-    def control_ideal(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
-        """Controllers on the true state at every step (or every control_every): SPEC §6."""
-        u1, ang_ref = position_control(
-            params, ccfg, gains.K_pid, pos, vel, ref, c.ctrl.pos_integral
+    def exact_accel(c: _Carry, mass, wind):
+        """The true acceleration (3, *batch) [m/s²] at the step's start (an ideal
+        accelerometer), only for a controller that reads one."""
+        if not fsw.needs_accel:
+            return None
+        return deriv(params, c.state, applied_speeds(c), mass, wind)[3:6]
+
+    def control_ideal(c: _Carry, ref, pos, vel, ang, ang_rate, rates, accel):
+        """The flight software on the true state at every step (or every control_every)."""
+        ctrl, sp = fsw.position(
+            gains, params, ccfg, c.ctrl, PositionInput(pos, vel, accel), ref, dt_ctrl
         )
-        torque, ang_err, out_of_box = attitude_control(
-            ccfg, gains.K_ts, ang, rates, ang_ref, c.ctrl.att_integral, ang_rate
+        ctrl, wrench = fsw.attitude(
+            gains, params, ccfg, ctrl, sp, AttitudeInput(ang, rates, ang_rate), dt_ctrl
         )
-        speeds, saturated = allocate(
-            params, to_mixer(jnp.concatenate([u1[None], torque]), c.k), mix_inv
-        )
-        err = pos - ref[0]
-        ctrl = ControllerState(
-            pos_integral=jnp.clip(c.ctrl.pos_integral + err * dt_ctrl, -lim_p, lim_p),
-            att_integral=jnp.clip(c.ctrl.att_integral + ang_err * dt_ctrl, -lim_a, lim_a),
-        )
+        speeds, saturated = allocate(params, to_mixer(wrench, c.k), mix_inv)
         if config.control_every > 1:
             run = (c.k % config.control_every) == 0
             speeds = jnp.where(run, speeds, c.speeds)
             ctrl = jax.tree.map(lambda new, old: jnp.where(run, new, old), ctrl, c.ctrl)
             saturated = saturated & run
-            out_of_box = out_of_box & run
-        return speeds, saturated, out_of_box, ang_err, ctrl, c.field
+        return speeds, saturated, sp, ctrl, c.field
 
-    def position_update(c: _Carry, f: _Field, ctrl, ref, pos, vel):
-        """sense (GNSS, accelerometer) → estimate → PID, at a position-loop update."""
+    def position_update(c: _Carry, f: _Field, ctrl, ref, pos, vel, accel):
+        """sense (GNSS, accelerometer) → estimate → position loop, at a position update."""
         sens, est = f.sens, f.est
         p_est, v_est = pos, vel
         if cond.sensing:
             fix, sens = sensors.gnss_fix(cond, sched, sens, pos, vel, keys, c.k)
             p_est, v_est = fix[0:3], fix[3:6]
-            if kalman:
+            if accelerometer:
                 acc_m, sens = sensors.accelerometer(cond, sched, sens, vel, keys, c.k, dt)
+                accel = acc_m if fsw.needs_accel else None
+            if kalman:
                 est = estimator.kalman_update(cond, sched, est, acc_m, sens.pending, c.k, dt)
                 p_est, v_est = est.x[0], est.x[1]
-        u1, ang_ref = position_control(
-            params, ccfg, gains.K_pid, p_est, v_est, ref, ctrl.pos_integral
+        ctrl, sp = fsw.position(
+            gains, params, ccfg, ctrl, PositionInput(p_est, v_est, accel), ref, dt_pos
         )
-        ctrl = ctrl._replace(
-            pos_integral=jnp.clip(ctrl.pos_integral + (p_est - ref[0]) * dt_pos, -lim_p, lim_p)
-        )
-        return ctrl, f._replace(hold=(u1, ang_ref, f.hold[2]), sens=sens, est=est)
+        return ctrl, f._replace(hold=(sp, f.hold[1]), sens=sens, est=est)
 
-    def attitude_update(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
-        """(position update when due) → IMU → PDC → mixer, at an attitude-loop update."""
+    def attitude_update(c: _Carry, ref, pos, vel, ang, ang_rate, rates, accel):
+        """(position update when due) → IMU → attitude loop → mixer, at an attitude update."""
         f, ctrl = c.field, c.ctrl
         if sched.position == sched.attitude:
-            ctrl, f = position_update(c, f, ctrl, ref, pos, vel)
+            ctrl, f = position_update(c, f, ctrl, ref, pos, vel, accel)
         else:
             ctrl, f = jax.lax.cond(
                 c.k % sched.position == 0,
-                lambda a: position_update(c, a[1], a[0], ref, pos, vel),
+                lambda a: position_update(c, a[1], a[0], ref, pos, vel, accel),
                 lambda a: a,
                 (ctrl, f),
             )
-        u1, ang_ref, _ = f.hold
+        sp = f.hold[0]
         ang_m, rates_m, ang_rate_m = sensors.imu(cond, ang, rates, ang_rate, keys, c.k)
-        torque, ang_err, _ = attitude_control(
-            ccfg, gains.K_ts, ang_m, rates_m, ang_ref, ctrl.att_integral, ang_rate_m
+        ctrl, wrench = fsw.attitude(
+            gains, params, ccfg, ctrl, sp, AttitudeInput(ang_m, rates_m, ang_rate_m), dt_att
         )
-        ctrl = ctrl._replace(
-            att_integral=jnp.clip(ctrl.att_integral + ang_err * dt_att, -lim_a, lim_a)
-        )
-        speeds, saturated = allocate(
-            params, to_mixer(jnp.concatenate([u1[None], torque]), c.k), mix_inv
-        )
-        return speeds, ctrl, f._replace(hold=(u1, ang_ref, saturated))
+        speeds, saturated = allocate(params, to_mixer(wrench, c.k), mix_inv)
+        return speeds, ctrl, f._replace(hold=(sp, saturated))
 
-    def control_field(c: _Carry, ref, pos, vel, ang, ang_rate, rates):
-        """Multi-rate controllers on what the sensors and the estimator give (ZOH)."""
-        args = (ref, pos, vel, ang, ang_rate, rates)
+    def control_field(c: _Carry, *truth):
+        """The multi-rate flight software on what the sensors and the estimator give (ZOH)."""
         if sched.attitude == 1:
-            speeds, ctrl, f = attitude_update(c, *args)
+            speeds, ctrl, f = attitude_update(c, *truth)
         else:
             speeds, ctrl, f = jax.lax.cond(
                 c.k % sched.attitude == 0,
-                lambda: attitude_update(c, *args),
+                lambda: attitude_update(c, *truth),
                 lambda: (c.speeds, c.ctrl, c.field),
             )
-        # metrics judge the true attitude against the held reference
-        ang_ref = f.hold[1]
-        ang_err = (ang - ang_ref).at[2].set(_wrap_angle(ang[2] - ang_ref[2]))
-        out_of_box = jnp.any((ang_rate < ccfg.premise_min) | (ang_rate > ccfg.premise_max), axis=0)
-        return speeds, f.hold[2], out_of_box, ang_err, ctrl, f
+        return speeds, f.hold[1], f.hold[0], ctrl, f
 
     def step(c: _Carry, _) -> tuple[_Carry, None]:
         t = c.k.astype(dtype) * dt
@@ -347,7 +336,6 @@ def make_stepper(
         ref = ref_at(t)
         pos, vel = c.state[0:3], c.state[3:6]
         ang, ang_rate, tilt_cos, rates = attitude_of(c.state)
-        truth = (ref, pos, vel, ang, ang_rate, rates)
 
         # environment: the air's velocity over the step (wind.py)
         wind = None
@@ -356,14 +344,20 @@ def make_stepper(
             wind, wind_state = wind_step(cond, filt, f.wind, keys, c.k, t)
             f = f._replace(wind=wind_state)
             c = c._replace(field=f)
-        # sense → estimate → control (sensors.py, estimator.py, controllers.py; SPEC §6)
+        # sense → flight software (sensors.py, estimator.py, flight/; SPEC §6)
+        truth = (ref, pos, vel, ang, ang_rate, rates, exact_accel(c, mass, wind))
         control = control_field if field else control_ideal
-        speeds, saturated, out_of_box, ang_err, ctrl, f = control(c, *truth)
+        speeds, saturated, sp, ctrl, f = control(c, *truth)
 
-        # record (metrics.py, SPEC §7)
+        # record (metrics.py, SPEC §7): the true attitude against the one asked for
+        ang_ref = fsw.attitude_reference(sp)
+        ang_err = (ang - ang_ref).at[2].set(_wrap_angle(ang[2] - ang_ref[2]))
+        out_of_box = jnp.any((ang_rate < ccfg.premise_min) | (ang_rate > ccfg.premise_max), axis=0)
+        if not field and config.control_every > 1:
+            out_of_box = out_of_box & ((c.k % config.control_every) == 0)
         err = pos - ref[0]
         w2_rel = speeds * speeds * inv_hover2 - 1.0
-        excess = premise_excess(ang_rate)
+        excess = premise_excess(ccfg, ang_rate)
         acc = accumulate(
             c.acc,
             mcfg,
@@ -409,18 +403,13 @@ def make_stepper(
             f = f._replace(rotor=jnp.where(acc.diverged[None], f.rotor, rotor))
         return _Carry(c.k + 1, new, ctrl, speeds, acc, f), None
 
-    def applied_speeds(c: _Carry) -> Array:
-        return c.field.rotor if cond.motor.lag else c.speeds
-
     hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
-    zeros3 = jnp.zeros((3,) + batch_shape, dtype)
     field0 = None
     if field:
         hover_speeds = jnp.full((4,) + batch_shape, hover, dtype)
         field0 = _Field(
             hold=(
-                jnp.full(batch_shape, params.m_hat * params.g, dtype),
-                zeros3,
+                fsw.hover_setpoint(gains, params, params.m_hat, batch_shape, dtype),
                 jnp.zeros(batch_shape, bool),
             ),
             wind=init_wind_state(filt, keys, dtype) if turbulent else None,
@@ -431,14 +420,23 @@ def make_stepper(
     carry0 = _Carry(
         k=jnp.zeros((), jnp.int32),
         state=to_internal(x0),
-        ctrl=ControllerState(
-            jnp.zeros((3,) + batch_shape, dtype), jnp.zeros((3,) + batch_shape, dtype)
-        ),
+        ctrl=fsw.init(gains, params, batch_shape, dtype),
         speeds=jnp.full((4,) + batch_shape, hover, dtype),
         acc=init_accumulator(dtype, config.T, batch_shape),
         field=field0,
     )
-    return Stepper(carry0, step, to_public, applied_speeds, ref_at)
+
+    def mass_belief(c: _Carry) -> Array:
+        return fsw.mass_belief(gains, params, c.ctrl)
+
+    return Stepper(carry0, step, to_public, applied_speeds, ref_at, mass_belief)
+
+
+def premise_excess(ccfg: ControllerConfig, ang_rate: Array) -> Array:
+    """How far each premise (3, *batch) [rad/s] is outside the fuzzy box (0 inside)."""
+    return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
+        ccfg.premise_min - ang_rate, 0.0
+    )
 
 
 def _rollout(
@@ -454,13 +452,18 @@ def _rollout(
 ) -> Solution:
     """The rollout in the batch-last layout (:func:`make_stepper`); outputs keep it."""
     dtype, dt = x0.dtype, config.dt
-    carry0, step, to_public, applied_speeds, ref_at = make_stepper(
+    carry0, step, to_public, applied_speeds, ref_at, belief = make_stepper(
         params, gains, times, masses, reference, x0, config, cond, keys
     )
 
     def block(c: _Carry, _) -> tuple[_Carry, tuple]:
         t = c.k.astype(dtype) * dt
-        sample = (to_public(c.state), evaluate_kfirst(times, masses, t), applied_speeds(c))
+        sample = (
+            to_public(c.state),
+            evaluate_kfirst(times, masses, t),
+            applied_speeds(c),
+            belief(c),
+        )
         body = jax.checkpoint(step) if config.checkpoint else step
         run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
         if config.checkpoint:
@@ -468,7 +471,7 @@ def _rollout(
         return run(c), sample
 
     n_blocks = config.n_steps // config.save_every
-    last, (states, masses_s, speeds) = jax.lax.scan(block, carry0, None, length=n_blocks)
+    last, (states, masses_s, speeds, beliefs) = jax.lax.scan(block, carry0, None, length=n_blocks)
     t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)
     refs = jax.vmap(lambda t: reference(t)[0].astype(dtype))(t_s)  # (S, 3), shared
     t_end = jnp.asarray(config.T, dtype)
@@ -483,6 +486,7 @@ def _rollout(
         rotor_speeds=append(speeds, applied_speeds(last)),
         metrics=metrics,
         final_state=final,
+        mass_estimate=append(beliefs, belief(last)),
     )
 
 
@@ -497,6 +501,7 @@ def _batch_first(sol: Solution, batch: int) -> Solution:
         rotor_speeds=move(sol.rotor_speeds),
         metrics=jax.tree.map(move, sol.metrics),
         final_state=move(sol.final_state),
+        mass_estimate=move(sol.mass_estimate),
     )
 
 
@@ -530,8 +535,8 @@ def batch_rollout(
         x0 = jnp.broadcast_to(x0[:, None], (12, batch))
     else:
         x0 = last(x0)
-    if gains.K_pid.ndim == 3:
-        gains = Gains(K_pid=last(gains.K_pid), K_ts=last(gains.K_ts))
+    if jnp.ndim(gains.K_pid) == 3:  # per-rollout parameters: batch last, as the state
+        gains = jax.tree.map(last, gains)
     sol = _rollout(
         params,
         gains,
@@ -567,8 +572,9 @@ def batch_rollout_in_winds(
 _simulate_batch = jax.jit(batch_rollout, static_argnames=("config",))
 
 
-def _as_gains(gains: Gains, dtype) -> Gains:
-    return Gains(K_pid=jnp.asarray(gains.K_pid, dtype), K_ts=jnp.asarray(gains.K_ts, dtype))
+def _as_gains(gains, dtype):
+    """Every leaf of a controller's parameters as an array of ``dtype``."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
 
 
 def simulate(
@@ -652,11 +658,8 @@ def simulate_batch(
     )
 
 
-def check_gains_shape(gains: Gains, *, batched: bool, batch: int | None = None) -> None:
-    """Raise ``ValueError`` naming the field unless the gains have the shapes of :class:`Gains`
-    (with a leading batch axis of size ``batch`` when ``batched``)."""
-    lead = (batch,) if batched else ()
-    if jnp.shape(gains.K_pid) != lead + (3, 9):
-        raise ValueError(f"K_pid must have shape {lead + (3, 9)}, got {jnp.shape(gains.K_pid)}")
-    if jnp.shape(gains.K_ts) != lead + (8, 3, 9):
-        raise ValueError(f"K_ts must have shape {lead + (8, 3, 9)}, got {jnp.shape(gains.K_ts)}")
+def check_gains_shape(gains, *, batched: bool, batch: int | None = None) -> None:
+    """Raise ``ValueError`` naming the field unless ``gains`` are a registered controller's
+    parameters with its shapes (``K_pid`` (3, 9), ``K_ts`` (8, 3, 9) ...), with a leading
+    batch axis of size ``batch`` when ``batched``."""
+    controller_of(gains).check(gains, (batch,) if batched else ())

@@ -26,6 +26,7 @@ from .. import linearize as lin
 from .. import margins
 from ..conditions import IDEAL, Conditions
 from ..controllers import Gains
+from ..flight import controller_of
 
 __all__ = [
     "Constraints",
@@ -113,7 +114,7 @@ def required_alpha(gain_margin_db: float) -> float:
 def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     """Every requirement's slack at every grid mass: feasible when all are ≥ 0
     (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
-    loop = lin.closed_loop(conditions=c.conditions)
+    loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(gains).name)
     out, As = [], []
     alpha_req = required_alpha(c.min_gain_margin_db)
     for m in np.linspace(*c.mass_range, c.n_masses):
@@ -166,7 +167,7 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
     :func:`agriuav_jax.linearize.decay_rate` for the decay, and for a margin
     :func:`agriuav_jax.linearize.disk_margin_at` at the slack's worst frequency (the
     gradient of the margin itself there)."""
-    loop = lin.closed_loop(conditions=c.conditions)
+    loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(seed_gains).name)
     alpha_req = required_alpha(c.min_gain_margin_db)
 
     def f(th):

@@ -138,7 +138,7 @@ def make_population_objective(
         x0 = initial_state(reference, times.dtype)
         sol = batch_rollout(
             params,
-            Gains(rep(gains.K_pid), rep(gains.K_ts)),
+            jax.tree.map(rep, gains),
             MassProfile(tile(times), tile(masses)),
             reference,
             x0,

@@ -86,7 +86,8 @@ class GainParametrization:
             k_ts = k_ts * jnp.exp(theta[-1])
         if self.ts_axis_scales:
             k_ts = k_ts * jnp.exp(theta[-3:])[None, :, None]
-        return Gains(K_pid=k_pid, K_ts=k_ts)
+        # the seed's own class (any controller with K_pid and K_ts): its other fields kept
+        return dataclasses.replace(seed, K_pid=k_pid, K_ts=k_ts)
 
     def names(self) -> list[str]:
         """Labels of the θ entries (for ``history.csv``)."""

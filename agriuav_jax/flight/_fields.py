@@ -1,0 +1,39 @@
+"""Checking a gains file's fields: every controller's ``from_dict`` and ``check`` use these."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["array_field", "check_keys", "check_shape"]
+
+
+def array_field(data: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:
+    """``data[key]`` as a float array of ``shape``; ``ValueError`` naming the field and
+    ``where`` when it is missing, not numbers, of another shape or not finite."""
+    if key not in data:
+        raise ValueError(f"{where}: missing field {key!r} (shape {shape})")
+    try:
+        arr = np.asarray(data[key], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: field {key!r} must be numbers of shape {shape}") from exc
+    if arr.shape != shape:
+        raise ValueError(f"{where}: field {key!r} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{where}: field {key!r} has non-finite entries")
+    return arr
+
+
+def check_keys(data: dict, allowed: set[str], where: str, controller: str) -> None:
+    """``ValueError`` naming the first field of ``data`` that ``controller`` does not have."""
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise ValueError(
+            f"{where}: field {extra[0]!r} is not a parameter of controller {controller!r} "
+            f"(its fields: {', '.join(sorted(allowed))})"
+        )
+
+
+def check_shape(name: str, value, shape: tuple[int, ...]) -> None:
+    """``ValueError`` naming ``name`` unless ``value`` has ``shape``."""
+    if np.shape(value) != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {np.shape(value)}")

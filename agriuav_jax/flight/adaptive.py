@@ -1,0 +1,160 @@
+"""Controller ``"paper-adaptive"``: the paper's PID + T-S fuzzy PDC with an online mass
+estimate in the position loop (docs/controllers.md).
+
+The position loop of SPEC §6 turns its acceleration command into thrust with the nominal
+mass, ``U1 = m̂ ‖a + g e3‖``, so a heavier vehicle is held up by the integrator alone. Here
+``U1 = m̃ ‖a + g e3‖`` with ``m̃`` the estimate of :mod:`~agriuav_jax.flight.mass_estimator`,
+updated at every position-loop update from the accelerometer and the vertical thrust the
+vehicle commanded since the last one (the mean of ``U1 cos φ cos θ`` over the attitude
+updates, measured attitude; the mixer's saturation is not seen).
+
+When the estimate moves from ``m̃₀`` to ``m̃₁`` the position integral is re-balanced,
+``∫e ← (m̃₀ / m̃₁) ∫e``: the integrator's share of the thrust, ``m̃ K_i ∫e``, stays
+continuous, and only the estimate's own change ``Δm̃ ‖a + g e3‖`` moves the thrust (a weight
+the integrator had already taken up is then unwound by the integrator, as the vehicle
+rises). The attitude loop is the paper's, unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ..controllers import attitude_control, position_control
+from ..params import UAVParams
+from . import mass_estimator as me
+from ._fields import array_field, check_keys, check_shape
+from .base import Controller
+from .pdc_pid import Setpoint, integrate_attitude, integrate_position
+
+__all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class AdaptiveGains:
+    """Parameters of ``paper-adaptive``: ``K_pid`` (3, 9) and ``K_ts`` (8, 3, 9) as in
+    :class:`~agriuav_jax.controllers.Gains`, and the mass estimator's ``estimator``
+    (:class:`~agriuav_jax.flight.mass_estimator.MassEstimatorParams`)."""
+
+    K_pid: Array
+    K_ts: Array
+    estimator: me.MassEstimatorParams = me.MassEstimatorParams()
+
+
+class AdaptiveState(NamedTuple):
+    """The controller's state (batch last)."""
+
+    pos_integral: Array  # shape=(3, *batch), ∫(p − p_ref) dt [m s], clamped
+    att_integral: Array  # shape=(3, *batch), q [rad s], clamped
+    mass: me.MassEstimate  # the mass estimator's state
+    thrust_sum: Array  # shape=(*batch), Σ U1 cos φ cos θ over the attitude updates [N]
+    thrust_count: Array  # shape=(*batch), how many (float: a state of the linearisation)
+
+
+def _init(gains: AdaptiveGains, uav: UAVParams, batch_shape, dtype) -> AdaptiveState:
+    z3 = jnp.zeros((3,) + tuple(batch_shape), dtype)
+    z = jnp.zeros(batch_shape, dtype)
+    est = me.init_estimate(gains.estimator, uav.m_hat, batch_shape, dtype)
+    return AdaptiveState(z3, z3, est, z, z)
+
+
+def _hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
+    return Setpoint(
+        thrust=jnp.full(batch_shape, mass * uav.g, dtype),
+        attitude=jnp.zeros((3,) + tuple(batch_shape), dtype),
+    )
+
+
+def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, inp, ref, dt):
+    count = state.thrust_count
+    valid = count > 0.0
+    H = state.thrust_sum / jnp.maximum(count, 1.0)
+    f_z = inp.accel[2] + uav.g
+    new = me.update(gains.estimator, uav.m_hat, state.mass, f_z, H, dt)
+    est = jax.tree.map(lambda a, b: jnp.where(valid, a, b), new, state.mass)
+    # the integrator's thrust m̃ K_i ∫e kept continuous when m̃ moves
+    integral = state.pos_integral * (est.inv_mass / state.mass.inv_mass)
+    mass = me.estimate_mass(est)
+    u1, ang_ref = position_control(uav, cfg, gains.K_pid, inp.pos, inp.vel, ref, integral, mass)
+    integral = integrate_position(cfg, integral, inp.pos - ref[0], dt)
+    zero = 0.0 * count
+    state = AdaptiveState(integral, state.att_integral, est, zero, zero)
+    return state, Setpoint(u1, ang_ref)
+
+
+def _attitude(gains: AdaptiveGains, uav, cfg, state: AdaptiveState, sp: Setpoint, inp, dt):
+    torque, ang_err, _ = attitude_control(
+        cfg, gains.K_ts, inp.ang, inp.rates, sp.attitude, state.att_integral, inp.ang_rate
+    )
+    vertical = sp.thrust * jnp.cos(inp.ang[0]) * jnp.cos(inp.ang[1])
+    state = state._replace(
+        att_integral=integrate_attitude(cfg, state.att_integral, ang_err, dt),
+        thrust_sum=state.thrust_sum + vertical,
+        thrust_count=state.thrust_count + 1.0,
+    )
+    return state, jnp.concatenate([sp.thrust[None], torque])
+
+
+def _mass_belief(gains, uav, state: AdaptiveState) -> Array:
+    return me.estimate_mass(state.mass)
+
+
+def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState):
+    dtype = state.pos_integral.dtype
+    inv = (1.0 / jnp.asarray(mass, dtype)) * jnp.ones_like(state.mass.inv_mass)
+    return state._replace(
+        pos_integral=jnp.zeros_like(state.pos_integral),
+        mass=state.mass._replace(inv_mass=inv, ratio_lp=jnp.zeros_like(inv)),
+        thrust_sum=jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum),
+        thrust_count=jnp.ones_like(state.thrust_count),
+    )
+
+
+def _check(gains: AdaptiveGains, lead: tuple[int, ...]) -> None:
+    check_shape("K_pid", gains.K_pid, lead + (3, 9))
+    check_shape("K_ts", gains.K_ts, lead + (8, 3, 9))
+    me.check(gains.estimator, lead)
+
+
+def _to_dict(gains: AdaptiveGains) -> dict:
+    return {
+        "K_pid": np.asarray(gains.K_pid, dtype=float).tolist(),
+        "K_ts": np.asarray(gains.K_ts, dtype=float).tolist(),
+        "estimator": me.to_dict(gains.estimator),
+    }
+
+
+def _from_dict(data: dict, where: str) -> AdaptiveGains:
+    check_keys(data, {"K_pid", "K_ts", "estimator"}, where, "paper-adaptive")
+    if "estimator" not in data:
+        raise ValueError(f"{where}: missing field 'estimator' (the mass estimator's parameters)")
+    return AdaptiveGains(
+        K_pid=array_field(data, "K_pid", (3, 9), where),
+        K_ts=array_field(data, "K_ts", (8, 3, 9), where),
+        estimator=me.from_dict(data["estimator"], where),
+    )
+
+
+PAPER_ADAPTIVE = Controller(
+    name="paper-adaptive",
+    params_type=AdaptiveGains,
+    init=_init,
+    hover_setpoint=_hover_setpoint,
+    position=_position,
+    attitude=_attitude,
+    attitude_reference=lambda sp: sp.attitude,
+    mass_belief=_mass_belief,
+    trim_guess=_trim_guess,
+    check=_check,
+    to_dict=_to_dict,
+    from_dict=_from_dict,
+    seed=lambda lmi: AdaptiveGains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),
+    needs_accel=True,
+    doc="the paper's loops with an online mass estimate in the position loop's thrust",
+)

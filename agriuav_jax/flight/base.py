@@ -1,0 +1,110 @@
+"""The flight-software interface: what a controller is to the simulator (docs/controllers.md).
+
+Everything the vehicle's computer does between its sensors and the mixer is one stage of
+the step (:func:`agriuav_jax.simulate.make_stepper`): the state estimate of the conditions
+(GNSS, IMU, Kalman filter) feeds a :class:`Controller`, whose two updates run at the
+conditions' loop rates, and the mixer turns its wanted wrench into rotor commands.
+
+- A controller's **parameters** are a pytree (a frozen, registered dataclass) whose class
+  names the controller: the simulator looks the controller up from the parameters' type
+  (:func:`agriuav_jax.flight.controller_of`), so every function that takes ``gains`` runs
+  any registered controller, and ``jax.grad``/``vmap`` over the parameters just work.
+- Its **state** is a pytree of arrays (integrals, estimators), batch last.
+- ``position(...)`` runs at the position-loop rate and returns a **setpoint** pytree (held
+  until the next position update); ``attitude(...)`` runs at the attitude-loop rate and
+  returns the wanted wrench ``(U1, τx, τy, τz)`` (4, *batch) [N, N m].
+
+What a controller reads is what the vehicle has (:class:`PositionInput`,
+:class:`AttitudeInput`): under ``ideal`` the true state (the paper's setting), under
+``field`` the estimator's position and velocity and the IMU's attitude and rates, never
+the true state. Its own commands it knows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+from jax import Array
+
+__all__ = ["PositionInput", "AttitudeInput", "Controller"]
+
+
+class PositionInput(NamedTuple):
+    """What the position loop reads at its update (batch last).
+
+    - ``pos`` (3, *batch) [m], ``vel`` (3, *batch) [m/s]: the estimated position and
+      velocity in {E} (the true ones under ``ideal``).
+    - ``accel`` (3, *batch) [m/s²] or ``None``: the measured inertial acceleration, gravity
+      removed (specific force minus ``g e3``): under ``field`` the accelerometer's mean since
+      the previous position update, under ``ideal`` the exact acceleration at the update with
+      the rotor commands held over the last step. Only for controllers with
+      ``needs_accel = True`` (``None`` otherwise, so that the others pay nothing).
+    """
+
+    pos: Array
+    vel: Array
+    accel: Array | None = None
+
+
+class AttitudeInput(NamedTuple):
+    """What the attitude loop reads at its update (batch last): ``ang`` (3, *batch) Euler
+    angles [rad], ``rates`` (3, *batch) body rates [rad/s], ``ang_rate`` (3, *batch) Euler
+    rates ``W(Θ) ω`` [rad/s] (the T-S premises), measured by the IMU under ``field``."""
+
+    ang: Array
+    rates: Array
+    ang_rate: Array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Controller:
+    """A controller: its parameter class and pure functions (hashable, static; identity
+    equality: one instance per registered controller).
+
+    - ``name``: the registry name (``"paper"``, ``"paper-adaptive"`` ...), written in gains
+      files as ``"controller"``.
+    - ``params_type``: the class of its parameter pytree.
+    - ``init(gains, uav, batch_shape, dtype) -> state``: the state at t = 0.
+    - ``hover_setpoint(gains, uav, mass, batch_shape, dtype) -> setpoint``: the setpoint of
+      a hover with ``mass`` [kg] (held before the first position update; the trim guess).
+    - ``position(gains, uav, cfg, state, inp: PositionInput, ref, dt) -> (state, setpoint)``:
+      ``ref = (p_ref, v_ref, a_ref)`` each (3, *batch); ``dt`` [s] the loop's period.
+    - ``attitude(gains, uav, cfg, state, setpoint, inp: AttitudeInput, dt) -> (state,
+      wrench)``: the wanted wrench (4, *batch) [N, N m] for the mixer.
+    - ``attitude_reference(setpoint) -> (3, *batch)``: the Euler attitude it asks for [rad]
+      (the metrics' attitude error, SPEC §7).
+    - ``mass_belief(gains, uav, state) -> (*batch)``: the mass it believes [kg] (recorded as
+      ``Solution.mass_estimate``; ``m̂`` for a controller without an estimator).
+    - ``trim_guess(gains, uav, mass, state) -> state``: the state of a hover with ``mass``
+      [kg] (integrals carrying its weight, estimates at it), where Newton's method starts
+      (:mod:`agriuav_jax.linearize`).
+    - ``check(gains, lead)``: ``ValueError`` naming the field unless every leaf has its shape
+      (``lead`` a leading batch shape, ``()`` for one set).
+    - ``to_dict(gains) -> dict`` and ``from_dict(data, where) -> gains``: the gains file's
+      fields (``from_dict`` refuses a missing, extra, mis-shaped or non-finite field, naming
+      it and ``where``).
+    - ``seed(lmi) -> gains``: its default (seed) parameters, given the LMI synthesis's
+      :class:`~agriuav_jax.controllers.Gains` (``agriuav synthesize --controller NAME``).
+    - ``needs_accel``: whether ``position`` reads ``PositionInput.accel``.
+    """
+
+    name: str
+    params_type: type
+    init: Callable
+    hover_setpoint: Callable
+    position: Callable
+    attitude: Callable
+    attitude_reference: Callable
+    mass_belief: Callable
+    trim_guess: Callable
+    check: Callable
+    to_dict: Callable
+    from_dict: Callable
+    seed: Callable
+    needs_accel: bool = False
+    doc: str = ""
+
+    def __repr__(self) -> str:
+        return f"Controller({self.name!r})"
