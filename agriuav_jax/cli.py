@@ -67,6 +67,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    def add_controller(q):
+        from .flight import CONTROLLERS
+
+        q.add_argument(
+            "--controller",
+            choices=sorted(CONTROLLERS),
+            default=None,
+            help="the flight software (docs/controllers.md): its default (seed) parameters "
+            "when no --gains is given, built on the LMI gains; with --gains, the file must "
+            "name it (default: the file's, else paper)",
+        )
+
+
     s = sub.add_parser(
         "synthesize",
         help="solve the LMIs (SPEC §6) and write K_pid, K_ts and their certificates as JSON",
@@ -89,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
     )
+    add_controller(s)
 
     def add_conditions(q):
         q.add_argument(
@@ -131,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
             default=None,
             help="gains JSON from 'agriuav synthesize' (default: synthesize now)",
         )
+        add_controller(q)
         q.add_argument("--force", action="store_true", help="replace a non-empty output directory")
         add_conditions(q)
 
@@ -258,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
         "certified; 2: bad input.",
     )
     s.add_argument("--gains", type=Path, default=None, help="gains JSON (default: the LMI seed)")
+    add_controller(s)
     add_conditions(s)
     s.add_argument(
         "--mass-range",
@@ -393,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="seed gains JSON (default: synthesize the LMI gains now)",
     )
+    add_controller(s)
     s.add_argument(
         "--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)"
     )
@@ -428,12 +445,25 @@ def _conditions(args, dt: float | None = None):
 
 
 def _gains(args):
+    """The parameters of ``--gains`` (their file names the controller), or the default (seed)
+    parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now;
+    with both, the file must be of that controller. **Returns:** ``(gains, certificates)``."""
+    from .flight import controller_of, get_controller
     from .io import load_gains
     from .synthesis import synthesize
 
+    wanted = getattr(args, "controller", None)
     if args.gains is not None:
-        return load_gains(args.gains), None
-    return synthesize()
+        gains = load_gains(args.gains)
+        name = controller_of(gains).name
+        if wanted is not None and wanted != name:
+            raise ValueError(
+                f"--controller {wanted} but the gains file {args.gains} is of controller "
+                f"{name!r} (its field 'controller'): drop one, or give a file of {wanted}"
+            )
+        return gains, None
+    lmi, certs = synthesize()
+    return get_controller(wanted or "paper").seed(lmi), certs
 
 
 def _write_case(outdir: Path, name: str, sol, title: str) -> dict:
@@ -454,8 +484,11 @@ def cmd_synthesize(args) -> int:
     from .io import check_output_file, save_gains
     from .synthesis import synthesize
 
+    from .flight import get_controller
+
     check_output_file(args.out)
-    gains, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
+    lmi, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
+    gains = get_controller(args.controller or "paper").seed(lmi)
     save_gains(args.out, gains, certs)
     for k, c in certs.items():
         print(

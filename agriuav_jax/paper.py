@@ -117,5 +117,7 @@ def solution_metrics(sol: Solution) -> dict:
 
 def trajectory_arrays(sol: Solution) -> dict[str, np.ndarray]:
     """The arrays of ``trajectory.npz``: ``t`` (N,), ``state`` (N, 12), ``ref`` (N, 3),
-    ``mass`` (N,), ``rotor_speeds`` (N, 4)."""
-    return {k: np.asarray(getattr(sol, k)) for k in ("t", "state", "ref", "mass", "rotor_speeds")}
+    ``mass`` (N,) [kg], ``mass_estimate`` (N,) [kg] (what the flight software believes),
+    ``rotor_speeds`` (N, 4)."""
+    keys = ("t", "state", "ref", "mass", "mass_estimate", "rotor_speeds")
+    return {k: np.asarray(getattr(sol, k)) for k in keys}

@@ -33,7 +33,10 @@ __all__ = [
 
 
 def _np(sol):
-    return {k: np.asarray(getattr(sol, k)) for k in ("t", "state", "ref", "mass", "rotor_speeds")}
+    keys = ("t", "state", "ref", "mass", "mass_estimate", "rotor_speeds")
+    return {
+        k: (None if getattr(sol, k, None) is None else np.asarray(getattr(sol, k))) for k in keys
+    }
 
 
 def trajectory_3d(sol, title: str = "") -> Figure:
@@ -86,10 +89,14 @@ def attitude(sol, title: str = "") -> Figure:
 
 
 def mass_profile(sol, title: str = "") -> Figure:
-    """The true mass m(t) [kg] and the rotor speeds [rad/s]."""
+    """The true mass m(t) [kg] against the mass the flight software believes (its online
+    estimate, or m̂), and the rotor speeds [rad/s]."""
     s = _np(sol)
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    axes[0].plot(s["t"], s["mass"], "C2", lw=1.5)
+    axes[0].plot(s["t"], s["mass"], "C2", lw=1.5, label="true mass")
+    if s.get("mass_estimate") is not None:
+        axes[0].plot(s["t"], s["mass_estimate"], "C3--", lw=1.2, label="believed (estimate)")
+        axes[0].legend(loc="best", fontsize="small")
     axes[0].set_ylabel("mass [kg]")
     for k in range(4):
         axes[1].plot(s["t"], s["rotor_speeds"][:, k], lw=0.8, label=f"rotor {k + 1}")

@@ -66,6 +66,7 @@ SIGNALS = {
     "q": "body pitch rate [rad/s]",
     "r": "body yaw rate [rad/s]",
     "mass": "true mass [kg]",
+    "mass_est": "the mass the flight software believes [kg] (its online estimate, or m_hat)",
     "saturation": "largest rotor speed / rotor limit - 1 [-]",
 }
 
@@ -289,6 +290,7 @@ def signals(sol, params: UAVParams = UAVParams(), h: float | None = None) -> dic
         "q": st[..., 10],
         "r": st[..., 11],
         "mass": jnp.asarray(sol.mass),
+        "mass_est": jnp.asarray(sol.mass_estimate),
         "saturation": jnp.max(jnp.asarray(sol.rotor_speeds), axis=-1) / params.omega_max - 1.0,
     }
     if h is None:
