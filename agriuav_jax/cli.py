@@ -79,7 +79,6 @@ def build_parser() -> argparse.ArgumentParser:
             "name it (default: the file's, else paper)",
         )
 
-
     s = sub.add_parser(
         "synthesize",
         help="solve the LMIs (SPEC §6) and write K_pid, K_ts and their certificates as JSON",
@@ -481,10 +480,9 @@ def _write_case(outdir: Path, name: str, sol, title: str) -> dict:
 
 
 def cmd_synthesize(args) -> int:
+    from .flight import get_controller
     from .io import check_output_file, save_gains
     from .synthesis import synthesize
-
-    from .flight import get_controller
 
     check_output_file(args.out)
     lmi, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)

@@ -79,7 +79,7 @@ def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, i
     new = me.update(gains.estimator, uav.m_hat, state.mass, f_z, H, dt)
     est = jax.tree.map(lambda a, b: jnp.where(valid, a, b), new, state.mass)
     # the integrator's thrust m̃ K_i ∫e kept continuous when m̃ moves
-    integral = state.pos_integral * (est.inv_mass / state.mass.inv_mass)
+    integral = state.pos_integral * (est.inv_mass / state.mass.inv_mass)[None]
     mass = me.estimate_mass(est)
     u1, ang_ref = position_control(uav, cfg, gains.K_pid, inp.pos, inp.vel, ref, integral, mass)
     integral = integrate_position(cfg, integral, inp.pos - ref[0], dt)
