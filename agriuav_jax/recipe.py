@@ -40,6 +40,7 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "mode": (str, "pid9"),
         "tune_ts_scale": (bool, False),
         "ts_axis_scales": (bool, False),
+        "tune_estimator": (bool, False),
         "log_bound": (float, 1.6),
     },
     "optimizer": {"learning_rate": (float, 0.05), "clip_norm": (float, 1.0)},

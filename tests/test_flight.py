@@ -341,3 +341,20 @@ def test_bad_gains_files_exit_2_naming_the_field(tmp_path, capsys, adaptive, edi
     )
     assert rc == 2 and message.split("'")[0] in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_tuner_moves_the_estimators_noise_on_a_log_scale(lmi_gains, adaptive):
+    from agriuav_jax.tuning import GainParametrization
+
+    param = GainParametrization("pid9", ts_axis_scales=True, tune_estimator=True)
+    assert param.size == 14 and param.names()[-2:] == ["log_process_noise", "log_accel_noise"]
+    seed = param.gains(adaptive, param.init())
+    for a, b in zip(jax.tree.leaves(seed), jax.tree.leaves(adaptive), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
+    th = param.init().at[-2].set(np.log(2.0)).at[-1].set(-np.log(2.0)).at[9].set(0.1)
+    g = param.gains(adaptive, th)
+    np.testing.assert_allclose(g.estimator.process_noise, 2 * adaptive.estimator.process_noise)
+    np.testing.assert_allclose(g.estimator.accel_noise, adaptive.estimator.accel_noise / 2)
+    np.testing.assert_allclose(g.K_ts[:, 0], adaptive.K_ts[:, 0] * np.exp(0.1))
+    with pytest.raises(ValueError, match="tune_estimator needs"):
+        param.gains(lmi_gains[0], param.init())

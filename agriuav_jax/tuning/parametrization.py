@@ -27,6 +27,9 @@ class GainParametrization:
     - ``ts_axis_scales``: instead, append three θ that scale the roll, pitch and yaw torque
       rows of K_ts (``K_ts[:, j, :]``, every rule) by ``exp(θ_j)``: the attitude loop tuned
       per axis.
+    - ``tune_estimator``: append two θ that scale the mass estimator's ``process_noise`` and
+      ``accel_noise`` by ``exp(θ)`` (log scale; seeds of ``paper-adaptive`` only,
+      :mod:`agriuav_jax.flight.mass_estimator`).
     - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed; a coupling of
       ``full`` at most ``log_bound`` times its column's seed gain).
     """
@@ -35,6 +38,7 @@ class GainParametrization:
     tune_ts_scale: bool = False
     log_bound: float = 1.6
     ts_axis_scales: bool = False
+    tune_estimator: bool = False
 
     def __post_init__(self):
         if self.mode not in ("pid9", "full"):
@@ -51,6 +55,7 @@ class GainParametrization:
             (9 if self.mode == "pid9" else 27)
             + int(self.tune_ts_scale)
             + 3 * int(self.ts_axis_scales)
+            + 2 * int(self.tune_estimator)
         )
 
     def init(self) -> jax.Array:
@@ -82,12 +87,29 @@ class GainParametrization:
             coupling = jnp.abs(k_seed) <= 1e-6 * col
             k_pid = jnp.where(coupling, th * col, k_seed * jnp.exp(th))
         k_ts = jnp.asarray(seed.K_ts)
+        i = 9 if self.mode == "pid9" else 27
         if self.tune_ts_scale:
-            k_ts = k_ts * jnp.exp(theta[-1])
+            k_ts = k_ts * jnp.exp(theta[i])
+            i += 1
         if self.ts_axis_scales:
-            k_ts = k_ts * jnp.exp(theta[-3:])[None, :, None]
+            k_ts = k_ts * jnp.exp(theta[i : i + 3])[None, :, None]
+            i += 3
         # the seed's own class (any controller with K_pid and K_ts): its other fields kept
-        return dataclasses.replace(seed, K_pid=k_pid, K_ts=k_ts)
+        out = dataclasses.replace(seed, K_pid=k_pid, K_ts=k_ts)
+        if self.tune_estimator:
+            est = getattr(seed, "estimator", None)
+            if est is None:
+                raise ValueError(
+                    "params.tune_estimator needs seed gains with a mass estimator "
+                    "(controller paper-adaptive)"
+                )
+            est = dataclasses.replace(
+                est,
+                process_noise=est.process_noise * jnp.exp(theta[i]),
+                accel_noise=est.accel_noise * jnp.exp(theta[i + 1]),
+            )
+            out = dataclasses.replace(out, estimator=est)
+        return out
 
     def names(self) -> list[str]:
         """Labels of the θ entries (for ``history.csv``)."""
@@ -96,5 +118,6 @@ class GainParametrization:
         else:
             out = [f"K_pid_{i}_{j}" for i in range(3) for j in range(9)]
         if self.ts_axis_scales:
-            return out + ["ts_scale_roll", "ts_scale_pitch", "ts_scale_yaw"]
-        return out + (["ts_scale"] if self.tune_ts_scale else [])
+            out = out + ["ts_scale_roll", "ts_scale_pitch", "ts_scale_yaw"]
+        out = out + (["ts_scale"] if self.tune_ts_scale else [])
+        return out + (["log_process_noise", "log_accel_noise"] if self.tune_estimator else [])

@@ -60,6 +60,7 @@ def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: i
         r["params"]["tune_ts_scale"],
         r["params"]["log_bound"],
         r["params"]["ts_axis_scales"],
+        r["params"].get("tune_estimator", False),
     )
     loss_cfg = LossConfig(**r["loss"])
     sim = SimConfig(
