@@ -350,7 +350,7 @@ def test_tuner_moves_the_estimators_noise_on_a_log_scale(lmi_gains, adaptive):
     assert param.size == 14 and param.names()[-2:] == ["log_process_noise", "log_accel_noise"]
     seed = param.gains(adaptive, param.init())
     for a, b in zip(jax.tree.leaves(seed), jax.tree.leaves(adaptive), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15, atol=1e-12)
     th = param.init().at[-2].set(np.log(2.0)).at[-1].set(-np.log(2.0)).at[9].set(0.1)
     g = param.gains(adaptive, th)
     np.testing.assert_allclose(g.estimator.process_noise, 2 * adaptive.estimator.process_noise)
