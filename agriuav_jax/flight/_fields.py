@@ -37,3 +37,12 @@ def check_shape(name: str, value, shape: tuple[int, ...]) -> None:
     """``ValueError`` naming ``name`` unless ``value`` has ``shape``."""
     if np.shape(value) != shape:
         raise ValueError(f"{name} must have shape {shape}, got {np.shape(value)}")
+
+
+def read_fields(data, names, where: str, kind: str) -> dict:
+    """The finite numbers ``data[name]`` for each of ``names`` (an estimator's fields), with
+    ``"kind"`` allowed besides; ``ValueError`` naming ``estimator.NAME`` otherwise."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: field 'estimator' must be an object with {sorted(names)}")
+    check_keys(data, set(names) | {"kind"}, f"{where}: estimator", f"estimator {kind}")
+    return {n: float(array_field(data, n, (), f"{where}: estimator")) for n in names}

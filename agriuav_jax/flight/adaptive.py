@@ -29,7 +29,8 @@ from ..controllers import attitude_control, position_control
 from ..params import UAVParams
 from . import mass_estimator as me
 from ._fields import array_field, check_keys, check_shape
-from .base import Controller
+from .base import Controller, MassMeasurement
+from .estimators import estimator_of, get_estimator
 from .pdc_pid import Setpoint, integrate_attitude, integrate_position
 
 __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
@@ -39,12 +40,14 @@ __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
 @dataclasses.dataclass(frozen=True)
 class AdaptiveGains:
     """Parameters of ``paper-adaptive``: ``K_pid`` (3, 9) and ``K_ts`` (8, 3, 9) as in
-    :class:`~agriuav_jax.controllers.Gains`, and the mass estimator's ``estimator``
-    (:class:`~agriuav_jax.flight.mass_estimator.MassEstimatorParams`)."""
+    :class:`~agriuav_jax.controllers.Gains`, and the mass estimator's parameters
+    ``estimator``, whose class picks the estimator (default ours,
+    :class:`~agriuav_jax.flight.mass_estimator.MassEstimatorParams`; the flight stacks'
+    and the oracle in :mod:`~agriuav_jax.flight.estimators`)."""
 
     K_pid: Array
     K_ts: Array
-    estimator: me.MassEstimatorParams = me.MassEstimatorParams()
+    estimator: object = me.MassEstimatorParams()
 
 
 class AdaptiveState(NamedTuple):
@@ -52,16 +55,17 @@ class AdaptiveState(NamedTuple):
 
     pos_integral: Array  # shape=(3, *batch), ∫(p − p_ref) dt [m s], clamped
     att_integral: Array  # shape=(3, *batch), q [rad s], clamped
-    mass: me.MassEstimate  # the mass estimator's state
+    mass: object  # the mass estimator's state (me.MassEstimate for the default)
     thrust_sum: Array  # shape=(*batch), Σ U1 cos φ cos θ over the attitude updates [N]
     thrust_count: Array  # shape=(*batch), how many (float: a state of the linearisation)
+    thrust_total: Array  # shape=(*batch), Σ U1 over them [N]
 
 
 def _init(gains: AdaptiveGains, uav: UAVParams, batch_shape, dtype) -> AdaptiveState:
     z3 = jnp.zeros((3,) + tuple(batch_shape), dtype)
     z = jnp.zeros(batch_shape, dtype)
-    est = me.init_estimate(gains.estimator, uav.m_hat, batch_shape, dtype)
-    return AdaptiveState(z3, z3, est, z, z)
+    est = estimator_of(gains.estimator).init(gains.estimator, uav, batch_shape, dtype)
+    return AdaptiveState(z3, z3, est, z, z, z)
 
 
 def _hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
@@ -72,19 +76,24 @@ def _hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint
 
 
 def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, inp, ref, dt):
-    count = state.thrust_count
-    valid = count > 0.0
-    H = state.thrust_sum / jnp.maximum(count, 1.0)
-    f_z = inp.accel[2] + uav.g
-    new = me.update(gains.estimator, uav.m_hat, state.mass, f_z, H, dt)
-    est = jax.tree.map(lambda a, b: jnp.where(valid, a, b), new, state.mass)
+    estimator = estimator_of(gains.estimator)
+    count = jnp.maximum(state.thrust_count, 1.0)
+    meas = MassMeasurement(
+        f_z=inp.accel[2] + uav.g,
+        thrust_z=state.thrust_sum / count,
+        thrust=state.thrust_total / count,
+        vel=inp.vel,
+        valid=state.thrust_count > 0.0,
+    )
+    before = estimator.mass(gains.estimator, uav, state.mass)
+    est = estimator.update(gains.estimator, uav, state.mass, meas, dt)
+    mass = estimator.mass(gains.estimator, uav, est)
     # the integrator's thrust m̃ K_i ∫e kept continuous when m̃ moves
-    integral = state.pos_integral * (est.inv_mass / state.mass.inv_mass)[None]
-    mass = me.estimate_mass(est)
+    integral = state.pos_integral * (before / mass)[None]
     u1, ang_ref = position_control(uav, cfg, gains.K_pid, inp.pos, inp.vel, ref, integral, mass)
     integral = integrate_position(cfg, integral, inp.pos - ref[0], dt)
     zero = 0.0 * count
-    state = AdaptiveState(integral, state.att_integral, est, zero, zero)
+    state = AdaptiveState(integral, state.att_integral, est, zero, zero, zero)
     return state, Setpoint(u1, ang_ref)
 
 
@@ -97,37 +106,44 @@ def _attitude(gains: AdaptiveGains, uav, cfg, state: AdaptiveState, sp: Setpoint
         att_integral=integrate_attitude(cfg, state.att_integral, ang_err, dt),
         thrust_sum=state.thrust_sum + vertical,
         thrust_count=state.thrust_count + 1.0,
+        thrust_total=state.thrust_total + sp.thrust,
     )
     return state, jnp.concatenate([sp.thrust[None], torque])
 
 
 def _mass_belief(gains, uav, state: AdaptiveState) -> Array:
-    return me.estimate_mass(state.mass)
+    return estimator_of(gains.estimator).mass(gains.estimator, uav, state.mass)
 
 
 def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState):
     dtype = state.pos_integral.dtype
-    inv = (1.0 / jnp.asarray(mass, dtype)) * jnp.ones_like(state.mass.inv_mass)
+    weight = jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum)
     return state._replace(
         pos_integral=jnp.zeros_like(state.pos_integral),
-        mass=state.mass._replace(inv_mass=inv, ratio_lp=jnp.zeros_like(inv)),
-        thrust_sum=jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum),
+        mass=estimator_of(gains.estimator).trim(gains.estimator, uav, mass, state.mass),
+        thrust_sum=weight,
         thrust_count=jnp.ones_like(state.thrust_count),
+        thrust_total=weight,
     )
 
 
 def _check(gains: AdaptiveGains, lead: tuple[int, ...]) -> None:
     check_shape("K_pid", gains.K_pid, lead + (3, 9))
     check_shape("K_ts", gains.K_ts, lead + (8, 3, 9))
-    me.check(gains.estimator, lead)
+    estimator_of(gains.estimator).check(gains.estimator, lead, "estimator")
 
 
 def _to_dict(gains: AdaptiveGains) -> dict:
     return {
         "K_pid": np.asarray(gains.K_pid, dtype=float).tolist(),
         "K_ts": np.asarray(gains.K_ts, dtype=float).tolist(),
-        "estimator": me.to_dict(gains.estimator),
+        "estimator": estimator_of(gains.estimator).to_dict(gains.estimator),
     }
+
+
+def _estimator_from_dict(data, where: str):
+    kind = data.get("kind", "kalman") if isinstance(data, dict) else "kalman"
+    return get_estimator(kind, where).from_dict(data, where)
 
 
 def _from_dict(data: dict, where: str) -> AdaptiveGains:
@@ -137,7 +153,7 @@ def _from_dict(data: dict, where: str) -> AdaptiveGains:
     return AdaptiveGains(
         K_pid=array_field(data, "K_pid", (3, 9), where),
         K_ts=array_field(data, "K_ts", (8, 3, 9), where),
-        estimator=me.from_dict(data["estimator"], where),
+        estimator=_estimator_from_dict(data["estimator"], where),
     )
 
 

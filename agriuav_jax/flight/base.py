@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 from jax import Array
 
-__all__ = ["PositionInput", "AttitudeInput", "Controller"]
+__all__ = ["PositionInput", "AttitudeInput", "Controller", "MassMeasurement", "MassEstimator"]
 
 
 class PositionInput(NamedTuple):
@@ -108,3 +108,48 @@ class Controller:
 
     def __repr__(self) -> str:
         return f"Controller({self.name!r})"
+
+
+class MassMeasurement(NamedTuple):
+    """What a mass (hover-thrust) estimator reads at a position update (batch last).
+
+    - ``f_z`` (*batch) [m/s²]: the measured vertical specific force, ``a_z + g``.
+    - ``thrust_z`` (*batch) [N]: the mean vertical part of the thrust the vehicle commanded
+      since the last update (``U1 cos φ cos θ``, measured attitude); ``thrust`` (*batch)
+      [N] the mean commanded thrust ``U1`` itself.
+    - ``vel`` (3, *batch) [m/s]: the estimated velocity.
+    - ``valid`` (*batch) bool: whether the interval held an attitude update (not at t = 0).
+    """
+
+    f_z: Array
+    thrust_z: Array
+    thrust: Array
+    vel: Array
+    valid: Array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MassEstimator:
+    """A mass estimator a controller can take (``estimator.kind`` in a gains file).
+
+    - ``init(p, uav, batch_shape, dtype) -> state``; ``update(p, uav, state, meas:
+      MassMeasurement, period) -> state`` at each position update of ``period`` [s];
+      ``mass(p, uav, state) -> (*batch)`` the mass the controller uses [kg].
+    - ``trim(p, uav, mass, state) -> state``: the state of a hover with ``mass`` (the
+      linearisation's guess; default unchanged).
+    - ``check(p, lead, prefix)``, ``to_dict(p)`` (with ``"kind"``), ``from_dict(data,
+      where)``: as a controller's.
+    """
+
+    kind: str
+    params_type: type
+    init: Callable
+    update: Callable
+    mass: Callable
+    check: Callable
+    to_dict: Callable
+    from_dict: Callable
+    trim: Callable = lambda p, uav, mass, state: state  # noqa: E731
+
+    def __repr__(self) -> str:
+        return f"MassEstimator({self.kind!r})"

@@ -37,7 +37,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from ..params import UAVParams
 from ._fields import array_field, check_keys, check_shape
+from .base import MassEstimator, MassMeasurement
 
 __all__ = [
     "MassEstimatorParams",
@@ -46,6 +48,7 @@ __all__ = [
     "update",
     "estimate_mass",
     "FIELDS",
+    "KALMAN",
 ]
 
 #: The estimator's gains-file fields: name -> (allowed range, units).
@@ -141,7 +144,7 @@ def check(p: MassEstimatorParams, lead: tuple[int, ...], prefix: str = "estimato
 
 def to_dict(p: MassEstimatorParams) -> dict:
     """The parameters as plain numbers (the gains file's ``"estimator"`` object)."""
-    return {name: float(getattr(p, name)) for name in FIELDS}
+    return {"kind": "kalman", **{name: float(getattr(p, name)) for name in FIELDS}}
 
 
 def from_dict(data, where: str) -> MassEstimatorParams:
@@ -149,7 +152,7 @@ def from_dict(data, where: str) -> MassEstimatorParams:
     missing, extra, not a finite number or outside its range."""
     if not isinstance(data, dict):
         raise ValueError(f"{where}: field 'estimator' must be an object with {sorted(FIELDS)}")
-    check_keys(data, set(FIELDS), f"{where}: estimator", "paper-adaptive")
+    check_keys(data, set(FIELDS) | {"kind"}, f"{where}: estimator", "estimator kalman")
     values = {}
     for name, ((lo, hi), unit) in FIELDS.items():
         v = float(array_field(data, name, (), f"{where}: estimator"))
@@ -161,3 +164,27 @@ def from_dict(data, where: str) -> MassEstimatorParams:
     if values["mass_min"] >= values["mass_max"]:
         raise ValueError(f"{where}: field 'estimator.mass_min' must be below 'estimator.mass_max'")
     return MassEstimatorParams(**values)
+
+
+def _step(p: MassEstimatorParams, uav: UAVParams, est: MassEstimate, m: MassMeasurement, dt):
+    new = update(p, uav.m_hat, est, m.f_z, m.thrust_z, dt)
+    return jax.tree.map(lambda a, b: jnp.where(m.valid, a, b), new, est)
+
+
+def _trim(p, uav: UAVParams, mass, est: MassEstimate) -> MassEstimate:
+    inv = (1.0 / jnp.asarray(mass, est.inv_mass.dtype)) * jnp.ones_like(est.inv_mass)
+    return est._replace(inv_mass=inv, ratio_lp=jnp.zeros_like(inv))
+
+
+#: The estimator of ``paper-adaptive`` by default (``estimator.kind = "kalman"``).
+KALMAN = MassEstimator(
+    kind="kalman",
+    params_type=MassEstimatorParams,
+    init=lambda p, uav, batch_shape, dtype: init_estimate(p, uav.m_hat, batch_shape, dtype),
+    update=_step,
+    mass=lambda p, uav, est: estimate_mass(est),
+    check=check,
+    to_dict=to_dict,
+    from_dict=from_dict,
+    trim=_trim,
+)
