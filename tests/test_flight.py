@@ -25,6 +25,7 @@ from agriuav_jax.flight import (
     get_controller,
 )
 from agriuav_jax.flight import mass_estimator as me
+from agriuav_jax.flight.base import MassMeasurement
 from agriuav_jax.io import load_gains, save_gains
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -358,3 +359,65 @@ def test_tuner_moves_the_estimators_noise_on_a_log_scale(lmi_gains, adaptive):
     np.testing.assert_allclose(g.K_ts[:, 0], adaptive.K_ts[:, 0] * np.exp(0.1))
     with pytest.raises(ValueError, match="tune_estimator needs"):
         param.gains(lmi_gains[0], param.init())
+
+
+def _meas(f_z, H, vel_z=0.0):
+    return MassMeasurement(
+        jnp.asarray(f_z),
+        jnp.asarray(H),
+        jnp.asarray(H),
+        jnp.array([0.0, 0.0, vel_z]),
+        jnp.asarray(True),
+    )
+
+
+def test_flight_stack_estimators_on_analytic_cases():
+    """PX4: bounded to MPC_THR_HOVER + 0.2 (a 2.5 kg vehicle is believed at the bound) and
+    unused before the take-off time; ArduPilot: a first-order lag of 10 s in level hover,
+    frozen while climbing; the oracle reads the history."""
+    from agriuav_jax.flight.estimators import ESTIMATORS
+    from agriuav_jax.flight.hover_thrust import ArduPilotParams, Px4Params, max_thrust
+    from agriuav_jax.flight.oracle import OracleParams
+
+    H, dt, t_max = P.m_hat * P.g, 0.02, max_thrust(P)
+    px4, p = ESTIMATORS["px4"], Px4Params()
+    s = px4.init(p, P, (), jnp.float64)
+    for _ in range(1000):  # 20 s with the true mass 2.5 kg
+        s = px4.update(p, P, s, _meas(H / 2.5, H), dt)
+    bound = (P.m_hat * P.g / t_max + 0.2) * t_max / P.g
+    np.testing.assert_allclose(float(px4.mass(p, P, s)), bound, rtol=1e-12)
+    early = px4.update(p, P, px4.init(p, P, (), jnp.float64), _meas(H / 1.5, H), dt)
+    assert float(px4.mass(p, P, early)) == pytest.approx(P.m_hat)  # before take-off
+    ap, q = ESTIMATORS["ardupilot"], ArduPilotParams()
+    s = ap.init(q, P, (), jnp.float64)
+    n = 500  # 10 s at 50 Hz, hovering with the thrust of 1.5 kg
+    for _ in range(n):
+        s = ap.update(q, P, s, _meas(P.g, 1.5 * P.g), dt)
+    expect = 1.5 + (P.m_hat - 1.5) * (1 - dt / (dt + 10.0)) ** n
+    np.testing.assert_allclose(float(ap.mass(q, P, s)), expect, rtol=1e-12)
+    climbing = ap.update(q, P, s, _meas(P.g, 3.0 * P.g, vel_z=1.0), dt)
+    assert float(ap.mass(q, P, climbing)) == float(ap.mass(q, P, s))
+    orc = ESTIMATORS["oracle"]
+    o = OracleParams(jnp.array([0.0, 0.05, 0.05, 1.0]), jnp.array([1.0, 1.0, 2.0, 2.0]))
+    s = orc.init(o, P, (), jnp.float64)
+    masses = []
+    for _ in range(4):
+        s = orc.update(o, P, s, _meas(P.g, H), dt)
+        masses.append(float(orc.mass(o, P, s)))
+    assert masses == [1.0, 1.0, 1.0, 2.0]  # at t = 0, 0.02, 0.04, 0.06 s
+
+
+def test_estimator_kind_in_gains_files(tmp_path, lmi_gains):
+    from agriuav_jax.flight.hover_thrust import Px4Params
+
+    g = AdaptiveGains(lmi_gains[0].K_pid, lmi_gains[0].K_ts, Px4Params())
+    path = tmp_path / "px4.json"
+    save_gains(path, g)
+    assert json.loads(path.read_text())["estimator"]["kind"] == "px4"
+    back = load_gains(path)
+    assert isinstance(back.estimator, Px4Params) and float(back.estimator.thr_range) == 0.2
+    d = json.loads(path.read_text())
+    d["estimator"]["kind"] = "magic"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="estimator.kind"):
+        load_gains(path)
