@@ -36,6 +36,7 @@ from jax.flatten_util import ravel_pytree
 from .conditions import IDEAL, Conditions, schedule
 from .controllers import Gains
 from .flight import PAPER, controller_of, get_controller
+from .flight.base import LoopTiming
 from .mass import MassProfile
 from .params import UAVParams
 from .simulate import SimConfig, initial_state, make_stepper
@@ -164,7 +165,9 @@ def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoo
     from .dynamics import mixer_matrix
 
     H = hyperperiod(cond, dt) * periods
-    every = schedule(cond, dt).attitude if not cond.ideal else 1
+    sched = schedule(cond, dt)
+    every = sched.attitude if not cond.ideal else 1
+    timing = LoopTiming(sched.position * dt, sched.position // sched.attitude)
     config = SimConfig(T=H * dt, dt=dt, save_every=H, attitude="euler", checkpoint=False)
     mixer = jnp.asarray(mixer_matrix(params))
 
@@ -193,7 +196,7 @@ def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoo
         # speeds that carry the mass, a controller state that asks for that thrust
         hover = jnp.sqrt(mass * params.g / (4.0 * params.b)).astype(dtype)
         c0 = c0._replace(
-            ctrl=fsw.trim_guess(gains, params, mass, c0.ctrl),
+            ctrl=fsw.trim_guess(gains, params, mass, c0.ctrl, timing),
             speeds=jnp.full((4,), hover, dtype),
         )
         if c0.field is not None:

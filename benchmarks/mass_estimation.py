@@ -1,5 +1,6 @@
-"""The online mass estimator in the loop (issue 18 §5): ``paper`` against ``paper-adaptive``
-on the same gains, under ``field`` (and ``ideal`` for the estimate at constant mass).
+"""The online mass estimator in the loop (issue 18 §5–6): ``paper`` against
+``paper-adaptive`` on the same gains, under ``field`` (and ``ideal`` for the estimate at
+constant mass), with our estimator, the PX4- and ArduPilot-style ones and the true mass.
 
 - hover, T = 50 s: the paper's large step (1.121 → 2.5 kg at 10 s), a take-off with a full
   tank (3.0 kg from t = 0), the nominal mass: max |e_z|, the estimate's relative error 1, 3
@@ -33,7 +34,9 @@ jax.config.update("jax_enable_x64", True)
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
-from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.flight import AdaptiveGains, MassEstimatorParams, get_controller  # noqa: E402
+from agriuav_jax.flight.hover_thrust import ArduPilotParams, Px4Params  # noqa: E402
+from agriuav_jax.flight.oracle import OracleParams  # noqa: E402
 from agriuav_jax.io import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -45,6 +48,10 @@ P = ag.UAVParams()
 
 def _cases(T: float) -> dict:
     return {
+        "small step (1.121 → 1.5 kg at 10 s)": (
+            ag.MassProfile(np.array([0.0, 10.0, 10.0, T]), np.array([P.m_hat, P.m_hat, 1.5, 1.5])),
+            10.0,
+        ),
         "large step (1.121 → 2.5 kg at 10 s)": (
             ag.MassProfile(np.array([0.0, 10.0, 10.0, T]), np.array([P.m_hat, P.m_hat, 2.5, 2.5])),
             10.0,
@@ -98,30 +105,48 @@ def main() -> None:
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({os.cpu_count()} CPU cores), JAX {jax.__version__}, float64: "
         f"`python benchmarks/mass_estimation.py --n {args.n} --seed {args.seed}`. "
-        "paper-adaptive runs the estimator's default parameters (not tuned) on the same "
+        "paper-adaptive runs each estimator's default parameters (not tuned) on the same "
         "K_pid, K_ts.\n",
-        "Hover, T = 50 s, under `field` (estimate errors |m̃/m − 1|):\n",
-        "| gains, controller | case | max \\|e_z\\| [m] | est. err 1 s | 3 s | 10 s "
-        "| worst from 3 s | noise (1σ) |",
-        "|---|---|---|---|---|---|---|---|",
+        f"Hover, T = {args.T:g} s, under `field`; estimate errors |m̃/m − 1| 1, 3 and 10 s after "
+        "the change, the worst from 3 s on, and the noise (1σ) from 3 s on:\n",
+        "| gains | flight software | case | max \\|e_z\\| [m] | err 1 s | 3 s | 10 s "
+        "| worst from 3 s | noise |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     print(lines[0])
-    for gname, g in sets.items():
-        for cname, (prof, t_c) in _cases(args.T).items():
-            sol = ag.simulate(P, g, prof, ag.Hover(), config=cfg, conditions=field)
-            ez = float(np.max(np.abs(np.asarray(sol.state[:, 2] - sol.ref[:, 2]))))
-            e = _estimate_errors(sol, t_c)
-            row = (
-                f"| {gname} | {cname} | {ez:.3f} | {e['err_1s']:.2%} | {e['err_3s']:.2%} | "
-                f"{e['err_10s']:.2%} | {e['err_max_after_3s']:.2%} | {e['noise']:.2%} |"
-            )
-            print(row)
-            lines.append(row)
+    estimators = {
+        "paper (m̂)": None,
+        "paper-adaptive, ours (kalman)": MassEstimatorParams(),
+        "paper-adaptive, PX4-style": Px4Params(),
+        "paper-adaptive, ArduPilot-style": ArduPilotParams(),
+        "paper-adaptive, true mass (oracle)": "oracle",
+    }
+    for gname, base in (("LMI seed", lmi), ("field_robust", robust)):
+        for ename, est in estimators.items():
+            if gname == "LMI seed" and ename not in ("paper (m̂)", "paper-adaptive, ours (kalman)"):
+                continue
+            for cname, (prof, t_c) in _cases(args.T).items():
+                if est is None:
+                    g = base
+                elif est == "oracle":
+                    g = AdaptiveGains(base.K_pid, base.K_ts, OracleParams(prof.times, prof.masses))
+                else:
+                    g = AdaptiveGains(base.K_pid, base.K_ts, est)
+                sol = ag.simulate(P, g, prof, ag.Hover(), config=cfg, conditions=field)
+                ez = float(np.max(np.abs(np.asarray(sol.state[:, 2] - sol.ref[:, 2]))))
+                e = _estimate_errors(sol, t_c)
+                row = (
+                    f"| {gname} | {ename} | {cname} | {ez:.3f} | {e['err_1s']:.2%} | "
+                    f"{e['err_3s']:.2%} | {e['err_10s']:.2%} | {e['err_max_after_3s']:.2%} | "
+                    f"{e['noise']:.2%} |"
+                )
+                print(row)
+                lines.append(row)
     prof = ag.MassProfile(np.array([0.0, args.T]), np.array([P.m_hat, P.m_hat]))
     sol = ag.simulate(P, adapt.seed(robust), prof, ag.Hover(), config=cfg)
     e = _estimate_errors(sol, 0.0)
     lines.append(
-        f"\nUnder `ideal` (exact accelerometer) at the nominal mass the estimate's worst error "
+        f"\nUnder `ideal` (exact accelerometer) at the nominal mass our estimate's worst error "
         f"from 3 s on is {e['err_max_after_3s']:.1e} (relative).\n"
     )
 

@@ -115,14 +115,18 @@ def _mass_belief(gains, uav, state: AdaptiveState) -> Array:
     return estimator_of(gains.estimator).mass(gains.estimator, uav, state.mass)
 
 
-def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState):
+def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState, timing):
+    """Just before a position update: the estimate at ``mass`` with its steady variance, the
+    thrust sums of one position period of hover, no integral."""
     dtype = state.pos_integral.dtype
-    weight = jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum)
+    n = float(timing.attitude_per_position)
+    weight = n * jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum)
+    est = estimator_of(gains.estimator)
     return state._replace(
         pos_integral=jnp.zeros_like(state.pos_integral),
-        mass=estimator_of(gains.estimator).trim(gains.estimator, uav, mass, state.mass),
+        mass=est.trim(gains.estimator, uav, mass, state.mass, timing.position_period),
         thrust_sum=weight,
-        thrust_count=jnp.ones_like(state.thrust_count),
+        thrust_count=n * jnp.ones_like(state.thrust_count),
         thrust_total=weight,
     )
 

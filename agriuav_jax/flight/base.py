@@ -28,7 +28,16 @@ from typing import NamedTuple
 
 from jax import Array
 
-__all__ = ["PositionInput", "AttitudeInput", "Controller", "MassMeasurement", "MassEstimator"]
+__all__ = [
+    "LoopTiming","PositionInput", "AttitudeInput", "Controller", "MassMeasurement", "MassEstimator"]
+
+
+class LoopTiming(NamedTuple):
+    """The loops' timing, for a controller's trim guess: ``position_period`` [s] and
+    ``attitude_per_position``, the attitude updates in one position period (1 under ideal)."""
+
+    position_period: float
+    attitude_per_position: int
 
 
 class PositionInput(NamedTuple):
@@ -77,9 +86,10 @@ class Controller:
       (the metrics' attitude error, SPEC §7).
     - ``mass_belief(gains, uav, state) -> (*batch)``: the mass it believes [kg] (recorded as
       ``Solution.mass_estimate``; ``m̂`` for a controller without an estimator).
-    - ``trim_guess(gains, uav, mass, state) -> state``: the state of a hover with ``mass``
-      [kg] (integrals carrying its weight, estimates at it), where Newton's method starts
-      (:mod:`agriuav_jax.linearize`).
+    - ``trim_guess(gains, uav, mass, state, timing) -> state``: the state of a hover with
+      ``mass`` [kg] (integrals carrying its weight, estimates at it and their steady
+      variances), where Newton's method starts (:mod:`agriuav_jax.linearize`), as it stands
+      just before a position update; ``timing`` is a :class:`LoopTiming`.
     - ``check(gains, lead)``: ``ValueError`` naming the field unless every leaf has its shape
       (``lead`` a leading batch shape, ``()`` for one set).
     - ``to_dict(gains) -> dict`` and ``from_dict(data, where) -> gains``: the gains file's
@@ -135,8 +145,8 @@ class MassEstimator:
     - ``init(p, uav, batch_shape, dtype) -> state``; ``update(p, uav, state, meas:
       MassMeasurement, period) -> state`` at each position update of ``period`` [s];
       ``mass(p, uav, state) -> (*batch)`` the mass the controller uses [kg].
-    - ``trim(p, uav, mass, state) -> state``: the state of a hover with ``mass`` (the
-      linearisation's guess; default unchanged).
+    - ``trim(p, uav, mass, state, period) -> state``: the state of a hover with ``mass``
+      updated every ``period`` [s] (the linearisation's guess; default unchanged).
     - ``check(p, lead, prefix)``, ``to_dict(p)`` (with ``"kind"``), ``from_dict(data,
       where)``: as a controller's.
     """
@@ -149,7 +159,7 @@ class MassEstimator:
     check: Callable
     to_dict: Callable
     from_dict: Callable
-    trim: Callable = lambda p, uav, mass, state: state  # noqa: E731
+    trim: Callable = lambda p, uav, mass, state, period: state  # noqa: E731
 
     def __repr__(self) -> str:
         return f"MassEstimator({self.kind!r})"

@@ -49,6 +49,7 @@ __all__ = [
     "estimate_mass",
     "FIELDS",
     "KALMAN",
+    "steady_variance",
 ]
 
 #: The estimator's gains-file fields: name -> (allowed range, units).
@@ -171,9 +172,21 @@ def _step(p: MassEstimatorParams, uav: UAVParams, est: MassEstimate, m: MassMeas
     return jax.tree.map(lambda a, b: jnp.where(m.valid, a, b), new, est)
 
 
-def _trim(p, uav: UAVParams, mass, est: MassEstimate) -> MassEstimate:
-    inv = (1.0 / jnp.asarray(mass, est.inv_mass.dtype)) * jnp.ones_like(est.inv_mass)
-    return est._replace(inv_mass=inv, ratio_lp=jnp.zeros_like(inv))
+def steady_variance(p: MassEstimatorParams, H, period: float):
+    """The variance P⁺ the filter settles at with the measurement ``H`` [N] every ``period``
+    [s]: the fixed point of ``P⁻ = P⁺ + qΔ, P⁺ = P⁻ r / (H² P⁻ + r)``, i.e. the positive root
+    of ``H² x² − qΔ H² x − qΔ r = 0`` for ``x = P⁻``, less ``qΔ``."""
+    qd, r = p.process_noise * period, p.accel_noise * p.accel_noise
+    h2 = H * H
+    x = (qd * h2 + jnp.sqrt(qd * qd * h2 * h2 + 4.0 * h2 * qd * r)) / (2.0 * h2)
+    return x - qd
+
+
+def _trim(p, uav: UAVParams, mass, est: MassEstimate, period) -> MassEstimate:
+    dtype = est.inv_mass.dtype
+    inv = (1.0 / jnp.asarray(mass, dtype)) * jnp.ones_like(est.inv_mass)
+    var = steady_variance(p, jnp.asarray(mass * uav.g, dtype), period) * jnp.ones_like(inv)
+    return MassEstimate(inv_mass=inv, var=var.astype(dtype), ratio_lp=jnp.zeros_like(inv))
 
 
 #: The estimator of ``paper-adaptive`` by default (``estimator.kind = "kalman"``).

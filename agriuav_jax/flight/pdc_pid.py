@@ -81,7 +81,7 @@ def _mass_belief(gains, uav: UAVParams, state: ControllerState) -> Array:
     return jnp.full(state.pos_integral.shape[1:], uav.m_hat, state.pos_integral.dtype)
 
 
-def _trim_guess(gains: Gains, uav: UAVParams, mass, state: ControllerState) -> ControllerState:
+def _trim_guess(gains: Gains, uav: UAVParams, mass, state: ControllerState, timing):
     integral = weight_integral(gains.K_pid, uav, mass, uav.m_hat)
     return state._replace(pos_integral=integral.astype(state.pos_integral.dtype))
 

@@ -1,0 +1,75 @@
+"""Command-line interface: ``agriuav COMMAND``, one module per command.
+
+Every command validates its input before any work and exits with status 2 and a message
+naming the field on bad input; outputs are written to a temporary directory and renamed
+into place when complete. Each module has ``add_parser(sub)`` (its arguments) and
+``run(args) -> int`` (its work); ``_common`` holds what they share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import certify, falsify, montecarlo, reproduce, simulate, synthesize, tune
+from ._common import sim_config_of
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+#: The sub-commands in the order ``agriuav --help`` lists them.
+_MODULES = (synthesize, simulate, reproduce, montecarlo, certify, falsify, tune)
+
+#: name -> ``run(args) -> int``.
+COMMANDS = {m.__name__.rsplit(".", 1)[-1]: m.run for m in _MODULES}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``agriuav`` argument parser (one sub-command per task)."""
+    p = argparse.ArgumentParser(
+        prog="agriuav",
+        description="Differentiable simulator of a load-carrying agricultural UAV: T-S fuzzy "
+        "PDC attitude control with LMI gains and a PID position loop (SI units throughout).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for m in _MODULES:
+        m.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``agriuav`` console script. Returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command in ("montecarlo", "tune"):
+        from ..montecarlo import use_every_cpu_core
+
+        use_every_cpu_core()
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    try:
+        if hasattr(args, "T"):
+            sim_config_of(args)  # validate T, dt, save_every before any work
+        return COMMANDS[args.command](args)
+    except ValueError as exc:  # bad input, infeasible LMI, failed certificate
+        print(f"agriuav {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file system failure that no check foresaw (disk full ...)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"agriuav {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        if args.command == "montecarlo":
+            msg = f"interrupted; finished chunks are in {args.out}/chunks (--resume finishes)"
+        else:
+            msg = "interrupted; nothing was written"
+        print(f"agriuav {args.command}: {msg}", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,179 @@
+"""What the commands share: argument types, the common arguments, and turning them into a
+configuration, conditions and gains."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+__all__ = [
+    "positive_float",
+    "nonneg_float",
+    "positive_int",
+    "nonneg_int",
+    "add_controller",
+    "add_conditions",
+    "add_sim_args",
+    "number",
+    "sim_config_of",
+    "conditions_of",
+    "gains_of",
+    "write_case",
+]
+
+
+def number(name: str, kind: type, minimum: float, strict: bool):
+    """An argparse type: a finite ``kind`` (int or float) above ``minimum`` (``>`` if strict)."""
+    op = ">" if strict else ">="
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}") from None
+        if not (math.isfinite(v) and (v > minimum if strict else v >= minimum)):
+            prefix = "finite and " if kind is float else ""
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {prefix}{op} {minimum:g}, got {text!r}"
+            )
+        return v
+
+    return parse
+
+
+def positive_float(name: str):
+    return number(name, float, 0.0, strict=True)
+
+
+def nonneg_float(name: str):
+    return number(name, float, 0.0, strict=False)
+
+
+def positive_int(name: str):
+    return number(name, int, 1, strict=False)
+
+
+def nonneg_int(name: str):
+    return number(name, int, 0, strict=False)
+
+
+def add_controller(q) -> None:
+    """``--controller NAME`` (the registry's names)."""
+    from ..flight import CONTROLLERS
+
+    q.add_argument(
+        "--controller",
+        choices=sorted(CONTROLLERS),
+        default=None,
+        help="the flight software (docs/controllers.md): its default (seed) parameters "
+        "when no --gains is given, built on the LMI gains; with --gains, the file must "
+        "name it (default: the file's, else paper)",
+    )
+
+
+def add_conditions(q) -> None:
+    """``--conditions {ideal,field,PATH.toml}``."""
+    q.add_argument(
+        "--conditions",
+        default="ideal",
+        metavar="{ideal,field,PATH.toml}",
+        help="field conditions: motor lag, loop rates, GNSS/IMU sensing, estimator, wind "
+        "(a preset or a TOML file naming what differs; docs/field-conditions.md; "
+        "default ideal, the paper's plant)",
+    )
+
+
+def add_sim_args(q) -> None:
+    """The arguments of a rollout: trajectory, horizon, step, samples, gains, controller,
+    --force, conditions."""
+    from ..reference import TRAJECTORIES
+
+    q.add_argument(
+        "--trajectory",
+        choices=sorted(TRAJECTORIES),
+        default="helix",
+        help="reference trajectory (SPEC §5; default helix)",
+    )
+    q.add_argument(
+        "--T",
+        type=positive_float("--T"),
+        default=50.0,
+        help="horizon [s], a positive multiple of --dt (default 50)",
+    )
+    q.add_argument(
+        "--dt",
+        type=positive_float("--dt"),
+        default=0.001,
+        help="integration step [s] (default 0.001)",
+    )
+    q.add_argument(
+        "--save-every",
+        type=positive_int("--save-every"),
+        default=None,
+        help="keep every N-th step in trajectory.npz (default: 10, or a divisor of T/dt)",
+    )
+    q.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        help="gains JSON from 'agriuav synthesize' (default: synthesize now)",
+    )
+    add_controller(q)
+    q.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+    add_conditions(q)
+
+
+def sim_config_of(args):
+    from ..simulate import SimConfig
+
+    n = round(args.T / args.dt)
+    save_every = args.save_every if args.save_every is not None else math.gcd(n, 10)
+    return SimConfig(T=args.T, dt=args.dt, save_every=save_every)
+
+
+def conditions_of(args, dt: float | None = None):
+    """The ``--conditions`` of a command, checked against the step ``dt`` [s] when given."""
+    from ..conditions import load_conditions, schedule
+
+    cond = load_conditions(args.conditions)
+    if dt is not None:
+        schedule(cond, dt)
+    return cond
+
+
+def gains_of(args):
+    """The parameters of ``--gains`` (their file names the controller), or the default (seed)
+    parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now;
+    with both, the file must be of that controller. **Returns:** ``(gains, certificates)``."""
+    from ..flight import controller_of, get_controller
+    from ..io import load_gains
+    from ..synthesis import synthesize
+
+    wanted = getattr(args, "controller", None)
+    if args.gains is not None:
+        gains = load_gains(args.gains)
+        name = controller_of(gains).name
+        if wanted is not None and wanted != name:
+            raise ValueError(
+                f"--controller {wanted} but the gains file {args.gains} is of controller "
+                f"{name!r} (its field 'controller'): drop one, or give a file of {wanted}"
+            )
+        return gains, None
+    lmi, certs = synthesize()
+    return get_controller(wanted or "paper").seed(lmi), certs
+
+
+def write_case(outdir: Path, name: str, sol, title: str) -> dict:
+    from ..io import write_json, write_npz
+    from ..paper import solution_metrics, trajectory_arrays
+    from ..plots import save_figure, scenario_figures
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    metrics = solution_metrics(sol)
+    write_json(outdir / "metrics.json", metrics)
+    write_npz(outdir / "trajectory.npz", **trajectory_arrays(sol))
+    for stem, fig in scenario_figures(sol, title).items():
+        save_figure(fig, outdir / f"{stem}.png")
+    return metrics

@@ -1,0 +1,79 @@
+"""``agriuav certify``: the closed loop linearised over a mass range: decay rates, a
+common Lyapunov matrix and the margins at the plant input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._common import add_conditions, add_controller, conditions_of, gains_of, number, positive_float
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    s = sub.add_parser(
+        "certify",
+        help="certificate of the whole closed loop over a mass range: decay, Lyapunov, margins",
+        description="Linearise the simulator's exact discrete-time closed loop (plant, motor "
+        "lag, controllers, estimator, delays, multi-rate holds; noise and turbulence off) over "
+        "one hyperperiod at its hover trim for N masses of the range, and report spectral radii, "
+        "decay rates, a common Lyapunov matrix (LMI) and the margins at the plant input. "
+        "Writes DIR/report.json and figures. Exit status 0: certified; 3: analysed, not "
+        "certified; 2: bad input.",
+    )
+    s.add_argument("--gains", type=Path, default=None, help="gains JSON (default: the LMI seed)")
+    add_controller(s)
+    add_conditions(s)
+    s.add_argument(
+        "--mass-range",
+        nargs=2,
+        type=positive_float("--mass-range"),
+        metavar=("LO", "HI"),
+        default=None,
+        help="masses [kg] to certify, LO < HI (default: the Monte-Carlo families' [m_hat, 3])",
+    )
+    s.add_argument(
+        "--masses",
+        type=number("--masses", int, 2, strict=False),
+        default=9,
+        help="grid points over the range, both ends included, >= 2 (default 9)",
+    )
+    s.add_argument(
+        "--trajectory", choices=("hover",), default="hover", help="trim: hover (the only one)"
+    )
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/certify"),
+        help="output directory (default out/certify)",
+    )
+    s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+
+
+def run(args) -> int:
+    import jax
+
+    from .. import plots
+    from ..certify import certify
+    from ..io import check_output_dir, output_dir, write_json
+    from ..montecarlo import FamilyConfig
+
+    jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64
+    cond = conditions_of(args, 1e-3)
+    lo, hi = args.mass_range or FamilyConfig().mass_range
+    if not lo < hi:
+        raise ValueError(f"--mass-range must satisfy LO < HI, got {lo} {hi}")
+    check_output_dir(args.out, args.force)
+    gains, _ = gains_of(args)
+    report = certify(gains, conditions=cond, mass_range=(lo, hi), n_masses=args.masses)
+    report["gains"] = str(args.gains) if args.gains else "LMI seed (synthesize)"
+    with output_dir(args.out, args.force) as tmp:
+        write_json(tmp / "report.json", report)
+        for stem, fig in plots.certificate_figures(report).items():
+            plots.save_figure(fig, tmp / f"{stem}.png")
+    for name, r in report["requirements"].items():
+        print(f"{name}: {r['value']} (required {r['required']}) {'pass' if r['pass'] else 'FAIL'}")
+    multi = [x for x in report["multi_loop_disk_gain_margin_db"] if x is not None]
+    if multi:
+        print(f"multi-loop disk gain margin (reported, not required): {min(multi):.2f} dB")
+    print(f"certified: {report['certified']}; wrote {args.out}/")
+    return 0 if report["certified"] else 3

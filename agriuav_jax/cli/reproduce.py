@@ -1,0 +1,84 @@
+"""``agriuav reproduce``: the paper's four scenarios, figures and table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, write_case
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    s = sub.add_parser(
+        "reproduce",
+        help="the paper's four scenarios: figures, metrics and the table",
+        description="Run the four paper scenarios with the LMI gains, and again without "
+        "integral action (the paper's lasting offset, SPEC §9.12); write per-case figures, "
+        "metrics.json and trajectory.npz, and table.md / table.csv / metrics.json.",
+    )
+    add_sim_args(s)
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/reproduce"),
+        help="output directory (default out/reproduce)",
+    )
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from ..conditions import conditions_to_dict
+    from ..io import check_output_dir, output_dir, save_gains, write_json
+    from ..mass import SCENARIOS
+    from ..paper import metrics_table, run_scenarios, without_integral
+    from ..plots import save_figure, z_error_comparison
+
+    config = sim_config_of(args)
+    cond = conditions_of(args, config.dt)
+    check_output_dir(args.out, args.force)
+    gains, certs = gains_of(args)
+    names = tuple(SCENARIOS)
+    with tqdm(total=3, desc="reproduce", unit="stage") as bar:
+        bar.set_postfix_str("rollouts (LMI gains)")
+        runs = run_scenarios(
+            gains, names=names, trajectory=args.trajectory, config=config, conditions=cond
+        )
+        bar.update()
+        bar.set_postfix_str("rollouts (no integral)")
+        runs_ni = run_scenarios(
+            without_integral(gains),
+            names=names,
+            trajectory=args.trajectory,
+            config=config,
+            conditions=cond,
+        )
+        bar.update()
+        bar.set_postfix_str("figures")
+        results = {}
+        with output_dir(args.out, args.force) as tmp:
+            for n in names:
+                results[n] = write_case(tmp / n, n, runs[n], f"{n} (LMI gains)")
+            for n in names:
+                key = f"{n}-no-integral"
+                results[key] = write_case(tmp / key, key, runs_ni[n], f"{n}, k_i = 0 (paper §4.2)")
+            save_figure(z_error_comparison(runs, "z error, LMI gains"), tmp / "z_error.png")
+            save_figure(
+                z_error_comparison(runs_ni, "z error, k_i = 0"), tmp / "z_error_no_integral.png"
+            )
+            md, csv = metrics_table(results)
+            (tmp / "table.md").write_text(md)
+            (tmp / "table.csv").write_text(csv)
+            write_json(
+                tmp / "metrics.json",
+                {
+                    "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
+                    "conditions": conditions_to_dict(cond),
+                    "cases": results,
+                },
+            )
+            save_gains(tmp / "gains.json", gains, certs)
+        bar.update()
+    print(md)
+    print(f"wrote {args.out}/")
+    return 0

@@ -1,0 +1,78 @@
+"""``agriuav simulate``: one closed-loop rollout, its metrics, trajectory and figures."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, write_case
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    from ..mass import SCENARIOS
+
+    s = sub.add_parser(
+        "simulate",
+        help="one closed-loop rollout of a paper scenario: metrics.json, trajectory.npz, figures",
+        description="Run one paper mass scenario (SPEC §4) on a reference trajectory and write "
+        "DIR/metrics.json (SPEC §7), DIR/trajectory.npz (t (N,), state (N,12), ref (N,3), "
+        "mass (N,), rotor_speeds (N,4)) and PNG figures.",
+    )
+    which = s.add_mutually_exclusive_group(required=True)
+    which.add_argument("--scenario", choices=sorted(SCENARIOS), help="mass scenario (paper §4)")
+    which.add_argument(
+        "--mass-file",
+        type=Path,
+        metavar="FILE",
+        help='JSON {"times": [s], "masses": [kg]}: a piecewise-linear mass '
+        "profile (SPEC §4; equal times make a jump)",
+    )
+    add_sim_args(s)
+    s.add_argument(
+        "--out", type=Path, default=None, help="output directory (default out/SCENARIO-TRAJECTORY)"
+    )
+
+
+def run(args) -> int:
+    import jax
+
+    from ..conditions import conditions_to_dict
+    from ..io import check_output_dir, load_mass_profile, output_dir, write_json
+    from ..paper import run_scenarios
+    from ..params import UAVParams
+    from ..reference import make_reference
+    from ..simulate import simulate
+
+    config = sim_config_of(args)
+    cond = conditions_of(args, config.dt)
+    name = args.scenario or args.mass_file.stem
+    out = args.out or Path("out") / f"{name}-{args.trajectory}"
+    check_output_dir(out, args.force)
+    profile = load_mass_profile(args.mass_file) if args.mass_file else None
+    gains, _ = gains_of(args)
+    t0 = time.perf_counter()
+    if profile is None:
+        sol = run_scenarios(
+            gains, names=(name,), trajectory=args.trajectory, config=config, conditions=cond
+        )[name]
+    else:
+        sol = simulate(
+            UAVParams(),
+            gains,
+            profile,
+            make_reference(args.trajectory),
+            config=config,
+            conditions=cond,
+        )
+    jax.block_until_ready(sol)
+    wall = time.perf_counter() - t0
+    with output_dir(out, args.force) as tmp:
+        m = write_case(tmp, name, sol, f"{name} / {args.trajectory}")
+        write_json(tmp / "metrics.json", {**m, "conditions": conditions_to_dict(cond)})
+    print(
+        f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
+        f"diverged={m['diverged']} ({wall:.1f} s incl. compile)"
+    )
+    print(f"wrote {out}/")
+    return 0

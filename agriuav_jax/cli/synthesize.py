@@ -1,0 +1,53 @@
+"""``agriuav synthesize``: the LMI gains (SPEC §6) and their certificates, written as a
+controller's default parameters."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._common import add_controller, nonneg_float
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    s = sub.add_parser(
+        "synthesize",
+        help="solve the LMIs (SPEC §6) and write K_pid, K_ts and their certificates as JSON",
+        description="Solve the corrected eq. 30 with Clarabel for the 8 attitude vertices "
+        "(K_ts, 8x3x9) and the translational error model (seed K_pid, 3x9), check the "
+        "certificate, and write {K_pid, K_ts, certificate} as JSON.",
+    )
+    s.add_argument(
+        "--eta",
+        type=nonneg_float("--eta"),
+        default=0.5,
+        help="attitude decay rate eta [1/s] (default 0.5)",
+    )
+    s.add_argument(
+        "--pid-eta",
+        type=nonneg_float("--pid-eta"),
+        default=0.3,
+        help="position-loop decay rate [1/s] (default 0.3)",
+    )
+    s.add_argument(
+        "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
+    )
+    add_controller(s)
+
+
+def run(args) -> int:
+    from ..flight import get_controller
+    from ..io import check_output_file, save_gains
+    from ..synthesis import synthesize
+
+    check_output_file(args.out)
+    lmi, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
+    gains = get_controller(args.controller or "paper").seed(lmi)
+    save_gains(args.out, gains, certs)
+    for k, c in certs.items():
+        print(
+            f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "
+            f"(eta={c.eta}) solve {c.solve_time_s * 1e3:.0f} ms"
+        )
+    print(f"wrote {args.out}")
+    return 0
