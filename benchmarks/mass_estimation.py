@@ -87,6 +87,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1, help="their seed (the tuner's is 0)")
     ap.add_argument("--mc-T", type=float, default=50.0, help="Monte-Carlo horizon [s]")
     ap.add_argument("--batch", type=int, default=1024, help="throughput batch")
+    ap.add_argument("--falsify-seeds", type=int, default=5, help="falsifier seeds (0: skip)")
+    ap.add_argument("--falsify-budget", type=int, default=400, help="rollouts per search")
+    ap.add_argument("--falsify-T", type=float, default=20.0, help="falsification horizon [s]")
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
 
@@ -184,6 +187,37 @@ def main() -> None:
         row = f"| {gname} | {ok.mean():.4f} | {np.percentile(ok, 95):.4f} | {int(div.sum())} |"
         print(row)
         lines.append(row)
+
+    if args.falsify_seeds:
+        from agriuav_jax.falsify import falsify
+
+        fcfg = ag.SimConfig(T=args.falsify_T, save_every=10)
+        lines += [
+            f"\nFalsification under `field` (`agriuav falsify`, objective z_rmse, budget "
+            f"{args.falsify_budget}, T = {args.falsify_T:g} s, seeds 0–{args.falsify_seeds - 1}, "
+            "mean wind searched): the worst z-RMSE found [m], over the seeds:\n",
+            "| family | field_robust, paper | field_robust, paper-adaptive | ratio |",
+            "|---|---|---|---|",
+        ]
+        for fam in ("step", "drop"):
+            worst = {}
+            for gname in ("field_robust, paper", "field_robust, paper-adaptive"):
+                vals = [
+                    falsify(
+                        sets[gname],
+                        fam,
+                        budget=args.falsify_budget,
+                        seed=k,
+                        config=fcfg,
+                        conditions=field,
+                    )["values"][0]
+                    for k in range(args.falsify_seeds)
+                ]
+                worst[gname] = max(vals)
+            a_, b_ = worst["field_robust, paper"], worst["field_robust, paper-adaptive"]
+            row = f"| {fam} | {a_:.4f} | {b_:.4f} | {a_ / b_:.1f}× |"
+            print(row)
+            lines.append(row)
 
     tprof, _ = mc.sample_profiles("mixed", args.batch, 0, T=10.0)
     tcfg = ag.SimConfig(T=10.0, save_every=100)
