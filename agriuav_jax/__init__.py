@@ -1,36 +1,25 @@
 """agriuav-jax: a differentiable JAX simulator of a load-carrying agricultural UAV.
 
-The public API is re-exported here; the implementation lives in private-by-convention
-modules whose imports point one way::
+The public API is re-exported here; the implementation lives in modules and packages whose
+folders say where each part of the pipeline lives, and whose imports point one way::
 
-    cli -> tuning, recipe, paper, campaign, montecarlo, plots, io
+    cli -> tuning, recipe, paper, campaign, montecarlo, analysis, plots, io
     campaign -> montecarlo, io
-    tuning -> montecarlo -> simulate -> controllers, dynamics, mass, reference, metrics -> params
-    simulate -> wind, sensors, estimator, actuators (the field stages) -> conditions, noise
-    certify -> linearize -> simulate  (python-control, cvxpy outside the jitted path)
-    synthesis (NumPy/cvxpy, outside the jitted path) -> controllers, params
+    tuning -> montecarlo -> simulate -> flight, field, dynamics, mass, reference, metrics
+    simulate -> flight (the flight software: state estimate, controllers, mass estimators)
+             -> field (conditions, wind, sensors, actuators, noise)  -> params
+    analysis (linearize, certify, margins) -> simulate  (python-control, cvxpy outside jit)
+    falsify -> stl, montecarlo, simulate
+    synthesis (NumPy/cvxpy, outside the jitted path) -> flight.laws, params
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """
 
 from . import campaign as campaign
-from . import certify as certify
-from . import linearize as linearize
 from . import montecarlo as montecarlo
 from . import tuning as tuning
-from .conditions import IDEAL as IDEAL
-from .conditions import Conditions as Conditions
-from .conditions import conditions_from_dict as conditions_from_dict
-from .conditions import conditions_to_dict as conditions_to_dict
-from .conditions import load_conditions as load_conditions
-from .controllers import ControllerConfig as ControllerConfig
-from .controllers import ControllerState as ControllerState
-from .controllers import Gains as Gains
-from .controllers import attitude_control as attitude_control
-from .controllers import memberships as memberships
-from .controllers import pid_gain_matrix as pid_gain_matrix
-from .controllers import position_control as position_control
-from .controllers import rule_vertices as rule_vertices
+from .analysis import certify as certify
+from .analysis import linearize as linearize
 from .dynamics import allocate as allocate
 from .dynamics import euler_rate_matrix as euler_rate_matrix
 from .dynamics import mixer_inverse as mixer_inverse
@@ -38,6 +27,21 @@ from .dynamics import mixer_matrix as mixer_matrix
 from .dynamics import rotation_matrix as rotation_matrix
 from .dynamics import rotor_wrench as rotor_wrench
 from .dynamics import state_derivative as state_derivative
+from .field.conditions import IDEAL as IDEAL
+from .field.conditions import Conditions as Conditions
+from .field.conditions import conditions_from_dict as conditions_from_dict
+from .field.conditions import conditions_to_dict as conditions_to_dict
+from .field.conditions import load_conditions as load_conditions
+from .field.noise import rollout_keys as rollout_keys
+from .field.wind import sample_wind as sample_wind
+from .flight.laws import ControllerConfig as ControllerConfig
+from .flight.laws import ControllerState as ControllerState
+from .flight.laws import Gains as Gains
+from .flight.laws import attitude_control as attitude_control
+from .flight.laws import memberships as memberships
+from .flight.laws import pid_gain_matrix as pid_gain_matrix
+from .flight.laws import position_control as position_control
+from .flight.laws import rule_vertices as rule_vertices
 from .mass import SCENARIOS as SCENARIOS
 from .mass import MassProfile as MassProfile
 from .mass import scenario as scenario
@@ -45,7 +49,6 @@ from .mass import stack_profiles as stack_profiles
 from .metrics import Metrics as Metrics
 from .metrics import MetricsConfig as MetricsConfig
 from .metrics import metrics_to_dict as metrics_to_dict
-from .noise import rollout_keys as rollout_keys
 from .params import UAVParams as UAVParams
 from .reference import TRAJECTORIES as TRAJECTORIES
 from .reference import Helix as Helix
@@ -60,6 +63,5 @@ from .simulate import simulate_batch as simulate_batch
 from .synthesis import Certificate as Certificate
 from .synthesis import LMIError as LMIError
 from .synthesis import synthesize as synthesize
-from .wind import sample_wind as sample_wind
 
 __version__ = "0.1.0"

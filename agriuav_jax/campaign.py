@@ -35,9 +35,9 @@ import jax
 import numpy as np
 
 from . import montecarlo as mc
-from .conditions import IDEAL, Conditions, conditions_to_dict
-from .controllers import Gains
+from .field.conditions import IDEAL, Conditions, conditions_to_dict
 from .flight import controller_of
+from .flight.laws import Gains
 from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
 from .mass import MassProfile
 from .metrics import Metrics
@@ -59,7 +59,7 @@ class Campaign:
 
     ``T``, ``dt`` [s]; ``save_every`` steps between kept z-error samples; ``chunk`` and
     ``block`` rollouts; ``gains`` the SHA-256 of the gain arrays (:func:`gains_digest`);
-    ``conditions`` the field conditions as :func:`~agriuav_jax.conditions.conditions_to_dict`
+    ``conditions`` the field conditions as :func:`~agriuav_jax.field.conditions.conditions_to_dict`
     writes them.
     """
 

@@ -21,7 +21,7 @@ horizontal speed in [0, ``wind_speed_max``] [m/s] (default :data:`WIND_SPEED_MAX
 heading it blows toward in [0, 2π] [rad] (from +x, counterclockwise), its vertical part
 as the conditions give it; the turbulence is advected by that mean wind (its filters
 follow the speed). Every start then rolls out under its own conditions (``vmap``), and a
-worst case comes with its conditions (:func:`agriuav_jax.conditions.with_mean_wind`).
+worst case comes with its conditions (:func:`agriuav_jax.field.conditions.with_mean_wind`).
 
 Events that the sampler makes instantaneous (a step, a drop) take ``EVENT_S`` = 20 ms here
 (a linear change), so that their time has a derivative; the written profile is the one that
@@ -39,8 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conditions import IDEAL, Conditions, with_mean_wind
-from .controllers import Gains
+from .field.conditions import IDEAL, Conditions, with_mean_wind
+from .flight.laws import Gains
 from .mass import MassProfile
 from .montecarlo import _BASE_FAMILIES, K_MAX, FamilyConfig
 from .params import UAVParams

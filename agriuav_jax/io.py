@@ -170,7 +170,7 @@ def _read_json(path: Path, what: str):
 def load_gains(path: str | os.PathLike):
     """Read a gains JSON file written by :func:`save_gains` (or by hand): the parameters of
     the controller its ``"controller"`` field names (default ``"paper"``, as in every file
-    written before the registry), e.g. :class:`~agriuav_jax.controllers.Gains`.
+    written before the registry), e.g. :class:`~agriuav_jax.flight.laws.Gains`.
 
     **Raises:** ``ValueError`` naming the field when the file is not JSON, names an unknown
     controller, or a field is missing, extra, of the wrong shape, non-finite or out of range.

@@ -30,11 +30,11 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from .conditions import IDEAL, Conditions, schedule
-from .controllers import Gains
+from .field.conditions import IDEAL, Conditions, schedule
+from .field.noise import rollout_keys
+from .flight.laws import Gains
 from .mass import MassProfile
 from .metrics import Metrics
-from .noise import rollout_keys
 from .params import UAVParams
 from .simulate import SimConfig, Solution, batch_rollout, check_gains_shape, initial_state
 

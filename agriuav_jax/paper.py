@@ -13,11 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conditions import IDEAL, Conditions
-from .controllers import Gains
+from .field.conditions import IDEAL, Conditions
+from .field.noise import rollout_keys
+from .flight.laws import Gains
 from .mass import SCENARIOS, scenario, stack_profiles
 from .metrics import metrics_to_dict
-from .noise import rollout_keys
 from .params import UAVParams
 from .reference import make_reference
 from .simulate import SimConfig, Solution, simulate_batch

@@ -209,7 +209,7 @@ def _conditions(value) -> dict:
     """A recipe's ``conditions``: a preset name (``conditions = "field"``) or a table in the
     conditions-file format (``[conditions]`` with ``preset`` and sections as sub-tables),
     validated and written out in full (what the recipe's digest covers)."""
-    from .conditions import conditions_from_dict, conditions_to_dict
+    from .field.conditions import conditions_from_dict, conditions_to_dict
 
     if isinstance(value, str):
         value = {"preset": value}

@@ -22,10 +22,6 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from . import estimator, sensors
-from .actuators import with_motor_lag
-from .conditions import IDEAL, Conditions, schedule, with_mean_wind
-from .controllers import ControllerConfig, Gains, _wrap_angle
 from .dynamics import (
     allocate,
     euler,
@@ -39,12 +35,17 @@ from .dynamics import (
     to_euler_state,
     to_quat_state,
 )
+from .field import sensors
+from .field.actuators import with_motor_lag
+from .field.conditions import IDEAL, Conditions, schedule, with_mean_wind
+from .field.noise import rollout_keys
+from .field.wind import init_wind_state, wind_filter, wind_step
 from .flight import AttitudeInput, PositionInput, controller_of
+from .flight import state_estimator as estimator
+from .flight.laws import ControllerConfig, Gains, _wrap_angle
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
-from .noise import rollout_keys
 from .params import UAVParams
-from .wind import init_wind_state, wind_filter, wind_step
 
 __all__ = [
     "SimConfig",
@@ -206,7 +207,7 @@ def make_stepper(
     interface at the loops' rates: the stepper never branches on which one runs.
     ``wrench_map(u, k)`` (default none) maps the controller's wanted wrench (4, *batch) at
     step ``k`` (int32 scalar) to the one the mixer receives: the point where
-    :mod:`agriuav_jax.linearize` breaks the loop (and injects a step-indexed wrench).
+    :mod:`agriuav_jax.analysis.linearize` breaks the loop (and injects a step-indexed wrench).
     """
     dtype = x0.dtype
     batch_shape = x0.shape[1:]
@@ -556,7 +557,7 @@ def batch_rollout_in_winds(
 ) -> Solution:
     """:func:`batch_rollout` with each rollout under its own horizontal mean wind:
     ``wind`` (B, 2) is (speed [m/s], heading [rad] toward, from +x counterclockwise) per
-    rollout (:func:`agriuav_jax.conditions.with_mean_wind`; the turbulence is advected by
+    rollout (:func:`agriuav_jax.field.conditions.with_mean_wind`; the turbulence is advected by
     it). ``gains`` shared, ``x0`` (12,), ``keys`` (B,). Traceable in ``wind`` (the searched
     mean wind of :mod:`agriuav_jax.falsify` and of min–max tuning)."""
 
@@ -598,7 +599,7 @@ def simulate(
       (``Helix``, ``Hover``, ``Lawnmower``).
     - ``x0``: (12,) initial state; default at rest at ``p_ref(0)``.
     - ``config``: :class:`SimConfig` (static).
-    - ``conditions``: :class:`~agriuav_jax.conditions.Conditions` (default ideal: the
+    - ``conditions``: :class:`~agriuav_jax.field.conditions.Conditions` (default ideal: the
       paper's plant); ``key``: the PRNG key of its noise and turbulence (default
       ``jax.random.key(0)``).
 

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from .controllers import ControllerConfig, Gains, rule_vertices
+from .flight.laws import ControllerConfig, Gains, rule_vertices
 from .params import UAVParams
 
 __all__ = [

@@ -23,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 from _docblock import write_block  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax.certify import certify  # noqa: E402
+from agriuav_jax.analysis.certify import certify  # noqa: E402
 from agriuav_jax.io import load_gains  # noqa: E402
 from agriuav_jax.montecarlo import FamilyConfig  # noqa: E402
 

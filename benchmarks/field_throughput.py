@@ -38,7 +38,7 @@ prof, _ = mc.sample_profiles("mixed", batch, 0, T=T)
 cfg = ag.SimConfig(T=T, save_every=100)
 kw = {}
 if name != "before":
-    from agriuav_jax.conditions import load_conditions
+    from agriuav_jax.field.conditions import load_conditions
     kw["conditions"] = load_conditions(name)
 t0 = time.perf_counter()
 mc.run(gains, prof, ag.Helix(), config=cfg, chunk=batch, **kw)

@@ -124,7 +124,6 @@ def solve_ivp_rollout(gains, T: float) -> dict:
 
 def flops_per_vehicle_step(gains, batch: int = 128) -> float:
     """XLA's FLOP count of one RK4 quaternion step (controllers + plant) per vehicle."""
-    from agriuav_jax.controllers import ControllerConfig, attitude_control, position_control
     from agriuav_jax.dynamics import (
         allocate,
         mixer_inverse,
@@ -133,6 +132,7 @@ def flops_per_vehicle_step(gains, batch: int = 128) -> float:
         rk4,
         state_derivative_quat,
     )
+    from agriuav_jax.flight.laws import ControllerConfig, attitude_control, position_control
 
     params, ccfg = ag.UAVParams(), ControllerConfig()
 

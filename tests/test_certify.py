@@ -10,7 +10,7 @@ import pytest
 
 import agriuav_jax as ag
 from agriuav_jax import linearize as lin
-from agriuav_jax.certify import certify
+from agriuav_jax.analysis.certify import certify
 from agriuav_jax.cli import main
 from agriuav_jax.io import load_gains, save_gains
 
@@ -100,7 +100,7 @@ def test_margins_of_an_integrator_loop_are_the_analytic_ones():
     S = (z − 1) / (z − 1 + k): realisation A = 1 − k, B = 1, C = −k, D = 1. Upper gain
     margin 2 / k; phase margin 90° − θ/2 with 2 sin(θ/2) = k; delay margin the whole
     samples d < (π/2 − θ/2) / θ; disk margin 1 / max |S − 1/2| on the unit circle."""
-    from agriuav_jax import margins as mg
+    from agriuav_jax.analysis import margins as mg
 
     k = 0.5
     A, B, C, D = (np.array([[v]]) for v in (1 - k, 1.0, -k, 1.0))
@@ -137,8 +137,8 @@ def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
     """The ideal loop is single-rate (N = 1 update per hyperperiod): the disk margins from
     its lifted realisation equal python-control's ``disk_margins`` per channel, and the
     lifted realisation closes back to the Jacobian."""
-    from agriuav_jax import margins as mg
-    from agriuav_jax.certify import _python_control_disk
+    from agriuav_jax.analysis import margins as mg
+    from agriuav_jax.analysis.certify import _python_control_disk
     from agriuav_jax.params import UAVParams
 
     seed, _ = lmi_gains
@@ -161,7 +161,7 @@ def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
 def test_mu_bound_of_a_rank_one_matrix_is_the_analytic_one():
     """For M = a bᴴ and one scale per block, inf_D σ̄(D M D⁻¹) = Σ_j ‖a_j‖ ‖b_j‖
     (Cauchy–Schwarz), reached from the Perron start; never below μ = Σ_j |b_jᴴ a_j|."""
-    from agriuav_jax import margins as mg
+    from agriuav_jax.analysis import margins as mg
 
     rng = np.random.default_rng(3)
     for N in (1, 5):
@@ -179,8 +179,8 @@ def test_multi_loop_disk_margin_is_python_controls_on_a_single_rate_loop(lmi_gai
     frequencies gives its multi-loop disk margin (SLICOT's ``ab13md``, the same bound for
     complex scalars); the refined search can only find a smaller margin, and the
     multi-loop margin is below every loop-at-a-time one."""
-    from agriuav_jax import margins as mg
-    from agriuav_jax.certify import OMEGA, _python_control_disk
+    from agriuav_jax.analysis import margins as mg
+    from agriuav_jax.analysis.certify import OMEGA, _python_control_disk
     from agriuav_jax.params import UAVParams
 
     seed, _ = lmi_gains
@@ -201,7 +201,7 @@ def test_lifted_gain_margin_of_the_multi_rate_loop_is_where_the_channel_loses_st
     """Under field (500 Hz attitude updates in a 100 ms hyperperiod): the lifted loop's
     upper gain margin on the pitch torque is where the simulator's own loop, with that
     channel scaled (:func:`linearize.channel_radius`), crosses ρ = 1."""
-    from agriuav_jax import margins as mg
+    from agriuav_jax.analysis import margins as mg
 
     seed, _ = lmi_gains
     m = 3.0
@@ -224,7 +224,7 @@ def test_disk_margin_gradient_matches_finite_differences(lmi_gains):
     of the whole disk margin (re-trimmed, re-searched over frequency)."""
     import jax.numpy as jnp
 
-    from agriuav_jax import margins as mg
+    from agriuav_jax.analysis import margins as mg
 
     seed, _ = lmi_gains
     loop, m, j = lin.closed_loop(), 3.0, 2
@@ -249,7 +249,7 @@ def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
     """State 3 is a held value (written from states 1 and 2, read by nothing): the kept
     block diag(0.5, 0.6) has P = I with γ = 0.7, and its P must prove the full matrix; a
     state that is read (column nonzero) cannot be dropped."""
-    from agriuav_jax.certify import _holds, _lyapunov
+    from agriuav_jax.analysis.certify import _holds, _lyapunov
 
     A = np.array([[0.5, 0.0, 0.0], [0.0, 0.6, 0.0], [3.0, 5.0, 0.0]])
     status, P, keep = _lyapunov([A, A], 0.7)

@@ -9,7 +9,7 @@ import pytest
 
 import agriuav_jax as ag
 from agriuav_jax.cli import main
-from agriuav_jax.conditions import (
+from agriuav_jax.field.conditions import (
     IDEAL,
     conditions_from_dict,
     conditions_to_dict,

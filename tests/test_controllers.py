@@ -12,7 +12,7 @@ from agriuav_jax import (
     position_control,
     rule_vertices,
 )
-from agriuav_jax.controllers import attitude_control
+from agriuav_jax.flight.laws import attitude_control
 
 P = UAVParams()
 CFG = ControllerConfig()

@@ -243,7 +243,7 @@ def test_min_max_tuning_under_field_trains_each_worst_case_under_its_own_wind(lm
     batch in its winds equals one rollout per profile under conditions carrying that wind
     (vmap against a loop), and the tuning objective with ``wind`` is their mean."""
     from agriuav_jax import tuning as tn
-    from agriuav_jax.conditions import PRESETS, conditions_from_dict, with_mean_wind
+    from agriuav_jax.field.conditions import PRESETS, conditions_from_dict, with_mean_wind
     from agriuav_jax.simulate import _simulate_batch, batch_rollout_in_winds, initial_state
     from agriuav_jax.tuning.objective import LossConfig, make_objective, minibatch_keys
 

@@ -8,8 +8,8 @@ import numpy as np
 from scipy.signal import welch
 
 import agriuav_jax as ag
-from agriuav_jax import wind as W
-from agriuav_jax.conditions import conditions_from_dict
+from agriuav_jax.field import wind as W
+from agriuav_jax.field.conditions import conditions_from_dict
 
 
 def _turbulent(mean=(3.0, 0.0, 0.0)):

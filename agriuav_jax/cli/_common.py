@@ -69,7 +69,8 @@ def add_controller(q) -> None:
         default=None,
         help="the flight software (docs/controllers.md): its default (seed) parameters "
         "when no --gains is given, built on the LMI gains; with --gains, the file must "
-        "name it (default: the file's, else paper)",
+        "be of it, or a paper file whose K_pid, K_ts it then takes (default: the file's, "
+        "else paper)",
     )
 
 
@@ -135,7 +136,7 @@ def sim_config_of(args):
 
 def conditions_of(args, dt: float | None = None):
     """The ``--conditions`` of a command, checked against the step ``dt`` [s] when given."""
-    from ..conditions import load_conditions, schedule
+    from ..field.conditions import load_conditions, schedule
 
     cond = load_conditions(args.conditions)
     if dt is not None:
@@ -146,7 +147,8 @@ def conditions_of(args, dt: float | None = None):
 def gains_of(args):
     """The parameters of ``--gains`` (their file names the controller), or the default (seed)
     parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now;
-    with both, the file must be of that controller. **Returns:** ``(gains, certificates)``."""
+    with both, the file must be of that controller, or a ``paper`` file whose ``K_pid``,
+    ``K_ts`` then seed it. **Returns:** ``(gains, certificates)``."""
     from ..flight import controller_of, get_controller
     from ..io import load_gains
     from ..synthesis import synthesize
@@ -155,6 +157,9 @@ def gains_of(args):
     if args.gains is not None:
         gains = load_gains(args.gains)
         name = controller_of(gains).name
+        if wanted is not None and wanted != name and name == "paper":
+            # the paper's K_pid, K_ts seed another controller (its defaults on them)
+            return get_controller(wanted).seed(gains), None
         if wanted is not None and wanted != name:
             raise ValueError(
                 f"--controller {wanted} but the gains file {args.gains} is of controller "

@@ -53,7 +53,7 @@ def run(args) -> int:
     import jax
 
     from .. import plots
-    from ..certify import certify
+    from ..analysis.certify import certify
     from ..io import check_output_dir, output_dir, write_json
     from ..montecarlo import FamilyConfig
 

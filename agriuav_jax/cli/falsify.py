@@ -83,8 +83,8 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from .. import plots, stl
-    from ..conditions import conditions_to_dict
     from ..falsify import falsify
+    from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
     from ..mass import MassProfile
     from ..montecarlo import FamilyConfig

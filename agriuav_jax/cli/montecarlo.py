@@ -94,7 +94,7 @@ def run(args) -> int:
 
     from .. import montecarlo as mc
     from ..campaign import Campaign, gains_digest, run_campaign
-    from ..conditions import conditions_to_dict
+    from ..field.conditions import conditions_to_dict
     from ..reference import make_reference
 
     if args.x64:

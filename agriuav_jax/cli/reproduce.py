@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from ..conditions import conditions_to_dict
+    from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, save_gains, write_json
     from ..mass import SCENARIOS
     from ..paper import metrics_table, run_scenarios, without_integral

@@ -37,7 +37,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import jax
 
-    from ..conditions import conditions_to_dict
+    from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, load_mass_profile, output_dir, write_json
     from ..paper import run_scenarios
     from ..params import UAVParams

@@ -80,7 +80,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from .. import plots, tuning
-    from ..conditions import conditions_from_dict, conditions_to_dict, schedule
+    from ..field.conditions import conditions_from_dict, conditions_to_dict, schedule
     from ..io import check_output_dir, gains_to_dict, write_csv, write_json
     from ..paper import run_scenarios
     from ..recipe import load_recipe
@@ -249,7 +249,7 @@ def run(args) -> int:
         }
     g = gains_to_dict(tuned)
     if constraints.active:  # verify the final gains with the full certificate
-        from ..certify import Requirements, certify
+        from ..analysis.certify import Requirements, certify
 
         cert = certify(
             tuned,

@@ -1,9 +1,17 @@
 """The flight software: controllers behind one interface, their registry, and the estimators
 they can take (docs/controllers.md).
 
-- :mod:`~agriuav_jax.flight.base`: the :class:`Controller` interface and what it reads.
+- :mod:`~agriuav_jax.flight.base`: the :class:`Controller` and mass-estimator interfaces and
+  what they read.
+- :mod:`~agriuav_jax.flight.laws`: the paper's control laws (PID position loop, eq. 32–34;
+  T-S fuzzy PDC attitude loop, eq. 26–31) and their gains.
+- :mod:`~agriuav_jax.flight.state_estimator`: the delayed-fix Kalman filter of position and
+  velocity (``[estimator] kind = "kalman"`` of the conditions).
 - :mod:`~agriuav_jax.flight.pdc_pid`: ``"paper"``, the paper's PID + T-S fuzzy PDC (default).
-- :mod:`~agriuav_jax.flight.mass_estimator`: the online mass (hover-thrust) estimator.
+- :mod:`~agriuav_jax.flight.mass_estimator`: our online mass estimator;
+  :mod:`~agriuav_jax.flight.hover_thrust`: PX4- and ArduPilot-style ones;
+  :mod:`~agriuav_jax.flight.oracle`: the true mass (benchmarks); registry in
+  :mod:`~agriuav_jax.flight.estimators`.
 - :mod:`~agriuav_jax.flight.adaptive`: ``"paper-adaptive"``, the paper's loops with it.
 
 Adding a controller is one module that builds a :class:`Controller` and one line in

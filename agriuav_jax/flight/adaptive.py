@@ -25,12 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..controllers import attitude_control, position_control
 from ..params import UAVParams
 from . import mass_estimator as me
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller, MassMeasurement
 from .estimators import estimator_of, get_estimator
+from .laws import attitude_control, position_control
 from .pdc_pid import Setpoint, integrate_attitude, integrate_position
 
 __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
@@ -40,7 +40,7 @@ __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
 @dataclasses.dataclass(frozen=True)
 class AdaptiveGains:
     """Parameters of ``paper-adaptive``: ``K_pid`` (3, 9) and ``K_ts`` (8, 3, 9) as in
-    :class:`~agriuav_jax.controllers.Gains`, and the mass estimator's parameters
+    :class:`~agriuav_jax.flight.laws.Gains`, and the mass estimator's parameters
     ``estimator``, whose class picks the estimator (default ours,
     :class:`~agriuav_jax.flight.mass_estimator.MassEstimatorParams`; the flight stacks'
     and the oracle in :mod:`~agriuav_jax.flight.estimators`)."""

@@ -29,7 +29,13 @@ from typing import NamedTuple
 from jax import Array
 
 __all__ = [
-    "LoopTiming","PositionInput", "AttitudeInput", "Controller", "MassMeasurement", "MassEstimator"]
+    "LoopTiming",
+    "PositionInput",
+    "AttitudeInput",
+    "Controller",
+    "MassMeasurement",
+    "MassEstimator",
+]
 
 
 class LoopTiming(NamedTuple):
@@ -88,7 +94,7 @@ class Controller:
       ``Solution.mass_estimate``; ``m̂`` for a controller without an estimator).
     - ``trim_guess(gains, uav, mass, state, timing) -> state``: the state of a hover with
       ``mass`` [kg] (integrals carrying its weight, estimates at it and their steady
-      variances), where Newton's method starts (:mod:`agriuav_jax.linearize`), as it stands
+      variances), where Newton's method starts (:mod:`agriuav_jax.analysis.linearize`), as it stands
       just before a position update; ``timing`` is a :class:`LoopTiming`.
     - ``check(gains, lead)``: ``ValueError`` naming the field unless every leaf has its shape
       (``lead`` a leading batch shape, ``()`` for one set).
@@ -96,7 +102,7 @@ class Controller:
       fields (``from_dict`` refuses a missing, extra, mis-shaped or non-finite field, naming
       it and ``where``).
     - ``seed(lmi) -> gains``: its default (seed) parameters, given the LMI synthesis's
-      :class:`~agriuav_jax.controllers.Gains` (``agriuav synthesize --controller NAME``).
+      :class:`~agriuav_jax.flight.laws.Gains` (``agriuav synthesize --controller NAME``).
     - ``needs_accel``: whether ``position`` reads ``PositionInput.accel``.
     """
 

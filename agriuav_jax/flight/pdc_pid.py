@@ -1,8 +1,8 @@
 """The paper's flight software, controller ``"paper"``: the PID position loop (eq. 32–34,
 SPEC §6) with the nominal mass ``m̂``, over the robust T-S fuzzy PDC attitude loop (eq. 26–31).
 
-The laws themselves are :func:`agriuav_jax.controllers.position_control` and
-:func:`~agriuav_jax.controllers.attitude_control`; this module puts them behind the
+The laws themselves are :func:`agriuav_jax.flight.laws.position_control` and
+:func:`~agriuav_jax.flight.laws.attitude_control`; this module puts them behind the
 :class:`~agriuav_jax.flight.base.Controller` interface. The rollout it gives is the one of
 every release before the interface, bitwise under ``ideal`` (``tests/test_flight.py``).
 """
@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..controllers import ControllerState, Gains, attitude_control, position_control
 from ..params import UAVParams
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
+from .laws import ControllerState, Gains, attitude_control, position_control
 
 __all__ = ["Setpoint", "PAPER", "integrate_position", "integrate_attitude", "weight_integral"]
 

@@ -23,8 +23,8 @@ import math
 import jax
 import numpy as np
 
-from ..conditions import IDEAL, Conditions
-from ..controllers import Gains
+from ..field.conditions import IDEAL, Conditions
+from ..flight.laws import Gains
 from ..montecarlo import FamilyConfig
 from ..simulate import SimConfig
 

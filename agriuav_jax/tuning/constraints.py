@@ -1,14 +1,15 @@
 """Closed-loop constraints that tuning keeps at every accepted step (a guard).
 
 A gain set is feasible when, at every mass of a grid over ``mass_range`` (both ends), the
-closed loop linearised at its hover trim (:mod:`agriuav_jax.linearize`, the tuner's
+closed loop linearised at its hover trim (:mod:`agriuav_jax.analysis.linearize`, the tuner's
 conditions) decays at least at ``min_decay_rate`` [1/s] and every wrench channel keeps a
 loop-at-a-time disk gain margin of ``min_gain_margin_db`` at the plant input (balanced
-disk, lifted over the hyperperiod for multi-rate loops: :mod:`agriuav_jax.margins`; it
+disk, lifted over the hyperperiod for multi-rate loops: :mod:`agriuav_jax.analysis.margins`; it
 implies the classical gain margins of as many dB and a phase margin). The gradient tuner
 rejects a step whose gains are infeasible (as it rejects a diverging one), the
 derivative-free baselines give infeasible candidates the rejected loss, so every accepted
-step is feasible; the final gains are then certified by :func:`agriuav_jax.certify.certify`.
+step is feasible; the final gains are then certified by
+:func:`agriuav_jax.analysis.certify.certify`.
 """
 
 from __future__ import annotations
@@ -22,11 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import linearize as lin
-from .. import margins
-from ..conditions import IDEAL, Conditions
-from ..controllers import Gains
+from ..analysis import linearize as lin
+from ..analysis import margins
+from ..field.conditions import IDEAL, Conditions
 from ..flight import controller_of
+from ..flight.laws import Gains
 
 __all__ = [
     "Constraints",
@@ -45,7 +46,7 @@ __all__ = [
 class Constraints:
     """What feasible means (``0`` switches a requirement off). Units: 1/s, dB, kg.
     ``lyapunov``: also require the certificate's common Lyapunov matrix over the grid
-    (:func:`agriuav_jax.certify.common_lyapunov`, decaying at ``min_decay_rate``): a
+    (:func:`agriuav_jax.analysis.certify.common_lyapunov`, decaying at ``min_decay_rate``): a
     yes/no requirement without a gradient, which a step can only be halved away from."""
 
     min_decay_rate: float = 0.0
@@ -134,7 +135,7 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
                 alpha, _, w = margins.disk_margin(A, B[:, sl], C[sl], D[sl, sl], loop.period)
                 out.append(Slack(m, j, alpha / alpha_req - 1.0, w))
     if c.lyapunov:
-        from ..certify import common_lyapunov
+        from ..analysis.certify import common_lyapunov
 
         stable = all(x.value + c.min_decay_rate > 0.0 for x in out if x.channel is None)
         holds = stable and bool(common_lyapunov(As, loop.period, c.min_decay_rate)["holds_on_grid"])
@@ -164,8 +165,8 @@ def check(c: Constraints, gains: Gains) -> tuple[bool, dict]:
 
 def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Slack):
     """The slack ``s`` at θ and its exact gradient with respect to θ (forward mode):
-    :func:`agriuav_jax.linearize.decay_rate` for the decay, and for a margin
-    :func:`agriuav_jax.linearize.disk_margin_at` at the slack's worst frequency (the
+    :func:`agriuav_jax.analysis.linearize.decay_rate` for the decay, and for a margin
+    :func:`agriuav_jax.analysis.linearize.disk_margin_at` at the slack's worst frequency (the
     gradient of the margin itself there)."""
     loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(seed_gains).name)
     alpha_req = required_alpha(c.min_gain_margin_db)

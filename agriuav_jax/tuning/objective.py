@@ -10,10 +10,10 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ..conditions import IDEAL, Conditions
-from ..controllers import Gains
+from ..field.conditions import IDEAL, Conditions
+from ..field.noise import rollout_keys
+from ..flight.laws import Gains
 from ..mass import MassProfile
-from ..noise import rollout_keys
 from ..params import UAVParams
 from ..simulate import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
 from .batches import _block_len, _profiles

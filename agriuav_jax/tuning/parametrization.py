@@ -8,7 +8,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ..controllers import Gains
+from ..flight.laws import Gains
 
 __all__ = ["GainParametrization"]
 

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 
-from ..conditions import IDEAL, Conditions
-from ..controllers import Gains
+from ..field.conditions import IDEAL, Conditions
+from ..flight.laws import Gains
 from ..montecarlo import sample_profiles
 from ..simulate import SimConfig
 from .batches import _block_len

@@ -9,7 +9,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ..conditions import IDEAL, Conditions
+from ..field.conditions import IDEAL, Conditions
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints
 from .constraints import check as check_constraints

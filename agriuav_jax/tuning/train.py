@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ..conditions import IDEAL, Conditions
-from ..controllers import Gains
+from ..field.conditions import IDEAL, Conditions
+from ..flight.laws import Gains
 from ..simulate import SimConfig
 from .adversary import Adversary
 from .batches import History, _block_len, _profiles, _row

@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from . import _math
-from .dynamics import euler_rates
-from .params import UAVParams
+from .. import _math
+from ..dynamics import euler_rates
+from ..params import UAVParams
 
 __all__ = [
     "Gains",

@@ -12,7 +12,7 @@ accelerometer), batch last like the rollout state.
   update, ``(v_k − v_{k−P}) / (P dt)`` (a delta-velocity reading, gravity removed with
   the true attitude) + ``imu.accel_noise``.
 
-Noise comes from the rollout's key (:mod:`agriuav_jax.noise`), one stream per sensor.
+Noise comes from the rollout's key (:mod:`agriuav_jax.field.noise`), one stream per sensor.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from ..dynamics import euler_rates
 from . import noise
 from .conditions import Conditions, Schedule
-from .dynamics import euler_rates
 
 __all__ = ["SensorState", "init_sensors", "gnss_sigma", "gnss_fix", "accelerometer", "imu"]
 

@@ -1,7 +1,7 @@
 """Estimation stage: what the controllers believe the state is.
 
 ``estimator.kind = "none"``: the latest available (delayed, noisy, held) GNSS fix for
-position and velocity, the IMU for attitude and rates (:mod:`agriuav_jax.sensors`).
+position and velocity, the IMU for attitude and rates (:mod:`agriuav_jax.field.sensors`).
 
 ``estimator.kind = "kalman"``: per axis, a linear Kalman filter of ``x = (p, v)`` run at
 the position-loop period ``Δ = P dt``, predicted with the accelerometer reading ``a``::
@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .conditions import Conditions, Schedule
-from .sensors import gnss_sigma
+from ..field.conditions import Conditions, Schedule
+from ..field.sensors import gnss_sigma
 
 __all__ = ["KalmanState", "init_kalman", "kalman_predict", "kalman_capture", "kalman_correct"]
 

@@ -1,7 +1,7 @@
 """A certificate of the whole closed loop over a mass range: decay rates, a common Lyapunov
 matrix and stability margins at the plant input.
 
-For each of N masses spanning the range (both ends included), :mod:`agriuav_jax.linearize`
+For each of N masses spanning the range (both ends included), :mod:`agriuav_jax.analysis.linearize`
 gives the exact discrete-time closed loop of the simulator over one hyperperiod T_h at its
 hover trim. From its transition matrix A(m):
 
@@ -11,15 +11,16 @@ hover trim. From its transition matrix A(m):
   ``A(m)ᵀ P A(m) ⪯ γ² P``, γ = exp(−η T_h), for the two end-point models (an LMI, cvxpy +
   Clarabel), then checked at every mass of the grid;
 - **margins with the loop broken at the plant input** (the wrench channels U1, τx, τy, τz),
-  from the loop lifted over the hyperperiod (:func:`agriuav_jax.linearize.lifted_sensitivity`,
-  :mod:`agriuav_jax.margins`), exact for the periodic multi-rate loop: per channel the
+  from the loop lifted over the hyperperiod
+  (:func:`agriuav_jax.analysis.linearize.lifted_sensitivity`,
+  :mod:`agriuav_jax.analysis.margins`), exact for the periodic multi-rate loop: per channel the
   classical gain margins (the real factors on the channel that bring ρ to 1), the phase
   margin (the unit complex factors), the delay margin (whole updates of extra delay) and
   the loop-at-a-time disk margin (repeated-scalar disk). Where every loop runs at every
   step (a time-invariant loop at dt) the disk margins are python-control's
   ``disk_margins``, loop-at-a-time and multi-loop (the lifted ones equal them there); for
   a multi-rate loop the multi-loop disk margin is a certified lower bound
-  (:func:`agriuav_jax.margins.multi_loop_disk_margin`).
+  (:func:`agriuav_jax.analysis.margins.multi_loop_disk_margin`).
 
 ``certified`` is true when every requirement holds (:class:`Requirements`).
 """
@@ -32,13 +33,13 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from ..dynamics import mixer_matrix
+from ..field.conditions import IDEAL, Conditions, conditions_to_dict
+from ..flight import controller_of
+from ..flight.laws import Gains
+from ..params import UAVParams
 from . import linearize as lin
 from . import margins
-from .conditions import IDEAL, Conditions, conditions_to_dict
-from .controllers import Gains
-from .dynamics import mixer_matrix
-from .flight import controller_of
-from .params import UAVParams
 
 __all__ = ["Requirements", "certify", "common_lyapunov", "OMEGA"]
 

@@ -430,7 +430,7 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
         return name_or_path
     if isinstance(name_or_path, str) and name_or_path in PRESETS:
         return conditions_from_dict({"preset": name_or_path})
-    from .io import read_text_file
+    from ..io import read_text_file
 
     path = Path(name_or_path)
     if not path.exists():

@@ -1,5 +1,5 @@
 """Stability margins of a periodic (multi-rate) loop at the plant input, from its lifted
-realisation (:func:`agriuav_jax.linearize.lifted_sensitivity`).
+realisation (:func:`agriuav_jax.analysis.linearize.lifted_sensitivity`).
 
 A multi-rate loop (the ``field`` preset: position loop at 50 Hz, attitude loop at 500 Hz,
 GNSS fixes at 10 Hz) is periodic, with no transfer function at the step for python-control's

@@ -14,7 +14,7 @@ accumulators are outputs, not state.
 - :func:`jacobian` is ``∂Φ/∂z`` at the trim by ``jax.jacfwd``; its eigenvalues say whether
   the vehicle returns to hover and how fast: spectral radius ρ, decay rate ``−ln ρ / T_h``.
 - ``wrench_map`` breaks the loop at the plant input (the four wrench channels U1, τx, τy,
-  τz): :mod:`agriuav_jax.certify` scales a channel there for gain margins, and overrides it
+  τz): :mod:`agriuav_jax.analysis.certify` scales a channel there for gain margins, and overrides it
   for the loop transfer of the disk margins.
 
 Everything is a JAX function of the gains, so a decay rate has an exact gradient.
@@ -33,13 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .conditions import IDEAL, Conditions, schedule
-from .controllers import Gains
-from .flight import PAPER, controller_of, get_controller
-from .flight.base import LoopTiming
-from .mass import MassProfile
-from .params import UAVParams
-from .simulate import SimConfig, initial_state, make_stepper
+from ..field.conditions import IDEAL, Conditions, schedule
+from ..flight import PAPER, controller_of, get_controller
+from ..flight.base import LoopTiming
+from ..flight.laws import Gains
+from ..mass import MassProfile
+from ..params import UAVParams
+from ..simulate import SimConfig, initial_state, make_stepper
 
 __all__ = [
     "ClosedLoop",
@@ -151,7 +151,7 @@ def closed_loop(
 
     **Raises:** ``ValueError`` for conditions whose rates do not fit ``dt``.
     """
-    from .reference import Hover
+    from ..reference import Hover
 
     if not (isinstance(periods, int) and periods >= 1):
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
@@ -162,7 +162,7 @@ def closed_loop(
 
 @functools.lru_cache(maxsize=32)
 def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoop:
-    from .dynamics import mixer_matrix
+    from ..dynamics import mixer_matrix
 
     H = hyperperiod(cond, dt) * periods
     sched = schedule(cond, dt)
@@ -327,7 +327,7 @@ def next_speeds(loop: ClosedLoop, z, mass, gains: Gains) -> tuple[list[int], np.
 def trim_wrench(loop: ClosedLoop, z, mass, gains: Gains, params: UAVParams = UAVParams()):
     """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (``M ω²`` of the rotor
     speeds the next step commands): a JAX function of ``z`` and the gains."""
-    from .dynamics import mixer_matrix
+    from ..dynamics import mixer_matrix
 
     idx = jnp.asarray([loop.names.index(f"speeds[{k}]") for k in range(4)])
     speeds = loop.phi(z, mass, gains, jnp.ones(4))[idx]
@@ -386,7 +386,7 @@ def lifted_sensitivity(loop: ClosedLoop, z, mass, gains: Gains):
     with A (n, n) the closed-loop hyperperiod matrix, B (n, 4N), C (4N, n), D (4N, 4N)
     (identity plus the strictly causal response within the period). S maps the injected
     wrench to the plant's input, ``(I − G)⁻¹`` for G the loop broken there: the lifted
-    counterpart of a single-rate loop's ``S = (I + L)⁻¹``; :mod:`agriuav_jax.margins` takes
+    counterpart of a single-rate loop's ``S = (I + L)⁻¹``; :mod:`agriuav_jax.analysis.margins` takes
     the margins from it, and for a time-invariant loop they equal the usual ones
     (``tests/test_certify.py``).
     """
@@ -413,7 +413,7 @@ def disk_margin_at(gains: Gains, mass, loop: ClosedLoop, channel: int, omega) ->
     dependence by :func:`_trim_step`).
 
     At the frequency where the margin is smallest (found by
-    :func:`agriuav_jax.margins.disk_margin`, held fixed) its gradient is the gradient of
+    :func:`agriuav_jax.analysis.margins.disk_margin`, held fixed) its gradient is the gradient of
     the disk margin itself (the envelope theorem, while that minimum is unique).
     """
     z = _trim_step(loop, mass, gains)

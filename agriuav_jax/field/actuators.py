@@ -14,8 +14,8 @@ from collections.abc import Callable
 import jax.numpy as jnp
 from jax import Array
 
+from ..dynamics import allocate
 from .conditions import Conditions
-from .dynamics import allocate
 
 __all__ = ["allocate", "with_motor_lag"]
 
