@@ -103,6 +103,11 @@ def main() -> None:
         "field_robust, paper": robust,
         "field_robust, paper-adaptive": adapt.seed(robust),
     }
+    tuned_path = ROOT / "tuning/results/field_adaptive/gains.json"
+    if tuned_path.exists():
+        sets["field_adaptive (tuned), paper-adaptive"] = load_gains(tuned_path)
+    #: what the scenarios, the Monte-Carlo, the falsifier and the throughput compare
+    rival = list(sets)[-1]
     cfg = ag.SimConfig(T=args.T, save_every=10)
     lines = [
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
@@ -145,8 +150,20 @@ def main() -> None:
                 )
                 print(row)
                 lines.append(row)
+    if rival.startswith("field_adaptive"):
+        for cname, (prof, t_c) in _cases(args.T).items():
+            sol = ag.simulate(P, sets[rival], prof, ag.Hover(), config=cfg, conditions=field)
+            ez = float(np.max(np.abs(np.asarray(sol.state[:, 2] - sol.ref[:, 2]))))
+            e = _estimate_errors(sol, t_c)
+            row = (
+                f"| field_adaptive (tuned) | paper-adaptive, ours (kalman) | {cname} | {ez:.3f} | "
+                f"{e['err_1s']:.2%} | {e['err_3s']:.2%} | {e['err_10s']:.2%} | "
+                f"{e['err_max_after_3s']:.2%} | {e['noise']:.2%} |"
+            )
+            print(row)
+            lines.append(row)
     prof = ag.MassProfile(np.array([0.0, args.T]), np.array([P.m_hat, P.m_hat]))
-    sol = ag.simulate(P, adapt.seed(robust), prof, ag.Hover(), config=cfg)
+    sol = ag.simulate(P, sets[rival], prof, ag.Hover(), config=cfg)
     e = _estimate_errors(sol, 0.0)
     lines.append(
         f"\nUnder `ideal` (exact accelerometer) at the nominal mass our estimate's worst error "
@@ -155,12 +172,12 @@ def main() -> None:
 
     lines += [
         "The paper's scenarios on the helix, T = 50 s, under `field` (z-RMSE / max |e_z| [m]):\n",
-        "| scenario | field_robust, paper | field_robust, paper-adaptive | ratio (max) |",
+        f"| scenario | field_robust, paper | {rival} | ratio (max) |",
         "|---|---|---|---|",
     ]
     for name in ag.SCENARIOS:
         vals = []
-        for g in (robust, adapt.seed(robust)):
+        for g in (robust, sets[rival]):
             s = ag.simulate(P, g, ag.scenario(name), ag.Helix(), config=cfg, conditions=field)
             ez = np.asarray(s.state[:, 2] - s.ref[:, 2])
             vals.append((float(s.metrics.rmse[2]), float(np.max(np.abs(ez)))))
@@ -179,7 +196,7 @@ def main() -> None:
         "| gains, controller | mean z-RMSE [m] | p95 [m] | diverged |",
         "|---|---|---|---|",
     ]
-    for gname in ("field_robust, paper", "field_robust, paper-adaptive"):
+    for gname in ("field_robust, paper", rival):
         res = mc.run(sets[gname], profs, ag.Helix(), config=mcfg, conditions=field)
         z = np.asarray(res.metrics.rmse[:, 2])
         div = np.asarray(res.metrics.diverged)
@@ -196,12 +213,12 @@ def main() -> None:
             f"\nFalsification under `field` (`agriuav falsify`, objective z_rmse, budget "
             f"{args.falsify_budget}, T = {args.falsify_T:g} s, seeds 0–{args.falsify_seeds - 1}, "
             "mean wind searched): the worst z-RMSE found [m], over the seeds:\n",
-            "| family | field_robust, paper | field_robust, paper-adaptive | ratio |",
+            f"| family | field_robust, paper | {rival} | ratio |",
             "|---|---|---|---|",
         ]
         for fam in ("step", "drop"):
             worst = {}
-            for gname in ("field_robust, paper", "field_robust, paper-adaptive"):
+            for gname in ("field_robust, paper", rival):
                 vals = [
                     falsify(
                         sets[gname],
@@ -214,7 +231,7 @@ def main() -> None:
                     for k in range(args.falsify_seeds)
                 ]
                 worst[gname] = max(vals)
-            a_, b_ = worst["field_robust, paper"], worst["field_robust, paper-adaptive"]
+            a_, b_ = worst["field_robust, paper"], worst[rival]
             row = f"| {fam} | {a_:.4f} | {b_:.4f} | {a_ / b_:.1f}× |"
             print(row)
             lines.append(row)
@@ -222,17 +239,17 @@ def main() -> None:
     tprof, _ = mc.sample_profiles("mixed", args.batch, 0, T=10.0)
     tcfg = ag.SimConfig(T=10.0, save_every=100)
     best = {}
-    for gname in ("field_robust, paper", "field_robust, paper-adaptive") * 4:
+    for gname in ("field_robust, paper", rival) * 4:
         t0 = time.perf_counter()
         mc.run(sets[gname], tprof, ag.Helix(), config=tcfg, conditions=field, chunk=args.batch)
         w = time.perf_counter() - t0
         best[gname] = min(best.get(gname, float("inf")), w)  # the first of each compiles
     rate = {k: args.batch * 10_000 / v for k, v in best.items()}
-    ratio = rate["field_robust, paper-adaptive"] / rate["field_robust, paper"]
+    ratio = rate[rival] / rate["field_robust, paper"]
     line = (
         f"\nField throughput, batch {args.batch}, T = 10 s, best of 4 interleaved runs "
         f"(the first of each compiles): paper {rate['field_robust, paper']:.3g}, "
-        f"paper-adaptive {rate['field_robust, paper-adaptive']:.3g} vehicle-steps/s; "
+        f"{rival} {rate[rival]:.3g} vehicle-steps/s; "
         f"ratio {ratio:.2f}.\n"
     )
     print(line)

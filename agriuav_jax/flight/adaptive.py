@@ -30,8 +30,8 @@ from . import mass_estimator as me
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller, MassMeasurement
 from .estimators import estimator_of, get_estimator
-from .laws import attitude_control, position_control
-from .pdc_pid import Setpoint, integrate_attitude, integrate_position
+from .laws import position_control
+from .pdc_pid import PAPER, Setpoint, hover_setpoint, integrate_position
 
 __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
 
@@ -68,13 +68,6 @@ def _init(gains: AdaptiveGains, uav: UAVParams, batch_shape, dtype) -> AdaptiveS
     return AdaptiveState(z3, z3, est, z, z, z)
 
 
-def _hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
-    return Setpoint(
-        thrust=jnp.full(batch_shape, mass * uav.g, dtype),
-        attitude=jnp.zeros((3,) + tuple(batch_shape), dtype),
-    )
-
-
 def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, inp, ref, dt):
     estimator = estimator_of(gains.estimator)
     count = jnp.maximum(state.thrust_count, 1.0)
@@ -98,17 +91,15 @@ def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, i
 
 
 def _attitude(gains: AdaptiveGains, uav, cfg, state: AdaptiveState, sp: Setpoint, inp, dt):
-    torque, ang_err, _ = attitude_control(
-        cfg, gains.K_ts, inp.ang, inp.rates, sp.attitude, state.att_integral, inp.ang_rate
-    )
+    """The paper's attitude loop, and the commanded thrust summed for the estimator."""
+    state, wrench = PAPER.attitude(gains, uav, cfg, state, sp, inp, dt)
     vertical = sp.thrust * jnp.cos(inp.ang[0]) * jnp.cos(inp.ang[1])
     state = state._replace(
-        att_integral=integrate_attitude(cfg, state.att_integral, ang_err, dt),
         thrust_sum=state.thrust_sum + vertical,
         thrust_count=state.thrust_count + 1.0,
         thrust_total=state.thrust_total + sp.thrust,
     )
-    return state, jnp.concatenate([sp.thrust[None], torque])
+    return state, wrench
 
 
 def _mass_belief(gains, uav, state: AdaptiveState) -> Array:
@@ -165,7 +156,7 @@ PAPER_ADAPTIVE = Controller(
     name="paper-adaptive",
     params_type=AdaptiveGains,
     init=_init,
-    hover_setpoint=_hover_setpoint,
+    hover_setpoint=hover_setpoint,
     position=_position,
     attitude=_attitude,
     attitude_reference=lambda sp: sp.attitude,

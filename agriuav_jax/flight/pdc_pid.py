@@ -20,7 +20,14 @@ from ._fields import array_field, check_keys, check_shape
 from .base import Controller
 from .laws import ControllerState, Gains, attitude_control, position_control
 
-__all__ = ["Setpoint", "PAPER", "integrate_position", "integrate_attitude", "weight_integral"]
+__all__ = [
+    "Setpoint",
+    "PAPER",
+    "hover_setpoint",
+    "integrate_position",
+    "integrate_attitude",
+    "weight_integral",
+]
 
 
 class Setpoint(NamedTuple):
@@ -56,7 +63,8 @@ def _init(gains: Gains, uav: UAVParams, batch_shape, dtype) -> ControllerState:
     return ControllerState(z, z)
 
 
-def _hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
+    """The hover setpoint with ``mass`` [kg]: thrust ``m g``, level."""
     return Setpoint(
         thrust=jnp.full(batch_shape, mass * uav.g, dtype),
         attitude=jnp.zeros((3,) + tuple(batch_shape), dtype),
@@ -110,7 +118,7 @@ PAPER = Controller(
     name="paper",
     params_type=Gains,
     init=_init,
-    hover_setpoint=_hover_setpoint,
+    hover_setpoint=hover_setpoint,
     position=_position,
     attitude=_attitude,
     attitude_reference=lambda sp: sp.attitude,
