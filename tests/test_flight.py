@@ -130,24 +130,32 @@ def test_estimator_takes_off_with_a_full_tank_in_one_update():
 
 def test_estimator_step_converges_at_its_linearised_rate():
     """A small step (inside the gate) decays geometrically at the rate of the update's
-    linearisation, ``∂θ'/∂θ = 1 − K H = r / (H² P⁻ + r)`` at the converged variance."""
+    linearisation at the converged filter, ``∂θ'/∂θ = 1 − K H = r / (H² P⁻ + r)``, and that
+    rate is the same at every mass (the process noise is relative, ``P⁻ = P + q θ² Δ``)."""
     p = MassEstimatorParams()
-    H, period = P.m_hat * P.g, 0.02
-    est, _ = _run_estimator(p, P.m_hat, P.m_hat, H, period, 400)  # variance converged
-    m1 = P.m_hat * 1.002  # innovation far inside the 3σ gate
-    f = H / m1
-    rate = jax.jacfwd(lambda th: me.update(p, P.m_hat, est._replace(inv_mass=th), f, H, period))(
-        est.inv_mass
-    ).inv_mass
-    P_minus = float(est.var) + p.process_noise * period
-    r = p.accel_noise**2
-    np.testing.assert_allclose(float(rate), r / (H * H * P_minus + r), rtol=1e-12)
-    errs = []
-    for _ in range(6):
-        est = me.update(p, P.m_hat, est, f, H, period)
-        errs.append(float(est.inv_mass) - 1.0 / m1)
-    assert bool(np.all(np.abs(est.ratio_lp) < 0.5))
-    np.testing.assert_allclose(np.array(errs[1:]) / np.array(errs[:-1]), float(rate), rtol=1e-6)
+    period, r = 0.02, p.accel_noise**2
+    rates = []
+    for m0 in (P.m_hat, 2.5):
+        H = m0 * P.g
+        est, _ = _run_estimator(p, P.m_hat, m0, H, period, 400)  # variance converged
+        np.testing.assert_allclose(float(est.var), me.steady_variance(p, m0, P.g, period))
+        f0 = H / m0  # the fixed point: no innovation
+
+        def one(th, est=est, f=f0, H=H):
+            return me.update(p, P.m_hat, est._replace(inv_mass=th), f, H, period).inv_mass
+
+        rate = float(jax.jacfwd(one)(est.inv_mass))
+        P_minus = float(est.var) + p.process_noise * float(est.inv_mass) ** 2 * period
+        np.testing.assert_allclose(rate, r / (H * H * P_minus + r), rtol=1e-12)
+        rates.append(rate)
+        m1 = m0 * 1.0005  # innovation far inside the 3σ gate
+        errs = []
+        for _ in range(6):
+            est = me.update(p, P.m_hat, est, H / m1, H, period)
+            errs.append(float(est.inv_mass) - 1.0 / m1)
+        assert bool(np.all(np.abs(est.ratio_lp) < 0.5))
+        np.testing.assert_allclose(np.array(errs[1:]) / np.array(errs[:-1]), rate, rtol=2e-3)
+    np.testing.assert_allclose(rates[0], rates[1], rtol=1e-9)
 
 
 def test_estimator_gate_rejects_one_outlier_and_follows_a_persistent_step():

@@ -11,7 +11,11 @@ is::
 commanded thrust over the same interval, vertical drag neglected). At each position-loop
 update of period Δ [s]:
 
-- predict: ``P⁻ = P + q Δ`` (a random walk of θ, density ``q`` [(1/kg)²/s]);
+- predict: ``P⁻ = P + q θ² Δ`` (a random walk of ln θ, density ``q`` [1/s]: the mass drifts
+  by a relative amount, so the filter's steady gain, its bandwidth, is the same at every
+  mass: with an absolute ``q`` the filter's bandwidth grows with the mass, ``H² P⁻ / r ∝ m``,
+  and so does its share of the height loop, which ate the thrust channel's disk margin of a
+  heavy vehicle in the certificate);
 - innovation ``ν = f_z − θ H``, its variance ``S = H² P⁻ + r`` (``r = σ_f²``);
 - gate: the test ratio ``ν² / (γ² S)`` (γ = ``gate`` [σ]); a measurement that fails it is
   not fused, unless the failures persist: the signed test ratio (capped at ±1) is low-passed
@@ -54,7 +58,7 @@ __all__ = [
 
 #: The estimator's gains-file fields: name -> (allowed range, units).
 FIELDS = {
-    "process_noise": ((1e-12, 1e3), "(1/kg)^2/s"),
+    "process_noise": ((1e-12, 1e3), "1/s"),
     "accel_noise": ((1e-6, 1e2), "m/s^2"),
     "gate": ((0.5, 100.0), "sigma"),
     "bias_time": ((1e-4, 10.0), "s"),
@@ -69,7 +73,7 @@ FIELDS = {
 class MassEstimatorParams:
     """The estimator's parameters (every one a traced scalar).
 
-    - ``process_noise`` q [(1/kg)²/s]: random-walk density of θ = 1/m (how fast it follows).
+    - ``process_noise`` q [1/s]: random-walk density of ln θ = −ln m (how fast it follows).
     - ``accel_noise`` σ_f [m/s²]: 1σ of the vertical specific force per update (r = σ_f²).
     - ``gate`` γ [σ]: innovation gate (PX4's ``HTE_ACC_GATE`` = 3).
     - ``bias_time`` [s]: time constant of the low-passed signed test ratio that re-opens the
@@ -78,7 +82,7 @@ class MassEstimatorParams:
     - ``mass_min``, ``mass_max``: the estimate's range, in units of m̂.
     """
 
-    process_noise: Array = 5e-4
+    process_noise: Array = 6e-4
     accel_noise: Array = 0.2
     gate: Array = 3.0
     bias_time: Array = 0.05
@@ -112,7 +116,7 @@ def update(
     q, sigma = jnp.asarray(p.process_noise, dtype), jnp.asarray(p.accel_noise, dtype)
     gate = jnp.asarray(p.gate, dtype)
     r = sigma * sigma
-    P = est.var + q * period
+    P = est.var + q * est.inv_mass * est.inv_mass * period
     nu = f_z - est.inv_mass * H
     S = H * H * P + r
     ratio = nu * nu / (gate * gate * S)
@@ -172,20 +176,22 @@ def _step(p: MassEstimatorParams, uav: UAVParams, est: MassEstimate, m: MassMeas
     return jax.tree.map(lambda a, b: jnp.where(m.valid, a, b), new, est)
 
 
-def steady_variance(p: MassEstimatorParams, H, period: float):
-    """The variance P⁺ the filter settles at with the measurement ``H`` [N] every ``period``
-    [s]: the fixed point of ``P⁻ = P⁺ + qΔ, P⁺ = P⁻ r / (H² P⁻ + r)``, i.e. the positive root
-    of ``H² x² − qΔ H² x − qΔ r = 0`` for ``x = P⁻``, less ``qΔ``."""
-    qd, r = p.process_noise * period, p.accel_noise * p.accel_noise
+def steady_variance(p: MassEstimatorParams, mass, g: float, period: float):
+    """The variance P⁺ the filter settles at hovering with ``mass`` [kg] (θ = 1/m, the
+    measurement ``H = m g``), updated every ``period`` [s]: the fixed point of
+    ``P⁻ = P⁺ + q θ² Δ, P⁺ = P⁻ r / (H² P⁻ + r)``, the positive root of
+    ``H² x² − c H² x − c r = 0`` for ``x = P⁻``, ``c = q θ² Δ``, less ``c``."""
+    theta, H = 1.0 / mass, mass * g
+    c, r = p.process_noise * theta * theta * period, p.accel_noise * p.accel_noise
     h2 = H * H
-    x = (qd * h2 + jnp.sqrt(qd * qd * h2 * h2 + 4.0 * h2 * qd * r)) / (2.0 * h2)
-    return x - qd
+    x = (c * h2 + jnp.sqrt(c * c * h2 * h2 + 4.0 * h2 * c * r)) / (2.0 * h2)
+    return x - c
 
 
 def _trim(p, uav: UAVParams, mass, est: MassEstimate, period) -> MassEstimate:
     dtype = est.inv_mass.dtype
     inv = (1.0 / jnp.asarray(mass, dtype)) * jnp.ones_like(est.inv_mass)
-    var = steady_variance(p, jnp.asarray(mass * uav.g, dtype), period) * jnp.ones_like(inv)
+    var = steady_variance(p, jnp.asarray(mass, dtype), uav.g, period) * jnp.ones_like(inv)
     return MassEstimate(inv_mass=inv, var=var.astype(dtype), ratio_lp=jnp.zeros_like(inv))
 
 
