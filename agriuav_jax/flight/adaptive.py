@@ -22,12 +22,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
 from ..params import UAVParams
 from . import mass_estimator as me
-from ._fields import array_field, check_keys, check_shape
+from ._fields import check_keys
 from .base import Controller, MassMeasurement
 from .estimators import estimator_of, get_estimator
 from .laws import position_control
@@ -123,17 +122,13 @@ def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState
 
 
 def _check(gains: AdaptiveGains, lead: tuple[int, ...]) -> None:
-    check_shape("K_pid", gains.K_pid, lead + (3, 9))
-    check_shape("K_ts", gains.K_ts, lead + (8, 3, 9))
+    PAPER.check(gains, lead)  # K_pid, K_ts
     estimator_of(gains.estimator).check(gains.estimator, lead, "estimator")
 
 
 def _to_dict(gains: AdaptiveGains) -> dict:
-    return {
-        "K_pid": np.asarray(gains.K_pid, dtype=float).tolist(),
-        "K_ts": np.asarray(gains.K_ts, dtype=float).tolist(),
-        "estimator": estimator_of(gains.estimator).to_dict(gains.estimator),
-    }
+    est = estimator_of(gains.estimator).to_dict(gains.estimator)
+    return {**PAPER.to_dict(gains), "estimator": est}
 
 
 def _estimator_from_dict(data, where: str):
@@ -145,11 +140,8 @@ def _from_dict(data: dict, where: str) -> AdaptiveGains:
     check_keys(data, {"K_pid", "K_ts", "estimator"}, where, "paper-adaptive")
     if "estimator" not in data:
         raise ValueError(f"{where}: missing field 'estimator' (the mass estimator's parameters)")
-    return AdaptiveGains(
-        K_pid=array_field(data, "K_pid", (3, 9), where),
-        K_ts=array_field(data, "K_ts", (8, 3, 9), where),
-        estimator=_estimator_from_dict(data["estimator"], where),
-    )
+    paper = PAPER.from_dict({k: v for k, v in data.items() if k != "estimator"}, where)
+    return AdaptiveGains(paper.K_pid, paper.K_ts, _estimator_from_dict(data["estimator"], where))
 
 
 PAPER_ADAPTIVE = Controller(
