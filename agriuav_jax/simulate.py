@@ -594,7 +594,9 @@ def simulate(
     **Arguments:**
 
     - ``params``: :class:`UAVParams`;
-      ``gains``: :class:`Gains` (``K_pid`` (3, 9), ``K_ts`` (8, 3, 9)).
+      ``gains``: a registered controller's parameters, which pick the controller
+      (:class:`Gains`, ``K_pid`` (3, 9) and ``K_ts`` (8, 3, 9), for the paper's ``paper``;
+      :class:`~agriuav_jax.flight.AdaptiveGains` for ``paper-adaptive``; docs/controllers.md).
     - ``profile``: unbatched :class:`MassProfile`; ``reference``: a reference pytree
       (``Helix``, ``Hover``, ``Lawnmower``).
     - ``x0``: (12,) initial state; default at rest at ``p_ref(0)``.
@@ -636,7 +638,8 @@ def simulate_batch(
 ) -> Solution:
     """:func:`simulate` ``vmap``ped over a batch of mass profiles (B, K).
 
-    ``gains`` may be one gain set or a batch (``K_pid`` (B, 3, 9), ``K_ts`` (B, 8, 3, 9));
+    ``gains`` (any controller's) may be one set or a batch with a leading axis B on every
+    leaf (``K_pid`` (B, 3, 9), ``K_ts`` (B, 8, 3, 9) ...);
     ``x0`` may be (12,) or (B, 12); ``keys`` (B,) PRNG keys of the rollouts' noise
     (default ``rollout_keys(0, range(B))``). **Returns:** a :class:`Solution` with leading
     axis B.
