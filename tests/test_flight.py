@@ -429,3 +429,17 @@ def test_estimator_kind_in_gains_files(tmp_path, lmi_gains):
     path.write_text(json.dumps(d))
     with pytest.raises(ValueError, match="estimator.kind"):
         load_gains(path)
+
+
+def test_field_adaptive_recipe_tunes_the_estimator(adaptive):
+    """tuning/field_adaptive.toml: field_robust's constraints with the Lyapunov requirement,
+    and the estimator's two noise parameters among the tuned θ."""
+    from agriuav_jax.recipe import load_recipe
+    from agriuav_jax.tuning import recipes
+
+    r = load_recipe(ROOT / "tuning" / "field_adaptive.toml")
+    robust = load_recipe(ROOT / "tuning" / "field_robust.toml")
+    assert r["constraints"]["mass_range"] == robust["constraints"]["mass_range"]
+    assert r["constraints"]["min_gain_margin_db"] == 6.0 and r["constraints"]["lyapunov"]
+    param = recipes.build(r, adaptive)[0]
+    assert param.tune_estimator and param.names()[-2:] == ["log_process_noise", "log_accel_noise"]
