@@ -113,8 +113,10 @@ def main() -> None:
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({os.cpu_count()} CPU cores), JAX {jax.__version__}, float64: "
         f"`python benchmarks/mass_estimation.py --n {args.n} --seed {args.seed}`. "
-        "paper-adaptive runs each estimator's default parameters (not tuned) on the same "
-        "K_pid, K_ts.\n",
+        "On the LMI seed's and field_robust's gains paper-adaptive runs each estimator's "
+        "default parameters (not tuned) on the same K_pid, K_ts; field_adaptive (tuned) is "
+        "`tuning/field_adaptive.toml`'s constrained tune (K_pid, K_ts and the estimator's "
+        "noise moved together).\n",
         f"Hover, T = {args.T:g} s, under `field`; estimate errors |m̃/m − 1| 1, 3 and 10 s after "
         "the change, the worst from 3 s on, and the noise (1σ) from 3 s on:\n",
         "| gains | flight software | case | max \\|e_z\\| [m] | err 1 s | 3 s | 10 s "
