@@ -190,8 +190,9 @@ def test_multi_loop_disk_margin_is_python_controls_on_a_single_rate_loop(lmi_gai
     per_loop, multi = _python_control_disk(loop, z, m, seed, UAVParams(), 1e-3)
     A, B, C, D = lin.lifted_sensitivity(loop, z, m, seed)
     alpha, alpha_w, _ = mg.multi_loop_disk_margin(A, B, C, D, loop.period, 4, OMEGA)
-    assert abs(alpha_w.min() - multi["disk_margin"]) < 1e-6 * multi["disk_margin"]
-    assert alpha <= alpha_w.min() + 1e-12
+    # NaN: frequencies the sweep proved cannot hold the smallest margin
+    assert abs(np.nanmin(alpha_w) - multi["disk_margin"]) < 1e-6 * multi["disk_margin"]
+    assert alpha <= np.nanmin(alpha_w) + 1e-12
     assert alpha <= min(d["disk_margin"] for d in per_loop) + 1e-9
 
 

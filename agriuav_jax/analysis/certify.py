@@ -27,11 +27,14 @@ hover trim. From its transition matrix A(m):
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
+import os
 
 import jax.numpy as jnp
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..dynamics import mixer_matrix
 from ..field.conditions import IDEAL, Conditions, conditions_to_dict
@@ -122,7 +125,7 @@ def _margins(loop, z, mass, gains, params, dt) -> dict:
     update_s = loop.period / N
     single_rate = N == 1 and loop.steps == 1
     omega = OMEGA if single_rate else margins.frequency_grid(loop.period)
-    loops = {}
+    loops, rho_curves = {}, []
     for j, ch in enumerate(lin.CHANNELS):
         sl = slice(j * N, (j + 1) * N)
         G = margins.broken_loop(A, B[:, sl], C[sl], D[sl, sl])
@@ -137,6 +140,7 @@ def _margins(loop, z, mass, gains, params, dt) -> dict:
                 A, B[:, sl], C[sl], D[sl, sl], loop.period, omega
             )
             gm_db, pm_deg = margins.disk_gain_phase(alpha)
+            rho_curves.append(1.0 / alpha_w)
             row.update(
                 disk_margin=alpha,
                 disk_gain_margin_db=gm_db,
@@ -152,7 +156,9 @@ def _margins(loop, z, mass, gains, params, dt) -> dict:
         if multi is not None:
             multi["method"] = "python-control disk_margins (SLICOT ab13md)"
     else:
-        alpha, _, w_worst = margins.multi_loop_disk_margin(A, B, C, D, loop.period, 4, omega)
+        alpha, _, w_worst = margins.multi_loop_disk_margin(
+            A, B, C, D, loop.period, 4, omega, lower=np.max(rho_curves, axis=0)
+        )
         gm_db, pm_deg = margins.disk_gain_phase(alpha)
         multi = {
             "disk_margin": alpha,
@@ -217,6 +223,22 @@ def _holds(A: np.ndarray, P: np.ndarray, keep: np.ndarray, gamma: float) -> bool
     return _lmi_value(A[np.ix_(keep, keep)], P, gamma) < 0.0
 
 
+def _no_common_p(Bs: list[np.ndarray], gamma: float, length: int = 3) -> bool:
+    """A proof that no P ≻ 0 has ``Bᵀ P B ⪯ γ² P`` for every B in ``Bs``, without solving
+    the LMI: a product M of k ≤ ``length`` of them with ρ(M) > γᵏ (such a P would give
+    ``Mᵀ P M ⪯ γ²ᵏ P``, so ρ(M) ≤ γᵏ). False: no proof (the LMI may still be infeasible)."""
+    import itertools
+
+    for k in range(1, length + 1):
+        for word in itertools.product(range(len(Bs)), repeat=k):
+            M = Bs[word[0]]
+            for i in word[1:]:
+                M = Bs[i] @ M
+            if float(np.max(np.abs(np.linalg.eigvals(M)))) > gamma**k * (1.0 + 1e-9):
+                return True
+    return False
+
+
 def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> dict:
     """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
     grid (its ends first and last), decaying at ``decay_rate`` [1/s], over the shortest
@@ -227,6 +249,10 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> d
     W seconds it does: P with (A^N)ᵀ P A^N ⪯ e^{-2 η W} P for the end points, N = W / T_h,
     so every W seconds the state's P-norm shrinks by e^{-η W} whichever mass (of the end
     points; then checked at every grid mass).
+
+    A window whose end-point models have a product that grows faster than γ per model
+    (:func:`_no_common_p`) is infeasible without solving the LMI (the windows too short
+    for the slowest interaction between the end points; under ``field`` the 1 s window).
 
     **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
     None when no window works).
@@ -241,6 +267,8 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> d
         n_win = max(1, round(window / period))
         gamma = math.exp(-decay_rate * n_win * period)
         Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+        if _no_common_p([Aw[0], Aw[-1]], gamma):
+            continue
         status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
         if P is None:
             continue
@@ -288,17 +316,27 @@ def certify(
         conditions=conditions, params=params, dt=dt, controller=controller_of(gains).name
     )
     masses = np.linspace(lo, hi, n_masses)
-    rows, As, omega = [], [], None
+    with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
+        rows, As, omega = _per_mass(loop, masses, gains, params, dt)
+        lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
+    return _report(rows, lyap, loop, conditions, requirements, omega)
+
+
+def _per_mass(loop, masses, gains, params, dt) -> tuple[list[dict], list[np.ndarray], object]:
+    """Each mass's trim, hyperperiod matrix, decay and (where stable) margins: the trims and
+    linearisations in JAX one after the other, the margins (NumPy, LAPACK: they release
+    the GIL) on a thread per core. **Returns:** ``(rows, As, omega)``."""
+    rows, As, trims, omega = [], [], [], None
     for m in masses:
         z, res = lin.trim(loop, float(m), gains)
         A = np.asarray(lin.jacobian(loop, z, float(m), gains))
         As.append(A)
+        trims.append(z)
         lam, vec = np.linalg.eig(A)
         i = int(np.argmax(np.abs(lam)))
         rho = float(np.abs(lam[i]))
         v = np.abs(vec[:, i])
         dominant = [loop.names[k] for k in np.argsort(-v)[:3]]
-        stable = rho < 1.0
         row = {
             "mass": float(m),
             "trim_residual": float(res),
@@ -308,14 +346,22 @@ def certify(
             "slowest_mode_states": dominant,
             "gain_margins_db": {ch: [None, None] for ch in lin.CHANNELS},
         }
-        if stable:
-            mg = _margins(loop, z, float(m), gains, params, dt)
-            omega = mg.pop("omega")
-            row["gain_margins_db"] = {ch: d["gain_margins_db"] for ch, d in mg["loops"].items()}
-            row["disk_margins"] = mg
         rows.append(row)
+    stable = [i for i, r in enumerate(rows) if r["spectral_radius"] < 1.0]
+    workers = max(1, min(len(stable), os.cpu_count() or 1))
+    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        found = pool.map(
+            lambda i: _margins(loop, trims[i], rows[i]["mass"], gains, params, dt), stable
+        )
+        for i, mg in zip(stable, found, strict=True):
+            omega = mg.pop("omega")
+            rows[i]["gain_margins_db"] = {ch: d["gain_margins_db"] for ch, d in mg["loops"].items()}
+            rows[i]["disk_margins"] = mg
+    return rows, As, omega
 
-    lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
+
+def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
+    """The certificate's report from the per-mass rows and the Lyapunov result."""
     status = lyap["status"]
     holds = lyap["holds_on_grid"]
 

@@ -36,12 +36,16 @@ realisation with A (n, n), B (n, m), C (m, n), D (m, m).
 
 from __future__ import annotations
 
+import bisect
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = [
     "frequency_grid",
+    "Modal",
+    "modal",
     "sensitivity_response",
     "disk_margin",
     "disk_gain_phase",
@@ -63,15 +67,44 @@ def frequency_grid(period: float, n: int = 300) -> np.ndarray:
     return np.logspace(math.log10(top) - 4.0, math.log10(top) - 1e-4, n)
 
 
-def sensitivity_response(A, B, C, D, omega, period) -> np.ndarray:
+class Modal(NamedTuple):
+    """A realisation ``(A, B, C, D)`` in A's eigenvector coordinates, for responses at many
+    frequencies from one decomposition: ``S(ζ) = CV diag(1 / (ζ − λ)) ViB + D``.
+    ``lam`` (n,), ``CV`` (m, n), ``ViB`` (n, m), ``D`` (m, m), complex."""
+
+    lam: np.ndarray
+    CV: np.ndarray
+    ViB: np.ndarray
+    D: np.ndarray
+
+    def resolvent(self, omega, period) -> np.ndarray:
+        """``1 / (ζ − λ)`` (F, n) at ζ = exp(iΩT_h), Ω in ``omega`` [rad/s]."""
+        zeta = np.exp(1j * np.asarray(omega, float) * period)
+        return 1.0 / (zeta[:, None] - self.lam[None, :])
+
+    def response(self, R) -> np.ndarray:
+        """S at the resolvent rows ``R`` (F, n): (F, m, m)."""
+        return (self.CV[None, :, :] * R[:, None, :]) @ self.ViB + self.D
+
+
+def modal(A, B, C, D) -> Modal | None:
+    """The :class:`Modal` form of ``(A, B, C, D)``, or None where A's eigenvectors are too
+    ill-conditioned (condition number ≥ 1e8) to use."""
+    lam, V = np.linalg.eig(A)
+    if not np.linalg.cond(V) < 1e8:
+        return None
+    return Modal(lam, C @ V, np.linalg.solve(V, B), np.asarray(D, complex))
+
+
+def sensitivity_response(A, B, C, D, omega, period, form: Modal | None = None) -> np.ndarray:
     """``S(ζ) = C (ζ I − A)⁻¹ B + D`` at ζ = exp(iΩT_h) for each Ω in ``omega`` [rad/s]:
     (F, m, m) complex. Through A's eigenvectors where they are well conditioned (one
-    decomposition for every frequency), else by a solve per frequency."""
+    decomposition for every frequency, or the given :func:`modal` ``form``), else by a
+    solve per frequency."""
+    form = modal(A, B, C, D) if form is None else form
+    if form is not None:
+        return form.response(form.resolvent(omega, period))
     zeta = np.exp(1j * np.asarray(omega, float) * period)
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e8:
-        CV, ViB = C @ V, np.linalg.solve(V, B)
-        return (CV[None, :, :] / (zeta[:, None] - lam)[:, None, :]) @ ViB + D
     lhs = zeta[:, None, None] * np.eye(A.shape[0]) - A  # (F, n, n)
     return C @ np.linalg.solve(lhs, np.broadcast_to(B, (len(zeta),) + B.shape)) + D
 
@@ -81,28 +114,105 @@ def _rho_shifted(S: np.ndarray) -> np.ndarray:
     return np.max(np.abs(np.linalg.eigvals(S - 0.5 * np.eye(S.shape[-1]))), axis=-1)
 
 
-def disk_margin(A, B, C, D, period, omega=None) -> tuple[float, np.ndarray, float]:
+#: Relative safety of a skip: a frequency is skipped only when its bound is below the
+#: largest value found by this factor (rounding in the bounds is far smaller).
+_SKIP = 1.0 - 1e-9
+#: Largest condition number (Frobenius) of an eigenvector basis used for a bound: the
+#: rounding of ``V⁻¹ S V`` (≈ ε κ² ‖S‖) then stays far below the skip's safety.
+_KAPPA = 1e3
+
+
+def _rank_one_weights(form: Modal, left, right) -> np.ndarray:
+    """``a_l = ‖left · c_l‖ ‖b_lᵀ · right‖`` (n,) for the columns c_l of CV and rows b_l of
+    ViB: ``‖left (S(ζ₁) − S(ζ₂)) right‖ ≤ Σ_l |R₁ₗ − R₂ₗ| a_l`` (S − S is a sum of n rank-one
+    terms ``(R₁ₗ − R₂ₗ) c_l b_lᵀ``; the triangle inequality)."""
+    return np.linalg.norm(left @ form.CV, axis=0) * np.linalg.norm(form.ViB @ right, axis=1)
+
+
+def _pruned_rho(form: Modal, omega, period, stride: int = 30) -> np.ndarray:
+    """ρ(S − I/2) (F,) where it can be the largest over ``omega``, NaN where it provably
+    cannot: exactly on every ``stride``-th frequency, then in a sweep in frequency order a
+    frequency is skipped when ``ρ_p + Σ_l |R_kl − R_pl| a_l(V_p⁻¹, V_p)`` (p the last exact
+    one or the next of the first pass, V_p its eigenvectors: every eigenvalue of
+    ``V_p⁻¹ (S_k − I/2) V_p = Λ_p + E`` lies within ‖E‖ of the disk of radius ρ_p) is below
+    the largest ρ found so far."""
+    R = form.resolvent(omega, period)
+    m = form.D.shape[0]
+    shift = 0.5 * np.eye(m)
+    F = len(omega)
+    rho = np.full(F, np.nan)
+    ref: dict[int, tuple] = {}
+
+    def exact(k):
+        lam, V = np.linalg.eig(form.response(R[k : k + 1])[0] - shift)
+        rho[k] = float(np.max(np.abs(lam)))
+        ref[k] = None  # no bound from a (nearly) defective eigenvector basis
+        try:
+            Vi = np.linalg.inv(V)
+        except np.linalg.LinAlgError:
+            return
+        if np.linalg.norm(V) * np.linalg.norm(Vi) < _KAPPA:
+            ref[k] = _rank_one_weights(form, Vi, V)
+
+    coarse = list(range(0, F, stride)) + [F - 1]
+    for k in coarse:
+        if np.isnan(rho[k]):
+            exact(k)
+    best = float(np.nanmax(rho))
+
+    def bound(k, p):
+        a = ref[p]
+        return math.inf if a is None else rho[p] + float(np.abs(R[k] - R[p]) @ a)
+
+    p = 0
+    for k in range(F):
+        if not np.isnan(rho[k]):
+            p = k
+            continue
+        q = coarse[bisect.bisect_right(coarse, k)]  # the next exact one
+        if min(bound(k, p), bound(k, q)) < best * _SKIP:
+            continue
+        exact(k)
+        best = max(best, rho[k])
+        p = k
+    return rho
+
+
+def disk_margin(
+    A, B, C, D, period, omega=None, *, curve: bool = True
+) -> tuple[float, np.ndarray, float]:
     """The balanced disk margin α of the lifted loop whose input sensitivity is (A, B, C, D),
     one repeated scalar on all m inputs (one channel lifted).
 
+    ``curve``: the margin at every grid frequency (default); ``False`` computes it only
+    where it can be the smallest (:func:`_pruned_rho`: a rigorous bound skips the others),
+    which gives the same α and worst frequency for a fraction of the eigenvalue problems.
+
     **Returns:** ``(alpha, alpha_vs_omega, omega_worst)``: the margin (the smallest over Ω,
     refined around the worst grid point by a bounded scalar search), the margin at each
-    grid frequency (F,) and the frequency [rad/s] where it is smallest.
+    grid frequency (F,) (NaN where skipped) and the frequency [rad/s] where it is smallest.
     """
     omega = frequency_grid(period) if omega is None else np.asarray(omega)
-    rho = _rho_shifted(sensitivity_response(A, B, C, D, omega, period))
+    form = modal(A, B, C, D)
+    if curve or form is None:
+        rho = _rho_shifted(sensitivity_response(A, B, C, D, omega, period, form))
+    else:
+        rho = _pruned_rho(form, omega, period)
     rho_max, w_max = _refined_peak(
-        lambda w: float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period))[0]), omega, rho
+        lambda w: float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period, form))[0]),
+        omega,
+        rho,
     )
     return 1.0 / rho_max, 1.0 / rho, w_max
 
 
 def _refined_peak(f, omega, values) -> tuple[float, float]:
-    """The largest of ``values`` (F,) = f on the grid ``omega``, refined by a bounded scalar
-    search of ``f`` between the worst point's neighbours: ``(peak, its frequency)``."""
+    """The largest of ``values`` (F,) = f on the grid ``omega`` (NaN: not computed, known
+    smaller), refined by a bounded scalar search of ``f`` between the worst point's
+    neighbours: ``(peak, its frequency)``."""
     from scipy.optimize import minimize_scalar
 
-    k = int(np.argmax(values))
+    k = int(np.nanargmax(values))
     lo, hi = omega[max(k - 1, 0)], omega[min(k + 1, len(omega) - 1)]
     best = minimize_scalar(
         lambda w: -f(w), bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * hi}
@@ -112,6 +222,14 @@ def _refined_peak(f, omega, values) -> tuple[float, float]:
     return float(values[k]), float(omega[k])
 
 
+def _top_singular(X) -> tuple[float, np.ndarray, np.ndarray]:
+    """σ̄(X) and its singular vectors ``(σ, u, v)`` (X v = σ u), by LAPACK's SVD (on these
+    200 × 200 matrices, whose top singular values cluster at the μ bound's optimum, faster
+    than one eigenpair of Xᴴ X)."""
+    U, sv, Vh = np.linalg.svd(X)
+    return float(sv[0]), U[:, 0], Vh[0].conj()
+
+
 def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
     """``inf_D σ̄(D M D⁻¹)`` for M (m N, m N) complex and ``D = diag(d_1 I_N, …, d_m I_N)``,
     ``blocks`` = m equal channel-major blocks: an upper bound of the structured singular
@@ -119,9 +237,10 @@ def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
 
     Minimised over log d (d_1 = 1) by L-BFGS-B with the exact gradient
     ``∂σ̄/∂log d_j = σ̄ (‖u_j‖² − ‖v_j‖²)`` (u, v the top singular vectors, restricted to
-    block j), started at ``log_d0`` or at the Perron scaling ``d = sqrt(x / y)`` of the
-    block-norm matrix ``[σ̄(M_ij)]`` (x, y its right and left Perron vectors), whose σ̄ is at
-    most the Perron root. **Returns:** ``(bound, log_d)`` with log_d (m,).
+    block j), started at ``log_d0`` or at the Perron scaling
+    ``d = sqrt(x / y)`` of the block-norm matrix ``[σ̄(M_ij)]`` (x, y its right and left
+    Perron vectors), whose σ̄ is at most the Perron root. **Returns:** ``(bound, log_d)``
+    with log_d (m,).
     """
     from scipy.optimize import minimize
 
@@ -150,10 +269,9 @@ def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
     def value_and_grad(t):
         ld = np.concatenate([[0.0], t])
         d = np.repeat(np.exp(ld), N)
-        U, sv, Vh = np.linalg.svd(d[:, None] * M / d[None, :])
-        u, v = np.abs(U[:, 0]) ** 2, np.abs(Vh[0]) ** 2
-        g = sv[0] * ((u - v).reshape(blocks, N).sum(axis=1))
-        return float(sv[0]), g[1:]
+        s, u, v = _top_singular(d[:, None] * M / d[None, :])
+        g = s * ((np.abs(u) ** 2 - np.abs(v) ** 2).reshape(blocks, N).sum(axis=1))
+        return s, g[1:]
 
     start = value_and_grad(log_d0[1:])[0]
     res = minimize(value_and_grad, log_d0[1:], jac=True, method="L-BFGS-B")
@@ -162,28 +280,103 @@ def mu_upper_bound(M, blocks: int, log_d0=None) -> tuple[float, np.ndarray]:
 
 
 def multi_loop_disk_margin(
-    A, B, C, D, period, blocks: int, omega=None
+    A, B, C, D, period, blocks: int, omega=None, *, lower=None, stride: int = 10
 ) -> tuple[float, np.ndarray, float]:
     """A lower bound of the balanced multi-loop disk margin: the same disk of size α on
     each of the ``blocks`` channels at once (independent factors, each repeated over its N
     lifted samples), from ``α = 1 / max_Ω inf_D σ̄(D (S − I/2) D⁻¹)``
-    (:func:`mu_upper_bound`). Every grid frequency's bound is taken with D optimised,
-    warm-started from its neighbour's scaling, then the worst one is refined by a bounded
-    scalar search, as in :func:`disk_margin`.
+    (:func:`mu_upper_bound`), then the worst frequency refined by a bounded scalar search
+    (warm-started from its scaling), as in :func:`disk_margin`.
 
-    **Returns:** ``(alpha, alpha_vs_omega, omega_worst)`` as :func:`disk_margin`: α is
-    certified (the loop is stable for every such perturbation of size below it).
+    Only the frequencies where the bound can be the largest are optimised: first the
+    peak of ``lower`` (F,), a lower bound of it (the largest loop-at-a-time ρ(S_jj − I/2)
+    per frequency, which the bound is never below), or without it every ``stride``-th
+    frequency (each warm-started from the previous one's scaling); then, in a sweep
+    in frequency order, a frequency is skipped when ``σ_p + Σ_l |R_kl − R_pl| a_l(D_p,
+    D_p⁻¹)`` (p the last frequency with a known ``σ_p = σ̄(D_p X_p D_p⁻¹)``; an upper bound of
+    ``σ̄(D_p X_k D_p⁻¹)`` ≥ the bound at k) is below the largest bound found, or else when
+    ``‖D_p (X_k − X_p) D_p⁻¹‖_F`` added to σ_p is, or else when
+    ``σ̄(D_p X_k D_p⁻¹)`` itself is. The result is the one of optimising at every frequency
+    (each bound is a convex minimum in log d), for a fraction of the work.
+
+    **Returns:** ``(alpha, alpha_vs_omega, omega_worst)`` as :func:`disk_margin` (NaN where
+    a frequency was skipped): α is certified (the loop is stable for every such
+    perturbation of size below it).
     """
     omega = frequency_grid(period) if omega is None else np.asarray(omega)
-    S = sensitivity_response(A, B, C, D, omega, period)
-    shift = 0.5 * np.eye(S.shape[-1])
-    bound = np.empty(len(omega))
+    form = modal(A, B, C, D)
+    m = D.shape[0]
+    N = m // blocks
+    shift = 0.5 * np.eye(m)
+    F = len(omega)
+    if form is None:  # no modal form: every frequency, by solves
+        S = sensitivity_response(A, B, C, D, omega, period)
+        X_of = lambda k: S[k] - shift  # noqa: E731
+        R = None
+    else:
+        R = form.resolvent(omega, period)
+        X_of = lambda k: form.response(R[k : k + 1])[0] - shift  # noqa: E731
+    bound = np.full(F, np.nan)
+    scale: dict[int, np.ndarray] = {}  # log d at the frequencies with a known σ
+    sigma: dict[int, float] = {}  # σ̄(D X D⁻¹) there, with that scaling
+
+    def optimise(k, log_d0):
+        bound[k], scale[k] = mu_upper_bound(X_of(k), blocks, log_d0)
+        sigma[k] = bound[k]
+
+    if R is None:
+        order = range(F)
+    elif lower is not None:
+        order = [int(np.argmax(lower))]
+    else:
+        order = list(range(0, F, stride)) + [F - 1]
     log_d = None
-    for k in range(len(omega)):
-        bound[k], log_d = mu_upper_bound(S[k] - shift, blocks, log_d)
+    for k in order:
+        if np.isnan(bound[k]):
+            optimise(k, log_d)
+            log_d = scale[k]
+    best = float(np.nanmax(bound))
+    if R is not None:
+        weights: dict[int, np.ndarray] = {}
+        frozen: dict[int, np.ndarray] = {}  # D_p X_p D_p⁻¹ of the references used
+        p = order[0]
+        for k in range(F):
+            if k in sigma:
+                p = k
+                continue
+            if p > k:  # before the first reference: start one here, with its scaling
+                d = np.repeat(np.exp(scale[p]), N)
+                sigma[k] = _top_singular(d[:, None] * X_of(k) / d[None, :])[0]
+                scale[k] = scale[p]
+                if sigma[k] >= best * _SKIP:
+                    optimise(k, scale[p])
+                    best = max(best, float(bound[k]))
+                p = k
+                continue
+            if p not in weights:
+                d = np.repeat(np.exp(scale[p]), N)
+                weights[p] = _rank_one_weights(form, np.diag(d), np.diag(1.0 / d))
+            if sigma[p] + float(np.abs(R[k] - R[p]) @ weights[p]) < best * _SKIP:
+                continue
+            d = np.repeat(np.exp(scale[p]), N)
+            Xk = d[:, None] * X_of(k) / d[None, :]
+            if p not in frozen:
+                frozen[p] = d[:, None] * X_of(p) / d[None, :]
+            if sigma[p] + np.linalg.norm(Xk - frozen[p]) < best * _SKIP:  # ‖·‖₂ ≤ ‖·‖_F
+                continue
+            s = _top_singular(Xk)[0]
+            if s < best * _SKIP:  # a new reference point, with p's scaling
+                sigma[k], scale[k] = s, scale[p]
+                weights[k] = weights[p]
+            else:
+                optimise(k, scale[p])
+                best = max(best, float(bound[k]))
+            p = k
+    k_max = int(np.nanargmax(bound))
 
     def at(w):
-        return mu_upper_bound(sensitivity_response(A, B, C, D, [w], period)[0] - shift, blocks)[0]
+        S = sensitivity_response(A, B, C, D, [w], period, form)[0]
+        return mu_upper_bound(S - shift, blocks, scale[k_max])[0]
 
     mu_max, w_max = _refined_peak(at, omega, bound)
     return 1.0 / mu_max, 1.0 / bound, w_max

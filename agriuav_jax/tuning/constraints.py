@@ -16,12 +16,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..analysis import linearize as lin
 from ..analysis import margins
@@ -116,24 +119,39 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     """Every requirement's slack at every grid mass: feasible when all are ≥ 0
     (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
     loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(gains).name)
-    out, As = [], []
     alpha_req = required_alpha(c.min_gain_margin_db)
+
+    def disks(m, lifted) -> list[Slack]:  # NumPy, on one BLAS thread: run side by side
+        A, B, C, D = lifted
+        N = B.shape[1] // 4
+        out = []
+        for j in range(4):
+            sl = slice(j * N, (j + 1) * N)
+            alpha, _, w = margins.disk_margin(
+                A, B[:, sl], C[sl], D[sl, sl], loop.period, curve=False
+            )
+            out.append(Slack(m, j, alpha / alpha_req - 1.0, w))
+        return out
+
+    per_mass, As, jobs = [], [], {}
     for m in np.linspace(*c.mass_range, c.n_masses):
         m = float(m)
         z, _ = lin.trim(loop, m, gains)
         As.append(np.asarray(lin.jacobian(loop, z, m, gains)))
         rho = float(np.max(np.abs(np.linalg.eigvals(As[-1]))))
-        out.append(Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate))
+        rows = [Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate)]
         if c.min_gain_margin_db > 0.0:
             if rho >= 1.0:  # no margin to speak of: the loop is unstable
-                out += [Slack(m, j, -1.0) for j in range(4)]
-                continue
-            A, B, C, D = lin.lifted_sensitivity(loop, z, m, gains)
-            N = B.shape[1] // 4
-            for j in range(4):
-                sl = slice(j * N, (j + 1) * N)
-                alpha, _, w = margins.disk_margin(A, B[:, sl], C[sl], D[sl, sl], loop.period)
-                out.append(Slack(m, j, alpha / alpha_req - 1.0, w))
+                rows += [Slack(m, j, -1.0) for j in range(4)]
+            else:
+                jobs[len(per_mass)] = (m, lin.lifted_sensitivity(loop, z, m, gains))
+        per_mass.append(rows)
+    if jobs:
+        workers = max(1, min(len(jobs), os.cpu_count() or 1))
+        with threadpool_limits(1, "blas"), ThreadPoolExecutor(max_workers=workers) as pool:
+            for i, found in zip(jobs, pool.map(lambda a: disks(*a), jobs.values()), strict=True):
+                per_mass[i] += found
+    out = [x for rows in per_mass for x in rows]
     if c.lyapunov:
         from ..analysis.certify import common_lyapunov
 
