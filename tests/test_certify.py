@@ -304,3 +304,76 @@ def test_certify_bad_input_exits_2(tmp_path, capsys, args, message):
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def field_lifted(lmi_gains):
+    """The lifted field loop of the LMI seed at 3 kg: (A, B, C, D) and the hyperperiod."""
+    seed, _ = lmi_gains
+    loop = lin.closed_loop(conditions=ag.load_conditions("field"))
+    z, _ = lin.trim(loop, 3.0, seed)
+    return lin.lifted_sensitivity(loop, z, 3.0, seed), loop.period
+
+
+def test_pruned_margins_are_the_ones_of_every_frequency(field_lifted):
+    """The frequencies the modal bounds skip cannot hold the worst margin: the pruned
+    loop-at-a-time margin equals the one from the whole grid (same α, same worst
+    frequency) on every channel, and the pruned multi-loop bound equals the D-scaled bound
+    optimised at every frequency of a 40-point grid."""
+    from agriuav_jax.analysis import margins as mg
+
+    (A, B, C, D), period = field_lifted
+    N = B.shape[1] // 4
+    for j in range(4):
+        sl = slice(j * N, (j + 1) * N)
+        full = mg.disk_margin(A, B[:, sl], C[sl], D[sl, sl], period)
+        pruned = mg.disk_margin(A, B[:, sl], C[sl], D[sl, sl], period, curve=False)
+        assert abs(pruned[0] - full[0]) < 1e-12 * full[0] and pruned[2] == full[2], j
+        assert np.isnan(pruned[1]).sum() > len(full[1]) // 2  # most were skipped
+        assert np.nanmin(pruned[1]) == full[1].min()
+    omega = mg.frequency_grid(period, 40)
+    S = mg.sensitivity_response(A, B, C, D, omega, period) - 0.5 * np.eye(4 * N)
+    every = [mg.mu_upper_bound(S[k], 4)[0] for k in range(len(omega))]
+    _, alpha_w, _ = mg.multi_loop_disk_margin(A, B, C, D, period, 4, omega)
+    assert abs(np.nanmin(alpha_w) - 1.0 / max(every)) < 1e-6 / max(every)
+
+
+def test_mu_bound_at_the_worst_frequency_is_an_independent_optimisers(field_lifted):
+    """The multi-loop bound at its worst frequency (L-BFGS-B from the warm start the sweep
+    gives it) equals a derivative-free minimisation of σ̄(D M D⁻¹) over log d from the
+    unscaled start (Nelder–Mead, full SVDs), to 1e-5."""
+    from scipy.optimize import minimize
+
+    from agriuav_jax.analysis import margins as mg
+
+    (A, B, C, D), period = field_lifted
+    N = B.shape[1] // 4
+    alpha, _, w = mg.multi_loop_disk_margin(A, B, C, D, period, 4)
+    M = mg.sensitivity_response(A, B, C, D, [w], period)[0] - 0.5 * np.eye(4 * N)
+
+    def sigma(t):
+        d = np.repeat(np.exp(np.concatenate([[0.0], t])), N)
+        return np.linalg.svd(d[:, None] * M / d[None, :], compute_uv=False)[0]
+
+    res = minimize(
+        sigma,
+        np.zeros(3),
+        method="Nelder-Mead",
+        options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 4000},
+    )
+    # L-BFGS-B stops within a few 1e-6 of the minimum of this non-smooth (coalescing σ̄) function
+    assert abs(1.0 / alpha - res.fun) < 1e-5 * res.fun, (1.0 / alpha, res.fun)
+
+
+def test_a_growing_product_proves_the_lyapunov_lmi_infeasible():
+    """Each of A and Aᵀ contracts (ρ = 0.5) but their product grows faster than γ² = 0.64:
+    no common P exists for γ = 0.8, which the product test says without an LMI and the
+    LMI solver confirms; for the same pair at γ = 2 neither objects."""
+    from agriuav_jax.analysis.certify import _lyapunov, _no_common_p
+
+    A = np.array([[0.5, 1.5], [0.0, 0.5]])
+    assert np.max(np.abs(np.linalg.eigvals(A @ A.T))) > 0.8**2
+    assert _no_common_p([A, A.T], 0.8)
+    assert _lyapunov([A, A.T], 0.8)[1] is None
+    assert not _no_common_p([A, A.T], 2.0)
+    assert _lyapunov([A, A.T], 2.0)[1] is not None

@@ -134,23 +134,24 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
         return out
 
     per_mass, As, jobs = [], [], {}
-    for m in np.linspace(*c.mass_range, c.n_masses):
-        m = float(m)
-        z, _ = lin.trim(loop, m, gains)
-        As.append(np.asarray(lin.jacobian(loop, z, m, gains)))
-        rho = float(np.max(np.abs(np.linalg.eigvals(As[-1]))))
-        rows = [Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate)]
-        if c.min_gain_margin_db > 0.0:
-            if rho >= 1.0:  # no margin to speak of: the loop is unstable
-                rows += [Slack(m, j, -1.0) for j in range(4)]
-            else:
-                jobs[len(per_mass)] = (m, lin.lifted_sensitivity(loop, z, m, gains))
-        per_mass.append(rows)
-    if jobs:
-        workers = max(1, min(len(jobs), os.cpu_count() or 1))
-        with threadpool_limits(1, "blas"), ThreadPoolExecutor(max_workers=workers) as pool:
-            for i, found in zip(jobs, pool.map(lambda a: disks(*a), jobs.values()), strict=True):
-                per_mass[i] += found
+    workers = max(1, min(c.n_masses, os.cpu_count() or 1))
+    # each mass's margins start as soon as its linearisation is there (JAX, in this thread)
+    with threadpool_limits(1, "blas"), ThreadPoolExecutor(max_workers=workers) as pool:
+        for m in np.linspace(*c.mass_range, c.n_masses):
+            m = float(m)
+            z, _ = lin.trim(loop, m, gains)
+            As.append(np.asarray(lin.jacobian(loop, z, m, gains)))
+            rho = float(np.max(np.abs(np.linalg.eigvals(As[-1]))))
+            rows = [Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate)]
+            if c.min_gain_margin_db > 0.0:
+                if rho >= 1.0:  # no margin to speak of: the loop is unstable
+                    rows += [Slack(m, j, -1.0) for j in range(4)]
+                else:
+                    lifted = lin.lifted_sensitivity(loop, z, m, gains)
+                    jobs[len(per_mass)] = pool.submit(disks, m, lifted)
+            per_mass.append(rows)
+        for i, job in jobs.items():
+            per_mass[i] += job.result()
     out = [x for rows in per_mass for x in rows]
     if c.lyapunov:
         from ..analysis.certify import common_lyapunov
