@@ -14,10 +14,11 @@ writes the same ``summary.json`` and ``profiles.csv`` as an uninterrupted run (a
 numbers do not depend on which process, device count or session computed it). When the
 run's files are all written, ``DIR/chunks`` is removed.
 
-Memory does not grow with the rollouts' time series: per rollout, the metrics (≈ 40
-numbers) are read back for the statistics, and the z-error percentiles over time are
-computed exactly, a block of time samples at a time, from the memory-mapped chunk files.
-``profiles.csv`` is streamed row by row.
+Memory does not grow with N: the profiles are drawn a chunk at a time (profile i depends
+on (seed, i) only), the statistics are taken one metric column at a time from the chunk
+files (a few (N,) columns at once: 8 bytes per rollout each), the z-error percentiles over
+time exactly, a block of time samples at a time, from a time-major copy of the chunk files,
+and ``profiles.csv`` is streamed row by row, a chunk's records at a time.
 """
 
 from __future__ import annotations
@@ -49,7 +50,6 @@ __all__ = ["Campaign", "gains_digest", "prepare", "run_campaign", "PERCENTILES"]
 PERCENTILES = (5, 25, 50, 75, 95)
 
 _MANIFEST = "manifest.json"
-_TIME_BLOCK = 64  # time samples per pass over the chunk files when taking percentiles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,34 +161,93 @@ def _write_chunk(out: Path, k: int, lo: int, hi: int, metrics: Metrics, z: np.nd
     write_npz(d / f"{k:06d}.npz", lo=lo, hi=hi, **metrics._asdict())  # the commit
 
 
-def _read_metrics(out: Path, n_chunks: int) -> Metrics:
+def _chunk_metrics(out: Path, k: int) -> Metrics:
+    with np.load(_chunks_dir(out) / f"{k:06d}.npz", allow_pickle=False) as f:
+        return Metrics(**{name: f[name] for name in Metrics._fields})
+
+
+def _flat_columns(out: Path) -> dict[str, tuple[str, int | None]]:
+    """Each flat metric name (:func:`~agriuav_jax.montecarlo.flat_metrics`) → the chunk
+    field it comes from and its component (None: the whole (C,) field)."""
+    with np.load(_chunks_dir(out) / f"{0:06d}.npz", allow_pickle=False) as f:
+        shapes = {name: f[name].shape for name in Metrics._fields}
+    m = Metrics(**{name: np.zeros((1,) + shapes[name][1:]) for name in Metrics._fields})
+    where = {}
+    for name in mc.flat_metrics(m):
+        if name in Metrics._fields:
+            where[name] = (name, None)
+            continue
+        field, label = name.rsplit("_", 1)
+        labels = ("roll", "pitch", "yaw") if field.startswith("attitude") else ("x", "y", "z")
+        where[name] = (field, labels.index(label))
+    return where
+
+
+def _column(out: Path, n_chunks: int, where: tuple[str, int | None]) -> np.ndarray:
+    """One flat metric over all rollouts (N,), read chunk by chunk (only that field)."""
+    field, j = where
     d = _chunks_dir(out)
     parts = []
     for k in range(n_chunks):
         with np.load(d / f"{k:06d}.npz", allow_pickle=False) as f:
-            parts.append(Metrics(**{name: f[name] for name in Metrics._fields}))
-    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+            v = f[field]
+        parts.append(v if j is None else v[:, j].copy())
+    return np.concatenate(parts)
 
 
-def _z_percentiles(out: Path, n_chunks: int, n_saved: int) -> np.ndarray:
-    """(len(PERCENTILES), S) exact percentiles over all rollouts of the z error, from the
-    memory-mapped chunk files, ``_TIME_BLOCK`` time samples at a time (memory N × block)."""
+#: z-error values read at once when taking its percentiles over time (memory ≈ 8 B each).
+_Z_BLOCK = 1 << 22
+
+
+def _z_percentiles(out: Path, n_chunks: int, n_saved: int, n: int) -> np.ndarray:
+    """(len(PERCENTILES), S) exact percentiles over all N rollouts of the z error.
+
+    The chunk files are (C, S) (rollout-major); they are first copied chunk by chunk into
+    one time-major scratch file (S, N) with plain writes, then read a block of whole time
+    rows at a time (at most :data:`_Z_BLOCK` values, at least one row of N): memory is a
+    chunk plus a block, whatever N (no memory map stays open, so no page of the files
+    counts in the process's resident memory)."""
     d = _chunks_dir(out)
-    zs = [np.load(d / f"{k:06d}.z.npy", mmap_mode="r") for k in range(n_chunks)]
+    scratch = d / "z_time_major.tmp"
+    dtype = None
+    with open(scratch, "wb") as f:
+        lo = 0
+        for k in range(n_chunks):
+            z = np.load(d / f"{k:06d}.z.npy")
+            dtype = z.dtype
+            c = z.shape[0]
+            zt = np.ascontiguousarray(z.T)
+            for t in range(n_saved):
+                f.seek((t * n + lo) * dtype.itemsize)
+                f.write(zt[t].tobytes())
+            lo += c
     q = np.empty((len(PERCENTILES), n_saved))
-    for a in range(0, n_saved, _TIME_BLOCK):
-        b = min(a + _TIME_BLOCK, n_saved)
-        block = np.concatenate([np.asarray(z[:, a:b]) for z in zs])
-        q[:, a:b] = np.percentile(block, PERCENTILES, axis=0)
+    rows = max(1, _Z_BLOCK // max(n, 1))
+    with open(scratch, "rb") as f:
+        for a in range(0, n_saved, rows):
+            b = min(a + rows, n_saved)
+            f.seek(a * n * dtype.itemsize)
+            block = np.fromfile(f, dtype=dtype, count=(b - a) * n).reshape(b - a, n)
+            q[:, a:b] = np.percentile(block, PERCENTILES, axis=1)
+    scratch.unlink()
     return q
+
+
+def _records(source, n: int, chunk: int):
+    """Every profile's record, chunk by chunk, as :func:`~agriuav_jax.montecarlo.
+    sample_profiles` gives them (drawn again where the source samples)."""
+    for lo in range(0, n, chunk):
+        hi = min(lo + chunk, n)
+        _, recs = source.take(lo, hi)
+        yield lo, hi, recs
 
 
 def run_campaign(
     out: Path,
     campaign: Campaign,
     gains: Gains,
-    profiles: MassProfile,
-    records: list[dict],
+    profiles: MassProfile | mc.SampledProfiles,
+    records: list[dict] | None,
     reference,
     *,
     resume: bool = False,
@@ -201,8 +260,11 @@ def run_campaign(
     """Run (or finish) a Monte-Carlo campaign into ``out``; on several processes every one
     calls it with the same arguments and only process 0 touches the disk.
 
-    ``profiles`` (N, K) and ``records`` come from :func:`~agriuav_jax.montecarlo.
-    sample_profiles` with the campaign's family, N and seed; ``conditions`` are those that
+    ``profiles`` is a :class:`~agriuav_jax.montecarlo.SampledProfiles` of the campaign's
+    family, N and seed (each chunk's profiles drawn when it runs, their records again when
+    the files are written: memory independent of N), or a batched (N, K) profile with its
+    ``records`` from :func:`~agriuav_jax.montecarlo.sample_profiles` (``records`` None
+    with a sampled source); ``conditions`` are those that
     ``campaign.conditions`` records (rollout i draws its noise from ``(seed, i)``).
     ``progress(k)`` is called after each chunk with its rollout count, ``on_start(done,
     total)`` once with the rollouts already done (a resumed run) and N. Writes
@@ -219,6 +281,9 @@ def run_campaign(
     out = Path(out)
     mesh = mc.make_mesh() if mesh is None else mesh
     n = campaign.n
+    source = mc.profile_source(profiles, records)
+    if source.n != n:
+        raise ValueError(f"profiles hold {source.n} histories, the campaign {n}")
     chunk = mc.chunk_size(n, campaign.chunk, campaign.block, mesh.devices.size)
     n_chunks = -(-n // chunk)
     config = SimConfig(T=campaign.T, dt=campaign.dt, save_every=campaign.save_every)
@@ -235,7 +300,7 @@ def run_campaign(
     start = time.perf_counter()
     for k, lo, hi, metrics, z in mc.iter_chunks(
         gains,
-        profiles,
+        source,
         reference,
         config=config,
         chunk=campaign.chunk,
@@ -253,24 +318,53 @@ def run_campaign(
     if not writer:
         return None, None
 
-    metrics = _read_metrics(out, n_chunks)
+    # the records once over (the header's columns, each rollout's family), the statistics
+    # one metric column at a time, profiles.csv a chunk at a time: memory does not grow
+    # with N beyond a few (N,) columns
+    param_names: list[str] = []
+    families: list[str] = []
+    codes = np.empty(n, np.int8)
+    for lo, hi, recs in _records(source, n, chunk):
+        for r in recs:
+            param_names += [k for k in r if k != "family" and k not in param_names]
+            if r["family"] not in families:
+                families.append(r["family"])
+        codes[lo:hi] = [families.index(r["family"]) for r in recs]
+    order = sorted(families)
+    codes = np.array([order.index(f) for f in families], np.int8)[codes]
+    where = _flat_columns(out)
     summary = {**campaign.to_dict(), "mass_range_kg": list(mc.FamilyConfig().mass_range)}
     del summary["chunk"], summary["block"], summary["gains"]  # they do not change results
-    summary.update(mc.summarize_metrics(metrics, records))
-    cols = mc.flat_metrics(metrics)
-    param_names: list[str] = []
-    for r in records:
-        param_names += [k for k in r if k != "family" and k not in param_names]
-    header = ["index", "family", *param_names, *cols]
-    rows = (
-        [i, r["family"], *(r.get(k) for k in param_names), *(v[i] for v in cols.values())]
-        for i, r in enumerate(records)
+    summary.update(
+        mc.summarize_columns(lambda k: _column(out, n_chunks, where[k]), list(where), codes, order)
     )
-    worst = mc.worst_indices(metrics, 5)
+    del codes
+    header = ["index", "family", *param_names, *where]
+
+    def rows():
+        for c, (lo, _, recs) in enumerate(_records(source, n, chunk)):
+            cols = mc.flat_metrics(_chunk_metrics(out, c))
+            for i, r in enumerate(recs):
+                yield [
+                    lo + i,
+                    r["family"],
+                    *(r.get(name) for name in param_names),
+                    *(v[i] for v in cols.values()),
+                ]
+
+    worst = mc.worst_indices(
+        Metrics(
+            **{
+                f: (_column(out, n_chunks, (f, None)) if f in ("diverged", "rmse_xyz") else None)
+                for f in Metrics._fields
+            }
+        ),
+        5,
+    )
     steps = round(campaign.T / campaign.dt)
     worst_sol = mc.rollouts_of(
         gains,
-        profiles,
+        source,
         worst,
         reference,
         config=SimConfig(T=campaign.T, dt=campaign.dt, save_every=math.gcd(steps, 10)),
@@ -278,12 +372,12 @@ def run_campaign(
         seed=campaign.seed,
     )
     t = mc.saved_times(config)
-    q = _z_percentiles(out, n_chunks, t.size)
+    q = _z_percentiles(out, n_chunks, t.size, n)
     ran = n - _rollouts_in(done, chunk, n)
     rate = ran / wall if wall > 0 else float("nan")
 
     write_json(out / "summary.json", summary)
-    write_csv(out / "profiles.csv", header, rows)
+    write_csv(out / "profiles.csv", header, rows())
     write_npz(out / "z_error_percentiles.npz", t=t, percentiles=np.array(PERCENTILES), z_error=q)
     run = {
         "campaign": campaign.to_dict(),
@@ -300,16 +394,21 @@ def run_campaign(
         "worst_indices": [int(i) for i in worst],
     }
     write_json(out / "run.json", run)
+    rmse_xyz = _column(out, n_chunks, where["rmse_xyz"])
     plots.save_figure(
-        plots.histograms({"z-RMSE [m]": cols["rmse_z"], "xyz-RMSE [m]": cols["rmse_xyz"]}),
+        plots.histograms(
+            {"z-RMSE [m]": _column(out, n_chunks, where["rmse_z"]), "xyz-RMSE [m]": rmse_xyz}
+        ),
         out / "rmse_histograms.png",
     )
     plots.save_figure(plots.fan_chart_percentiles(t, q, PERCENTILES), out / "z_error_fan.png")
+    diverged = _column(out, n_chunks, where["diverged"])
     labels = [
-        f"#{i} {records[i]['family']}"
-        + (" (diverged)" if cols["diverged"][i] else f" xyz-RMSE {cols['rmse_xyz'][i]:.3f} m")
+        f"#{i} {source.take(int(i), int(i) + 1)[1][0]['family']}"
+        + (" (diverged)" if diverged[i] else f" xyz-RMSE {rmse_xyz[i]:.3f} m")
         for i in worst
     ]
+    del rmse_xyz, diverged
     plots.save_figure(plots.worst_cases(worst_sol, labels), out / "worst_cases.png")
     # every result is in place: drop the chunk files, the manifest last
     store = _chunks_dir(out)

@@ -43,6 +43,9 @@ __all__ = [
     "K_MAX",
     "FamilyConfig",
     "sample_profiles",
+    "SampledProfiles",
+    "HeldProfiles",
+    "profile_source",
     "make_mesh",
     "use_every_cpu_core",
     "init_distributed",
@@ -54,6 +57,7 @@ __all__ = [
     "flat_metrics",
     "summarize",
     "summarize_metrics",
+    "summarize_columns",
     "worst_indices",
     "rollouts_of",
 ]
@@ -164,12 +168,21 @@ _SAMPLERS = {"step": _step, "ramp": _ramp, "spray": _spray, "drop": _drop}
 
 
 def sample_profiles(
-    family: str, n: int, seed: int, *, T: float = 50.0, config: FamilyConfig = FamilyConfig()
+    family: str,
+    n: int,
+    seed: int,
+    *,
+    T: float = 50.0,
+    config: FamilyConfig = FamilyConfig(),
+    start: int = 0,
 ) -> tuple[MassProfile, list[dict]]:
-    """Draw ``n`` mass profiles of ``family`` (SPEC §4) from ``seed``.
+    """Draw ``n`` mass profiles of ``family`` (SPEC §4) from ``seed``: profiles ``start``
+    to ``start + n − 1`` of the run (profile i depends on ``(seed, i)`` only, so a chunk
+    drawn on its own equals the same rows of all N drawn at once).
 
     **Arguments:** ``family`` in :data:`FAMILIES`; ``n`` >= 1; ``seed`` an integer >= 0;
-    ``T`` [s] the horizon the event times are scaled to; ``config`` the parameter ranges.
+    ``T`` [s] the horizon the event times are scaled to; ``config`` the parameter ranges;
+    ``start`` >= 0 the index of the first profile.
 
     **Returns:** ``(profiles, params)``: a validated :class:`MassProfile` of shape
     (n, :data:`K_MAX`) whose masses all lie in ``config.mass_range``, and one dict per
@@ -183,11 +196,13 @@ def sample_profiles(
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if not (math.isfinite(T) and T > 0):
         raise ValueError(f"T must be finite and > 0 s, got {T!r}")
+    if not (isinstance(start, int | np.integer) and start >= 0):
+        raise ValueError(f"start must be an integer >= 0, got {start!r}")
     times = np.empty((n, K_MAX))
     masses = np.empty((n, K_MAX))
     records = []
     for i in range(n):
-        rng = np.random.default_rng([seed, i])
+        rng = np.random.default_rng([seed, start + i])
         fam = _BASE_FAMILIES[rng.integers(len(_BASE_FAMILIES))] if family == "mixed" else family
         t, m, params = _SAMPLERS[fam](rng, T, config)
         k = len(t)
@@ -196,6 +211,56 @@ def sample_profiles(
         records.append({"family": fam, **params})
     profiles = MassProfile.from_breakpoints(times, masses, valid_range=config.mass_range)
     return profiles, records
+
+
+@dataclasses.dataclass(frozen=True)
+class SampledProfiles:
+    """The ``n`` profiles of ``family`` from ``seed`` (horizon ``T`` [s], ranges
+    ``config``), drawn when a chunk needs them (:meth:`take`): a run's memory then holds one
+    chunk of profiles, not N, and every host of a multi-process run draws only what it
+    simulates. Equal to :func:`sample_profiles` of all N, row for row."""
+
+    family: str
+    n: int
+    seed: int
+    T: float = 50.0
+    config: FamilyConfig = FamilyConfig()
+
+    def __post_init__(self):
+        sample_profiles(self.family, 1, self.seed, T=self.T, config=self.config)  # checks
+
+    def take(self, lo: int, hi: int) -> tuple[MassProfile, list[dict]]:
+        """Profiles ``lo`` to ``hi − 1`` and their records."""
+        return sample_profiles(
+            self.family, hi - lo, self.seed, T=self.T, config=self.config, start=lo
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldProfiles:
+    """Profiles already in memory (a batched :class:`MassProfile` (N, K) and its records,
+    or none) behind :class:`SampledProfiles`' interface."""
+
+    profiles: MassProfile
+    records: list | None = None
+
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.profiles.times)[0])
+
+    def take(self, lo: int, hi: int) -> tuple[MassProfile, list[dict] | None]:
+        sub = MassProfile(
+            np.asarray(self.profiles.times)[lo:hi], np.asarray(self.profiles.masses)[lo:hi]
+        )
+        return sub, None if self.records is None else self.records[lo:hi]
+
+
+def profile_source(profiles, records=None):
+    """``profiles`` as a source with ``n`` and ``take(lo, hi)``: a :class:`SampledProfiles`
+    as it is, a batched :class:`MassProfile` (with its ``records``) held in memory."""
+    if isinstance(profiles, SampledProfiles | HeldProfiles):
+        return profiles
+    return HeldProfiles(profiles, records)
 
 
 def use_every_cpu_core() -> None:
@@ -341,7 +406,9 @@ def iter_chunks(
     conditions: Conditions = IDEAL,
     seed: int = 0,
 ):
-    """Simulate a batched ``profiles`` (N, K) chunk by chunk, yielding each as it finishes.
+    """Simulate ``profiles`` chunk by chunk, yielding each as it finishes: a batched
+    :class:`MassProfile` (N, K), or a :class:`SampledProfiles` (each chunk's profiles drawn
+    when it runs).
 
     Yields ``(k, lo, hi, metrics, z_error)`` for chunk ``k`` of profiles ``[lo, hi)``, with
     :class:`Metrics` of (hi − lo, ...) NumPy arrays and the decimated z error (hi − lo, S)
@@ -363,17 +430,18 @@ def iter_chunks(
     x0 = initial_state(reference, dtype)
     runner = _sharded_runner(config, mesh, block)
     sharding = NamedSharding(mesh, P("batch"))
-    times = np.asarray(profiles.times)
-    masses = np.asarray(profiles.masses)
-    n = times.shape[0]
+    source = profile_source(profiles)
+    n = source.n
     chunk = chunk_size(n, chunk, block, mesh.devices.size)
     for k, lo in enumerate(range(0, n, chunk)):
         if k in skip:
             continue
         hi = min(lo + chunk, n)
-        idx = np.minimum(np.arange(lo, lo + chunk), hi - 1)  # same shape every call
-        t_c = _global_array(times[idx].astype(dtype), sharding)
-        m_c = _global_array(masses[idx].astype(dtype), sharding)
+        part, _ = source.take(lo, hi)
+        pad = np.minimum(np.arange(chunk), hi - lo - 1)  # same shape every call
+        idx = lo + pad
+        t_c = _global_array(np.asarray(part.times)[pad].astype(dtype), sharding)
+        m_c = _global_array(np.asarray(part.masses)[pad].astype(dtype), sharding)
         k_c = _global_array(np.asarray(jax.random.key_data(rollout_keys(seed, idx))), sharding)
         metrics, z_err = runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
         keep = hi - lo
@@ -484,22 +552,42 @@ def summarize_metrics(metrics: Metrics, records: list[dict]) -> dict:
     linear interpolation over all N values). Nothing is dropped: a diverged rollout's
     metrics are finite (frozen at divergence) and counted in ``metrics``."""
     cols = flat_metrics(metrics)
-    diverged = cols.pop("diverged").astype(bool)
+    names = sorted(set(r["family"] for r in records))
+    codes = np.array([names.index(r["family"]) for r in records], np.int8)
+    return summarize_columns(cols.__getitem__, list(cols), codes, names)
+
+
+def summarize_columns(
+    column: Callable[[str], np.ndarray], names: list[str], family: np.ndarray, families: list
+) -> dict:
+    """:func:`summarize_metrics` one metric at a time: ``column(name)`` gives the (N,)
+    values of the flat metric ``name`` (:func:`flat_metrics`' names, ``names`` in its
+    order, ``diverged`` among them), ``family`` (N,) each rollout's index into
+    ``families`` (sorted names). Memory: a few (N,) columns at once."""
+    diverged = column("diverged").astype(bool)
+    names = [k for k in names if k != "diverged"]
     n = diverged.size
     ok = ~diverged
-    families = np.array([r["family"] for r in records])
     per_family = {}
-    for fam in sorted(set(families.tolist())):
-        sel = families == fam
+    rmse_z, rmse_xyz = column("rmse_z"), column("rmse_xyz")
+    for code, fam in enumerate(families):
+        sel = family == code
+        if not sel.any():
+            continue
         per_family[fam] = {
             "n": int(sel.sum()),
             "diverged": int(diverged[sel].sum()),
-            "rmse_z_mean": float(np.mean(cols["rmse_z"][sel])),
-            "rmse_xyz_mean": float(np.mean(cols["rmse_xyz"][sel])),
-            "rmse_xyz_p95": float(np.percentile(cols["rmse_xyz"][sel], 95)),
+            "rmse_z_mean": float(np.mean(rmse_z[sel])),
+            "rmse_xyz_mean": float(np.mean(rmse_xyz[sel])),
+            "rmse_xyz_p95": float(np.percentile(rmse_xyz[sel], 95)),
         }
-    sat = cols["saturation_fraction"]
-    oob = cols["premise_out_of_bounds_fraction"]
+    del rmse_z, rmse_xyz
+    sat = column("saturation_fraction")
+    oob = column("premise_out_of_bounds_fraction")
+    metrics, not_diverged = {}, {}
+    for k in names:
+        v = column(k)
+        metrics[k], not_diverged[k] = _stats(v), _stats(v[ok])
     return {
         "n": int(n),
         "diverged": {"count": int(diverged.sum()), "rate": float(diverged.mean())},
@@ -513,8 +601,8 @@ def summarize_metrics(metrics: Metrics, records: list[dict]) -> dict:
             "rate_of_rollouts": float((oob > 0).mean()),
             "time_fraction": _stats(oob),
         },
-        "metrics": {k: _stats(v) for k, v in cols.items()},
-        "metrics_not_diverged": {k: _stats(v[ok]) for k, v in cols.items()},
+        "metrics": metrics,
+        "metrics_not_diverged": not_diverged,
         "per_family": per_family,
     }
 
@@ -539,13 +627,17 @@ def rollouts_of(
     conditions: Conditions = IDEAL,
     seed: int = 0,
 ) -> Solution:
-    """Full solutions (states, references, masses) of selected profiles, for plots; under
+    """Full solutions (states, references, masses) of selected profiles (of a batched
+    :class:`MassProfile` or a :class:`SampledProfiles`), for plots; under
     ``conditions`` each with the noise it had in :func:`run` with ``seed``."""
     from .simulate import simulate_batch
 
     idx = np.asarray(indices)
+    source = profile_source(profiles)
+    parts = [source.take(int(i), int(i) + 1)[0] for i in idx]
     sub = MassProfile(
-        jnp.asarray(np.asarray(profiles.times)[idx]), jnp.asarray(np.asarray(profiles.masses)[idx])
+        jnp.asarray(np.concatenate([np.asarray(p.times) for p in parts])),
+        jnp.asarray(np.concatenate([np.asarray(p.masses) for p in parts])),
     )
     return simulate_batch(
         params,

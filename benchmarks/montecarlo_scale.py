@@ -1,11 +1,13 @@
-"""Monte-Carlo at scale: ``agriuav montecarlo --n N --T 50`` end to end, wall time and peak
-memory, and what 10^6 and 10^7 profiles would take, from the measured per-device rate.
+"""Monte-Carlo at scale: ``agriuav montecarlo --n N --T T`` end to end for several N, wall
+time and peak memory of each, and what 10^6 and 10^7 profiles of 50 s would take from the
+measured per-device rate.
 
-Runs the CLI in a fresh process (as a user would), reads its ``run.json``, measures the
-child's peak RSS (``getrusage``), times the profile sampling on its own, and rewrites the
-``montecarlo-scale`` block of ``docs/performance.md``::
+Each N runs the CLI in a fresh process (as a user would) that reports its own peak RSS
+(``getrusage`` at exit), reads its ``run.json``, times the profile sampling on its own,
+and rewrites the ``montecarlo-scale`` block of ``docs/performance.md``. Memory must not
+grow with N (issue 19 §3: the profiles drawn per chunk, the statistics streamed)::
 
-    python benchmarks/montecarlo_scale.py --n 100000 --T 50
+    python benchmarks/montecarlo_scale.py --n 100000 1000000 --T 10
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import shutil
 import subprocess
 import sys
@@ -26,11 +27,46 @@ from _docblock import write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
+_CHILD = r"""
+import json, resource, sys
+from agriuav_jax.cli import main
+rc = main(sys.argv[1:])
+print(json.dumps({"rc": rc, "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+"""
+
+
+def _measure(n: int, T: float, chunk: int, gains: Path, tmp: Path) -> dict:
+    out = tmp / f"mc{n}"
+    cmd = ["montecarlo", "--n", str(n), "--T", str(T), "--chunk", str(chunk)]
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, *cmd, "--gains", str(gains), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        sys.exit(proc.stderr[-3000:])
+    child = json.loads(proc.stdout.strip().splitlines()[-1])
+    run = json.loads((out / "run.json").read_text())
+    res = {
+        "n": n,
+        "cmd": cmd,
+        "wall_s": wall,
+        "peak_gb": child["maxrss_kb"] * 1024 / 1e9,
+        "run": run,
+        "csv_mb": (out / "profiles.csv").stat().st_size / 1e6,
+    }
+    shutil.rmtree(out, ignore_errors=True)
+    return res
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=100_000, help="profiles (default 100000)")
-    ap.add_argument("--T", type=float, default=50.0, help="horizon [s] (default 50)")
+    ap.add_argument(
+        "--n", type=int, nargs="+", default=[100_000, 1_000_000], help="profile counts"
+    )
+    ap.add_argument("--T", type=float, default=10.0, help="horizon [s] (default 10)")
     ap.add_argument("--chunk", type=int, default=1024, help="rollouts per chunk (default 1024)")
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
@@ -49,79 +85,65 @@ def main() -> None:
             check=True,
             capture_output=True,
         )
-        out = tmp / "mc"
-        cmd = [
-            "montecarlo",
-            "--n",
-            str(args.n),
-            "--T",
-            str(args.T),
-            "--chunk",
-            str(args.chunk),
-            "--gains",
-            str(gains),
-            "--out",
-            str(out),
-        ]
-        t0 = time.perf_counter()
-        proc = subprocess.run(
-            [sys.executable, "-m", "agriuav_jax.cli", *cmd], capture_output=True, text=True
-        )
-        wall = time.perf_counter() - t0
-        if proc.returncode != 0:
-            sys.exit(proc.stderr[-3000:])
-        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024 / 1e9
-        run = json.loads((out / "run.json").read_text())
-        csv_mb = (out / "profiles.csv").stat().st_size / 1e6
+        results = []
+        for n in args.n:
+            results.append(_measure(n, args.T, args.chunk, gains, tmp))
+            r = results[-1]
+            print(f"N = {n}: {r['wall_s']:.0f} s, peak RSS {r['peak_gb']:.3f} GB", flush=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
     import jax
 
     steps = round(args.T / 0.001)
-    per_device = run["vehicle_steps_per_s"] / run["devices"]
-    host = run["vehicle_steps_per_s"]
+    last = results[-1]["run"]
+    per_device = last["vehicle_steps_per_s"] / last["devices"]
+    host = last["vehicle_steps_per_s"]
+    first = results[0]
     lines = [
         f"Measured {time.strftime('%Y-%m-%d %H:%M')} on {os.cpu_count()} CPU cores "
-        f"({platform.machine()}), {run['devices']} JAX devices, JAX {jax.__version__}, float32.",
-        f"Command: `python benchmarks/montecarlo_scale.py --n {args.n} --T {args.T:g}` "
-        f"(runs `agriuav {' '.join(cmd[:7])}` in a fresh process).",
+        f"({platform.machine()}), {last['devices']} JAX devices, JAX {jax.__version__}, float32.",
+        f"Command: `python benchmarks/montecarlo_scale.py --n {' '.join(map(str, args.n))} "
+        f"--T {args.T:g}` (each N runs `agriuav montecarlo --n N --T {args.T:g} --chunk "
+        f"{args.chunk}` in a fresh process).",
         "",
-        "| what | measured |",
-        "|---|---|",
-        f"| profiles × horizon | {args.n} × {args.T:g} s at 1 kHz "
-        f"({args.n * steps:.3g} vehicle-steps) |",
-        f"| wall time of the command (sampling, compile, rollouts, files, plots) | {wall:.0f} s |",
-        f"| rollouts alone | {run['wall_s']:.0f} s, {host:.3g} vehicle-steps/s "
-        f"({per_device:.3g} per device) |",
-        f"| peak RSS of the command | {peak_gb:.2f} GB |",
-        f"| profile sampling (NumPy) | {sample_s_per_profile * 1e6:.0f} µs a profile |",
-        f"| profiles.csv | {csv_mb:.0f} MB |",
-        "",
-        "Projection from the per-device rate above (rollouts only; each host also samples "
-        "all N profiles and process 0 assembles the results, the last two columns):",
-        "",
-        "| profiles (50 s) | 1 host of this kind | 8 hosts of this kind | sampling per host "
-        "| profiles + records in memory per host |",
-        "|---|---|---|---|---|",
+        "| profiles × horizon | vehicle-steps | wall time of the command [s] | rollouts alone "
+        "[s] | vehicle-steps/s | peak RSS [GB] | vs the smallest N | profiles.csv [MB] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for n in (10**6, 10**7):
-        t1 = n * steps / host
-        t8 = t1 / 8
-        # profiles (2 × 8 float64) + records (≈ 0.6 kB of Python dicts) + metrics columns
-        mem = n * (2 * 8 * 8 + 600 + 45 * 8) / 1e9
+    for r in results:
         lines.append(
-            f"| {n:.0e} | {t1 / 3600:.1f} h | {t8 / 3600:.2f} h | "
-            f"{n * sample_s_per_profile:.0f} s | ≈ {mem:.1f} GB |"
+            f"| {r['n']} × {args.T:g} s | {r['n'] * steps:.3g} | {r['wall_s']:.0f} | "
+            f"{r['run']['wall_s']:.0f} | {r['run']['vehicle_steps_per_s']:.3g} | "
+            f"{r['peak_gb']:.3f} | {r['peak_gb'] / first['peak_gb'] - 1:+.1%} | "
+            f"{r['csv_mb']:.0f} |"
         )
     lines += [
         "",
-        "At 10⁷ profiles the per-host memory of the sampled profiles and their records "
-        "(every host holds all N) exceeds this machine's share; sampling each chunk's "
-        "profiles when it runs (profile i depends only on (seed, i)) would remove it.",
+        f"Profile sampling (NumPy, one process): {sample_s_per_profile * 1e6:.0f} µs a "
+        "profile; a run draws each chunk's profiles when it runs and their records once "
+        "more for the statistics and once for profiles.csv.",
+        "",
+        "Projection from the per-device rate above (rollouts only):",
+        "",
+        "| profiles (50 s) | 1 host of this kind | 8 hosts of this kind | sampling per host |",
+        "|---|---|---|---|",
+    ]
+    for n in (10**6, 10**7):
+        t1 = n * 50_000 / host
+        lines.append(
+            f"| {n:.0e} | {t1 / 3600:.1f} h | {t1 / 8 / 3600:.2f} h | "
+            f"{n / 8 * sample_s_per_profile:.0f} s (its share) |"
+        )
+    lines += [
+        "",
+        "Memory that grows with N: a few (N,) columns of 8 bytes while the statistics are "
+        "taken, one time sample of the z error (N values) and N bytes of family codes "
+        "(10⁷ profiles: ≈ 0.4 GB); the profiles, their records and the per-rollout metrics "
+        "are held a chunk at a time.",
         "",
         "One GPU: not measured here (no accelerator was lent to this task); the time is "
-        "N × 5·10⁴ / (its vehicle-steps/s), which `benchmarks/throughput.py` measures on it.",
+        "N × T/dt / (its vehicle-steps/s), which `benchmarks/throughput.py` measures on it.",
         "",
     ]
     text = "\n".join(lines)

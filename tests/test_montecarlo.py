@@ -37,6 +37,21 @@ def test_family_samples_stay_in_range_and_are_reproducible(family):
         assert {r["family"] for r in rec} == {"step", "ramp", "spray", "drop"}
 
 
+def test_per_chunk_sampling_equals_sampling_all_at_once():
+    """A chunk drawn on its own (``start``, :class:`SampledProfiles`) is the same rows and
+    records as all N drawn at once, for every family and uneven chunks."""
+    for family in mc.FAMILIES:
+        whole, rec = mc.sample_profiles(family, 23, 11, T=40.0)
+        src = mc.SampledProfiles(family, 23, 11, T=40.0)
+        for lo, hi in ((0, 7), (7, 16), (16, 23), (5, 6)):
+            part, part_rec = src.take(lo, hi)
+            np.testing.assert_array_equal(part.times, np.asarray(whole.times)[lo:hi])
+            np.testing.assert_array_equal(part.masses, np.asarray(whole.masses)[lo:hi])
+            assert part_rec == rec[lo:hi]
+    with pytest.raises(ValueError, match="start must be an integer >= 0"):
+        mc.sample_profiles("step", 2, 0, start=-1)
+
+
 def test_family_parameters_describe_the_profiles():
     prof, rec = mc.sample_profiles("mixed", 100, 1, T=50.0)
     for i, r in enumerate(rec):
@@ -184,6 +199,29 @@ def test_montecarlo_cli_is_reproducible_whatever_the_chunk(tmp_path, lmi_gains):
     assert len(rows) == 17 and rows[0].startswith("index,family,")
     with np.load(outs[0] / "z_error_percentiles.npz", allow_pickle=False) as z:
         assert z["z_error"].shape == (5, z["t"].shape[0])
+        z_files = z["z_error"]
+    # the streamed files (profiles drawn per chunk, statistics a column at a time, z
+    # percentiles from a time-major copy) against all 16 profiles drawn and simulated at
+    # once (default chunk and block: equal to rounding), their statistics taken here with
+    # plain NumPy
+    prof, rec = mc.sample_profiles("mixed", 16, 3, T=0.5)
+    res = mc.run(lmi_gains[0], prof, ag.Helix(), config=ag.SimConfig(T=0.5, save_every=100))
+    m = res.metrics
+    flat = mc.flat_metrics(m)
+    for name in ("rmse_z", "rmse_xyz", "max_abs_error_z", "attitude_max_after_settle_deg_roll"):
+        v = np.asarray(flat[name], float)
+        assert s["metrics"][name]["mean"] == pytest.approx(np.mean(v), rel=1e-12), name
+        assert s["metrics"][name]["p95"] == pytest.approx(np.percentile(v, 95), rel=1e-12)
+    fam = np.array([r["family"] for r in rec])
+    assert sorted(s["per_family"]) == sorted(set(fam))
+    for f, row in s["per_family"].items():
+        assert row["n"] == int(np.sum(fam == f))
+        mean = np.mean(np.asarray(m.rmse_xyz, float)[fam == f])
+        assert row["rmse_xyz_mean"] == pytest.approx(mean, rel=1e-12)
+    q = np.percentile(res.z_error, (5, 25, 50, 75, 95), axis=0)
+    np.testing.assert_allclose(z_files, q, rtol=1e-12, atol=1e-15)
+    csv_rows = [r.split(",") for r in rows[1:]]
+    assert [r[1] for r in csv_rows] == list(fam)
 
 
 @pytest.mark.parametrize(

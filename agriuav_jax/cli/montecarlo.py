@@ -118,7 +118,7 @@ def run(args) -> int:
         gains=gains_digest(gains),
         conditions=conditions_to_dict(cond),
     )
-    profiles, records = mc.sample_profiles(args.family, args.n, args.seed, T=args.T)
+    profiles = mc.SampledProfiles(args.family, args.n, args.seed, T=args.T)  # per chunk
     bars = []  # the progress bar, opened once the output directory is accepted
 
     def on_start(done: int, total: int) -> None:
@@ -141,7 +141,7 @@ def run(args) -> int:
             campaign,
             gains,
             profiles,
-            records,
+            None,
             make_reference(args.trajectory),
             resume=args.resume,
             force=args.force,
