@@ -63,9 +63,7 @@ def _measure(n: int, T: float, chunk: int, gains: Path, tmp: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--n", type=int, nargs="+", default=[100_000, 1_000_000], help="profile counts"
-    )
+    ap.add_argument("--n", type=int, nargs="+", default=[100_000, 1_000_000], help="profile counts")
     ap.add_argument("--T", type=float, default=10.0, help="horizon [s] (default 10)")
     ap.add_argument("--chunk", type=int, default=1024, help="rollouts per chunk (default 1024)")
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
@@ -97,7 +95,6 @@ def main() -> None:
 
     steps = round(args.T / 0.001)
     last = results[-1]["run"]
-    per_device = last["vehicle_steps_per_s"] / last["devices"]
     host = last["vehicle_steps_per_s"]
     first = results[0]
     lines = [
@@ -126,14 +123,15 @@ def main() -> None:
         "",
         "Projection from the per-device rate above (rollouts only):",
         "",
-        "| profiles (50 s) | 1 host of this kind | 8 hosts of this kind | sampling per host |",
+        "| profiles (50 s) | 1 host of this kind | 8 hosts of this kind | sampling per host "
+        "(every host draws each chunk whole; process 0 twice more) |",
         "|---|---|---|---|",
     ]
     for n in (10**6, 10**7):
         t1 = n * 50_000 / host
         lines.append(
             f"| {n:.0e} | {t1 / 3600:.1f} h | {t1 / 8 / 3600:.2f} h | "
-            f"{n / 8 * sample_s_per_profile:.0f} s (its share) |"
+            f"{n * sample_s_per_profile:.0f} s ({3 * n * sample_s_per_profile:.0f} s) |"
         )
     lines += [
         "",
