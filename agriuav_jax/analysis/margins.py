@@ -141,7 +141,7 @@ def _pruned_rho(form: Modal, omega, period, stride: int = 30) -> np.ndarray:
     shift = 0.5 * np.eye(m)
     F = len(omega)
     rho = np.full(F, np.nan)
-    ref: dict[int, tuple] = {}
+    ref: dict[int, np.ndarray | None] = {}  # the bound's weights at each exact frequency
 
     def exact(k):
         lam, V = np.linalg.eig(form.response(R[k : k + 1])[0] - shift)
@@ -324,6 +324,13 @@ def multi_loop_disk_margin(
         bound[k], scale[k] = mu_upper_bound(X_of(k), blocks, log_d0)
         sigma[k] = bound[k]
 
+    def scales(log_d):
+        return np.repeat(np.exp(log_d), N)
+
+    def scaled(k, log_d):  # D X_k D⁻¹
+        d = scales(log_d)
+        return d[:, None] * X_of(k) / d[None, :]
+
     if R is None:
         order = range(F)
     elif lower is not None:
@@ -345,8 +352,7 @@ def multi_loop_disk_margin(
                 p = k
                 continue
             if p > k:  # before the first reference: start one here, with its scaling
-                d = np.repeat(np.exp(scale[p]), N)
-                sigma[k] = _top_singular(d[:, None] * X_of(k) / d[None, :])[0]
+                sigma[k] = _top_singular(scaled(k, scale[p]))[0]
                 scale[k] = scale[p]
                 if sigma[k] >= best * _SKIP:
                     optimise(k, scale[p])
@@ -354,14 +360,13 @@ def multi_loop_disk_margin(
                 p = k
                 continue
             if p not in weights:
-                d = np.repeat(np.exp(scale[p]), N)
+                d = scales(scale[p])
                 weights[p] = _rank_one_weights(form, np.diag(d), np.diag(1.0 / d))
             if sigma[p] + float(np.abs(R[k] - R[p]) @ weights[p]) < best * _SKIP:
                 continue
-            d = np.repeat(np.exp(scale[p]), N)
-            Xk = d[:, None] * X_of(k) / d[None, :]
+            Xk = scaled(k, scale[p])
             if p not in frozen:
-                frozen[p] = d[:, None] * X_of(p) / d[None, :]
+                frozen[p] = scaled(p, scale[p])
             if sigma[p] + np.linalg.norm(Xk - frozen[p]) < best * _SKIP:  # ‖·‖₂ ≤ ‖·‖_F
                 continue
             s = _top_singular(Xk)[0]
