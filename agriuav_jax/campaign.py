@@ -352,15 +352,10 @@ def run_campaign(
                     *(v[i] for v in cols.values()),
                 ]
 
-    worst = mc.worst_indices(
-        Metrics(
-            **{
-                f: (_column(out, n_chunks, (f, None)) if f in ("diverged", "rmse_xyz") else None)
-                for f in Metrics._fields
-            }
-        ),
-        5,
-    )
+    rmse_xyz = _column(out, n_chunks, where["rmse_xyz"])
+    diverged = _column(out, n_chunks, where["diverged"])
+    none = Metrics(**dict.fromkeys(Metrics._fields))
+    worst = mc.worst_indices(none._replace(diverged=diverged, rmse_xyz=rmse_xyz), 5)
     steps = round(campaign.T / campaign.dt)
     worst_sol = mc.rollouts_of(
         gains,
@@ -394,7 +389,6 @@ def run_campaign(
         "worst_indices": [int(i) for i in worst],
     }
     write_json(out / "run.json", run)
-    rmse_xyz = _column(out, n_chunks, where["rmse_xyz"])
     plots.save_figure(
         plots.histograms(
             {"z-RMSE [m]": _column(out, n_chunks, where["rmse_z"]), "xyz-RMSE [m]": rmse_xyz}
@@ -402,7 +396,6 @@ def run_campaign(
         out / "rmse_histograms.png",
     )
     plots.save_figure(plots.fan_chart_percentiles(t, q, PERCENTILES), out / "z_error_fan.png")
-    diverged = _column(out, n_chunks, where["diverged"])
     labels = [
         f"#{i} {source.take(int(i), int(i) + 1)[1][0]['family']}"
         + (" (diverged)" if diverged[i] else f" xyz-RMSE {rmse_xyz[i]:.3f} m")
