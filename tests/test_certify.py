@@ -377,3 +377,23 @@ def test_a_growing_product_proves_the_lyapunov_lmi_infeasible():
     assert _lyapunov([A, A.T], 0.8)[1] is None
     assert not _no_common_p([A, A.T], 2.0)
     assert _lyapunov([A, A.T], 2.0)[1] is not None
+
+
+def test_a_block_triangular_pair_is_proven_by_its_components():
+    """State 3 feeds states 1–2 and nothing feeds it (as the estimator's covariance feeds the
+    vehicle's loop under field): the LMI splits into its two components, the composed P
+    (the feeding component weighted up) proves both matrices, as the LMI of the whole does;
+    a component that cannot contract makes the whole infeasible."""
+    from agriuav_jax.analysis.certify import _components, _holds, _lyapunov, _solve_lmi
+
+    A1 = np.array([[0.5, 0.3, 2.0], [-0.2, 0.6, 1.0], [0.0, 0.0, 0.7]])
+    A2 = np.array([[0.6, -0.1, -3.0], [0.3, 0.4, 0.5], [0.0, 0.0, 0.5]])
+    parts = _components([A1, A2])
+    assert sorted((list(idx), lvl) for idx, lvl in parts) == [([0, 1], 0), ([2], 1)]
+    status, P, keep = _lyapunov([A1, A2], 0.8)
+    assert P is not None and all(_holds(A, P, keep, 0.8) for A in (A1, A2))
+    _, P_whole = _solve_lmi([A1, A2], 0.8)
+    assert P_whole is not None and all(_holds(A, P_whole, keep, 0.8) for A in (A1, A2))
+    slow = A1.copy()
+    slow[2, 2] = 0.9  # the feeding state alone decays slower than γ
+    assert _lyapunov([slow, A2], 0.8)[1] is None

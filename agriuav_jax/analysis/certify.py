@@ -181,24 +181,16 @@ def _lmi_value(A, P, gamma) -> float:
     return float(np.max(np.linalg.eigvalsh(0.5 * (M + M.T)))) / float(np.max(np.linalg.eigvalsh(P)))
 
 
-def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | None, np.ndarray]:
-    """A common P ≻ 0 with Aᵀ P A ⪯ γ² P for every A in ``As``, on the states that influence
-    the future. **Returns:** ``(status, P, keep)``: P on the states ``keep`` (None when the
-    LMI has no solution).
-
-    Held values that the next step overwrites have zero columns: they influence nothing, the
-    other states evolve on their own (``x_k' = A_kk x_k``) and the held ones follow as a
-    function of them, so a Lyapunov function of the kept block proves the whole loop stable.
-    The LMI is solved in balanced coordinates."""
+def _solve_lmi(Bs: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | None]:
+    """min trace P over P ⪰ I with ``Bᵀ P B ⪯ γ² P`` (strictly, by 1e-8) for every B in
+    ``Bs`` (cvxpy + Clarabel, in balanced coordinates). **Returns:** ``(status, P)``."""
     import cvxpy as cp
     import scipy.linalg
 
-    keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in As) > 1e-12)
-    Bs = [A[np.ix_(keep, keep)] for A in As]
     _, (scale, _) = scipy.linalg.matrix_balance(Bs[0], permute=False, separate=True)
     T, Ti = np.diag(scale), np.diag(1.0 / scale)
     Cs = [Ti @ B @ T for B in Bs]
-    n = keep.size
+    n = Bs[0].shape[0]
     P = cp.Variable((n, n), symmetric=True)
     cons = [P >> np.eye(n)]
     for A in Cs:
@@ -208,10 +200,73 @@ def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | Non
     try:
         prob.solve(solver=cp.CLARABEL)
     except cp.SolverError:
-        return "solver_error", None, keep
+        return "solver_error", None
     if prob.status not in ("optimal", "optimal_inaccurate") or P.value is None:
-        return str(prob.status), None, keep
-    return str(prob.status), Ti.T @ P.value @ Ti, keep  # back to the original coordinates
+        return str(prob.status), None
+    return str(prob.status), Ti.T @ P.value @ Ti  # back to the original coordinates
+
+
+def _components(Bs: list[np.ndarray]) -> list[tuple[np.ndarray, int]]:
+    """The strongly connected components of the states of ``Bs`` (an edge j → i where some
+    B has ``B[i, j] ≠ 0``: state j feeds state i), each with its level: the longest chain of
+    components it feeds (0: it feeds no other component)."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    feeds = (sum(np.abs(B) for B in Bs) > 1e-12).T  # feeds[j, i]: j feeds i
+    k, label = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.csr_array(feeds), directed=True, connection="strong"
+    )
+    down = [set() for _ in range(k)]
+    for j, i in zip(*np.nonzero(feeds), strict=True):
+        if label[j] != label[i]:
+            down[label[j]].add(label[i])
+    level: dict[int, int] = {}
+
+    def depth(c):
+        if c not in level:
+            level[c] = 1 + max((depth(d) for d in down[c]), default=-1)
+        return level[c]
+
+    return [(np.flatnonzero(label == c), depth(c)) for c in range(k)]
+
+
+def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | None, np.ndarray]:
+    """A common P ≻ 0 with Aᵀ P A ⪯ γ² P for every A in ``As``, on the states that influence
+    the future. **Returns:** ``(status, P, keep)``: P on the states ``keep`` (None when the
+    LMI has no solution).
+
+    Held values that the next step overwrites have zero columns: they influence nothing, the
+    other states evolve on their own (``x_k' = A_kk x_k``) and the held ones follow as a
+    function of them, so a Lyapunov function of the kept block proves the whole loop stable.
+
+    Where the kept states split into several strongly connected components (under
+    ``field`` the position estimator's covariance: a Riccati recursion that no vehicle
+    state feeds), the matrices are block-triangular: a component's LMI is solved on its own
+    diagonal blocks (each is necessary: a common P of the whole restricts to one of each
+    component) and P is composed as ``diag(t^level P_c)``, a component that feeds others
+    weighted above them, with t the first of 10, 10², … that makes the whole LMI hold at
+    every A (then checked, as every P is). Where no t does, the whole LMI is solved."""
+    keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in As) > 1e-12)
+    Bs = [A[np.ix_(keep, keep)] for A in As]
+    parts = _components(Bs)
+    if len(parts) > 1:
+        found, statuses = [], []
+        for idx, lvl in parts:
+            status, P = _solve_lmi([B[np.ix_(idx, idx)] for B in Bs], gamma)
+            if P is None:
+                return status, None, keep
+            found.append((idx, lvl, P / np.max(np.linalg.eigvalsh(P))))
+            statuses.append(status)
+        for t in 10.0 ** np.arange(1, 13):
+            P = np.zeros((keep.size, keep.size))
+            for idx, lvl, Pc in found:
+                P[np.ix_(idx, idx)] = t**lvl * Pc
+            if all(_lmi_value(B, P, gamma) < 0.0 for B in Bs):
+                inexact = [x for x in statuses if x != "optimal"]
+                return (inexact[0] if inexact else "optimal"), P, keep
+    status, P = _solve_lmi(Bs, gamma)
+    return status, P, keep
 
 
 def _holds(A: np.ndarray, P: np.ndarray, keep: np.ndarray, gamma: float) -> bool:
