@@ -246,7 +246,9 @@ def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | Non
     diagonal blocks (each is necessary: a common P of the whole restricts to one of each
     component) and P is composed as ``diag(t^level P_c)``, a component that feeds others
     weighted above them, with t the first of 10, 10², … that makes the whole LMI hold at
-    every A (then checked, as every P is). Where no t does, the whole LMI is solved."""
+    every A (then checked, as every P is). Where no t does although every component's P
+    holds for it, the whole LMI is solved; where a component's own P fails (the solver's
+    ``optimal_inaccurate``), the composed P is returned, and fails the check."""
     keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in As) > 1e-12)
     Bs = [A[np.ix_(keep, keep)] for A in As]
     parts = _components(Bs)
@@ -258,13 +260,19 @@ def _lyapunov(As: list[np.ndarray], gamma: float) -> tuple[str, np.ndarray | Non
                 return status, None, keep
             found.append((idx, lvl, P / np.max(np.linalg.eigvalsh(P))))
             statuses.append(status)
+        inexact = [x for x in statuses if x != "optimal"]
+        status = inexact[0] if inexact else "optimal"
         for t in 10.0 ** np.arange(1, 13):
             P = np.zeros((keep.size, keep.size))
             for idx, lvl, Pc in found:
                 P[np.ix_(idx, idx)] = t**lvl * Pc
             if all(_lmi_value(B, P, gamma) < 0.0 for B in Bs):
-                inexact = [x for x in statuses if x != "optimal"]
-                return (inexact[0] if inexact else "optimal"), P, keep
+                return status, P, keep
+        own = all(
+            _lmi_value(B[np.ix_(idx, idx)], Pc, gamma) < 0.0 for idx, _, Pc in found for B in Bs
+        )
+        if not own:  # a component's own P fails (an inaccurate solve): so does any composition
+            return status, P, keep
     status, P = _solve_lmi(Bs, gamma)
     return status, P, keep
 
