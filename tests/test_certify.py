@@ -397,3 +397,30 @@ def test_a_block_triangular_pair_is_proven_by_its_components():
     slow = A1.copy()
     slow[2, 2] = 0.9  # the feeding state alone decays slower than γ
     assert _lyapunov([slow, A2], 0.8)[1] is None
+
+
+def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check():
+    """field_robust under ideal: the window the certificate reports is proven by its P —
+    recomputed here, then checked with plain eigenvalues at every grid mass: P ≻ 0 and
+    ``(A^N)ᵀ P A^N − γ² P ≺ 0`` on the kept states, the other columns zero."""
+    from agriuav_jax.analysis.certify import _lyapunov, common_lyapunov
+
+    gains = load_gains(Path(__file__).parents[1] / "tuning/results/field_robust/gains.json")
+    loop = lin.closed_loop()
+    As = []
+    for m in np.linspace(1.0089, 3.0, 3):
+        z, _ = lin.trim(loop, float(m), gains)
+        As.append(np.asarray(lin.jacobian(loop, z, float(m), gains)))
+    lyap = common_lyapunov(As, loop.period, 0.1)
+    assert lyap["holds_on_grid"] and lyap["window_s"] is not None
+    n_win = round(lyap["window_s"] / loop.period)
+    gamma = np.exp(-0.1 * n_win * loop.period)
+    Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+    _, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
+    assert np.linalg.eigvalsh(P).min() > 0
+    rest = np.setdiff1d(np.arange(As[0].shape[0]), keep)
+    for A in Aw:
+        assert not rest.size or np.abs(A[:, rest]).max() <= 1e-12
+        K = A[np.ix_(keep, keep)]
+        M = K.T @ P @ K - gamma**2 * P
+        assert np.linalg.eigvalsh(0.5 * (M + M.T)).max() < 0
