@@ -30,7 +30,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
-import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -411,8 +410,7 @@ def _per_mass(loop, masses, gains, params, dt) -> tuple[list[dict], list[np.ndar
         }
         rows.append(row)
     stable = [i for i, r in enumerate(rows) if r["spectral_radius"] < 1.0]
-    workers = max(1, min(len(stable), os.cpu_count() or 1))
-    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+    with concurrent.futures.ThreadPoolExecutor(margins.threads_for(len(stable))) as pool:
         found = pool.map(
             lambda i: _margins(loop, trims[i], rows[i]["mass"], gains, params, dt), stable
         )

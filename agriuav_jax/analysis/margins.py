@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = [
+    "threads_for",
     "frequency_grid",
     "Modal",
     "modal",
@@ -57,6 +58,14 @@ __all__ = [
     "phase_margin",
     "delay_margin",
 ]
+
+
+def threads_for(n: int) -> int:
+    """Threads for ``n`` independent margin computations (NumPy and LAPACK release the
+    GIL): one per core, at most n, at least one."""
+    import os
+
+    return max(1, min(n, os.cpu_count() or 1))
 
 
 def frequency_grid(period: float, n: int = 300) -> np.ndarray:

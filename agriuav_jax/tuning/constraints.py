@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
@@ -134,9 +133,9 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
         return out
 
     per_mass, As, jobs = [], [], {}
-    workers = max(1, min(c.n_masses, os.cpu_count() or 1))
+    pool = ThreadPoolExecutor(margins.threads_for(c.n_masses))
     # each mass's margins start as soon as its linearisation is there (JAX, in this thread)
-    with threadpool_limits(1, "blas"), ThreadPoolExecutor(max_workers=workers) as pool:
+    with threadpool_limits(1, "blas"), pool:
         for m in np.linspace(*c.mass_range, c.n_masses):
             m = float(m)
             z, _ = lin.trim(loop, m, gains)
