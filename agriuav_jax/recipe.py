@@ -75,7 +75,7 @@ _CHOICES = {
     ("sim", "trajectory"): ("helix", "hover", "lawnmower"),
     ("train", "family"): ("step", "ramp", "spray", "drop", "mixed"),
     ("heldout", "family"): ("step", "ramp", "spray", "drop", "mixed"),
-    ("params", "mode"): ("pid9", "full"),
+    ("params", "mode"): ("pid9", "full", "log"),
     ("run", "grad_mode"): ("auto", "reverse", "forward"),
     ("adversary", "family"): ("step", "ramp", "spray", "drop"),
 }

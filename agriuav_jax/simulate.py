@@ -215,7 +215,6 @@ def make_stepper(
     dt = config.dt
     ccfg, mcfg = config.controller, config.metrics
     fsw = controller_of(gains)
-    dt_ctrl = dt * config.control_every
     mix_inv = mixer_inverse(params)
     inv_hover2 = 4.0 * params.b / (params.m_hat * params.g)  # 1 / w_hover²
     integrate = INTEGRATORS[config.integrator]
@@ -253,6 +252,9 @@ def make_stepper(
     kalman = cond.estimator.kind == "kalman"
     accelerometer = kalman or fsw.needs_accel
     dt_pos, dt_att = dt * sched.position, dt * sched.attitude
+    dt_ctrl = dt * config.control_every
+    # what the controller computes once from its parameters (an LQR's gain matrix)
+    gains = fsw.prepare(gains, params, dt_att if field else dt_ctrl)
     to_mixer = (lambda u, k: u) if wrench_map is None else wrench_map
 
     def applied_speeds(c: _Carry) -> Array:
@@ -428,7 +430,8 @@ def make_stepper(
     )
 
     def mass_belief(c: _Carry) -> Array:
-        return fsw.mass_belief(gains, params, c.ctrl)
+        belief = fsw.mass_belief(gains, params, c.ctrl)  # (*batch), or shared: a scalar
+        return jnp.broadcast_to(jnp.asarray(belief, dtype), batch_shape)
 
     return Stepper(carry0, step, to_public, applied_speeds, ref_at, mass_belief)
 
@@ -536,7 +539,7 @@ def batch_rollout(
         x0 = jnp.broadcast_to(x0[:, None], (12, batch))
     else:
         x0 = last(x0)
-    if jnp.ndim(gains.K_pid) == 3:  # per-rollout parameters: batch last, as the state
+    if controller_of(gains).lead_shape(gains):  # per-rollout parameters: batch last
         gains = jax.tree.map(last, gains)
     sol = _rollout(
         params,
@@ -653,7 +656,7 @@ def simulate_batch(
     x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
     if x0.shape not in ((12,), (batch, 12)):
         raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
-    batch_gains = jnp.ndim(gains.K_pid) == 3
+    batch_gains = bool(controller_of(gains).lead_shape(gains))
     check_gains_shape(gains, batched=batch_gains, batch=batch)
     schedule(conditions, config.dt)
     keys = rollout_keys(0, range(batch)) if keys is None else keys

@@ -37,7 +37,6 @@ from threadpoolctl import threadpool_limits
 
 from ..dynamics import mixer_matrix
 from ..field.conditions import IDEAL, Conditions, conditions_to_dict
-from ..flight import controller_of
 from ..flight.laws import Gains
 from ..params import UAVParams
 from . import linearize as lin
@@ -374,9 +373,7 @@ def certify(
         raise ValueError(f"mass_range must satisfy 0 < lo < hi [kg], got {mass_range}")
     if not (isinstance(n_masses, int) and n_masses >= 2):
         raise ValueError(f"n_masses must be an integer >= 2, got {n_masses!r}")
-    loop = lin.closed_loop(
-        conditions=conditions, params=params, dt=dt, controller=controller_of(gains).name
-    )
+    loop = lin.closed_loop(conditions=conditions, params=params, dt=dt, gains=gains)
     masses = np.linspace(lo, hi, n_masses)
     with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
         rows, As, omega = _per_mass(loop, masses, gains, params, dt)

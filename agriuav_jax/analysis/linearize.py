@@ -34,7 +34,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..field.conditions import IDEAL, Conditions, schedule
-from ..flight import PAPER, controller_of, get_controller
+from ..flight import controller_of, get_controller
 from ..flight.base import LoopTiming
 from ..flight.laws import Gains
 from ..mass import MassProfile
@@ -140,13 +140,17 @@ def closed_loop(
     dt: float = 1e-3,
     periods: int = 1,
     controller: str = "paper",
+    gains=None,
 ) -> ClosedLoop:
     """The hyperperiod map of the closed loop under ``conditions`` (noise and turbulence
     removed, :func:`analysis_conditions`), hovering at ``reference`` (default ``Hover()``)
     at constant mass, integration step ``dt`` [s], composed over ``periods`` hyperperiods
     (default 1; more only to check that lifting a loop does not change its margins), with
     the registered ``controller`` (its state, estimators included, is part of ``z``; the
-    loop's functions then take that controller's parameters as ``gains``).
+    loop's functions then take that controller's parameters as ``gains``). ``gains``: a
+    parameter set whose controller and pytree structure the loop takes instead (a
+    controller's state can depend on which optional parameters it has, e.g. ``se3``'s
+    integral exists only with ``ki_pos``); its values do not matter.
     Cached: one compiled program per setting.
 
     **Raises:** ``ValueError`` for conditions whose rates do not fit ``dt``.
@@ -155,13 +159,46 @@ def closed_loop(
 
     if not (isinstance(periods, int) and periods >= 1):
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
-    fsw = get_controller(controller)
+    if gains is None:
+        fsw = get_controller(controller)
+        probe = _Probe.of(fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9)))))
+    else:
+        fsw = controller_of(gains)
+        seed = fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9))))
+        probe = _Probe.of(gains, fallback=seed)
     cond = analysis_conditions(conditions)
-    return _closed_loop(cond, params, reference or Hover(), dt, periods, fsw)
+    return _closed_loop(cond, params, reference or Hover(), dt, periods, fsw, probe)
+
+
+class _Probe:
+    """A parameter set that keys the cache by its structure and shapes only."""
+
+    def __init__(self, key, gains):
+        self.key, self.gains = key, gains
+
+    @classmethod
+    def of(cls, gains, fallback=None):
+        """The probe of ``gains`` (their values copied; under a transformation, where they
+        are traced, ``fallback``'s, which must have the same structure)."""
+        leaves, tree = jax.tree.flatten(gains)
+        key = (tree, tuple(jnp.shape(x) for x in leaves))
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            if fallback is None or cls.of(fallback).key != key:
+                raise ValueError(
+                    "closed_loop(gains=...) needs concrete parameters (or pass the loop)"
+                )
+            return cls.of(fallback)
+        return cls(key, jax.tree.map(np.asarray, gains))
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Probe) and self.key == other.key
 
 
 @functools.lru_cache(maxsize=32)
-def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoop:
+def _closed_loop(cond, params, reference, dt, periods, fsw, probe: _Probe) -> ClosedLoop:
     from ..dynamics import mixer_matrix
 
     H = hyperperiod(cond, dt) * periods
@@ -209,8 +246,7 @@ def _closed_loop(cond, params, reference, dt, periods=1, fsw=PAPER) -> ClosedLoo
     def dynamic(c):
         return _split(c._replace(k=None, acc=None))
 
-    probe = guess_tree(1.0, fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9)))))
-    floats0, _ = dynamic(probe)
+    floats0, _ = dynamic(guess_tree(1.0, probe.gains))
     _, unravel = ravel_pytree(floats0)
 
     def guess(mass, gains):
@@ -352,7 +388,7 @@ def decay_rate(gains: Gains, mass, loop: ClosedLoop | None = None) -> jax.Array:
     differentiated, carries the trim's dependence on the gains (:func:`_trim_step`).
     Forward mode (``jax.jacfwd``) is the quicker here for a few tuned parameters.
     """
-    loop = closed_loop(controller=controller_of(gains).name) if loop is None else loop
+    loop = closed_loop(gains=gains) if loop is None else loop
     z = _trim_step(loop, mass, gains)
     A = jacobian(loop, z, mass, gains)
     return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..flight import controller_of
 from ._common import add_controller, conditions_of, gains_of, positive_int
 
 
@@ -280,7 +281,12 @@ def run(args) -> int:
         "method": args.method,
         "recipe": str(args.config),
         "theta": report["theta"],
-        "seed_K_pid": np.asarray(seed_gains.K_pid).tolist(),
+        # the seed's parameters (for paper's loops its K_pid, as every file before the registry)
+        **(
+            {"seed_K_pid": np.asarray(seed_gains.K_pid).tolist()}
+            if hasattr(seed_gains, "K_pid")
+            else {"seed": controller_of(seed_gains).to_dict(seed_gains)}
+        ),
     }
     write_json(out / "gains.json", g)
     write_json(out / "report.json", report)

@@ -13,6 +13,10 @@ they can take (docs/controllers.md).
   :mod:`~agriuav_jax.flight.oracle`: the true mass (benchmarks); registry in
   :mod:`~agriuav_jax.flight.estimators`.
 - :mod:`~agriuav_jax.flight.adaptive`: ``"paper-adaptive"``, the paper's loops with it.
+- :mod:`~agriuav_jax.flight.se3`: ``"se3"``, the geometric controller on SE(3) (Lee, Leok
+  and McClamroch 2010, as RotorPy implements it).
+- :mod:`~agriuav_jax.flight.lqr`: ``"lqr"``, a discrete LQR with integral action whose
+  weights are its parameters (python-control's ``dlqr``, differentiable).
 
 Adding a controller is one module that builds a :class:`Controller` and one line in
 :data:`CONTROLLERS`; the stepper looks the controller up from its parameters' class
@@ -23,14 +27,20 @@ from __future__ import annotations
 
 from .adaptive import PAPER_ADAPTIVE, AdaptiveGains
 from .base import AttitudeInput, Controller, PositionInput
+from .lqr import LQR, LQRGains
 from .mass_estimator import MassEstimate, MassEstimatorParams
 from .pdc_pid import PAPER
+from .se3 import SE3, SE3Gains
 
 __all__ = [
     "CONTROLLERS",
     "DEFAULT",
     "PAPER",
     "PAPER_ADAPTIVE",
+    "SE3",
+    "LQR",
+    "LQRGains",
+    "SE3Gains",
     "Controller",
     "PositionInput",
     "AttitudeInput",
@@ -42,7 +52,7 @@ __all__ = [
 ]
 
 #: The registry: the name a gains file gives -> the controller.
-CONTROLLERS: dict[str, Controller] = {c.name: c for c in (PAPER, PAPER_ADAPTIVE)}
+CONTROLLERS: dict[str, Controller] = {c.name: c for c in (PAPER, PAPER_ADAPTIVE, SE3, LQR)}
 
 #: The controller of a gains file that names none (every file written before the registry).
 DEFAULT = "paper"

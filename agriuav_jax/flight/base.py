@@ -90,8 +90,8 @@ class Controller:
       wrench)``: the wanted wrench (4, *batch) [N, N m] for the mixer.
     - ``attitude_reference(setpoint) -> (3, *batch)``: the Euler attitude it asks for [rad]
       (the metrics' attitude error, SPEC §7).
-    - ``mass_belief(gains, uav, state) -> (*batch)``: the mass it believes [kg] (recorded as
-      ``Solution.mass_estimate``; ``m̂`` for a controller without an estimator).
+    - ``mass_belief(gains, uav, state) -> (*batch)`` or a scalar: the mass it believes [kg]
+      (recorded as ``Solution.mass_estimate``; ``m̂`` for a controller without an estimator).
     - ``trim_guess(gains, uav, mass, state, timing) -> state``: the state of a hover with
       ``mass`` [kg] (integrals carrying its weight, estimates at it and their steady
       variances), where Newton's method starts (:mod:`agriuav_jax.analysis.linearize`), as it stands
@@ -103,6 +103,13 @@ class Controller:
       it and ``where``).
     - ``seed(lmi) -> gains``: its default (seed) parameters, given the LMI synthesis's
       :class:`~agriuav_jax.flight.laws.Gains` (``agriuav synthesize --controller NAME``).
+    - ``lead_shape(gains) -> tuple``: the leading batch shape of a parameter set (``()``
+      for one set, ``(B,)`` for a batch of B sets; read off one leaf of known rank).
+    - ``prepare(gains, uav, period) -> gains``: what the controller computes once from its
+      parameters before a rollout (``period`` [s] of its attitude loop): an LQR's gain matrix
+      from its weights, so the tuner moves the weights and the step does no synthesis;
+      default the parameters unchanged. Called with batch-last parameters (trailing batch
+      axes, as the state).
     - ``needs_accel``: whether ``position`` reads ``PositionInput.accel``.
     """
 
@@ -119,6 +126,8 @@ class Controller:
     to_dict: Callable
     from_dict: Callable
     seed: Callable
+    lead_shape: Callable
+    prepare: Callable = lambda gains, uav, period: gains  # noqa: E731
     needs_accel: bool = False
     doc: str = ""
 

@@ -28,7 +28,6 @@ from threadpoolctl import threadpool_limits
 from ..analysis import linearize as lin
 from ..analysis import margins
 from ..field.conditions import IDEAL, Conditions
-from ..flight import controller_of
 from ..flight.laws import Gains
 
 __all__ = [
@@ -117,7 +116,7 @@ def required_alpha(gain_margin_db: float) -> float:
 def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     """Every requirement's slack at every grid mass: feasible when all are ≥ 0
     (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
-    loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(gains).name)
+    loop = lin.closed_loop(conditions=c.conditions, gains=gains)
     alpha_req = required_alpha(c.min_gain_margin_db)
 
     def disks(m, lifted) -> list[Slack]:  # NumPy, on one BLAS thread: run side by side
@@ -186,7 +185,7 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
     :func:`agriuav_jax.analysis.linearize.decay_rate` for the decay, and for a margin
     :func:`agriuav_jax.analysis.linearize.disk_margin_at` at the slack's worst frequency (the
     gradient of the margin itself there)."""
-    loop = lin.closed_loop(conditions=c.conditions, controller=controller_of(seed_gains).name)
+    loop = lin.closed_loop(conditions=c.conditions, gains=seed_gains)
     alpha_req = required_alpha(c.min_gain_margin_db)
 
     def f(th):

@@ -7,6 +7,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..flight.laws import Gains
 
@@ -32,6 +33,11 @@ class GainParametrization:
       :mod:`agriuav_jax.flight.mass_estimator`).
     - ``log_bound``: bound on every θ (``exp(±log_bound)`` times the seed; a coupling of
       ``full`` at most ``log_bound`` times its column's seed gain).
+    - ``mode = "log"``: any controller's parameters, every entry of every array field of the
+      seed scaled by ``exp(θ)`` (``se3``'s gains, ``lqr``'s weights; a zero entry stays
+      zero, an absent optional field absent); ``layout`` the seed's ``(field, size)`` pairs,
+      from :meth:`for_seed`. The ``ts_*`` and ``tune_estimator`` options are for the
+      paper's loops only.
     """
 
     mode: str = "pid9"
@@ -39,10 +45,38 @@ class GainParametrization:
     log_bound: float = 1.6
     ts_axis_scales: bool = False
     tune_estimator: bool = False
+    layout: tuple[tuple[str, int], ...] = ()
+
+    @classmethod
+    def for_seed(cls, seed, mode: str = "pid9", *args, **kwargs) -> GainParametrization:
+        """The parametrization of ``mode`` for the seed ``seed`` (its layout under "log");
+        ``ValueError`` when the mode does not fit the seed's controller."""
+        if mode == "log":
+            fields = [
+                (f.name, int(jnp.size(getattr(seed, f.name))))
+                for f in dataclasses.fields(seed)
+                if isinstance(getattr(seed, f.name), jax.Array | np.ndarray)
+            ]
+            return cls(mode, *args, layout=tuple(fields), **kwargs)
+        if not hasattr(seed, "K_pid"):
+            raise ValueError(
+                f"params.mode = {mode!r} tunes K_pid, which controller "
+                f"{type(seed).__name__} does not have: use params.mode = 'log'"
+            )
+        return cls(mode, *args, **kwargs)
 
     def __post_init__(self):
-        if self.mode not in ("pid9", "full"):
-            raise ValueError(f"mode must be 'pid9' or 'full', got {self.mode!r}")
+        if self.mode not in ("pid9", "full", "log"):
+            raise ValueError(f"mode must be 'pid9', 'full' or 'log', got {self.mode!r}")
+        if self.mode == "log" and (
+            self.tune_ts_scale or self.ts_axis_scales or self.tune_estimator
+        ):
+            raise ValueError(
+                "params.mode = 'log' scales every parameter already: tune_ts_scale, "
+                "ts_axis_scales and tune_estimator are for the paper's loops (pid9, full)"
+            )
+        if self.mode == "log" and not self.layout:
+            raise ValueError("mode 'log' needs the seed's layout: GainParametrization.for_seed")
         if self.tune_ts_scale and self.ts_axis_scales:
             raise ValueError("tune_ts_scale and ts_axis_scales exclude each other: pick one")
         if not (math.isfinite(self.log_bound) and self.log_bound > 0):
@@ -51,6 +85,8 @@ class GainParametrization:
     @property
     def size(self) -> int:
         """Number of tuned parameters."""
+        if self.mode == "log":
+            return sum(n for _, n in self.layout)
         return (
             (9 if self.mode == "pid9" else 27)
             + int(self.tune_ts_scale)
@@ -69,6 +105,13 @@ class GainParametrization:
     def gains(self, seed: Gains, theta: jax.Array) -> Gains:
         """The gains at ``theta`` (clipped), for the seed gains ``seed``."""
         theta = self.clip(theta)
+        if self.mode == "log":
+            out, i = {}, 0
+            for name, n in self.layout:
+                v = jnp.asarray(getattr(seed, name))
+                out[name] = v * jnp.exp(theta[i : i + n]).reshape(v.shape)
+                i += n
+            return dataclasses.replace(seed, **out)
         k_seed = jnp.asarray(seed.K_pid)
         if self.mode == "pid9":
             scale = jnp.ones((3, 9), theta.dtype)
@@ -113,6 +156,12 @@ class GainParametrization:
 
     def names(self) -> list[str]:
         """Labels of the θ entries (for ``history.csv``)."""
+        if self.mode == "log":
+            return [
+                f"log_{name}_{'xyz'[i] if n == 3 else i}"
+                for name, n in self.layout
+                for i in range(n)
+            ]
         if self.mode == "pid9":
             out = [f"{g}_{a}" for a in "xyz" for g in ("kp", "kd", "ki")]
         else:

@@ -55,7 +55,8 @@ def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: i
     from ..reference import make_reference
 
     r = recipe
-    param = GainParametrization(
+    param = GainParametrization.for_seed(
+        seed_gains,
         r["params"]["mode"],
         r["params"]["tune_ts_scale"],
         r["params"]["log_bound"],

@@ -1,0 +1,277 @@
+"""Controller ``"lqr"``: a discrete LQR with integral action, designed on the plant linearised
+at hover, whose tunable parameters are the weights Q and R, not the gain (docs/controllers.md).
+
+**Design model.** The 12-state ODE of SPEC §2 (:func:`agriuav_jax.dynamics.state_derivative`)
+with the wrench ``w = (U1, τx, τy, τz)`` as input (the mixer inverted, unsaturated), linearised
+at a level hover of the nominal mass m̂ (``jax.jacfwd``: ``A`` (12, 12), ``B`` (12, 4)),
+held over the attitude loop's period ``h`` (zero-order hold, ``expm`` of ``[[A, B], [0, 0]] h``)
+and augmented with the position integral ``ξ_{k+1} = ξ_k + h e_k``: 15 states
+``z = (e_p, e_v, Θ − Θ_ff, ω, ξ)``. The gain is python-control's ``dlqr`` for
+
+    Q = diag(q_pos, q_vel, q_att, q_rate, q_int),  R = diag(r)       (each weight > 0)
+
+computed once per rollout (:attr:`Controller.prepare`); its derivative with respect to the
+weights (and the airframe's parameters) is the discrete algebraic Riccati equation's, by the
+implicit function theorem (:func:`dlqr`): the tuner's gradients are exact.
+
+**Law.** At a position update the errors ``e_p = p − p_ref``, ``e_v = v − v_ref`` (estimated
+position and velocity), the integral and the feedforward are held; at each attitude update
+
+    w = (m̂ ‖a_ref + g e3‖, 0, 0, 0) − K z,   Θ_ff the level-yaw attitude of a_ref + g e3
+
+(yaw error wrapped). **Seed** (Bryson's rule, 1 / the largest acceptable value²):
+0.2 m, 0.5 m/s, 0.1 rad, 0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .. import _math
+from ..dynamics import mixer_inverse, state_derivative
+from ..params import UAVParams
+from ._fields import array_field, check_keys, check_shape
+from .base import Controller
+from .laws import _wrap_angle
+from .pdc_pid import integrate_position
+
+__all__ = ["LQRGains", "LQRState", "LQRSetpoint", "LQR", "dlqr", "design_model", "lqr_gain"]
+
+_FIELDS = {"q_pos": 3, "q_vel": 3, "q_att": 3, "q_rate": 3, "q_int": 3, "r": 4}
+
+
+def _bryson(limit: float, n: int):
+    return dataclasses.field(default_factory=lambda: jnp.full(n, 1.0 / limit**2))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LQRGains:
+    """Parameters of ``lqr``: the diagonal weights (each entry > 0).
+
+    - ``q_pos`` (3,) [1/m²], ``q_vel`` (3,) [s²/m²], ``q_att`` (3,) [1/rad²],
+      ``q_rate`` (3,) [s²/rad²], ``q_int`` (3,) [1/(m s)²]: the state weights of x, y, z
+      (roll, pitch, yaw);
+    - ``r`` (4,): the input weights of U1 [1/N²] and τx, τy, τz [1/(N m)²].
+    """
+
+    q_pos: Array = _bryson(0.2, 3)
+    q_vel: Array = _bryson(0.5, 3)
+    q_att: Array = _bryson(0.1, 3)
+    q_rate: Array = _bryson(0.5, 3)
+    q_int: Array = _bryson(0.2, 3)
+    r: Array = dataclasses.field(
+        default_factory=lambda: jnp.array([1 / 5.0**2, 1 / 0.5**2, 1 / 0.5**2, 1 / 0.5**2])
+    )
+
+
+class Prepared(NamedTuple):
+    """What :func:`_prepare` hands the loops: the gain ``K`` (4, 15, *batch)."""
+
+    K: Array
+
+
+class LQRState(NamedTuple):
+    """The controller's state (batch last)."""
+
+    pos_integral: Array  # shape=(3, *batch), ξ = ∫(p − p_ref) dt [m s], clamped
+
+
+class LQRSetpoint(NamedTuple):
+    """What the position loop hands the attitude loop (held between its updates)."""
+
+    error: Array  # shape=(9, *batch), (e_p [m], e_v [m/s], ξ [m s])
+    thrust: Array  # shape=(*batch), feedforward m̂ ‖a_ref + g e3‖ [N]
+    attitude: Array  # shape=(3, *batch), Θ_ff (ψ = 0) [rad]
+
+
+# --- dlqr with the Riccati equation's derivative ----------------------------------------------
+
+
+def _dlqr_host(A, B, Q, R):
+    import control
+
+    # scipy's solver: slycot's (python-control's default) fails on some of these
+    # near-continuous models (h = 1 ms: SlycotArithmeticError) and leaves 1e-12 residuals
+    # where scipy's leaves 1e-14 (docs/decisions.md)
+    args = (np.asarray(A), np.asarray(B), np.asarray(Q), np.asarray(R))
+    K, S, _ = control.dlqr(*args, method="scipy")
+    return np.asarray(K, A.dtype), np.asarray(S, A.dtype)
+
+
+def _dlqr_primal(A, B, Q, R):
+    n, m = B.shape
+    out = (jax.ShapeDtypeStruct((m, n), A.dtype), jax.ShapeDtypeStruct((n, n), A.dtype))
+    return jax.pure_callback(_dlqr_host, out, A, B, Q, R, vmap_method="sequential")
+
+
+@jax.custom_jvp
+def dlqr(A: Array, B: Array, Q: Array, R: Array) -> Array:
+    """The discrete LQR gain ``K`` (m, n) of ``x⁺ = A x + B u`` (A (n, n), B (n, m)) for the
+    cost ``Σ xᵀQx + uᵀRu`` (Q (n, n), R (m, m)), ``u = −K x``: python-control's ``dlqr``
+    (a host callback; jit and vmap work), differentiable in all four arguments by the
+    implicit derivative of the Riccati equation (forward and reverse mode)."""
+    return _dlqr_primal(A, B, Q, R)[0]
+
+
+def _dlyap(F: Array, C: Array) -> Array:
+    """X with ``X = Fᵀ X F + C`` (F Schur-stable), by the Kronecker form (n ≤ 15 here)."""
+    n = F.shape[0]
+    lhs = jnp.eye(n * n, dtype=F.dtype) - jnp.kron(F.T, F.T)
+    return jnp.linalg.solve(lhs, C.reshape(-1)).reshape(n, n)
+
+
+@dlqr.defjvp
+def _dlqr_jvp(primals, tangents):
+    A, B, Q, R = primals
+    dA, dB, dQ, dR = tangents
+    K, P = _dlqr_primal(A, B, Q, R)
+    # P = Q + KᵀRK + A_clᵀ P A_cl with A_cl = A − BK; the dK terms cancel (BᵀP A_cl = RK)
+    A_cl = A - B @ K
+    dF = dA - dB @ K
+    M = A_cl.T @ P @ dF
+    dP = _dlyap(A_cl, dQ + K.T @ dR @ K + M + M.T)
+    # G K = BᵀPA with G = R + BᵀPB
+    G = R + B.T @ P @ B
+    dG = dR + dB.T @ P @ B + B.T @ dP @ B + B.T @ P @ dB
+    dK = jnp.linalg.solve(G, dB.T @ P @ A + B.T @ dP @ A + B.T @ P @ dA - dG @ K)
+    return K, dK
+
+
+# --- the design -------------------------------------------------------------------------------
+
+
+def design_model(uav: UAVParams, period: float) -> tuple[Array, Array]:
+    """The augmented discrete hover model ``(A_d (15, 15), B_d (15, 4))`` of the module
+    docstring, for the wrench held over ``period`` [s]."""
+    dtype = jnp.result_type(float)
+    x0 = jnp.zeros(12, dtype)
+    w0 = jnp.array([uav.m_hat * uav.g, 0.0, 0.0, 0.0], dtype)
+    minv = mixer_inverse(uav)
+
+    def f(x, w):
+        speeds = jnp.sqrt(minv @ w)  # unsaturated allocation around hover
+        return state_derivative(uav, x, speeds, jnp.asarray(uav.m_hat, dtype))
+
+    A = jax.jacfwd(f, argnums=0)(x0, w0)
+    B = jax.jacfwd(f, argnums=1)(x0, w0)
+    M = jnp.zeros((16, 16), dtype).at[:12, :12].set(A).at[:12, 12:].set(B)
+    E = jax.scipy.linalg.expm(M * period)
+    Ad, Bd = E[:12, :12], E[:12, 12:]
+    Aa = jnp.zeros((15, 15), dtype).at[:12, :12].set(Ad).at[12:, 12:].set(jnp.eye(3, dtype=dtype))
+    Aa = Aa.at[12:, 0:3].set(period * jnp.eye(3, dtype=dtype))
+    Ba = jnp.zeros((15, 4), dtype).at[:12].set(Bd)
+    return Aa, Ba
+
+
+def lqr_gain(gains: LQRGains, uav: UAVParams, period: float) -> Array:
+    """The gain ``K`` (4, 15) of one parameter set for the attitude period ``period`` [s]."""
+    A, B = design_model(uav, period)
+    q = jnp.concatenate([gains.q_pos, gains.q_vel, gains.q_att, gains.q_rate, gains.q_int])
+    return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype))
+
+
+def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
+    """``K`` (4, 15, *batch) from weights with trailing batch axes (or none)."""
+    design = lambda g: lqr_gain(g, uav, period)  # noqa: E731
+    for _ in jnp.shape(gains.q_pos)[1:]:
+        design = jax.vmap(design, in_axes=1, out_axes=2)
+    return Prepared(design(gains))
+
+
+def _feedforward(uav: UAVParams, a_ref: Array) -> tuple[Array, Array]:
+    """Thrust ``m̂ ‖a_ref + g e3‖`` (*batch) [N] and the level-yaw attitude (3, *batch) whose
+    thrust axis is along ``a_ref + g e3`` (``R e3 = (sθ cφ, −sφ, cθ cφ)`` at ψ = 0)."""
+    f = a_ref.at[2].add(uav.g)
+    norm = jnp.sqrt(jnp.sum(f * f, axis=0))
+    phi = _math.atan2(-f[1], jnp.sqrt(f[0] ** 2 + f[2] ** 2))
+    theta = _math.atan2(f[0], f[2])
+    return uav.m_hat * norm, jnp.stack([phi, theta, jnp.zeros_like(phi)])
+
+
+def _init(gains, uav: UAVParams, batch_shape, dtype) -> LQRState:
+    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype))
+
+
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> LQRSetpoint:
+    """Hover at the reference, the feedforward of m̂ (the integral carries the rest)."""
+    shape = tuple(batch_shape)
+    return LQRSetpoint(
+        error=jnp.zeros((9,) + shape, dtype),
+        thrust=jnp.full(shape, uav.m_hat * uav.g, dtype),
+        attitude=jnp.zeros((3,) + shape, dtype),
+    )
+
+
+def _position(gains: Prepared, uav: UAVParams, cfg, state: LQRState, inp, ref, dt):
+    p_ref, v_ref, a_ref = ref
+    e, ev = inp.pos - p_ref, inp.vel - v_ref
+    thrust, att = _feedforward(uav, jnp.broadcast_to(a_ref, e.shape))
+    sp = LQRSetpoint(jnp.concatenate([e, ev, state.pos_integral]), thrust, att)
+    return LQRState(integrate_position(cfg, state.pos_integral, e, dt)), sp
+
+
+def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetpoint, inp, dt):
+    e_att = (inp.ang - sp.attitude).at[2].set(_wrap_angle(inp.ang[2] - sp.attitude[2]))
+    z = jnp.concatenate([sp.error[0:6], e_att, inp.rates, sp.error[6:9]])  # (15, *batch)
+    K = gains.K
+    u = -jnp.einsum("ij...,j...->i...", K, z) if K.ndim > 2 else -jnp.tensordot(K, z, 1)
+    return state, u.at[0].add(sp.thrust)
+
+
+def _mass_belief(gains, uav: UAVParams, state: LQRState) -> Array:
+    return jnp.full(state.pos_integral.shape[1:], uav.m_hat, state.pos_integral.dtype)
+
+
+def _trim_guess(gains: LQRGains, uav: UAVParams, mass, state: LQRState, timing):
+    """The integral whose thrust carries ``mass`` [kg] (least squares on K's integral
+    columns)."""
+    period = timing.position_period / timing.attitude_per_position
+    K = lqr_gain(gains, uav, period)
+    need = jnp.stack([(mass - uav.m_hat) * uav.g, 0.0 * mass, 0.0 * mass, 0.0 * mass])
+    xi = jnp.linalg.lstsq(-K[:, 12:15], need.astype(K.dtype))[0]
+    return LQRState(xi.astype(state.pos_integral.dtype))
+
+
+def _check(gains: LQRGains, lead: tuple[int, ...]) -> None:
+    for name, n in _FIELDS.items():
+        check_shape(name, getattr(gains, name), lead + (n,))
+
+
+def _to_dict(gains: LQRGains) -> dict:
+    return {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
+
+
+def _from_dict(data: dict, where: str) -> LQRGains:
+    check_keys(data, set(_FIELDS), where, "lqr")
+    values = {n: array_field(data, n, (k,), where) for n, k in _FIELDS.items()}
+    for n, v in values.items():
+        if np.any(v <= 0.0):
+            raise ValueError(f"{where}: field {n!r} must be > 0 (an LQR weight), got {v}")
+    return LQRGains(**values)
+
+
+LQR = Controller(
+    name="lqr",
+    params_type=LQRGains,
+    init=_init,
+    hover_setpoint=hover_setpoint,
+    position=_position,
+    attitude=_attitude,
+    attitude_reference=lambda sp: sp.attitude,
+    mass_belief=_mass_belief,
+    trim_guess=_trim_guess,
+    check=_check,
+    to_dict=_to_dict,
+    from_dict=_from_dict,
+    seed=lambda lmi: LQRGains(),
+    lead_shape=lambda gains: tuple(jnp.shape(gains.q_pos)[:-1]),
+    prepare=_prepare,
+    doc="discrete LQR with integral action on the hover linearisation (python-control dlqr)",
+)

@@ -1,0 +1,223 @@
+"""Controller ``"se3"``: the geometric tracking controller on SE(3) of Lee, Leok and
+McClamroch (2010), as RotorPy's ``SE3Control.update`` implements it (docs/controllers.md).
+
+Position loop (at its rate, on the estimated position and velocity), with ``e = p − p_ref``,
+``ė = v − v_ref`` and the optional integral ``∫e`` (``ki_pos``, clamped as the paper's):
+
+    F_des = m̂ (−k_p ⊙ e − k_d ⊙ ė − k_i ⊙ ∫e + a_ref + g e3)                        [N]
+    b3_d = F_des / ‖F_des‖,  b2_d = b3_d × c1_d / ‖·‖ with c1_d = (cos ψ_d, sin ψ_d, 0),
+    b1_d = b2_d × b3_d,  R_d = [b1_d b2_d b3_d]                                    (ψ_d = 0)
+
+Attitude loop (at its rate, on the IMU's attitude R and body rates Ω):
+
+    U1 = F_des · R e3,   e_R = ½ vee(R_dᵀ R − Rᵀ R_d),   e_Ω = Ω − (0, 0, ψ̇_d)
+    τ = J (−k_R ⊙ e_R − k_Ω ⊙ e_Ω) + Ω × J Ω                                        [N m]
+
+with ``J = diag(Ixx, Iyy, Izz)`` of :class:`~agriuav_jax.params.UAVParams`. The attitude
+gains are multiplied by the inertia (RotorPy's meaning, [1/s²] and [1/s]); every gain is a
+3-vector per axis. Seed: RotorPy's defaults (``rotorpy/controllers/quadrotor_control.py``,
+v3.0.0: ``kp_pos = (6.5, 6.5, 15)``, ``kd_pos = (4, 4, 9)``, ``kp_att = 310``,
+``kd_att = 57``) and no integral. The integral exists only where the parameters have
+``ki_pos`` (a 3-vector, ``None`` = none): without it a heavier vehicle hovers below the
+reference (``e_z = −g (m/m̂ − 1) / k_p,z``) and the closed loop has no integrator state,
+whose neutral mode would otherwise leave the linearisation without a trim.
+``tests/test_controller_family.py`` checks the thrust and moment against RotorPy's
+``SE3Control.update`` to 1e-9.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .. import _math
+from ..dynamics import rotation_matrix
+from ..params import UAVParams
+from ._fields import array_field, check_keys, check_shape
+from .base import Controller
+from .pdc_pid import integrate_position
+
+__all__ = ["SE3Gains", "SE3State", "SE3Setpoint", "SE3", "attitude_error", "euler_of"]
+
+_FIELDS = ("kp_pos", "kd_pos", "ki_pos", "kp_att", "kd_att")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SE3Gains:
+    """Parameters of ``se3``, each a 3-vector (x, y, z or roll, pitch, yaw axis):
+
+    - ``kp_pos`` [1/s²], ``kd_pos`` [1/s]: position and velocity gains of the desired
+      acceleration (multiplied by m̂ for the force); ``ki_pos`` [1/s³] the integral gain, or
+      ``None`` (default, RotorPy's controller): no integral;
+    - ``kp_att`` [1/s²], ``kd_att`` [1/s]: attitude and rate gains (multiplied by J).
+    """
+
+    kp_pos: Array = dataclasses.field(default_factory=lambda: jnp.array([6.5, 6.5, 15.0]))
+    kd_pos: Array = dataclasses.field(default_factory=lambda: jnp.array([4.0, 4.0, 9.0]))
+    ki_pos: Array | None = None
+    kp_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 310.0))
+    kd_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 57.0))
+
+
+class SE3State(NamedTuple):
+    """The controller's state (batch last)."""
+
+    pos_integral: Array | None  # shape=(3, *batch), ∫(p − p_ref) dt [m s], clamped (or None)
+
+
+class SE3Setpoint(NamedTuple):
+    """What the position loop hands the attitude loop (held between its updates)."""
+
+    force: Array  # shape=(3, *batch), F_des in {E} [N]
+    R_des: Array  # shape=(3, 3, *batch), the attitude it asks for (body to {E})
+
+
+def _col(v: Array, batch_ndim: int) -> Array:
+    """A gain (3, *gain_batch) broadcast against (3, *batch) (gains batch-last or shared)."""
+    v = jnp.asarray(v)
+    return v.reshape(v.shape + (1,) * (batch_ndim - (v.ndim - 1)))
+
+
+def _normalize(v: Array) -> Array:
+    return v / jnp.sqrt(jnp.sum(v * v, axis=0))[None]
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def desired_attitude(force: Array, yaw: Array) -> Array:
+    """``R_d`` (3, 3, *batch) whose third column is ``force`` (3, *batch) normalised and whose
+    first column lies in the plane of ``c1 = (cos yaw, sin yaw, 0)`` (*batch) [rad]."""
+    b3 = _normalize(force)
+    c1 = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)])
+    b2 = _normalize(_cross(b3, c1))
+    b1 = _cross(b2, b3)
+    return jnp.stack([b1, b2, b3], axis=1)
+
+
+def attitude_error(R_des: Array, R: Array) -> Array:
+    """``e_R = ½ vee(R_dᵀ R − Rᵀ R_d)`` (3, *batch) of two (3, 3, *batch) rotations."""
+    m = jnp.einsum("ki...,kj...->ij...", R_des, R)  # R_dᵀ R
+    s = 0.5 * (m - jnp.swapaxes(m, 0, 1))
+    return jnp.stack([-s[1, 2], s[0, 2], -s[0, 1]])
+
+
+def euler_of(R: Array) -> Array:
+    """Z-Y-X Euler angles (3, *batch) [rad] of a rotation (3, 3, *batch) (paper eq. 9)."""
+    ct = jnp.sqrt(R[2, 1] ** 2 + R[2, 2] ** 2)
+    return jnp.stack(
+        [_math.atan2(R[2, 1], R[2, 2]), _math.atan2(-R[2, 0], ct), _math.atan2(R[1, 0], R[0, 0])]
+    )
+
+
+def _init(gains: SE3Gains, uav: UAVParams, batch_shape, dtype) -> SE3State:
+    if gains.ki_pos is None:
+        return SE3State(None)
+    return SE3State(jnp.zeros((3,) + tuple(batch_shape), dtype))
+
+
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> SE3Setpoint:
+    """Hover with ``mass`` [kg]: the force ``m g e3``, level."""
+    shape = tuple(batch_shape)
+    force = jnp.zeros((3,) + shape, dtype).at[2].set(jnp.asarray(mass * uav.g, dtype))
+    eye = jnp.eye(3, dtype=dtype).reshape((3, 3) + (1,) * len(shape))
+    return SE3Setpoint(force, jnp.broadcast_to(eye, (3, 3) + shape))
+
+
+def _position(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, inp, ref, dt):
+    p_ref, v_ref, a_ref = ref
+    nb = inp.pos.ndim - 1
+    e, ev = inp.pos - p_ref, inp.vel - v_ref
+    g_e3 = jnp.zeros_like(a_ref).at[2].set(uav.g)
+    acc = -_col(gains.kp_pos, nb) * e - _col(gains.kd_pos, nb) * ev + a_ref + g_e3
+    if gains.ki_pos is not None:
+        acc = acc - _col(gains.ki_pos, nb) * state.pos_integral
+        state = SE3State(integrate_position(cfg, state.pos_integral, e, dt))
+    force = uav.m_hat * acc
+    yaw = jnp.zeros(force.shape[1:], force.dtype)  # ψ_ref = 0 (SPEC §5)
+    return state, SE3Setpoint(force, desired_attitude(force, yaw))
+
+
+def _inertia(uav: UAVParams, like: Array) -> Array:
+    return (
+        jnp.stack([uav.Ixx, uav.Iyy, uav.Izz])
+        .astype(like.dtype)
+        .reshape((3,) + (1,) * (like.ndim - 1))
+    )
+
+
+def _attitude(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, sp: SE3Setpoint, inp, dt):
+    nb = inp.rates.ndim - 1
+    R = rotation_matrix(inp.ang)
+    u1 = jnp.sum(sp.force * R[:, 2], axis=0)  # F_des · R e3
+    e_R = attitude_error(sp.R_des, R)
+    w = inp.rates
+    e_w = w  # ψ̇_d = 0
+    J = _inertia(uav, w)
+    tau = J * (-_col(gains.kp_att, nb) * e_R - _col(gains.kd_att, nb) * e_w) + _cross(w, J * w)
+    return state, jnp.concatenate([u1[None], tau])
+
+
+def _mass_belief(gains, uav: UAVParams, state: SE3State) -> Array:
+    return jnp.asarray(uav.m_hat)
+
+
+def _trim_guess(gains: SE3Gains, uav: UAVParams, mass, state: SE3State, timing):
+    """The integral that carries the weight of ``mass`` [kg] (``k_i,z ∫e_z = −g (m/m̂ − 1)``)."""
+    if gains.ki_pos is None:
+        return state
+    ki = jnp.asarray(gains.ki_pos)[2]
+    need = -uav.g * (mass / uav.m_hat - 1.0)
+    iz = jnp.where(ki > 0.0, need / jnp.where(ki > 0.0, ki, 1.0), 0.0)
+    return SE3State(state.pos_integral.at[2].set(iz.astype(state.pos_integral.dtype)))
+
+
+def _present(gains: SE3Gains) -> tuple[str, ...]:
+    return tuple(n for n in _FIELDS if getattr(gains, n) is not None)
+
+
+def _check(gains: SE3Gains, lead: tuple[int, ...]) -> None:
+    for name in _present(gains):
+        check_shape(name, getattr(gains, name), lead + (3,))
+
+
+def _to_dict(gains: SE3Gains) -> dict:
+    return {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _present(gains)}
+
+
+def _from_dict(data: dict, where: str) -> SE3Gains:
+    check_keys(data, set(_FIELDS), where, "se3")
+    names = [n for n in _FIELDS if n != "ki_pos" or data.get("ki_pos") is not None]
+    values = {n: array_field(data, n, (3,), where) for n in names}
+    for n, v in values.items():
+        if np.any(v < 0.0):
+            raise ValueError(f"{where}: field {n!r} must be >= 0 (a gain per axis), got {v}")
+    return SE3Gains(**values)
+
+
+SE3 = Controller(
+    name="se3",
+    params_type=SE3Gains,
+    init=_init,
+    hover_setpoint=hover_setpoint,
+    position=_position,
+    attitude=_attitude,
+    attitude_reference=lambda sp: euler_of(sp.R_des),
+    mass_belief=_mass_belief,
+    trim_guess=_trim_guess,
+    check=_check,
+    to_dict=_to_dict,
+    from_dict=_from_dict,
+    seed=lambda lmi: SE3Gains(),
+    lead_shape=lambda gains: tuple(jnp.shape(gains.kp_pos)[:-1]),
+    doc="geometric tracking on SE(3) (Lee, Leok and McClamroch 2010; RotorPy's SE3Control)",
+)

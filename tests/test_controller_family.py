@@ -1,0 +1,331 @@
+"""The controllers real vehicles fly, behind the flight-software interface (issue 20):
+``se3`` against RotorPy's ``SE3Control``, ``lqr``'s differentiable ``dlqr`` against
+python-control and finite differences, and for each: hover at its seed under ideal and
+field (trim thrust = m g), the decay rate of a hand-checkable loop, gradients against
+central differences, jit against eager, vmap against a loop, and its gains files."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import agriuav_jax as ag
+from agriuav_jax import linearize as lin
+from agriuav_jax.cli import main
+from agriuav_jax.flight import CONTROLLERS, LQRGains, SE3Gains, controller_of
+from agriuav_jax.flight import lqr as lqr_mod
+from agriuav_jax.flight.base import AttitudeInput, PositionInput
+from agriuav_jax.flight.laws import ControllerConfig
+from agriuav_jax.io import load_gains, save_gains
+
+P = ag.UAVParams()
+SE3_I = dataclasses.replace(SE3Gains(), ki_pos=jnp.array([0.5, 0.5, 2.0]))
+FAMILY = {"se3": SE3Gains(), "se3+ki": SE3_I, "lqr": LQRGains()}
+
+
+def _with_scale(gains, s):
+    """Every gain (se3) or every state weight (lqr) times exp(s)."""
+    if isinstance(gains, SE3Gains):
+        return dataclasses.replace(
+            gains,
+            kp_pos=gains.kp_pos * jnp.exp(s[0]),
+            kd_pos=gains.kd_pos * jnp.exp(s[1]),
+            kp_att=gains.kp_att * jnp.exp(s[2]),
+        )
+    return dataclasses.replace(
+        gains,
+        q_pos=gains.q_pos * jnp.exp(s[0]),
+        q_vel=gains.q_vel * jnp.exp(s[1]),
+        r=gains.r * jnp.exp(s[2]),
+    )
+
+
+# -- se3 against RotorPy ------------------------------------------------------------------------
+
+
+def _rotorpy_quad(uav):
+    """RotorPy's parameter dict for this airframe ('+' layout, our mass and inertia)."""
+    arm = uav.arm
+    return {
+        "mass": uav.m_hat,
+        "Ixx": uav.Ixx,
+        "Iyy": uav.Iyy,
+        "Izz": uav.Izz,
+        "Ixy": 0.0,
+        "Ixz": 0.0,
+        "Iyz": 0.0,
+        "c_Dx": 0.0,
+        "c_Dy": 0.0,
+        "c_Dz": 0.0,
+        "num_rotors": 4,
+        "rotor_pos": {
+            "r1": np.array([arm, 0, 0]),
+            "r2": np.array([0, arm, 0]),
+            "r3": np.array([-arm, 0, 0]),
+            "r4": np.array([0, -arm, 0]),
+        },
+        "rotor_directions": np.array([1, -1, 1, -1]),
+        "rotor_speed_min": 0.0,
+        "rotor_speed_max": uav.omega_max,
+        "k_eta": uav.b,
+        "k_m": uav.d,
+        "k_d": 0.0,
+        "k_z": 0.0,
+        "k_flap": 0.0,
+        "tau_m": 0.01,
+    }
+
+
+def test_se3_equals_rotorpy_se3control_on_random_states():
+    """Thrust and moment of ``se3`` (position then attitude update on the true state) against
+    ``rotorpy.controllers.quadrotor_control.SE3Control.update``, random states, references
+    and per-axis gains, this vehicle's mass and inertia: equal to 1e-9."""
+    pytest.importorskip("rotorpy")
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    ref_ctrl = SE3Control(_rotorpy_quad(P))
+    se3 = CONTROLLERS["se3"]
+    cfg = ControllerConfig()
+    worst = 0.0
+    for _ in range(20):
+        g = SE3Gains(
+            *(jnp.asarray(rng.uniform(0.5, 2.0, 3) * s) for s in (6.5, 4.0)),
+            None,
+            *(jnp.asarray(rng.uniform(0.5, 2.0, 3) * s) for s in (310.0, 57.0)),
+        )
+        ref_ctrl.kp_pos, ref_ctrl.kd_pos = np.asarray(g.kp_pos), np.asarray(g.kd_pos)
+        ref_ctrl.kp_att, ref_ctrl.kd_att = np.asarray(g.kp_att), np.asarray(g.kd_att)
+        x, v, w = rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 2, 3)
+        ang = rng.uniform(-0.6, 0.6, 3) * np.array([1.0, 1.0, 3.0])
+        R = np.asarray(ag.dynamics.rotation_matrix(jnp.asarray(ang)))
+        flat = {
+            "x": rng.normal(0, 1, 3),
+            "x_dot": rng.normal(0, 1, 3),
+            "x_ddot": rng.normal(0, 2, 3),
+            "yaw": 0.0,
+            "yaw_dot": 0.0,
+        }
+        state = {"x": x, "v": v, "q": Rotation.from_matrix(R).as_quat(), "w": w}
+        out = ref_ctrl.update(0.0, state, flat)
+
+        ref = tuple(jnp.asarray(flat[k]) for k in ("x", "x_dot", "x_ddot"))
+        c = se3.init(g, P, (), jnp.float64)
+        c, sp = se3.position(g, P, cfg, c, PositionInput(jnp.asarray(x), jnp.asarray(v)), ref, 1e-3)
+        ang_rate = ag.dynamics.euler_rates(jnp.asarray(ang), jnp.asarray(w))
+        _, wrench = se3.attitude(
+            g, P, cfg, c, sp, AttitudeInput(jnp.asarray(ang), jnp.asarray(w), ang_rate), 1e-3
+        )
+        want = np.concatenate([[out["cmd_thrust"]], out["cmd_moment"]])
+        np.testing.assert_allclose(np.asarray(wrench), want, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(se3.attitude_reference(sp)),
+            Rotation.from_quat(out["cmd_q"]).as_euler("ZYX")[::-1],
+            atol=1e-9,
+        )
+        worst = max(worst, float(np.max(np.abs(np.asarray(wrench) - want))))
+    assert worst < 1e-9
+
+
+# -- lqr's dlqr ---------------------------------------------------------------------------------
+
+
+def _random_system(rng, n=5, m=2):
+    A = rng.normal(0, 1, (n, n))
+    A = 1.2 * A / np.max(np.abs(np.linalg.eigvals(A)))  # unstable, stabilisable
+    B = rng.normal(0, 1, (n, m))
+    Q = np.diag(rng.uniform(0.5, 2, n))
+    R = np.diag(rng.uniform(0.5, 2, m))
+    return A, B, Q, R
+
+
+def test_dlqr_equals_python_control_and_its_derivative_central_differences():
+    import control
+
+    rng = np.random.default_rng(1)
+    A, B, Q, R = _random_system(rng)
+    K = np.asarray(lqr_mod.dlqr(*map(jnp.asarray, (A, B, Q, R))))
+    np.testing.assert_allclose(K, control.dlqr(A, B, Q, R, method="scipy")[0], rtol=1e-12)
+    # a scalar function of K along a random direction of every argument, both modes
+    dirs = [rng.normal(0, 1, x.shape) for x in (A, B, Q, R)]
+    dirs[2], dirs[3] = dirs[2] @ dirs[2].T, dirs[3] @ dirs[3].T  # symmetric
+    W = rng.normal(0, 1, K.shape)
+
+    def f(t):
+        args = [jnp.asarray(x) + t * d for x, d in zip((A, B, Q, R), dirs, strict=True)]
+        return jnp.sum(W * lqr_mod.dlqr(*args))
+
+    h = 1e-6
+    fd = (f(h) - f(-h)) / (2 * h)
+    np.testing.assert_allclose(float(jax.jvp(f, (0.0,), (1.0,))[1]), float(fd), rtol=1e-6)
+    np.testing.assert_allclose(float(jax.grad(f)(0.0)), float(fd), rtol=1e-6)
+    # vmap over a batch of weights equals a loop
+    Qs = jnp.stack([jnp.asarray(Q) * s for s in (0.5, 1.0, 2.0)])
+    batch = jax.vmap(lambda q: lqr_mod.dlqr(jnp.asarray(A), jnp.asarray(B), q, jnp.asarray(R)))(Qs)
+    for i, q in enumerate(Qs):
+        np.testing.assert_allclose(
+            batch[i], control.dlqr(A, B, np.asarray(q), R, method="scipy")[0], rtol=1e-10
+        )
+
+
+def test_lqr_closed_loop_eigenvalues_are_the_designs():
+    """Ideal, hover at m̂, dt = 1 ms: the simulator's linearised loop (RK4, held rotor speeds)
+    has the eigenvalues of the design model's ``A_d − B_d K`` (exact ZOH), and its decay rate
+    is ``−ln ρ(A_d − B_d K) / dt``."""
+    g = LQRGains()
+    A, B = lqr_mod.design_model(P, 1e-3)
+    K = lqr_mod.lqr_gain(g, P, 1e-3)
+    design = np.sort_complex(np.linalg.eigvals(np.asarray(A - B @ K)))
+    loop = lin.closed_loop(gains=g)
+    z, res = lin.trim(loop, P.m_hat, g)
+    assert float(res) < 1e-12
+    ev = np.linalg.eigvals(np.asarray(lin.jacobian(loop, z, P.m_hat, g)))
+    ev = np.sort_complex(ev[np.abs(ev) > 1e-6])  # the held speeds' zero modes dropped
+    assert ev.shape == design.shape
+    np.testing.assert_allclose(ev, design, atol=1e-8)
+    rate = -np.log(np.max(np.abs(design))) / 1e-3
+    np.testing.assert_allclose(float(lin.decay_rate(g, P.m_hat, loop)), rate, rtol=1e-6)
+
+
+def test_se3_vertical_loop_eigenvalues_are_the_sampled_double_integrators():
+    """Ideal, hover with mass m: the z loop is decoupled and linear, ``z̈ = (m̂/m)(−k_p e −
+    k_d ė)`` sampled at dt with the thrust held; the two eigenvalues of its sampled
+    system are eigenvalues of the simulator's linearised loop (1e-9)."""
+    g, dt = SE3Gains(), 1e-3
+    loop = lin.closed_loop(gains=g)
+    for m in (P.m_hat, 2.0):
+        z, res = lin.trim(loop, m, g)
+        assert float(res) < 1e-10
+        ev = np.linalg.eigvals(np.asarray(lin.jacobian(loop, z, m, g)))
+        c = P.m_hat / m
+        F = np.array([[1.0, dt], [0.0, 1.0]]) - np.outer(
+            [dt**2 / 2, dt], c * np.array([float(g.kp_pos[2]), float(g.kd_pos[2])])
+        )
+        for lam in np.linalg.eigvals(F):
+            assert np.min(np.abs(ev - lam)) < 1e-9, (m, lam)
+        # the trim's position: the sag of a loop without integral, e_z = −g (m/m̂ − 1) / k_p
+        ez = float(z[loop.names.index("state.z")]) - float(ag.Hover()(0.0)[0][2])
+        np.testing.assert_allclose(ez, -P.g * (m / P.m_hat - 1) / float(g.kp_pos[2]), atol=1e-9)
+
+
+# -- every controller of the family ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", FAMILY)
+def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
+    g = FAMILY[name]
+    prof = ag.MassProfile(np.array([0.0, 3.0]), np.array([P.m_hat, P.m_hat]))
+    cfg = ag.SimConfig(T=3.0, save_every=50)
+    ideal = ag.simulate(P, g, prof, ag.Hover(), config=cfg)
+    assert float(np.max(np.abs(ideal.state[:, :3] - ideal.ref))) < 1e-12
+    field = ag.simulate(P, g, prof, ag.Hover(), config=cfg, conditions=ag.load_conditions("field"))
+    assert not bool(field.metrics.diverged)
+    assert float(np.max(np.abs(field.state[:, :3] - field.ref))) < 0.2
+    for cond in (ag.IDEAL, ag.load_conditions("field")):
+        loop = lin.closed_loop(gains=g, conditions=cond)
+        for m in (P.m_hat, 2.5):
+            z, res = lin.trim(loop, m, g)
+            assert float(res) < 1e-9
+            # the weight and the drag of the mean wind on the vehicle at rest
+            drag = np.asarray(ag.dynamics.drag_force(P, -jnp.asarray(cond.wind.mean)))
+            thrust = np.hypot(m * P.g, np.hypot(drag[0], drag[1]))
+            u = np.asarray(lin.trim_wrench(loop, z, m, g, P))
+            np.testing.assert_allclose(u, [thrust, 0, 0, 0], atol=1e-8 * m * P.g)
+            assert float(lin.decay_rate(g, m, loop)) > 0.0
+
+
+@pytest.mark.parametrize("name", ["se3+ki", "lqr"])
+def test_gradient_of_a_rollout_against_central_differences(name):
+    cfg = ag.SimConfig(T=0.4, save_every=20)
+    prof = ag.MassProfile(np.array([0.0, 0.1, 0.4]), np.array([P.m_hat, P.m_hat, 1.3]))
+
+    def loss(s):
+        sol = ag.simulate(P, _with_scale(FAMILY[name], s), prof, ag.Helix(), config=cfg)
+        return sol.metrics.mean_squared_error * 1e6
+
+    s = jnp.zeros(3)
+    grad = jax.grad(loss)(s)
+    h = 1e-5
+    fd = jnp.array([(loss(s + h * e) - loss(s - h * e)) / (2 * h) for e in jnp.eye(3)])
+    assert float(jnp.min(jnp.abs(grad))) > 0.0
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["se3+ki", "lqr"])
+def test_jit_equals_eager_and_vmap_equals_a_loop(name):
+    from agriuav_jax.simulate import _rollout, initial_state
+
+    g = FAMILY[name]
+    cfg = ag.SimConfig(T=0.3, save_every=10)
+    profs = [
+        ag.MassProfile(np.array([0.0, 0.1, 0.1, 0.3]), np.array([P.m_hat, P.m_hat, m, m]))
+        for m in (1.5, 2.8)
+    ]
+    gs = [_with_scale(g, jnp.full(3, s)) for s in (-0.2, 0.3)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *gs)
+    batch = ag.simulate_batch(P, stacked, ag.stack_profiles(profs), ag.Helix(), config=cfg)
+    for i, prof in enumerate(profs):
+        one = ag.simulate(P, gs[i], prof, ag.Helix(), config=cfg)
+        np.testing.assert_allclose(batch.state[i], one.state, rtol=0, atol=1e-12)
+    x0 = initial_state(ag.Helix(), jnp.float64)
+    short = dataclasses.replace(cfg, T=0.02)
+    with jax.disable_jit():
+        eager = _rollout(P, g, profs[0].times, profs[0].masses, ag.Helix(), x0, short)
+    jitted = ag.simulate(P, g, profs[0], ag.Helix(), config=short)
+    # lqr's gain: expm and dlqr, compiled or not, agree to rounding (1e-15), which the
+    # steps carry to ~1e-12 relative in the body rates
+    np.testing.assert_allclose(eager.state, jitted.state, rtol=1e-10, atol=1e-12)
+
+
+# -- gains files ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", FAMILY)
+def test_gains_file_round_trip(tmp_path, name):
+    g = FAMILY[name]
+    path = tmp_path / "g.json"
+    save_gains(path, g)
+    back = load_gains(path)
+    assert controller_of(back) is controller_of(g)
+    assert jax.tree.structure(back) == jax.tree.structure(g)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(g), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize(
+    "name, edit, message",
+    [
+        ("se3", lambda d: d.update(kp_pos=[1.0, 2.0]), "field 'kp_pos' must have shape"),
+        ("se3", lambda d: d.update(kd_att=[1.0, -2.0, 3.0]), "field 'kd_att' must be >= 0"),
+        ("se3", lambda d: d.pop("kp_att"), "missing field 'kp_att'"),
+        ("se3", lambda d: d.update(k_R=1), "field 'k_R' is not a parameter"),
+        ("lqr", lambda d: d.update(r=[1.0, 1.0, 0.0, 1.0]), "field 'r' must be > 0"),
+        ("lqr", lambda d: d.update(q_int=[1.0, 1.0]), "field 'q_int' must have shape"),
+        ("lqr", lambda d: d.update(K=[[0.0]]), "field 'K' is not a parameter"),
+    ],
+)
+def test_bad_gains_files_exit_2_naming_the_field(tmp_path, capsys, name, edit, message):
+    d = {"controller": name, **CONTROLLERS[name].to_dict(FAMILY[name])}
+    edit(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=message):
+        load_gains(path)
+    out = tmp_path / "out"
+    args = ["simulate", "--scenario", "constant", "--T", "0.01", "--gains", str(path)]
+    assert main(args + ["--out", str(out)]) == 2
+    assert message.split("'")[0] in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_runs_each_controller_from_its_seed(tmp_path):
+    for name in ("se3", "lqr"):
+        out = tmp_path / name
+        args = ["simulate", "--scenario", "large-step", "--T", "0.2", "--controller", name]
+        assert main(args + ["--out", str(out)]) == 0
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["diverged"] is False
