@@ -329,3 +329,24 @@ def test_cli_runs_each_controller_from_its_seed(tmp_path):
         assert main(args + ["--out", str(out)]) == 0
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["diverged"] is False
+
+
+def test_log_parametrization_scales_every_parameter_of_any_controller(lmi_gains):
+    from agriuav_jax.tuning import GainParametrization
+
+    p = GainParametrization.for_seed(SE3_I, "log", log_bound=1.0)
+    assert p.size == 15 and p.names()[:3] == ["log_kp_pos_x", "log_kp_pos_y", "log_kp_pos_z"]
+    assert GainParametrization.for_seed(SE3Gains(), "log").size == 12  # no ki_pos: no θ
+    theta = jnp.arange(15.0) / 20.0
+    g = p.gains(SE3_I, theta)
+    np.testing.assert_allclose(g.ki_pos, SE3_I.ki_pos * np.exp(theta[6:9]), rtol=1e-15)
+    np.testing.assert_allclose(g.kd_att, SE3_I.kd_att * np.exp(np.minimum(theta[12:], 1.0)))
+    q = GainParametrization.for_seed(LQRGains(), "log")
+    assert q.size == 19 and q.names()[-1] == "log_r_3"
+    with pytest.raises(ValueError, match="use params.mode = 'log'"):
+        GainParametrization.for_seed(LQRGains(), "pid9")
+    with pytest.raises(ValueError, match="tune_ts_scale"):
+        GainParametrization.for_seed(LQRGains(), "log", True)
+    # the paper's gains under "log": K_pid's zeros stay zero
+    k = GainParametrization.for_seed(lmi_gains[0], "log").gains(lmi_gains[0], jnp.full(243, 0.1))
+    np.testing.assert_array_equal(np.asarray(k.K_pid) == 0, np.asarray(lmi_gains[0].K_pid) == 0)
