@@ -41,6 +41,7 @@ __all__ = [
     "state_derivative",
     "quat_from_euler",
     "euler_from_quat",
+    "euler_from_matrix",
     "to_quat_state",
     "to_euler_state",
     "quat_attitude",
@@ -298,6 +299,16 @@ def _quat_rows(q: Array):
     r32 = 2.0 * (y * z + w * x)
     r33 = 1.0 - 2.0 * (x * x + y * y)
     return r11, r21, r31, r32, r33
+
+
+def euler_from_matrix(R: ArrayLike) -> Array:
+    """Z-Y-X Euler angles (3, *batch) [rad] of a rotation matrix (3, 3, *batch) (the inverse
+    of :func:`rotation_matrix`, paper eq. 9, for |pitch| < 90°)."""
+    R = jnp.asarray(R)
+    ct = jnp.sqrt(R[2, 1] ** 2 + R[2, 2] ** 2)
+    return jnp.stack(
+        [_math.atan2(R[2, 1], R[2, 2]), _math.atan2(-R[2, 0], ct), _math.atan2(R[1, 0], R[0, 0])]
+    )
 
 
 def euler_from_quat(q: ArrayLike) -> Array:

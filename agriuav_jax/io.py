@@ -170,12 +170,18 @@ def _read_json(path: Path, what: str):
 def load_gains(path: str | os.PathLike):
     """Read a gains JSON file written by :func:`save_gains` (or by hand): the parameters of
     the controller its ``"controller"`` field names (default ``"paper"``, as in every file
-    written before the registry), e.g. :class:`~agriuav_jax.flight.laws.Gains`.
+    written before the registry), e.g. :class:`~agriuav_jax.flight.laws.Gains`; or a
+    QGroundControl ``.params`` file, the ``px4`` controller's parameters
+    (:func:`agriuav_jax.autopilot.read_px4_params`).
 
     **Raises:** ``ValueError`` naming the field when the file is not JSON, names an unknown
     controller, or a field is missing, extra, of the wrong shape, non-finite or out of range.
     """
     path = Path(path)
+    if path.suffix == ".params":  # a QGroundControl parameter file: px4's parameters
+        from .autopilot import read_px4_params
+
+        return read_px4_params(path)
     data = _read_json(path, "gains file")
     where = f"gains file {path}"
     if not isinstance(data, dict):

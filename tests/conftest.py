@@ -45,8 +45,12 @@ def lmi_gains():
 def pytest_collection_modifyitems(config, items):
     """For pytest-xdist's ``--dist loadgroup`` (``make test``): each test file is one group,
     run on one worker (its module fixtures and compiled programs are shared), except the
-    notebooks, the longest and independent tests, which go one by one to whichever worker
-    is free."""
+    files of long, independent tests (the notebooks, each controller of the family), whose
+    tests go one by one to whichever worker is free."""
     for item in items:
-        if item.path.name != "test_notebooks.py":
+        if item.path.name not in _UNGROUPED:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
+
+
+#: Test files whose tests are spread over the workers one by one.
+_UNGROUPED = ("test_notebooks.py", "test_controller_family.py")

@@ -15,19 +15,27 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import linearize as lin
 from agriuav_jax.cli import main
-from agriuav_jax.flight import CONTROLLERS, LQRGains, SE3Gains, controller_of
+from agriuav_jax.flight import CONTROLLERS, LQRGains, Px4Gains, SE3Gains, controller_of
 from agriuav_jax.flight import lqr as lqr_mod
+from agriuav_jax.flight import px4 as px4_mod
 from agriuav_jax.flight.base import AttitudeInput, PositionInput
 from agriuav_jax.flight.laws import ControllerConfig
 from agriuav_jax.io import load_gains, save_gains
 
 P = ag.UAVParams()
 SE3_I = dataclasses.replace(SE3Gains(), ki_pos=jnp.array([0.5, 0.5, 2.0]))
-FAMILY = {"se3": SE3Gains(), "se3+ki": SE3_I, "lqr": LQRGains()}
+FAMILY = {"se3": SE3Gains(), "se3+ki": SE3_I, "lqr": LQRGains(), "px4": Px4Gains()}
 
 
 def _with_scale(gains, s):
     """Every gain (se3) or every state weight (lqr) times exp(s)."""
+    if isinstance(gains, Px4Gains):
+        return dataclasses.replace(
+            gains,
+            MPC_XY_VEL_P_ACC=gains.MPC_XY_VEL_P_ACC * jnp.exp(s[0]),
+            MPC_Z_VEL_P_ACC=gains.MPC_Z_VEL_P_ACC * jnp.exp(s[1]),
+            MC_ROLLRATE_P=gains.MC_ROLLRATE_P * jnp.exp(s[2]),
+        )
     if isinstance(gains, SE3Gains):
         return dataclasses.replace(
             gains,
@@ -238,7 +246,7 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
             assert float(lin.decay_rate(g, m, loop)) > 0.0
 
 
-@pytest.mark.parametrize("name", ["se3+ki", "lqr"])
+@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4"])
 def test_gradient_of_a_rollout_against_central_differences(name):
     cfg = ag.SimConfig(T=0.4, save_every=20)
     prof = ag.MassProfile(np.array([0.0, 0.1, 0.4]), np.array([P.m_hat, P.m_hat, 1.3]))
@@ -255,7 +263,7 @@ def test_gradient_of_a_rollout_against_central_differences(name):
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["se3+ki", "lqr"])
+@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4"])
 def test_jit_equals_eager_and_vmap_equals_a_loop(name):
     from agriuav_jax.simulate import _rollout, initial_state
 
@@ -306,6 +314,9 @@ def test_gains_file_round_trip(tmp_path, name):
         ("lqr", lambda d: d.update(r=[1.0, 1.0, 0.0, 1.0]), "field 'r' must be > 0"),
         ("lqr", lambda d: d.update(q_int=[1.0, 1.0]), "field 'q_int' must have shape"),
         ("lqr", lambda d: d.update(K=[[0.0]]), "field 'K' is not a parameter"),
+        ("px4", lambda d: d.update(MPC_XY_P=2.5), "MPC_XY_P = 2.5 is outside PX4's range"),
+        ("px4", lambda d: d.update(MC_ROLL_P="x"), "MC_ROLL_P must be a number"),
+        ("px4", lambda d: d.update(MPC_XY_KP=1.0), "field 'MPC_XY_KP' is not a parameter"),
     ],
 )
 def test_bad_gains_files_exit_2_naming_the_field(tmp_path, capsys, name, edit, message):
@@ -323,7 +334,7 @@ def test_bad_gains_files_exit_2_naming_the_field(tmp_path, capsys, name, edit, m
 
 
 def test_cli_runs_each_controller_from_its_seed(tmp_path):
-    for name in ("se3", "lqr"):
+    for name in ("se3", "lqr", "px4"):
         out = tmp_path / name
         args = ["simulate", "--scenario", "large-step", "--T", "0.2", "--controller", name]
         assert main(args + ["--out", str(out)]) == 0
@@ -350,3 +361,111 @@ def test_log_parametrization_scales_every_parameter_of_any_controller(lmi_gains)
     # the paper's gains under "log": K_pid's zeros stay zero
     k = GainParametrization.for_seed(lmi_gains[0], "log").gains(lmi_gains[0], jnp.full(243, 0.1))
     np.testing.assert_array_equal(np.asarray(k.K_pid) == 0, np.asarray(lmi_gains[0].K_pid) == 0)
+
+
+# -- px4: PX4's laws where we wrote them smoothly, and the parameter file -----------------------
+
+
+def _px4_attitude_reference(q, qd, p_gain, yaw_w):
+    """PX4's AttitudeControl::update (v1.15) in NumPy, as written there (acos/asin of the
+    yaw quaternion), without the rate limit: the reference for our atan2 form."""
+
+    def mul(a, b):
+        return np.asarray(px4_mod._qmul(jnp.asarray(a), jnp.asarray(b)))
+
+    def conj(a):
+        return a * np.array([1, -1, -1, -1])
+
+    def zaxis(a):
+        return np.asarray(px4_mod._qz(jnp.asarray(a)))
+
+    def canon(a):
+        return -a if a[0] < 0 else a
+
+    ez, ezd = zaxis(q), zaxis(qd)
+    cr, dot = np.cross(ez, ezd), ez @ ezd
+    red = np.concatenate([[dot], cr])
+    red[0] += np.linalg.norm(red)
+    red = mul(red / np.linalg.norm(red), q)
+    mix = canon(mul(conj(red), qd))
+    w, z = np.clip(mix[0], -1, 1), np.clip(mix[3], -1, 1)
+    qd2 = mul(red, np.array([np.cos(yaw_w * np.arccos(w)), 0, 0, np.sin(yaw_w * np.arcsin(z))]))
+    eq = 2 * canon(mul(conj(q), qd2))[1:]
+    return eq * np.array([p_gain[0], p_gain[1], p_gain[2] / yaw_w])
+
+
+def test_px4_attitude_law_equals_px4s_own_form_on_random_attitudes():
+    """Our yaw-weighted quaternion P law (the yaw angle by atan2, smooth at zero yaw error)
+    against PX4's acos/asin form on random attitudes and setpoints: equal to 1e-12."""
+    from agriuav_jax.flight.base import AttitudeInput
+
+    rng = np.random.default_rng(3)
+    g = dataclasses.replace(
+        Px4Gains(), MC_ROLLRATE_MAX=1800.0, MC_PITCHRATE_MAX=1800.0, MC_YAWRATE_MAX=1800.0
+    )
+    fsw = CONTROLLERS["px4"]
+    for _ in range(20):
+        ang = rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 4])
+        ang_d = rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 4])
+        q, qd = (np.asarray(ag.dynamics.quat_from_euler(jnp.asarray(a))) for a in (ang, ang_d))
+        want = _px4_attitude_reference(q, qd, (6.5, 6.5, 2.8), 0.4)
+        # the rate loop's P alone: the torque is P (rate_sp − 0) at zero rates, unscaled
+        sp = px4_mod.Px4Setpoint(jnp.asarray(0.5), jnp.asarray(qd), jnp.asarray(ang_d))
+        st = fsw.init(g, P, (), jnp.float64)
+        inp = AttitudeInput(jnp.asarray(ang), jnp.zeros(3), jnp.zeros(3))
+        _, wrench = fsw.attitude(g, P, ControllerConfig(), st, sp, inp, 1e-3)
+        t_r = P.b * P.omega_max**2
+        scale = np.array([np.sqrt(2) * P.arm * t_r] * 2 + [4 * P.d / P.b * t_r])
+        kp = np.array([g.MC_ROLLRATE_P, g.MC_PITCHRATE_P, g.MC_YAWRATE_P])
+        np.testing.assert_allclose(
+            np.asarray(wrench[1:]) / scale / kp, want, rtol=1e-12, atol=1e-12
+        )
+        np.testing.assert_allclose(float(wrench[0]), 0.5 * 4 * t_r, rtol=1e-15)
+
+
+def test_px4_params_file_round_trip_and_bad_files(tmp_path, capsys):
+    from agriuav_jax.autopilot import read_px4_params, write_px4_params
+
+    g = dataclasses.replace(
+        Px4Gains(),
+        MPC_XY_P=jnp.asarray(0.7123456789012345),
+        MC_ROLL_P=jnp.asarray(7.25),
+        MPC_TILTMAX_AIR=35.0,
+    )
+    path = tmp_path / "a.params"
+    write_px4_params(path, g)
+    back = read_px4_params(path)
+    for name in px4_mod.PX4_RANGES:
+        want = px4_mod.hover_thrust(g, P) if name == "MPC_THR_HOVER" else getattr(g, name)
+        assert float(np.asarray(getattr(back, name))) == float(np.asarray(want)), name
+    write_px4_params(tmp_path / "b.params", back)
+    assert (tmp_path / "b.params").read_text() == path.read_text()
+    # the CLI: export from JSON, read back through --gains, refuse what PX4 would not load
+    js = tmp_path / "g.json"
+    save_gains(js, g)
+    out = tmp_path / "c.params"
+    assert main(["export-params", "--gains", str(js), "--out", str(out)]) == 0
+    assert out.read_text() == path.read_text()
+    assert controller_of(load_gains(out)).name == "px4"
+    text = path.read_text()
+    bad = {
+        "MPC_XY_P\t0.7123456789012345": ("MPC_XY_P\t7.0", "MPC_XY_P = 7.0 is outside"),
+        "MC_ROLL_P\t7.25\t9": ("MC_ROLL_P\t7.25\t6", "MC_ROLL_P has type 6"),
+        "1\t1\tMPC_Z_P": ("1\t1\tMPC_Z_KP", "MPC_Z_KP is not a parameter"),
+        "MPC_Z_P\t1.0\t9": ("MPC_Z_P\tabc\t9", "MPC_Z_P = 'abc' is not a number"),
+    }
+    for old, (new, message) in bad.items():
+        assert old in text, old
+        f = tmp_path / "bad.params"
+        f.write_text(text.replace(old, new))
+        with pytest.raises(ValueError, match=message):
+            read_px4_params(f)
+        dest = tmp_path / "bad_out.params"
+        assert main(["export-params", "--gains", str(f), "--out", str(dest)]) == 2
+        assert message.split(" ")[0] in capsys.readouterr().err
+        assert not dest.exists()
+    assert main(["export-params", "--gains", str(js), "--out", str(tmp_path / "x.txt")]) == 2
+    se3 = tmp_path / "se3.json"
+    save_gains(se3, SE3Gains())
+    assert main(["export-params", "--gains", str(se3), "--out", str(tmp_path / "y.params")]) == 2
+    assert "holds controller 'se3'" in capsys.readouterr().err

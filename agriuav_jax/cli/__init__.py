@@ -11,16 +11,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import certify, falsify, montecarlo, reproduce, simulate, synthesize, tune
+from . import certify, export_params, falsify, montecarlo, reproduce, simulate, synthesize, tune
 from ._common import sim_config_of
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The sub-commands in the order ``agriuav --help`` lists them.
-_MODULES = (synthesize, simulate, reproduce, montecarlo, certify, falsify, tune)
+_MODULES = (synthesize, simulate, reproduce, montecarlo, certify, falsify, tune, export_params)
 
 #: name -> ``run(args) -> int``.
-COMMANDS = {m.__name__.rsplit(".", 1)[-1]: m.run for m in _MODULES}
+COMMANDS = {m.__name__.rsplit(".", 1)[-1].replace("_", "-"): m.run for m in _MODULES}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -43,7 +43,9 @@ def run(args) -> int:
     check_output_file(args.out)
     lmi, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
     gains = get_controller(args.controller or "paper").seed(lmi)
-    save_gains(args.out, gains, certs)
+    # the LMI's certificates belong to gains built on it (the paper's loops), not to the
+    # defaults of a controller that does not use them (se3, lqr, px4)
+    save_gains(args.out, gains, certs if hasattr(gains, "K_ts") else None)
     for k, c in certs.items():
         print(
             f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "

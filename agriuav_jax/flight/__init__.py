@@ -15,6 +15,8 @@ they can take (docs/controllers.md).
 - :mod:`~agriuav_jax.flight.adaptive`: ``"paper-adaptive"``, the paper's loops with it.
 - :mod:`~agriuav_jax.flight.se3`: ``"se3"``, the geometric controller on SE(3) (Lee, Leok
   and McClamroch 2010, as RotorPy implements it).
+- :mod:`~agriuav_jax.flight.px4`: ``"px4"``, PX4's multicopter cascade with PX4's parameter
+  names, units and defaults.
 - :mod:`~agriuav_jax.flight.lqr`: ``"lqr"``, a discrete LQR with integral action whose
   weights are its parameters (python-control's ``dlqr``, differentiable).
 
@@ -30,6 +32,7 @@ from .base import AttitudeInput, Controller, PositionInput
 from .lqr import LQR, LQRGains
 from .mass_estimator import MassEstimate, MassEstimatorParams
 from .pdc_pid import PAPER
+from .px4 import PX4_CASCADE, Px4Gains
 from .se3 import SE3, SE3Gains
 
 __all__ = [
@@ -39,6 +42,8 @@ __all__ = [
     "PAPER_ADAPTIVE",
     "SE3",
     "LQR",
+    "PX4_CASCADE",
+    "Px4Gains",
     "LQRGains",
     "SE3Gains",
     "Controller",
@@ -52,7 +57,9 @@ __all__ = [
 ]
 
 #: The registry: the name a gains file gives -> the controller.
-CONTROLLERS: dict[str, Controller] = {c.name: c for c in (PAPER, PAPER_ADAPTIVE, SE3, LQR)}
+CONTROLLERS: dict[str, Controller] = {
+    c.name: c for c in (PAPER, PAPER_ADAPTIVE, SE3, LQR, PX4_CASCADE)
+}
 
 #: The controller of a gains file that names none (every file written before the registry).
 DEFAULT = "paper"

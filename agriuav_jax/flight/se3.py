@@ -35,14 +35,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .. import _math
-from ..dynamics import rotation_matrix
+from ..dynamics import euler_from_matrix, rotation_matrix
 from ..params import UAVParams
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
 from .pdc_pid import integrate_position
 
-__all__ = ["SE3Gains", "SE3State", "SE3Setpoint", "SE3", "attitude_error", "euler_of"]
+__all__ = ["SE3Gains", "SE3State", "SE3Setpoint", "SE3", "attitude_error", "desired_attitude"]
 
 _FIELDS = ("kp_pos", "kd_pos", "ki_pos", "kp_att", "kd_att")
 
@@ -109,14 +108,6 @@ def attitude_error(R_des: Array, R: Array) -> Array:
     m = jnp.einsum("ki...,kj...->ij...", R_des, R)  # R_dᵀ R
     s = 0.5 * (m - jnp.swapaxes(m, 0, 1))
     return jnp.stack([-s[1, 2], s[0, 2], -s[0, 1]])
-
-
-def euler_of(R: Array) -> Array:
-    """Z-Y-X Euler angles (3, *batch) [rad] of a rotation (3, 3, *batch) (paper eq. 9)."""
-    ct = jnp.sqrt(R[2, 1] ** 2 + R[2, 2] ** 2)
-    return jnp.stack(
-        [_math.atan2(R[2, 1], R[2, 2]), _math.atan2(-R[2, 0], ct), _math.atan2(R[1, 0], R[0, 0])]
-    )
 
 
 def _init(gains: SE3Gains, uav: UAVParams, batch_shape, dtype) -> SE3State:
@@ -211,7 +202,7 @@ SE3 = Controller(
     hover_setpoint=hover_setpoint,
     position=_position,
     attitude=_attitude,
-    attitude_reference=lambda sp: euler_of(sp.R_des),
+    attitude_reference=lambda sp: euler_from_matrix(sp.R_des),
     mass_belief=_mass_belief,
     trim_guess=_trim_guess,
     check=_check,

@@ -1,0 +1,89 @@
+"""Parameter files a real autopilot loads: QGroundControl's ``.params`` format for PX4
+(docs/controllers.md, "Parameters a real autopilot loads").
+
+A file is text, one parameter per line, tab-separated ``vehicle-id component-id NAME VALUE
+TYPE`` (TYPE 9: MAVLink's ``MAV_PARAM_TYPE_REAL32``), comment lines starting with ``#``; it
+is what QGroundControl's *Parameters → Tools → Save to file* writes and *Load from file*
+reads. The ``px4`` controller's parameters are PX4's by name and unit
+(:mod:`agriuav_jax.flight.px4`), so writing one is a rename-free dump; values are written
+with Python's shortest round-trip repr, so reading back gives the same float64 numbers.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from pathlib import Path
+
+from .flight.px4 import PX4_RANGES, Px4Gains, check_range, from_values, resolved
+from .params import UAVParams
+
+__all__ = ["write_px4_params", "read_px4_params", "px4_params_text"]
+
+_REAL32 = 9  # MAV_PARAM_TYPE_REAL32
+
+
+def px4_params_text(gains: Px4Gains, uav: UAVParams = UAVParams(), *, where: str = "gains") -> str:
+    """The ``.params`` text of ``gains`` (every ``px4`` parameter, the hover thrust resolved
+    for ``uav``); ``ValueError`` naming a parameter outside PX4's documented range."""
+    values = resolved(gains, uav)
+    for name, v in values.items():
+        check_range(name, v, where)
+    out = io.StringIO()
+    out.write("# Onboard parameters for Vehicle 1\n#\n# Stack: PX4 Pro\n")
+    out.write("# Vehicle: Multi-Rotor\n# Written by agriuav export-params (agriuav-jax)\n#\n")
+    out.write("# Vehicle-Id Component-Id Name Value Type\n")
+    for name in sorted(values):
+        out.write(f"1\t1\t{name}\t{values[name]!r}\t{_REAL32}\n")
+    return out.getvalue()
+
+
+def write_px4_params(path: str | os.PathLike, gains: Px4Gains, uav: UAVParams = UAVParams()):
+    """Write :func:`px4_params_text` to ``path`` atomically (a temporary file renamed)."""
+    from .io import _atomic_write
+
+    text = px4_params_text(gains, uav).encode("utf-8")
+    _atomic_write(Path(path), lambda f: f.write(text))
+
+
+def read_px4_params(path: str | os.PathLike) -> Px4Gains:
+    """The ``px4`` parameters of a ``.params`` file. **Raises:** ``ValueError`` naming the
+    line and the parameter for a malformed line, an unknown or repeated name, a type other
+    than REAL32, a non-number, or a value outside PX4's documented range."""
+    from .io import read_text_file
+
+    path = Path(path)
+    text = read_text_file(path, "parameter file")
+    values: dict[str, float] = {}
+    for n, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        where = f"parameter file {path}, line {n}"
+        parts = line.split()
+        if len(parts) != 5:
+            raise ValueError(
+                f"{where}: expected 'vehicle-id component-id NAME VALUE TYPE', got {line!r}"
+            )
+        _, _, name, value, kind = parts
+        if name not in PX4_RANGES:
+            raise ValueError(
+                f"{where}: {name} is not a parameter of controller 'px4' (its parameters: "
+                f"{', '.join(sorted(PX4_RANGES))})"
+            )
+        if name in values:
+            raise ValueError(f"{where}: {name} is given twice")
+        if kind != str(_REAL32):
+            raise ValueError(f"{where}: {name} has type {kind}, expected {_REAL32} (REAL32)")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ValueError(f"{where}: {name} = {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{where}: {name} = {value!r} is not finite")
+        check_range(name, v, where)
+        values[name] = v
+    if not values:
+        raise ValueError(f"parameter file {path}: no parameters (is it a .params file?)")
+    return from_values(values, f"parameter file {path}")

@@ -1,0 +1,41 @@
+"""``agriuav export-params``: a gains file as the parameter file a real autopilot loads."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    s = sub.add_parser(
+        "export-params",
+        help="write px4 gains as a QGroundControl parameter file (.params) PX4 loads",
+        description="Write the parameters of a px4 gains file (docs/controllers.md, PX4's "
+        "MPC_*/MC_* names and units, the hover thrust MPC_THR_HOVER resolved for this "
+        "airframe) as a QGroundControl .params file (Parameters > Tools > Load from file). "
+        "Every value must lie in PX4's documented range; reading the file back with "
+        "--gains FILE.params gives the same numbers.",
+    )
+    s.add_argument("--gains", type=Path, required=True, help="px4 gains (JSON or .params)")
+    s.add_argument("--format", choices=("px4",), default="px4", help="the autopilot (default px4)")
+    s.add_argument("--out", type=Path, required=True, help="output file, FILE.params")
+
+
+def run(args) -> int:
+    from ..autopilot import write_px4_params
+    from ..flight import controller_of
+    from ..io import check_output_file, load_gains
+
+    if args.out.suffix != ".params":
+        raise ValueError(f"--out must end in .params (QGroundControl's format), got {args.out}")
+    check_output_file(args.out)
+    gains = load_gains(args.gains)
+    name = controller_of(gains).name
+    if name != "px4":
+        raise ValueError(
+            f"--format px4 writes the px4 controller's parameters; {args.gains} holds "
+            f"controller {name!r} (make px4 gains with: agriuav synthesize --controller px4)"
+        )
+    write_px4_params(args.out, gains)
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,528 @@
+"""Controller ``"px4"``: PX4's multicopter cascade (v1.15: ``mc_pos_control``,
+``mc_att_control``, ``mc_rate_control``) behind the flight-software interface
+(docs/controllers.md). Its parameters are PX4's own, by name and in PX4's units, so a
+gains file is a parameter set an autopilot loads (``agriuav export-params --format px4``).
+
+Written in this simulator's frame (North-West-Up, body front-left-up) instead of PX4's NED
+and FRD; every law below is frame-free except where PX4 names "up", which is turned here.
+
+**Position loop** (``PositionControl``), at the position rate on the estimated state:
+
+- ``v_sp = v_ref + P_pos ⊙ (p_ref − p)``, horizontal norm ≤ ``MPC_XY_VEL_MAX``, vertical in
+  ``[−MPC_Z_VEL_MAX_DN, MPC_Z_VEL_MAX_UP]``;
+- ``a_sp = a_ref + P_vel ⊙ e_v + ∫ − D_vel ⊙ v̇`` with ``e_v = v_sp − v`` and ``v̇`` the
+  measured acceleration low-passed at ``MPC_VELD_LP`` (the derivative on the measurement);
+- thrust direction ``normalize(a_x, a_y, g)`` within ``MPC_TILTMAX_AIR`` of vertical,
+  collective ``h (1 + a_z / g) / cos(tilt)`` (``h`` the hover thrust: ``MPC_THR_HOVER``, or
+  a hover-thrust estimate), at least ``MPC_THR_MIN``; vertical thrust ≤
+  ``√(MPC_THR_MAX² − min(|t_xy|, MPC_THR_XY_MARG)²)``, then horizontal ≤ what is left;
+- integral ``∫ += I_vel ⊙ e_v dt``: vertical frozen while the thrust saturates against
+  ``e_v``, horizontal with PX4's tracking anti-windup (gain ``2 / MPC_XY_VEL_P_ACC``),
+  vertical part clamped to ±g.
+
+**Attitude loop** (``AttitudeControl``, P on the quaternion error with the yaw weight
+``MC_YAW_WEIGHT``: the attitude asked for is the thrust-axis alignment ``q_red`` followed by
+``MC_YAW_WEIGHT`` of the remaining yaw; rate setpoint ``2 imag(q⁻¹ q_d) ⊙ (MC_ROLL_P,
+MC_PITCH_P, MC_YAW_P / MC_YAW_WEIGHT)``, clamped to ``MC_*RATE_MAX``) and **rate loop**
+(``RateControl``: ``τ_n = K ⊙ (P ⊙ e_ω + ∫ − D ⊙ ω̇) + FF ⊙ ω_sp`` with ``ω̇`` the measured
+rates' difference through PX4's second-order Butterworth low-pass at ``IMU_DGYRO_CUTOFF``;
+integral with PX4's ``1 − (e / 400°/s)²`` weighting, clamped to ``MC_*_INT_LIM``), both at
+the attitude rate.
+
+**Scaling to this airframe** (PX4's normalised outputs, as its control allocation defines
+them for this '+' quadrotor, ``ControlAllocationPseudoInverse``): thrust 1 is ``4 T_r``
+(``T_r = b ω_max²``, each rotor's full thrust: 58.8 N), roll and pitch torque 1 is
+``√2 l T_r`` (4.16 N m: the two rotors of the axis at ±1/√2), yaw torque 1 is
+``4 k_m T_r`` (``k_m = d/b``: 1.47 N m). The default hover thrust is this airframe's,
+``m̂ g / (4 T_r)`` = 0.187 (PX4's default 0.5 is another airframe's).
+
+Not modelled (documented in docs/controllers.md): the trajectory generator and the
+velocity/acceleration limits of the flight tasks (we hand the reference to the position
+controller), the control allocator's saturation feedback to the rate integrators and airmode
+(the mixer clips), PX4 main's attitude reference model (``MC_REF_W_N``, after v1.15).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .. import _math
+from ..dynamics import euler_from_matrix, quat_from_euler
+from ..params import UAVParams
+from ._fields import check_keys
+from .base import Controller
+
+__all__ = ["Px4Gains", "Px4State", "Px4Setpoint", "PX4_CASCADE", "PX4_RANGES", "GAIN_NAMES"]
+
+#: PX4's documented range [min, max] of every parameter (None: unbounded), from the
+#: parameter definitions (``*_params.yaml``) of mc_pos_control, mc_att_control,
+#: mc_rate_control and sensors.
+PX4_RANGES: dict[str, tuple[float | None, float | None]] = {
+    "MPC_XY_P": (0.0, 2.0),
+    "MPC_Z_P": (0.1, 1.5),
+    "MPC_XY_VEL_P_ACC": (1.2, 5.0),
+    "MPC_XY_VEL_I_ACC": (0.0, 60.0),
+    "MPC_XY_VEL_D_ACC": (0.1, 2.0),
+    "MPC_Z_VEL_P_ACC": (2.0, 15.0),
+    "MPC_Z_VEL_I_ACC": (0.2, 3.0),
+    "MPC_Z_VEL_D_ACC": (0.0, 2.0),
+    "MC_ROLL_P": (0.0, 12.0),
+    "MC_PITCH_P": (0.0, 12.0),
+    "MC_YAW_P": (0.0, 5.0),
+    "MC_ROLLRATE_P": (0.01, 0.5),
+    "MC_ROLLRATE_I": (0.0, None),
+    "MC_ROLLRATE_D": (0.0, 0.01),
+    "MC_PITCHRATE_P": (0.01, 0.6),
+    "MC_PITCHRATE_I": (0.0, None),
+    "MC_PITCHRATE_D": (0.0, None),
+    "MC_YAWRATE_P": (0.0, 0.6),
+    "MC_YAWRATE_I": (0.0, None),
+    "MC_YAWRATE_D": (0.0, None),
+    # the settings (static fields: not tuned)
+    "MPC_THR_HOVER": (0.1, 0.8),
+    "MPC_THR_MIN": (0.05, 0.5),
+    "MPC_THR_MAX": (0.0, 1.0),
+    "MPC_THR_XY_MARG": (0.0, 0.5),
+    "MPC_TILTMAX_AIR": (20.0, 89.0),
+    "MPC_XY_VEL_MAX": (0.0, 20.0),
+    "MPC_Z_VEL_MAX_UP": (0.5, 8.0),
+    "MPC_Z_VEL_MAX_DN": (0.5, 4.0),
+    "MPC_VELD_LP": (0.0, 50.0),
+    "MC_YAW_WEIGHT": (0.0, 1.0),
+    "MC_ROLLRATE_MAX": (0.0, 1800.0),
+    "MC_PITCHRATE_MAX": (0.0, 1800.0),
+    "MC_YAWRATE_MAX": (0.0, 1800.0),
+    "MC_ROLLRATE_FF": (0.0, None),
+    "MC_PITCHRATE_FF": (0.0, None),
+    "MC_YAWRATE_FF": (0.0, None),
+    "MC_ROLLRATE_K": (0.01, 5.0),
+    "MC_PITCHRATE_K": (0.01, 5.0),
+    "MC_YAWRATE_K": (0.01, 5.0),
+    "MC_RR_INT_LIM": (0.0, None),
+    "MC_PR_INT_LIM": (0.0, None),
+    "MC_YR_INT_LIM": (0.0, None),
+    "IMU_DGYRO_CUTOFF": (0.0, 1000.0),
+}
+
+#: The tuned parameters (pytree leaves); the others are static settings.
+GAIN_NAMES = tuple(list(PX4_RANGES)[:20])
+
+_G = 9.80665  # PX4's CONSTANTS_ONE_G [m/s²]
+
+
+def _static(default):
+    return dataclasses.field(default=default, metadata=dict(static=True))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Px4Gains:
+    """PX4's parameters, by PX4's names and in PX4's units (v1.15 defaults): gains [1/s,
+    1/s², normalised torque per rad/s ...] as leaves; limits and filters as static
+    settings. ``MPC_THR_HOVER`` ``None``: this airframe's ``m̂ g / T_max``."""
+
+    MPC_XY_P: Array = 0.95
+    MPC_Z_P: Array = 1.0
+    MPC_XY_VEL_P_ACC: Array = 1.8
+    MPC_XY_VEL_I_ACC: Array = 0.4
+    MPC_XY_VEL_D_ACC: Array = 0.2
+    MPC_Z_VEL_P_ACC: Array = 4.0
+    MPC_Z_VEL_I_ACC: Array = 2.0
+    MPC_Z_VEL_D_ACC: Array = 0.0
+    MC_ROLL_P: Array = 6.5
+    MC_PITCH_P: Array = 6.5
+    MC_YAW_P: Array = 2.8
+    MC_ROLLRATE_P: Array = 0.15
+    MC_ROLLRATE_I: Array = 0.2
+    MC_ROLLRATE_D: Array = 0.003
+    MC_PITCHRATE_P: Array = 0.15
+    MC_PITCHRATE_I: Array = 0.2
+    MC_PITCHRATE_D: Array = 0.003
+    MC_YAWRATE_P: Array = 0.2
+    MC_YAWRATE_I: Array = 0.1
+    MC_YAWRATE_D: Array = 0.0
+    MPC_THR_HOVER: float | None = _static(None)
+    MPC_THR_MIN: float = _static(0.12)
+    MPC_THR_MAX: float = _static(1.0)
+    MPC_THR_XY_MARG: float = _static(0.3)
+    MPC_TILTMAX_AIR: float = _static(45.0)
+    MPC_XY_VEL_MAX: float = _static(12.0)
+    MPC_Z_VEL_MAX_UP: float = _static(3.0)
+    MPC_Z_VEL_MAX_DN: float = _static(1.5)
+    MPC_VELD_LP: float = _static(5.0)
+    MC_YAW_WEIGHT: float = _static(0.4)
+    MC_ROLLRATE_MAX: float = _static(220.0)
+    MC_PITCHRATE_MAX: float = _static(220.0)
+    MC_YAWRATE_MAX: float = _static(200.0)
+    MC_ROLLRATE_FF: float = _static(0.0)
+    MC_PITCHRATE_FF: float = _static(0.0)
+    MC_YAWRATE_FF: float = _static(0.0)
+    MC_ROLLRATE_K: float = _static(1.0)
+    MC_PITCHRATE_K: float = _static(1.0)
+    MC_YAWRATE_K: float = _static(1.0)
+    MC_RR_INT_LIM: float = _static(0.3)
+    MC_PR_INT_LIM: float = _static(0.3)
+    MC_YR_INT_LIM: float = _static(0.3)
+    IMU_DGYRO_CUTOFF: float = _static(30.0)
+
+
+class Px4State(NamedTuple):
+    """The controller's state (batch last)."""
+
+    vel_int: Array  # shape=(3, *batch), velocity integral [m/s²]
+    veld: Array  # shape=(3, *batch), the low-passed measured acceleration [m/s²]
+    rate_int: Array  # shape=(3, *batch), rate integrals [normalised torque]
+    rate_prev: Array  # shape=(3, *batch), the rates of the last attitude update [rad/s]
+    dgyro: Array  # shape=(2, 3, *batch), the Butterworth filter's delay elements [rad/s²]
+
+
+class Px4Setpoint(NamedTuple):
+    """What the position loop hands the attitude loop (held between its updates)."""
+
+    thrust: Array  # shape=(*batch), collective thrust, normalised (× 4 T_r for newtons)
+    q_sp: Array  # shape=(4, *batch), the attitude asked for (scalar first)
+    euler: Array  # shape=(3, *batch), the same as Euler angles [rad] (the metrics')
+
+
+# --- quaternions, scalar first, batch last ----------------------------------------------------
+
+
+def _qmul(a: Array, b: Array) -> Array:
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def _qconj(q: Array) -> Array:
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype).reshape((4,) + (1,) * (q.ndim - 1))
+
+
+def _qz(q: Array) -> Array:
+    """The body z axis in the world (third column of the rotation)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
+def _canonical(q: Array) -> Array:
+    return jnp.where(q[0:1] < 0.0, -q, q)
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _normalize(v: Array, axis: int = 0) -> Array:
+    return v / jnp.sqrt(jnp.sum(v * v, axis=axis, keepdims=True))
+
+
+def _between(src: Array, dst: Array) -> Array:
+    """PX4's ``Quaternion(src, dst)``: the shortest rotation of unit ``src`` onto ``dst``."""
+    return _normalize(jnp.concatenate([(jnp.sum(src * dst, axis=0) + 1.0)[None], _cross(src, dst)]))
+
+
+def _col(x, like: Array) -> Array:
+    """A scalar parameter (*gain_batch) broadcast against (*batch) of ``like``'s rows."""
+    x = jnp.asarray(x, like.dtype)
+    return x.reshape(x.shape + (1,) * (like.ndim - 1 - x.ndim))
+
+
+def _vec3(a, b, c, like: Array) -> Array:
+    """Three per-axis parameters as a (3, *batch)-broadcastable column."""
+    return jnp.stack([_col(a, like), _col(b, like), _col(c, like)])
+
+
+# --- the loops ---------------------------------------------------------------------------------
+
+
+def hover_thrust(gains: Px4Gains, uav: UAVParams) -> float:
+    """``MPC_THR_HOVER``, or this airframe's ``m̂ g / T_max`` [normalised]."""
+    if gains.MPC_THR_HOVER is not None:
+        return gains.MPC_THR_HOVER
+    return uav.m_hat * uav.g / (4.0 * uav.b * uav.omega_max**2)
+
+
+def _init(gains: Px4Gains, uav: UAVParams, batch_shape, dtype) -> Px4State:
+    z = jnp.zeros((3,) + tuple(batch_shape), dtype)
+    return Px4State(z, z, z, z, jnp.zeros((2, 3) + tuple(batch_shape), dtype))
+
+
+def _attitude_setpoint(thrust_vec: Array) -> tuple[Array, Array]:
+    """PX4's ``bodyzToAttitude`` with yaw 0: ``b3`` along the thrust, ``b1 = y_C × b3``
+    normalised (``y_C`` = (0, 1, 0) here, left of the heading), ``b2 = b3 × b1``. **Returns:**
+    the Euler angles (3, *batch) and the quaternion (4, *batch)."""
+    b3 = _normalize(thrust_vec)
+    y_c = jnp.zeros_like(b3).at[1].set(1.0)
+    b1 = _normalize(_cross(y_c, b3))
+    b2 = _cross(b3, b1)
+    euler = euler_from_matrix(jnp.stack([b1, b2, b3], axis=1))
+    return euler, quat_from_euler(euler)
+
+
+def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, dt):
+    p_ref, v_ref, a_ref = ref
+    pos, vel = inp.pos, inp.vel
+    ht = hover_thrust(gains, uav)
+    # position P -> velocity setpoint, limited
+    p_gain = _vec3(gains.MPC_XY_P, gains.MPC_XY_P, gains.MPC_Z_P, vel)
+    v_sp = v_ref + p_gain * (p_ref - pos)
+    speed_xy = jnp.sqrt(v_sp[0] ** 2 + v_sp[1] ** 2 + 1e-30)
+    shrink = jnp.minimum(1.0, gains.MPC_XY_VEL_MAX / speed_xy)
+    v_sp = jnp.stack(
+        [v_sp[0] * shrink, v_sp[1] * shrink,
+         jnp.clip(v_sp[2], -gains.MPC_Z_VEL_MAX_DN, gains.MPC_Z_VEL_MAX_UP)]
+    )  # fmt: skip
+    # velocity PID, the derivative on the measured acceleration (first-order low-pass)
+    alpha = _lowpass_alpha(gains.MPC_VELD_LP, dt)
+    veld = state.veld + alpha * (inp.accel - state.veld)
+    e_v = v_sp - vel
+    kp = _vec3(gains.MPC_XY_VEL_P_ACC, gains.MPC_XY_VEL_P_ACC, gains.MPC_Z_VEL_P_ACC, vel)
+    ki = _vec3(gains.MPC_XY_VEL_I_ACC, gains.MPC_XY_VEL_I_ACC, gains.MPC_Z_VEL_I_ACC, vel)
+    kd = _vec3(gains.MPC_XY_VEL_D_ACC, gains.MPC_XY_VEL_D_ACC, gains.MPC_Z_VEL_D_ACC, vel)
+    vel_int = state.vel_int.at[2].set(jnp.clip(state.vel_int[2], -_G, _G))
+    a_sp = a_ref + kp * e_v + vel_int - kd * veld
+    # acceleration -> thrust vector (normalised), tilt-limited
+    body = _normalize(jnp.stack([a_sp[0], a_sp[1], jnp.full_like(a_sp[2], _G)]))
+    cos_max = math.cos(math.radians(gains.MPC_TILTMAX_AIR))
+    rej = jnp.stack([body[0], body[1], 0.0 * body[2]])
+    rej_n = jnp.sqrt(jnp.maximum(rej[0] ** 2 + rej[1] ** 2, 1e-30))
+    limited = jnp.stack(
+        [math.sin(math.acos(cos_max)) * rej[0] / rej_n,
+         math.sin(math.acos(cos_max)) * rej[1] / rej_n,
+         jnp.full_like(body[2], cos_max)]
+    )  # fmt: skip
+    body = jnp.where(body[2:3] >= cos_max, body, limited)
+    collective = ht * (1.0 + a_sp[2] / _G) / body[2]
+    collective = jnp.maximum(collective, gains.MPC_THR_MIN)
+    thr = body * collective[None]
+    # vertical anti-windup, thrust saturation (vertical first, a horizontal margin kept)
+    e_z = jnp.where(
+        ((thr[2] <= gains.MPC_THR_MIN) & (e_v[2] <= 0.0))
+        | ((thr[2] >= gains.MPC_THR_MAX) & (e_v[2] >= 0.0)),
+        0.0,
+        e_v[2],
+    )
+    t_xy = jnp.sqrt(thr[0] ** 2 + thr[1] ** 2 + 1e-30)
+    margin = jnp.minimum(t_xy, gains.MPC_THR_XY_MARG)
+    t_z = jnp.minimum(thr[2], jnp.sqrt(gains.MPC_THR_MAX**2 - margin**2))
+    t_xy_max = jnp.sqrt(jnp.maximum(gains.MPC_THR_MAX**2 - t_z**2, 1e-30))
+    scale = jnp.minimum(1.0, t_xy_max / t_xy)
+    thr = jnp.stack([thr[0] * scale, thr[1] * scale, t_z])
+    # tracking anti-windup on the horizontal integral (Rundqwist 1990, PX4's gain 2 / P)
+    produced = thr[0:2] * (_G / ht)
+    want = a_sp[0:2]
+    saturated = jnp.sum(want * want, axis=0) > jnp.sum(produced * produced, axis=0)
+    arw = 2.0 / _col(gains.MPC_XY_VEL_P_ACC, vel)[None]
+    e_xy = jnp.where(saturated[None], e_v[0:2] - arw * (want - produced), e_v[0:2])
+    e_i = jnp.concatenate([e_xy, e_z[None]])
+    vel_int = vel_int + ki * e_i * dt
+    euler, q_sp = _attitude_setpoint(thr)
+    sp = Px4Setpoint(jnp.sqrt(jnp.sum(thr * thr, axis=0)), q_sp, euler)
+    return state._replace(vel_int=vel_int, veld=veld), sp
+
+
+def _lowpass_alpha(cutoff_hz, dt):
+    """First-order low-pass weight for ``cutoff_hz`` at a sample period ``dt`` (0 Hz: off)."""
+    if cutoff_hz <= 0.0:
+        return 1.0
+    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt / (dt + rc)
+
+
+def _butterworth(cutoff_hz: float, dt: float):
+    """PX4's ``LowPassFilter2p`` coefficients ``(b0, b1, b2, a1, a2)`` (None: off)."""
+    fs = 1.0 / dt
+    if cutoff_hz <= 0.0 or cutoff_hz >= fs / 2:
+        return None
+    ohm = math.tan(math.pi * cutoff_hz / fs)
+    c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+    b0 = ohm * ohm / c
+    a1 = 2.0 * (ohm * ohm - 1.0) / c
+    a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+    return b0, 2.0 * b0, b0, a1, a2
+
+
+def _attitude(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, sp: Px4Setpoint, inp, dt):
+    w = inp.rates
+    # attitude P on the quaternion error, yaw deprioritised (AttitudeControl::update)
+    q = quat_from_euler(inp.ang)
+    qd = sp.q_sp
+    yaw_w = gains.MC_YAW_WEIGHT
+    qd_red = _qmul(_between(_qz(q), _qz(qd)), q)
+    dyaw = _canonical(_qmul(_qconj(qd_red), qd))
+    half = _math.atan2(dyaw[3], dyaw[0])  # = acos(w) = asin(z) of this pure yaw rotation
+    z = jnp.zeros_like(half)
+    qd = _qmul(qd_red, jnp.stack([jnp.cos(yaw_w * half), z, z, jnp.sin(yaw_w * half)]))
+    eq = 2.0 * _canonical(_qmul(_qconj(q), qd))[1:]
+    yaw_p = gains.MC_YAW_P / yaw_w if yaw_w > 1e-4 else gains.MC_YAW_P
+    rate_sp = eq * _vec3(gains.MC_ROLL_P, gains.MC_PITCH_P, yaw_p, w)
+    lim = np.radians([gains.MC_ROLLRATE_MAX, gains.MC_PITCHRATE_MAX, gains.MC_YAWRATE_MAX])
+    lim = jnp.asarray(lim, w.dtype).reshape((3,) + (1,) * (w.ndim - 1))
+    rate_sp = jnp.clip(rate_sp, -lim, lim)
+    # the measured angular acceleration: the rates' difference, low-passed (IMU_DGYRO_CUTOFF)
+    raw = (w - state.rate_prev) / dt
+    coef = _butterworth(gains.IMU_DGYRO_CUTOFF, dt)
+    if coef is None:
+        w_dot, dgyro = raw, state.dgyro
+    else:
+        b0, b1, b2, a1, a2 = coef
+        d0 = raw - a1 * state.dgyro[0] - a2 * state.dgyro[1]
+        w_dot = b0 * d0 + b1 * state.dgyro[0] + b2 * state.dgyro[1]
+        dgyro = jnp.stack([d0, state.dgyro[0]])
+    # rate PID (RateControl::update), K scaling P, I and D (MulticopterRateControl)
+    k = (gains.MC_ROLLRATE_K, gains.MC_PITCHRATE_K, gains.MC_YAWRATE_K)
+    kp = _vec3(
+        *(
+            ki * p
+            for ki, p in zip(
+                k, (gains.MC_ROLLRATE_P, gains.MC_PITCHRATE_P, gains.MC_YAWRATE_P), strict=True
+            )
+        ),
+        w,
+    )
+    kI = _vec3(
+        *(
+            ki * p
+            for ki, p in zip(
+                k, (gains.MC_ROLLRATE_I, gains.MC_PITCHRATE_I, gains.MC_YAWRATE_I), strict=True
+            )
+        ),
+        w,
+    )
+    kd = _vec3(
+        *(
+            ki * p
+            for ki, p in zip(
+                k, (gains.MC_ROLLRATE_D, gains.MC_PITCHRATE_D, gains.MC_YAWRATE_D), strict=True
+            )
+        ),
+        w,
+    )
+    ff = jnp.asarray(
+        [gains.MC_ROLLRATE_FF, gains.MC_PITCHRATE_FF, gains.MC_YAWRATE_FF], w.dtype
+    ).reshape((3,) + (1,) * (w.ndim - 1))
+    e_w = rate_sp - w
+    torque_n = kp * e_w + state.rate_int - kd * w_dot + ff * rate_sp
+    i_factor = jnp.maximum(0.0, 1.0 - (e_w / math.radians(400.0)) ** 2)
+    int_lim = jnp.asarray(
+        [gains.MC_RR_INT_LIM, gains.MC_PR_INT_LIM, gains.MC_YR_INT_LIM], w.dtype
+    ).reshape((3,) + (1,) * (w.ndim - 1))
+    rate_int = jnp.clip(state.rate_int + i_factor * kI * e_w * dt, -int_lim, int_lim)
+    # PX4's normalised thrust and torque on this airframe (module docstring)
+    t_r = uav.b * uav.omega_max**2
+    scale = (
+        jnp.stack(
+            [
+                math.sqrt(2.0) * uav.arm * t_r,
+                math.sqrt(2.0) * uav.arm * t_r,
+                4.0 * uav.d / uav.b * t_r,
+            ]
+        )
+        .astype(w.dtype)
+        .reshape((3,) + (1,) * (w.ndim - 1))
+    )
+    wrench = jnp.concatenate([(sp.thrust * 4.0 * t_r)[None], torque_n * scale])
+    state = state._replace(rate_int=rate_int, rate_prev=w, dgyro=dgyro)
+    return state, wrench
+
+
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Px4Setpoint:
+    """Hover with ``mass`` [kg]: the thrust ``m g / T_max``, level."""
+    shape = tuple(batch_shape)
+    t = jnp.full(shape, mass * uav.g / (4.0 * uav.b * uav.omega_max**2), dtype)
+    q = jnp.zeros((4,) + shape, dtype).at[0].set(1.0)
+    return Px4Setpoint(t, q, jnp.zeros((3,) + shape, dtype))
+
+
+def _mass_belief(gains, uav: UAVParams, state: Px4State) -> Array:
+    return jnp.asarray(uav.m_hat)
+
+
+def _trim_guess(gains: Px4Gains, uav: UAVParams, mass, state: Px4State, timing):
+    """The vertical velocity integral whose thrust carries ``mass`` [kg] (at most 1 g, PX4's
+    clamp: beyond ``2 h T_max / g`` the loop holds height only with a position error)."""
+    ht = hover_thrust(gains, uav)
+    need = _G * (mass * uav.g / (4.0 * uav.b * uav.omega_max**2 * ht) - 1.0)
+    vz = jnp.clip(jnp.asarray(need, state.vel_int.dtype), -_G, _G)
+    return state._replace(vel_int=state.vel_int.at[2].set(vz))
+
+
+def _check(gains: Px4Gains, lead: tuple[int, ...]) -> None:
+    for name in GAIN_NAMES:
+        if np.shape(getattr(gains, name)) != lead:
+            raise ValueError(f"{name} must have shape {lead}, got {np.shape(getattr(gains, name))}")
+
+
+def check_range(name: str, value: float, where: str) -> None:
+    """``ValueError`` naming the parameter, its value and PX4's range when it is outside."""
+    lo, hi = PX4_RANGES[name]
+    if (
+        not math.isfinite(value)
+        or (lo is not None and value < lo)
+        or (hi is not None and value > hi)
+    ):
+        rng = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+        raise ValueError(f"{where}: {name} = {value!r} is outside PX4's range {rng}")
+
+
+def resolved(gains: Px4Gains, uav: UAVParams = UAVParams()) -> dict[str, float]:
+    """Every parameter's value (the hover thrust resolved for ``uav``), PX4's names."""
+    out = {n: float(np.asarray(getattr(gains, n))) for n in PX4_RANGES if n != "MPC_THR_HOVER"}
+    return {**out, "MPC_THR_HOVER": float(hover_thrust(gains, uav))}
+
+
+def _to_dict(gains: Px4Gains) -> dict:
+    # MPC_THR_HOVER left out when it is this airframe's (None: m̂ g / T_max)
+    return {
+        n: float(np.asarray(getattr(gains, n))) for n in PX4_RANGES if getattr(gains, n) is not None
+    }
+
+
+def from_values(data: dict, where: str) -> Px4Gains:
+    """Parameters from PX4's names (a gains file's fields or a .params file's rows): every
+    name known, every value finite and in PX4's range; absent ones take the defaults."""
+    check_keys(data, set(PX4_RANGES), where, "px4")
+    values = {}
+    for name, v in data.items():
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {name} must be a number, got {v!r}") from None
+        check_range(name, v, where)
+        values[name] = v
+    return Px4Gains(**values)
+
+
+PX4_CASCADE = Controller(
+    name="px4",
+    params_type=Px4Gains,
+    init=_init,
+    hover_setpoint=hover_setpoint,
+    position=_position,
+    attitude=_attitude,
+    attitude_reference=lambda sp: sp.euler,
+    mass_belief=_mass_belief,
+    trim_guess=_trim_guess,
+    check=_check,
+    to_dict=_to_dict,
+    from_dict=from_values,
+    seed=lambda lmi: Px4Gains(),
+    lead_shape=lambda gains: tuple(jnp.shape(gains.MPC_XY_P)),
+    needs_accel=True,
+    doc="PX4's multicopter cascade (v1.15 defaults, PX4's parameter names and units)",
+)
