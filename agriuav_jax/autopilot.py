@@ -2,7 +2,8 @@
 (docs/controllers.md, "Parameters a real autopilot loads").
 
 A file is text, one parameter per line, tab-separated ``vehicle-id component-id NAME VALUE
-TYPE`` (TYPE 9: MAVLink's ``MAV_PARAM_TYPE_REAL32``), comment lines starting with ``#``; it
+TYPE`` (TYPE 9: MAVLink's ``MAV_PARAM_TYPE_REAL32``; 6, ``INT32``, for ``MPC_USE_HTE``),
+comment lines starting with ``#``; it
 is what QGroundControl's *Parameters → Tools → Save to file* writes and *Load from file*
 reads. The ``px4`` controller's parameters are PX4's by name and unit
 (:mod:`agriuav_jax.flight.px4`), so writing one is a rename-free dump; values are written
@@ -16,12 +17,13 @@ import math
 import os
 from pathlib import Path
 
-from .flight.px4 import PX4_RANGES, Px4Gains, check_range, from_values, resolved
+from .flight.px4 import INT_PARAMS, PX4_RANGES, Px4Gains, check_range, from_values, resolved
 from .params import UAVParams
 
 __all__ = ["write_px4_params", "read_px4_params", "px4_params_text"]
 
 _REAL32 = 9  # MAV_PARAM_TYPE_REAL32
+_INT32 = 6  # MAV_PARAM_TYPE_INT32
 
 
 def px4_params_text(gains: Px4Gains, uav: UAVParams = UAVParams(), *, where: str = "gains") -> str:
@@ -35,7 +37,8 @@ def px4_params_text(gains: Px4Gains, uav: UAVParams = UAVParams(), *, where: str
     out.write("# Vehicle: Multi-Rotor\n# Written by agriuav export-params (agriuav-jax)\n#\n")
     out.write("# Vehicle-Id Component-Id Name Value Type\n")
     for name in sorted(values):
-        out.write(f"1\t1\t{name}\t{values[name]!r}\t{_REAL32}\n")
+        kind = _INT32 if name in INT_PARAMS else _REAL32
+        out.write(f"1\t1\t{name}\t{values[name]!r}\t{kind}\n")
     return out.getvalue()
 
 
@@ -74,8 +77,10 @@ def read_px4_params(path: str | os.PathLike) -> Px4Gains:
             )
         if name in values:
             raise ValueError(f"{where}: {name} is given twice")
-        if kind != str(_REAL32):
-            raise ValueError(f"{where}: {name} has type {kind}, expected {_REAL32} (REAL32)")
+        want = _INT32 if name in INT_PARAMS else _REAL32
+        if kind != str(want):
+            label = "INT32" if want == _INT32 else "REAL32"
+            raise ValueError(f"{where}: {name} has type {kind}, expected {want} ({label})")
         try:
             v = float(value)
         except ValueError:

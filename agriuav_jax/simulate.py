@@ -250,7 +250,8 @@ def make_stepper(
     if turbulent:
         filt = jax.tree.map(lambda x: jnp.asarray(x, dtype), wind_filter(cond.wind, dt))
     kalman = cond.estimator.kind == "kalman"
-    accelerometer = kalman or fsw.needs_accel
+    needs_accel = fsw.reads_accel(gains)
+    accelerometer = kalman or needs_accel
     dt_pos, dt_att = dt * sched.position, dt * sched.attitude
     dt_ctrl = dt * config.control_every
     # what the controller computes once from its parameters (an LQR's gain matrix)
@@ -263,7 +264,7 @@ def make_stepper(
     def exact_accel(c: _Carry, mass, wind):
         """The true acceleration (3, *batch) [m/s²] at the step's start (an ideal
         accelerometer), only for a controller that reads one."""
-        if not fsw.needs_accel:
+        if not needs_accel:
             return None
         return deriv(params, c.state, applied_speeds(c), mass, wind)[3:6]
 
@@ -292,7 +293,7 @@ def make_stepper(
             p_est, v_est = fix[0:3], fix[3:6]
             if accelerometer:
                 acc_m, sens = sensors.accelerometer(cond, sched, sens, vel, keys, c.k, dt)
-                accel = acc_m if fsw.needs_accel else None
+                accel = acc_m if needs_accel else None
             if kalman:
                 est = estimator.kalman_update(cond, sched, est, acc_m, sens.pending, c.k, dt)
                 p_est, v_est = est.x[0], est.x[1]

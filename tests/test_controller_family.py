@@ -235,7 +235,8 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
     assert float(np.max(np.abs(field.state[:, :3] - field.ref))) < 0.2
     for cond in (ag.IDEAL, ag.load_conditions("field")):
         loop = lin.closed_loop(gains=g, conditions=cond)
-        for m in (P.m_hat, 2.5):
+        # 2.2 kg: within PX4's hover-thrust estimate's range (m̂ g / T_max + 0.2: 2.32 kg)
+        for m in (P.m_hat, 2.2):
             z, res = lin.trim(loop, m, g)
             assert float(res) < 1e-9
             # the weight and the drag of the mean wind on the vehicle at rest
@@ -435,9 +436,8 @@ def test_px4_params_file_round_trip_and_bad_files(tmp_path, capsys):
     path = tmp_path / "a.params"
     write_px4_params(path, g)
     back = read_px4_params(path)
-    for name in px4_mod.PX4_RANGES:
-        want = px4_mod.hover_thrust(g, P) if name == "MPC_THR_HOVER" else getattr(g, name)
-        assert float(np.asarray(getattr(back, name))) == float(np.asarray(want)), name
+    assert px4_mod.resolved(back, P) == px4_mod.resolved(g, P)  # every number, exactly
+    assert back.estimator.acc_gate == g.estimator.acc_gate and back.MPC_USE_HTE == 1
     write_px4_params(tmp_path / "b.params", back)
     assert (tmp_path / "b.params").read_text() == path.read_text()
     # the CLI: export from JSON, read back through --gains, refuse what PX4 would not load
@@ -453,6 +453,8 @@ def test_px4_params_file_round_trip_and_bad_files(tmp_path, capsys):
         "MC_ROLL_P\t7.25\t9": ("MC_ROLL_P\t7.25\t6", "MC_ROLL_P has type 6"),
         "1\t1\tMPC_Z_P": ("1\t1\tMPC_Z_KP", "MPC_Z_KP is not a parameter"),
         "MPC_Z_P\t1.0\t9": ("MPC_Z_P\tabc\t9", "MPC_Z_P = 'abc' is not a number"),
+        "MPC_USE_HTE\t1\t6": ("MPC_USE_HTE\t1\t9", "MPC_USE_HTE has type 9"),
+        "HTE_THR_RANGE\t0.2\t9": ("HTE_THR_RANGE\t0.5\t9", "HTE_THR_RANGE = 0.5 is outside"),
     }
     for old, (new, message) in bad.items():
         assert old in text, old
@@ -469,3 +471,43 @@ def test_px4_params_file_round_trip_and_bad_files(tmp_path, capsys):
     save_gains(se3, SE3Gains())
     assert main(["export-params", "--gains", str(se3), "--out", str(tmp_path / "y.params")]) == 2
     assert "holds controller 'se3'" in capsys.readouterr().err
+
+
+def test_every_controller_takes_a_mass_estimator_and_px4_its_hover_thrust_estimate():
+    """se3 and lqr with our estimator, px4 with PX4's hover-thrust estimator (its default,
+    MPC_USE_HTE = 1) against the same without: the paper's large step (1.121 -> 2.5 kg,
+    ideal, hover) sinks each less with the estimate, which ends at the true mass; the gains
+    files keep the estimator."""
+    from agriuav_jax.flight import MassEstimatorParams
+
+    cfg = ag.SimConfig(T=14.0, save_every=50)
+    prof = ag.MassProfile(np.array([0.0, 6.0, 6.0, 14.0]), np.array([P.m_hat, P.m_hat, 2.5, 2.5]))
+    pairs = {
+        "se3": (SE3_I, dataclasses.replace(SE3_I, estimator=MassEstimatorParams())),
+        "lqr": (LQRGains(), LQRGains(estimator=MassEstimatorParams())),
+        "px4": (dataclasses.replace(Px4Gains(), MPC_USE_HTE=0), Px4Gains()),
+    }
+    for name, (fixed, adaptive) in pairs.items():
+        sink = {}
+        for label, g in (("fixed", fixed), ("adaptive", adaptive)):
+            sol = ag.simulate(P, g, prof, ag.Hover(), config=cfg)
+            sink[label] = float(np.max(np.abs(sol.state[:, 2] - sol.ref[:, 2])))
+        assert sink["adaptive"] < 0.5 * sink["fixed"], (name, sink)
+        bound = 0.05 if name != "px4" else 0.01  # PX4's estimate: within HTE_THR_RANGE
+        m_end = float(sol.mass_estimate[-1])
+        assert abs(m_end / 2.5 - 1) < bound or name == "px4", (name, m_end)
+        assert controller_of(load_gains(_saved(adaptive))).name == controller_of(adaptive).name
+    # PX4's estimate is bounded to MPC_THR_HOVER ± HTE_THR_RANGE: 2.5 kg is beyond it here
+    cap = (px4_mod.hover_thrust(Px4Gains(), P) + 0.2) * 4 * P.b * P.omega_max**2 / P.g
+    np.testing.assert_allclose(m_end, min(2.5, cap), rtol=0.02)
+
+
+def _saved(g):
+    import tempfile
+    from pathlib import Path
+
+    path = Path(tempfile.mkdtemp()) / "g.json"
+    save_gains(path, g)
+    back = load_gains(path)
+    assert jax.tree.structure(back) == jax.tree.structure(g)
+    return path

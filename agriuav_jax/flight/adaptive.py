@@ -25,10 +25,11 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import UAVParams
+from . import belief
 from . import mass_estimator as me
 from ._fields import check_keys
-from .base import Controller, MassMeasurement
-from .estimators import estimator_of, get_estimator
+from .base import Controller
+from .estimators import estimator_from_dict, estimator_of
 from .laws import position_control
 from .pdc_pid import PAPER, Setpoint, hover_setpoint, integrate_position
 
@@ -60,65 +61,50 @@ class AdaptiveState(NamedTuple):
     thrust_total: Array  # shape=(*batch), Σ U1 over them [N]
 
 
+def _belief(state: AdaptiveState) -> belief.Belief:
+    return belief.Belief(state.mass, state.thrust_sum, state.thrust_count, state.thrust_total)
+
+
+def _with(state: AdaptiveState, b: belief.Belief) -> AdaptiveState:
+    return state._replace(
+        mass=b.est,
+        thrust_sum=b.thrust_sum,
+        thrust_count=b.thrust_count,
+        thrust_total=b.thrust_total,
+    )
+
+
 def _init(gains: AdaptiveGains, uav: UAVParams, batch_shape, dtype) -> AdaptiveState:
     z3 = jnp.zeros((3,) + tuple(batch_shape), dtype)
-    z = jnp.zeros(batch_shape, dtype)
-    est = estimator_of(gains.estimator).init(gains.estimator, uav, batch_shape, dtype)
-    return AdaptiveState(z3, z3, est, z, z, z)
+    b = belief.init(gains.estimator, uav, batch_shape, dtype)
+    return AdaptiveState(z3, z3, *b)
 
 
 def _position(gains: AdaptiveGains, uav: UAVParams, cfg, state: AdaptiveState, inp, ref, dt):
-    estimator = estimator_of(gains.estimator)
-    count = jnp.maximum(state.thrust_count, 1.0)
-    meas = MassMeasurement(
-        f_z=inp.accel[2] + uav.g,
-        thrust_z=state.thrust_sum / count,
-        thrust=state.thrust_total / count,
-        vel=inp.vel,
-        valid=state.thrust_count > 0.0,
-    )
-    before = estimator.mass(gains.estimator, uav, state.mass)
-    est = estimator.update(gains.estimator, uav, state.mass, meas, dt)
-    mass = estimator.mass(gains.estimator, uav, est)
+    b, before, mass = belief.update(gains.estimator, uav, _belief(state), inp.accel, inp.vel, dt)
     # the integrator's thrust m̃ K_i ∫e kept continuous when m̃ moves
     integral = state.pos_integral * (before / mass)[None]
     u1, ang_ref = position_control(uav, cfg, gains.K_pid, inp.pos, inp.vel, ref, integral, mass)
     integral = integrate_position(cfg, integral, inp.pos - ref[0], dt)
-    zero = 0.0 * count
-    state = AdaptiveState(integral, state.att_integral, est, zero, zero, zero)
+    state = _with(state._replace(pos_integral=integral), b)
     return state, Setpoint(u1, ang_ref)
 
 
 def _attitude(gains: AdaptiveGains, uav, cfg, state: AdaptiveState, sp: Setpoint, inp, dt):
     """The paper's attitude loop, and the commanded thrust summed for the estimator."""
     state, wrench = PAPER.attitude(gains, uav, cfg, state, sp, inp, dt)
-    vertical = sp.thrust * jnp.cos(inp.ang[0]) * jnp.cos(inp.ang[1])
-    state = state._replace(
-        thrust_sum=state.thrust_sum + vertical,
-        thrust_count=state.thrust_count + 1.0,
-        thrust_total=state.thrust_total + sp.thrust,
-    )
-    return state, wrench
+    return _with(state, belief.record(_belief(state), sp.thrust, inp.ang)), wrench
 
 
 def _mass_belief(gains, uav, state: AdaptiveState) -> Array:
-    return estimator_of(gains.estimator).mass(gains.estimator, uav, state.mass)
+    return belief.mass(gains.estimator, uav, _belief(state))
 
 
 def _trim_guess(gains: AdaptiveGains, uav: UAVParams, mass, state: AdaptiveState, timing):
     """Just before a position update: the estimate at ``mass`` with its steady variance, the
     thrust sums of one position period of hover, no integral."""
-    dtype = state.pos_integral.dtype
-    n = float(timing.attitude_per_position)
-    weight = n * jnp.asarray(mass * uav.g, dtype) * jnp.ones_like(state.thrust_sum)
-    est = estimator_of(gains.estimator)
-    return state._replace(
-        pos_integral=jnp.zeros_like(state.pos_integral),
-        mass=est.trim(gains.estimator, uav, mass, state.mass, timing.position_period),
-        thrust_sum=weight,
-        thrust_count=n * jnp.ones_like(state.thrust_count),
-        thrust_total=weight,
-    )
+    b = belief.trim(gains.estimator, uav, mass, _belief(state), timing)
+    return _with(state._replace(pos_integral=jnp.zeros_like(state.pos_integral)), b)
 
 
 def _check(gains: AdaptiveGains, lead: tuple[int, ...]) -> None:
@@ -131,17 +117,12 @@ def _to_dict(gains: AdaptiveGains) -> dict:
     return {**PAPER.to_dict(gains), "estimator": est}
 
 
-def _estimator_from_dict(data, where: str):
-    kind = data.get("kind", "kalman") if isinstance(data, dict) else "kalman"
-    return get_estimator(kind, where).from_dict(data, where)
-
-
 def _from_dict(data: dict, where: str) -> AdaptiveGains:
     check_keys(data, {"K_pid", "K_ts", "estimator"}, where, "paper-adaptive")
     if "estimator" not in data:
         raise ValueError(f"{where}: missing field 'estimator' (the mass estimator's parameters)")
     paper = PAPER.from_dict({k: v for k, v in data.items() if k != "estimator"}, where)
-    return AdaptiveGains(paper.K_pid, paper.K_ts, _estimator_from_dict(data["estimator"], where))
+    return AdaptiveGains(paper.K_pid, paper.K_ts, estimator_from_dict(data["estimator"], where))
 
 
 PAPER_ADAPTIVE = Controller(

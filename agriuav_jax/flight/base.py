@@ -110,7 +110,9 @@ class Controller:
       from its weights, so the tuner moves the weights and the step does no synthesis;
       default the parameters unchanged. Called with batch-last parameters (trailing batch
       axes, as the state).
-    - ``needs_accel``: whether ``position`` reads ``PositionInput.accel``.
+    - ``needs_accel``: whether ``position`` reads ``PositionInput.accel``: a bool, or a
+      function of the parameters (a controller that reads it only with a mass estimator);
+      :meth:`reads_accel` answers for a parameter set.
     """
 
     name: str
@@ -128,8 +130,12 @@ class Controller:
     seed: Callable
     lead_shape: Callable
     prepare: Callable = lambda gains, uav, period: gains  # noqa: E731
-    needs_accel: bool = False
+    needs_accel: bool | Callable = False
     doc: str = ""
+
+    def reads_accel(self, gains) -> bool:
+        """Whether ``position`` reads the accelerometer with these parameters."""
+        return bool(self.needs_accel(gains) if callable(self.needs_accel) else self.needs_accel)
 
     def __repr__(self) -> str:
         return f"Controller({self.name!r})"

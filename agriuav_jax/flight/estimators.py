@@ -16,7 +16,7 @@ from .hover_thrust import ARDUPILOT, PX4
 from .mass_estimator import KALMAN
 from .oracle import ORACLE
 
-__all__ = ["ESTIMATORS", "estimator_of", "get_estimator"]
+__all__ = ["ESTIMATORS", "estimator_of", "get_estimator", "estimator_from_dict"]
 
 #: kind -> estimator.
 ESTIMATORS: dict[str, MassEstimator] = {e.kind: e for e in (KALMAN, PX4, ARDUPILOT, ORACLE)}
@@ -39,3 +39,9 @@ def estimator_of(params) -> MassEstimator:
         if type(params) is e.params_type:
             return e
     raise ValueError(f"{type(params).__name__} are the parameters of no mass estimator")
+
+
+def estimator_from_dict(data, where: str):
+    """The parameters of a gains file's ``estimator`` field (``kind`` default ``kalman``)."""
+    kind = data.get("kind", "kalman") if isinstance(data, dict) else "kalman"
+    return get_estimator(kind, where).from_dict(data, where)

@@ -77,10 +77,8 @@ def _px4_init(p: Px4Params, uav: UAVParams, batch_shape, dtype) -> Px4State:
 def _px4_update(p: Px4Params, uav: UAVParams, s: Px4State, m: MassMeasurement, dt) -> Px4State:
     g = uav.g
     t_max = max_thrust(uav)
-    h0 = uav.m_hat * g / t_max
     q = jnp.asarray(p.ht_noise, s.hover.dtype) ** 2
-    lo = jnp.clip(h0 - p.thr_range, 0.0, 0.8)
-    hi = jnp.clip(h0 + p.thr_range, 0.2, 0.9)
+    lo, hi = _px4_bounds(p, uav)
     u = m.thrust_z / t_max
     acc = m.f_z - g
     var = s.var + q * dt * dt  # predict
@@ -100,9 +98,38 @@ def _px4_update(p: Px4Params, uav: UAVParams, s: Px4State, m: MassMeasurement, d
     b = dt / (2.0 + dt)  # the 2 s noise learning
     dev = residual - res_lp
     acc_var = jnp.clip((1.0 - b) * s.acc_var + b * (dev * dev + H * H * var), 1.0, 400.0)
-    new = Px4State(hover, var, ratio_lp, res_lp, acc_var, s.clock + dt)
-    keep = s._replace(clock=s.clock + dt)
+    # the clock stops at the take-off time (all it decides): a hover is then a fixed point
+    clock = jnp.minimum(s.clock + dt, p.takeoff_time)
+    new = Px4State(hover, var, ratio_lp, res_lp, acc_var, clock)
+    keep = s._replace(clock=clock)
     return jax.tree.map(lambda x, y: jnp.where(m.valid, x, y), new, keep)
+
+
+def _px4_bounds(p: Px4Params, uav: UAVParams):
+    """The estimate's range ``MPC_THR_HOVER ± HTE_THR_RANGE`` (within PX4's [0, 0.8] and
+    [0.2, 0.9] for the lower and upper bound), normalised."""
+    h0 = uav.m_hat * uav.g / max_thrust(uav)
+    return jnp.clip(h0 - p.thr_range, 0.0, 0.8), jnp.clip(h0 + p.thr_range, 0.2, 0.9)
+
+
+def _px4_trim(p: Px4Params, uav: UAVParams, mass, s: Px4State, period) -> Px4State:
+    """After the take-off, the estimate at ``mass`` [kg] (within its range) with the steady
+    variance of a noiseless hover, the root of ``H² P² + H² Q P − Q R = 0`` (``Q =
+    HTE_HT_NOISE² Δ²``, ``R`` = 1 (m/s²)², the learnt noise's floor): the variance's own
+    dynamics near it are nearly a double root, which Newton's method would only halve."""
+    lo, hi = _px4_bounds(p, uav)
+    u = mass * uav.g / max_thrust(uav)
+    hover = jnp.clip(u, lo, hi)
+    H2 = (uav.g * u / (hover * hover)) ** 2
+    Q = jnp.asarray(p.ht_noise, s.hover.dtype) ** 2 * period * period
+    var = (-H2 * Q + jnp.sqrt(H2 * H2 * Q * Q + 4.0 * H2 * Q)) / (2.0 * H2)
+    one = jnp.ones_like(s.hover)
+    return s._replace(
+        hover=hover * one,
+        var=var * one,
+        acc_var=one,
+        clock=jnp.asarray(p.takeoff_time, s.clock.dtype) * jnp.ones_like(s.clock),
+    )
 
 
 def _px4_mass(p: Px4Params, uav: UAVParams, s: Px4State) -> Array:
@@ -146,7 +173,7 @@ def _ap_mass(p: ArduPilotParams, uav: UAVParams, s: ArduPilotState) -> Array:
     return s.hover * max_thrust(uav) / uav.g
 
 
-def _record(kind, cls, init, update, mass):
+def _record(kind, cls, init, update, mass, trim=None):
     names = [f.name for f in dataclasses.fields(cls)]
 
     def check(p, lead, prefix="estimator"):
@@ -162,8 +189,9 @@ def _record(kind, cls, init, update, mass):
         check=check,
         to_dict=lambda p: {"kind": kind, **{n: float(getattr(p, n)) for n in names}},
         from_dict=lambda d, where: cls(**read_fields(d, names, where, kind)),
+        **({} if trim is None else {"trim": trim}),
     )
 
 
-PX4 = _record("px4", Px4Params, _px4_init, _px4_update, _px4_mass)
+PX4 = _record("px4", Px4Params, _px4_init, _px4_update, _px4_mass, _px4_trim)
 ARDUPILOT = _record("ardupilot", ArduPilotParams, _ap_init, _ap_update, _ap_mass)

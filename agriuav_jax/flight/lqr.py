@@ -19,7 +19,8 @@ position and velocity), the integral and the feedforward are held; at each attit
 
     w = (m̂ ‖a_ref + g e3‖, 0, 0, 0) − K z,   Θ_ff the level-yaw attitude of a_ref + g e3
 
-(yaw error wrapped). **Seed** (Bryson's rule, 1 / the largest acceptable value²):
+(yaw error wrapped; with a mass estimator in ``estimator``, :mod:`~agriuav_jax.flight.belief`,
+its estimate replaces m̂ in the feedforward). **Seed** (Bryson's rule, 1 / the largest acceptable value²):
 0.2 m, 0.5 m/s, 0.1 rad, 0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
 """
 
@@ -36,6 +37,7 @@ from jax import Array
 from .. import _math
 from ..dynamics import mixer_inverse, state_derivative
 from ..params import UAVParams
+from . import belief
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
 from .laws import _wrap_angle
@@ -58,7 +60,9 @@ class LQRGains:
     - ``q_pos`` (3,) [1/m²], ``q_vel`` (3,) [s²/m²], ``q_att`` (3,) [1/rad²],
       ``q_rate`` (3,) [s²/rad²], ``q_int`` (3,) [1/(m s)²]: the state weights of x, y, z
       (roll, pitch, yaw);
-    - ``r`` (4,): the input weights of U1 [1/N²] and τx, τy, τz [1/(N m)²].
+    - ``r`` (4,): the input weights of U1 [1/N²] and τx, τy, τz [1/(N m)²];
+    - ``estimator``: a mass estimator's parameters, whose estimate replaces m̂ in the thrust
+      feedforward (``None``, default: m̂; the gain stays the one designed at m̂).
     """
 
     q_pos: Array = _bryson(0.2, 3)
@@ -69,18 +73,22 @@ class LQRGains:
     r: Array = dataclasses.field(
         default_factory=lambda: jnp.array([1 / 5.0**2, 1 / 0.5**2, 1 / 0.5**2, 1 / 0.5**2])
     )
+    estimator: object = None
 
 
 class Prepared(NamedTuple):
-    """What :func:`_prepare` hands the loops: the gain ``K`` (4, 15, *batch)."""
+    """What :func:`_prepare` hands the loops: the gain ``K`` (4, 15, *batch) and the mass
+    estimator's parameters (or None)."""
 
     K: Array
+    estimator: object = None
 
 
 class LQRState(NamedTuple):
     """The controller's state (batch last)."""
 
     pos_integral: Array  # shape=(3, *batch), ξ = ∫(p − p_ref) dt [m s], clamped
+    belief: object = None  # the mass estimator's (belief.Belief), or None
 
 
 class LQRSetpoint(NamedTuple):
@@ -180,23 +188,25 @@ def lqr_gain(gains: LQRGains, uav: UAVParams, period: float) -> Array:
 def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
     """``K`` (4, 15, *batch) from weights with trailing batch axes (or none)."""
     design = lambda g: lqr_gain(g, uav, period)  # noqa: E731
+    weights = dataclasses.replace(gains, estimator=None)
     for _ in jnp.shape(gains.q_pos)[1:]:
         design = jax.vmap(design, in_axes=1, out_axes=2)
-    return Prepared(design(gains))
+    return Prepared(design(weights), gains.estimator)
 
 
-def _feedforward(uav: UAVParams, a_ref: Array) -> tuple[Array, Array]:
-    """Thrust ``m̂ ‖a_ref + g e3‖`` (*batch) [N] and the level-yaw attitude (3, *batch) whose
+def _feedforward(uav: UAVParams, a_ref: Array, mass) -> tuple[Array, Array]:
+    """Thrust ``m ‖a_ref + g e3‖`` (*batch) [N] and the level-yaw attitude (3, *batch) whose
     thrust axis is along ``a_ref + g e3`` (``R e3 = (sθ cφ, −sφ, cθ cφ)`` at ψ = 0)."""
     f = a_ref.at[2].add(uav.g)
     norm = jnp.sqrt(jnp.sum(f * f, axis=0))
     phi = _math.atan2(-f[1], jnp.sqrt(f[0] ** 2 + f[2] ** 2))
     theta = _math.atan2(f[0], f[2])
-    return uav.m_hat * norm, jnp.stack([phi, theta, jnp.zeros_like(phi)])
+    return mass * norm, jnp.stack([phi, theta, jnp.zeros_like(phi)])
 
 
 def _init(gains, uav: UAVParams, batch_shape, dtype) -> LQRState:
-    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype))
+    b = belief.optional_init(gains.estimator, uav, batch_shape, dtype)
+    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype), b)
 
 
 def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> LQRSetpoint:
@@ -212,9 +222,13 @@ def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> LQRSetpoi
 def _position(gains: Prepared, uav: UAVParams, cfg, state: LQRState, inp, ref, dt):
     p_ref, v_ref, a_ref = ref
     e, ev = inp.pos - p_ref, inp.vel - v_ref
-    thrust, att = _feedforward(uav, jnp.broadcast_to(a_ref, e.shape))
+    mass = uav.m_hat
+    if gains.estimator is not None:
+        b, _, mass = belief.update(gains.estimator, uav, state.belief, inp.accel, inp.vel, dt)
+        state = state._replace(belief=b)
+    thrust, att = _feedforward(uav, jnp.broadcast_to(a_ref, e.shape), mass)
     sp = LQRSetpoint(jnp.concatenate([e, ev, state.pos_integral]), thrust, att)
-    return LQRState(integrate_position(cfg, state.pos_integral, e, dt)), sp
+    return state._replace(pos_integral=integrate_position(cfg, state.pos_integral, e, dt)), sp
 
 
 def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetpoint, inp, dt):
@@ -222,39 +236,50 @@ def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetp
     z = jnp.concatenate([sp.error[0:6], e_att, inp.rates, sp.error[6:9]])  # (15, *batch)
     K = gains.K
     u = -jnp.einsum("ij...,j...->i...", K, z) if K.ndim > 2 else -jnp.tensordot(K, z, 1)
-    return state, u.at[0].add(sp.thrust)
+    u = u.at[0].add(sp.thrust)
+    if state.belief is not None:
+        state = state._replace(belief=belief.record(state.belief, u[0], inp.ang))
+    return state, u
 
 
 def _mass_belief(gains, uav: UAVParams, state: LQRState) -> Array:
-    return jnp.full(state.pos_integral.shape[1:], uav.m_hat, state.pos_integral.dtype)
+    if state.belief is None:
+        return jnp.asarray(uav.m_hat)
+    return belief.mass(gains.estimator, uav, state.belief)
 
 
 def _trim_guess(gains: LQRGains, uav: UAVParams, mass, state: LQRState, timing):
     """The integral whose thrust carries ``mass`` [kg] (least squares on K's integral
     columns)."""
     period = timing.position_period / timing.attitude_per_position
-    K = lqr_gain(gains, uav, period)
-    need = jnp.stack([(mass - uav.m_hat) * uav.g, 0.0 * mass, 0.0 * mass, 0.0 * mass])
+    K = lqr_gain(dataclasses.replace(gains, estimator=None), uav, period)
+    believed = uav.m_hat
+    if gains.estimator is not None:  # the estimate at the mass: the feedforward carries it
+        state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
+        believed = mass
+    need = jnp.stack([(mass - believed) * uav.g, 0.0 * mass, 0.0 * mass, 0.0 * mass])
     xi = jnp.linalg.lstsq(-K[:, 12:15], need.astype(K.dtype))[0]
-    return LQRState(xi.astype(state.pos_integral.dtype))
+    return state._replace(pos_integral=xi.astype(state.pos_integral.dtype))
 
 
 def _check(gains: LQRGains, lead: tuple[int, ...]) -> None:
     for name, n in _FIELDS.items():
         check_shape(name, getattr(gains, name), lead + (n,))
+    belief.check_estimator(gains.estimator, lead)
 
 
 def _to_dict(gains: LQRGains) -> dict:
-    return {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
+    out = {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
+    return {**out, **belief.estimator_dict(gains.estimator)}
 
 
 def _from_dict(data: dict, where: str) -> LQRGains:
-    check_keys(data, set(_FIELDS), where, "lqr")
+    check_keys(data, set(_FIELDS) | {"estimator"}, where, "lqr")
     values = {n: array_field(data, n, (k,), where) for n, k in _FIELDS.items()}
     for n, v in values.items():
         if np.any(v <= 0.0):
             raise ValueError(f"{where}: field {n!r} must be > 0 (an LQR weight), got {v}")
-    return LQRGains(**values)
+    return LQRGains(**values, estimator=belief.estimator_field(data, where))
 
 
 LQR = Controller(
@@ -273,5 +298,6 @@ LQR = Controller(
     seed=lambda lmi: LQRGains(),
     lead_shape=lambda gains: tuple(jnp.shape(gains.q_pos)[:-1]),
     prepare=_prepare,
+    needs_accel=lambda gains: gains.estimator is not None,
     doc="discrete LQR with integral action on the hover linearisation (python-control dlqr)",
 )

@@ -56,8 +56,10 @@ from jax import Array
 from .. import _math
 from ..dynamics import euler_from_matrix, quat_from_euler
 from ..params import UAVParams
+from . import belief
 from ._fields import check_keys
 from .base import Controller
+from .hover_thrust import Px4Params
 
 __all__ = ["Px4Gains", "Px4State", "Px4Setpoint", "PX4_CASCADE", "PX4_RANGES", "GAIN_NAMES"]
 
@@ -109,7 +111,26 @@ PX4_RANGES: dict[str, tuple[float | None, float | None]] = {
     "MC_PR_INT_LIM": (0.0, None),
     "MC_YR_INT_LIM": (0.0, None),
     "IMU_DGYRO_CUTOFF": (0.0, 1000.0),
+    # PX4's hover-thrust estimator (mc_hover_thrust_estimator) and its use
+    "MPC_USE_HTE": (0, 1),
+    "HTE_HT_NOISE": (0.0001, 1.0),
+    "HTE_ACC_GATE": (1.0, 10.0),
+    "HTE_HT_ERR_INIT": (0.0, 1.0),
+    "HTE_THR_RANGE": (0.01, 0.4),
+    "MPC_TKO_RAMP_T": (0.0, 5.0),
 }
+
+#: The hover-thrust estimator's parameters: PX4's name -> our Px4Params field.
+HTE_FIELDS = {
+    "HTE_HT_NOISE": "ht_noise",
+    "HTE_ACC_GATE": "acc_gate",
+    "HTE_HT_ERR_INIT": "ht_err_init",
+    "HTE_THR_RANGE": "thr_range",
+    "MPC_TKO_RAMP_T": "takeoff_time",
+}
+
+#: The integer parameters (MAVLink type INT32); every other one is REAL32.
+INT_PARAMS = ("MPC_USE_HTE",)
 
 #: The tuned parameters (pytree leaves); the others are static settings.
 GAIN_NAMES = tuple(list(PX4_RANGES)[:20])
@@ -126,7 +147,10 @@ def _static(default):
 class Px4Gains:
     """PX4's parameters, by PX4's names and in PX4's units (v1.15 defaults): gains [1/s,
     1/s², normalised torque per rad/s ...] as leaves; limits and filters as static
-    settings. ``MPC_THR_HOVER`` ``None``: this airframe's ``m̂ g / T_max``."""
+    settings. ``MPC_THR_HOVER`` ``None``: this airframe's ``m̂ g / T_max``.
+    ``MPC_USE_HTE`` 1 (PX4's default): the hover thrust is PX4's hover-thrust estimate
+    (:mod:`~agriuav_jax.flight.hover_thrust`, parameters ``estimator``: ``HTE_*``,
+    ``MPC_TKO_RAMP_T``), 0: ``MPC_THR_HOVER``."""
 
     MPC_XY_P: Array = 0.95
     MPC_Z_P: Array = 1.0
@@ -171,6 +195,8 @@ class Px4Gains:
     MC_PR_INT_LIM: float = _static(0.3)
     MC_YR_INT_LIM: float = _static(0.3)
     IMU_DGYRO_CUTOFF: float = _static(30.0)
+    MPC_USE_HTE: int = _static(1)
+    estimator: Px4Params = dataclasses.field(default_factory=Px4Params)
 
 
 class Px4State(NamedTuple):
@@ -181,6 +207,7 @@ class Px4State(NamedTuple):
     rate_int: Array  # shape=(3, *batch), rate integrals [normalised torque]
     rate_prev: Array  # shape=(3, *batch), the rates of the last attitude update [rad/s]
     dgyro: Array  # shape=(2, 3, *batch), the Butterworth filter's delay elements [rad/s²]
+    belief: object = None  # the hover-thrust estimator's (belief.Belief), with MPC_USE_HTE
 
 
 class Px4Setpoint(NamedTuple):
@@ -257,9 +284,14 @@ def hover_thrust(gains: Px4Gains, uav: UAVParams) -> float:
     return uav.m_hat * uav.g / (4.0 * uav.b * uav.omega_max**2)
 
 
+def _estimator(gains: Px4Gains):
+    return gains.estimator if gains.MPC_USE_HTE else None
+
+
 def _init(gains: Px4Gains, uav: UAVParams, batch_shape, dtype) -> Px4State:
     z = jnp.zeros((3,) + tuple(batch_shape), dtype)
-    return Px4State(z, z, z, z, jnp.zeros((2, 3) + tuple(batch_shape), dtype))
+    b = belief.optional_init(_estimator(gains), uav, batch_shape, dtype)
+    return Px4State(z, z, z, z, jnp.zeros((2, 3) + tuple(batch_shape), dtype), b)
 
 
 def _attitude_setpoint(thrust_vec: Array) -> tuple[Array, Array]:
@@ -277,7 +309,12 @@ def _attitude_setpoint(thrust_vec: Array) -> tuple[Array, Array]:
 def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, dt):
     p_ref, v_ref, a_ref = ref
     pos, vel = inp.pos, inp.vel
-    ht = hover_thrust(gains, uav)
+    ht, vel_int = hover_thrust(gains, uav), state.vel_int
+    if gains.MPC_USE_HTE:  # the estimate's hover thrust; the integral's thrust kept continuous
+        b, before, mass = belief.update(gains.estimator, uav, state.belief, inp.accel, vel, dt)
+        ht = mass * uav.g / (4.0 * uav.b * uav.omega_max**2)
+        vel_int = vel_int * (before / mass)[None]
+        state = state._replace(belief=b)
     # position P -> velocity setpoint, limited
     p_gain = _vec3(gains.MPC_XY_P, gains.MPC_XY_P, gains.MPC_Z_P, vel)
     v_sp = v_ref + p_gain * (p_ref - pos)
@@ -294,7 +331,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     kp = _vec3(gains.MPC_XY_VEL_P_ACC, gains.MPC_XY_VEL_P_ACC, gains.MPC_Z_VEL_P_ACC, vel)
     ki = _vec3(gains.MPC_XY_VEL_I_ACC, gains.MPC_XY_VEL_I_ACC, gains.MPC_Z_VEL_I_ACC, vel)
     kd = _vec3(gains.MPC_XY_VEL_D_ACC, gains.MPC_XY_VEL_D_ACC, gains.MPC_Z_VEL_D_ACC, vel)
-    vel_int = state.vel_int.at[2].set(jnp.clip(state.vel_int[2], -_G, _G))
+    vel_int = vel_int.at[2].set(jnp.clip(vel_int[2], -_G, _G))
     a_sp = a_ref + kp * e_v + vel_int - kd * veld
     # acceleration -> thrust vector (normalised), tilt-limited
     body = _normalize(jnp.stack([a_sp[0], a_sp[1], jnp.full_like(a_sp[2], _G)]))
@@ -324,7 +361,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     scale = jnp.minimum(1.0, t_xy_max / t_xy)
     thr = jnp.stack([thr[0] * scale, thr[1] * scale, t_z])
     # tracking anti-windup on the horizontal integral (Rundqwist 1990, PX4's gain 2 / P)
-    produced = thr[0:2] * (_G / ht)
+    produced = thr[0:2] * jnp.broadcast_to(_G / ht, thr.shape[1:])[None]
     want = a_sp[0:2]
     saturated = jnp.sum(want * want, axis=0) > jnp.sum(produced * produced, axis=0)
     arw = 2.0 / _col(gains.MPC_XY_VEL_P_ACC, vel)[None]
@@ -438,6 +475,8 @@ def _attitude(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, sp: Px4Setp
     )
     wrench = jnp.concatenate([(sp.thrust * 4.0 * t_r)[None], torque_n * scale])
     state = state._replace(rate_int=rate_int, rate_prev=w, dgyro=dgyro)
+    if state.belief is not None:
+        state = state._replace(belief=belief.record(state.belief, wrench[0], inp.ang))
     return state, wrench
 
 
@@ -450,13 +489,19 @@ def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Px4Setpoi
 
 
 def _mass_belief(gains, uav: UAVParams, state: Px4State) -> Array:
-    return jnp.asarray(uav.m_hat)
+    """The mass its hover thrust means: ``h T_max / g`` (the estimate's with MPC_USE_HTE)."""
+    if state.belief is None:
+        return jnp.asarray(hover_thrust(gains, uav) * 4.0 * uav.b * uav.omega_max**2 / uav.g)
+    return belief.mass(gains.estimator, uav, state.belief)
 
 
 def _trim_guess(gains: Px4Gains, uav: UAVParams, mass, state: Px4State, timing):
     """The vertical velocity integral whose thrust carries ``mass`` [kg] (at most 1 g, PX4's
     clamp: beyond ``2 h T_max / g`` the loop holds height only with a position error)."""
     ht = hover_thrust(gains, uav)
+    if gains.MPC_USE_HTE:  # the estimate at the mass: nothing left for the integral
+        state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
+        ht = mass * uav.g / (4.0 * uav.b * uav.omega_max**2)
     need = _G * (mass * uav.g / (4.0 * uav.b * uav.omega_max**2 * ht) - 1.0)
     vz = jnp.clip(jnp.asarray(need, state.vel_int.dtype), -_G, _G)
     return state._replace(vel_int=state.vel_int.at[2].set(vz))
@@ -480,32 +525,45 @@ def check_range(name: str, value: float, where: str) -> None:
         raise ValueError(f"{where}: {name} = {value!r} is outside PX4's range {rng}")
 
 
+def _value(gains: Px4Gains, name: str):
+    if name in HTE_FIELDS:
+        return float(np.asarray(getattr(gains.estimator, HTE_FIELDS[name])))
+    if name in INT_PARAMS:
+        return int(getattr(gains, name))
+    v = getattr(gains, name)
+    return None if v is None else float(np.asarray(v))
+
+
 def resolved(gains: Px4Gains, uav: UAVParams = UAVParams()) -> dict[str, float]:
     """Every parameter's value (the hover thrust resolved for ``uav``), PX4's names."""
-    out = {n: float(np.asarray(getattr(gains, n))) for n in PX4_RANGES if n != "MPC_THR_HOVER"}
+    out = {n: _value(gains, n) for n in PX4_RANGES if n != "MPC_THR_HOVER"}
     return {**out, "MPC_THR_HOVER": float(hover_thrust(gains, uav))}
 
 
 def _to_dict(gains: Px4Gains) -> dict:
     # MPC_THR_HOVER left out when it is this airframe's (None: m̂ g / T_max)
-    return {
-        n: float(np.asarray(getattr(gains, n))) for n in PX4_RANGES if getattr(gains, n) is not None
-    }
+    values = {n: _value(gains, n) for n in PX4_RANGES}
+    return {n: v for n, v in values.items() if v is not None}
 
 
 def from_values(data: dict, where: str) -> Px4Gains:
     """Parameters from PX4's names (a gains file's fields or a .params file's rows): every
     name known, every value finite and in PX4's range; absent ones take the defaults."""
     check_keys(data, set(PX4_RANGES), where, "px4")
-    values = {}
+    values, hte = {}, {}
     for name, v in data.items():
         try:
             v = float(v)
         except (TypeError, ValueError):
             raise ValueError(f"{where}: {name} must be a number, got {v!r}") from None
         check_range(name, v, where)
-        values[name] = v
-    return Px4Gains(**values)
+        if name in INT_PARAMS:
+            if v != int(v):
+                raise ValueError(f"{where}: {name} must be an integer, got {v!r}")
+            v = int(v)
+        (hte if name in HTE_FIELDS else values)[name] = v
+    est = Px4Params(**{HTE_FIELDS[n]: v for n, v in hte.items()})
+    return Px4Gains(**values, estimator=est)
 
 
 PX4_CASCADE = Controller(

@@ -20,7 +20,8 @@ v3.0.0: ``kp_pos = (6.5, 6.5, 15)``, ``kd_pos = (4, 4, 9)``, ``kp_att = 310``,
 ``kd_att = 57``) and no integral. The integral exists only where the parameters have
 ``ki_pos`` (a 3-vector, ``None`` = none): without it a heavier vehicle hovers below the
 reference (``e_z = −g (m/m̂ − 1) / k_p,z``) and the closed loop has no integrator state,
-whose neutral mode would otherwise leave the linearisation without a trim.
+whose neutral mode would otherwise leave the linearisation without a trim. With a mass
+estimator in ``estimator`` (:mod:`~agriuav_jax.flight.belief`) its estimate replaces m̂.
 ``tests/test_controller_family.py`` checks the thrust and moment against RotorPy's
 ``SE3Control.update`` to 1e-9.
 """
@@ -37,6 +38,7 @@ from jax import Array
 
 from ..dynamics import euler_from_matrix, rotation_matrix
 from ..params import UAVParams
+from . import belief
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
 from .pdc_pid import integrate_position
@@ -54,7 +56,9 @@ class SE3Gains:
     - ``kp_pos`` [1/s²], ``kd_pos`` [1/s]: position and velocity gains of the desired
       acceleration (multiplied by m̂ for the force); ``ki_pos`` [1/s³] the integral gain, or
       ``None`` (default, RotorPy's controller): no integral;
-    - ``kp_att`` [1/s²], ``kd_att`` [1/s]: attitude and rate gains (multiplied by J).
+    - ``kp_att`` [1/s²], ``kd_att`` [1/s]: attitude and rate gains (multiplied by J);
+    - ``estimator``: a mass estimator's parameters (:mod:`~agriuav_jax.flight.estimators`),
+      whose estimate replaces m̂ in ``F_des`` (``None``, default: m̂).
     """
 
     kp_pos: Array = dataclasses.field(default_factory=lambda: jnp.array([6.5, 6.5, 15.0]))
@@ -62,12 +66,14 @@ class SE3Gains:
     ki_pos: Array | None = None
     kp_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 310.0))
     kd_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 57.0))
+    estimator: object = None
 
 
 class SE3State(NamedTuple):
     """The controller's state (batch last)."""
 
     pos_integral: Array | None  # shape=(3, *batch), ∫(p − p_ref) dt [m s], clamped (or None)
+    belief: belief.Belief | None = None  # the mass estimator's (or None)
 
 
 class SE3Setpoint(NamedTuple):
@@ -111,9 +117,10 @@ def attitude_error(R_des: Array, R: Array) -> Array:
 
 
 def _init(gains: SE3Gains, uav: UAVParams, batch_shape, dtype) -> SE3State:
+    b = belief.optional_init(gains.estimator, uav, batch_shape, dtype)
     if gains.ki_pos is None:
-        return SE3State(None)
-    return SE3State(jnp.zeros((3,) + tuple(batch_shape), dtype))
+        return SE3State(None, b)
+    return SE3State(jnp.zeros((3,) + tuple(batch_shape), dtype), b)
 
 
 def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> SE3Setpoint:
@@ -129,11 +136,17 @@ def _position(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, inp, ref, d
     nb = inp.pos.ndim - 1
     e, ev = inp.pos - p_ref, inp.vel - v_ref
     g_e3 = jnp.zeros_like(a_ref).at[2].set(uav.g)
+    mass, integral = uav.m_hat, state.pos_integral
+    if gains.estimator is not None:
+        b, before, mass = belief.update(gains.estimator, uav, state.belief, inp.accel, inp.vel, dt)
+        if integral is not None:  # the integral's force m̃ k_i ∫e kept continuous
+            integral = integral * (before / mass)[None]
+        state = state._replace(belief=b)
     acc = -_col(gains.kp_pos, nb) * e - _col(gains.kd_pos, nb) * ev + a_ref + g_e3
     if gains.ki_pos is not None:
-        acc = acc - _col(gains.ki_pos, nb) * state.pos_integral
-        state = SE3State(integrate_position(cfg, state.pos_integral, e, dt))
-    force = uav.m_hat * acc
+        acc = acc - _col(gains.ki_pos, nb) * integral
+        state = state._replace(pos_integral=integrate_position(cfg, integral, e, dt))
+    force = mass * acc
     yaw = jnp.zeros(force.shape[1:], force.dtype)  # ψ_ref = 0 (SPEC §5)
     return state, SE3Setpoint(force, desired_attitude(force, yaw))
 
@@ -155,21 +168,31 @@ def _attitude(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, sp: SE3Setp
     e_w = w  # ψ̇_d = 0
     J = _inertia(uav, w)
     tau = J * (-_col(gains.kp_att, nb) * e_R - _col(gains.kd_att, nb) * e_w) + _cross(w, J * w)
+    if state.belief is not None:
+        state = state._replace(belief=belief.record(state.belief, u1, inp.ang))
     return state, jnp.concatenate([u1[None], tau])
 
 
 def _mass_belief(gains, uav: UAVParams, state: SE3State) -> Array:
-    return jnp.asarray(uav.m_hat)
+    if state.belief is None:
+        return jnp.asarray(uav.m_hat)
+    return belief.mass(gains.estimator, uav, state.belief)
 
 
 def _trim_guess(gains: SE3Gains, uav: UAVParams, mass, state: SE3State, timing):
     """The integral that carries the weight of ``mass`` [kg] (``k_i,z ∫e_z = −g (m/m̂ − 1)``)."""
+    believed = uav.m_hat
+    if gains.estimator is not None:  # the estimate at the mass: nothing left to integrate
+        state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
+        believed = mass
     if gains.ki_pos is None:
         return state
     ki = jnp.asarray(gains.ki_pos)[2]
-    need = -uav.g * (mass / uav.m_hat - 1.0)
+    need = -uav.g * (mass / believed - 1.0)
     iz = jnp.where(ki > 0.0, need / jnp.where(ki > 0.0, ki, 1.0), 0.0)
-    return SE3State(state.pos_integral.at[2].set(iz.astype(state.pos_integral.dtype)))
+    return state._replace(
+        pos_integral=state.pos_integral.at[2].set(iz.astype(state.pos_integral.dtype))
+    )
 
 
 def _present(gains: SE3Gains) -> tuple[str, ...]:
@@ -179,20 +202,22 @@ def _present(gains: SE3Gains) -> tuple[str, ...]:
 def _check(gains: SE3Gains, lead: tuple[int, ...]) -> None:
     for name in _present(gains):
         check_shape(name, getattr(gains, name), lead + (3,))
+    belief.check_estimator(gains.estimator, lead)
 
 
 def _to_dict(gains: SE3Gains) -> dict:
-    return {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _present(gains)}
+    out = {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _present(gains)}
+    return {**out, **belief.estimator_dict(gains.estimator)}
 
 
 def _from_dict(data: dict, where: str) -> SE3Gains:
-    check_keys(data, set(_FIELDS), where, "se3")
+    check_keys(data, set(_FIELDS) | {"estimator"}, where, "se3")
     names = [n for n in _FIELDS if n != "ki_pos" or data.get("ki_pos") is not None]
     values = {n: array_field(data, n, (3,), where) for n in names}
     for n, v in values.items():
         if np.any(v < 0.0):
             raise ValueError(f"{where}: field {n!r} must be >= 0 (a gain per axis), got {v}")
-    return SE3Gains(**values)
+    return SE3Gains(**values, estimator=belief.estimator_field(data, where))
 
 
 SE3 = Controller(
@@ -210,5 +235,6 @@ SE3 = Controller(
     from_dict=_from_dict,
     seed=lambda lmi: SE3Gains(),
     lead_shape=lambda gains: tuple(jnp.shape(gains.kp_pos)[:-1]),
+    needs_accel=lambda gains: gains.estimator is not None,
     doc="geometric tracking on SE(3) (Lee, Leok and McClamroch 2010; RotorPy's SE3Control)",
 )

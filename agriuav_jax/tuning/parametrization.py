@@ -52,10 +52,12 @@ class GainParametrization:
         """The parametrization of ``mode`` for the seed ``seed`` (its layout under "log");
         ``ValueError`` when the mode does not fit the seed's controller."""
         if mode == "log":
+            # the numeric leaves (not the static settings, not a nested estimator)
             fields = [
-                (f.name, int(jnp.size(getattr(seed, f.name))))
+                (f.name, int(np.size(getattr(seed, f.name))))
                 for f in dataclasses.fields(seed)
-                if isinstance(getattr(seed, f.name), jax.Array | np.ndarray)
+                if not f.metadata.get("static")
+                and isinstance(getattr(seed, f.name), jax.Array | np.ndarray | float | int)
             ]
             return cls(mode, *args, layout=tuple(fields), **kwargs)
         if not hasattr(seed, "K_pid"):

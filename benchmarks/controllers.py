@@ -1,0 +1,136 @@
+"""The controllers side by side in one harness (issue 20 §6), under ``field``: every
+registered controller at its default (seed) parameters, or at the gains files given.
+
+Columns: held-out mean and p95 z-RMSE and xyz-RMSE on ``--n`` mixed histories (seed
+``--seed``, helix, T = ``--T``), the diverged rate; the largest sink (max |e_z|) on the
+paper's large step (1.121 → 2.5 kg at 10 s) and on a full-tank take-off (3.0 kg), hovering;
+the certificate over [``--mass-lo``, ``--mass-hi``] (``--masses`` points): certified, the
+slowest decay rate and the smallest disk gain margin; the mean rotor effort of the
+Monte-Carlo; vehicle-steps/s of the field rollouts (best of 3, one process).
+
+Writes the ``controllers-seed`` block of ``docs/controllers.md`` (``--tuned`` files: the
+``controllers-tuned`` block)::
+
+    python benchmarks/controllers.py --n 1024 --seed 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import agriuav_jax as ag  # noqa: E402
+from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.flight import CONTROLLERS, controller_of  # noqa: E402
+from agriuav_jax.io import load_gains  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docblock import write_block  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+P = ag.UAVParams()
+
+
+def _sink(gains, prof, cond, T) -> float:
+    sol = ag.simulate(P, gains, prof, ag.Hover(), config=ag.SimConfig(T=T), conditions=cond)
+    return float(np.max(np.abs(np.asarray(sol.state[:, 2] - sol.ref[:, 2]))))
+
+
+def _throughput(gains, cond, batch=256, T=2.0) -> float:
+    profs, _ = mc.sample_profiles("mixed", batch, 0, T=T)
+    cfg = ag.SimConfig(T=T, save_every=100)
+    best = np.inf
+    for _ in range(4):  # the first compiles
+        t0 = time.perf_counter()
+        sol = ag.simulate_batch(P, gains, profs, ag.Helix(), config=cfg, conditions=cond)
+        jax.block_until_ready(sol.metrics.rmse)
+        best = min(best, time.perf_counter() - t0)
+    return batch * cfg.n_steps / best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=1024, help="held-out mixed histories")
+    ap.add_argument("--seed", type=int, default=1, help="their seed")
+    ap.add_argument("--T", type=float, default=50.0, help="horizon of every rollout [s]")
+    ap.add_argument("--masses", type=int, default=9, help="certificate grid points")
+    ap.add_argument("--mass-lo", type=float, default=1.0089, help="certificate range [kg]")
+    ap.add_argument("--mass-hi", type=float, default=3.0, help="certificate range [kg]")
+    ap.add_argument("--tuned", type=Path, nargs="*", default=None, help="gains files instead")
+    ap.add_argument("--no-doc", action="store_true", help="print only")
+    args = ap.parse_args()
+
+    from agriuav_jax import synthesize
+    from agriuav_jax.analysis.certify import certify
+
+    field = ag.load_conditions("field")
+    lmi, _ = synthesize()
+    if args.tuned:
+        sets = {f"{controller_of(g).name} ({p})": g for p in args.tuned for g in [load_gains(p)]}
+        block = "controllers-tuned"
+    else:
+        sets = {name: c.seed(lmi) for name, c in CONTROLLERS.items()}
+        block = "controllers-seed"
+    T = args.T
+    large = ag.MassProfile(np.array([0.0, 10.0, 10.0, T]), np.array([P.m_hat, P.m_hat, 2.5, 2.5]))
+    tank = ag.MassProfile(np.array([0.0, T]), np.array([3.0, 3.0]))
+    profs, _ = mc.sample_profiles("mixed", args.n, args.seed, T=T)
+    mcfg = ag.SimConfig(T=T, save_every=100)
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
+        f"{jax.__version__}, float64, under `field`. Command: `python benchmarks/controllers.py "
+        f"--n {args.n} --seed {args.seed}"
+        + (" --tuned " + " ".join(str(p) for p in args.tuned) if args.tuned else "")
+        + "`.\n",
+        f"Monte-Carlo: {args.n} mixed histories (seed {args.seed}), helix, T = {T:g} s. Sinks: "
+        f"hover, T = {T:g} s. Certificate: {args.masses} masses over [{args.mass_lo:g}, "
+        f"{args.mass_hi:g}] kg, `agriuav certify` requirements (decay ≥ 0.1 /s, 6 dB).\n",
+        "| controller | mean z-RMSE [m] | p95 z-RMSE [m] | mean xyz-RMSE [m] | diverged "
+        "| large-step sink [m] | full-tank sink [m] | certified | min decay [1/s] "
+        "| min disk margin [dB] | mean effort | vehicle-steps/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines))
+    for name, g in sets.items():
+        t0 = time.perf_counter()
+        res = mc.run(g, profs, ag.Helix(), config=mcfg, conditions=field)
+        z = np.asarray(res.metrics.rmse[:, 2])
+        xyz = np.asarray(res.metrics.rmse_xyz)
+        div = np.asarray(res.metrics.diverged)
+        eff = np.asarray(res.metrics.mean_control_effort)
+        ok = ~div
+        s_large, s_tank = _sink(g, large, field, T), _sink(g, tank, field, T)
+        rep = certify(g, conditions=field, mass_range=(args.mass_lo, args.mass_hi),
+                      n_masses=args.masses)  # fmt: skip
+        decay = float(np.min(rep["decay_rate"]))
+        disks = [d for d in rep["disk_gain_margin_db"] if d is not None]
+        disk = f"{min(disks):.2f}" if len(disks) == len(rep["masses"]) else "unstable"
+        rate = _throughput(g, field)
+        row = (
+            f"| {name} | {z[ok].mean():.4f} | {np.percentile(z[ok], 95):.4f} | "
+            f"{xyz[ok].mean():.4f} | {div.mean():.1%} | {s_large:.3f} | {s_tank:.3f} | "
+            f"{'yes' if rep['certified'] else 'no'} | {decay:.3f} | {disk} | "
+            f"{eff[ok].mean():.4f} | {rate:.3g} |"
+        )
+        print(row, f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        lines.append(row)
+    lines.append("")
+    if not args.no_doc:
+        title = "## Measured: the controllers side by side"
+        write_block(ROOT / "docs" / "controllers.md", block, "\n".join(lines) + "\n", title)
+        print(f"wrote the {block} block of docs/controllers.md")
+
+
+if __name__ == "__main__":
+    main()
