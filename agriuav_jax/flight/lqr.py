@@ -19,9 +19,10 @@ position and velocity), the integral and the feedforward are held; at each attit
 
     w = (m̂ ‖a_ref + g e3‖, 0, 0, 0) − K z,   Θ_ff the level-yaw attitude of a_ref + g e3
 
-(yaw error wrapped; with a mass estimator in ``estimator``, :mod:`~agriuav_jax.flight.belief`,
-its estimate replaces m̂ in the feedforward). **Seed** (Bryson's rule, 1 / the largest acceptable value²):
-0.2 m, 0.5 m/s, 0.1 rad, 0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
+(yaw error wrapped; with a mass estimator in ``estimator``,
+:mod:`~agriuav_jax.flight.belief`, its estimate replaces m̂ in the feedforward).
+**Seed** (Bryson's rule, 1 / the largest acceptable value²): 0.2 m, 0.5 m/s, 0.1 rad,
+0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
 """
 
 from __future__ import annotations
