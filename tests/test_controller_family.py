@@ -15,7 +15,14 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import linearize as lin
 from agriuav_jax.cli import main
-from agriuav_jax.flight import CONTROLLERS, LQRGains, Px4Gains, SE3Gains, controller_of
+from agriuav_jax.flight import (
+    CONTROLLERS,
+    IndiGains,
+    LQRGains,
+    Px4Gains,
+    SE3Gains,
+    controller_of,
+)
 from agriuav_jax.flight import lqr as lqr_mod
 from agriuav_jax.flight import px4 as px4_mod
 from agriuav_jax.flight.base import AttitudeInput, PositionInput
@@ -24,11 +31,24 @@ from agriuav_jax.io import load_gains, save_gains
 
 P = ag.UAVParams()
 SE3_I = dataclasses.replace(SE3Gains(), ki_pos=jnp.array([0.5, 0.5, 2.0]))
-FAMILY = {"se3": SE3Gains(), "se3+ki": SE3_I, "lqr": LQRGains(), "px4": Px4Gains()}
+FAMILY = {
+    "se3": SE3Gains(),
+    "se3+ki": SE3_I,
+    "lqr": LQRGains(),
+    "px4": Px4Gains(),
+    "indi": IndiGains(),
+}
 
 
 def _with_scale(gains, s):
     """Every gain (se3) or every state weight (lqr) times exp(s)."""
+    if isinstance(gains, IndiGains):
+        return dataclasses.replace(
+            gains,
+            k_pos=gains.k_pos * jnp.exp(s[0]),
+            k_vel=gains.k_vel * jnp.exp(s[1]),
+            k_att=gains.k_att * jnp.exp(s[2]),
+        )
     if isinstance(gains, Px4Gains):
         return dataclasses.replace(
             gains,
@@ -247,7 +267,7 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
             assert float(lin.decay_rate(g, m, loop)) > 0.0
 
 
-@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4"])
+@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4", "indi"])
 def test_gradient_of_a_rollout_against_central_differences(name):
     cfg = ag.SimConfig(T=0.4, save_every=20)
     prof = ag.MassProfile(np.array([0.0, 0.1, 0.4]), np.array([P.m_hat, P.m_hat, 1.3]))
@@ -264,7 +284,7 @@ def test_gradient_of_a_rollout_against_central_differences(name):
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4"])
+@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4", "indi"])
 def test_jit_equals_eager_and_vmap_equals_a_loop(name):
     from agriuav_jax.simulate import _rollout, initial_state
 
@@ -316,6 +336,8 @@ def test_gains_file_round_trip(tmp_path, name):
         ("lqr", lambda d: d.update(q_int=[1.0, 1.0]), "field 'q_int' must have shape"),
         ("lqr", lambda d: d.update(K=[[0.0]]), "field 'K' is not a parameter"),
         ("px4", lambda d: d.update(MPC_XY_P=2.5), "MPC_XY_P = 2.5 is outside PX4's range"),
+        ("indi", lambda d: d.update(effectiveness=[1.0, 0.0, 1.0]), "'effectiveness' must be > 0"),
+        ("indi", lambda d: d.update(cutoff=-5.0), "field 'cutoff' must be in"),
         ("px4", lambda d: d.update(MC_ROLL_P="x"), "MC_ROLL_P must be a number"),
         ("px4", lambda d: d.update(MPC_XY_KP=1.0), "field 'MPC_XY_KP' is not a parameter"),
     ],
@@ -335,7 +357,7 @@ def test_bad_gains_files_exit_2_naming_the_field(tmp_path, capsys, name, edit, m
 
 
 def test_cli_runs_each_controller_from_its_seed(tmp_path):
-    for name in ("se3", "lqr", "px4"):
+    for name in ("se3", "lqr", "px4", "indi"):
         out = tmp_path / name
         args = ["simulate", "--scenario", "large-step", "--T", "0.2", "--controller", name]
         assert main(args + ["--out", str(out)]) == 0
@@ -511,3 +533,35 @@ def _saved(g):
     back = load_gains(path)
     assert jax.tree.structure(back) == jax.tree.structure(g)
     return path
+
+
+def test_butterworth_is_unit_at_dc_and_half_power_at_its_cutoff():
+    """The flight filters' second-order Butterworth (PX4's LowPassFilter2p): the frequency
+    response of the coefficients is 1 at DC and 1/√2 at the cut-off (pre-warped bilinear
+    transform), and a settled state passes a constant through unchanged."""
+    from agriuav_jax.flight import filters
+
+    for fc, dt in ((30.0, 1e-3), (5.0, 0.02), (20.0, 2e-3)):
+        b0, b1, b2, a1, a2 = filters.butterworth2(fc, dt)
+        for f, want in ((0.0, 1.0), (fc, 1 / np.sqrt(2))):
+            z = np.exp(-1j * 2 * np.pi * f * dt)
+            h = (b0 + b1 * z + b2 * z**2) / (1 + a1 * z + a2 * z**2)
+            np.testing.assert_allclose(abs(h), want, rtol=1e-12)
+        st = filters.biquad_init(jnp.asarray(2.5))
+        y, st2 = filters.biquad((b0, b1, b2, a1, a2), st, jnp.asarray(2.5))
+        np.testing.assert_allclose(float(y), 2.5, rtol=1e-14)
+    assert filters.butterworth2(600.0, 1e-3) is None  # above Nyquist: no filter
+
+
+def test_indi_rejects_the_large_step_without_a_mass_estimate_or_integrator():
+    """Ideal, hover: the paper's large step (1.121 -> 2.5 kg) with INDI at its seed sinks
+    a fraction of what the paper's loop sinks, and returns to the reference (the measured
+    acceleration's increment carries the new weight)."""
+    cfg = ag.SimConfig(T=14.0, save_every=50)
+    prof = ag.MassProfile(np.array([0.0, 4.0, 4.0, 14.0]), np.array([P.m_hat, P.m_hat, 2.5, 2.5]))
+    sol = ag.simulate(P, IndiGains(), prof, ag.Hover(), config=cfg)
+    ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
+    assert np.max(np.abs(ez)) < 0.3 and abs(ez[-1]) < 1e-3, (np.max(np.abs(ez)), ez[-1])
+    # the thrust the vehicle ends with is the new weight
+    u = ag.dynamics.rotor_wrench(P, jnp.asarray(sol.rotor_speeds[-1]))[0]
+    np.testing.assert_allclose(float(u), 2.5 * P.g, rtol=1e-4)

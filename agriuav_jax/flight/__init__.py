@@ -17,6 +17,8 @@ they can take (docs/controllers.md).
   and McClamroch 2010, as RotorPy implements it).
 - :mod:`~agriuav_jax.flight.px4`: ``"px4"``, PX4's multicopter cascade with PX4's parameter
   names, units and defaults.
+- :mod:`~agriuav_jax.flight.indi`: ``"indi"``, incremental nonlinear dynamic inversion
+  (Smeur, Chu and de Croon), inner and cascaded outer loop, no mass estimate.
 - :mod:`~agriuav_jax.flight.lqr`: ``"lqr"``, a discrete LQR with integral action whose
   weights are its parameters (python-control's ``dlqr``, differentiable).
 
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 from .adaptive import PAPER_ADAPTIVE, AdaptiveGains
 from .base import AttitudeInput, Controller, PositionInput
+from .indi import INDI, IndiGains
 from .lqr import LQR, LQRGains
 from .mass_estimator import MassEstimate, MassEstimatorParams
 from .pdc_pid import PAPER
@@ -42,6 +45,8 @@ __all__ = [
     "PAPER_ADAPTIVE",
     "SE3",
     "LQR",
+    "INDI",
+    "IndiGains",
     "PX4_CASCADE",
     "Px4Gains",
     "LQRGains",
@@ -58,7 +63,7 @@ __all__ = [
 
 #: The registry: the name a gains file gives -> the controller.
 CONTROLLERS: dict[str, Controller] = {
-    c.name: c for c in (PAPER, PAPER_ADAPTIVE, SE3, LQR, PX4_CASCADE)
+    c.name: c for c in (PAPER, PAPER_ADAPTIVE, SE3, LQR, PX4_CASCADE, INDI)
 }
 
 #: The controller of a gains file that names none (every file written before the registry).

@@ -56,7 +56,7 @@ from jax import Array
 from .. import _math
 from ..dynamics import euler_from_matrix, quat_from_euler
 from ..params import UAVParams
-from . import belief
+from . import belief, filters
 from ._fields import check_keys
 from .base import Controller
 from .hover_thrust import Px4Params
@@ -206,7 +206,7 @@ class Px4State(NamedTuple):
     veld: Array  # shape=(3, *batch), the low-passed measured acceleration [m/s²]
     rate_int: Array  # shape=(3, *batch), rate integrals [normalised torque]
     rate_prev: Array  # shape=(3, *batch), the rates of the last attitude update [rad/s]
-    dgyro: Array  # shape=(2, 3, *batch), the Butterworth filter's delay elements [rad/s²]
+    dgyro: Array  # shape=(4, 3, *batch), the Butterworth filter's last inputs and outputs
     belief: object = None  # the hover-thrust estimator's (belief.Belief), with MPC_USE_HTE
 
 
@@ -291,7 +291,7 @@ def _estimator(gains: Px4Gains):
 def _init(gains: Px4Gains, uav: UAVParams, batch_shape, dtype) -> Px4State:
     z = jnp.zeros((3,) + tuple(batch_shape), dtype)
     b = belief.optional_init(_estimator(gains), uav, batch_shape, dtype)
-    return Px4State(z, z, z, z, jnp.zeros((2, 3) + tuple(batch_shape), dtype), b)
+    return Px4State(z, z, z, z, filters.biquad_init(z), b)
 
 
 def _attitude_setpoint(thrust_vec: Array) -> tuple[Array, Array]:
@@ -325,7 +325,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
          jnp.clip(v_sp[2], -gains.MPC_Z_VEL_MAX_DN, gains.MPC_Z_VEL_MAX_UP)]
     )  # fmt: skip
     # velocity PID, the derivative on the measured acceleration (first-order low-pass)
-    alpha = _lowpass_alpha(gains.MPC_VELD_LP, dt)
+    alpha = filters.lowpass_alpha(gains.MPC_VELD_LP, dt)
     veld = state.veld + alpha * (inp.accel - state.veld)
     e_v = v_sp - vel
     kp = _vec3(gains.MPC_XY_VEL_P_ACC, gains.MPC_XY_VEL_P_ACC, gains.MPC_Z_VEL_P_ACC, vel)
@@ -373,27 +373,6 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     return state._replace(vel_int=vel_int, veld=veld), sp
 
 
-def _lowpass_alpha(cutoff_hz, dt):
-    """First-order low-pass weight for ``cutoff_hz`` at a sample period ``dt`` (0 Hz: off)."""
-    if cutoff_hz <= 0.0:
-        return 1.0
-    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
-    return dt / (dt + rc)
-
-
-def _butterworth(cutoff_hz: float, dt: float):
-    """PX4's ``LowPassFilter2p`` coefficients ``(b0, b1, b2, a1, a2)`` (None: off)."""
-    fs = 1.0 / dt
-    if cutoff_hz <= 0.0 or cutoff_hz >= fs / 2:
-        return None
-    ohm = math.tan(math.pi * cutoff_hz / fs)
-    c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
-    b0 = ohm * ohm / c
-    a1 = 2.0 * (ohm * ohm - 1.0) / c
-    a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
-    return b0, 2.0 * b0, b0, a1, a2
-
-
 def _attitude(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, sp: Px4Setpoint, inp, dt):
     w = inp.rates
     # attitude P on the quaternion error, yaw deprioritised (AttitudeControl::update)
@@ -413,14 +392,9 @@ def _attitude(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, sp: Px4Setp
     rate_sp = jnp.clip(rate_sp, -lim, lim)
     # the measured angular acceleration: the rates' difference, low-passed (IMU_DGYRO_CUTOFF)
     raw = (w - state.rate_prev) / dt
-    coef = _butterworth(gains.IMU_DGYRO_CUTOFF, dt)
-    if coef is None:
-        w_dot, dgyro = raw, state.dgyro
-    else:
-        b0, b1, b2, a1, a2 = coef
-        d0 = raw - a1 * state.dgyro[0] - a2 * state.dgyro[1]
-        w_dot = b0 * d0 + b1 * state.dgyro[0] + b2 * state.dgyro[1]
-        dgyro = jnp.stack([d0, state.dgyro[0]])
+    w_dot, dgyro = filters.biquad(
+        filters.butterworth2(gains.IMU_DGYRO_CUTOFF, dt), state.dgyro, raw
+    )
     # rate PID (RateControl::update), K scaling P, I and D (MulticopterRateControl)
     k = (gains.MC_ROLLRATE_K, gains.MC_PITCHRATE_K, gains.MC_YAWRATE_K)
     kp = _vec3(

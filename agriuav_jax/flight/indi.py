@@ -1,0 +1,260 @@
+"""Controller ``"indi"``: incremental nonlinear dynamic inversion, the inner loop as Smeur,
+Chu and de Croon (2016, *Adaptive incremental nonlinear dynamic inversion for attitude
+control of micro air vehicles*, JGCD 39(3)) and the outer loop as their cascaded INDI
+(Smeur, de Croon and Chu 2018, *Cascaded incremental nonlinear dynamic inversion for MAV
+disturbance rejection*, CEP 73), docs/controllers.md.
+
+INDI commands *increments* on what the actuators are doing now, computed from the measured
+(filtered) acceleration: a model error or a disturbance — a payload that changes the mass —
+shows up in the measured acceleration and is cancelled by the next increment, with no mass
+estimate and no integrator.
+
+**Inner loop** (attitude rate, on the IMU's attitude Θ and rates ω):
+
+    ν = k_att ⊙ (Θ_cmd − Θ) − k_rate ⊙ ω                       (angular-acceleration reference)
+    τ_cmd = τ_f + (ν − ω̇_f) ⊘ G                                    [N m]
+
+``ω̇_f`` the measured rates' difference through a second-order Butterworth at ``cutoff``,
+``τ_f`` the actuator model's torque (a first-order lag ``act_tau`` on the command, the
+rotors' dynamics) through the *same* filter (so both are equally delayed), ``G`` (3,) the
+control effectiveness [1/(kg m²)] (``Δω̇ = G ⊙ Δτ``; seed 1/J of the airframe).
+
+**Outer loop** (position rate, on the estimated position and velocity and the accelerometer):
+
+    ν_a = k_pos ⊙ (p_ref − p) + k_vel ⊙ (v_ref − v) + a_ref        (acceleration reference)
+    (Δφ, Δθ, Δf) = M⁻¹ (ν_a − a_f),   M = ∂a/∂(φ, θ, f) at (φ_f, θ_f, f_f),
+    a(φ, θ, f) = f R(φ, θ, ψ) e3 − g e3
+
+with ``a_f`` the measured acceleration (gravity removed) and ``φ_f, θ_f`` the attitude,
+through the outer filter ``cutoff_outer``, ``f_f = ‖a_f + g e3‖`` the measured specific
+thrust; the commands are ``φ_cmd = φ_f + Δφ``, ``θ_cmd = θ_f + Δθ`` (within ``tilt_max``)
+and ``U1 = U1_f + m̂ Δf`` with ``U1_f`` the filtered actuator-model thrust. m̂ only scales
+the loop gain of the thrust increment: a heavier vehicle's weight is already in ``U1_f``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ..dynamics import thrust_direction
+from ..params import UAVParams
+from . import filters
+from ._fields import array_field, check_keys, check_shape
+from .base import Controller
+from .laws import _wrap_angle
+
+__all__ = ["IndiGains", "IndiState", "IndiSetpoint", "INDI"]
+
+#: Parameters: name -> shape.
+_FIELDS = {
+    "k_pos": (3,),
+    "k_vel": (3,),
+    "k_att": (3,),
+    "k_rate": (3,),
+    "effectiveness": (3,),
+}
+_SCALARS = ("act_tau", "cutoff", "cutoff_outer", "tilt_max")
+
+
+def _vec(*v):
+    return dataclasses.field(default_factory=lambda: jnp.asarray(v, dtype=float))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class IndiGains:
+    """Parameters of ``indi``:
+
+    - ``k_pos`` (3,) [1/s²], ``k_vel`` (3,) [1/s]: the outer loop's acceleration reference
+      (seed: ω_n = 1.5 rad/s horizontal, 2 rad/s vertical, critically damped);
+    - ``k_att`` (3,) [1/s²], ``k_rate`` (3,) [1/s]: the inner loop's angular-acceleration
+      reference (seed: ω_n = 20 rad/s, ζ = 0.8 on every axis);
+    - ``effectiveness`` (3,) [1/(kg m²)]: G, the angular acceleration per torque (seed: 1/J);
+    - static settings: ``act_tau`` [s], the actuator model's time constant (seed 0.03, the
+      field preset's rotor lag); ``cutoff`` [Hz] the inner filter (20), ``cutoff_outer``
+      [Hz] the outer filter (5), ``tilt_max`` [rad] the attitude command's limit (35°).
+    """
+
+    k_pos: Array = _vec(2.25, 2.25, 4.0)
+    k_vel: Array = _vec(3.0, 3.0, 4.0)
+    k_att: Array = _vec(400.0, 400.0, 400.0)
+    k_rate: Array = _vec(32.0, 32.0, 32.0)
+    effectiveness: Array = _vec(1 / 0.03, 1 / 0.03, 1 / 0.06)
+    act_tau: float = dataclasses.field(default=0.03, metadata=dict(static=True))
+    cutoff: float = dataclasses.field(default=20.0, metadata=dict(static=True))
+    cutoff_outer: float = dataclasses.field(default=5.0, metadata=dict(static=True))
+    tilt_max: float = dataclasses.field(default=0.6108652381980153, metadata=dict(static=True))
+
+
+class IndiState(NamedTuple):
+    """The controller's state (batch last): actuator model, filters, last rates."""
+
+    torque_act: Array  # shape=(3, *batch), the actuator model's torque [N m]
+    torque_filt: Array  # shape=(4, 3, *batch), its filter's last inputs and outputs
+    rate_prev: Array  # shape=(3, *batch), the rates of the last attitude update [rad/s]
+    wdot_filt: Array  # shape=(4, 3, *batch), the angular acceleration's filter
+    thrust_act: Array  # shape=(*batch), the actuator model's thrust [N]
+    thrust_filt: Array  # shape=(4, *batch), its outer filter
+    accel_filt: Array  # shape=(4, 3, *batch), the accelerometer's outer filter
+    att_filt: Array  # shape=(4, 2, *batch), roll and pitch through the outer filter
+    att_last: Array  # shape=(2, *batch), the last measured roll and pitch [rad]
+
+
+class IndiSetpoint(NamedTuple):
+    """What the outer loop hands the inner loop (held between its updates)."""
+
+    thrust: Array  # shape=(*batch), U1 [N]
+    attitude: Array  # shape=(3, *batch), Θ_cmd (ψ = 0) [rad]
+
+
+def _col(v: Array, like: Array) -> Array:
+    v = jnp.asarray(v, like.dtype)
+    return v.reshape(v.shape + (1,) * (like.ndim - v.ndim))
+
+
+def _init(gains: IndiGains, uav: UAVParams, batch_shape, dtype) -> IndiState:
+    return _hover_state(uav, uav.m_hat, tuple(batch_shape), dtype)
+
+
+def _hover_state(uav, mass, shape, dtype) -> IndiState:
+    """The state of a hover with ``mass`` [kg]: the actuators at its weight, filters settled."""
+    z3 = jnp.zeros((3,) + shape, dtype)
+    weight = jnp.full(shape, mass * uav.g, dtype)
+    return IndiState(
+        torque_act=z3,
+        torque_filt=filters.biquad_init(z3),
+        rate_prev=z3,
+        wdot_filt=filters.biquad_init(z3),
+        thrust_act=weight,
+        thrust_filt=filters.biquad_init(weight),
+        accel_filt=filters.biquad_init(z3),
+        att_filt=filters.biquad_init(jnp.zeros((2,) + shape, dtype)),
+        att_last=jnp.zeros((2,) + shape, dtype),
+    )
+
+
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> IndiSetpoint:
+    """Hover with ``mass`` [kg]: the thrust ``m g``, level."""
+    shape = tuple(batch_shape)
+    return IndiSetpoint(jnp.full(shape, mass * uav.g, dtype), jnp.zeros((3,) + shape, dtype))
+
+
+def _inv3(m: Array) -> Array:
+    """The inverse of (3, 3, *batch) matrices by the adjugate."""
+    c = lambda i, j: (  # noqa: E731
+        m[(i + 1) % 3, (j + 1) % 3] * m[(i + 2) % 3, (j + 2) % 3]
+        - m[(i + 1) % 3, (j + 2) % 3] * m[(i + 2) % 3, (j + 1) % 3]
+    )
+    cof = jnp.stack([jnp.stack([c(i, j) for j in range(3)]) for i in range(3)])
+    det = jnp.sum(m[0] * cof[0], axis=0)
+    return jnp.swapaxes(cof, 0, 1) / det[None, None]
+
+
+def _position(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, inp, ref, dt):
+    p_ref, v_ref, a_ref = ref
+    outer = filters.butterworth2(gains.cutoff_outer, dt)
+    a_f, accel_filt = filters.biquad(outer, state.accel_filt, inp.accel)
+    att_f, att_filt = filters.biquad(outer, state.att_filt, state.att_last)
+    u1_f, thrust_filt = filters.biquad(outer, state.thrust_filt, state.thrust_act)
+    nu = (
+        _col(gains.k_pos, inp.pos) * (p_ref - inp.pos)
+        + _col(gains.k_vel, inp.vel) * (v_ref - inp.vel)
+        + a_ref
+    )
+    f_f = jnp.sqrt(jnp.sum(a_f.at[2].add(uav.g) ** 2, axis=0))  # measured specific thrust
+
+    def accel(x):  # a(φ, θ, f) at ψ = 0, for one vehicle
+        zero = 0.0 * x[0]
+        ang = jnp.stack([x[0], x[1], zero])
+        return x[2] * thrust_direction(ang) - jnp.stack([zero, zero, zero + uav.g])
+
+    x_f = jnp.stack([att_f[0], att_f[1], f_f])  # (3, *batch)
+    jac = jax.jacfwd(accel)
+    for _ in range(x_f.ndim - 1):  # (3, 3, *batch): one batch axis in practice
+        jac = jax.vmap(jac, in_axes=-1, out_axes=-1)
+    M = jac(x_f)
+    d = jnp.einsum("ij...,j...->i...", _inv3(M), nu - a_f)
+    roll = jnp.clip(att_f[0] + d[0], -gains.tilt_max, gains.tilt_max)
+    pitch = jnp.clip(att_f[1] + d[1], -gains.tilt_max, gains.tilt_max)
+    u1 = jnp.maximum(u1_f + uav.m_hat * d[2], 0.0)
+    sp = IndiSetpoint(u1, jnp.stack([roll, pitch, jnp.zeros_like(roll)]))
+    state = state._replace(accel_filt=accel_filt, att_filt=att_filt, thrust_filt=thrust_filt)
+    return state, sp
+
+
+def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiSetpoint, inp, dt):
+    inner = filters.butterworth2(gains.cutoff, dt)
+    w = inp.rates
+    w_dot, wdot_filt = filters.biquad(inner, state.wdot_filt, (w - state.rate_prev) / dt)
+    tau_f, torque_filt = filters.biquad(inner, state.torque_filt, state.torque_act)
+    err = (sp.attitude - inp.ang).at[2].set(_wrap_angle(sp.attitude[2] - inp.ang[2]))
+    nu = _col(gains.k_att, w) * err - _col(gains.k_rate, w) * w
+    tau = tau_f + (nu - w_dot) / _col(gains.effectiveness, w)
+    # the actuator model: the rotors follow the command with a first-order lag
+    a = dt / (gains.act_tau + dt)
+    state = state._replace(
+        torque_act=state.torque_act + a * (tau - state.torque_act),
+        torque_filt=torque_filt,
+        rate_prev=w,
+        wdot_filt=wdot_filt,
+        thrust_act=state.thrust_act + a * (sp.thrust - state.thrust_act),
+        att_last=inp.ang[0:2],
+    )
+    return state, jnp.concatenate([sp.thrust[None], tau])
+
+
+def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing):
+    """A settled hover with ``mass`` [kg] (the actuators carrying its weight)."""
+    return _hover_state(uav, mass, state.thrust_act.shape, state.thrust_act.dtype)
+
+
+def _check(gains: IndiGains, lead: tuple[int, ...]) -> None:
+    for name, shape in _FIELDS.items():
+        check_shape(name, getattr(gains, name), lead + shape)
+
+
+def _to_dict(gains: IndiGains) -> dict:
+    out = {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
+    return {**out, **{n: float(getattr(gains, n)) for n in _SCALARS}}
+
+
+def _from_dict(data: dict, where: str) -> IndiGains:
+    check_keys(data, set(_FIELDS) | set(_SCALARS), where, "indi")
+    values = {n: array_field(data, n, s, where) for n, s in _FIELDS.items()}
+    for n, v in values.items():
+        if np.any(v <= 0.0):
+            raise ValueError(f"{where}: field {n!r} must be > 0, got {v}")
+    for n in _SCALARS:
+        if n in data:
+            v = float(array_field(data, n, (), where))
+            hi = 1.5 if n == "tilt_max" else (1.0 if n == "act_tau" else 1000.0)
+            if not 0.0 < v <= hi:
+                raise ValueError(f"{where}: field {n!r} must be in (0, {hi:g}], got {v!r}")
+            values[n] = v
+    return IndiGains(**values)
+
+
+INDI = Controller(
+    name="indi",
+    params_type=IndiGains,
+    init=_init,
+    hover_setpoint=hover_setpoint,
+    position=_position,
+    attitude=_attitude,
+    attitude_reference=lambda sp: sp.attitude,
+    mass_belief=lambda gains, uav, state: jnp.asarray(uav.m_hat),
+    trim_guess=_trim_guess,
+    check=_check,
+    to_dict=_to_dict,
+    from_dict=_from_dict,
+    seed=lambda lmi: IndiGains(),
+    lead_shape=lambda gains: tuple(jnp.shape(gains.k_pos)[:-1]),
+    needs_accel=True,
+    doc="incremental nonlinear dynamic inversion (Smeur, Chu and de Croon 2016, 2018)",
+)
