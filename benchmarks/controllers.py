@@ -68,11 +68,17 @@ def main() -> None:
     ap.add_argument("--mass-lo", type=float, default=1.0089, help="certificate range [kg]")
     ap.add_argument("--mass-hi", type=float, default=3.0, help="certificate range [kg]")
     ap.add_argument("--tuned", type=Path, nargs="*", default=None, help="gains files instead")
+    ap.add_argument(
+        "--lyapunov",
+        action="store_true",
+        help="also require the common Lyapunov matrix (minutes per window for the 80-130 "
+        "state field loops of px4 and indi)",
+    )
     ap.add_argument("--no-doc", action="store_true", help="print only")
     args = ap.parse_args()
 
     from agriuav_jax import synthesize
-    from agriuav_jax.analysis.certify import certify
+    from agriuav_jax.analysis.certify import Requirements, certify
 
     field = ag.load_conditions("field")
     lmi, _ = synthesize()
@@ -91,11 +97,18 @@ def main() -> None:
         f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
         f"{jax.__version__}, float64, under `field`. Command: `python benchmarks/controllers.py "
         f"--n {args.n} --seed {args.seed}"
+        + (" --lyapunov" if args.lyapunov else "")
         + (" --tuned " + " ".join(str(p) for p in args.tuned) if args.tuned else "")
         + "`.\n",
         f"Monte-Carlo: {args.n} mixed histories (seed {args.seed}), helix, T = {T:g} s. Sinks: "
         f"hover, T = {T:g} s. Certificate: {args.masses} masses over [{args.mass_lo:g}, "
-        f"{args.mass_hi:g}] kg, `agriuav certify` requirements (decay ≥ 0.1 /s, 6 dB).\n",
+        f"{args.mass_hi:g}] kg, requirements decay ≥ 0.1 /s and a 6 dB disk gain margin"
+        + (
+            " and a common Lyapunov matrix"
+            if args.lyapunov
+            else " (the common Lyapunov matrix not required: `--lyapunov`)"
+        )
+        + ".\n",
         "| controller | mean z-RMSE [m] | p95 z-RMSE [m] | mean xyz-RMSE [m] | diverged "
         "| large-step sink [m] | full-tank sink [m] | certified | min decay [1/s] "
         "| min disk margin [dB] | mean effort | vehicle-steps/s |",
@@ -111,8 +124,9 @@ def main() -> None:
         eff = np.asarray(res.metrics.mean_control_effort)
         ok = ~div
         s_large, s_tank = _sink(g, large, field, T), _sink(g, tank, field, T)
+        req = Requirements(lyapunov=args.lyapunov)
         rep = certify(g, conditions=field, mass_range=(args.mass_lo, args.mass_hi),
-                      n_masses=args.masses)  # fmt: skip
+                      n_masses=args.masses, requirements=req)  # fmt: skip
         decay = float(np.min(rep["decay_rate"]))
         disks = [d for d in rep["disk_gain_margin_db"] if d is not None]
         disk = f"{min(disks):.2f}" if len(disks) == len(rep["masses"]) else "unstable"

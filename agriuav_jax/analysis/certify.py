@@ -377,7 +377,15 @@ def certify(
     masses = np.linspace(lo, hi, n_masses)
     with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
         rows, As, omega = _per_mass(loop, masses, gains, params, dt)
-        lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
+        if requirements.lyapunov:
+            lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
+        else:  # not asked for: no LMI solved
+            lyap = {
+                "status": "not required",
+                "decay_rate": requirements.min_decay_rate,
+                "window_s": None,
+                "holds_on_grid": None,
+            }
     return _report(rows, lyap, loop, conditions, requirements, omega)
 
 
