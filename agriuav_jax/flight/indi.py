@@ -15,8 +15,9 @@ estimate and no integrator.
     τ_cmd = τ_f + (ν − ω̇_f) ⊘ G                                    [N m]
 
 ``ω̇_f`` the measured rates' difference through a second-order Butterworth at ``cutoff``,
-``τ_f`` the actuator model's torque (a first-order lag ``act_tau`` on the command, the
-rotors' dynamics) through the *same* filter (so both are equally delayed), ``G`` (3,) the
+``τ_f`` the actuator model's torque (a first-order lag ``act_tau`` on what the mixer makes
+of the command within the rotor limits: the rotors' dynamics and saturation) through the
+*same* filter (so both are equally delayed), ``G`` (3,) the
 control effectiveness [1/(kg m²)] (``Δω̇ = G ⊙ Δτ``; seed 1/J of the airframe).
 
 **Outer loop** (position rate, on the estimated position and velocity and the accelerometer):
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..dynamics import thrust_direction
+from ..dynamics import allocate, rotor_wrench, thrust_direction
 from ..params import UAVParams
 from . import filters
 from ._fields import array_field, check_keys, check_shape
@@ -196,17 +197,21 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
     err = (sp.attitude - inp.ang).at[2].set(_wrap_angle(sp.attitude[2] - inp.ang[2]))
     nu = _col(gains.k_att, w) * err - _col(gains.k_rate, w) * w
     tau = tau_f + (nu - w_dot) / _col(gains.effectiveness, w)
-    # the actuator model: the rotors follow the command with a first-order lag
+    wrench = jnp.concatenate([sp.thrust[None], tau])
+    # the actuator model: the rotors follow what the mixer can give (the command within the
+    # rotor limits: an increment on an unreachable torque would wind up) with a first-order lag
+    speeds, _ = allocate(uav, wrench)
+    reached = rotor_wrench(uav, speeds)
     a = dt / (gains.act_tau + dt)
     state = state._replace(
-        torque_act=state.torque_act + a * (tau - state.torque_act),
+        torque_act=state.torque_act + a * (reached[1:] - state.torque_act),
         torque_filt=torque_filt,
         rate_prev=w,
         wdot_filt=wdot_filt,
-        thrust_act=state.thrust_act + a * (sp.thrust - state.thrust_act),
+        thrust_act=state.thrust_act + a * (reached[0] - state.thrust_act),
         att_last=inp.ang[0:2],
     )
-    return state, jnp.concatenate([sp.thrust[None], tau])
+    return state, wrench
 
 
 def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing):
