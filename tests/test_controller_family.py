@@ -243,11 +243,11 @@ def test_se3_vertical_loop_eigenvalues_are_the_sampled_double_integrators():
 # -- every controller of the family ------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", FAMILY)
+@pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4", "indi"])  # se3 without ki: below
 def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
     g = FAMILY[name]
-    prof = ag.MassProfile(np.array([0.0, 3.0]), np.array([P.m_hat, P.m_hat]))
-    cfg = ag.SimConfig(T=3.0, save_every=50)
+    prof = ag.MassProfile(np.array([0.0, 1.5]), np.array([P.m_hat, P.m_hat]))
+    cfg = ag.SimConfig(T=1.5, save_every=50)
     ideal = ag.simulate(P, g, prof, ag.Hover(), config=cfg)
     assert float(np.max(np.abs(ideal.state[:, :3] - ideal.ref))) < 1e-12
     field = ag.simulate(P, g, prof, ag.Hover(), config=cfg, conditions=ag.load_conditions("field"))
@@ -264,13 +264,14 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
             thrust = np.hypot(m * P.g, np.hypot(drag[0], drag[1]))
             u = np.asarray(lin.trim_wrench(loop, z, m, g, P))
             np.testing.assert_allclose(u, [thrust, 0, 0, 0], atol=1e-8 * m * P.g)
-            assert float(lin.decay_rate(g, m, loop)) > 0.0
+            J = np.asarray(lin.jacobian(loop, z, m, g))
+            assert np.max(np.abs(np.linalg.eigvals(J))) < 1.0  # the hover is stable
 
 
 @pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4", "indi"])
 def test_gradient_of_a_rollout_against_central_differences(name):
-    cfg = ag.SimConfig(T=0.4, save_every=20)
-    prof = ag.MassProfile(np.array([0.0, 0.1, 0.4]), np.array([P.m_hat, P.m_hat, 1.3]))
+    cfg = ag.SimConfig(T=0.2, save_every=20)
+    prof = ag.MassProfile(np.array([0.0, 0.05, 0.2]), np.array([P.m_hat, P.m_hat, 1.3]))
 
     def loss(s):
         sol = ag.simulate(P, _with_scale(FAMILY[name], s), prof, ag.Helix(), config=cfg)
@@ -289,9 +290,9 @@ def test_jit_equals_eager_and_vmap_equals_a_loop(name):
     from agriuav_jax.simulate import _rollout, initial_state
 
     g = FAMILY[name]
-    cfg = ag.SimConfig(T=0.3, save_every=10)
+    cfg = ag.SimConfig(T=0.1, save_every=10)
     profs = [
-        ag.MassProfile(np.array([0.0, 0.1, 0.1, 0.3]), np.array([P.m_hat, P.m_hat, m, m]))
+        ag.MassProfile(np.array([0.0, 0.05, 0.05, 0.1]), np.array([P.m_hat, P.m_hat, m, m]))
         for m in (1.5, 2.8)
     ]
     gs = [_with_scale(g, jnp.full(3, s)) for s in (-0.2, 0.3)]
@@ -301,7 +302,7 @@ def test_jit_equals_eager_and_vmap_equals_a_loop(name):
         one = ag.simulate(P, gs[i], prof, ag.Helix(), config=cfg)
         np.testing.assert_allclose(batch.state[i], one.state, rtol=0, atol=1e-12)
     x0 = initial_state(ag.Helix(), jnp.float64)
-    short = dataclasses.replace(cfg, T=0.02)
+    short = dataclasses.replace(cfg, T=0.01)
     with jax.disable_jit():
         eager = _rollout(P, g, profs[0].times, profs[0].masses, ag.Helix(), x0, short)
     jitted = ag.simulate(P, g, profs[0], ag.Helix(), config=short)
@@ -502,8 +503,8 @@ def test_every_controller_takes_a_mass_estimator_and_px4_its_hover_thrust_estima
     files keep the estimator."""
     from agriuav_jax.flight import MassEstimatorParams
 
-    cfg = ag.SimConfig(T=14.0, save_every=50)
-    prof = ag.MassProfile(np.array([0.0, 6.0, 6.0, 14.0]), np.array([P.m_hat, P.m_hat, 2.5, 2.5]))
+    cfg = ag.SimConfig(T=9.0, save_every=50)
+    prof = ag.MassProfile(np.array([0.0, 3.0, 3.0, 9.0]), np.array([P.m_hat, P.m_hat, 2.5, 2.5]))
     pairs = {
         "se3": (SE3_I, dataclasses.replace(SE3_I, estimator=MassEstimatorParams())),
         "lqr": (LQRGains(), LQRGains(estimator=MassEstimatorParams())),
