@@ -47,6 +47,7 @@ from ..dynamics import allocate, rotor_wrench, thrust_direction
 from ..params import UAVParams
 from . import filters
 from ._fields import array_field, check_keys, check_shape
+from ._vectors import against
 from .base import Controller
 from .laws import _wrap_angle
 
@@ -114,11 +115,6 @@ class IndiSetpoint(NamedTuple):
     attitude: Array  # shape=(3, *batch), Θ_cmd (ψ = 0) [rad]
 
 
-def _col(v: Array, like: Array) -> Array:
-    v = jnp.asarray(v, like.dtype)
-    return v.reshape(v.shape + (1,) * (like.ndim - v.ndim))
-
-
 def _init(gains: IndiGains, uav: UAVParams, batch_shape, dtype) -> IndiState:
     return _hover_state(uav, uav.m_hat, tuple(batch_shape), dtype)
 
@@ -164,8 +160,8 @@ def _position(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, inp, ref,
     att_f, att_filt = filters.biquad(outer, state.att_filt, state.att_last)
     u1_f, thrust_filt = filters.biquad(outer, state.thrust_filt, state.thrust_act)
     nu = (
-        _col(gains.k_pos, inp.pos) * (p_ref - inp.pos)
-        + _col(gains.k_vel, inp.vel) * (v_ref - inp.vel)
+        against(gains.k_pos, inp.pos) * (p_ref - inp.pos)
+        + against(gains.k_vel, inp.vel) * (v_ref - inp.vel)
         + a_ref
     )
     f_f = jnp.sqrt(jnp.sum(a_f.at[2].add(uav.g) ** 2, axis=0))  # measured specific thrust
@@ -195,8 +191,8 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
     w_dot, wdot_filt = filters.biquad(inner, state.wdot_filt, (w - state.rate_prev) / dt)
     tau_f, torque_filt = filters.biquad(inner, state.torque_filt, state.torque_act)
     err = (sp.attitude - inp.ang).at[2].set(_wrap_angle(sp.attitude[2] - inp.ang[2]))
-    nu = _col(gains.k_att, w) * err - _col(gains.k_rate, w) * w
-    tau = tau_f + (nu - w_dot) / _col(gains.effectiveness, w)
+    nu = against(gains.k_att, w) * err - against(gains.k_rate, w) * w
+    tau = tau_f + (nu - w_dot) / against(gains.effectiveness, w)
     wrench = jnp.concatenate([sp.thrust[None], tau])
     # the actuator model: the rotors follow what the mixer can give (the command within the
     # rotor limits: an increment on an unreachable torque would wind up) with a first-order lag

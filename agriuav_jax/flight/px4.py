@@ -58,6 +58,7 @@ from ..dynamics import euler_from_matrix, quat_from_euler
 from ..params import UAVParams
 from . import belief, filters
 from ._fields import check_keys
+from ._vectors import against, cross, normalize
 from .base import Controller
 from .hover_thrust import Px4Params
 
@@ -248,30 +249,14 @@ def _canonical(q: Array) -> Array:
     return jnp.where(q[0:1] < 0.0, -q, q)
 
 
-def _cross(a: Array, b: Array) -> Array:
-    return jnp.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
-def _normalize(v: Array, axis: int = 0) -> Array:
-    return v / jnp.sqrt(jnp.sum(v * v, axis=axis, keepdims=True))
-
-
 def _between(src: Array, dst: Array) -> Array:
     """PX4's ``Quaternion(src, dst)``: the shortest rotation of unit ``src`` onto ``dst``."""
-    return _normalize(jnp.concatenate([(jnp.sum(src * dst, axis=0) + 1.0)[None], _cross(src, dst)]))
-
-
-def _col(x, like: Array) -> Array:
-    """A scalar parameter (*gain_batch) broadcast against (*batch) of ``like``'s rows."""
-    x = jnp.asarray(x, like.dtype)
-    return x.reshape(x.shape + (1,) * (like.ndim - 1 - x.ndim))
+    return normalize(jnp.concatenate([(jnp.sum(src * dst, axis=0) + 1.0)[None], cross(src, dst)]))
 
 
 def _vec3(a, b, c, like: Array) -> Array:
     """Three per-axis parameters as a (3, *batch)-broadcastable column."""
-    return jnp.stack([_col(a, like), _col(b, like), _col(c, like)])
+    return jnp.stack([against(a, like[0]), against(b, like[0]), against(c, like[0])])
 
 
 # --- the loops ---------------------------------------------------------------------------------
@@ -298,10 +283,10 @@ def _attitude_setpoint(thrust_vec: Array) -> tuple[Array, Array]:
     """PX4's ``bodyzToAttitude`` with yaw 0: ``b3`` along the thrust, ``b1 = y_C × b3``
     normalised (``y_C`` = (0, 1, 0) here, left of the heading), ``b2 = b3 × b1``. **Returns:**
     the Euler angles (3, *batch) and the quaternion (4, *batch)."""
-    b3 = _normalize(thrust_vec)
+    b3 = normalize(thrust_vec)
     y_c = jnp.zeros_like(b3).at[1].set(1.0)
-    b1 = _normalize(_cross(y_c, b3))
-    b2 = _cross(b3, b1)
+    b1 = normalize(cross(y_c, b3))
+    b2 = cross(b3, b1)
     euler = euler_from_matrix(jnp.stack([b1, b2, b3], axis=1))
     return euler, quat_from_euler(euler)
 
@@ -334,7 +319,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     vel_int = vel_int.at[2].set(jnp.clip(vel_int[2], -_G, _G))
     a_sp = a_ref + kp * e_v + vel_int - kd * veld
     # acceleration -> thrust vector (normalised), tilt-limited
-    body = _normalize(jnp.stack([a_sp[0], a_sp[1], jnp.full_like(a_sp[2], _G)]))
+    body = normalize(jnp.stack([a_sp[0], a_sp[1], jnp.full_like(a_sp[2], _G)]))
     cos_max = math.cos(math.radians(gains.MPC_TILTMAX_AIR))
     rej = jnp.stack([body[0], body[1], 0.0 * body[2]])
     rej_n = jnp.sqrt(jnp.maximum(rej[0] ** 2 + rej[1] ** 2, 1e-30))
@@ -364,7 +349,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     produced = thr[0:2] * jnp.broadcast_to(_G / ht, thr.shape[1:])[None]
     want = a_sp[0:2]
     saturated = jnp.sum(want * want, axis=0) > jnp.sum(produced * produced, axis=0)
-    arw = 2.0 / _col(gains.MPC_XY_VEL_P_ACC, vel)[None]
+    arw = 2.0 / against(gains.MPC_XY_VEL_P_ACC, vel[0])[None]
     e_xy = jnp.where(saturated[None], e_v[0:2] - arw * (want - produced), e_v[0:2])
     e_i = jnp.concatenate([e_xy, e_z[None]])
     vel_int = vel_int + ki * e_i * dt

@@ -40,6 +40,7 @@ from ..dynamics import euler_from_matrix, rotation_matrix
 from ..params import UAVParams
 from . import belief
 from ._fields import array_field, check_keys, check_shape
+from ._vectors import against, cross, normalize
 from .base import Controller
 from .pdc_pid import integrate_position
 
@@ -83,29 +84,13 @@ class SE3Setpoint(NamedTuple):
     R_des: Array  # shape=(3, 3, *batch), the attitude it asks for (body to {E})
 
 
-def _col(v: Array, batch_ndim: int) -> Array:
-    """A gain (3, *gain_batch) broadcast against (3, *batch) (gains batch-last or shared)."""
-    v = jnp.asarray(v)
-    return v.reshape(v.shape + (1,) * (batch_ndim - (v.ndim - 1)))
-
-
-def _normalize(v: Array) -> Array:
-    return v / jnp.sqrt(jnp.sum(v * v, axis=0))[None]
-
-
-def _cross(a: Array, b: Array) -> Array:
-    return jnp.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def desired_attitude(force: Array, yaw: Array) -> Array:
     """``R_d`` (3, 3, *batch) whose third column is ``force`` (3, *batch) normalised and whose
     first column lies in the plane of ``c1 = (cos yaw, sin yaw, 0)`` (*batch) [rad]."""
-    b3 = _normalize(force)
+    b3 = normalize(force)
     c1 = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)])
-    b2 = _normalize(_cross(b3, c1))
-    b1 = _cross(b2, b3)
+    b2 = normalize(cross(b3, c1))
+    b1 = cross(b2, b3)
     return jnp.stack([b1, b2, b3], axis=1)
 
 
@@ -133,7 +118,6 @@ def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> SE3Setpoi
 
 def _position(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, inp, ref, dt):
     p_ref, v_ref, a_ref = ref
-    nb = inp.pos.ndim - 1
     e, ev = inp.pos - p_ref, inp.vel - v_ref
     g_e3 = jnp.zeros_like(a_ref).at[2].set(uav.g)
     mass, integral = uav.m_hat, state.pos_integral
@@ -142,9 +126,9 @@ def _position(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, inp, ref, d
         if integral is not None:  # the integral's force m̃ k_i ∫e kept continuous
             integral = integral * (before / mass)[None]
         state = state._replace(belief=b)
-    acc = -_col(gains.kp_pos, nb) * e - _col(gains.kd_pos, nb) * ev + a_ref + g_e3
+    acc = -against(gains.kp_pos, e) * e - against(gains.kd_pos, ev) * ev + a_ref + g_e3
     if gains.ki_pos is not None:
-        acc = acc - _col(gains.ki_pos, nb) * integral
+        acc = acc - against(gains.ki_pos, integral) * integral
         state = state._replace(pos_integral=integrate_position(cfg, integral, e, dt))
     force = mass * acc
     yaw = jnp.zeros(force.shape[1:], force.dtype)  # ψ_ref = 0 (SPEC §5)
@@ -160,14 +144,15 @@ def _inertia(uav: UAVParams, like: Array) -> Array:
 
 
 def _attitude(gains: SE3Gains, uav: UAVParams, cfg, state: SE3State, sp: SE3Setpoint, inp, dt):
-    nb = inp.rates.ndim - 1
     R = rotation_matrix(inp.ang)
     u1 = jnp.sum(sp.force * R[:, 2], axis=0)  # F_des · R e3
     e_R = attitude_error(sp.R_des, R)
     w = inp.rates
     e_w = w  # ψ̇_d = 0
     J = _inertia(uav, w)
-    tau = J * (-_col(gains.kp_att, nb) * e_R - _col(gains.kd_att, nb) * e_w) + _cross(w, J * w)
+    tau = J * (-against(gains.kp_att, e_R) * e_R - against(gains.kd_att, e_w) * e_w) + cross(
+        w, J * w
+    )
     if state.belief is not None:
         state = state._replace(belief=belief.record(state.belief, u1, inp.ang))
     return state, jnp.concatenate([u1[None], tau])
