@@ -83,11 +83,15 @@ class Campaign:
 def gains_digest(gains: Gains) -> str:
     """SHA-256 of the gains as float64 (their leaves in order: K_pid then K_ts for ``paper``,
     whose digest is the one of every release before the controller registry; another
-    controller's name goes first): equal gains, equal digest."""
+    controller's name goes first, and for the controllers after ``paper-adaptive`` the
+    parameters' structure, whose static settings (px4's limits and filters, an absent
+    optional field) are not leaves): equal gains, equal digest."""
     h = hashlib.sha256()
     name = controller_of(gains).name
     if name != "paper":
         h.update(name.encode())
+    if name not in ("paper", "paper-adaptive"):  # the two whose digests predate this
+        h.update(str(jax.tree.structure(gains)).encode())
     for a in jax.tree.leaves(gains):
         h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
     return h.hexdigest()

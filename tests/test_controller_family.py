@@ -566,3 +566,12 @@ def test_indi_rejects_the_large_step_without_a_mass_estimate_or_integrator():
     # the thrust the vehicle ends with is the new weight
     u = ag.dynamics.rotor_wrench(P, jnp.asarray(sol.rotor_speeds[-1]))[0]
     np.testing.assert_allclose(float(u), 2.5 * P.g, rtol=1e-4)
+
+
+def test_campaign_digest_tells_apart_gains_that_differ_only_in_a_static_setting():
+    from agriuav_jax.campaign import gains_digest
+
+    a, b = Px4Gains(), dataclasses.replace(Px4Gains(), MPC_TILTMAX_AIR=30.0)
+    assert gains_digest(a) != gains_digest(b)
+    assert gains_digest(a) == gains_digest(Px4Gains())
+    assert gains_digest(SE3Gains()) != gains_digest(SE3_I)
