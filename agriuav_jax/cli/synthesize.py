@@ -12,7 +12,8 @@ def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
         "synthesize",
-        help="solve the LMIs (SPEC §6) and write K_pid, K_ts and their certificates as JSON",
+        help="solve the LMIs (SPEC §6) and write a controller's seed gains as JSON (the "
+        "paper's K_pid, K_ts with their certificates)",
         description="Solve the corrected eq. 30 with Clarabel for the 8 attitude vertices "
         "(K_ts, 8x3x9) and the translational error model (seed K_pid, 3x9), check the "
         "certificate, and write {K_pid, K_ts, certificate} as JSON.",

@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
         "tune",
-        help="tune the PID gains from the LMI seed on random payload histories (a recipe)",
+        help="tune a controller's gains from its seed on random payload histories (a recipe)",
         description="Gradient-based (optax Adam) tuning of K_pid from the LMI seed, robust across "
         "mass-profile families, judged on held-out profiles; or the CMA-ES / random-search "
         "baselines at the same budget. Writes DIR/gains.json (the synthesize format), "
