@@ -40,34 +40,20 @@ FAMILY = {
 }
 
 
+#: Three parameters of each controller that the gradient and vmap tests scale.
+_SCALED = {
+    IndiGains: ("k_pos", "k_vel", "k_att"),
+    Px4Gains: ("MPC_XY_VEL_P_ACC", "MPC_Z_VEL_P_ACC", "MC_ROLLRATE_P"),
+    SE3Gains: ("kp_pos", "kd_pos", "kp_att"),
+    LQRGains: ("q_pos", "q_vel", "r"),
+}
+
+
 def _with_scale(gains, s):
-    """Every gain (se3) or every state weight (lqr) times exp(s)."""
-    if isinstance(gains, IndiGains):
-        return dataclasses.replace(
-            gains,
-            k_pos=gains.k_pos * jnp.exp(s[0]),
-            k_vel=gains.k_vel * jnp.exp(s[1]),
-            k_att=gains.k_att * jnp.exp(s[2]),
-        )
-    if isinstance(gains, Px4Gains):
-        return dataclasses.replace(
-            gains,
-            MPC_XY_VEL_P_ACC=gains.MPC_XY_VEL_P_ACC * jnp.exp(s[0]),
-            MPC_Z_VEL_P_ACC=gains.MPC_Z_VEL_P_ACC * jnp.exp(s[1]),
-            MC_ROLLRATE_P=gains.MC_ROLLRATE_P * jnp.exp(s[2]),
-        )
-    if isinstance(gains, SE3Gains):
-        return dataclasses.replace(
-            gains,
-            kp_pos=gains.kp_pos * jnp.exp(s[0]),
-            kd_pos=gains.kd_pos * jnp.exp(s[1]),
-            kp_att=gains.kp_att * jnp.exp(s[2]),
-        )
+    """The three parameters of ``_SCALED`` times ``exp(s)`` (s (3,))."""
+    names = _SCALED[type(gains)]
     return dataclasses.replace(
-        gains,
-        q_pos=gains.q_pos * jnp.exp(s[0]),
-        q_vel=gains.q_vel * jnp.exp(s[1]),
-        r=gains.r * jnp.exp(s[2]),
+        gains, **{n: getattr(gains, n) * jnp.exp(s[i]) for i, n in enumerate(names)}
     )
 
 

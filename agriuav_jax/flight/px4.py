@@ -60,7 +60,7 @@ from . import belief, filters
 from ._fields import check_keys
 from ._vectors import against, cross, normalize
 from .base import Controller
-from .hover_thrust import Px4Params
+from .hover_thrust import Px4Params, max_thrust
 
 __all__ = ["Px4Gains", "Px4State", "Px4Setpoint", "PX4_CASCADE", "PX4_RANGES", "GAIN_NAMES"]
 
@@ -266,7 +266,7 @@ def hover_thrust(gains: Px4Gains, uav: UAVParams) -> float:
     """``MPC_THR_HOVER``, or this airframe's ``m̂ g / T_max`` [normalised]."""
     if gains.MPC_THR_HOVER is not None:
         return gains.MPC_THR_HOVER
-    return uav.m_hat * uav.g / (4.0 * uav.b * uav.omega_max**2)
+    return uav.m_hat * uav.g / max_thrust(uav)
 
 
 def _estimator(gains: Px4Gains):
@@ -297,7 +297,7 @@ def _position(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, inp, ref, d
     ht, vel_int = hover_thrust(gains, uav), state.vel_int
     if gains.MPC_USE_HTE:  # the estimate's hover thrust; the integral's thrust kept continuous
         b, before, mass = belief.update(gains.estimator, uav, state.belief, inp.accel, vel, dt)
-        ht = mass * uav.g / (4.0 * uav.b * uav.omega_max**2)
+        ht = mass * uav.g / max_thrust(uav)
         vel_int = vel_int * (before / mass)[None]
         state = state._replace(belief=b)
     # position P -> velocity setpoint, limited
@@ -442,7 +442,7 @@ def _attitude(gains: Px4Gains, uav: UAVParams, cfg, state: Px4State, sp: Px4Setp
 def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Px4Setpoint:
     """Hover with ``mass`` [kg]: the thrust ``m g / T_max``, level."""
     shape = tuple(batch_shape)
-    t = jnp.full(shape, mass * uav.g / (4.0 * uav.b * uav.omega_max**2), dtype)
+    t = jnp.full(shape, mass * uav.g / max_thrust(uav), dtype)
     q = jnp.zeros((4,) + shape, dtype).at[0].set(1.0)
     return Px4Setpoint(t, q, jnp.zeros((3,) + shape, dtype))
 
@@ -450,7 +450,7 @@ def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Px4Setpoi
 def _mass_belief(gains, uav: UAVParams, state: Px4State) -> Array:
     """The mass its hover thrust means: ``h T_max / g`` (the estimate's with MPC_USE_HTE)."""
     if state.belief is None:
-        return jnp.asarray(hover_thrust(gains, uav) * 4.0 * uav.b * uav.omega_max**2 / uav.g)
+        return jnp.asarray(hover_thrust(gains, uav) * max_thrust(uav) / uav.g)
     return belief.mass(gains.estimator, uav, state.belief)
 
 
@@ -460,8 +460,8 @@ def _trim_guess(gains: Px4Gains, uav: UAVParams, mass, state: Px4State, timing):
     ht = hover_thrust(gains, uav)
     if gains.MPC_USE_HTE:  # the estimate at the mass: nothing left for the integral
         state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
-        ht = mass * uav.g / (4.0 * uav.b * uav.omega_max**2)
-    need = _G * (mass * uav.g / (4.0 * uav.b * uav.omega_max**2 * ht) - 1.0)
+        ht = mass * uav.g / max_thrust(uav)
+    need = _G * (mass * uav.g / (max_thrust(uav) * ht) - 1.0)
     vz = jnp.clip(jnp.asarray(need, state.vel_int.dtype), -_G, _G)
     return state._replace(vel_int=state.vel_int.at[2].set(vz))
 
