@@ -159,13 +159,9 @@ def closed_loop(
 
     if not (isinstance(periods, int) and periods >= 1):
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
-    if gains is None:
-        fsw = get_controller(controller)
-        probe = _Probe.of(fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9)))))
-    else:
-        fsw = controller_of(gains)
-        seed = fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9))))
-        probe = _Probe.of(gains, fallback=seed)
+    fsw = get_controller(controller) if gains is None else controller_of(gains)
+    seed = fsw.seed(Gains(jnp.zeros((3, 9)), jnp.zeros((8, 3, 9))))
+    probe = _Probe.of(seed if gains is None else gains, fallback=seed)
     cond = analysis_conditions(conditions)
     return _closed_loop(cond, params, reference or Hover(), dt, periods, fsw, probe)
 
