@@ -42,6 +42,7 @@ from .flight.laws import Gains
 from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
 from .mass import MassProfile
 from .metrics import Metrics
+from .params import UAVParams
 from .simulate import SimConfig
 
 __all__ = ["Campaign", "gains_digest", "prepare", "run_campaign", "PERCENTILES"]
@@ -60,7 +61,8 @@ class Campaign:
     ``T``, ``dt`` [s]; ``save_every`` steps between kept z-error samples; ``chunk`` and
     ``block`` rollouts; ``gains`` the SHA-256 of the gain arrays (:func:`gains_digest`);
     ``conditions`` the field conditions as :func:`~agriuav_jax.field.conditions.conditions_to_dict`
-    writes them.
+    writes them; ``vehicle`` ``{name, digest}`` of the airframe (``None``: the paper's, as
+    in every run before vehicles).
     """
 
     family: str
@@ -75,6 +77,7 @@ class Campaign:
     x64: bool
     gains: str
     conditions: dict = dataclasses.field(default_factory=lambda: conditions_to_dict(IDEAL))
+    vehicle: dict | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -260,6 +263,7 @@ def run_campaign(
     progress: Callable[[int], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
     conditions: Conditions = IDEAL,
+    params: UAVParams = UAVParams(),
 ) -> tuple[dict, dict] | tuple[None, None]:
     """Run (or finish) a Monte-Carlo campaign into ``out``; on several processes every one
     calls it with the same arguments and only process 0 touches the disk.
@@ -313,6 +317,7 @@ def run_campaign(
         skip=set(done),
         conditions=conditions,
         seed=campaign.seed,
+        params=params,
     ):
         if writer:
             _write_chunk(out, k, lo, hi, metrics, z)
@@ -337,8 +342,11 @@ def run_campaign(
     order = sorted(families)
     codes = np.array([order.index(f) for f in families], np.int8)[codes]
     where = _flat_columns(out)
-    summary = {**campaign.to_dict(), "mass_range_kg": list(mc.FamilyConfig().mass_range)}
+    family_config = getattr(profiles, "config", mc.FamilyConfig())
+    summary = {**campaign.to_dict(), "mass_range_kg": list(family_config.mass_range)}
     del summary["chunk"], summary["block"], summary["gains"]  # they do not change results
+    if summary["vehicle"] is None:  # the paper's airframe: summary.json as before vehicles
+        del summary["vehicle"]
     summary.update(
         mc.summarize_columns(lambda k: _column(out, n_chunks, where[k]), list(where), codes, order)
     )

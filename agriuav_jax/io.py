@@ -39,15 +39,18 @@ __all__ = [
 
 
 #: Keys of a gains file that are not parameters: the controller's name and what tools add.
-GAINS_METADATA = ("controller", "certificate", "closed_loop_certificate", "tuning")
+GAINS_METADATA = ("controller", "certificate", "closed_loop_certificate", "tuning", "vehicle")
 
 
-def gains_to_dict(gains, certificates: dict | None = None) -> dict:
-    """``{"controller": NAME, <its fields>, "certificate": {...}}`` as nested lists (SI
-    units): for ``paper`` the fields are ``K_pid`` (3×9) and ``K_ts`` (8×3×9); every
-    controller's are in ``docs/controllers.md``."""
+def gains_to_dict(gains, certificates: dict | None = None, vehicle=None) -> dict:
+    """``{"controller": NAME, <its fields>, "certificate": {...}, "vehicle": {name,
+    digest}}`` as nested lists (SI units): for ``paper`` the fields are ``K_pid`` (3×9) and
+    ``K_ts`` (8×3×9); every controller's are in ``docs/controllers.md``; ``vehicle``
+    (:class:`~agriuav_jax.vehicle.Vehicle`, optional) the airframe they were made for."""
     fsw = controller_of(gains)
     out = {"controller": fsw.name, **fsw.to_dict(gains)}
+    if vehicle is not None:
+        out["vehicle"] = vehicle.record()
     if certificates is not None:
         out["certificate"] = {
             k: (v.to_dict() if hasattr(v, "to_dict") else v) for k, v in certificates.items()
@@ -133,9 +136,34 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
     _atomic_write(Path(path), write)
 
 
-def save_gains(path: str | os.PathLike, gains, certificates: dict | None = None) -> None:
-    """Write gains (and their certificates) in the ``agriuav synthesize`` JSON format."""
-    write_json(path, gains_to_dict(gains, certificates))
+def save_gains(
+    path: str | os.PathLike, gains, certificates: dict | None = None, vehicle=None
+) -> None:
+    """Write gains (their certificates, the vehicle they were made for) in the ``agriuav
+    synthesize`` JSON format."""
+    write_json(path, gains_to_dict(gains, certificates, vehicle))
+
+
+def gains_vehicle(path: str | os.PathLike) -> dict:
+    """``{"name", "digest"}`` of the vehicle a gains file was made for: its ``vehicle``
+    field, or the paper's airframe for a file without one (every file written before
+    vehicles) and for a ``.params`` file. **Raises:** ``ValueError`` for a malformed
+    field."""
+    from .vehicle import load_vehicle
+
+    default = load_vehicle("paper").record()
+    path = Path(path)
+    if path.suffix == ".params":
+        return default
+    data = _read_json(path, "gains file")
+    rec = data.get("vehicle", default) if isinstance(data, dict) else default
+    if not (
+        isinstance(rec, dict)
+        and isinstance(rec.get("name"), str)
+        and isinstance(rec.get("digest"), str)
+    ):
+        raise ValueError(f"gains file {path}: field 'vehicle' must be {{name, digest}} strings")
+    return {"name": rec["name"], "digest": rec["digest"]}
 
 
 def read_text_file(path: str | os.PathLike, what: str) -> str:
@@ -196,8 +224,11 @@ def load_gains(path: str | os.PathLike):
     return get_controller(name).from_dict(fields, where)
 
 
-def load_mass_profile(path: str | os.PathLike):
-    """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`.
+def load_mass_profile(path: str | os.PathLike, valid_range: tuple[float, float] | None = None):
+    """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`, its
+    masses within ``valid_range`` [kg] (default the paper airframe's
+    :data:`~agriuav_jax.mass.DEFAULT_MASS_RANGE`; a vehicle's
+    :attr:`~agriuav_jax.vehicle.Vehicle.profile_range`).
 
     **Raises:** ``ValueError`` naming the field (see :meth:`MassProfile.from_breakpoints`).
     """
@@ -216,7 +247,9 @@ def load_mass_profile(path: str | os.PathLike):
         ) from exc
     if times.ndim != 1:
         raise ValueError(f"mass file {path}: 'times' must be a flat list")
-    return MassProfile.from_breakpoints(times, masses)
+    if valid_range is None:
+        return MassProfile.from_breakpoints(times, masses)
+    return MassProfile.from_breakpoints(times, masses, valid_range=valid_range)
 
 
 def _check_creatable(path: Path, what: str) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 from .field.conditions import IDEAL, Conditions
 from .field.noise import rollout_keys
 from .flight.laws import Gains
-from .mass import SCENARIOS, scenario, stack_profiles
+from .mass import SCENARIOS, MassProfile, scenario, stack_profiles
 from .metrics import metrics_to_dict
 from .params import UAVParams
 from .reference import make_reference
@@ -41,19 +41,26 @@ def run_scenarios(
     large_mass: float = 2.5,
     conditions: Conditions = IDEAL,
     seed: int = 0,
+    vehicle=None,
 ) -> dict[str, Solution]:
     """Run the named paper scenarios (SPEC §4) in one batched rollout, under ``conditions``
     (default ideal: the paper's plant); scenario i draws its noise from
-    ``rollout_keys(seed, i)``.
+    ``rollout_keys(seed, i)``. ``vehicle`` (:class:`~agriuav_jax.vehicle.Vehicle`): fly
+    its airframe (``params`` is then its own) with every scenario's masses scaled onto its
+    range (:meth:`~agriuav_jax.vehicle.Vehicle.paper_mass`).
 
     **Returns:** ``{name: Solution}`` with unbatched solutions, in ``names`` order.
     """
     for n in names:
         if n not in SCENARIOS:
             raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got {n!r}")
-    profiles = stack_profiles(
-        [scenario(n, m_hat=float(params.m_hat), large_mass=large_mass) for n in names]
-    )
+    if vehicle is None:
+        cases = [scenario(n, m_hat=float(params.m_hat), large_mass=large_mass) for n in names]
+    else:  # the paper's scenarios, their masses mapped onto the vehicle's range
+        params = vehicle.params
+        cases = [scenario(n, large_mass=large_mass) for n in names]
+        cases = [MassProfile(c.times, jnp.asarray(vehicle.paper_mass(c.masses))) for c in cases]
+    profiles = stack_profiles(cases)
     # pad to 5 breakpoints (the ramp's) so every call has the same shapes: no recompilation
     profiles = profiles.padded(max(5, profiles.num_breakpoints))
     batch = simulate_batch(

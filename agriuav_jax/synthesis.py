@@ -270,16 +270,25 @@ def synthesize_attitude_gains(
     cfg: ControllerConfig = ControllerConfig(),
     *,
     eta: float = ATTITUDE_ETA,
-    R: np.ndarray = ATTITUDE_R,
+    R: np.ndarray | None = None,
     Q: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Certificate]:
     """PDC attitude gains ``K_ts`` (8, 3, 9) for the 8 vertices (SPEC §6 defaults).
 
     Inputs are scaled by the inertias (``D = diag(Ixx, Iyy, Izz)``) so that Clarabel
-    reports ``optimal`` (SPEC §6).
+    reports ``optimal`` (SPEC §6). ``R`` (3, 3) [1/(N m)²]: default SPEC §6's
+    ``ATTITUDE_R`` for the paper's inertia ``D₀``, and ``S R S`` with ``S = D₀ / D`` for
+    another airframe (``docs/vehicles.md``): SPEC's weight is on the paper airframe's
+    torques, and weighting the angular accelerations ``τ / I`` instead designs the same
+    attitude dynamics for any inertia (a 50 kg sprayer's torques are ~300× the paper's).
+    For the paper's inertia ``S = I`` exactly.
     """
     A, B = attitude_vertex_models(params, cfg)
     D = np.array([float(params.Ixx), float(params.Iyy), float(params.Izz)])
+    if R is None:
+        p0 = UAVParams()
+        S = np.array([float(p0.Ixx), float(p0.Iyy), float(p0.Izz)]) / D
+        R = S[:, None] * ATTITUDE_R * S[None, :]
     return solve_pdc_lmi(A, B, np.eye(9) if Q is None else Q, R, eta, input_scale=D)
 
 

@@ -14,6 +14,8 @@ __all__ = [
     "nonneg_int",
     "add_controller",
     "add_conditions",
+    "add_vehicle",
+    "vehicle_of",
     "add_sim_args",
     "number",
     "sim_config_of",
@@ -86,6 +88,33 @@ def add_conditions(q) -> None:
     )
 
 
+def add_vehicle(q, check_gains: bool = True) -> None:
+    """``--vehicle {paper,heavy-sprayer,PATH.toml}`` and, where gains are read,
+    ``--any-vehicle``."""
+    q.add_argument(
+        "--vehicle",
+        default="paper",
+        metavar="{paper,heavy-sprayer,PATH.toml}",
+        help="the airframe: a preset or a TOML file naming what differs from one "
+        "(docs/vehicles.md; default paper, the paper's 1.121 kg quadrotor); its mass range "
+        "[airframe, maximum take-off mass] is the default range of the payload",
+    )
+    if check_gains:
+        q.add_argument(
+            "--any-vehicle",
+            action="store_true",
+            help="fly gains made for another vehicle (default: exit 2 when the gains "
+            "file's vehicle is not --vehicle)",
+        )
+
+
+def vehicle_of(args):
+    """The ``--vehicle`` of a command (the paper's airframe when it has none)."""
+    from ..vehicle import load_vehicle
+
+    return load_vehicle(getattr(args, "vehicle", "paper"))
+
+
 def add_sim_args(q) -> None:
     """The arguments of a rollout: trajectory, horizon, step, samples, gains, controller,
     --force, conditions."""
@@ -124,6 +153,7 @@ def add_sim_args(q) -> None:
     add_controller(q)
     q.add_argument("--force", action="store_true", help="replace a non-empty output directory")
     add_conditions(q)
+    add_vehicle(q)
 
 
 def sim_config_of(args):
@@ -146,16 +176,32 @@ def conditions_of(args, dt: float | None = None):
 
 def gains_of(args):
     """The parameters of ``--gains`` (their file names the controller), or the default (seed)
-    parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now;
-    with both, the file must be of that controller, or a ``paper`` file whose ``K_pid``,
-    ``K_ts`` then seed it. **Returns:** ``(gains, certificates)``."""
+    parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now for
+    ``--vehicle``; with both, the file must be of that controller, or a ``paper`` file whose
+    ``K_pid``, ``K_ts`` then seed it. A file made for another vehicle than ``--vehicle``
+    (its ``vehicle`` field; none: the paper's) is refused unless ``--any-vehicle``.
+    **Returns:** ``(gains, certificates)``."""
     from ..flight import controller_of, get_controller
-    from ..io import load_gains
+    from ..io import gains_vehicle, load_gains
     from ..synthesis import synthesize
 
     wanted = getattr(args, "controller", None)
+    vehicle = vehicle_of(args)
     if args.gains is not None:
         gains = load_gains(args.gains)
+        made_for = gains_vehicle(args.gains)
+        if made_for["digest"] != vehicle.digest() and not getattr(args, "any_vehicle", False):
+            if not hasattr(args, "vehicle"):
+                raise ValueError(
+                    f"the gains file {args.gains} was made for vehicle {made_for['name']!r}: "
+                    f"'agriuav {args.command}' flies the paper's airframe only"
+                )
+            raise ValueError(
+                f"the gains file {args.gains} was made for vehicle {made_for['name']!r} "
+                f"(digest {made_for['digest']}), not for --vehicle {vehicle.name!r} (digest "
+                f"{vehicle.digest()}): synthesize or tune for this vehicle, or pass "
+                "--any-vehicle"
+            )
         name = controller_of(gains).name
         if wanted is not None and wanted != name and name == "paper":
             # the paper's K_pid, K_ts seed another controller (its defaults on them)
@@ -166,7 +212,7 @@ def gains_of(args):
                 f"{name!r} (its field 'controller'): drop one, or give a file of {wanted}"
             )
         return gains, None
-    lmi, certs = synthesize()
+    lmi, certs = synthesize(vehicle.params)
     return get_controller(wanted or "paper").seed(lmi), certs
 
 

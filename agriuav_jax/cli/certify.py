@@ -5,7 +5,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_conditions, add_controller, conditions_of, gains_of, number, positive_float
+from ._common import (
+    add_conditions,
+    add_controller,
+    add_vehicle,
+    conditions_of,
+    gains_of,
+    number,
+    positive_float,
+    vehicle_of,
+)
 
 
 def add_parser(sub) -> None:
@@ -23,13 +32,15 @@ def add_parser(sub) -> None:
     s.add_argument("--gains", type=Path, default=None, help="gains JSON (default: the LMI seed)")
     add_controller(s)
     add_conditions(s)
+    add_vehicle(s)
     s.add_argument(
         "--mass-range",
         nargs=2,
         type=positive_float("--mass-range"),
         metavar=("LO", "HI"),
         default=None,
-        help="masses [kg] to certify, LO < HI (default: the Monte-Carlo families' [m_hat, 3])",
+        help="masses [kg] to certify, LO < HI (default: the vehicle's [airframe, maximum "
+        "take-off mass], the paper's [m_hat, 3])",
     )
     s.add_argument(
         "--masses",
@@ -55,17 +66,21 @@ def run(args) -> int:
     from .. import plots
     from ..analysis.certify import certify
     from ..io import check_output_dir, output_dir, write_json
-    from ..montecarlo import FamilyConfig
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64
     cond = conditions_of(args, 1e-3)
-    lo, hi = args.mass_range or FamilyConfig().mass_range
+    vehicle = vehicle_of(args)
+    lo, hi = args.mass_range or vehicle.mass_range
     if not lo < hi:
         raise ValueError(f"--mass-range must satisfy LO < HI, got {lo} {hi}")
     check_output_dir(args.out, args.force)
     gains, _ = gains_of(args)
-    report = certify(gains, conditions=cond, mass_range=(lo, hi), n_masses=args.masses)
+    report = certify(
+        gains, conditions=cond, mass_range=(lo, hi), n_masses=args.masses, params=vehicle.params
+    )
     report["gains"] = str(args.gains) if args.gains else "LMI seed (synthesize)"
+    if not vehicle.is_paper:
+        report["vehicle"] = vehicle.record()
     with output_dir(args.out, args.force) as tmp:
         write_json(tmp / "report.json", report)
         for stem, fig in plots.certificate_figures(report).items():

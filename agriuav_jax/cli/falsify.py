@@ -7,7 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import add_sim_args, conditions_of, gains_of, number, positive_int, sim_config_of
+from ._common import (
+    add_sim_args,
+    conditions_of,
+    gains_of,
+    number,
+    positive_int,
+    sim_config_of,
+    vehicle_of,
+)
 
 
 def add_parser(sub) -> None:
@@ -87,8 +95,6 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
     from ..mass import MassProfile
-    from ..montecarlo import FamilyConfig
-    from ..params import UAVParams
     from ..reference import make_reference
     from ..simulate import simulate_batch
 
@@ -104,7 +110,8 @@ def run(args) -> int:
             raise ValueError("--wind-max needs conditions with wind (e.g. --conditions field)")
         if not (math.isfinite(args.wind_max) and 0.0 <= args.wind_max <= 30.0):
             raise ValueError(f"--wind-max must lie in [0, 30] m/s, got {args.wind_max}")
-    m_hat = FamilyConfig().m_hat
+    vehicle = vehicle_of(args)
+    m_hat = vehicle.params.m_hat
     if args.airframe_min is not None and not (
         math.isfinite(args.airframe_min) and 0.0 < args.airframe_min <= m_hat
     ):
@@ -129,6 +136,8 @@ def run(args) -> int:
         reference=reference,
         config=config,
         conditions=cond,
+        params=vehicle.params,
+        family_config=vehicle.family_config(),
         progress=progress,
         **({} if args.wind_max is None else {"wind_speed_max": args.wind_max}),
         airframe_min=args.airframe_min,
@@ -139,7 +148,7 @@ def run(args) -> int:
     if "conditions" in r:  # each under its own mean wind
         sols = [
             simulate_batch(
-                UAVParams(),
+                vehicle.params,
                 gains,
                 MassProfile(prof.times[i : i + 1], prof.masses[i : i + 1]),
                 reference,
@@ -153,7 +162,9 @@ def run(args) -> int:
             [np.asarray(x.state)[..., 2] - np.asarray(x.ref)[..., 2] for x in sols]
         )
     else:
-        sols = simulate_batch(UAVParams(), gains, prof, reference, config=config, conditions=cond)
+        sols = simulate_batch(
+            vehicle.params, gains, prof, reference, config=config, conditions=cond
+        )
         t_s = np.asarray(sols.t)[0]
         z_err = np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
     report = {

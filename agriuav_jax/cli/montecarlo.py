@@ -5,7 +5,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ._common import add_sim_args, conditions_of, gains_of, nonneg_int, positive_int, sim_config_of
+from ._common import (
+    add_sim_args,
+    conditions_of,
+    gains_of,
+    nonneg_int,
+    positive_int,
+    sim_config_of,
+    vehicle_of,
+)
 
 
 def add_parser(sub) -> None:
@@ -104,6 +112,7 @@ def run(args) -> int:
     n_steps = round(args.T / args.dt)
     cond = conditions_of(args, sim_config_of(args).dt)
     gains, _ = gains_of(args)
+    vehicle = vehicle_of(args)
     campaign = Campaign(
         family=args.family,
         n=args.n,
@@ -117,8 +126,11 @@ def run(args) -> int:
         x64=bool(args.x64),
         gains=gains_digest(gains),
         conditions=conditions_to_dict(cond),
+        vehicle=None if vehicle.is_paper else vehicle.record(),
     )
-    profiles = mc.SampledProfiles(args.family, args.n, args.seed, T=args.T)  # per chunk
+    profiles = mc.SampledProfiles(  # drawn per chunk, in the vehicle's mass range
+        args.family, args.n, args.seed, T=args.T, config=vehicle.family_config()
+    )
     bars = []  # the progress bar, opened once the output directory is accepted
 
     def on_start(done: int, total: int) -> None:
@@ -148,6 +160,7 @@ def run(args) -> int:
             progress=lambda k: bars[0].update(k),
             on_start=on_start,
             conditions=cond,
+            params=vehicle.params,
         )
     finally:
         for bar in bars:

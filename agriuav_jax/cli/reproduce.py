@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, write_case
+from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, vehicle_of, write_case
 
 
 def add_parser(sub) -> None:
@@ -14,7 +14,10 @@ def add_parser(sub) -> None:
         help="the paper's four scenarios: figures, metrics and the table",
         description="Run the four paper scenarios with the LMI gains, and again without "
         "integral action (the paper's lasting offset, SPEC §9.12); write per-case figures, "
-        "metrics.json and trajectory.npz, and table.md / table.csv / metrics.json.",
+        "metrics.json and trajectory.npz, and table.md / table.csv / metrics.json. With "
+        "--vehicle, its airframe flies the scenarios with their masses mapped linearly from "
+        "the paper's [1.121, 3] kg onto its [airframe, maximum take-off] range "
+        "(docs/vehicles.md), on gains synthesized for it.",
     )
     add_sim_args(s)
     s.add_argument(
@@ -38,11 +41,13 @@ def run(args) -> int:
     cond = conditions_of(args, config.dt)
     check_output_dir(args.out, args.force)
     gains, certs = gains_of(args)
+    vehicle = vehicle_of(args)
+    on = {} if vehicle.is_paper else {"vehicle": vehicle}  # its scaled scenarios
     names = tuple(SCENARIOS)
     with tqdm(total=3, desc="reproduce", unit="stage") as bar:
         bar.set_postfix_str("rollouts (LMI gains)")
         runs = run_scenarios(
-            gains, names=names, trajectory=args.trajectory, config=config, conditions=cond
+            gains, names=names, trajectory=args.trajectory, config=config, conditions=cond, **on
         )
         bar.update()
         bar.set_postfix_str("rollouts (no integral)")
@@ -52,6 +57,7 @@ def run(args) -> int:
             trajectory=args.trajectory,
             config=config,
             conditions=cond,
+            **on,
         )
         bar.update()
         bar.set_postfix_str("figures")
@@ -74,10 +80,11 @@ def run(args) -> int:
                 {
                     "config": {"T": config.T, "dt": config.dt, "trajectory": args.trajectory},
                     "conditions": conditions_to_dict(cond),
+                    **({"vehicle": vehicle.record()} if on else {}),
                     "cases": results,
                 },
             )
-            save_gains(tmp / "gains.json", gains, certs)
+            save_gains(tmp / "gains.json", gains, certs, None if vehicle.is_paper else vehicle)
         bar.update()
     print(md)
     print(f"wrote {args.out}/")

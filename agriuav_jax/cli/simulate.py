@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, write_case
+from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, vehicle_of, write_case
 
 
 def add_parser(sub) -> None:
@@ -40,7 +40,6 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, load_mass_profile, output_dir, write_json
     from ..paper import run_scenarios
-    from ..params import UAVParams
     from ..reference import make_reference
     from ..simulate import simulate
 
@@ -49,8 +48,14 @@ def run(args) -> int:
     name = args.scenario or args.mass_file.stem
     out = args.out or Path("out") / f"{name}-{args.trajectory}"
     check_output_dir(out, args.force)
-    profile = load_mass_profile(args.mass_file) if args.mass_file else None
+    vehicle = vehicle_of(args)
     gains, _ = gains_of(args)
+    profile = load_mass_profile(args.mass_file, vehicle.profile_range) if args.mass_file else None
+    if profile is None and not vehicle.is_paper:
+        raise ValueError(
+            f"--scenario is the paper's airframe's (SPEC §4): for --vehicle {vehicle.name} give "
+            "a --mass-file, or run 'agriuav reproduce --vehicle' (its scaled scenarios)"
+        )
     t0 = time.perf_counter()
     if profile is None:
         sol = run_scenarios(
@@ -58,7 +63,7 @@ def run(args) -> int:
         )[name]
     else:
         sol = simulate(
-            UAVParams(),
+            vehicle.params,
             gains,
             profile,
             make_reference(args.trajectory),
@@ -69,7 +74,8 @@ def run(args) -> int:
     wall = time.perf_counter() - t0
     with output_dir(out, args.force) as tmp:
         m = write_case(tmp, name, sol, f"{name} / {args.trajectory}")
-        write_json(tmp / "metrics.json", {**m, "conditions": conditions_to_dict(cond)})
+        extra = {} if vehicle.is_paper else {"vehicle": vehicle.record()}
+        write_json(tmp / "metrics.json", {**m, "conditions": conditions_to_dict(cond), **extra})
     print(
         f"{name}: RMSE xyz {m['rmse']['xyz']:.4f} m, z {m['rmse']['z']:.4f} m, "
         f"diverged={m['diverged']} ({wall:.1f} s incl. compile)"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_controller, nonneg_float
+from ._common import add_controller, add_vehicle, nonneg_float, vehicle_of
 
 
 def add_parser(sub) -> None:
@@ -15,8 +15,9 @@ def add_parser(sub) -> None:
         help="solve the LMIs (SPEC §6) and write a controller's seed gains as JSON (the "
         "paper's K_pid, K_ts with their certificates)",
         description="Solve the corrected eq. 30 with Clarabel for the 8 attitude vertices "
-        "(K_ts, 8x3x9) and the translational error model (seed K_pid, 3x9), check the "
-        "certificate, and write {K_pid, K_ts, certificate} as JSON.",
+        "(K_ts, 8x3x9) of --vehicle's inertia and the translational error model (seed K_pid, "
+        "3x9), check the certificate, and write {K_pid, K_ts, certificate, vehicle} as JSON "
+        "(the vehicle's name and digest: other commands refuse the file for another vehicle).",
     )
     s.add_argument(
         "--eta",
@@ -34,6 +35,7 @@ def add_parser(sub) -> None:
         "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
     )
     add_controller(s)
+    add_vehicle(s, check_gains=False)
 
 
 def run(args) -> int:
@@ -42,11 +44,14 @@ def run(args) -> int:
     from ..synthesis import synthesize
 
     check_output_file(args.out)
-    lmi, certs = synthesize(eta=args.eta, pid_eta=args.pid_eta)
+    vehicle = vehicle_of(args)
+    lmi, certs = synthesize(vehicle.params, eta=args.eta, pid_eta=args.pid_eta)
     gains = get_controller(args.controller or "paper").seed(lmi)
     # the LMI's certificates belong to gains built on it (the paper's loops), not to the
     # defaults of a controller that does not use them (se3, lqr, px4)
-    save_gains(args.out, gains, certs if hasattr(gains, "K_ts") else None)
+    # the vehicle is recorded when it is not the paper's (a file without one is the paper's)
+    made_for = None if vehicle.is_paper else vehicle
+    save_gains(args.out, gains, certs if hasattr(gains, "K_ts") else None, made_for)
     for k, c in certs.items():
         print(
             f"{k}: status={c.status} mu={c.mu:.4f} min decay={min(c.vertex_decay_rates):.3f}/s "

@@ -1,0 +1,297 @@
+"""Vehicles: the airframe a command flies, from a preset or a TOML file (issue 21 §1–2).
+
+A vehicle is the airframe's :class:`~agriuav_jax.params.UAVParams` (mass, inertia, arm,
+rotor coefficients and limits, drag areas), its maximum take-off mass and, for a sprayer,
+its pump's flow rate and spraying height and speed. ``docs/vehicles.md`` gives every preset
+number with its source or derivation. TOML files name only what differs from a preset, as
+conditions files do::
+
+    preset = "heavy-sprayer"   # optional: "paper" (default) or "heavy-sprayer"
+    name = "my-t40"            # optional: recorded in the gains synthesized for it
+
+    [airframe]                 # any UAVParams field [SI], and max_takeoff_mass [kg]
+    m_hat = 48.0
+    max_takeoff_mass = 88.0
+
+    [spray]
+    flow_rate = 20.0           # [L/min]
+    height = 3.0               # [m]
+    speed = 6.0                # [m/s]
+
+:func:`load_vehicle` reads a preset name or a file; every key is checked (unknown section or
+key, a wrong type, a non-finite or non-physical value: a ``ValueError`` naming
+``section.key``). ``paper`` is today's model unchanged: ``UAVParams()`` and the Monte-Carlo's
+[m̂, 3 kg] range. A vehicle's :meth:`Vehicle.digest` is what gains files record, so gains
+synthesized for one airframe are not flown on another by mistake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+
+from .params import UAVParams
+
+__all__ = [
+    "Spray",
+    "Vehicle",
+    "PRESETS",
+    "LIQUID_DENSITY",
+    "vehicle_from_dict",
+    "vehicle_to_dict",
+    "load_vehicle",
+]
+
+#: Density of the spray liquid (water-based mixtures) [kg/L].
+LIQUID_DENSITY = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Spray:
+    """A sprayer's pump and mission (``[spray]``).
+
+    - ``flow_rate`` [L/min]: the pump's largest flow (the tank's drain rate while spraying).
+    - ``height`` [m]: spraying height above the crop; ``speed`` [m/s]: ground speed.
+    """
+
+    flow_rate: float
+    height: float
+    speed: float
+
+    @property
+    def drain_rate(self) -> float:
+        """The largest liquid mass flow [kg/s] (``LIQUID_DENSITY`` kg/L)."""
+        return self.flow_rate * LIQUID_DENSITY / 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Vehicle:
+    """An airframe: ``params`` (:class:`UAVParams`, SI), ``max_takeoff_mass`` [kg] (the
+    heaviest total mass it flies: the top of its Monte-Carlo families, its falsifier boxes
+    and its certificate range), an optional :class:`Spray`, and its ``name``."""
+
+    name: str
+    params: UAVParams
+    max_takeoff_mass: float
+    spray: Spray | None = None
+
+    @property
+    def mass_range(self) -> tuple[float, float]:
+        """[airframe mass m̂, maximum take-off mass] [kg]."""
+        return (float(self.params.m_hat), float(self.max_takeoff_mass))
+
+    @property
+    def profile_range(self) -> tuple[float, float]:
+        """The masses a payload history may hold for this airframe [kg]: the paper's
+        ``DEFAULT_MASS_RANGE`` (0.5–5 kg) for the paper, ``[m̂ / 2, 5/3 · MTOW]`` (the same
+        proportions) for another."""
+        from .mass import DEFAULT_MASS_RANGE
+
+        if self.is_paper:
+            return DEFAULT_MASS_RANGE
+        return (0.5 * float(self.params.m_hat), 5.0 / 3.0 * float(self.max_takeoff_mass))
+
+    def family_config(self):
+        """The Monte-Carlo families' ranges for this vehicle
+        (:class:`~agriuav_jax.montecarlo.FamilyConfig`): ``paper``'s own for the paper;
+        otherwise its mass range, the smallest payload and the spray rates scaled by the
+        payload range's ratio to the paper's (a sprayer's rates: its pump's flow / 8 to
+        its flow)."""
+        from .montecarlo import FamilyConfig
+
+        base = FamilyConfig()
+        lo, hi = self.mass_range
+        if (lo, hi) == base.mass_range and self.spray is None:
+            return base
+        scale = (hi - lo) / (base.m_max - base.m_hat)
+        rates = (
+            (self.spray.drain_rate / 8.0, self.spray.drain_rate)
+            if self.spray is not None
+            else tuple(r * scale for r in base.spray_rate)
+        )
+        return FamilyConfig(
+            m_hat=lo, m_max=hi, min_payload=base.min_payload * scale, spray_rate=rates
+        )
+
+    def paper_mass(self, m):
+        """The paper's mass ``m`` [kg] mapped onto this vehicle's range (the scaling of
+        ``agriuav reproduce --vehicle``, docs/vehicles.md): the paper's [m̂ = 1.121, 3] kg
+        linearly onto [airframe, maximum take-off mass]; the identity for the paper."""
+        lo0, hi0 = load_vehicle("paper").mass_range
+        if self.is_paper:
+            return m
+        lo, hi = self.mass_range
+        return lo + (m - lo0) * ((hi - lo) / (hi0 - lo0))
+
+    @property
+    def is_paper(self) -> bool:
+        """Whether this is the paper's airframe (whatever its name)."""
+        return self.digest() == load_vehicle("paper").digest()
+
+    def record(self) -> dict:
+        """``{"name", "digest"}``: what gains files and run manifests record of it."""
+        return {"name": self.name, "digest": self.digest()}
+
+    def digest(self) -> str:
+        """16 hex digits of the SHA-256 of :func:`vehicle_to_dict` without the name: two
+        files of the same airframe have the same digest."""
+        d = vehicle_to_dict(self)
+        d.pop("name")
+        text = json.dumps(d, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# --- presets ---------------------------------------------------------------------------------
+
+_PAPER = {"name": "paper", "airframe": {"max_takeoff_mass": 3.0}}
+
+#: A DJI Agras T40-class sprayer as a '+' quadrotor equivalent (docs/vehicles.md: each number's
+#: source or derivation).
+_HEAVY = {
+    "name": "heavy-sprayer",
+    "airframe": {
+        "m_hat": 50.0,  # T40 with its battery (DJI specification)
+        "max_takeoff_mass": 90.0,  # T40 spraying, sea level (DJI specification)
+        "arm": 1.092,  # half the 2184 mm diagonal wheelbase
+        "Ixx": 10.3,  # 4 rotor pods of 3 kg at the arm + a 38 kg 0.8×0.8×0.6 m body
+        "Iyy": 10.3,
+        "Izz": 18.4,
+        "Sx": 0.8,  # frontal area, arms unfolded [m²]
+        "Sy": 0.8,
+        "Sz": 3.0,  # plan area [m²]
+        "b": 8.2e-3,  # 4 b ω_max² = 1.8 × 90 kg × g
+        "d": 7.2e-4,  # d / b = 0.088 m: Q/T = C_P D / (2π C_T) for a 54-inch propeller
+        "J_rp": 0.094,  # a 0.6 kg, 1.37 m propeller as a rod
+        "omega_max": 220.0,  # 2100 rpm: 151 m/s tip speed
+    },
+    "spray": {"flow_rate": 24.0, "height": 2.5, "speed": 7.0},  # 40 L in 100 s
+}
+
+PRESETS: dict[str, dict] = {"paper": _PAPER, "heavy-sprayer": _HEAVY}
+
+_PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(UAVParams) if not f.metadata.get("static"))
+# Physical bounds of each key [SI]: wide enough for a 30 g micro to a 500 kg heavy lifter.
+_AIRFRAME = {
+    **{k: (0.0, 1e4) for k in _PARAM_FIELDS},
+    "m_hat": (0.01, 500.0),
+    "max_takeoff_mass": (0.01, 1000.0),
+    "drag_coeff": (0.0, 5.0),
+    "rho": (0.5, 1.5),
+    "g": (9.7, 9.9),
+    "omega_max": (1.0, 1e5),
+}
+_SPRAY = {"flow_rate": (0.0, 200.0), "height": (0.0, 100.0), "speed": (0.0, 50.0)}
+_SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY}
+_TOP = ("preset", "name", *_SCHEMA)
+
+
+def _number(where: str, value, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"vehicle: {where} must be a number, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and lo < v <= hi):
+        raise ValueError(f"vehicle: {where} must be > {lo:g} and <= {hi:g}, got {value!r}")
+    return v
+
+
+def vehicle_from_dict(raw: dict) -> Vehicle:
+    """A :class:`Vehicle` from a parsed TOML table (or a dict of the same shape).
+
+    ``preset`` (default ``"paper"``) starts from that preset; sections and keys left out keep
+    its values. **Raises:** ``ValueError`` naming ``section.key`` for an unknown preset,
+    section or key, a wrong type, a non-finite or non-physical value, a maximum take-off mass
+    not above the airframe's, or a rotor set that cannot lift the maximum take-off mass.
+    """
+    if not isinstance(raw, dict):
+        raise ValueError("vehicle: expected a table of sections")
+    unknown = [k for k in raw if k not in _TOP]
+    if unknown:
+        raise ValueError(f"vehicle: unknown key or section {unknown[0]!r} (allowed: {_TOP})")
+    preset = raw.get("preset", "paper")
+    if preset not in PRESETS:
+        raise ValueError(f"vehicle: preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    base = PRESETS[preset]
+    changed = any(section in raw for section in _SCHEMA)
+    # a preset with changes is another airframe: it does not keep the preset's name
+    name = raw.get("name", f"{base['name']}-modified" if changed else base["name"])
+    if not (isinstance(name, str) and name.strip() and len(name) <= 64):
+        raise ValueError(
+            f"vehicle: name must be a non-empty string of <= 64 characters, got {name!r}"
+        )
+    merged: dict[str, dict] = {s: dict(base.get(s, {})) for s in _SCHEMA}
+    for section in _SCHEMA:
+        if section not in raw:
+            continue
+        keys = raw[section]
+        if not isinstance(keys, dict):
+            raise ValueError(f"vehicle: [{section}] must be a table")
+        for key, value in keys.items():
+            if key not in _SCHEMA[section]:
+                raise ValueError(
+                    f"vehicle: unknown key {section}.{key} (allowed: {sorted(_SCHEMA[section])})"
+                )
+            merged[section][key] = value
+    af = {k: _number(f"airframe.{k}", v, *_AIRFRAME[k]) for k, v in merged["airframe"].items()}
+    mtow = af.pop("max_takeoff_mass")
+    params = UAVParams(**af)
+    if not mtow > params.m_hat:
+        raise ValueError(
+            f"vehicle: airframe.max_takeoff_mass ({mtow:g} kg) must exceed airframe.m_hat "
+            f"({params.m_hat:g} kg)"
+        )
+    lift = 4.0 * params.b * params.omega_max**2
+    if not lift > mtow * params.g:
+        raise ValueError(
+            f"vehicle: the rotors' largest thrust 4 b omega_max² = {lift:.4g} N cannot lift "
+            f"airframe.max_takeoff_mass = {mtow:g} kg ({mtow * params.g:.4g} N): raise "
+            "airframe.b or airframe.omega_max"
+        )
+    spray = None
+    if merged["spray"]:
+        missing = sorted(set(_SPRAY) - set(merged["spray"]))
+        if missing:
+            raise ValueError(f"vehicle: [spray] needs spray.{missing[0]}")
+        spray = Spray(
+            **{k: _number(f"spray.{k}", v, *_SPRAY[k]) for k, v in merged["spray"].items()}
+        )
+    return Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray)
+
+
+def vehicle_to_dict(v: Vehicle) -> dict:
+    """The TOML-shaped dict of ``v`` (every airframe key written), which
+    :func:`vehicle_from_dict` reads back to an equal vehicle."""
+    af = {k: float(getattr(v.params, k)) for k in _PARAM_FIELDS}
+    out = {"name": v.name, "airframe": {**af, "max_takeoff_mass": float(v.max_takeoff_mass)}}
+    if v.spray is not None:
+        out["spray"] = dataclasses.asdict(v.spray)
+    return out
+
+
+def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
+    """A preset (``"paper"``, ``"heavy-sprayer"``) or a TOML vehicle file, validated.
+
+    **Raises:** ``ValueError`` naming the file and ``section.key``.
+    """
+    if isinstance(name_or_path, Vehicle):
+        return name_or_path
+    if isinstance(name_or_path, str) and name_or_path in PRESETS:
+        return vehicle_from_dict({"preset": name_or_path})
+    from .io import read_text_file
+
+    path = Path(name_or_path)
+    if not path.exists():
+        raise ValueError(
+            f"vehicle file {path} does not exist (nor is it a preset: {', '.join(PRESETS)})"
+        )
+    try:
+        raw = tomllib.loads(read_text_file(path, "vehicle file"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"vehicle file {path} is not valid TOML: {exc}") from None
+    try:
+        return vehicle_from_dict(raw)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None

@@ -1,0 +1,127 @@
+"""Vehicle files and presets (issue 21 §1–2): the paper's airframe unchanged, the heavy
+sprayer's numbers and its re-synthesized gains, bad files naming ``section.key``, gains made
+for one vehicle refused on another."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import agriuav_jax as ag
+from agriuav_jax.cli import main
+from agriuav_jax.montecarlo import FamilyConfig, sample_profiles
+from agriuav_jax.synthesis import synthesize
+from agriuav_jax.vehicle import PRESETS, load_vehicle, vehicle_from_dict, vehicle_to_dict
+
+jax.config.update("jax_enable_x64", True)
+
+
+def test_the_paper_vehicle_is_todays_model():
+    v = load_vehicle("paper")
+    assert v.params == ag.UAVParams()
+    assert v.mass_range == (1.121, 3.0) and v.is_paper
+    assert v.family_config() == FamilyConfig()
+    assert v.paper_mass(2.5) == 2.5
+    # a file that names the paper's values is the paper (whatever its name)
+    same = vehicle_from_dict({"name": "mine", "airframe": {"m_hat": 1.121, "arm": 0.2}})
+    assert same.digest() == v.digest() and same.is_paper and same.name == "mine"
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_round_trip_through_their_dict(name):
+    v = load_vehicle(name)
+    assert vehicle_from_dict(vehicle_to_dict(v)) == v
+
+
+def test_heavy_sprayer_numbers():
+    v = load_vehicle("heavy-sprayer")
+    p = v.params
+    assert v.mass_range == (50.0, 90.0)
+    # the 40 L tank empties at the pump's 24 L/min in 100 s
+    payload = v.max_takeoff_mass - p.m_hat
+    assert payload / v.spray.drain_rate == pytest.approx(100.0, abs=1.0)
+    # thrust-to-weight 1.8 at the maximum take-off mass (docs/vehicles.md)
+    t_max = 4 * p.b * p.omega_max**2
+    assert t_max / (v.max_takeoff_mass * p.g) == pytest.approx(1.8, rel=0.01)
+    # the paper's range maps onto the vehicle's, end points to end points
+    assert v.paper_mass(1.121) == pytest.approx(50.0) and v.paper_mass(3.0) == pytest.approx(90.0)
+    fc = v.family_config()
+    assert fc.mass_range == (50.0, 90.0) and fc.spray_rate[1] == pytest.approx(0.4)
+    profs, _ = sample_profiles("mixed", 64, 0, T=50.0, config=fc)
+    m = np.asarray(profs.masses)
+    assert m.min() >= 50.0 - 1e-9 and m.max() <= 90.0 + 1e-9
+
+
+def test_heavy_sprayer_lmi_gains_hold_its_hover_through_a_scaled_large_step():
+    v = load_vehicle("heavy-sprayer")
+    gains, certs = synthesize(v.params)
+    assert all(c.ok for c in certs.values())
+    paper, _ = synthesize()
+    # the attitude gains scale with the inertia (the same design in angular acceleration)
+    ratio = np.asarray(gains.K_ts)[:, 0, 0] / np.asarray(paper.K_ts)[:, 0, 0]
+    assert np.all(ratio > 100.0)
+    large = ag.MassProfile(np.array([0.0, 5.0, 5.0, 20.0]), np.array([50.0, 50.0, 83.0, 83.0]))
+    sol = ag.simulate(v.params, gains, large, ag.Hover(), config=ag.SimConfig(T=20.0))
+    ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
+    assert not bool(sol.metrics.diverged)
+    assert np.abs(ez).max() < 2.0 and abs(ez[-1]) < 0.05  # the integrator brings it back
+
+
+def test_paper_synthesis_is_unchanged_by_the_inertia_scaled_weight():
+    from agriuav_jax.synthesis import ATTITUDE_R, synthesize_attitude_gains
+
+    k_default, _ = synthesize_attitude_gains()
+    k_spec, _ = synthesize_attitude_gains(R=ATTITUDE_R)
+    assert np.array_equal(k_default, k_spec)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('preset = "t40"', "preset must be one of"),
+        ("[airframe]\nmass = 2.0", "unknown key airframe.mass"),
+        ("[tyres]\nx = 1", "unknown key or section 'tyres'"),
+        ("[airframe]\nIxx = -0.1", "airframe.Ixx must be > "),
+        ('[airframe]\narm = "long"', "airframe.arm must be a number"),
+        ("[airframe]\nmax_takeoff_mass = 1.0", "airframe.max_takeoff_mass (1 kg) must exceed"),
+        ("[airframe]\nmax_takeoff_mass = 7.0", "cannot lift airframe.max_takeoff_mass"),
+        ("[spray]\nflow_rate = 10.0", "[spray] needs spray.height"),
+        ("[spray]\nflow_rate = 10.0\nheight = 2.0\nspeed = inf", "spray.speed must be"),
+        ("[airframe", "is not valid TOML"),
+    ],
+)
+def test_bad_vehicle_files_exit_2_naming_the_key(tmp_path, capsys, text, message):
+    f = tmp_path / "v.toml"
+    f.write_text(text)
+    with pytest.raises(ValueError, match="v.toml"):
+        load_vehicle(f)
+    rc = main(["synthesize", "--vehicle", str(f), "--out", str(tmp_path / "g.json")])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "g.json").exists()
+
+
+def test_gains_record_their_vehicle_and_another_vehicle_refuses_them(tmp_path, capsys):
+    f = tmp_path / "light.toml"
+    f.write_text('name = "light"\n[airframe]\nm_hat = 1.0\nmax_takeoff_mass = 2.5\n')
+    out = tmp_path / "g.json"
+    assert main(["synthesize", "--vehicle", str(f), "--out", str(out)]) == 0
+    rec = json.loads(out.read_text())["vehicle"]
+    assert rec == load_vehicle(f).record() and rec["name"] == "light"
+    prof = tmp_path / "m.json"
+    prof.write_text(json.dumps({"times": [0.0, 1.0], "masses": [1.0, 1.0]}))
+    common = ["simulate", "--mass-file", str(prof), "--gains", str(out), "--T", "0.5"]
+    common += ["--trajectory", "hover"]
+    capsys.readouterr()
+    assert main([*common, "--out", str(tmp_path / "a")]) == 2  # default vehicle: the paper
+    err = capsys.readouterr().err
+    assert "made for vehicle 'light'" in err and "--vehicle 'paper'" in err
+    assert not (tmp_path / "a").exists()
+    assert main([*common, "--vehicle", str(f), "--out", str(tmp_path / "b")]) == 0
+    assert main([*common, "--any-vehicle", "--out", str(tmp_path / "c")]) == 0
+    # a file without a vehicle field is the paper's: refused on another airframe
+    paper = tmp_path / "paper.json"
+    assert main(["synthesize", "--out", str(paper)]) == 0
+    assert "vehicle" not in json.loads(paper.read_text())
+    assert main(["certify", "--gains", str(paper), "--vehicle", str(f), "--out", "x"]) == 2
