@@ -125,3 +125,22 @@ def test_gains_record_their_vehicle_and_another_vehicle_refuses_them(tmp_path, c
     assert main(["synthesize", "--out", str(paper)]) == 0
     assert "vehicle" not in json.loads(paper.read_text())
     assert main(["certify", "--gains", str(paper), "--vehicle", str(f), "--out", "x"]) == 2
+
+
+def test_montecarlo_and_reproduce_fly_the_vehicle_over_its_range(tmp_path):
+    mc_out = tmp_path / "mc"
+    args = ["montecarlo", "--vehicle", "heavy-sprayer", "--n", "4", "--T", "1", "--chunk", "4"]
+    assert main([*args, "--trajectory", "hover", "--out", str(mc_out)]) == 0
+    summary = json.loads((mc_out / "summary.json").read_text())
+    assert summary["mass_range_kg"] == [50.0, 90.0]
+    assert summary["vehicle"] == load_vehicle("heavy-sprayer").record()
+    assert summary["diverged"]["count"] == 0
+    rp = tmp_path / "rp"
+    assert main(["reproduce", "--vehicle", "heavy-sprayer", "--T", "11", "--out", str(rp)]) == 0
+    metrics = json.loads((rp / "metrics.json").read_text())
+    assert metrics["vehicle"]["name"] == "heavy-sprayer"
+    traj = np.load(rp / "large-step" / "trajectory.npz")
+    # the paper's 1.121 -> 2.5 kg step mapped onto [50, 90] kg
+    assert traj["mass"][0] == pytest.approx(50.0)
+    assert traj["mass"][-1] == pytest.approx(50.0 + (2.5 - 1.121) * 40.0 / (3.0 - 1.121))
+    assert json.loads((rp / "gains.json").read_text())["vehicle"]["name"] == "heavy-sprayer"
