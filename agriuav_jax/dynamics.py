@@ -42,6 +42,7 @@ __all__ = [
     "quat_from_euler",
     "euler_from_quat",
     "euler_from_matrix",
+    "rotation_matrix_quat",
     "to_quat_state",
     "to_euler_state",
     "quat_attitude",
@@ -299,6 +300,19 @@ def _quat_rows(q: Array):
     r32 = 2.0 * (y * z + w * x)
     r33 = 1.0 - 2.0 * (x * x + y * y)
     return r11, r21, r31, r32, r33
+
+
+def rotation_matrix_quat(q: ArrayLike) -> Array:
+    """Body-to-inertial rotation (3, 3, *batch) of a unit quaternion (4, *batch), scalar
+    first (equal to :func:`rotation_matrix` of its Euler angles)."""
+    w, x, y, z = (jnp.asarray(q)[i] for i in range(4))
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
 
 
 def euler_from_matrix(R: ArrayLike) -> Array:

@@ -1,0 +1,146 @@
+"""Tank slosh (issue 21 §3, §6): the equivalent model's frequency, mass split and centre of
+gravity against SP-106's formulas; the coupled vehicle's momentum and energy; the damping's
+log decrement; gradients in the fill and the damping against central differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agriuav_jax import dynamics as dyn
+from agriuav_jax.params import UAVParams
+from agriuav_jax.payload import XI_CYLINDER, Tank, slosh_model, slosh_rest_height, with_slosh
+
+jax.config.update("jax_enable_x64", True)
+
+#: A carrier 10⁹ times heavier than its liquid: held fixed by its own inertia, in hover.
+HELD = UAVParams(m_hat=1e9, Ixx=1e12, Iyy=1e12, Izz=1e12)
+
+
+def _frame(x):
+    return dyn.rotation_matrix_quat(x[6:10]), x[10:13]
+
+
+def _rollout(params, tank, mass, s0, T, x0=None, speeds=None, dt=1e-3):
+    """RK4 of the quaternion rigid state + slosh (13 + 4) at constant rotor speeds."""
+    plant = with_slosh(params, tank, dyn.state_derivative_quat, _frame, 13, slice(10, 13))
+    x0 = jnp.zeros(13).at[6].set(1.0) if x0 is None else x0
+    if speeds is None:  # hover
+        speeds = jnp.full(4, jnp.sqrt(mass * params.g / (4 * params.b)))
+    step = dyn.rk4(lambda z: plant(z, speeds, mass, None), dt)
+    _, zs = jax.lax.scan(lambda z, _: (step(z),) * 2, jnp.concatenate([x0, s0]), None,
+                         length=round(T / dt))  # fmt: skip
+    return zs
+
+
+def _period(xi, dt=1e-3):
+    """Mean period [s] between upward zero crossings (linear interpolation)."""
+    t = np.arange(1, len(xi) + 1) * dt
+    i = np.where((xi[:-1] < 0) & (xi[1:] >= 0))[0]
+    tc = t[i] - xi[i] * dt / (xi[i + 1] - xi[i])
+    return np.mean(np.diff(tc))
+
+
+def _liquid(tank, h):
+    return h * tank.density * tank.area
+
+
+@pytest.mark.parametrize("h_over_r", [0.25, 0.5, 1.0, 2.0])
+def test_cylinder_slosh_frequency_is_sp106s_on_a_held_vehicle(h_over_r):
+    tank = Tank(radius=0.2, damping_ratio=0.0)
+    ml = _liquid(tank, h_over_r * 0.2)
+    xi = XI_CYLINDER
+    w2 = 9.81 * xi / 0.2 * np.tanh(xi * h_over_r)  # SP-106, first antisymmetric mode
+    T = 2 * np.pi / np.sqrt(w2)
+    zs = _rollout(HELD, tank, HELD.m_hat + ml, jnp.array([0.002, 0.0, 0.0, 0.0]), 12 * T)
+    assert _period(np.asarray(zs[:, 13])) == pytest.approx(T, rel=0.01)
+    assert np.abs(np.asarray(zs[:, 14])).max() < 1e-12  # a mode along x stays along x
+
+
+def test_box_slosh_frequency_along_each_axis():
+    tank = Tank(shape="box", length=0.5, width=0.3, damping_ratio=0.0)
+    h = 0.2
+    ml = _liquid(tank, h)
+    s0 = jnp.array([0.002, 0.002, 0.0, 0.0])
+    zs = np.asarray(_rollout(HELD, tank, HELD.m_hat + ml, s0, 15.0))
+    for axis, span in ((0, 0.5), (1, 0.3)):
+        k = np.pi / span
+        T = 2 * np.pi / np.sqrt(9.81 * k * np.tanh(k * h))
+        assert _period(zs[:, 13 + axis]) == pytest.approx(T, rel=0.01)
+
+
+@pytest.mark.parametrize("shape", ["cylinder", "box"])
+def test_masses_add_up_and_the_static_centre_of_gravity_is_kept_at_every_fill(shape):
+    tank = Tank(shape=shape, radius=0.25, length=0.6, width=0.4)
+    for h in np.linspace(0.02, 0.8, 9):
+        ml = _liquid(tank, h)
+        m = slosh_model(tank, ml)
+        assert float(m.h) == pytest.approx(h)
+        assert float(m.m0 + m.m1) == pytest.approx(ml, rel=1e-12)
+        assert 0 < float(m.m1) < ml and 0 < float(m.h1) < h
+        assert float(m.m0 * m.h0 + m.m1 * m.h1) == pytest.approx(ml * h / 2, rel=1e-12)
+    # deep tanks: the moving share falls, shallow: it tends to 2/(ξ²−1) (cylinder)
+    deep = slosh_model(Tank(radius=0.2), _liquid(Tank(radius=0.2), 1.0))
+    assert float(deep.m1) / _liquid(Tank(radius=0.2), 1.0) < 0.1
+
+
+def test_free_vehicle_conserves_momentum_and_energy_without_damping():
+    P = UAVParams(g=0.0, drag_coeff=0.0)  # no external force
+    tank = Tank(radius=0.1, damping_ratio=0.0)
+    ml = 1.0
+    mass = P.m_hat + ml
+    model = slosh_model(tank, ml, 9.81)
+    periods = 100 * 2 * np.pi / float(jnp.sqrt(model.omega2[0]))  # at 1 g, 64 s
+    q0 = dyn.quat_from_euler(jnp.array([0.1, -0.2, 0.3]))
+    x0 = jnp.concatenate(
+        [jnp.zeros(3), jnp.array([0.3, -0.2, 0.1]), q0, jnp.array([0.5, -0.3, 0.8])]
+    )
+    s0 = jnp.array([0.02, -0.01, 0.05, 0.03])
+    zs = _rollout(P, tank, mass, s0, periods, x0=x0, speeds=jnp.zeros(4))
+    M = mass - model.m1
+    z1 = slosh_rest_height(model, ml, M)
+    L = model.length
+
+    def momentum_energy(z):
+        v, R, w, xi, xd = z[3:6], dyn.rotation_matrix_quat(z[6:10]), z[10:13], z[13:15], z[15:17]
+        r1 = jnp.array([xi[0], xi[1], z1 + 0.5 * (xi[0] ** 2 / L[0] + xi[1] ** 2 / L[1])])
+        rd = jnp.array([xd[0], xd[1], xi[0] * xd[0] / L[0] + xi[1] * xd[1] / L[1]])
+        v1 = v + R @ (jnp.cross(w, r1) + rd)
+        J = jnp.array([P.Ixx, P.Iyy, P.Izz])
+        return M * v + model.m1 * v1, 0.5 * (M * v @ v + jnp.sum(J * w * w) + model.m1 * v1 @ v1)
+
+    p0, e0 = momentum_energy(jnp.concatenate([x0, s0]))
+    p, e = jax.vmap(momentum_energy)(zs)
+    assert np.abs(np.asarray(p) - np.asarray(p0)[None]).max() < 1e-9
+    assert np.abs(np.asarray(e) / float(e0) - 1).max() < 1e-6
+    assert np.abs(np.asarray(zs[:, 13:15])).max() > 0.1  # the liquid did move
+
+
+def test_log_decrement_is_the_damping_ratios():
+    zeta = 0.02
+    tank = Tank(radius=0.2, damping_ratio=zeta)
+    zs = _rollout(HELD, tank, HELD.m_hat + _liquid(tank, 0.2), jnp.array([0.002, 0, 0, 0.0]), 8.0)
+    xi = np.asarray(zs[:, 13])
+    peaks = [xi[i] for i in range(1, len(xi) - 1) if xi[i - 1] < xi[i] >= xi[i + 1] and xi[i] > 0]
+    delta = np.mean(np.diff(np.log(peaks)))
+    assert -delta == pytest.approx(2 * np.pi * zeta / np.sqrt(1 - zeta**2), rel=0.01)
+
+
+def test_gradients_in_fill_and_damping_match_central_differences():
+    P = UAVParams()  # the paper's airframe, hovering, 0.1-1 kg of liquid on board
+
+    def final_state(liquid, zeta):
+        tank = Tank(radius=0.08, damping_ratio=zeta)
+        x0 = jnp.zeros(13).at[6].set(1.0).at[10].set(0.2)  # a roll rate excites the slosh
+        zs = _rollout(P, tank, P.m_hat + liquid, jnp.array([0.002, 0, 0, 0.0]), 1.0, x0=x0)
+        return zs[-1, 13] + zs[-1, 1] + zs[-1, 10]  # slosh, position y, roll rate
+
+    args = (jnp.asarray(0.6), jnp.asarray(0.03))
+    grad = jax.grad(final_state, argnums=(0, 1))(*args)
+    for i, h in ((0, 1e-4), (1, 1e-5)):
+        up = list(args)
+        dn = list(args)
+        up[i] = up[i] + h
+        dn[i] = dn[i] - h
+        fd = (final_state(*up) - final_state(*dn)) / (2 * h)
+        assert float(grad[i]) == pytest.approx(float(fd), rel=1e-5, abs=1e-10)
