@@ -30,6 +30,8 @@ from .dynamics import (
     normalize_quat_state,
     quat_attitude,
     rk4,
+    rotation_matrix,
+    rotation_matrix_quat,
     state_derivative,
     state_derivative_quat,
     to_euler_state,
@@ -46,6 +48,7 @@ from .flight.laws import ControllerConfig, Gains, _wrap_angle
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .params import UAVParams
+from .payload import with_slosh
 
 __all__ = [
     "SimConfig",
@@ -134,6 +137,8 @@ class Solution(NamedTuple):
       (hover at t = 0).
     - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
     - ``final_state``: (12,).
+    - ``payload``: (S, 4) the tank's slosh state ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]
+      (:mod:`agriuav_jax.payload.slosh`) for a vehicle with a tank, else ``None``.
     """
 
     t: Array
@@ -144,6 +149,7 @@ class Solution(NamedTuple):
     metrics: Metrics
     final_state: Array
     mass_estimate: Array
+    payload: Array | None = None
 
 
 class _Field(NamedTuple):
@@ -163,6 +169,7 @@ class _Carry(NamedTuple):
     speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
     field: _Field | None
+    payload: Array | None = None  # shape=(4, *batch), the tank's slosh (None: no tank)
 
 
 def initial_state(reference, dtype=None) -> Array:
@@ -221,17 +228,32 @@ def make_stepper(
     if config.attitude == "quaternion":
         to_internal, to_public = to_quat_state, to_euler_state
         deriv, project = state_derivative_quat, normalize_quat_state
+        rates_at = slice(10, 13)
 
         def attitude_of(x):
             return quat_attitude(x[6:10], x[10:13]) + (x[10:13],)
 
+        def frame_of(x):
+            return rotation_matrix_quat(x[6:10]), x[10:13]
+
     else:
         to_internal = to_public = project = lambda x: x  # noqa: E731
         deriv = state_derivative
+        rates_at = slice(9, 12)
 
         def attitude_of(x):
             ang, rates = x[6:9], x[9:12]
             return ang, euler_rates(ang, rates), jnp.cos(ang[0]) * jnp.cos(ang[1]), rates
+
+        def frame_of(x):
+            return rotation_matrix(x[6:9]), x[9:12]
+
+    # vehicle parts that move (payload/): the tank's slosh joins the integrated state
+    tank = params.tank
+    n_rigid = x0.shape[0] + (1 if config.attitude == "quaternion" else 0)
+    sloshing = None
+    if tank is not None:
+        sloshing = with_slosh(params, tank, deriv, frame_of, n_rigid, rates_at)
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
@@ -378,16 +400,21 @@ def make_stepper(
         # actuate → integrate (actuators.py, dynamics.py, SPEC §2): one step with held
         # commands, mass and wind
         def plant(x, w):
-            return deriv(params, x, w, mass, wind)
+            if sloshing is None:
+                return deriv(params, x, w, mass, wind)
+            return sloshing(x, w, mass, wind)  # x: the rigid state and the slosh (4)
 
+        x_int = c.state if tank is None else jnp.concatenate([c.state, c.payload])
+        n = x_int.shape[0]
         if cond.motor.lag:
-            n = c.state.shape[0]
             z = integrate(with_motor_lag(cond, plant, speeds, n), dt)(
-                jnp.concatenate([c.state, f.rotor])
+                jnp.concatenate([x_int, f.rotor])
             )
-            new, rotor = project(z[:n]), z[n:]
+            z, rotor = z[:n], z[n:]
         else:
-            new = project(integrate(lambda x: plant(x, speeds), dt)(c.state))
+            z = integrate(lambda x: plant(x, speeds), dt)(x_int)
+        new = project(z[:n_rigid])
+        payload = None if tank is None else z[n_rigid:n]
         # Divergence (SPEC §7), judged on the new state's position and finiteness and on the
         # tilt at the step's start (its cosine is at hand): one step late at worst.
         err_new = new[0:3] - ref_at(t + dt)[0]
@@ -405,7 +432,9 @@ def make_stepper(
         new = jnp.where(acc.diverged[None], c.state, new)
         if cond.motor.lag:
             f = f._replace(rotor=jnp.where(acc.diverged[None], f.rotor, rotor))
-        return _Carry(c.k + 1, new, ctrl, speeds, acc, f), None
+        if tank is not None:
+            payload = jnp.where(acc.diverged[None], c.payload, payload)
+        return _Carry(c.k + 1, new, ctrl, speeds, acc, f, payload), None
 
     hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
     field0 = None
@@ -428,6 +457,7 @@ def make_stepper(
         speeds=jnp.full((4,) + batch_shape, hover, dtype),
         acc=init_accumulator(dtype, config.T, batch_shape),
         field=field0,
+        payload=None if tank is None else jnp.zeros((4,) + batch_shape, dtype),
     )
 
     def mass_belief(c: _Carry) -> Array:
@@ -468,6 +498,7 @@ def _rollout(
             evaluate_kfirst(times, masses, t),
             applied_speeds(c),
             belief(c),
+            c.payload,
         )
         body = jax.checkpoint(step) if config.checkpoint else step
         run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
@@ -476,7 +507,9 @@ def _rollout(
         return run(c), sample
 
     n_blocks = config.n_steps // config.save_every
-    last, (states, masses_s, speeds, beliefs) = jax.lax.scan(block, carry0, None, length=n_blocks)
+    last, (states, masses_s, speeds, beliefs, slosh) = jax.lax.scan(
+        block, carry0, None, length=n_blocks
+    )
     t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)
     refs = jax.vmap(lambda t: reference(t)[0].astype(dtype))(t_s)  # (S, 3), shared
     t_end = jnp.asarray(config.T, dtype)
@@ -492,6 +525,7 @@ def _rollout(
         metrics=metrics,
         final_state=final,
         mass_estimate=append(beliefs, belief(last)),
+        payload=None if slosh is None else append(slosh, last.payload),
     )
 
 
@@ -507,6 +541,7 @@ def _batch_first(sol: Solution, batch: int) -> Solution:
         metrics=jax.tree.map(move, sol.metrics),
         final_state=move(sol.final_state),
         mass_estimate=move(sol.mass_estimate),
+        payload=None if sol.payload is None else move(sol.payload),
     )
 
 

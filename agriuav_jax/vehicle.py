@@ -18,6 +18,12 @@ conditions files do::
     height = 3.0               # [m]
     speed = 6.0                # [m/s]
 
+    [tank]                     # the payload is the tank's liquid
+    shape = "cylinder"         # or "box" with length (body x) and width (body y) [m]
+    radius = 0.22              # [m]
+    baffled = true             # or damping_ratio = 0.01 (default bare wall: 0.002)
+    slosh = true               # simulate its first slosh mode (default true; presets false)
+
 :func:`load_vehicle` reads a preset name or a file; every key is checked (unknown section or
 key, a wrong type, a non-finite or non-physical value: a ``ValueError`` naming
 ``section.key``). ``paper`` is today's model unchanged: ``UAVParams()`` and the Monte-Carlo's
@@ -72,12 +78,15 @@ class Spray:
 class Vehicle:
     """An airframe: ``params`` (:class:`UAVParams`, SI), ``max_takeoff_mass`` [kg] (the
     heaviest total mass it flies: the top of its Monte-Carlo families, its falsifier boxes
-    and its certificate range), an optional :class:`Spray`, and its ``name``."""
+    and its certificate range), an optional :class:`Spray`, an optional ``tank``
+    (:class:`~agriuav_jax.payload.Tank`, whose slosh is simulated when ``params.tank`` is
+    it: ``[tank] slosh = false`` keeps the payload rigid), and its ``name``."""
 
     name: str
     params: UAVParams
     max_takeoff_mass: float
     spray: Spray | None = None
+    tank: object = None  # payload.Tank: the payload is its liquid (params.tank when sloshing)
 
     @property
     def mass_range(self) -> tuple[float, float]:
@@ -169,11 +178,18 @@ _HEAVY = {
         "omega_max": 220.0,  # 2100 rpm: 151 m/s tip speed
     },
     "spray": {"flow_rate": 24.0, "height": 2.5, "speed": 7.0},  # 40 L in 100 s
+    # a 0.45 × 0.35 m bare-walled box (40 L fill 0.25 m); slosh off unless asked (new
+    # effects default to off): [tank] slosh = true
+    "tank": {"shape": "box", "length": 0.45, "width": 0.35, "slosh": False},
 }
 
 PRESETS: dict[str, dict] = {"paper": _PAPER, "heavy-sprayer": _HEAVY}
 
-_PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(UAVParams) if not f.metadata.get("static"))
+_PARAM_FIELDS = tuple(
+    f.name
+    for f in dataclasses.fields(UAVParams)
+    if not f.metadata.get("static") and f.name != "tank"  # the tank: [tank]
+)
 # Physical bounds of each key [SI]: wide enough for a 30 g micro to a 500 kg heavy lifter.
 _AIRFRAME = {
     **{k: (0.0, 1e4) for k in _PARAM_FIELDS},
@@ -185,7 +201,15 @@ _AIRFRAME = {
     "omega_max": (1.0, 1e5),
 }
 _SPRAY = {"flow_rate": (0.0, 200.0), "height": (0.0, 100.0), "speed": (0.0, 50.0)}
-_SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY}
+_TANK_NUM = {
+    "radius": (0.0, 10.0),
+    "length": (0.0, 20.0),
+    "width": (0.0, 20.0),
+    "density": (100.0, 3000.0),
+    "damping_ratio": (-1e-300, 0.999),  # 0 allowed (an undamped mode)
+}
+_TANK = {**_TANK_NUM, "shape": None, "baffled": None, "slosh": None}
+_SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY, "tank": _TANK}
 _TOP = ("preset", "name", *_SCHEMA)
 
 
@@ -250,6 +274,9 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
             f"airframe.max_takeoff_mass = {mtow:g} kg ({mtow * params.g:.4g} N): raise "
             "airframe.b or airframe.omega_max"
         )
+    tank, slosh = _tank(merged["tank"]) if merged["tank"] else (None, False)
+    if slosh:
+        params = dataclasses.replace(params, tank=tank)
     spray = None
     if merged["spray"]:
         missing = sorted(set(_SPRAY) - set(merged["spray"]))
@@ -258,7 +285,32 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
         spray = Spray(
             **{k: _number(f"spray.{k}", v, *_SPRAY[k]) for k, v in merged["spray"].items()}
         )
-    return Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray)
+    return Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank)
+
+
+def _tank(keys: dict):
+    """``(Tank, slosh)`` of a ``[tank]`` table (``ValueError`` naming ``tank.key``)."""
+    from .payload import BAFFLED_DAMPING, BARE_DAMPING, Tank
+
+    shape = keys.get("shape", "cylinder")
+    if shape not in ("cylinder", "box"):
+        raise ValueError(f"vehicle: tank.shape must be 'cylinder' or 'box', got {shape!r}")
+    for flag in ("baffled", "slosh"):
+        if flag in keys and not isinstance(keys[flag], bool):
+            raise ValueError(f"vehicle: tank.{flag} must be true or false, got {keys[flag]!r}")
+    need = ("radius",) if shape == "cylinder" else ("length", "width")
+    for k in need:
+        if k not in keys:
+            raise ValueError(f"vehicle: a {shape} tank needs tank.{k} [m]")
+    extra = sorted(set(keys) & ({"length", "width"} if shape == "cylinder" else {"radius"}))
+    if extra:
+        raise ValueError(f"vehicle: tank.{extra[0]} is not a dimension of a {shape} tank")
+    if keys.get("baffled") and "damping_ratio" in keys:
+        raise ValueError("vehicle: give tank.damping_ratio or tank.baffled = true, not both")
+    num = {k: _number(f"tank.{k}", v, *_TANK_NUM[k]) for k, v in keys.items() if k in _TANK_NUM}
+    num.setdefault("damping_ratio", BAFFLED_DAMPING if keys.get("baffled") else BARE_DAMPING)
+    num.setdefault("density", 1000.0)
+    return Tank(shape=shape, **num), bool(keys.get("slosh", True))
 
 
 def vehicle_to_dict(v: Vehicle) -> dict:
@@ -268,6 +320,20 @@ def vehicle_to_dict(v: Vehicle) -> dict:
     out = {"name": v.name, "airframe": {**af, "max_takeoff_mass": float(v.max_takeoff_mass)}}
     if v.spray is not None:
         out["spray"] = dataclasses.asdict(v.spray)
+    if v.tank is not None:
+        t = v.tank
+        dims = (
+            {"radius": t.radius}
+            if t.shape == "cylinder"
+            else {"length": t.length, "width": t.width}
+        )
+        out["tank"] = {
+            "shape": t.shape,
+            **{k: float(x) for k, x in dims.items()},
+            "density": float(t.density),
+            "damping_ratio": float(t.damping_ratio),
+            "slosh": v.params.tank is not None,
+        }
     return out
 
 

@@ -144,3 +144,55 @@ def test_gradients_in_fill_and_damping_match_central_differences():
         dn[i] = dn[i] - h
         fd = (final_state(*up) - final_state(*dn)) / (2 * h)
         assert float(grad[i]) == pytest.approx(float(fd), rel=1e-5, abs=1e-10)
+
+
+def _tank_vehicle(**tank):
+    from agriuav_jax.vehicle import vehicle_from_dict
+
+    return vehicle_from_dict({"tank": {"radius": 0.06, **tank}})  # the paper's airframe
+
+
+def test_slosh_off_is_todays_rollout_and_on_records_the_slosh():
+    import agriuav_jax as ag
+    from agriuav_jax.synthesis import synthesize
+
+    off = _tank_vehicle(slosh=False)
+    assert off.params == UAVParams() and off.tank is not None
+    gains, _ = synthesize()
+    prof = ag.MassProfile(np.array([0.0, 1.0, 1.0, 3.0]), np.array([1.621, 1.621, 1.121, 1.121]))
+    cfg = ag.SimConfig(T=3.0)
+    rigid = ag.simulate(UAVParams(), gains, prof, ag.Helix(), config=cfg)
+    assert rigid.payload is None
+    on = _tank_vehicle(damping_ratio=0.01)
+    wet = ag.simulate(on.params, gains, prof, ag.Helix(), config=cfg)
+    assert wet.payload.shape == (cfg.n_saved, 4)
+    assert not bool(wet.metrics.diverged)
+    xi = np.asarray(wet.payload[:, :2])
+    assert 1e-5 < np.abs(xi).max() < 0.05  # the helix's start and the drop move the liquid
+    assert np.abs(np.asarray(wet.state) - np.asarray(rigid.state)).max() > 1e-6
+
+
+def test_the_linearised_loop_has_the_coupled_slosh_mode():
+    from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
+    from agriuav_jax.synthesis import synthesize
+
+    v = _tank_vehicle(damping_ratio=0.01)
+    gains, _ = synthesize()
+    loop = closed_loop(params=v.params)
+    assert loop.names[-4:] == [
+        "payload.xi_x",
+        "payload.xi_y",
+        "payload.xi_dot_x",
+        "payload.xi_dot_y",
+    ]
+    mass, liquid = 1.621, 0.5
+    z, res = trim(loop, mass, gains)
+    assert float(res) < 1e-10 and np.abs(np.asarray(z[-4:])).max() < 1e-10  # level: at rest
+    ev = np.linalg.eigvals(np.asarray(jacobian(loop, z, mass, gains)))
+    s = np.log(ev[np.abs(ev) > 0].astype(complex)) / loop.period
+    model = slosh_model(v.tank, liquid)
+    # the liquid against a free vehicle of mass M: ω √(1 + m1 / M) (two bodies, one spring)
+    w = float(np.sqrt(model.omega2[0])) * np.sqrt(1 + float(model.m1) / (mass - float(model.m1)))
+    near = s[np.argmin(np.abs(np.abs(s.imag) - w))]
+    assert abs(near.imag) == pytest.approx(w, rel=0.01)
+    assert -near.real > 0  # damped
