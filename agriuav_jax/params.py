@@ -39,9 +39,10 @@ class UAVParams:
     - ``omega_max``: maximum rotor speed [rad/s]; assumption.
     - ``inertia_scales_with_mass``: static flag. ``False`` (default, the paper's model):
       the payload changes the mass only. ``True``: J scales with ``m(t) / m_hat``.
-    - ``tank``: a :class:`~agriuav_jax.payload.Tank` holding the payload as a liquid
-      whose first slosh mode is simulated (issue 21, docs/vehicles.md), or ``None``
-      (default, the paper's rigid payload). Vehicles set it (``[tank]`` of a vehicle file).
+    - ``payload``: the payload part that moves (issue 21, docs/vehicles.md): a
+      :class:`~agriuav_jax.payload.Tank` (the payload is its liquid, whose first slosh mode
+      is simulated), a :class:`~agriuav_jax.payload.Slung` load, or ``None`` (default, the
+      paper's rigid payload). Vehicles set it (``[tank]``, ``[slung]`` of a vehicle file).
     """
 
     m_hat: float = 1.121
@@ -60,12 +61,12 @@ class UAVParams:
     J_rp: float = 6.0e-5
     omega_max: float = 700.0
     inertia_scales_with_mass: bool = dataclasses.field(default=False, metadata=dict(static=True))
-    tank: object = None
+    payload: object = None
 
     def validate(self) -> UAVParams:
         """Raise ``ValueError`` naming the field when a concrete value is not physical."""
         for f in dataclasses.fields(self):
-            if f.name in ("inertia_scales_with_mass", "tank"):
+            if f.name in ("inertia_scales_with_mass", "payload"):
                 continue
             v = getattr(self, f.name)
             try:

@@ -48,7 +48,7 @@ from .flight.laws import ControllerConfig, Gains, _wrap_angle
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .params import UAVParams
-from .payload import with_slosh
+from .payload import with_moving_mass
 
 __all__ = [
     "SimConfig",
@@ -137,8 +137,9 @@ class Solution(NamedTuple):
       (hover at t = 0).
     - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
     - ``final_state``: (12,).
-    - ``payload``: (S, 4) the tank's slosh state ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]
-      (:mod:`agriuav_jax.payload.slosh`) for a vehicle with a tank, else ``None``.
+    - ``payload``: (S, 4) the moving payload part's state ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]
+      (:mod:`agriuav_jax.payload`: a tank's slosh, a slung load) for a vehicle with one,
+      else ``None``.
     """
 
     t: Array
@@ -169,7 +170,7 @@ class _Carry(NamedTuple):
     speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
     field: _Field | None
-    payload: Array | None = None  # shape=(4, *batch), the tank's slosh (None: no tank)
+    payload: Array | None = None  # shape=(4, *batch), a moving payload part (None: rigid)
 
 
 def initial_state(reference, dtype=None) -> Array:
@@ -248,12 +249,12 @@ def make_stepper(
         def frame_of(x):
             return rotation_matrix(x[6:9]), x[9:12]
 
-    # vehicle parts that move (payload/): the tank's slosh joins the integrated state
-    tank = params.tank
+    # a payload part that moves (payload/: a tank's slosh, a slung load) joins the state
+    part = params.payload
     n_rigid = x0.shape[0] + (1 if config.attitude == "quaternion" else 0)
-    sloshing = None
-    if tank is not None:
-        sloshing = with_slosh(params, tank, deriv, frame_of, n_rigid, rates_at)
+    moving = None
+    if part is not None:
+        moving = with_moving_mass(params, part, deriv, frame_of, n_rigid, rates_at)
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
@@ -400,11 +401,11 @@ def make_stepper(
         # actuate → integrate (actuators.py, dynamics.py, SPEC §2): one step with held
         # commands, mass and wind
         def plant(x, w):
-            if sloshing is None:
+            if moving is None:
                 return deriv(params, x, w, mass, wind)
-            return sloshing(x, w, mass, wind)  # x: the rigid state and the slosh (4)
+            return moving(x, w, mass, wind)  # x: the rigid state and the part's (4)
 
-        x_int = c.state if tank is None else jnp.concatenate([c.state, c.payload])
+        x_int = c.state if part is None else jnp.concatenate([c.state, c.payload])
         n = x_int.shape[0]
         if cond.motor.lag:
             z = integrate(with_motor_lag(cond, plant, speeds, n), dt)(
@@ -414,7 +415,7 @@ def make_stepper(
         else:
             z = integrate(lambda x: plant(x, speeds), dt)(x_int)
         new = project(z[:n_rigid])
-        payload = None if tank is None else z[n_rigid:n]
+        payload = None if part is None else z[n_rigid:n]
         # Divergence (SPEC §7), judged on the new state's position and finiteness and on the
         # tilt at the step's start (its cosine is at hand): one step late at worst.
         err_new = new[0:3] - ref_at(t + dt)[0]
@@ -432,7 +433,7 @@ def make_stepper(
         new = jnp.where(acc.diverged[None], c.state, new)
         if cond.motor.lag:
             f = f._replace(rotor=jnp.where(acc.diverged[None], f.rotor, rotor))
-        if tank is not None:
+        if part is not None:
             payload = jnp.where(acc.diverged[None], c.payload, payload)
         return _Carry(c.k + 1, new, ctrl, speeds, acc, f, payload), None
 
@@ -457,7 +458,7 @@ def make_stepper(
         speeds=jnp.full((4,) + batch_shape, hover, dtype),
         acc=init_accumulator(dtype, config.T, batch_shape),
         field=field0,
-        payload=None if tank is None else jnp.zeros((4,) + batch_shape, dtype),
+        payload=None if part is None else jnp.zeros((4,) + batch_shape, dtype),
     )
 
     def mass_belief(c: _Carry) -> Array:

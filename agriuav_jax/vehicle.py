@@ -18,6 +18,11 @@ conditions files do::
     height = 3.0               # [m]
     speed = 6.0                # [m/s]
 
+    [slung]                    # or: part of the payload hangs on a cable
+    length = 2.0               # [m]
+    fraction = 1.0             # [-] of the payload (default 1)
+    hinge = 0.0                # [m] the attachment below the centre of gravity
+
     [tank]                     # the payload is the tank's liquid
     shape = "cylinder"         # or "box" with length (body x) and width (body y) [m]
     radius = 0.22              # [m]
@@ -79,14 +84,14 @@ class Vehicle:
     """An airframe: ``params`` (:class:`UAVParams`, SI), ``max_takeoff_mass`` [kg] (the
     heaviest total mass it flies: the top of its Monte-Carlo families, its falsifier boxes
     and its certificate range), an optional :class:`Spray`, an optional ``tank``
-    (:class:`~agriuav_jax.payload.Tank`, whose slosh is simulated when ``params.tank`` is
+    (:class:`~agriuav_jax.payload.Tank`, whose slosh is simulated when ``params.payload`` is
     it: ``[tank] slosh = false`` keeps the payload rigid), and its ``name``."""
 
     name: str
     params: UAVParams
     max_takeoff_mass: float
     spray: Spray | None = None
-    tank: object = None  # payload.Tank: the payload is its liquid (params.tank when sloshing)
+    tank: object = None  # payload.Tank: the payload is its liquid (params.payload when sloshing)
 
     @property
     def mass_range(self) -> tuple[float, float]:
@@ -188,7 +193,7 @@ PRESETS: dict[str, dict] = {"paper": _PAPER, "heavy-sprayer": _HEAVY}
 _PARAM_FIELDS = tuple(
     f.name
     for f in dataclasses.fields(UAVParams)
-    if not f.metadata.get("static") and f.name != "tank"  # the tank: [tank]
+    if not f.metadata.get("static") and f.name != "payload"  # [tank], [slung]
 )
 # Physical bounds of each key [SI]: wide enough for a 30 g micro to a 500 kg heavy lifter.
 _AIRFRAME = {
@@ -209,7 +214,8 @@ _TANK_NUM = {
     "damping_ratio": (-1e-300, 0.999),  # 0 allowed (an undamped mode)
 }
 _TANK = {**_TANK_NUM, "shape": None, "baffled": None, "slosh": None}
-_SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY, "tank": _TANK}
+_SLUNG = {"length": (0.0, 100.0), "fraction": (0.0, 1.0), "hinge": (-1e-300, 10.0)}
+_SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY, "tank": _TANK, "slung": _SLUNG}
 _TOP = ("preset", "name", *_SCHEMA)
 
 
@@ -276,7 +282,19 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
         )
     tank, slosh = _tank(merged["tank"]) if merged["tank"] else (None, False)
     if slosh:
-        params = dataclasses.replace(params, tank=tank)
+        params = dataclasses.replace(params, payload=tank)
+    if merged["slung"]:
+        from .payload import Slung
+
+        if slosh:
+            raise ValueError(
+                "vehicle: one moving payload part at a time: [slung] with a sloshing [tank] "
+                "(set tank.slosh = false)"
+            )
+        if "length" not in merged["slung"]:
+            raise ValueError("vehicle: [slung] needs slung.length [m]")
+        sl = {k: _number(f"slung.{k}", v, *_SLUNG[k]) for k, v in merged["slung"].items()}
+        params = dataclasses.replace(params, payload=Slung(**sl))
     spray = None
     if merged["spray"]:
         missing = sorted(set(_SPRAY) - set(merged["spray"]))
@@ -316,6 +334,8 @@ def _tank(keys: dict):
 def vehicle_to_dict(v: Vehicle) -> dict:
     """The TOML-shaped dict of ``v`` (every airframe key written), which
     :func:`vehicle_from_dict` reads back to an equal vehicle."""
+    from .payload import Slung, Tank
+
     af = {k: float(getattr(v.params, k)) for k in _PARAM_FIELDS}
     out = {"name": v.name, "airframe": {**af, "max_takeoff_mass": float(v.max_takeoff_mass)}}
     if v.spray is not None:
@@ -332,8 +352,10 @@ def vehicle_to_dict(v: Vehicle) -> dict:
             **{k: float(x) for k, x in dims.items()},
             "density": float(t.density),
             "damping_ratio": float(t.damping_ratio),
-            "slosh": v.params.tank is not None,
+            "slosh": isinstance(v.params.payload, Tank),
         }
+    if isinstance(v.params.payload, Slung):
+        out["slung"] = {k: float(x) for k, x in dataclasses.asdict(v.params.payload).items()}
     return out
 
 

@@ -9,7 +9,14 @@ import pytest
 
 from agriuav_jax import dynamics as dyn
 from agriuav_jax.params import UAVParams
-from agriuav_jax.payload import XI_CYLINDER, Tank, slosh_model, slosh_rest_height, with_slosh
+from agriuav_jax.payload import (
+    XI_CYLINDER,
+    Tank,
+    slosh_model,
+    slosh_rest_height,
+    with_moving_mass,
+    with_slosh,
+)
 
 jax.config.update("jax_enable_x64", True)
 
@@ -196,3 +203,24 @@ def test_the_linearised_loop_has_the_coupled_slosh_mode():
     near = s[np.argmin(np.abs(np.abs(s.imag) - w))]
     assert abs(near.imag) == pytest.approx(w, rel=0.01)
     assert -near.real > 0  # damped
+
+
+def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thrust():
+    from agriuav_jax.payload import Slung
+
+    P = UAVParams()
+    load, length = 0.8, 1.5
+    part = Slung(length=length)
+    plant = with_moving_mass(P, part, dyn.state_derivative_quat, _frame, 13, slice(10, 13))
+    mass = P.m_hat + load
+    speeds = jnp.full(4, jnp.sqrt(mass * P.g / (4 * P.b)))  # thrust = the weight of both
+    s0 = jnp.array([0.02, 0.0, 0.0, 0.0])
+    x0 = jnp.zeros(13).at[6].set(1.0)
+    step = dyn.rk4(lambda z: plant(z, speeds, mass, None), 1e-3)
+    w = np.sqrt(P.g * (1 + load / P.m_hat) / length)  # Sreenath, Lee and Kumar 2013
+    T = 2 * np.pi / w
+    _, zs = jax.lax.scan(lambda z, _: (step(z),) * 2, jnp.concatenate([x0, s0]), None,
+                         length=round(10 * T / 1e-3))  # fmt: skip
+    zs = np.asarray(zs)
+    assert _period(zs[:, 13]) == pytest.approx(T, rel=0.01)
+    assert np.abs(zs[:, 10:13]).max() < 1e-9  # the cable pulls through the CG: no torque

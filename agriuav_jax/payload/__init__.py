@@ -1,12 +1,23 @@
 """Payload parts of the vehicle that move (issue 21): a liquid tank's slosh
-(:mod:`.tank`: the equivalent mechanical model; :mod:`.slosh`: its coupling to the rigid
-vehicle). Off by default: the paper's payload is a rigid mass change (SPEC §3)."""
+(:mod:`.tank`: the equivalent mechanical model) and a slung load (:mod:`.slung`), each a
+part with ``moving(params, mass, s) -> (m1, surface, damping)`` coupled to the rigid vehicle
+by :mod:`.slosh`. ``UAVParams.payload`` holds the vehicle's one part; off by default (the
+paper's payload is a rigid mass change, SPEC §3)."""
 
-from .slosh import SLOSH_STATES, coupled_accelerations, slosh_rest_height, with_slosh
+from .slosh import (
+    SLOSH_STATES,
+    coupled_accelerations,
+    slosh_rest_height,
+    with_moving_mass,
+    with_slosh,
+)
+from .slung import Slung
 from .tank import BAFFLED_DAMPING, BARE_DAMPING, XI_CYLINDER, SloshModel, Tank, slosh_model
 
 __all__ = [
     "Tank",
+    "Slung",
+    "with_moving_mass",
     "SloshModel",
     "slosh_model",
     "XI_CYLINDER",

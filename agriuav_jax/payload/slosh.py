@@ -39,7 +39,16 @@ from jax import Array
 from ..params import UAVParams
 from .tank import Tank, slosh_model
 
-__all__ = ["SLOSH_STATES", "slosh_rest_height", "coupled_accelerations", "with_slosh"]
+__all__ = [
+    "SLOSH_STATES",
+    "slosh_rest_height",
+    "paraboloid",
+    "sphere",
+    "coupled_accelerations",
+    "slosh_part",
+    "with_moving_mass",
+    "with_slosh",
+]
 
 #: Slosh state rows: displacement [m] and velocity [m/s] along body x, y.
 SLOSH_STATES = ("xi_x", "xi_y", "xi_dot_x", "xi_dot_y")
@@ -62,14 +71,31 @@ def slosh_rest_height(model, liquid_mass, rigid_mass):
     return z1 - model.m0 * z0 / rigid_mass
 
 
+def paraboloid(xi, z1, length):
+    """The slosh mass's surface ``z = z1 + ξx²/(2 Lx) + ξy²/(2 Ly)`` at ``xi`` (2, *batch):
+    ``(z, ∂z/∂ξx, ∂z/∂ξy, ∂²z/∂ξx², ∂²z/∂ξx∂ξy, ∂²z/∂ξy²)``, each (*batch) [m, -, 1/m]."""
+    inv_l = 1.0 / length
+    z = z1 + 0.5 * (xi[0] ** 2 * inv_l[0] + xi[1] ** 2 * inv_l[1])
+    return z, xi[0] * inv_l[0], xi[1] * inv_l[1], inv_l[0], 0.0 * z, inv_l[1]
+
+
+def sphere(xi, hinge, length):
+    """A pendulum's bob on the sphere of radius ``length`` [m] below the hinge at height
+    ``hinge`` [m]: ``z = hinge − √(l² − |ξ|²)`` and its derivatives as :func:`paraboloid`'s
+    (exact: the cable's tension then points at the hinge)."""
+    rho2 = length**2 - xi[0] ** 2 - xi[1] ** 2
+    rho = jnp.sqrt(rho2)
+    gx, gy = xi[0] / rho, xi[1] / rho
+    return hinge - rho, gx, gy, (1.0 + gx * gx) / rho, gx * gy / rho, (1.0 + gy * gy) / rho
+
+
 def coupled_accelerations(
     *,
     m1,
     M,
     J,
-    length,
+    surface,
     damping_per_mass,
-    z1,
     s,
     omega,
     force_b,
@@ -79,23 +105,24 @@ def coupled_accelerations(
     """Solve the coupled Newton–Euler system (module docstring), batch last.
 
     **Arguments:** ``m1``, ``M`` (*batch) [kg]; ``J`` (3, *batch) diagonal inertia [kg m²];
-    ``length`` (2, *batch) ``Lx, Ly`` [m]; ``damping_per_mass`` (2, *batch) ``2 ζ ω`` [1/s];
-    ``z1`` (*batch) [m]; ``s`` (4, *batch) the slosh state; ``omega`` (3, *batch) body rates
-    [rad/s]; ``force_b`` (3, *batch) thrust and drag in the body frame [N]; ``gravity_b``
-    (3, *batch) [m/s²]; ``omega_dot0`` (3, *batch) the rigid body's own ``ω̇`` [rad/s²].
+    ``surface``: the moving mass's surface at ``s[0:2]`` (:func:`paraboloid`,
+    :func:`sphere`); ``damping_per_mass`` (2, *batch) ``2 ζ ω`` [1/s]; ``s`` (4, *batch)
+    the state ``(ξx, ξy, ξ̇x, ξ̇y)``; ``omega`` (3, *batch) body rates [rad/s];
+    ``force_b`` (3, *batch) thrust and drag in the body frame [N]; ``gravity_b`` (3, *batch)
+    [m/s²]; ``omega_dot0`` (3, *batch) the rigid body's own ``ω̇`` [rad/s²].
 
     **Returns:** ``(a_b, omega_dot, xi_ddot)``: (3, *batch) the rigid CG's acceleration in
     the body frame [m/s²], (3, *batch) [rad/s²], (2, *batch) [m/s²].
     """
     xi, xid = s[0:2], s[2:4]
-    inv_l = 1.0 / length
+    z, gx, gy, hxx, hxy, hyy = surface
     zero, one = jnp.zeros_like(xi[0]), jnp.ones_like(xi[0])
-    r1 = jnp.stack([xi[0], xi[1], z1 + 0.5 * (xi[0] ** 2 * inv_l[0] + xi[1] ** 2 * inv_l[1])])
-    ex = jnp.stack([one, zero, xi[0] * inv_l[0]])  # ∂r1/∂ξx
-    ey = jnp.stack([zero, one, xi[1] * inv_l[1]])  # ∂r1/∂ξy
+    r1 = jnp.stack([xi[0], xi[1], z])
+    ex = jnp.stack([one, zero, gx])  # ∂r1/∂ξx
+    ey = jnp.stack([zero, one, gy])  # ∂r1/∂ξy
     rdot = ex * xid[0] + ey * xid[1]
-    n = jnp.stack([-xi[0] * inv_l[0], -xi[1] * inv_l[1], one])
-    kappa = xid[0] ** 2 * inv_l[0] + xid[1] ** 2 * inv_l[1]
+    n = jnp.stack([-gx, -gy, one])
+    kappa = hxx * xid[0] ** 2 + 2.0 * hxy * xid[0] * xid[1] + hyy * xid[1] ** 2
     # tangential damping force per unit mass: E (EᵀE)⁻¹ (−C ξ̇), no work along n
     q = -damping_per_mass * xid
     gxx, gxy, gyy = jnp.sum(ex * ex, 0), jnp.sum(ex * ey, 0), jnp.sum(ey * ey, 0)
@@ -138,32 +165,40 @@ def coupled_accelerations(
     return u[0:3], u[3:6], u[6:8]
 
 
-def with_slosh(
+def slosh_part(params: UAVParams, tank: Tank, mass, s):
+    """The tank's moving mass at total ``mass`` [kg]: ``(m1, surface, damping_per_mass)``
+    for :func:`coupled_accelerations` (the liquid: ``mass − params.m_hat``, at least 1 µg)."""
+    liquid = jnp.maximum(mass - params.m_hat, _EMPTY)
+    model = slosh_model(tank, liquid, params.g)
+    z1 = slosh_rest_height(model, liquid, mass - model.m1)
+    damping = 2.0 * model.damping * jnp.sqrt(model.omega2)
+    return model.m1, paraboloid(s[0:2], z1, model.length), damping
+
+
+def with_moving_mass(
     params: UAVParams,
-    tank: Tank,
+    part,
     deriv: Callable,
     frame_of: Callable,
     n: int,
     rates: slice,
 ) -> Callable:
-    """The plant with the tank's slosh: ``plant(x_ext, w, mass, wind) -> dx_ext`` for
-    ``x_ext = [x; s]``, ``x`` the rigid state (n, *batch) of ``deriv`` (the simulator's
-    ``state_derivative`` or its quaternion form) and ``s`` the slosh state (4, *batch).
+    """The plant with a payload part that moves (``part.moving(params, mass, s) -> (m1,
+    surface, damping_per_mass)``: a :class:`~agriuav_jax.payload.Tank`'s slosh, a
+    :class:`~agriuav_jax.payload.Slung` load): ``plant(x_ext, w, mass, wind) -> dx_ext``
+    for ``x_ext = [x; s]``, ``x`` the rigid state (n, *batch) of ``deriv`` (the simulator's
+    ``state_derivative`` or its quaternion form) and ``s`` the part's state (4, *batch).
 
     ``frame_of(x) -> (R, omega)``: the body-to-inertial rotation (3, 3, *batch) and the body
-    rates (3, *batch) of a rigid state; ``rates``: where ``ω̇`` sits in ``dx``. The liquid is
-    the mass above the airframe's (``mass − params.m_hat``, at least 1 µg).
+    rates (3, *batch) of a rigid state; ``rates``: where ``ω̇`` sits in ``dx``.
     """
 
     def plant(x_ext: Array, w: Array, mass: Array, wind: Array | None) -> Array:
         x, s = x_ext[:n], x_ext[n:]
         dx = deriv(params, x, w, mass, wind)  # the rigid vehicle with all of its mass
-        liquid = jnp.maximum(mass - params.m_hat, _EMPTY)
-        model = slosh_model(tank, liquid, params.g)
-        M = mass - model.m1
+        m1, surface, damping = part.moving(params, mass, s)
         rot, omega = frame_of(x)
-        g = params.g
-        ge = jnp.zeros_like(dx[3:6]).at[2].set(-g)
+        ge = jnp.zeros_like(dx[3:6]).at[2].set(-params.g)
         force = (dx[3:6] - ge) * mass  # thrust + drag, inertial [N]
         to_body = lambda v: jnp.einsum("ji...,j...->i...", rot, v)  # noqa: E731
         ixx, iyy, izz = params.Ixx, params.Iyy, params.Izz
@@ -172,12 +207,11 @@ def with_slosh(
             ixx, iyy, izz = ixx * scale, iyy * scale, izz * scale
         ones = jnp.ones_like(mass)
         a_b, omega_dot, xi_dd = coupled_accelerations(
-            m1=model.m1,
-            M=M,
+            m1=m1,
+            M=mass - m1,
             J=jnp.stack([ixx * ones, iyy * ones, izz * ones]),
-            length=model.length,
-            damping_per_mass=2.0 * model.damping * jnp.sqrt(model.omega2),
-            z1=slosh_rest_height(model, liquid, M),
+            surface=surface,
+            damping_per_mass=damping,
             s=s,
             omega=omega,
             force_b=to_body(force),
@@ -189,3 +223,9 @@ def with_slosh(
         return jnp.concatenate([dx, s[2:4], xi_dd])
 
     return plant
+
+
+def with_slosh(params: UAVParams, tank: Tank, deriv, frame_of, n: int, rates: slice):
+    """:func:`with_moving_mass` of ``tank``'s slosh (the liquid: the mass above
+    ``params.m_hat``)."""
+    return with_moving_mass(params, tank, deriv, frame_of, n, rates)

@@ -73,6 +73,13 @@ class Tank:
         """Liquid height ``h`` [m] of ``liquid_mass`` [kg] (any shape)."""
         return liquid_mass / (self.density * self.area)
 
+    def moving(self, params, mass, s):
+        """The part interface (:func:`~agriuav_jax.payload.slosh.with_moving_mass`): the
+        slosh mass, its surface at ``s`` and its damping at total ``mass`` [kg]."""
+        from .slosh import slosh_part
+
+        return slosh_part(params, self, mass, s)
+
     def wavenumbers(self):
         """``(k_x, k_y)`` [1/m] of the first mode along body x and y."""
         if self.shape == "cylinder":
