@@ -224,3 +224,17 @@ def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thr
     zs = np.asarray(zs)
     assert _period(zs[:, 13]) == pytest.approx(T, rel=0.01)
     assert np.abs(zs[:, 10:13]).max() < 1e-9  # the cable pulls through the CG: no torque
+
+
+def test_the_heavy_sprayers_box_tank_sloshes_in_a_jitted_rollout():
+    import agriuav_jax as ag
+    from agriuav_jax.synthesis import synthesize
+    from agriuav_jax.vehicle import vehicle_from_dict
+
+    v = vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"slosh": True}})
+    gains, _ = synthesize(v.params)
+    prof = ag.MassProfile(np.array([0.0, 100.0]), np.array([90.0, 50.0]))  # draining
+    ref = ag.Lawnmower(row_length=20.0, spacing=18.0, speed=7.0, altitude=2.5, ramp_time=1.0)
+    sol = ag.simulate(v.params, gains, prof, ref, config=ag.SimConfig(T=2.0))
+    assert not bool(sol.metrics.diverged)
+    assert 1e-6 < np.abs(np.asarray(sol.payload[:, 0])).max() < 0.05  # the start moves it

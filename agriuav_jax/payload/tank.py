@@ -123,11 +123,13 @@ def slosh_model(tank: Tank, liquid_mass, g: float = 9.81) -> SloshModel:
     cy, _ = _mode(ky, h)
     if tank.shape == "cylinder":
         frac = 2.0 * tank.radius * jnp.tanh(kx * h) / (XI_CYLINDER * (XI_CYLINDER**2 - 1.0) * h)
-    else:  # the longer axis's mode (k_x ≤ k_y when length ≥ width)
-        k_long, span = (kx, tank.length) if tank.length >= tank.width else (ky, tank.width)
-        frac = 8.0 * span * jnp.tanh(k_long * h) / (math.pi**3 * h)
-        if tank.length < tank.width:
-            _, h1x = _mode(ky, h)
+    else:  # the longer axis's mode (k_x ≤ k_y when length ≥ width); dimensions may be traced
+        _, h1y = _mode(ky, h)
+        frac_x = 8.0 * tank.length * jnp.tanh(kx * h) / (math.pi**3 * h)
+        frac_y = 8.0 * tank.width * jnp.tanh(ky * h) / (math.pi**3 * h)
+        along_x = jnp.asarray(tank.length) >= jnp.asarray(tank.width)
+        frac = jnp.where(along_x, frac_x, frac_y)
+        h1x = jnp.where(along_x, h1x, h1y)
     m1 = m * frac
     m0 = m - m1
     h0 = (m * 0.5 * h - m1 * h1x) / m0
