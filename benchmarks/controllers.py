@@ -4,12 +4,17 @@ registered controller at its default (seed) parameters, or at the gains files gi
 Columns: held-out mean and p95 z-RMSE and xyz-RMSE on ``--n`` mixed histories (seed
 ``--seed``, helix, T = ``--T``), the diverged rate; the largest sink (max |e_z|) on the
 paper's large step (1.121 → 2.5 kg at 10 s) and on a full-tank take-off (3.0 kg), hovering;
-the certificate over [``--mass-lo``, ``--mass-hi``] (``--masses`` points): certified, the
-slowest decay rate and the smallest disk gain margin; the mean rotor effort of the
-Monte-Carlo; vehicle-steps/s of the field rollouts (best of 3, one process).
+the worst z-RMSE ``agriuav falsify`` finds on the drop family (``--falsify-budget``
+rollouts, T = ``--falsify-T``, seeds 0 … ``--falsify-seeds`` − 1, the same for every
+controller; the mean wind searched); the certificate over [``--mass-lo``, ``--mass-hi``]
+(``--masses`` points): certified, the slowest decay rate and the smallest disk gain margin;
+the mean rotor effort of the Monte-Carlo; vehicle-steps/s of the field rollouts (best of 3,
+one process).
 
 Writes the ``controllers-seed`` block of ``docs/controllers.md`` (``--tuned`` files: the
-``controllers-tuned`` block)::
+``controllers-tuned`` block) and the same rows, with the decay rate and disk margin at every
+certificate mass and each controller's worst drop, to ``tuning/results/controllers/seed.json``
+(``tuned.json``), which ``notebooks/08_controllers.ipynb`` reads::
 
     python benchmarks/controllers.py --n 1024 --seed 1
 """
@@ -17,6 +22,7 @@ Writes the ``controllers-seed`` block of ``docs/controllers.md`` (``--tuned`` fi
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -74,11 +80,15 @@ def main() -> None:
         help="also require the common Lyapunov matrix (minutes per window for the 80-130 "
         "state field loops of px4 and indi)",
     )
+    ap.add_argument("--falsify-seeds", type=int, default=2, help="falsifier seeds (0: skip)")
+    ap.add_argument("--falsify-budget", type=int, default=400, help="rollouts per search")
+    ap.add_argument("--falsify-T", type=float, default=20.0, help="falsification horizon [s]")
     ap.add_argument("--no-doc", action="store_true", help="print only")
     args = ap.parse_args()
 
     from agriuav_jax import synthesize
     from agriuav_jax.analysis.certify import Requirements, certify
+    from agriuav_jax.falsify import falsify
 
     field = ag.load_conditions("field")
     lmi, _ = synthesize()
@@ -108,12 +118,16 @@ def main() -> None:
             if args.lyapunov
             else " (the common Lyapunov matrix not required: `--lyapunov`)"
         )
-        + ".\n",
+        + f". Falsifier: drop family, objective z_rmse, budget {args.falsify_budget} "
+        f"rollouts, 8 starts, T = {args.falsify_T:g} s, seeds 0–{args.falsify_seeds - 1} "
+        "(the worst over them), mean wind searched.\n",
         "| controller | mean z-RMSE [m] | p95 z-RMSE [m] | mean xyz-RMSE [m] | diverged "
-        "| large-step sink [m] | full-tank sink [m] | certified | min decay [1/s] "
-        "| min disk margin [dB] | mean effort | vehicle-steps/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| large-step sink [m] | full-tank sink [m] | worst drop z-RMSE [m] | certified "
+        "| min decay [1/s] | min disk margin [dB] | mean effort | vehicle-steps/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    fcfg = ag.SimConfig(T=args.falsify_T, save_every=10)
+    records = []
     print("\n".join(lines))
     for name, g in sets.items():
         t0 = time.perf_counter()
@@ -131,15 +145,58 @@ def main() -> None:
         disks = [d for d in rep["disk_gain_margin_db"] if d is not None]
         disk = f"{min(disks):.2f}" if len(disks) == len(rep["masses"]) else "unstable"
         rate = _throughput(g, field)
+        worst = None
+        for k in range(args.falsify_seeds):
+            f = falsify(g, "drop", budget=args.falsify_budget, seed=k, config=fcfg,
+                        conditions=field)  # fmt: skip
+            if worst is None or f["values"][0] > worst["value"]:
+                worst = {
+                    "value": float(f["values"][0]),
+                    "seed": k,
+                    "times": np.asarray(f["times"][0]).tolist(),
+                    "masses": np.asarray(f["masses"][0]).tolist(),
+                    "wind_mean": [float(w) for w in f["conditions"][0].wind.mean],
+                }
+        fz = f"{worst['value']:.4f}" if worst else "–"
         row = (
             f"| {name} | {z[ok].mean():.4f} | {np.percentile(z[ok], 95):.4f} | "
-            f"{xyz[ok].mean():.4f} | {div.mean():.1%} | {s_large:.3f} | {s_tank:.3f} | "
+            f"{xyz[ok].mean():.4f} | {div.mean():.1%} | {s_large:.3f} | {s_tank:.3f} | {fz} | "
             f"{'yes' if rep['certified'] else 'no'} | {decay:.3f} | {disk} | "
             f"{eff[ok].mean():.4f} | {rate:.3g} |"
         )
         print(row, f"({time.perf_counter() - t0:.0f} s)", flush=True)
         lines.append(row)
+        records.append(
+            {
+                "name": name,
+                "controller": controller_of(g).name,
+                "mean_z_rmse": float(z[ok].mean()),
+                "p95_z_rmse": float(np.percentile(z[ok], 95)),
+                "mean_xyz_rmse": float(xyz[ok].mean()),
+                "diverged_rate": float(div.mean()),
+                "large_step_sink": s_large,
+                "full_tank_sink": s_tank,
+                "worst_drop": worst,
+                "certified": bool(rep["certified"]),
+                "masses": [float(m) for m in rep["masses"]],
+                "decay_rate": [float(d) for d in rep["decay_rate"]],
+                "disk_gain_margin_db": [
+                    None if d is None else float(d) for d in rep["disk_gain_margin_db"]
+                ],
+                "mean_effort": float(eff[ok].mean()),
+                "vehicle_steps_per_s": rate,
+            }
+        )
     lines.append("")
+    out = ROOT / "tuning" / "results" / "controllers" / f"{block.split('-')[1]}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(
+        json.dumps({"header": lines[:2], "falsify_T": args.falsify_T, "rows": records}, indent=1)
+        + "\n"
+    )
+    os.replace(tmp, out)
+    print(f"wrote {out.relative_to(ROOT)}")
     if not args.no_doc:
         title = "## Measured: the controllers side by side"
         write_block(ROOT / "docs" / "controllers.md", block, "\n".join(lines) + "\n", title)
