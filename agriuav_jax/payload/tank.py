@@ -37,6 +37,8 @@ __all__ = ["Tank", "SloshModel", "XI_CYLINDER", "BAFFLED_DAMPING", "BARE_DAMPING
 
 #: First zero of the derivative of the Bessel function J₁ (cylinder's first mode).
 XI_CYLINDER = 1.8412
+#: Thinnest fill [m] the mode's geometry is evaluated at (an emptying tank's last film).
+MIN_FILL = 1e-3
 #: Damping ratio of the first mode in a bare-walled tank (Mikishev) and with ring baffles.
 BARE_DAMPING = 0.002
 BAFFLED_DAMPING = 0.025
@@ -115,9 +117,12 @@ def _mode(k, h):
 
 def slosh_model(tank: Tank, liquid_mass, g: float = 9.81) -> SloshModel:
     """The first-mode equivalent model of ``liquid_mass`` [kg] (> 0, any shape) in ``tank``
-    under gravity ``g`` [m/s²] (module docstring: SP-106's formulas)."""
+    under gravity ``g`` [m/s²] (module docstring: SP-106's formulas; fills below
+    ``MIN_FILL`` take its geometry, their moving mass still vanishing with the liquid)."""
     m = jnp.asarray(liquid_mass)
-    h = tank.fill_height(m)
+    # below a 1 mm film the mode's geometry is the film's: a nearly empty tank keeps a slow,
+    # damped mode (of a vanishing mass) instead of a neutral one that no solver resolves
+    h = jnp.maximum(tank.fill_height(m), MIN_FILL)
     kx, ky = tank.wavenumbers()
     cx, h1x = _mode(kx, h)
     cy, _ = _mode(ky, h)

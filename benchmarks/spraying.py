@@ -1,0 +1,208 @@
+"""The heavy sprayer spraying a field (issue 21 §5), under ``field``, with and without the
+tank's slosh, for ``paper`` and ``paper-adaptive`` on the LMI gains synthesized for it.
+
+Mission: a lawnmower of ``--rows`` m rows ``--spacing`` m apart at ``spray.speed`` (7 m/s)
+and ``spray.height`` (2.5 m), the tank draining from full (90 kg) at the pump's 24 L/min
+(empty at 100 s), T = ``--T``. Columns: z-RMSE, max |e_z|, the cross-track RMSE (the
+horizontal error across the path's direction), the largest tilt, the largest slosh
+displacement; the certificate (decay ≥ 0.1 /s, 6 dB disk margin, ``--masses`` points over
+[50, 90] kg) with and without the slosh mode in the loop; a Monte-Carlo over fill levels
+and flow rates (``--n`` spray histories of the vehicle's family: fill 4.3–40 kg, flow
+3–24 L/min, with refills).
+
+Writes the ``spraying`` block of ``docs/vehicles.md`` and ``docs/results/spraying.json``
+(what ``notebooks/09_spraying_drone.ipynb`` reads)::
+
+    python benchmarks/spraying.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import agriuav_jax as ag  # noqa: E402
+from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.synthesis import synthesize  # noqa: E402
+from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docblock import write_block  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cross_track(sol) -> np.ndarray:
+    """(S,) the horizontal error across the reference's direction of travel [m]."""
+    p = np.asarray(sol.state[:, 0:2])
+    r = np.asarray(sol.ref[:, 0:2])
+    d = np.gradient(r, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    e = p - r
+    return e[:, 0] * -d[:, 1] + e[:, 1] * d[:, 0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--T", type=float, default=100.0, help="mission horizon [s]")
+    ap.add_argument("--rows", type=float, default=100.0, help="row length [m]")
+    ap.add_argument("--spacing", type=float, default=18.0, help="row spacing [m]")
+    ap.add_argument("--masses", type=int, default=5, help="certificate grid points")
+    ap.add_argument("--n", type=int, default=256, help="Monte-Carlo spray histories")
+    ap.add_argument("--mc-T", type=float, default=60.0, help="Monte-Carlo horizon [s]")
+    ap.add_argument("--no-doc", action="store_true", help="print only")
+    args = ap.parse_args()
+
+    from agriuav_jax.analysis.certify import Requirements, certify
+
+    t_start = time.perf_counter()
+    dry = load_vehicle("heavy-sprayer")
+    wet = vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"slosh": True}})
+    baffled = vehicle_from_dict(
+        {"preset": "heavy-sprayer", "tank": {"slosh": True, "baffled": True}}
+    )
+    spray = dry.spray
+    lmi, _ = synthesize(dry.params)
+    field = ag.load_conditions("field")
+    ref = ag.Lawnmower(
+        row_length=args.rows,
+        spacing=args.spacing,
+        speed=spray.speed,
+        altitude=spray.height,
+        ramp_time=4.0,
+    )
+    m_full, m_empty = dry.max_takeoff_mass, float(dry.params.m_hat)
+    t_empty = (m_full - m_empty) / spray.drain_rate
+    prof = ag.MassProfile(
+        np.array([0.0, t_empty, max(args.T, t_empty + 1.0)]), np.array([m_full, m_empty, m_empty])
+    )
+    cfg = ag.SimConfig(T=args.T, save_every=10)
+    fc = dry.family_config()
+    cert_range = (m_empty + fc.min_payload, m_full)  # with liquid to slosh
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
+        f"{jax.__version__}, float64, under `field`. Command: `python benchmarks/spraying.py`.\n",
+        f"Mission: lawnmower, {args.rows:g} m rows {args.spacing:g} m apart at "
+        f"{spray.speed:g} m/s and {spray.height:g} m, the tank draining {m_full:g} → "
+        f"{m_empty:g} kg at {spray.flow_rate:g} L/min (empty at {t_empty:.0f} s), T = "
+        f"{args.T:g} s; LMI gains synthesized for the heavy sprayer; slosh: the 0.45 × 0.35 m "
+        "box tank's first modes, bare wall (ζ = 0.002) or baffled (ζ = 0.025). Certificate: "
+        f"{args.masses} masses over [{cert_range[0]:.1f}, {cert_range[1]:g}] kg (the lightest "
+        "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s and 6 dB, no "
+        "common Lyapunov matrix.\n",
+        "| controller | tank | z-RMSE [m] | max abs e_z [m] | cross-track RMSE [m] "
+        "| max tilt [deg] | max slosh [mm] | min decay [1/s] | min disk margin [dB] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines), flush=True)
+    rows = []
+    for name in ("paper", "paper-adaptive"):
+        g = get_controller(name).seed(lmi)
+        for label, v in (("rigid", dry), ("slosh", wet), ("slosh, baffled", baffled)):
+            sol = ag.simulate(v.params, g, prof, ref, config=cfg, conditions=field)
+            ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
+            ct = cross_track(sol)
+            tilt = np.degrees(
+                np.arccos(np.cos(np.asarray(sol.state[:, 6])) * np.cos(np.asarray(sol.state[:, 7])))
+            )
+            slosh = (
+                0.0 if sol.payload is None else float(np.abs(np.asarray(sol.payload[:, :2])).max())
+            )
+            rep = certify(
+                g,
+                conditions=field,
+                mass_range=cert_range,
+                n_masses=args.masses,
+                params=v.params,
+                requirements=Requirements(lyapunov=False),
+            )
+            disks = [d for d in rep["disk_gain_margin_db"] if d is not None]
+            disk = min(disks) if len(disks) == len(rep["masses"]) else None
+            row = {
+                "controller": name,
+                "tank": label,
+                "diverged": bool(sol.metrics.diverged),
+                "z_rmse": float(np.sqrt(np.mean(ez**2))),
+                "max_abs_ez": float(np.abs(ez).max()),
+                "cross_track_rmse": float(np.sqrt(np.mean(ct**2))),
+                "max_tilt_deg": float(tilt.max()),
+                "max_slosh_m": slosh,
+                "masses": [float(m) for m in rep["masses"]],
+                "decay_rate": [float(d) for d in rep["decay_rate"]],
+                "disk_gain_margin_db": [
+                    None if d is None else float(d) for d in rep["disk_gain_margin_db"]
+                ],
+                "certified": bool(rep["certified"]),
+            }
+            rows.append(row)
+            line = (
+                f"| {name} | {label} | {row['z_rmse']:.4f} | {row['max_abs_ez']:.3f} | "
+                f"{row['cross_track_rmse']:.4f} | {row['max_tilt_deg']:.1f} | "
+                f"{1e3 * slosh:.1f} | {min(row['decay_rate']):.3f} | "
+                f"{'unstable' if disk is None else f'{disk:.2f}'} |"
+            )
+            print(line, flush=True)
+            lines.append(line)
+
+    # Monte-Carlo over fill levels and flow rates: the spray family in the vehicle's ranges
+    profs, _ = mc.sample_profiles("spray", args.n, 0, T=args.mc_T, config=fc)
+    mcfg = ag.SimConfig(T=args.mc_T, save_every=100)
+    lines += [
+        "",
+        f"Monte-Carlo: {args.n} spray histories (seed 0) of the vehicle's family (fill "
+        f"{fc.min_payload:.1f}–{fc.m_max - fc.m_hat:g} kg, flow {fc.spray_rate[0] * 60:.0f}–"
+        f"{fc.spray_rate[1] * 60:.0f} L/min, refills), helix, T = {args.mc_T:g} s, "
+        "`paper-adaptive`:\n",
+        "| tank | mean z-RMSE [m] | p95 z-RMSE [m] | mean xyz-RMSE [m] | diverged |",
+        "|---|---|---|---|---|",
+    ]
+    g = get_controller("paper-adaptive").seed(lmi)
+    mc_rows = []
+    for label, v in (("rigid", dry), ("slosh", wet)):
+        res = mc.run(g, profs, ag.Helix(), config=mcfg, conditions=field, params=v.params)
+        z = np.asarray(res.metrics.rmse[:, 2])
+        xyz = np.asarray(res.metrics.rmse_xyz)
+        div = np.asarray(res.metrics.diverged)
+        ok = ~div
+        r = {
+            "tank": label,
+            "mean_z_rmse": float(z[ok].mean()),
+            "p95_z_rmse": float(np.percentile(z[ok], 95)),
+            "mean_xyz_rmse": float(xyz[ok].mean()),
+            "diverged_rate": float(div.mean()),
+        }
+        mc_rows.append(r)
+        line = (
+            f"| {label} | {r['mean_z_rmse']:.4f} | {r['p95_z_rmse']:.4f} | "
+            f"{r['mean_xyz_rmse']:.4f} | {r['diverged_rate']:.1%} |"
+        )
+        print(line, flush=True)
+        lines.append(line)
+    lines.append(f"\n({time.perf_counter() - t_start:.0f} s in all.)\n")
+    out = ROOT / "docs" / "results" / "spraying.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    data = {"header": lines[:2], "mission": vars(args), "rows": rows, "montecarlo": mc_rows}
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, out)
+    if not args.no_doc:
+        title = "## Measured: the heavy sprayer spraying a field"
+        write_block(ROOT / "docs" / "vehicles.md", "spraying", "\n".join(lines) + "\n", title)
+        print("wrote the spraying block of docs/vehicles.md and docs/results/spraying.json")
+
+
+if __name__ == "__main__":
+    main()
