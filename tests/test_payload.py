@@ -2,6 +2,8 @@
 gravity against SP-106's formulas; the coupled vehicle's momentum and energy; the damping's
 log decrement; gradients in the fill and the damping against central differences."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,7 +17,6 @@ from agriuav_jax.payload import (
     slosh_model,
     slosh_rest_height,
     with_moving_mass,
-    with_slosh,
 )
 
 jax.config.update("jax_enable_x64", True)
@@ -28,16 +29,21 @@ def _frame(x):
     return dyn.rotation_matrix_quat(x[6:10]), x[10:13]
 
 
-def _rollout(params, tank, mass, s0, T, x0=None, speeds=None, dt=1e-3):
-    """RK4 of the quaternion rigid state + slosh (13 + 4) at constant rotor speeds."""
-    plant = with_slosh(params, tank, dyn.state_derivative_quat, _frame, 13, slice(10, 13))
+@functools.partial(jax.jit, static_argnames=("n", "dt"))
+def _scan(params, part, mass, z0, speeds, n, dt):
+    plant = with_moving_mass(params, part, dyn.state_derivative_quat, _frame, 13, slice(10, 13))
+    step = dyn.rk4(lambda z: plant(z, speeds, mass, None), dt)
+    return jax.lax.scan(lambda z, _: (step(z),) * 2, z0, None, length=n)[1]
+
+
+def _rollout(params, part, mass, s0, T, x0=None, speeds=None, dt=1e-3):
+    """RK4 of the quaternion rigid state and the part's (13 + 4) at constant rotor speeds
+    (jitted once per horizon and step: the tests of one kind share a compilation)."""
     x0 = jnp.zeros(13).at[6].set(1.0) if x0 is None else x0
     if speeds is None:  # hover
         speeds = jnp.full(4, jnp.sqrt(mass * params.g / (4 * params.b)))
-    step = dyn.rk4(lambda z: plant(z, speeds, mass, None), dt)
-    _, zs = jax.lax.scan(lambda z, _: (step(z),) * 2, jnp.concatenate([x0, s0]), None,
-                         length=round(T / dt))  # fmt: skip
-    return zs
+    mass = jnp.asarray(mass, float)
+    return _scan(params, part, mass, jnp.concatenate([x0, s0]), speeds, round(T / dt), dt)
 
 
 def _period(xi, dt=1e-3):
@@ -58,9 +64,9 @@ def test_cylinder_slosh_frequency_is_sp106s_on_a_held_vehicle(h_over_r):
     ml = _liquid(tank, h_over_r * 0.2)
     xi = XI_CYLINDER
     w2 = 9.81 * xi / 0.2 * np.tanh(xi * h_over_r)  # SP-106, first antisymmetric mode
-    T = 2 * np.pi / np.sqrt(w2)
-    zs = _rollout(HELD, tank, HELD.m_hat + ml, jnp.array([0.002, 0.0, 0.0, 0.0]), 12 * T)
-    assert _period(np.asarray(zs[:, 13])) == pytest.approx(T, rel=0.01)
+    T = 2 * np.pi / np.sqrt(w2)  # 0.66-1.0 s: 12 s hold 12 periods or more
+    zs = _rollout(HELD, tank, HELD.m_hat + ml, jnp.array([0.002, 0.0, 0.0, 0.0]), 12.0, dt=2e-3)
+    assert _period(np.asarray(zs[:, 13]), 2e-3) == pytest.approx(T, rel=0.01)
     assert np.abs(np.asarray(zs[:, 14])).max() < 1e-12  # a mode along x stays along x
 
 
@@ -69,11 +75,11 @@ def test_box_slosh_frequency_along_each_axis():
     h = 0.2
     ml = _liquid(tank, h)
     s0 = jnp.array([0.002, 0.002, 0.0, 0.0])
-    zs = np.asarray(_rollout(HELD, tank, HELD.m_hat + ml, s0, 15.0))
+    zs = np.asarray(_rollout(HELD, tank, HELD.m_hat + ml, s0, 12.0, dt=2e-3))
     for axis, span in ((0, 0.5), (1, 0.3)):
         k = np.pi / span
         T = 2 * np.pi / np.sqrt(9.81 * k * np.tanh(k * h))
-        assert _period(zs[:, 13 + axis]) == pytest.approx(T, rel=0.01)
+        assert _period(zs[:, 13 + axis], 2e-3) == pytest.approx(T, rel=0.01)
 
 
 @pytest.mark.parametrize("shape", ["cylinder", "box"])
@@ -103,7 +109,7 @@ def test_free_vehicle_conserves_momentum_and_energy_without_damping():
         [jnp.zeros(3), jnp.array([0.3, -0.2, 0.1]), q0, jnp.array([0.5, -0.3, 0.8])]
     )
     s0 = jnp.array([0.02, -0.01, 0.05, 0.03])
-    zs = _rollout(P, tank, mass, s0, periods, x0=x0, speeds=jnp.zeros(4))
+    zs = _rollout(P, tank, mass, s0, round(periods, 1), x0=x0, speeds=jnp.zeros(4))
     M = mass - model.m1
     z1 = slosh_rest_height(model, ml, M)
     L = model.length
@@ -126,7 +132,8 @@ def test_free_vehicle_conserves_momentum_and_energy_without_damping():
 def test_log_decrement_is_the_damping_ratios():
     zeta = 0.02
     tank = Tank(radius=0.2, damping_ratio=zeta)
-    zs = _rollout(HELD, tank, HELD.m_hat + _liquid(tank, 0.2), jnp.array([0.002, 0, 0, 0.0]), 8.0)
+    s0 = jnp.array([0.002, 0, 0, 0.0])
+    zs = _rollout(HELD, tank, HELD.m_hat + _liquid(tank, 0.2), s0, 12.0, dt=2e-3)
     xi = np.asarray(zs[:, 13])
     peaks = [xi[i] for i in range(1, len(xi) - 1) if xi[i - 1] < xi[i] >= xi[i + 1] and xi[i] > 0]
     delta = np.mean(np.diff(np.log(peaks)))
@@ -139,7 +146,8 @@ def test_gradients_in_fill_and_damping_match_central_differences():
     def final_state(liquid, zeta):
         tank = Tank(radius=0.08, damping_ratio=zeta)
         x0 = jnp.zeros(13).at[6].set(1.0).at[10].set(0.2)  # a roll rate excites the slosh
-        zs = _rollout(P, tank, P.m_hat + liquid, jnp.array([0.002, 0, 0, 0.0]), 1.0, x0=x0)
+        s0 = jnp.array([0.002, 0, 0, 0.0])
+        zs = _rollout(P, tank, P.m_hat + liquid, s0, 0.5, x0=x0, dt=2e-3)
         return zs[-1, 13] + zs[-1, 1] + zs[-1, 10]  # slosh, position y, roll rate
 
     args = (jnp.asarray(0.6), jnp.asarray(0.03))
@@ -211,18 +219,12 @@ def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thr
     P = UAVParams()
     load, length = 0.8, 1.5
     part = Slung(length=length)
-    plant = with_moving_mass(P, part, dyn.state_derivative_quat, _frame, 13, slice(10, 13))
-    mass = P.m_hat + load
-    speeds = jnp.full(4, jnp.sqrt(mass * P.g / (4 * P.b)))  # thrust = the weight of both
+    mass = P.m_hat + load  # hover speeds: thrust = the weight of both
     s0 = jnp.array([0.02, 0.0, 0.0, 0.0])
-    x0 = jnp.zeros(13).at[6].set(1.0)
-    step = dyn.rk4(lambda z: plant(z, speeds, mass, None), 1e-3)
     w = np.sqrt(P.g * (1 + load / P.m_hat) / length)  # Sreenath, Lee and Kumar 2013
     T = 2 * np.pi / w
-    _, zs = jax.lax.scan(lambda z, _: (step(z),) * 2, jnp.concatenate([x0, s0]), None,
-                         length=round(10 * T / 1e-3))  # fmt: skip
-    zs = np.asarray(zs)
-    assert _period(zs[:, 13]) == pytest.approx(T, rel=0.01)
+    zs = np.asarray(_rollout(P, part, mass, s0, 12.0, dt=2e-3))
+    assert _period(zs[:, 13], 2e-3) == pytest.approx(T, rel=0.01)
     assert np.abs(zs[:, 10:13]).max() < 1e-9  # the cable pulls through the CG: no torque
 
 
