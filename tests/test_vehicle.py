@@ -144,3 +144,19 @@ def test_montecarlo_and_reproduce_fly_the_vehicle_over_its_range(tmp_path):
     assert traj["mass"][0] == pytest.approx(50.0)
     assert traj["mass"][-1] == pytest.approx(50.0 + (2.5 - 1.121) * 40.0 / (3.0 - 1.121))
     assert json.loads((rp / "gains.json").read_text())["vehicle"]["name"] == "heavy-sprayer"
+
+
+def test_simulate_a_sloshing_vehicle_file_writes_the_slosh(tmp_path):
+    f = tmp_path / "wet.toml"
+    f.write_text('preset = "heavy-sprayer"\n[tank]\nslosh = true\nbaffled = true\n')
+    g = tmp_path / "g.json"
+    assert main(["synthesize", "--vehicle", str(f), "--out", str(g)]) == 0
+    prof = tmp_path / "m.json"
+    prof.write_text(json.dumps({"times": [0.0, 1.0, 1.0, 2.0], "masses": [90.0, 90.0, 60.0, 60.0]}))
+    out = tmp_path / "sim"
+    args = ["simulate", "--vehicle", str(f), "--gains", str(g), "--mass-file", str(prof)]
+    assert main([*args, "--T", "2", "--out", str(out)]) == 0
+    traj = np.load(out / "trajectory.npz")
+    assert traj["payload"].shape == (traj["t"].shape[0], 4)
+    assert np.abs(traj["payload"][:, :2]).max() > 0  # the helix's start moves the liquid
+    assert json.loads((out / "metrics.json").read_text())["vehicle"] == load_vehicle(f).record()
