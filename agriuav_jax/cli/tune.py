@@ -294,9 +294,11 @@ def run(args) -> int:
     write_csv(out / "history.csv", header, ([r[k] for k in header] for r in hist.rows))
     plots.save_figure(plots.loss_curves(hist.rows), out / "loss_curves.png")
     plots.save_figure(plots.before_after(before, after), out / "paper_before_after.png")
+    change = report["rmse_z_reduction"]
+    change = f"{change:.1%} lower" if change >= 0 else f"{-change:.1%} higher"
     print(
         f"held-out mean z-RMSE: seed {ev_seed['rmse_z_mean']:.4f} m -> tuned "
-        f"{ev_tuned['rmse_z_mean']:.4f} m ({report['rmse_z_reduction']:.1%} lower); diverged "
+        f"{ev_tuned['rmse_z_mean']:.4f} m ({change}); diverged "
         f"{ev_seed['diverged_rate']:.2%} -> {ev_tuned['diverged_rate']:.2%}; "
         f"{report['rollouts_used']:.0f} rollouts, {wall:.0f} s"
     )
