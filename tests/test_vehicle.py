@@ -160,3 +160,13 @@ def test_simulate_a_sloshing_vehicle_file_writes_the_slosh(tmp_path):
     assert traj["payload"].shape == (traj["t"].shape[0], 4)
     assert np.abs(traj["payload"][:, :2]).max() > 0  # the helix's start moves the liquid
     assert json.loads((out / "metrics.json").read_text())["vehicle"] == load_vehicle(f).record()
+
+
+def test_falsify_searches_the_vehicles_payload_box(tmp_path):
+    out = tmp_path / "f"
+    args = ["falsify", "--vehicle", "heavy-sprayer", "--family", "drop", "--objective", "z_rmse"]
+    args += ["--budget", "4", "--starts", "2", "--T", "2", "--trajectory", "hover"]
+    assert main([*args, "--out", str(out)]) == 0
+    worst = json.loads((out / "worst" / "00.json").read_text())
+    assert min(worst["masses"]) == pytest.approx(50.0) and max(worst["masses"]) <= 90.0
+    assert max(worst["masses"]) > 50.0 + 4.0  # a drop of at least the smallest payload
