@@ -104,7 +104,8 @@ def main() -> None:
         "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s and 6 dB, no "
         "common Lyapunov matrix.\n",
         "| controller | tank | z-RMSE [m] | max abs e_z [m] | cross-track RMSE [m] "
-        "| max tilt [deg] | max slosh [mm] | min decay [1/s] | min disk margin [dB] |",
+        "| max tilt [deg] | max slosh, ≥ 4.3 kg on board [mm] | min decay [1/s] "
+        "| min disk margin [dB] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     print("\n".join(lines), flush=True)
@@ -118,9 +119,12 @@ def main() -> None:
             tilt = np.degrees(
                 np.arccos(np.cos(np.asarray(sol.state[:, 6])) * np.cos(np.asarray(sol.state[:, 7])))
             )
-            slosh = (
-                0.0 if sol.payload is None else float(np.abs(np.asarray(sol.payload[:, :2])).max())
-            )
+            # the slosh while there is liquid to slosh (the family's smallest payload or more;
+            # a near-empty tank's film moves far with no mass)
+            wet_now = np.asarray(sol.mass) - m_empty >= fc.min_payload
+            slosh = 0.0
+            if sol.payload is not None:
+                slosh = float(np.abs(np.asarray(sol.payload[:, :2])[wet_now]).max())
             rep = certify(
                 g,
                 conditions=field,

@@ -53,4 +53,9 @@ def pytest_collection_modifyitems(config, items):
 
 
 #: Test files whose tests are spread over the workers one by one.
-_UNGROUPED = ("test_notebooks.py", "test_controller_family.py")
+_UNGROUPED = (
+    "test_notebooks.py",
+    "test_controller_family.py",
+    "test_payload.py",
+    "test_vehicle.py",
+)
