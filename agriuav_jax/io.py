@@ -184,6 +184,31 @@ def read_text_file(path: str | os.PathLike, what: str) -> str:
         raise ValueError(f"{what} {path} cannot be read: {exc.strerror}") from None
 
 
+def read_tables(path: str | os.PathLike, what: str, presets) -> dict:
+    """The tables of a settings file (a conditions or a vehicle file): TOML, or JSON for a
+    ``.json`` path. ``ValueError`` naming ``what`` and the path when it is missing (nor one
+    of ``presets``), unreadable, malformed or not a table of tables."""
+    import tomllib
+
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{what} {path} does not exist (nor is it a preset: {', '.join(presets)})")
+    text = read_text_file(path, what)
+    if path.suffix == ".json":
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
+    else:
+        try:
+            raw = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{what} {path} is not valid TOML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ValueError(f"{what} {path}: expected a JSON object of tables")
+    return raw
+
+
 def _read_json(path: Path, what: str):
     """Parsed JSON of ``path``; ``ValueError`` naming ``what`` and the path when it is
     missing, a directory, binary, truncated or otherwise malformed."""

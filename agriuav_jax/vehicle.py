@@ -42,7 +42,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from pathlib import Path
 
 from .params import UAVParams
@@ -360,7 +359,8 @@ def vehicle_to_dict(v: Vehicle) -> dict:
 
 
 def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
-    """A preset (``"paper"``, ``"heavy-sprayer"``) or a TOML vehicle file, validated.
+    """A preset (``"paper"``, ``"heavy-sprayer"``) or a TOML vehicle file (a ``.json`` file
+    of the same tables, as :func:`vehicle_to_dict` writes them, too), validated.
 
     **Raises:** ``ValueError`` naming the file and ``section.key``.
     """
@@ -368,17 +368,10 @@ def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
         return name_or_path
     if isinstance(name_or_path, str) and name_or_path in PRESETS:
         return vehicle_from_dict({"preset": name_or_path})
-    from .io import read_text_file
+    from .io import read_tables
 
     path = Path(name_or_path)
-    if not path.exists():
-        raise ValueError(
-            f"vehicle file {path} does not exist (nor is it a preset: {', '.join(PRESETS)})"
-        )
-    try:
-        raw = tomllib.loads(read_text_file(path, "vehicle file"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"vehicle file {path} is not valid TOML: {exc}") from None
+    raw = read_tables(path, "vehicle file", PRESETS)
     try:
         return vehicle_from_dict(raw)
     except ValueError as exc:

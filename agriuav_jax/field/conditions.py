@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -430,28 +429,10 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
         return name_or_path
     if isinstance(name_or_path, str) and name_or_path in PRESETS:
         return conditions_from_dict({"preset": name_or_path})
-    from ..io import read_text_file
+    from ..io import read_tables
 
     path = Path(name_or_path)
-    if not path.exists():
-        raise ValueError(
-            f"conditions file {path} does not exist (nor is it a preset: {', '.join(PRESETS)})"
-        )
-    text = read_text_file(path, "conditions file")
-    if path.suffix == ".json":
-        import json
-
-        try:
-            raw = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"conditions file {path} is not valid JSON: {exc}") from None
-        if not isinstance(raw, dict):
-            raise ValueError(f"conditions file {path}: expected a JSON object of tables")
-    else:
-        try:
-            raw = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"conditions file {path} is not valid TOML: {exc}") from None
+    raw = read_tables(path, "conditions file", PRESETS)
     try:
         return conditions_from_dict(raw)
     except ValueError as exc:
