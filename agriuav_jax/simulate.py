@@ -252,9 +252,10 @@ def make_stepper(
     # a payload part that moves (payload/: a tank's slosh, a slung load) joins the state
     part = params.payload
     n_rigid = x0.shape[0] + (1 if config.attitude == "quaternion" else 0)
-    moving = None
-    if part is not None:
-        moving = with_moving_mass(params, part, deriv, frame_of, n_rigid, rates_at)
+    if part is None:
+        dynamics = functools.partial(deriv, params)  # (x, w, mass, wind) -> dx
+    else:  # x: the rigid state and the part's (4)
+        dynamics = with_moving_mass(params, part, deriv, frame_of, n_rigid, rates_at)
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
@@ -401,9 +402,7 @@ def make_stepper(
         # actuate → integrate (actuators.py, dynamics.py, SPEC §2): one step with held
         # commands, mass and wind
         def plant(x, w):
-            if moving is None:
-                return deriv(params, x, w, mass, wind)
-            return moving(x, w, mass, wind)  # x: the rigid state and the part's (4)
+            return dynamics(x, w, mass, wind)
 
         x_int = c.state if part is None else jnp.concatenate([c.state, c.payload])
         n = x_int.shape[0]
@@ -508,7 +507,7 @@ def _rollout(
         return run(c), sample
 
     n_blocks = config.n_steps // config.save_every
-    last, (states, masses_s, speeds, beliefs, slosh) = jax.lax.scan(
+    last, (states, masses_s, speeds, beliefs, parts) = jax.lax.scan(
         block, carry0, None, length=n_blocks
     )
     t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)
@@ -526,7 +525,7 @@ def _rollout(
         metrics=metrics,
         final_state=final,
         mass_estimate=append(beliefs, belief(last)),
-        payload=None if slosh is None else append(slosh, last.payload),
+        payload=None if parts is None else append(parts, last.payload),
     )
 
 

@@ -39,7 +39,7 @@ from ..flight.base import LoopTiming
 from ..flight.laws import Gains
 from ..mass import MassProfile
 from ..params import UAVParams
-from ..payload import SLOSH_STATES
+from ..payload import PART_STATES
 from ..simulate import SimConfig, initial_state, make_stepper
 
 __all__ = [
@@ -124,8 +124,8 @@ def _names(tree) -> list[str]:
         n = int(np.size(leaf))
         if base == "state" and n == len(_STATE):
             out += [f"state.{s}" for s in _STATE]
-        elif base == "payload" and n == len(SLOSH_STATES):
-            out += [f"payload.{s}" for s in SLOSH_STATES]
+        elif base == "payload" and n == len(PART_STATES):
+            out += [f"payload.{s}" for s in PART_STATES]
         elif n == 1:
             out.append(base)
         elif n == 3:

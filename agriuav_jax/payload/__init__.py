@@ -1,18 +1,20 @@
 """Payload parts of the vehicle that move (issue 21): a liquid tank's slosh
 (:mod:`.tank`: the equivalent mechanical model) and a slung load (:mod:`.slung`), each a
 part with ``moving(params, mass, s) -> (m1, surface, damping)`` coupled to the rigid vehicle
-by :mod:`.slosh`. ``UAVParams.payload`` holds the vehicle's one part; off by default (the
+by :mod:`.coupling`. ``UAVParams.payload`` holds the vehicle's one part; off by default (the
 paper's payload is a rigid mass change, SPEC §3)."""
 
-from .slosh import (
-    SLOSH_STATES,
-    coupled_accelerations,
-    slosh_rest_height,
-    with_moving_mass,
-    with_slosh,
-)
+from .coupling import PART_STATES, coupled_accelerations, with_moving_mass
 from .slung import Slung
-from .tank import BAFFLED_DAMPING, BARE_DAMPING, XI_CYLINDER, SloshModel, Tank, slosh_model
+from .tank import (
+    BAFFLED_DAMPING,
+    BARE_DAMPING,
+    XI_CYLINDER,
+    SloshModel,
+    Tank,
+    slosh_model,
+    slosh_rest_height,
+)
 
 __all__ = [
     "Tank",
@@ -23,8 +25,7 @@ __all__ = [
     "XI_CYLINDER",
     "BARE_DAMPING",
     "BAFFLED_DAMPING",
-    "SLOSH_STATES",
+    "PART_STATES",
     "coupled_accelerations",
     "slosh_rest_height",
-    "with_slosh",
 ]

@@ -6,7 +6,7 @@ the attachment point ``hinge`` [m] below the vehicle's centre of gravity on a ca
 ``length`` l [m]: it moves on the sphere of radius l around that point (state
 ``(ξx, ξy, ξ̇x, ξ̇y)``, its horizontal offset from below the attachment in the body frame),
 the cable's tension pointing at the attachment, coupled to the rigid vehicle by
-:func:`~agriuav_jax.payload.slosh.coupled_accelerations`. A drop (the profile's payload
+:func:`~agriuav_jax.payload.coupling.coupled_accelerations`. A drop (the profile's payload
 going to the airframe's mass) releases it: its mass goes with the payload. The cable stays
 taut (a bilateral constraint: a load thrown upward faster than it falls is not modelled);
 no air drag on the load. Small swings under a constant thrust with the attachment at the
@@ -19,6 +19,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+
+from .coupling import sphere
 
 __all__ = ["Slung"]
 
@@ -36,9 +38,7 @@ class Slung:
     hinge: float = 0.0
 
     def moving(self, params, mass, s):
-        """The part interface (:func:`~agriuav_jax.payload.slosh.with_moving_mass`): the
+        """The part interface (:func:`~agriuav_jax.payload.coupling.with_moving_mass`): the
         load, its sphere at ``s``, no damping."""
-        from .slosh import sphere
-
         load = self.fraction * jnp.maximum(mass - params.m_hat, _EMPTY)
         return load, sphere(s[0:2], -self.hinge, self.length), jnp.zeros((2,) + jnp.shape(mass))

@@ -33,7 +33,20 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["Tank", "SloshModel", "XI_CYLINDER", "BAFFLED_DAMPING", "BARE_DAMPING", "slosh_model"]
+from .coupling import paraboloid
+
+__all__ = [
+    "Tank",
+    "SloshModel",
+    "XI_CYLINDER",
+    "BAFFLED_DAMPING",
+    "BARE_DAMPING",
+    "slosh_model",
+    "slosh_rest_height",
+]
+
+#: Smallest liquid mass the model is evaluated at [kg] (an empty tank: m1 → 0).
+_EMPTY = 1e-6
 
 #: First zero of the derivative of the Bessel function J₁ (cylinder's first mode).
 XI_CYLINDER = 1.8412
@@ -76,11 +89,15 @@ class Tank:
         return liquid_mass / (self.density * self.area)
 
     def moving(self, params, mass, s):
-        """The part interface (:func:`~agriuav_jax.payload.slosh.with_moving_mass`): the
-        slosh mass, its surface at ``s`` and its damping at total ``mass`` [kg]."""
-        from .slosh import slosh_part
-
-        return slosh_part(params, self, mass, s)
+        """The part interface (:func:`~agriuav_jax.payload.coupling.with_moving_mass`) at
+        total ``mass`` [kg] and state ``s``: ``(m1, surface, damping_per_mass)``, the slosh
+        mass, its paraboloid and ``2 ζ ω``; the liquid is ``mass − params.m_hat`` (at least
+        1 µg: an empty tank's moving mass vanishes)."""
+        liquid = jnp.maximum(mass - params.m_hat, _EMPTY)
+        model = slosh_model(self, liquid, params.g)
+        z1 = slosh_rest_height(model, liquid, mass - model.m1)
+        damping = 2.0 * model.damping * jnp.sqrt(model.omega2)
+        return model.m1, paraboloid(s[0:2], z1, model.length), damping
 
     def wavenumbers(self):
         """``(k_x, k_y)`` [1/m] of the first mode along body x and y."""
@@ -149,3 +166,14 @@ def slosh_model(tank: Tank, liquid_mass, g: float = 9.81) -> SloshModel:
         length=1.0 / curvature,
         damping=jnp.asarray(tank.damping_ratio) + 0.0 * m,
     )
+
+
+def slosh_rest_height(model, liquid_mass, rigid_mass):
+    """``z1`` [m]: the moving mass's rest height above the rigid part's centre of gravity
+    from the :class:`SloshModel`: the fixed liquid moves the rigid part's centre of gravity
+    by ``m0 h0' / M`` (``h0'`` its height above the liquid's centre), and the tank is centred
+    on the airframe (the liquid's centre of gravity at the airframe's at every fill), so the
+    static centre of gravity of the whole vehicle stays the airframe's."""
+    z1 = model.h1 - 0.5 * model.h  # above the liquid's (= the airframe's) centre
+    z0 = model.h0 - 0.5 * model.h
+    return z1 - model.m0 * z0 / rigid_mass

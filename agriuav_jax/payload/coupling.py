@@ -1,32 +1,27 @@
-"""The tank's slosh mass coupled to the rigid vehicle (issue 21 §3; model: :mod:`.tank`).
+"""A payload part that moves, coupled to the rigid vehicle (issue 21 §3–4): a tank's slosh
+mass (:mod:`.tank`), a slung load (:mod:`.slung`).
 
-State of the slosh, (4, *batch): ``s = (ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s], the moving mass's
-displacement along body x and y. The mass ``m1`` sits at
-
-    r1 = (ξx, ξy, z1 + ξx² / (2 Lx) + ξy² / (2 Ly))       (body frame, from the rigid CG)
-
-on a frictionless surface of the tank (``z1`` its rest height), pushed by the surface's
-normal force ``N n``, ``n = (−ξx / Lx, −ξy / Ly, 1)``, and a tangential damping force with
-``2 ζ ω m1`` per coordinate. The rigid part (airframe and the fixed liquid ``m0``, mass
-``M = m − m1``, inertia ``J``) takes the thrust, drag and torques and the reaction
-``−(N n + d)`` at ``r1``. Newton–Euler for both bodies is one 9×9 linear system per vehicle
-in the body-frame acceleration ``a``, ``ω̇``, ``ξ̈`` and ``ν = N / m1``:
+State of the part, (4, *batch): ``s = (ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s], its mass's displacement
+along body x and y. The mass ``m1`` sits at ``r1 = (ξx, ξy, z(ξ))`` (body frame, from the
+rigid part's centre of gravity) on a frictionless surface ``z(ξ)`` of the vehicle — the
+tank's paraboloid ``z1 + ξx² / (2 Lx) + ξy² / (2 Ly)`` (:func:`paraboloid`), the cable's
+sphere around its attachment (:func:`sphere`) — pushed by the surface's normal force
+``N n``, ``n = (−∂z/∂ξx, −∂z/∂ξy, 1)``, and a tangential damping force (``2 ζ ω m1`` per
+coordinate). The rigid part (mass ``M = m − m1``, inertia ``J``) takes the thrust, drag and
+torques and the reaction ``−(N n + d)`` at ``r1``. Newton–Euler for both bodies is one 9×9
+linear system per vehicle in the body-frame acceleration ``a``, ``ω̇``, ``ξ̈`` and
+``ν = N / m1``:
 
     a − r1 × ω̇ + E ξ̈ − ν n       = g_b + d/m1 − ω × (ω × r1) − 2 ω × ṙ1 − e3 κ
     M a + m1 ν n                  = F_b + M g_b − d
     J ω̇ + m1 ν (r1 × n)           = J ω̇₀ − r1 × d
 
-with ``E = ∂r1/∂ξ`` (3×2), ``ṙ1 = E ξ̇``, ``κ = ξ̇x² / Lx + ξ̇y² / Ly``, ``F_b`` the thrust and
-drag in the body frame, ``g_b`` gravity there and ``ω̇₀`` the rigid body's own angular
+with ``E = ∂r1/∂ξ`` (3×2), ``ṙ1 = E ξ̇``, ``κ = ξ̇ᵀ (∂²z/∂ξ²) ξ̇``, ``F_b`` the thrust and drag
+in the body frame, ``g_b`` gravity there and ``ω̇₀`` the rigid body's own angular
 acceleration (:func:`agriuav_jax.dynamics.state_derivative`'s). Written in ``ν`` the system
-stays regular as the tank empties (``m1 → 0``). Internal forces cancel: the total momentum
-changes by the external forces only, and with ``ζ = 0`` the energy is conserved
-(``tests/test_payload.py``).
-
-The rest height ``z1`` is measured from the rigid part's centre of gravity, which the fixed
-liquid moves by ``c = m0 h0' / M`` (``h0'`` its height above the liquid's centre): the static
-centre of gravity of the whole vehicle stays that of the airframe (the tank is centred on
-it, the liquid's centre of gravity at the airframe's at every fill).
+stays regular as the part's mass vanishes (an emptying tank, a released load). Internal
+forces cancel: the total momentum changes by the external forces only, and without damping
+the energy is conserved (``tests/test_payload.py``).
 """
 
 from __future__ import annotations
@@ -37,38 +32,17 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..params import UAVParams
-from .tank import Tank, slosh_model
 
-__all__ = [
-    "SLOSH_STATES",
-    "slosh_rest_height",
-    "paraboloid",
-    "sphere",
-    "coupled_accelerations",
-    "slosh_part",
-    "with_moving_mass",
-    "with_slosh",
-]
+__all__ = ["PART_STATES", "paraboloid", "sphere", "coupled_accelerations", "with_moving_mass"]
 
-#: Slosh state rows: displacement [m] and velocity [m/s] along body x, y.
-SLOSH_STATES = ("xi_x", "xi_y", "xi_dot_x", "xi_dot_y")
-
-#: Smallest liquid mass the model is evaluated at [kg] (an empty tank: m1 → 0).
-_EMPTY = 1e-6
+#: State rows of a moving part: displacement [m] and velocity [m/s] along body x, y.
+PART_STATES = ("xi_x", "xi_y", "xi_dot_x", "xi_dot_y")
 
 
 def _cross(a, b):
     return jnp.stack(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
-
-
-def slosh_rest_height(model, liquid_mass, rigid_mass):
-    """``z1`` [m]: the moving mass's rest height above the rigid part's centre of gravity
-    (module docstring), from the :class:`~agriuav_jax.payload.tank.SloshModel`."""
-    z1 = model.h1 - 0.5 * model.h  # above the liquid's (= the airframe's) centre
-    z0 = model.h0 - 0.5 * model.h
-    return z1 - model.m0 * z0 / rigid_mass
 
 
 def paraboloid(xi, z1, length):
@@ -165,16 +139,6 @@ def coupled_accelerations(
     return u[0:3], u[3:6], u[6:8]
 
 
-def slosh_part(params: UAVParams, tank: Tank, mass, s):
-    """The tank's moving mass at total ``mass`` [kg]: ``(m1, surface, damping_per_mass)``
-    for :func:`coupled_accelerations` (the liquid: ``mass − params.m_hat``, at least 1 µg)."""
-    liquid = jnp.maximum(mass - params.m_hat, _EMPTY)
-    model = slosh_model(tank, liquid, params.g)
-    z1 = slosh_rest_height(model, liquid, mass - model.m1)
-    damping = 2.0 * model.damping * jnp.sqrt(model.omega2)
-    return model.m1, paraboloid(s[0:2], z1, model.length), damping
-
-
 def with_moving_mass(
     params: UAVParams,
     part,
@@ -223,9 +187,3 @@ def with_moving_mass(
         return jnp.concatenate([dx, s[2:4], xi_dd])
 
     return plant
-
-
-def with_slosh(params: UAVParams, tank: Tank, deriv, frame_of, n: int, rates: slice):
-    """:func:`with_moving_mass` of ``tank``'s slosh (the liquid: the mass above
-    ``params.m_hat``)."""
-    return with_moving_mass(params, tank, deriv, frame_of, n, rates)
