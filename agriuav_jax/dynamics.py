@@ -17,6 +17,7 @@ function.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +51,8 @@ __all__ = [
     "normalize_quat_state",
     "rk4",
     "euler",
+    "StateLayout",
+    "state_layout",
 ]
 
 #: Spin direction s_k of rotors 1..4 (+1: counter-clockwise seen from above), SPEC §2.
@@ -398,6 +401,56 @@ def state_derivative_quat(
         params, state[3:6], r_e3, omega, rotor_speeds, mass, wind
     )
     return jnp.concatenate([state[3:6], v_dot, q_dot, omega_dot])
+
+
+class StateLayout(NamedTuple):
+    """How a rollout holds the attitude internally (:func:`state_layout`): its size ``n``,
+    the conversions from and to the public (12, *batch) Euler state, the ODE ``deriv``
+    (:func:`state_derivative` or :func:`state_derivative_quat`), the ``project`` after a
+    step, where the body rates sit (``rates``), and, of an internal state,
+    ``attitude(x) -> (euler, euler_rates, cos_tilt, body_rates)`` and
+    ``frame(x) -> (R (3, 3, *batch), body_rates)``."""
+
+    n: int
+    to_internal: Callable
+    to_public: Callable
+    deriv: Callable
+    project: Callable
+    rates: slice
+    attitude: Callable
+    frame: Callable
+
+
+def state_layout(attitude: str) -> StateLayout:
+    """The internal state of ``attitude`` ``"quaternion"`` (13: no trigonometric call in the
+    ODE, normalised after each step) or ``"euler"`` (the 12-state of SPEC §2 as is)."""
+    if attitude == "quaternion":
+        return StateLayout(
+            n=13,
+            to_internal=to_quat_state,
+            to_public=to_euler_state,
+            deriv=state_derivative_quat,
+            project=normalize_quat_state,
+            rates=slice(10, 13),
+            attitude=lambda x: quat_attitude(x[6:10], x[10:13]) + (x[10:13],),
+            frame=lambda x: (rotation_matrix_quat(x[6:10]), x[10:13]),
+        )
+
+    def euler_attitude(x):
+        ang, rates = x[6:9], x[9:12]
+        return ang, euler_rates(ang, rates), jnp.cos(ang[0]) * jnp.cos(ang[1]), rates
+
+    same = lambda x: x  # noqa: E731
+    return StateLayout(
+        n=12,
+        to_internal=same,
+        to_public=same,
+        deriv=state_derivative,
+        project=same,
+        rates=slice(9, 12),
+        attitude=euler_attitude,
+        frame=lambda x: (rotation_matrix(x[6:9]), x[9:12]),
+    )
 
 
 Dynamics = Callable[[Array], Array]

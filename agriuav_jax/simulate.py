@@ -22,21 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .dynamics import (
-    allocate,
-    euler,
-    euler_rates,
-    mixer_inverse,
-    normalize_quat_state,
-    quat_attitude,
-    rk4,
-    rotation_matrix,
-    rotation_matrix_quat,
-    state_derivative,
-    state_derivative_quat,
-    to_euler_state,
-    to_quat_state,
-)
+from .dynamics import allocate, euler, mixer_inverse, rk4, state_layout
 from .field import sensors
 from .field.actuators import with_motor_lag
 from .field.conditions import IDEAL, Conditions, schedule, with_mean_wind
@@ -226,36 +212,16 @@ def make_stepper(
     mix_inv = mixer_inverse(params)
     inv_hover2 = 4.0 * params.b / (params.m_hat * params.g)  # 1 / w_hover²
     integrate = INTEGRATORS[config.integrator]
-    if config.attitude == "quaternion":
-        to_internal, to_public = to_quat_state, to_euler_state
-        deriv, project = state_derivative_quat, normalize_quat_state
-        rates_at = slice(10, 13)
-
-        def attitude_of(x):
-            return quat_attitude(x[6:10], x[10:13]) + (x[10:13],)
-
-        def frame_of(x):
-            return rotation_matrix_quat(x[6:10]), x[10:13]
-
-    else:
-        to_internal = to_public = project = lambda x: x  # noqa: E731
-        deriv = state_derivative
-        rates_at = slice(9, 12)
-
-        def attitude_of(x):
-            ang, rates = x[6:9], x[9:12]
-            return ang, euler_rates(ang, rates), jnp.cos(ang[0]) * jnp.cos(ang[1]), rates
-
-        def frame_of(x):
-            return rotation_matrix(x[6:9]), x[9:12]
-
+    layout = state_layout(config.attitude)
+    to_internal, to_public = layout.to_internal, layout.to_public
+    deriv, project, attitude_of = layout.deriv, layout.project, layout.attitude
     # a payload part that moves (payload/: a tank's slosh, a slung load) joins the state
     part = params.payload
-    n_rigid = x0.shape[0] + (1 if config.attitude == "quaternion" else 0)
+    n_rigid = layout.n
     if part is None:
         dynamics = functools.partial(deriv, params)  # (x, w, mass, wind) -> dx
     else:  # x: the rigid state and the part's (4)
-        dynamics = with_moving_mass(params, part, deriv, frame_of, n_rigid, rates_at)
+        dynamics = with_moving_mass(params, part, deriv, layout.frame, n_rigid, layout.rates)
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
