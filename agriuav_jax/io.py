@@ -209,6 +209,22 @@ def read_tables(path: str | os.PathLike, what: str, presets) -> dict:
     return raw
 
 
+def load_settings(name_or_path, kind: type, presets, from_dict, what: str):
+    """``name_or_path`` as a ``kind`` (returned as is), a preset name (``from_dict({"preset":
+    name})``) or a file of tables (:func:`read_tables`) read by ``from_dict``, its
+    ``ValueError`` prefixed with the path: what conditions and vehicle files share."""
+    if isinstance(name_or_path, kind):
+        return name_or_path
+    if isinstance(name_or_path, str) and name_or_path in presets:
+        return from_dict({"preset": name_or_path})
+    path = Path(name_or_path)
+    raw = read_tables(path, what, presets)
+    try:
+        return from_dict(raw)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
 def _read_json(path: Path, what: str):
     """Parsed JSON of ``path``; ``ValueError`` naming ``what`` and the path when it is
     missing, a directory, binary, truncated or otherwise malformed."""

@@ -364,15 +364,6 @@ def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
 
     **Raises:** ``ValueError`` naming the file and ``section.key``.
     """
-    if isinstance(name_or_path, Vehicle):
-        return name_or_path
-    if isinstance(name_or_path, str) and name_or_path in PRESETS:
-        return vehicle_from_dict({"preset": name_or_path})
-    from .io import read_tables
+    from .io import load_settings
 
-    path = Path(name_or_path)
-    raw = read_tables(path, "vehicle file", PRESETS)
-    try:
-        return vehicle_from_dict(raw)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    return load_settings(name_or_path, Vehicle, PRESETS, vehicle_from_dict, "vehicle file")

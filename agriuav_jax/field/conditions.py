@@ -425,18 +425,9 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
 
     **Raises:** ``ValueError`` naming the file or ``section.key``.
     """
-    if isinstance(name_or_path, Conditions):
-        return name_or_path
-    if isinstance(name_or_path, str) and name_or_path in PRESETS:
-        return conditions_from_dict({"preset": name_or_path})
-    from ..io import read_tables
+    from ..io import load_settings
 
-    path = Path(name_or_path)
-    raw = read_tables(path, "conditions file", PRESETS)
-    try:
-        return conditions_from_dict(raw)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    return load_settings(name_or_path, Conditions, PRESETS, conditions_from_dict, "conditions file")
 
 
 class Schedule(NamedTuple):
