@@ -126,8 +126,9 @@ def _check_type(where: str, value, kind: type):
     return value
 
 
-def validate_recipe(raw: dict) -> dict:
-    """A complete recipe (defaults filled in) from a parsed TOML table.
+def validate_recipe(raw: dict, m_hat: float | None = None) -> dict:
+    """A complete recipe (defaults filled in) from a parsed TOML table, for an airframe of
+    mass ``m_hat`` [kg] (the bound of ``adversary.airframe_min``; default the paper's).
 
     **Raises:** ``ValueError`` naming ``section.key`` for an unknown section or key, a wrong
     type, or a value out of range.
@@ -168,9 +169,10 @@ def validate_recipe(raw: dict) -> dict:
         raise ValueError(f"recipe: adversary.weight must lie in (0, 1), got {a['weight']}")
     if not 0.0 < a["step"] <= 1.0:
         raise ValueError(f"recipe: adversary.step must lie in (0, 1], got {a['step']}")
-    from .montecarlo import FamilyConfig
+    if m_hat is None:
+        from .montecarlo import FamilyConfig
 
-    m_hat = FamilyConfig().m_hat  # the controller's mass m̂ (SPEC §3)
+        m_hat = FamilyConfig().m_hat  # the paper's controller mass m̂ (SPEC §3)
     if a["airframe_min"] != 0.0 and not 0.0 < a["airframe_min"] <= m_hat:
         raise ValueError(
             f"recipe: adversary.airframe_min must be 0 (off) or lie in (0, {m_hat:g}] kg, "
@@ -221,8 +223,9 @@ def _conditions(value) -> dict:
         raise ValueError(f"recipe: {exc}".replace("conditions: ", "[conditions] ", 1)) from None
 
 
-def load_recipe(path: str | Path) -> dict:
-    """Read and validate a TOML recipe. **Raises:** ``ValueError`` (file, syntax or content)."""
+def load_recipe(path: str | Path, m_hat: float | None = None) -> dict:
+    """Read and validate a TOML recipe for an airframe of mass ``m_hat`` [kg] (default the
+    paper's; :func:`validate_recipe`). **Raises:** ``ValueError`` (file, syntax or content)."""
     from .io import read_text_file
 
     path = Path(path)
@@ -230,4 +233,4 @@ def load_recipe(path: str | Path) -> dict:
         raw = tomllib.loads(read_text_file(path, "recipe"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"recipe {path} is not valid TOML: {exc}") from None
-    return validate_recipe(raw)
+    return validate_recipe(raw, m_hat)

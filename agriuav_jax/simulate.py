@@ -34,7 +34,7 @@ from .flight.laws import ControllerConfig, Gains, _wrap_angle
 from .mass import MassProfile, evaluate_kfirst
 from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
 from .params import UAVParams
-from .payload import with_moving_mass
+from .payload import n_states, with_moving_mass
 
 __all__ = [
     "SimConfig",
@@ -123,9 +123,10 @@ class Solution(NamedTuple):
       (hover at t = 0).
     - ``metrics``: :class:`~agriuav_jax.metrics.Metrics` (SPEC §7).
     - ``final_state``: (12,).
-    - ``payload``: (S, 4) the moving payload part's state ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]
-      (:mod:`agriuav_jax.payload`: a tank's slosh, a slung load) for a vehicle with one,
-      else ``None``.
+    - ``payload``: (S, 4K) the K moving payload parts' states, ``(ξx, ξy, ξ̇x, ξ̇y)`` [m,
+      m/s] each, in the order of ``UAVParams.payload`` (:mod:`agriuav_jax.payload`: a
+      tank's slosh, a slung load, or :class:`~agriuav_jax.payload.Parts` of both) for a
+      vehicle with any, else ``None``.
     """
 
     t: Array
@@ -156,7 +157,7 @@ class _Carry(NamedTuple):
     speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
     acc: Accumulator
     field: _Field | None
-    payload: Array | None = None  # shape=(4, *batch), a moving payload part (None: rigid)
+    payload: Array | None = None  # shape=(4K, *batch), K moving payload parts (None: rigid)
 
 
 def initial_state(reference, dtype=None) -> Array:
@@ -423,7 +424,7 @@ def make_stepper(
         speeds=jnp.full((4,) + batch_shape, hover, dtype),
         acc=init_accumulator(dtype, config.T, batch_shape),
         field=field0,
-        payload=None if part is None else jnp.zeros((4,) + batch_shape, dtype),
+        payload=None if part is None else jnp.zeros((n_states(part),) + batch_shape, dtype),
     )
 
     def mass_belief(c: _Carry) -> Array:

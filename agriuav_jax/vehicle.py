@@ -18,12 +18,13 @@ conditions files do::
     height = 3.0               # [m]
     speed = 6.0                # [m/s]
 
-    [slung]                    # or: part of the payload hangs on a cable
+    [slung]                    # part of the payload hangs on a cable
     length = 2.0               # [m]
-    fraction = 1.0             # [-] of the payload (default 1)
+    fraction = 1.0             # [-] of the payload (default 1; < 1 with a sloshing tank,
+                               #  whose liquid is then the rest)
     hinge = 0.0                # [m] the attachment below the centre of gravity
 
-    [tank]                     # the payload is the tank's liquid
+    [tank]                     # the payload (less a slung load's part) is the tank's liquid
     shape = "cylinder"         # or "box" with length (body x) and width (body y) [m]
     radius = 0.22              # [m]
     baffled = true             # or damping_ratio = 0.01 (default bare wall: 0.002)
@@ -280,20 +281,27 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
             "airframe.b or airframe.omega_max"
         )
     tank, slosh = _tank(merged["tank"]) if merged["tank"] else (None, False)
-    if slosh:
-        params = dataclasses.replace(params, payload=tank)
+    parts = [tank] if slosh else []
     if merged["slung"]:
         from .payload import Slung
 
-        if slosh:
-            raise ValueError(
-                "vehicle: one moving payload part at a time: [slung] with a sloshing [tank] "
-                "(set tank.slosh = false)"
-            )
         if "length" not in merged["slung"]:
             raise ValueError("vehicle: [slung] needs slung.length [m]")
         sl = {k: _number(f"slung.{k}", v, *_SLUNG[k]) for k, v in merged["slung"].items()}
-        params = dataclasses.replace(params, payload=Slung(**sl))
+        slung = Slung(**sl)
+        if slosh and not slung.fraction < 1.0:
+            raise ValueError(
+                "vehicle: with a sloshing [tank], slung.fraction must be < 1 (the slung load "
+                "takes that part of the payload, the tank's liquid the rest), got "
+                f"{slung.fraction:g}"
+            )
+        parts.insert(0, slung)  # the load takes its fraction first, the liquid the rest
+    if len(parts) == 1:
+        params = dataclasses.replace(params, payload=parts[0])
+    elif parts:
+        from .payload import Parts
+
+        params = dataclasses.replace(params, payload=Parts(tuple(parts)))
     spray = None
     if merged["spray"]:
         missing = sorted(set(_SPRAY) - set(merged["spray"]))
@@ -333,8 +341,9 @@ def _tank(keys: dict):
 def vehicle_to_dict(v: Vehicle) -> dict:
     """The TOML-shaped dict of ``v`` (every airframe key written), which
     :func:`vehicle_from_dict` reads back to an equal vehicle."""
-    from .payload import Slung, Tank
+    from .payload import Slung, Tank, split_parts
 
+    parts = split_parts(v.params.payload)
     af = {k: float(getattr(v.params, k)) for k in _PARAM_FIELDS}
     out = {"name": v.name, "airframe": {**af, "max_takeoff_mass": float(v.max_takeoff_mass)}}
     if v.spray is not None:
@@ -351,10 +360,11 @@ def vehicle_to_dict(v: Vehicle) -> dict:
             **{k: float(x) for k, x in dims.items()},
             "density": float(t.density),
             "damping_ratio": float(t.damping_ratio),
-            "slosh": isinstance(v.params.payload, Tank),
+            "slosh": any(isinstance(p, Tank) for p in parts),
         }
-    if isinstance(v.params.payload, Slung):
-        out["slung"] = {k: float(x) for k, x in dataclasses.asdict(v.params.payload).items()}
+    for p in parts:
+        if isinstance(p, Slung):
+            out["slung"] = {k: float(x) for k, x in dataclasses.asdict(p).items()}
     return out
 
 

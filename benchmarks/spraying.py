@@ -1,5 +1,7 @@
 """The heavy sprayer spraying a field (issue 21 §5), under ``field``, with and without the
-tank's slosh, for ``paper`` and ``paper-adaptive`` on the LMI gains synthesized for it.
+tank's slosh, for every controller of the registry (``--controllers``) on its seed for this
+airframe (``Controller.seed(lmi, uav)``: the paper's loops on the LMI gains synthesized for
+it, lqr's and indi's defaults scaled to it, se3's and px4's as they are).
 
 Mission: a lawnmower of ``--rows`` m rows ``--spacing`` m apart at ``spray.speed`` (7 m/s)
 and ``spray.height`` (2.5 m), the tank draining from full (90 kg) at the pump's 24 L/min
@@ -63,6 +65,12 @@ def main() -> None:
     ap.add_argument("--masses", type=int, default=5, help="certificate grid points")
     ap.add_argument("--n", type=int, default=256, help="Monte-Carlo spray histories")
     ap.add_argument("--mc-T", type=float, default=60.0, help="Monte-Carlo horizon [s]")
+    ap.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["paper", "paper-adaptive", "se3", "lqr", "px4", "indi"],
+        help="controllers to fly (default all six)",
+    )
     ap.add_argument("--no-doc", action="store_true", help="print only")
     args = ap.parse_args()
 
@@ -98,20 +106,21 @@ def main() -> None:
         f"Mission: lawnmower, {args.rows:g} m rows {args.spacing:g} m apart at "
         f"{spray.speed:g} m/s and {spray.height:g} m, the tank draining {m_full:g} → "
         f"{m_empty:g} kg at {spray.flow_rate:g} L/min (empty at {t_empty:.0f} s), T = "
-        f"{args.T:g} s; LMI gains synthesized for the heavy sprayer; slosh: the 0.45 × 0.35 m "
+        f"{args.T:g} s; each controller's seed for the heavy sprayer (the paper's loops on "
+        "the LMI gains synthesized for it); slosh: the 0.45 × 0.35 m "
         "box tank's first modes, bare wall (ζ = 0.002) or baffled (ζ = 0.025). Certificate: "
         f"{args.masses} masses over [{cert_range[0]:.1f}, {cert_range[1]:g}] kg (the lightest "
         "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s and 6 dB, no "
         "common Lyapunov matrix.\n",
         "| controller | tank | z-RMSE [m] | max abs e_z [m] | cross-track RMSE [m] "
-        "| max tilt [deg] | max slosh, ≥ 4.3 kg on board [mm] | min decay [1/s] "
-        "| min disk margin [dB] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| max tilt [deg] | rates in the premise box [%] | max slosh, ≥ 4.3 kg on board [mm] "
+        "| min decay [1/s] | min disk margin [dB] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     print("\n".join(lines), flush=True)
     rows = []
-    for name in ("paper", "paper-adaptive"):
-        g = get_controller(name).seed(lmi)
+    for name in args.controllers:
+        g = get_controller(name).seed(lmi, dry.params)
         for label, v in (("rigid", dry), ("slosh", wet), ("slosh, baffled", baffled)):
             sol = ag.simulate(v.params, g, prof, ref, config=cfg, conditions=field)
             ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
@@ -143,6 +152,9 @@ def main() -> None:
                 "max_abs_ez": float(np.abs(ez).max()),
                 "cross_track_rmse": float(np.sqrt(np.mean(ct**2))),
                 "max_tilt_deg": float(tilt.max()),
+                "premise_in_box_fraction": float(
+                    1.0 - float(sol.metrics.premise_out_of_bounds_fraction)
+                ),
                 "max_slosh_m": slosh,
                 "masses": [float(m) for m in rep["masses"]],
                 "decay_rate": [float(d) for d in rep["decay_rate"]],
@@ -155,6 +167,7 @@ def main() -> None:
             line = (
                 f"| {name} | {label} | {row['z_rmse']:.4f} | {row['max_abs_ez']:.3f} | "
                 f"{row['cross_track_rmse']:.4f} | {row['max_tilt_deg']:.1f} | "
+                f"{100 * row['premise_in_box_fraction']:.1f} | "
                 f"{1e3 * slosh:.1f} | {min(row['decay_rate']):.3f} | "
                 f"{'unstable' if disk is None else f'{disk:.2f}'} |"
             )
@@ -173,7 +186,7 @@ def main() -> None:
         "| tank | mean z-RMSE [m] | p95 z-RMSE [m] | mean xyz-RMSE [m] | diverged |",
         "|---|---|---|---|---|",
     ]
-    g = get_controller("paper-adaptive").seed(lmi)
+    g = get_controller("paper-adaptive").seed(lmi, dry.params)
     mc_rows = []
     for label, v in (("rigid", dry), ("slosh", wet)):
         res = mc.run(g, profs, ag.Helix(), config=mcfg, conditions=field, params=v.params)

@@ -240,3 +240,81 @@ def test_the_heavy_sprayers_box_tank_sloshes_in_a_jitted_rollout():
     sol = ag.simulate(v.params, gains, prof, ref, config=ag.SimConfig(T=2.0))
     assert not bool(sol.metrics.diverged)
     assert 1e-6 < np.abs(np.asarray(sol.payload[:, 0])).max() < 0.05  # the start moves it
+
+
+def _both(fraction=0.4, length=1.2, hinge=0.1, radius=0.1, damping=0.0):
+    from agriuav_jax.payload import Parts, Slung
+
+    slung = Slung(length=length, fraction=fraction, hinge=hinge)
+    return Parts((slung, Tank(radius=radius, damping_ratio=damping)))
+
+
+def test_a_slung_load_and_a_tank_together_conserve_momentum_and_energy():
+    """Two moving parts (a 12×12 Newton–Euler solve): no external force, no damping, a
+    tumbling vehicle; the load takes its fraction of the payload, the liquid the rest."""
+    P = UAVParams(g=0.0, drag_coeff=0.0)
+    parts = _both()
+    slung, tank = parts.parts
+    payload = 1.0
+    mass = P.m_hat + payload
+    m_load = slung.fraction * payload
+    liquid = payload - m_load
+    model = slosh_model(tank, liquid, 9.81)
+    M = mass - m_load - model.m1
+    z1 = slosh_rest_height(model, liquid, mass - m_load - model.m1)
+    L = model.length
+    q0 = dyn.quat_from_euler(jnp.array([0.1, -0.2, 0.3]))
+    # a slow tumble: with nothing pulling the load down it drifts out along its sphere (10 s:
+    # to 0.82 of the cable's length; the chart ξ ends where the cable is horizontal)
+    x0 = jnp.concatenate(
+        [jnp.zeros(3), jnp.array([0.3, -0.2, 0.1]), q0, jnp.array([0.025, -0.015, 0.04])]
+    )
+    s0 = jnp.array([0.2, -0.1, 0.02, -0.02, 0.02, -0.01, 0.05, 0.03])
+    zs = _rollout(P, parts, mass, s0, 10.0, x0=x0, speeds=jnp.zeros(4))
+
+    def momentum_energy(z):
+        v, R, w = z[3:6], dyn.rotation_matrix_quat(z[6:10]), z[10:13]
+        xl, xld, xi, xd = z[13:15], z[15:17], z[17:19], z[19:21]
+        rho = jnp.sqrt(slung.length**2 - xl @ xl)
+        rl = jnp.array([xl[0], xl[1], -slung.hinge - rho])
+        rld = jnp.array([xld[0], xld[1], (xl @ xld) / rho])
+        r1 = jnp.array([xi[0], xi[1], z1 + 0.5 * (xi[0] ** 2 / L[0] + xi[1] ** 2 / L[1])])
+        rd = jnp.array([xd[0], xd[1], xi[0] * xd[0] / L[0] + xi[1] * xd[1] / L[1]])
+        vl = v + R @ (jnp.cross(w, rl) + rld)
+        v1 = v + R @ (jnp.cross(w, r1) + rd)
+        J = jnp.array([P.Ixx, P.Iyy, P.Izz])
+        p = M * v + m_load * vl + model.m1 * v1
+        e = 0.5 * (M * v @ v + jnp.sum(J * w * w) + m_load * vl @ vl + model.m1 * v1 @ v1)
+        return p, e
+
+    p0, e0 = momentum_energy(jnp.concatenate([x0, s0]))
+    p, e = jax.vmap(momentum_energy)(zs)
+    assert np.abs(np.asarray(p) - np.asarray(p0)[None]).max() < 1e-9
+    assert np.abs(np.asarray(e) / float(e0) - 1).max() < 1e-6
+    assert np.abs(np.asarray(zs[:, 13:15])).max() > 0.5  # the load swung
+    assert np.abs(np.asarray(zs[:, 17:19])).max() > 0.01  # the liquid moved
+
+
+def test_on_a_held_vehicle_each_part_keeps_its_own_frequency():
+    parts = _both(fraction=0.5, length=1.5, hinge=0.0, radius=0.2, damping=0.0)
+    slung, tank = parts.parts
+    payload = 2.0 * _liquid(tank, 0.2)  # the tank holds half: h/R = 1
+    mass = HELD.m_hat + payload
+    s0 = jnp.array([0.02, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0])
+    zs = np.asarray(_rollout(HELD, parts, mass, s0, 12.0, dt=2e-3))
+    w_load = np.sqrt(HELD.g / slung.length)
+    k = XI_CYLINDER / tank.radius
+    w_tank = np.sqrt(HELD.g * k * np.tanh(k * 0.2))
+    assert _period(zs[:, 13], 2e-3) == pytest.approx(2 * np.pi / w_load, rel=0.01)
+    assert _period(zs[:, 17], 2e-3) == pytest.approx(2 * np.pi / w_tank, rel=0.01)
+
+
+def test_parts_of_one_are_that_part():
+    from agriuav_jax.payload import Parts
+
+    tank = Tank(radius=0.1, damping_ratio=0.01)
+    mass = UAVParams().m_hat + 0.5
+    s0 = jnp.array([0.01, -0.02, 0.0, 0.1])
+    a = _rollout(UAVParams(), tank, mass, s0, 0.5)
+    b = _rollout(UAVParams(), Parts((tank,)), mass, s0, 0.5)
+    assert np.array_equal(np.asarray(a), np.asarray(b))

@@ -68,6 +68,38 @@ def test_heavy_sprayer_lmi_gains_hold_its_hover_through_a_scaled_large_step():
     assert np.abs(ez).max() < 2.0 and abs(ez[-1]) < 0.05  # the integrator brings it back
 
 
+def test_controller_seeds_are_the_papers_defaults_on_the_paper_airframe():
+    from agriuav_jax.flight import CONTROLLERS
+
+    lmi, _ = synthesize()
+    for name, c in CONTROLLERS.items():
+        default, scaled = c.seed(lmi), c.seed(lmi, ag.UAVParams())
+        same = jax.tree.map(np.array_equal, default, scaled)
+        assert all(jax.tree.leaves(same)), name
+    v = load_vehicle("heavy-sprayer").params
+    indi = CONTROLLERS["indi"].seed(lmi, v)
+    np.testing.assert_allclose(np.asarray(indi.effectiveness) * [v.Ixx, v.Iyy, v.Izz], 1.0)
+    lqr, lqr0 = CONTROLLERS["lqr"].seed(lmi, v), CONTROLLERS["lqr"].seed(lmi)
+    # the same acceptable accelerations: thrust / m̂, torque / J
+    ratio = np.sqrt(np.asarray(lqr0.r) / np.asarray(lqr.r))
+    np.testing.assert_allclose(ratio, [v.m_hat / 1.121, v.Ixx / 0.03, v.Iyy / 0.03, v.Izz / 0.06])
+
+
+@pytest.mark.parametrize("name", ["paper-adaptive", "se3", "lqr", "px4", "indi"])
+def test_every_controllers_seed_holds_the_sprayers_hover_through_a_large_step(name):
+    from agriuav_jax.flight import get_controller
+
+    v = load_vehicle("heavy-sprayer")
+    lmi, _ = synthesize(v.params)
+    gains = get_controller(name).seed(lmi, v.params)
+    large = ag.MassProfile(np.array([0.0, 2.0, 2.0, 12.0]), np.array([50.0, 50.0, 83.0, 83.0]))
+    sol = ag.simulate(v.params, gains, large, ag.Hover(), config=ag.SimConfig(T=12.0))
+    ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
+    assert not bool(sol.metrics.diverged), name
+    assert np.abs(ez).max() < 1.0, name  # se3 (no integral) settles 0.3 m low
+    assert float(np.max(np.abs(np.asarray(sol.state[:, :2])))) < 0.1, name
+
+
 def test_paper_synthesis_is_unchanged_by_the_inertia_scaled_weight():
     from agriuav_jax.synthesis import ATTITUDE_R, synthesize_attitude_gains
 
@@ -170,3 +202,87 @@ def test_falsify_searches_the_vehicles_payload_box(tmp_path):
     worst = json.loads((out / "worst" / "00.json").read_text())
     assert min(worst["masses"]) == pytest.approx(50.0) and max(worst["masses"]) <= 90.0
     assert max(worst["masses"]) > 50.0 + 4.0  # a drop of at least the smallest payload
+
+
+def test_tune_flies_the_vehicle_and_records_it(tmp_path, capsys):
+    from agriuav_jax.tuning.constraints import Constraints
+
+    v = load_vehicle("heavy-sprayer")
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(
+        '[sim]\nT = 1.0\ntrajectory = "hover"\n[train]\nbatch = 2\nsteps = 1\n'
+        "[heldout]\nn = 2\neval_every = 1\n[evaluate]\nn = 2\nT = 1.0\n"
+    )
+    seed = tmp_path / "seed.json"
+    assert main(["synthesize", "--vehicle", "heavy-sprayer", "--out", str(seed)]) == 0
+    out = tmp_path / "t"
+    argv = ["tune", "--config", str(recipe), "--gains", str(seed), "--out", str(out)]
+    capsys.readouterr()
+    assert main(argv) == 2  # a sprayer's seed on the paper's airframe
+    assert "made for vehicle 'heavy-sprayer'" in capsys.readouterr().err
+    assert main([*argv, "--vehicle", "heavy-sprayer"]) == 0
+    g = json.loads((out / "gains.json").read_text())
+    assert g["vehicle"] == v.record()
+    report = json.loads((out / "report.json").read_text())
+    assert report["vehicle"] == v.record()
+    assert report["heldout_tuned_gains"]["diverged_rate"] == 0.0
+    # the paper's scenarios flown on the vehicle's range: it hovers near the reference
+    final = report["paper_scenarios"]["constant"]["tuned"]
+    assert final["rmse"]["xyz"] < 0.1 and not final["diverged"]
+    # the constraint grid defaults to the vehicle's range; a paper range is refused
+    from agriuav_jax.recipe import load_recipe
+
+    rec = load_recipe(recipe, m_hat=v.params.m_hat)
+    rec["constraints"]["min_decay_rate"] = 0.1
+    c = Constraints.from_recipe(rec, params=v.params, mass_range=v.mass_range)
+    assert c.mass_range == (50.0, 90.0) and c.params == v.params
+    recipe.write_text(
+        recipe.read_text() + "[constraints]\nmin_decay_rate = 0.1\nmass_range = [1.0, 3.0]\n"
+    )
+    capsys.readouterr()
+    assert main([*argv, "--vehicle", "heavy-sprayer", "--force"]) == 2
+    assert "constraints.mass_range [1.0, 3.0]" in capsys.readouterr().err
+
+
+def test_export_params_uses_the_vehicles_normalisation(tmp_path, capsys):
+    from agriuav_jax.autopilot import read_px4_params
+    from agriuav_jax.flight.px4 import resolved
+
+    v = load_vehicle("heavy-sprayer")
+    gains = tmp_path / "px4.json"
+    argv = ["synthesize", "--controller", "px4", "--vehicle", "heavy-sprayer"]
+    assert main([*argv, "--out", str(gains)]) == 0
+    out = tmp_path / "p.params"
+    capsys.readouterr()
+    assert main(["export-params", "--gains", str(gains), "--out", str(out)]) == 2
+    assert "made for vehicle 'heavy-sprayer'" in capsys.readouterr().err
+    assert not out.exists()
+    cmd = ["export-params", "--gains", str(gains), "--vehicle", "heavy-sprayer", "--out", str(out)]
+    assert main(cmd) == 0
+    hover = resolved(read_px4_params(out), v.params)["MPC_THR_HOVER"]
+    p = v.params
+    assert hover == pytest.approx(p.m_hat * p.g / (4 * p.b * p.omega_max**2), rel=1e-6)
+
+
+def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
+    import jax.numpy as jnp
+
+    from agriuav_jax.analysis.linearize import _names
+    from agriuav_jax.payload import Parts, Slung, Tank
+
+    raw = {"preset": "heavy-sprayer", "tank": {"slosh": True}, "slung": {"length": 3.0}}
+    with pytest.raises(ValueError, match="slung.fraction must be < 1"):
+        vehicle_from_dict(raw)
+    raw["slung"]["fraction"] = 0.25
+    v = vehicle_from_dict(raw)
+    parts = v.params.payload
+    assert isinstance(parts, Parts)
+    assert isinstance(parts.parts[0], Slung) and isinstance(parts.parts[1], Tank)
+    assert vehicle_from_dict(vehicle_to_dict(v)) == v
+    gains, _ = synthesize(v.params)
+    prof = ag.MassProfile(np.array([0.0, 100.0]), np.array([90.0, 50.0]))
+    sol = ag.simulate(v.params, gains, prof, ag.Hover(z=2.5), config=ag.SimConfig(T=1.0))
+    assert not bool(sol.metrics.diverged)
+    assert sol.payload.shape == (sol.t.shape[0], 8)
+    names = _names({"payload": jnp.zeros(8)})
+    assert names[0] == "payload[0].xi_x" and names[-1] == "payload[1].xi_dot_y"

@@ -126,6 +126,9 @@ def _names(tree) -> list[str]:
             out += [f"state.{s}" for s in _STATE]
         elif base == "payload" and n == len(PART_STATES):
             out += [f"payload.{s}" for s in PART_STATES]
+        elif base == "payload" and n % len(PART_STATES) == 0:  # several parts, in order
+            k = n // len(PART_STATES)
+            out += [f"payload[{i}].{s}" for i in range(k) for s in PART_STATES]
         elif n == 1:
             out.append(base)
         elif n == 3:

@@ -205,7 +205,7 @@ def gains_of(args):
         name = controller_of(gains).name
         if wanted is not None and wanted != name and name == "paper":
             # the paper's K_pid, K_ts seed another controller (its defaults on them)
-            return get_controller(wanted).seed(gains), None
+            return get_controller(wanted).seed(gains, vehicle.params), None
         if wanted is not None and wanted != name:
             raise ValueError(
                 f"--controller {wanted} but the gains file {args.gains} is of controller "
@@ -213,7 +213,7 @@ def gains_of(args):
             )
         return gains, None
     lmi, certs = synthesize(vehicle.params)
-    return get_controller(wanted or "paper").seed(lmi), certs
+    return get_controller(wanted or "paper").seed(lmi, vehicle.params), certs
 
 
 def write_case(outdir: Path, name: str, sol, title: str) -> dict:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._common import add_vehicle, gains_of, vehicle_of
+
 
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
@@ -14,28 +16,31 @@ def add_parser(sub) -> None:
         "MPC_*/MC_* names and units, the hover thrust MPC_THR_HOVER resolved for this "
         "airframe) as a QGroundControl .params file (Parameters > Tools > Load from file). "
         "Every value must lie in PX4's documented range; reading the file back with "
-        "--gains FILE.params gives the same numbers.",
+        "--gains FILE.params gives the same numbers. The normalisation (thrust 1 = the "
+        "four rotors' full thrust, torque 1 = the axis' full torque) and the hover thrust "
+        "are --vehicle's, which must be the vehicle the gains were made for.",
     )
     s.add_argument("--gains", type=Path, required=True, help="px4 gains (JSON or .params)")
     s.add_argument("--format", choices=("px4",), default="px4", help="the autopilot (default px4)")
     s.add_argument("--out", type=Path, required=True, help="output file, FILE.params")
+    add_vehicle(s)
 
 
 def run(args) -> int:
     from ..autopilot import write_px4_params
     from ..flight import controller_of
-    from ..io import check_output_file, load_gains
+    from ..io import check_output_file
 
     if args.out.suffix != ".params":
         raise ValueError(f"--out must end in .params (QGroundControl's format), got {args.out}")
     check_output_file(args.out)
-    gains = load_gains(args.gains)
+    gains, _ = gains_of(args)  # a file made for another vehicle exits 2 (--any-vehicle)
     name = controller_of(gains).name
     if name != "px4":
         raise ValueError(
             f"--format px4 writes the px4 controller's parameters; {args.gains} holds "
             f"controller {name!r} (make px4 gains with: agriuav synthesize --controller px4)"
         )
-    write_px4_params(args.out, gains)
+    write_px4_params(args.out, gains, vehicle_of(args).params)
     print(f"wrote {args.out}")
     return 0

@@ -46,7 +46,7 @@ def run(args) -> int:
     check_output_file(args.out)
     vehicle = vehicle_of(args)
     lmi, certs = synthesize(vehicle.params, eta=args.eta, pid_eta=args.pid_eta)
-    gains = get_controller(args.controller or "paper").seed(lmi)
+    gains = get_controller(args.controller or "paper").seed(lmi, vehicle.params)
     # the LMI's certificates belong to gains built on it (the paper's loops), not to the
     # defaults of a controller that does not use them (se3, lqr, px4)
     # the vehicle is recorded when it is not the paper's (a file without one is the paper's)

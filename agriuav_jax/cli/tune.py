@@ -11,7 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from ..flight import controller_of
-from ._common import add_controller, conditions_of, gains_of, positive_int
+from ._common import (
+    add_controller,
+    add_vehicle,
+    conditions_of,
+    gains_of,
+    positive_int,
+    vehicle_of,
+)
 
 
 def add_parser(sub) -> None:
@@ -26,7 +33,9 @@ def add_parser(sub) -> None:
         "A recipe's [constraints] (decay floor [1/s], gain margin [dB], mass range [kg]) hold "
         "at every accepted step; if the seed violates them, phase 1 first climbs into the "
         "feasible set along their gradients. Exit 3 when they cannot be met (nothing "
-        "written), 2 for bad input.",
+        "written), 2 for bad input. With --vehicle, every rollout flies that airframe, "
+        "the families and the default constraint range are its own, and the gains file "
+        "records it.",
     )
     s.add_argument("--config", type=Path, required=True, help="recipe TOML (tuning/*.toml)")
     s.add_argument(
@@ -61,6 +70,7 @@ def add_parser(sub) -> None:
         help="seed gains JSON (default: synthesize the LMI gains now)",
     )
     add_controller(s)
+    add_vehicle(s)
     s.add_argument(
         "--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)"
     )
@@ -87,7 +97,9 @@ def run(args) -> int:
     from ..recipe import load_recipe
     from ..simulate import SimConfig
 
-    recipe = load_recipe(args.config)
+    vehicle = vehicle_of(args)
+    uav, families = vehicle.params, vehicle.family_config()
+    recipe = load_recipe(args.config, m_hat=float(uav.m_hat))
     cond = conditions_from_dict(recipe["conditions"])
     if args.conditions is not None:
         cond = conditions_of(args)
@@ -102,14 +114,18 @@ def run(args) -> int:
         check_output_dir(out, args.force)
     seed_gains, _ = gains_of(args)
     param, loss_cfg, sim, tc, reference, opt = tuning.build(
-        recipe, seed_gains, steps=args.steps, batch=args.batch
+        recipe, seed_gains, steps=args.steps, batch=args.batch, family_config=families
     )
     from ..tuning.adversary import Adversary, AdversaryConfig
 
     if args.no_adversary:
         recipe["adversary"]["starts"] = 0
     adv_cfg = AdversaryConfig.from_recipe(recipe)
-    adversary = Adversary(adv_cfg, reference, cond) if adv_cfg.active else None
+    adversary = (
+        Adversary(adv_cfg, reference, cond, params=uav, family_config=families)
+        if adv_cfg.active
+        else None
+    )
     if adversary is not None and args.method != "adam":
         raise ValueError(
             "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
@@ -119,7 +135,14 @@ def run(args) -> int:
     from ..tuning.constraints import check as check_constraints
 
     rc = recipe["constraints"]
-    constraints = Constraints.from_recipe(recipe, cond)
+    constraints = Constraints.from_recipe(recipe, cond, params=uav, mass_range=vehicle.mass_range)
+    lo, hi = vehicle.profile_range
+    if not lo <= constraints.mass_range[0] < constraints.mass_range[1] <= hi:
+        raise ValueError(
+            f"recipe: constraints.mass_range {list(constraints.mass_range)} [kg] must lie in "
+            f"vehicle {vehicle.name!r}'s masses [{lo:g}, {hi:g}] kg (an empty range takes its "
+            f"[airframe, maximum take-off mass], {list(vehicle.mass_range)})"
+        )
     theta0, phase1 = None, None
     if constraints.active:
         jax.config.update("jax_enable_x64", True)  # the linearisation wants float64
@@ -143,6 +166,8 @@ def run(args) -> int:
             )
             return 3
     digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
+    if not vehicle.is_paper:  # a checkpoint is the vehicle's (the paper's digests unchanged)
+        digest_of["vehicle"] = vehicle.digest()
     rid = tuning.recipe_digest(
         {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}
     )
@@ -179,6 +204,7 @@ def run(args) -> int:
             constraints=constraints,
             theta0=theta0,
             adversary=adversary,
+            params=uav,
         )
     else:
         budget = (
@@ -204,15 +230,18 @@ def run(args) -> int:
             conditions=cond,
             constraints=constraints,
             theta0=theta0,
+            params=uav,
         )
     bar.close()
     wall = time.perf_counter() - t0
     tuned = param.gains(seed_gains, best)
-    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference, cond)
-    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference, cond)
+    on = {"params": uav, "family_config": families}
+    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference, cond, **on)
+    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference, cond, **on)
     paper_cfg = SimConfig(T=50.0, save_every=10)
-    before = run_scenarios(seed_gains, config=paper_cfg, conditions=cond)
-    after = run_scenarios(tuned, config=paper_cfg, conditions=cond)
+    scaled = {} if vehicle.is_paper else {"vehicle": vehicle}  # the scenarios on its range
+    before = run_scenarios(seed_gains, config=paper_cfg, conditions=cond, **scaled)
+    after = run_scenarios(tuned, config=paper_cfg, conditions=cond, **scaled)
     from ..metrics import metrics_to_dict
 
     report = {
@@ -242,18 +271,21 @@ def run(args) -> int:
         },
         "jax": jax.__version__,
     }
+    if not vehicle.is_paper:
+        report["vehicle"] = vehicle.record()
     if adversary is not None:
         report["adversary"] = {
             **dataclasses.asdict(adv_cfg),
             "grad_cost": adversary.grad_cost,
             "worst_z_rmse_last_step": hist.rows[-1]["adversary_worst"],
         }
-    g = gains_to_dict(tuned)
+    g = gains_to_dict(tuned, vehicle=None if vehicle.is_paper else vehicle)
     if constraints.active:  # verify the final gains with the full certificate
         from ..analysis.certify import Requirements, certify
 
         cert = certify(
             tuned,
+            params=uav,
             conditions=cond,
             mass_range=constraints.mass_range,
             n_masses=constraints.n_masses,

@@ -138,7 +138,7 @@ PAPER_ADAPTIVE = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=_from_dict,
-    seed=lambda lmi: AdaptiveGains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),
+    seed=lambda lmi, uav=UAVParams(): AdaptiveGains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),
     lead_shape=PAPER.lead_shape,
     needs_accel=True,
     doc="the paper's loops with an online mass estimate in the position loop's thrust",

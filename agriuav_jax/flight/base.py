@@ -101,8 +101,11 @@ class Controller:
     - ``to_dict(gains) -> dict`` and ``from_dict(data, where) -> gains``: the gains file's
       fields (``from_dict`` refuses a missing, extra, mis-shaped or non-finite field, naming
       it and ``where``).
-    - ``seed(lmi) -> gains``: its default (seed) parameters, given the LMI synthesis's
-      :class:`~agriuav_jax.flight.laws.Gains` (``agriuav synthesize --controller NAME``).
+    - ``seed(lmi, uav=UAVParams()) -> gains``: its default (seed) parameters for the
+      airframe ``uav``, given the LMI synthesis's :class:`~agriuav_jax.flight.laws.Gains`
+      for it (``agriuav synthesize --controller NAME --vehicle V``): the paper's loops take
+      the LMI's gains, indi its effectiveness 1/J, lqr its input weights scaled to the
+      airframe; se3's and px4's are any airframe's (accelerations; PX4's normalised units).
     - ``lead_shape(gains) -> tuple``: the leading batch shape of a parameter set (``()``
       for one set, ``(B,)`` for a batch of B sets; read off one leaf of known rank).
     - ``prepare(gains, uav, period) -> gains``: what the controller computes once from its

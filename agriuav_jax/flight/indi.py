@@ -215,6 +215,14 @@ def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing
     return _hover_state(uav, mass, state.thrust_act.shape, state.thrust_act.dtype)
 
 
+def _seed(lmi, uav: UAVParams = UAVParams()) -> IndiGains:
+    """The seed for airframe ``uav``: the loops' bandwidths of :class:`IndiGains` (angular
+    and linear accelerations: any airframe's) with the effectiveness G = 1/J of ``uav``."""
+    del lmi
+    G = tuple(1.0 / float(i) for i in (uav.Ixx, uav.Iyy, uav.Izz))
+    return IndiGains(effectiveness=jnp.asarray(G, dtype=float))
+
+
 def _check(gains: IndiGains, lead: tuple[int, ...]) -> None:
     for name, shape in _FIELDS.items():
         check_shape(name, getattr(gains, name), lead + shape)
@@ -254,7 +262,7 @@ INDI = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=_from_dict,
-    seed=lambda lmi: IndiGains(),
+    seed=_seed,
     lead_shape=lambda gains: tuple(jnp.shape(gains.k_pos)[:-1]),
     needs_accel=True,
     doc="incremental nonlinear dynamic inversion (Smeur, Chu and de Croon 2016, 2018)",

@@ -263,6 +263,20 @@ def _trim_guess(gains: LQRGains, uav: UAVParams, mass, state: LQRState, timing):
     return state._replace(pos_integral=xi.astype(state.pos_integral.dtype))
 
 
+def _seed(lmi, uav: UAVParams = UAVParams()) -> LQRGains:
+    """Bryson's seed (:class:`LQRGains`) for airframe ``uav``: the state weights as they are
+    (metres, radians: any airframe's), the acceptable inputs scaled to it, the thrust's by
+    ``m̂ / m̂₀`` (5 N is 45 % of the paper's weight) and each torque's by ``J / J₀`` (the same
+    angular acceleration; the attitude LMI's weighting for another inertia,
+    docs/vehicles.md). The paper's airframe gets :class:`LQRGains` exactly."""
+    del lmi
+    p0 = UAVParams()
+    limits = [5.0 * (float(uav.m_hat) / p0.m_hat)] + [
+        0.5 * (float(getattr(uav, a)) / getattr(p0, a)) for a in ("Ixx", "Iyy", "Izz")
+    ]
+    return LQRGains(r=jnp.array([1 / x**2 for x in limits]))
+
+
 def _check(gains: LQRGains, lead: tuple[int, ...]) -> None:
     for name, n in _FIELDS.items():
         check_shape(name, getattr(gains, name), lead + (n,))
@@ -296,7 +310,7 @@ LQR = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=_from_dict,
-    seed=lambda lmi: LQRGains(),
+    seed=_seed,
     lead_shape=lambda gains: tuple(jnp.shape(gains.q_pos)[:-1]),
     prepare=_prepare,
     needs_accel=lambda gains: gains.estimator is not None,

@@ -127,7 +127,7 @@ PAPER = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=_from_dict,
-    seed=lambda lmi: Gains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),
+    seed=lambda lmi, uav=UAVParams(): Gains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),  # lmi: uav's
     lead_shape=lambda gains: tuple(jnp.shape(gains.K_pid)[:-2]),
     doc="the paper's PID position loop with the nominal mass over the T-S fuzzy PDC (SPEC §6)",
 )

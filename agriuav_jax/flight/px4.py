@@ -538,7 +538,7 @@ PX4_CASCADE = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=from_values,
-    seed=lambda lmi: Px4Gains(),
+    seed=lambda lmi, uav=UAVParams(): Px4Gains(),  # any airframe's (their docstrings)
     lead_shape=lambda gains: tuple(jnp.shape(gains.MPC_XY_P)),
     needs_accel=True,
     doc="PX4's multicopter cascade (v1.15 defaults, PX4's parameter names and units)",

@@ -218,7 +218,7 @@ SE3 = Controller(
     check=_check,
     to_dict=_to_dict,
     from_dict=_from_dict,
-    seed=lambda lmi: SE3Gains(),
+    seed=lambda lmi, uav=UAVParams(): SE3Gains(),  # any airframe's (their docstrings)
     lead_shape=lambda gains: tuple(jnp.shape(gains.kp_pos)[:-1]),
     needs_accel=lambda gains: gains.estimator is not None,
     doc="geometric tracking on SE(3) (Lee, Leok and McClamroch 2010; RotorPy's SE3Control)",

@@ -1,10 +1,19 @@
 """Payload parts of the vehicle that move (issue 21): a liquid tank's slosh
 (:mod:`.tank`: the equivalent mechanical model) and a slung load (:mod:`.slung`), each a
 part with ``moving(params, mass, s) -> (m1, surface, damping)`` coupled to the rigid vehicle
-by :mod:`.coupling`. ``UAVParams.payload`` holds the vehicle's one part; off by default (the
-paper's payload is a rigid mass change, SPEC §3)."""
+by :mod:`.coupling`. ``UAVParams.payload`` holds the vehicle's part (or :class:`Parts`: a
+slung load and a sloshing tank together); off by default (the paper's payload is a rigid
+mass change, SPEC §3)."""
 
-from .coupling import PART_STATES, coupled_accelerations, with_moving_mass
+from .coupling import (
+    PART_STATES,
+    Parts,
+    coupled_accelerations,
+    each_moving,
+    n_states,
+    split_parts,
+    with_moving_mass,
+)
 from .slung import Slung
 from .tank import (
     BAFFLED_DAMPING,
@@ -19,6 +28,10 @@ from .tank import (
 __all__ = [
     "Tank",
     "Slung",
+    "Parts",
+    "split_parts",
+    "n_states",
+    "each_moving",
     "with_moving_mass",
     "SloshModel",
     "slosh_model",

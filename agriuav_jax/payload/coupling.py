@@ -26,17 +26,63 @@ the energy is conserved (``tests/test_payload.py``).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
 from ..params import UAVParams
 
-__all__ = ["PART_STATES", "paraboloid", "sphere", "coupled_accelerations", "with_moving_mass"]
+__all__ = [
+    "PART_STATES",
+    "Parts",
+    "split_parts",
+    "n_states",
+    "each_moving",
+    "paraboloid",
+    "sphere",
+    "coupled_accelerations",
+    "with_moving_mass",
+]
 
 #: State rows of a moving part: displacement [m] and velocity [m/s] along body x, y.
 PART_STATES = ("xi_x", "xi_y", "xi_dot_x", "xi_dot_y")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Parts:
+    """Several moving parts on one vehicle (a sloshing tank and a slung load), in order: each
+    part's payload is what the parts before it left, so a ``Slung`` first takes its
+    ``fraction`` of the payload and a ``Tank`` after it holds the rest as liquid. Each part
+    answers ``load(params, mass) -> kg`` (what it takes of the payload) besides ``moving``."""
+
+    parts: tuple
+
+
+def split_parts(part) -> tuple:
+    """The parts of ``UAVParams.payload`` as a tuple (``None``: none; one part: itself)."""
+    if part is None:
+        return ()
+    return tuple(part.parts) if isinstance(part, Parts) else (part,)
+
+
+def n_states(part) -> int:
+    """Rows of the payload parts' state: 4 per part (:data:`PART_STATES`)."""
+    return len(PART_STATES) * len(split_parts(part))
+
+
+def each_moving(parts: tuple, params: UAVParams, mass, s: tuple) -> tuple:
+    """``(m1, surface, damping_per_mass)`` of every part at total ``mass`` [kg] and its state
+    ``s[k]``: part k sees the mass less the loads of the parts before it (:class:`Parts`)."""
+    out, taken = [], 0.0
+    for part, sk in zip(parts, s, strict=True):
+        seen = mass - taken
+        out.append(part.moving(params, seen, sk))
+        taken = taken + part.load(params, seen)
+    return tuple(out)
 
 
 def _cross(a, b):
@@ -76,67 +122,71 @@ def coupled_accelerations(
     gravity_b,
     omega_dot0,
 ):
-    """Solve the coupled Newton–Euler system (module docstring), batch last.
+    """Solve the coupled Newton–Euler system (module docstring) of the rigid vehicle and
+    K ≥ 1 moving parts, batch last: one (6 + 3K)×(6 + 3K) solve per vehicle.
 
-    **Arguments:** ``m1``, ``M`` (*batch) [kg]; ``J`` (3, *batch) diagonal inertia [kg m²];
-    ``surface``: the moving mass's surface at ``s[0:2]`` (:func:`paraboloid`,
-    :func:`sphere`); ``damping_per_mass`` (2, *batch) ``2 ζ ω`` [1/s]; ``s`` (4, *batch)
-    the state ``(ξx, ξy, ξ̇x, ξ̇y)``; ``omega`` (3, *batch) body rates [rad/s];
-    ``force_b`` (3, *batch) thrust and drag in the body frame [N]; ``gravity_b`` (3, *batch)
-    [m/s²]; ``omega_dot0`` (3, *batch) the rigid body's own ``ω̇`` [rad/s²].
+    **Arguments:** ``m1`` (K-tuple of (*batch)) the parts' moving masses, ``M`` (*batch)
+    the rigid part's mass [kg]; ``J`` (3, *batch) diagonal inertia [kg m²]; ``surface``
+    (K-tuple): each moving mass's surface at its ``s[k][0:2]`` (:func:`paraboloid`,
+    :func:`sphere`); ``damping_per_mass`` (K-tuple of (2, *batch)) ``2 ζ ω`` [1/s]; ``s``
+    (K-tuple of (4, *batch)) each part's state ``(ξx, ξy, ξ̇x, ξ̇y)``; ``omega`` (3, *batch)
+    body rates [rad/s]; ``force_b`` (3, *batch) thrust and drag in the body frame [N];
+    ``gravity_b`` (3, *batch) [m/s²]; ``omega_dot0`` (3, *batch) the rigid body's own ``ω̇``
+    [rad/s²].
 
     **Returns:** ``(a_b, omega_dot, xi_ddot)``: (3, *batch) the rigid CG's acceleration in
-    the body frame [m/s²], (3, *batch) [rad/s²], (2, *batch) [m/s²].
+    the body frame [m/s²], (3, *batch) [rad/s²], and a K-tuple of (2, *batch) [m/s²].
     """
-    xi, xid = s[0:2], s[2:4]
-    z, gx, gy, hxx, hxy, hyy = surface
-    zero, one = jnp.zeros_like(xi[0]), jnp.ones_like(xi[0])
-    r1 = jnp.stack([xi[0], xi[1], z])
-    ex = jnp.stack([one, zero, gx])  # ∂r1/∂ξx
-    ey = jnp.stack([zero, one, gy])  # ∂r1/∂ξy
-    rdot = ex * xid[0] + ey * xid[1]
-    n = jnp.stack([-gx, -gy, one])
-    kappa = hxx * xid[0] ** 2 + 2.0 * hxy * xid[0] * xid[1] + hyy * xid[1] ** 2
-    # tangential damping force per unit mass: E (EᵀE)⁻¹ (−C ξ̇), no work along n
-    q = -damping_per_mass * xid
-    gxx, gxy, gyy = jnp.sum(ex * ex, 0), jnp.sum(ex * ey, 0), jnp.sum(ey * ey, 0)
-    det = gxx * gyy - gxy * gxy
-    cx, cy = (gyy * q[0] - gxy * q[1]) / det, (gxx * q[1] - gxy * q[0]) / det
-    d1 = ex * cx + ey * cy  # d / m1
-    rhs1 = gravity_b + d1 - _cross(omega, _cross(omega, r1)) - 2.0 * _cross(omega, rdot)
-    rhs1 = rhs1 - jnp.stack([zero, zero, kappa])
-    rhs2 = force_b + M * gravity_b - m1 * d1
-    rhs3 = J * omega_dot0 - m1 * _cross(r1, d1)
-    r1xn = _cross(r1, n)
-
-    # the 9×9 matrix, rows (slosh mass, rigid translation, rigid rotation), columns
-    # (a, ω̇, ξ̈, ν); [r1]× ω̇ = r1 × ω̇
-    def skew(v):
-        return [[zero, -v[2], v[1]], [v[2], zero, -v[0]], [-v[1], v[0], zero]]
-
-    sk = skew(r1)
-    rows = []
+    zero = jnp.zeros_like(M)
+    one = jnp.ones_like(M)
+    n_parts = len(m1)
+    size = 6 + 3 * n_parts
+    rows = [[zero] * size for _ in range(size)]
+    rhs_t = force_b + M * gravity_b  # rigid translation, less Σ m_k d_k below
+    rhs_r = J * omega_dot0  # rigid rotation, less Σ m_k r_k × d_k below
+    rhs_parts = []
     for i in range(3):
-        rows.append(
-            [one if i == j else zero for j in range(3)]
-            + [-sk[i][j] for j in range(3)]
-            + [ex[i], ey[i], -n[i]]
-        )
-    for i in range(3):
-        rows.append(
-            [M if i == j else zero for j in range(3)] + [zero] * 3 + [zero, zero, m1 * n[i]]
-        )
-    for i in range(3):
-        rows.append(
-            [zero] * 3 + [J[i] if i == j else zero for j in range(3)] + [zero, zero, m1 * r1xn[i]]
-        )
-    A = jnp.stack([jnp.stack(r) for r in rows])  # (9, 9, *batch)
-    b = jnp.concatenate([rhs1, rhs2, rhs3])  # (9, *batch)
+        rows[n_parts * 3 + i][i] = M
+        rows[n_parts * 3 + 3 + i][3 + i] = J[i]
+    for k in range(n_parts):
+        xi, xid = s[k][0:2], s[k][2:4]
+        z, gx, gy, hxx, hxy, hyy = surface[k]
+        r1 = jnp.stack([xi[0], xi[1], z])
+        ex = jnp.stack([one, zero, gx])  # ∂r1/∂ξx
+        ey = jnp.stack([zero, one, gy])  # ∂r1/∂ξy
+        rdot = ex * xid[0] + ey * xid[1]
+        n = jnp.stack([-gx, -gy, one])
+        kappa = hxx * xid[0] ** 2 + 2.0 * hxy * xid[0] * xid[1] + hyy * xid[1] ** 2
+        # tangential damping force per unit mass: E (EᵀE)⁻¹ (−C ξ̇), no work along n
+        q = -damping_per_mass[k] * xid
+        gxx, gxy, gyy = jnp.sum(ex * ex, 0), jnp.sum(ex * ey, 0), jnp.sum(ey * ey, 0)
+        det = gxx * gyy - gxy * gxy
+        cx, cy = (gyy * q[0] - gxy * q[1]) / det, (gxx * q[1] - gxy * q[0]) / det
+        d1 = ex * cx + ey * cy  # d / m1
+        rhs1 = gravity_b + d1 - _cross(omega, _cross(omega, r1)) - 2.0 * _cross(omega, rdot)
+        rhs_parts.append(rhs1 - jnp.stack([zero, zero, kappa]))
+        rhs_t = rhs_t - m1[k] * d1
+        rhs_r = rhs_r - m1[k] * _cross(r1, d1)
+        r1xn = _cross(r1, n)
+        # rows 3k..3k+2: the part's mass; columns (a, ω̇, ..., ξ̈_k, ν_k, ...); [r1]× ω̇ = r1 × ω̇
+        sk = [[zero, -r1[2], r1[1]], [r1[2], zero, -r1[0]], [-r1[1], r1[0], zero]]
+        c = 6 + 3 * k
+        for i in range(3):
+            row = rows[3 * k + i]
+            row[i] = one
+            for j in range(3):
+                row[3 + j] = -sk[i][j]
+            row[c], row[c + 1], row[c + 2] = ex[i], ey[i], -n[i]
+            rows[n_parts * 3 + i][c + 2] = m1[k] * n[i]  # the rigid part takes −N n
+            rows[n_parts * 3 + 3 + i][c + 2] = m1[k] * r1xn[i]
+    A = jnp.stack([jnp.stack(r) for r in rows])  # (size, size, *batch)
+    b = jnp.concatenate([*rhs_parts, rhs_t, rhs_r])  # (size, *batch)
     nb = b.ndim - 1
     A_f = jnp.moveaxis(A, (0, 1), (nb, nb + 1))
     b_f = jnp.moveaxis(b, 0, nb)[..., None]
     u = jnp.moveaxis(jnp.linalg.solve(A_f, b_f)[..., 0], nb, 0)
-    return u[0:3], u[3:6], u[6:8]
+    xi_dd = tuple(u[6 + 3 * k : 8 + 3 * k] for k in range(n_parts))
+    return u[0:3], u[3:6], xi_dd
 
 
 def with_moving_mass(
@@ -147,20 +197,26 @@ def with_moving_mass(
     n: int,
     rates: slice,
 ) -> Callable:
-    """The plant with a payload part that moves (``part.moving(params, mass, s) -> (m1,
-    surface, damping_per_mass)``: a :class:`~agriuav_jax.payload.Tank`'s slosh, a
-    :class:`~agriuav_jax.payload.Slung` load): ``plant(x_ext, w, mass, wind) -> dx_ext``
-    for ``x_ext = [x; s]``, ``x`` the rigid state (n, *batch) of ``deriv`` (the simulator's
-    ``state_derivative`` or its quaternion form) and ``s`` the part's state (4, *batch).
+    """The plant with payload parts that move (``part``: one part with ``moving(params,
+    mass, s) -> (m1, surface, damping_per_mass)``, a :class:`~agriuav_jax.payload.Tank`'s
+    slosh or a :class:`~agriuav_jax.payload.Slung` load, or :class:`Parts` of several):
+    ``plant(x_ext, w, mass, wind) -> dx_ext`` for ``x_ext = [x; s_1; …; s_K]``, ``x`` the
+    rigid state (n, *batch) of ``deriv`` (the simulator's ``state_derivative`` or its
+    quaternion form) and ``s_k`` part k's state (4, *batch).
 
     ``frame_of(x) -> (R, omega)``: the body-to-inertial rotation (3, 3, *batch) and the body
     rates (3, *batch) of a rigid state; ``rates``: where ``ω̇`` sits in ``dx``.
     """
 
+    parts = split_parts(part)
+    k_states = len(PART_STATES)
+
     def plant(x_ext: Array, w: Array, mass: Array, wind: Array | None) -> Array:
-        x, s = x_ext[:n], x_ext[n:]
+        x = x_ext[:n]
+        s = tuple(x_ext[n + k_states * k : n + k_states * (k + 1)] for k in range(len(parts)))
         dx = deriv(params, x, w, mass, wind)  # the rigid vehicle with all of its mass
-        m1, surface, damping = part.moving(params, mass, s)
+        moving = each_moving(parts, params, mass, s)
+        m1 = tuple(mv[0] for mv in moving)
         rot, omega = frame_of(x)
         ge = jnp.zeros_like(dx[3:6]).at[2].set(-params.g)
         force = (dx[3:6] - ge) * mass  # thrust + drag, inertial [N]
@@ -172,10 +228,10 @@ def with_moving_mass(
         ones = jnp.ones_like(mass)
         a_b, omega_dot, xi_dd = coupled_accelerations(
             m1=m1,
-            M=mass - m1,
+            M=mass - sum(m1),
             J=jnp.stack([ixx * ones, iyy * ones, izz * ones]),
-            surface=surface,
-            damping_per_mass=damping,
+            surface=tuple(mv[1] for mv in moving),
+            damping_per_mass=tuple(mv[2] for mv in moving),
             s=s,
             omega=omega,
             force_b=to_body(force),
@@ -184,6 +240,7 @@ def with_moving_mass(
         )
         v_dot = jnp.einsum("ij...,j...->i...", rot, a_b)
         dx = dx.at[3:6].set(v_dot).at[rates].set(omega_dot)
-        return jnp.concatenate([dx, s[2:4], xi_dd])
+        moved = (jnp.concatenate([sk[2:4], a]) for sk, a in zip(s, xi_dd, strict=True))
+        return jnp.concatenate([dx, *moved])
 
     return plant

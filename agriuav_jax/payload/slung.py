@@ -37,8 +37,12 @@ class Slung:
     fraction: float = 1.0
     hinge: float = 0.0
 
+    def load(self, params, mass):
+        """What it takes of the payload [kg]: its ``fraction`` (at least 1 µg)."""
+        return self.fraction * jnp.maximum(mass - params.m_hat, _EMPTY)
+
     def moving(self, params, mass, s):
         """The part interface (:func:`~agriuav_jax.payload.coupling.with_moving_mass`): the
         load, its sphere at ``s``, no damping."""
-        load = self.fraction * jnp.maximum(mass - params.m_hat, _EMPTY)
-        return load, sphere(s[0:2], -self.hinge, self.length), jnp.zeros((2,) + jnp.shape(mass))
+        surface = sphere(s[0:2], -self.hinge, self.length)
+        return self.load(params, mass), surface, jnp.zeros((2,) + jnp.shape(mass))

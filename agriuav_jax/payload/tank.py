@@ -88,6 +88,10 @@ class Tank:
         """Liquid height ``h`` [m] of ``liquid_mass`` [kg] (any shape)."""
         return liquid_mass / (self.density * self.area)
 
+    def load(self, params, mass):
+        """What it takes of the payload [kg]: all of it (its liquid)."""
+        return jnp.maximum(mass - params.m_hat, 0.0)
+
     def moving(self, params, mass, s):
         """The part interface (:func:`~agriuav_jax.payload.coupling.with_moving_mass`) at
         total ``mass`` [kg] and state ``s``: ``(m1, surface, damping_per_mass)``, the slosh

@@ -26,6 +26,7 @@ import numpy as np
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
 from ..montecarlo import FamilyConfig
+from ..params import UAVParams
 from ..simulate import SimConfig
 
 __all__ = ["AdversaryConfig", "Adversary"]
@@ -38,7 +39,8 @@ class AdversaryConfig:
     of the worst profiles in the loss, ``step``: the ascent's first step length
     (normalised box), ``seed``: draws the starts, ``airframe_min`` [kg]: also search the
     airframe's mass in [airframe_min, m_hat] (:func:`agriuav_jax.falsify.make_search`;
-    default ``None``: the airframe is m_hat)."""
+    default ``None``: the airframe is m_hat; the search checks it against its airframe's
+    m_hat)."""
 
     family: str = "ramp"
     starts: int = 0
@@ -59,15 +61,12 @@ class AdversaryConfig:
             raise ValueError(f"adversary.weight must lie in (0, 1), got {self.weight!r}")
         if not (math.isfinite(self.step) and 0.0 < self.step <= 1.0):
             raise ValueError(f"adversary.step must lie in (0, 1], got {self.step!r}")
-        m_hat = FamilyConfig().m_hat
         if self.airframe_min is not None and not (
             isinstance(self.airframe_min, float | int)
             and math.isfinite(self.airframe_min)
-            and 0.0 < self.airframe_min <= m_hat
+            and 0.0 < self.airframe_min
         ):
-            raise ValueError(
-                f"adversary.airframe_min must lie in (0, {m_hat:g}] kg, got {self.airframe_min!r}"
-            )
+            raise ValueError(f"adversary.airframe_min must be > 0 [kg], got {self.airframe_min!r}")
 
     @property
     def active(self) -> bool:
@@ -75,7 +74,8 @@ class AdversaryConfig:
 
     @classmethod
     def from_recipe(cls, recipe: dict) -> AdversaryConfig:
-        """From a validated recipe's ``[adversary]`` (``airframe_min = 0``: off)."""
+        """From a validated recipe's ``[adversary]`` (``airframe_min = 0``: off; the recipe
+        checked it against its vehicle's m̂, :func:`agriuav_jax.recipe.validate_recipe`)."""
         raw = dict(recipe["adversary"])
         raw["airframe_min"] = raw.get("airframe_min") or None
         return cls(**raw)
@@ -95,10 +95,14 @@ class Adversary:
         cfg: AdversaryConfig,
         reference,
         conditions: Conditions = IDEAL,
+        params: UAVParams = UAVParams(),
+        family_config: FamilyConfig = FamilyConfig(),
     ):
         self.cfg = cfg
         self.reference = reference
         self.conditions = conditions
+        self.params = params
+        self.family_config = family_config
         self._searches: dict = {}
         # the starts' normalised parameters (K, P) in [0, 1], kept between steps (a tuning
         # checkpoint saves and restores it)
@@ -117,6 +121,8 @@ class Adversary:
                 config=config,
                 conditions=self.conditions,
                 airframe_min=self.cfg.airframe_min,
+                params=self.params,
+                family_config=self.family_config,
             )
         return self._searches[config]
 

@@ -22,10 +22,11 @@ class History:
     rows: list[dict] = dataclasses.field(default_factory=list)
 
 
-def _profiles(family, n, seed, T, dtype):
-    """Profiles (n, K) as arrays, sharded over all devices when n divides evenly (GSPMD then
-    splits the batched rollout and its gradient across them)."""
-    prof, _ = sample_profiles(family, n, seed, T=T, config=FamilyConfig())
+def _profiles(family, n, seed, T, dtype, config: FamilyConfig = FamilyConfig()):
+    """Profiles (n, K) as arrays of ``family`` over the ranges of ``config`` (the vehicle's,
+    :meth:`agriuav_jax.vehicle.Vehicle.family_config`), sharded over all devices when n
+    divides evenly (GSPMD then splits the batched rollout and its gradient across them)."""
+    prof, _ = sample_profiles(family, n, seed, T=T, config=config)
     times, masses = jnp.asarray(prof.times, dtype), jnp.asarray(prof.masses, dtype)
     n_dev = len(jax.devices())
     if n_dev > 1 and n % n_dev == 0:

@@ -29,6 +29,7 @@ from ..analysis import linearize as lin
 from ..analysis import margins
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
+from ..params import UAVParams
 
 __all__ = [
     "Constraints",
@@ -48,7 +49,8 @@ class Constraints:
     """What feasible means (``0`` switches a requirement off). Units: 1/s, dB, kg.
     ``lyapunov``: also require the certificate's common Lyapunov matrix over the grid
     (:func:`agriuav_jax.analysis.certify.common_lyapunov`, decaying at ``min_decay_rate``): a
-    yes/no requirement without a gradient, which a step can only be halved away from."""
+    yes/no requirement without a gradient, which a step can only be halved away from.
+    ``params``: the airframe whose loop is linearised (default the paper's)."""
 
     min_decay_rate: float = 0.0
     min_gain_margin_db: float = 0.0
@@ -56,6 +58,7 @@ class Constraints:
     n_masses: int = 5
     conditions: Conditions = IDEAL
     lyapunov: bool = False
+    params: UAVParams = UAVParams()
 
     def __post_init__(self):
         lo, hi = self.mass_range
@@ -69,19 +72,28 @@ class Constraints:
             raise ValueError("constraints: min_decay_rate and min_gain_margin_db must be >= 0")
 
     @classmethod
-    def from_recipe(cls, recipe: dict, conditions: Conditions = IDEAL) -> Constraints:
-        """The validated recipe's ``[constraints]`` (an empty ``mass_range``: the
-        Monte-Carlo families' declared range), under ``conditions``."""
+    def from_recipe(
+        cls,
+        recipe: dict,
+        conditions: Conditions = IDEAL,
+        params: UAVParams = UAVParams(),
+        mass_range: tuple[float, float] | None = None,
+    ) -> Constraints:
+        """The validated recipe's ``[constraints]`` under ``conditions`` for the airframe
+        ``params``; an empty ``mass_range`` in the recipe takes ``mass_range`` (the
+        vehicle's [airframe, maximum take-off mass]; default the Monte-Carlo families'
+        declared range, the paper's [m̂, 3] kg)."""
         from ..montecarlo import FamilyConfig
 
         rc = recipe["constraints"]
         return cls(
             min_decay_rate=rc["min_decay_rate"],
             min_gain_margin_db=rc["min_gain_margin_db"],
-            mass_range=tuple(rc["mass_range"]) or FamilyConfig().mass_range,
+            mass_range=tuple(rc["mass_range"]) or mass_range or FamilyConfig().mass_range,
             n_masses=rc["n_masses"],
             conditions=conditions,
             lyapunov=rc["lyapunov"],
+            params=params,
         )
 
     @property
@@ -116,7 +128,7 @@ def required_alpha(gain_margin_db: float) -> float:
 def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     """Every requirement's slack at every grid mass: feasible when all are ≥ 0
     (:func:`check`); decay slacks in 1/s, disk-margin slacks relative."""
-    loop = lin.closed_loop(conditions=c.conditions, gains=gains)
+    loop = lin.closed_loop(conditions=c.conditions, params=c.params, gains=gains)
     alpha_req = required_alpha(c.min_gain_margin_db)
 
     def disks(m, lifted) -> list[Slack]:  # NumPy, on one BLAS thread: run side by side
@@ -185,7 +197,7 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
     :func:`agriuav_jax.analysis.linearize.decay_rate` for the decay, and for a margin
     :func:`agriuav_jax.analysis.linearize.disk_margin_at` at the slack's worst frequency (the
     gradient of the margin itself there)."""
-    loop = lin.closed_loop(conditions=c.conditions, gains=seed_gains)
+    loop = lin.closed_loop(conditions=c.conditions, params=c.params, gains=seed_gains)
     alpha_req = required_alpha(c.min_gain_margin_db)
 
     def f(th):

@@ -178,16 +178,28 @@ def make_forward_objective(
 
 
 def make_heldout_evaluator(
-    seed_gains, param, loss_cfg, sim: SimConfig, tc, reference, conditions: Conditions = IDEAL
+    seed_gains,
+    param,
+    loss_cfg,
+    sim: SimConfig,
+    tc,
+    reference,
+    conditions: Conditions = IDEAL,
+    params: UAVParams = UAVParams(),
 ) -> Callable:
     """``evaluate(θ) -> (loss, diverged count, mean z-RMSE [m])`` on the fixed held-out set of
-    ``tc`` (its family, size and seed, horizon ``tc.heldout_T or sim.T``), with the noise that
+    ``tc`` (its family, size and seed over ``tc.family_config``'s ranges, horizon
+    ``tc.heldout_T or sim.T``), flown by the airframe ``params``, with the noise that
     Monte-Carlo gives those profiles: the one yardstick of the tuner and the baselines."""
     dtype = jnp.result_type(float)
     h_T = tc.heldout_T or sim.T
     h_cfg = dataclasses.replace(sim, T=h_T, save_every=_block_len(h_T, sim.dt))
-    value, _ = make_objective(seed_gains, param, loss_cfg, h_cfg, reference, conditions=conditions)
-    times, masses = _profiles(tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype)
+    value, _ = make_objective(
+        seed_gains, param, loss_cfg, h_cfg, reference, params=params, conditions=conditions
+    )
+    times, masses = _profiles(
+        tc.heldout_family, tc.heldout_n, tc.heldout_seed, h_T, dtype, tc.family_config
+    )
     keys = minibatch_keys(tc.heldout_seed, tc.heldout_n)
 
     def evaluate(theta):

@@ -9,7 +9,8 @@ import numpy as np
 
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..montecarlo import sample_profiles
+from ..montecarlo import FamilyConfig, sample_profiles
+from ..params import UAVParams
 from ..simulate import SimConfig
 from .batches import _block_len
 from .objective import LossConfig
@@ -24,18 +25,31 @@ def recipe_digest(recipe: dict) -> str:
     return hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def evaluate_gains(gains: Gains, recipe: dict, reference, conditions: Conditions = IDEAL) -> dict:
+def evaluate_gains(
+    gains: Gains,
+    recipe: dict,
+    reference,
+    conditions: Conditions = IDEAL,
+    *,
+    params: UAVParams = UAVParams(),
+    family_config: FamilyConfig = FamilyConfig(),
+) -> dict:
     """Held-out statistics of ``gains`` on the recipe's ``[evaluate]`` set (Monte-Carlo,
-    sharded, under ``conditions``): mean and p95 z-RMSE [m], diverged rate, and the share of
-    time inside the premise box."""
+    sharded, under ``conditions``; the profiles over ``family_config``'s ranges, flown by the
+    airframe ``params``): mean and p95 z-RMSE [m], diverged rate, and the share of time
+    inside the premise box."""
     from .. import montecarlo as mc
 
     ev = recipe["evaluate"]
     cfg = SimConfig(
         T=ev["T"], dt=recipe["sim"]["dt"], save_every=_block_len(ev["T"], recipe["sim"]["dt"])
     )
-    prof, _ = sample_profiles(recipe["heldout"]["family"], ev["n"], ev["seed"], T=ev["T"])
-    res = mc.run(gains, prof, reference, config=cfg, conditions=conditions, seed=ev["seed"])
+    prof, _ = sample_profiles(
+        recipe["heldout"]["family"], ev["n"], ev["seed"], T=ev["T"], config=family_config
+    )
+    res = mc.run(
+        gains, prof, reference, config=cfg, params=params, conditions=conditions, seed=ev["seed"]
+    )
     rmse_z = np.asarray(res.metrics.rmse)[:, 2]
     oob = np.asarray(res.metrics.premise_out_of_bounds_fraction)
     return {
@@ -50,8 +64,16 @@ def evaluate_gains(gains: Gains, recipe: dict, reference, conditions: Conditions
     }
 
 
-def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: int | None = None):
-    """The pieces of a recipe: ``(param, loss_cfg, sim, train_cfg, reference, optimizer)``."""
+def build(
+    recipe: dict,
+    seed_gains: Gains,
+    *,
+    steps: int | None = None,
+    batch: int | None = None,
+    family_config: FamilyConfig = FamilyConfig(),
+):
+    """The pieces of a recipe: ``(param, loss_cfg, sim, train_cfg, reference, optimizer)``;
+    the train config's profiles over ``family_config``'s ranges (the vehicle's)."""
     from ..reference import make_reference
 
     r = recipe
@@ -79,6 +101,7 @@ def build(recipe: dict, seed_gains: Gains, *, steps: int | None = None, batch: i
         checkpoint_every=r["run"]["checkpoint_every"],
         heldout_T=r["heldout"]["T"] or None,
         curriculum=tuple((int(s), float(t)) for s, t in r["train"]["curriculum"]),
+        family_config=family_config,
     )
     opt = default_optimizer(r["optimizer"]["learning_rate"], r["optimizer"]["clip_norm"])
     return param, loss_cfg, sim, tc, make_reference(r["sim"]["trajectory"]), opt

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..field.conditions import IDEAL, Conditions
+from ..params import UAVParams
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints
 from .constraints import check as check_constraints
@@ -35,16 +36,17 @@ def _search(
     conditions: Conditions = IDEAL,
     constraints: Constraints | None = None,
     theta0=None,
+    params: UAVParams = UAVParams(),
 ):
     """Shared loop of the derivative-free baselines: same minibatches (and noise), same
-    budget unit."""
+    budget unit, same airframe ``params``."""
     dtype = jnp.result_type(float)
     cfg = dataclasses.replace(sim, save_every=_block_len(sim.T, sim.dt))
     value_many = make_population_objective(
-        seed_gains, param, loss_cfg, cfg, reference, conditions=conditions
+        seed_gains, param, loss_cfg, cfg, reference, params=params, conditions=conditions
     )
     evaluate = make_heldout_evaluator(
-        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions
+        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions, params=params
     )
     rng = np.random.default_rng(rng_seed)
     history = History()
@@ -81,7 +83,9 @@ def _search(
             population_size=popsize,
         )
     while rollouts + popsize * tc.batch <= budget:
-        times, masses = _profiles(tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype)
+        times, masses = _profiles(
+            tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype, tc.family_config
+        )
         keys = minibatch_keys(tc.seed + gen + 1, tc.batch)
         if kind == "cmaes":
             cands = [opt.ask() for _ in range(opt.population_size)]

@@ -16,6 +16,8 @@ import optax
 
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
+from ..montecarlo import FamilyConfig
+from ..params import UAVParams
 from ..simulate import SimConfig
 from .adversary import Adversary
 from .batches import History, _block_len, _profiles, _row
@@ -53,6 +55,9 @@ class TrainConfig:
       each phase compiles once); empty for the fixed ``sim.T``.
     - ``heldout_T`` [s]: horizon of the held-out evaluations (default ``sim.T``); longer than
       the training horizon, it keeps gains that are unstable over long runs from being chosen.
+    - ``family_config``: the families' mass ranges and rates [kg, kg/s] of the minibatches and
+      the held-out set (the vehicle's, :meth:`agriuav_jax.vehicle.Vehicle.family_config`;
+      default the paper's).
     """
 
     family: str = "mixed"
@@ -66,6 +71,7 @@ class TrainConfig:
     checkpoint_every: int = 10
     curriculum: tuple[tuple[int, float], ...] = ()
     heldout_T: float | None = None
+    family_config: FamilyConfig = FamilyConfig()
 
     def __post_init__(self):
         for name in ("batch", "steps", "heldout_n", "eval_every", "checkpoint_every"):
@@ -123,6 +129,7 @@ def train(
     constraints: Constraints | None = None,
     theta0=None,
     adversary: Adversary | None = None,
+    params: UAVParams = UAVParams(),
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -147,7 +154,9 @@ def train(
     (default θ = 0, the seed gains); ``adversary``: min–max tuning
     (:class:`.adversary.Adversary`): each step's loss and gradient also take the worst
     profiles the adversary finds against the current gains, weighted by its ``weight``
-    (the row's ``adversary_worst`` is the largest z-RMSE [m] it found).
+    (the row's ``adversary_worst`` is the largest z-RMSE [m] it found); ``params``: the
+    airframe every rollout flies (default the paper's; its profiles' ranges are
+    ``tc.family_config``).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -166,11 +175,13 @@ def train(
         T = max(((s_, t_) for s_, t_ in phases if s_ <= step), default=phases[0])[1]
         cfg = dataclasses.replace(sim, T=T, save_every=_block_len(T, sim.dt))
         if cfg not in cache:
-            cache[cfg] = maker(seed_gains, param, loss_cfg, cfg, reference, conditions=conditions)
+            cache[cfg] = maker(
+                seed_gains, param, loss_cfg, cfg, reference, params=params, conditions=conditions
+            )
         return cfg, cache[cfg]
 
     evaluate = make_heldout_evaluator(
-        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions
+        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions, params=params
     )
 
     theta = (param.init() if theta0 is None else jnp.asarray(theta0)).astype(dtype)
@@ -224,7 +235,9 @@ def train(
     last = tc.steps if stop_after is None else min(tc.steps, stop_after)
     for step in range(start, last):
         cfg, (_, vg) = fns(step)
-        times, masses = _profiles(tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype)
+        times, masses = _profiles(
+            tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype, tc.family_config
+        )
         keys = minibatch_keys(tc.seed + step + 1, tc.batch)
         (loss, (div, _)), grad = vg(theta, times, masses, keys)
         worst = float("nan")
