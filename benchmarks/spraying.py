@@ -164,8 +164,9 @@ def main() -> None:
                 "certified": bool(rep["certified"]),
             }
             rows.append(row)
+            flown = f"{name} (diverged)" if row["diverged"] else name
             line = (
-                f"| {name} | {label} | {row['z_rmse']:.4f} | {row['max_abs_ez']:.3f} | "
+                f"| {flown} | {label} | {row['z_rmse']:.4f} | {row['max_abs_ez']:.3f} | "
                 f"{row['cross_track_rmse']:.4f} | {row['max_tilt_deg']:.1f} | "
                 f"{100 * row['premise_in_box_fraction']:.1f} | "
                 f"{1e3 * slosh:.1f} | {min(row['decay_rate']):.3f} | "
