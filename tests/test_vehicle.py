@@ -286,3 +286,22 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
     assert sol.payload.shape == (sol.t.shape[0], 8)
     names = _names({"payload": jnp.zeros(8)})
     assert names[0] == "payload[0].xi_x" and names[-1] == "payload[1].xi_dot_y"
+
+
+def test_the_checked_in_sprayer_tuning_is_the_sprayers_and_certified_over_its_range():
+    from pathlib import Path
+
+    from agriuav_jax.io import gains_vehicle, load_gains
+    from agriuav_jax.recipe import load_recipe
+
+    root = Path(__file__).parents[1]
+    res = root / "tuning" / "results" / "paper-adaptive_sprayer"
+    v = load_vehicle("heavy-sprayer")
+    assert gains_vehicle(res / "gains.json") == v.record()
+    load_gains(res / "gains.json")  # a valid paper-adaptive file
+    cert = json.loads((res / "gains.json").read_text())["closed_loop_certificate"]
+    assert cert["certified"] and cert["masses"][0] == 50.0 and cert["masses"][-1] == 90.0
+    report = json.loads((res / "report.json").read_text())
+    held = report["heldout_tuned_gains"]
+    assert held["rmse_z_mean"] < report["heldout_seed_gains"]["rmse_z_mean"]
+    assert load_recipe(root / "tuning" / "sprayer_field.toml")["constraints"]["mass_range"] == []
