@@ -20,9 +20,10 @@ demo: $(STAMP)  ## the paper's four scenarios: figures, metrics and table in out
 test: $(STAMP)  ## the test suite (what CI runs)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
-lint: $(STAMP)
+lint: $(STAMP)  ## ruff, and the import contract of pyproject.toml (lint-imports)
 	$(BIN)/ruff check agriuav_jax tests benchmarks notebooks
 	$(BIN)/ruff format --check agriuav_jax tests benchmarks notebooks
+	$(BIN)/lint-imports
 
 bench: $(STAMP)  ## throughput figures into docs/performance.md
 	$(BIN)/python benchmarks/throughput.py

@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from .flight.px4 import INT_PARAMS, PX4_RANGES, Px4Gains, check_range, from_values, resolved
+from .io import atomic_write, read_text_file
 from .params import UAVParams
 
 __all__ = ["write_px4_params", "read_px4_params", "px4_params_text"]
@@ -44,18 +45,14 @@ def px4_params_text(gains: Px4Gains, uav: UAVParams = UAVParams(), *, where: str
 
 def write_px4_params(path: str | os.PathLike, gains: Px4Gains, uav: UAVParams = UAVParams()):
     """Write :func:`px4_params_text` to ``path`` atomically (a temporary file renamed)."""
-    from .io import _atomic_write
-
     text = px4_params_text(gains, uav).encode("utf-8")
-    _atomic_write(Path(path), lambda f: f.write(text))
+    atomic_write(path, lambda f: f.write(text))
 
 
 def read_px4_params(path: str | os.PathLike) -> Px4Gains:
     """The ``px4`` parameters of a ``.params`` file. **Raises:** ``ValueError`` naming the
     line and the parameter for a malformed line, an unknown or repeated name, a type other
     than REAL32, a non-number, or a value outside PX4's documented range."""
-    from .io import read_text_file
-
     path = Path(path)
     text = read_text_file(path, "parameter file")
     values: dict[str, float] = {}

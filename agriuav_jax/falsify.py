@@ -39,10 +39,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .families import _BASE_FAMILIES, K_MAX, FamilyConfig
 from .field.conditions import IDEAL, Conditions, with_mean_wind
 from .flight.laws import Gains
 from .mass import MassProfile
-from .montecarlo import _BASE_FAMILIES, K_MAX, FamilyConfig
 from .params import UAVParams
 from .simulate import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
 

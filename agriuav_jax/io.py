@@ -1,7 +1,14 @@
-"""Reading and writing results without pickle, atomically (JSON for gains, NPZ for series).
+"""The file basement: reading input files and writing results, atomically, without pickle.
 
 Every writer goes to a temporary path beside the target and renames it when complete, so
-an interrupted run leaves either the old result or the new one, never half of one.
+an interrupted run leaves either the old result or the new one, never half of one. Every
+reader turns a missing, unreadable, binary or malformed file into a ``ValueError`` naming
+what the file is and its path.
+
+This module imports nothing of the package: it is the lowest layer (``pyproject.toml``'s
+import-linter contract), below everything that reads or writes files. The loader of gains
+and parameter files, which must know the controllers and vehicles, is
+:mod:`agriuav_jax.gains_file`, above them.
 """
 
 from __future__ import annotations
@@ -14,48 +21,26 @@ import math
 import os
 import shutil
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .flight import CONTROLLERS, DEFAULT, controller_of, get_controller
-
 __all__ = [
-    "GAINS_METADATA",
-    "gains_to_dict",
-    "save_gains",
-    "load_gains",
+    "atomic_write",
     "write_json",
     "write_npz",
     "write_npy",
     "check_output_dir",
     "check_output_file",
     "read_text_file",
+    "read_json",
+    "read_tables",
+    "load_settings",
     "write_csv",
     "output_dir",
-    "load_mass_profile",
 ]
-
-
-#: Keys of a gains file that are not parameters: the controller's name and what tools add.
-GAINS_METADATA = ("controller", "certificate", "closed_loop_certificate", "tuning", "vehicle")
-
-
-def gains_to_dict(gains, certificates: dict | None = None, vehicle=None) -> dict:
-    """``{"controller": NAME, <its fields>, "certificate": {...}, "vehicle": {name,
-    digest}}`` as nested lists (SI units): for ``paper`` the fields are ``K_pid`` (3×9) and
-    ``K_ts`` (8×3×9); every controller's are in ``docs/controllers.md``; ``vehicle``
-    (:class:`~agriuav_jax.vehicle.Vehicle`, optional) the airframe they were made for."""
-    fsw = controller_of(gains)
-    out = {"controller": fsw.name, **fsw.to_dict(gains)}
-    if vehicle is not None:
-        out["vehicle"] = vehicle.record()
-    if certificates is not None:
-        out["certificate"] = {
-            k: (v.to_dict() if hasattr(v, "to_dict") else v) for k, v in certificates.items()
-        }
-    return out
 
 
 def _umask() -> int:
@@ -64,7 +49,9 @@ def _umask() -> int:
     return mask
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: str | os.PathLike, write) -> None:
+    """Call ``write(f)`` on a binary file beside ``path`` and rename it to ``path`` when it
+    returns: an interrupted write leaves the old file (or none), never half of a new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -93,19 +80,19 @@ def _finite(obj):
 def write_json(path: str | os.PathLike, obj) -> None:
     """Write ``obj`` as indented, standard JSON (non-finite floats become null), atomically."""
     text = json.dumps(_finite(obj), indent=2, allow_nan=False) + "\n"
-    _atomic_write(Path(path), lambda f: f.write(text.encode()))
+    atomic_write(Path(path), lambda f: f.write(text.encode()))
 
 
 def write_npz(path: str | os.PathLike, **arrays) -> None:
     """Write plain numeric arrays to an ``.npz`` atomically (readable without pickle)."""
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
-    _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
+    atomic_write(Path(path), lambda f: np.savez(f, **arrays))
 
 
 def write_npy(path: str | os.PathLike, array) -> None:
     """Write one array to a ``.npy`` atomically (memory-mappable with ``np.load(mmap_mode=)``)."""
     arr = np.ascontiguousarray(np.asarray(array))
-    _atomic_write(Path(path), lambda f: np.save(f, arr, allow_pickle=False))
+    atomic_write(Path(path), lambda f: np.save(f, arr, allow_pickle=False))
 
 
 def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
@@ -133,37 +120,7 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
         text.flush()
         text.detach()
 
-    _atomic_write(Path(path), write)
-
-
-def save_gains(
-    path: str | os.PathLike, gains, certificates: dict | None = None, vehicle=None
-) -> None:
-    """Write gains (their certificates, the vehicle they were made for) in the ``agriuav
-    synthesize`` JSON format."""
-    write_json(path, gains_to_dict(gains, certificates, vehicle))
-
-
-def gains_vehicle(path: str | os.PathLike) -> dict:
-    """``{"name", "digest"}`` of the vehicle a gains file was made for: its ``vehicle``
-    field, or the paper's airframe for a file without one (every file written before
-    vehicles) and for a ``.params`` file. **Raises:** ``ValueError`` for a malformed
-    field."""
-    from .vehicle import load_vehicle
-
-    default = load_vehicle("paper").record()
-    path = Path(path)
-    if path.suffix == ".params":
-        return default
-    data = _read_json(path, "gains file")
-    rec = data.get("vehicle", default) if isinstance(data, dict) else default
-    if not (
-        isinstance(rec, dict)
-        and isinstance(rec.get("name"), str)
-        and isinstance(rec.get("digest"), str)
-    ):
-        raise ValueError(f"gains file {path}: field 'vehicle' must be {{name, digest}} strings")
-    return {"name": rec["name"], "digest": rec["digest"]}
+    atomic_write(Path(path), write)
 
 
 def read_text_file(path: str | os.PathLike, what: str) -> str:
@@ -188,8 +145,6 @@ def read_tables(path: str | os.PathLike, what: str, presets) -> dict:
     """The tables of a settings file (a conditions or a vehicle file): TOML, or JSON for a
     ``.json`` path. ``ValueError`` naming ``what`` and the path when it is missing (nor one
     of ``presets``), unreadable, malformed or not a table of tables."""
-    import tomllib
-
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{what} {path} does not exist (nor is it a preset: {', '.join(presets)})")
@@ -225,72 +180,16 @@ def load_settings(name_or_path, kind: type, presets, from_dict, what: str):
         raise ValueError(f"{path}: {exc}") from None
 
 
-def _read_json(path: Path, what: str):
+def read_json(path: str | os.PathLike, what: str):
     """Parsed JSON of ``path``; ``ValueError`` naming ``what`` and the path when it is
     missing, a directory, binary, truncated or otherwise malformed."""
+    path = Path(path)
     text = read_text_file(path, what)
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         hint = " (truncated?)" if exc.pos >= len(text.rstrip()) else ""
         raise ValueError(f"{what} {path} is not valid JSON{hint}: {exc}") from None
-
-
-def load_gains(path: str | os.PathLike):
-    """Read a gains JSON file written by :func:`save_gains` (or by hand): the parameters of
-    the controller its ``"controller"`` field names (default ``"paper"``, as in every file
-    written before the registry), e.g. :class:`~agriuav_jax.flight.laws.Gains`; or a
-    QGroundControl ``.params`` file, the ``px4`` controller's parameters
-    (:func:`agriuav_jax.autopilot.read_px4_params`).
-
-    **Raises:** ``ValueError`` naming the field when the file is not JSON, names an unknown
-    controller, or a field is missing, extra, of the wrong shape, non-finite or out of range.
-    """
-    path = Path(path)
-    if path.suffix == ".params":  # a QGroundControl parameter file: px4's parameters
-        from .autopilot import read_px4_params
-
-        return read_px4_params(path)
-    data = _read_json(path, "gains file")
-    where = f"gains file {path}"
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a JSON object with 'K_pid' and 'K_ts'")
-    name = data.get("controller", DEFAULT)
-    if not isinstance(name, str) or name not in CONTROLLERS:
-        raise ValueError(
-            f"{where}: field 'controller' = {name!r} is not a registered controller "
-            f"({', '.join(sorted(CONTROLLERS))})"
-        )
-    fields = {k: v for k, v in data.items() if k not in GAINS_METADATA}
-    return get_controller(name).from_dict(fields, where)
-
-
-def load_mass_profile(path: str | os.PathLike, valid_range: tuple[float, float] | None = None):
-    """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`, its
-    masses within ``valid_range`` [kg] (default the paper airframe's
-    :data:`~agriuav_jax.mass.DEFAULT_MASS_RANGE`; a vehicle's
-    :attr:`~agriuav_jax.vehicle.Vehicle.profile_range`).
-
-    **Raises:** ``ValueError`` naming the field (see :meth:`MassProfile.from_breakpoints`).
-    """
-    from .mass import MassProfile
-
-    path = Path(path)
-    data = _read_json(path, "mass file")
-    if not isinstance(data, dict) or set(data) - {"times", "masses"} or len(data) != 2:
-        raise ValueError(f'mass file {path}: expected exactly {{"times": [...], "masses": [...]}}')
-    try:
-        times = np.asarray(data["times"], dtype=float)
-        masses = np.asarray(data["masses"], dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"mass file {path}: 'times' and 'masses' must be lists of numbers"
-        ) from exc
-    if times.ndim != 1:
-        raise ValueError(f"mass file {path}: 'times' must be a flat list")
-    if valid_range is None:
-        return MassProfile.from_breakpoints(times, masses)
-    return MassProfile.from_breakpoints(times, masses, valid_range=valid_range)
 
 
 def _check_creatable(path: Path, what: str) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -17,12 +18,15 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from .io import read_json
+
 __all__ = [
     "MassProfile",
     "SCENARIOS",
     "DEFAULT_MASS_RANGE",
     "scenario",
     "stack_profiles",
+    "load_mass_profile",
 ]
 
 #: Physically valid total mass [kg] accepted by default: the airframe alone up to what
@@ -176,3 +180,28 @@ def scenario(
         raise ValueError(f"step_time must be finite and >= 0 s, got {step_time!r}")
     t, m = _scenario_breakpoints(name, m_hat, step_time, large_mass)
     return MassProfile.from_breakpoints(t, m)
+
+
+def load_mass_profile(path: str | os.PathLike, valid_range: tuple[float, float] | None = None):
+    """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`, its
+    masses within ``valid_range`` [kg] (default the paper airframe's
+    :data:`~agriuav_jax.mass.DEFAULT_MASS_RANGE`; a vehicle's
+    :attr:`~agriuav_jax.vehicle.Vehicle.profile_range`).
+
+    **Raises:** ``ValueError`` naming the field (see :meth:`MassProfile.from_breakpoints`).
+    """
+    data = read_json(path, "mass file")
+    if not isinstance(data, dict) or set(data) - {"times", "masses"} or len(data) != 2:
+        raise ValueError(f'mass file {path}: expected exactly {{"times": [...], "masses": [...]}}')
+    try:
+        times = np.asarray(data["times"], dtype=float)
+        masses = np.asarray(data["masses"], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"mass file {path}: 'times' and 'masses' must be lists of numbers"
+        ) from exc
+    if times.ndim != 1:
+        raise ValueError(f"mass file {path}: 'times' must be a flat list")
+    if valid_range is None:
+        return MassProfile.from_breakpoints(times, masses)
+    return MassProfile.from_breakpoints(times, masses, valid_range=valid_range)

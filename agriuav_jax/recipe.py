@@ -11,6 +11,10 @@ import math
 import tomllib
 from pathlib import Path
 
+from .families import FamilyConfig
+from .field.conditions import conditions_from_dict, conditions_to_dict
+from .io import read_text_file
+
 __all__ = ["SCHEMA", "load_recipe", "validate_recipe"]
 
 #: section -> key -> (type, default). ``float`` accepts integers too.
@@ -170,8 +174,6 @@ def validate_recipe(raw: dict, m_hat: float | None = None) -> dict:
     if not 0.0 < a["step"] <= 1.0:
         raise ValueError(f"recipe: adversary.step must lie in (0, 1], got {a['step']}")
     if m_hat is None:
-        from .montecarlo import FamilyConfig
-
         m_hat = FamilyConfig().m_hat  # the paper's controller mass m̂ (SPEC §3)
     if a["airframe_min"] != 0.0 and not 0.0 < a["airframe_min"] <= m_hat:
         raise ValueError(
@@ -211,8 +213,6 @@ def _conditions(value) -> dict:
     """A recipe's ``conditions``: a preset name (``conditions = "field"``) or a table in the
     conditions-file format (``[conditions]`` with ``preset`` and sections as sub-tables),
     validated and written out in full (what the recipe's digest covers)."""
-    from .field.conditions import conditions_from_dict, conditions_to_dict
-
     if isinstance(value, str):
         value = {"preset": value}
     if not isinstance(value, dict):
@@ -226,8 +226,6 @@ def _conditions(value) -> dict:
 def load_recipe(path: str | Path, m_hat: float | None = None) -> dict:
     """Read and validate a TOML recipe for an airframe of mass ``m_hat`` [kg] (default the
     paper's; :func:`validate_recipe`). **Raises:** ``ValueError`` (file, syntax or content)."""
-    from .io import read_text_file
-
     path = Path(path)
     try:
         raw = tomllib.loads(read_text_file(path, "recipe"))

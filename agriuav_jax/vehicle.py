@@ -45,7 +45,11 @@ import json
 import math
 from pathlib import Path
 
+from .families import FamilyConfig
+from .io import load_settings
+from .mass import DEFAULT_MASS_RANGE
 from .params import UAVParams
+from .payload import BAFFLED_DAMPING, BARE_DAMPING, Parts, Slung, Tank, split_parts
 
 __all__ = [
     "Spray",
@@ -103,8 +107,6 @@ class Vehicle:
         """The masses a payload history may hold for this airframe [kg]: the paper's
         ``DEFAULT_MASS_RANGE`` (0.5–5 kg) for the paper, ``[m̂ / 2, 5/3 · MTOW]`` (the same
         proportions) for another."""
-        from .mass import DEFAULT_MASS_RANGE
-
         if self.is_paper:
             return DEFAULT_MASS_RANGE
         return (0.5 * float(self.params.m_hat), 5.0 / 3.0 * float(self.max_takeoff_mass))
@@ -115,8 +117,6 @@ class Vehicle:
         otherwise its mass range, the smallest payload and the spray rates scaled by the
         payload range's ratio to the paper's (a sprayer's rates: its pump's flow / 8 to
         its flow)."""
-        from .montecarlo import FamilyConfig
-
         base = FamilyConfig()
         lo, hi = self.mass_range
         if (lo, hi) == base.mass_range and self.spray is None:
@@ -283,8 +283,6 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
     tank, slosh = _tank(merged["tank"]) if merged["tank"] else (None, False)
     parts = [tank] if slosh else []
     if merged["slung"]:
-        from .payload import Slung
-
         if "length" not in merged["slung"]:
             raise ValueError("vehicle: [slung] needs slung.length [m]")
         sl = {k: _number(f"slung.{k}", v, *_SLUNG[k]) for k, v in merged["slung"].items()}
@@ -299,8 +297,6 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
     if len(parts) == 1:
         params = dataclasses.replace(params, payload=parts[0])
     elif parts:
-        from .payload import Parts
-
         params = dataclasses.replace(params, payload=Parts(tuple(parts)))
     spray = None
     if merged["spray"]:
@@ -315,8 +311,6 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
 
 def _tank(keys: dict):
     """``(Tank, slosh)`` of a ``[tank]`` table (``ValueError`` naming ``tank.key``)."""
-    from .payload import BAFFLED_DAMPING, BARE_DAMPING, Tank
-
     shape = keys.get("shape", "cylinder")
     if shape not in ("cylinder", "box"):
         raise ValueError(f"vehicle: tank.shape must be 'cylinder' or 'box', got {shape!r}")
@@ -341,8 +335,6 @@ def _tank(keys: dict):
 def vehicle_to_dict(v: Vehicle) -> dict:
     """The TOML-shaped dict of ``v`` (every airframe key written), which
     :func:`vehicle_from_dict` reads back to an equal vehicle."""
-    from .payload import Slung, Tank, split_parts
-
     parts = split_parts(v.params.payload)
     af = {k: float(getattr(v.params, k)) for k in _PARAM_FIELDS}
     out = {"name": v.name, "airframe": {**af, "max_takeoff_mass": float(v.max_takeoff_mass)}}
@@ -374,6 +366,4 @@ def load_vehicle(name_or_path: str | Path | Vehicle) -> Vehicle:
 
     **Raises:** ``ValueError`` naming the file and ``section.key``.
     """
-    from .io import load_settings
-
     return load_settings(name_or_path, Vehicle, PRESETS, vehicle_from_dict, "vehicle file")

@@ -30,7 +30,7 @@ from _docblock import write_block  # noqa: E402
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.falsify import falsify  # noqa: E402
 from agriuav_jax.field.conditions import conditions_from_dict  # noqa: E402
-from agriuav_jax.io import load_gains  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 from agriuav_jax.recipe import load_recipe  # noqa: E402
 from agriuav_jax.simulate import SimConfig  # noqa: E402
 

@@ -44,7 +44,7 @@ warnings.filterwarnings("ignore")
 import jax
 jax.config.update("jax_enable_x64", True)
 import agriuav_jax as ag
-from agriuav_jax.io import load_gains
+from agriuav_jax.gains_file import load_gains
 gains_name, cond_name, n, out = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 gains = ag.synthesize()[0] if gains_name == "seed" else load_gains(gains_name)
 cond = ag.load_conditions(cond_name)
@@ -64,7 +64,7 @@ import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import agriuav_jax as ag
-from agriuav_jax.io import load_gains
+from agriuav_jax.gains_file import load_gains
 from agriuav_jax.tuning import constraints as cs
 from agriuav_jax.tuning.parametrization import GainParametrization
 seed = load_gains(sys.argv[1])

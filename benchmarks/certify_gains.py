@@ -24,7 +24,7 @@ from _docblock import write_block  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.analysis.certify import certify  # noqa: E402
-from agriuav_jax.io import load_gains  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 from agriuav_jax.montecarlo import FamilyConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

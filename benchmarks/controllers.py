@@ -39,7 +39,7 @@ jax.config.update("jax_enable_x64", True)
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import CONTROLLERS, controller_of  # noqa: E402
-from agriuav_jax.io import load_gains  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import write_block  # noqa: E402

@@ -37,7 +37,7 @@ from agriuav_jax import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import AdaptiveGains, MassEstimatorParams, get_controller  # noqa: E402
 from agriuav_jax.flight.hover_thrust import ArduPilotParams, Px4Params  # noqa: E402
 from agriuav_jax.flight.oracle import OracleParams  # noqa: E402
-from agriuav_jax.io import load_gains  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import write_block  # noqa: E402

@@ -12,7 +12,7 @@ import agriuav_jax as ag
 from agriuav_jax import linearize as lin
 from agriuav_jax.analysis.certify import certify
 from agriuav_jax.cli import main
-from agriuav_jax.io import load_gains, save_gains
+from agriuav_jax.gains_file import load_gains, save_gains
 
 TUNED = Path(__file__).parents[1] / "tuning" / "results" / "paper_robust" / "gains.json"
 

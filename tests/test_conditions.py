@@ -16,7 +16,7 @@ from agriuav_jax.field.conditions import (
     load_conditions,
     schedule,
 )
-from agriuav_jax.io import save_gains
+from agriuav_jax.gains_file import save_gains
 
 
 def test_presets_and_round_trip(tmp_path):

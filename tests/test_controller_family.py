@@ -27,7 +27,7 @@ from agriuav_jax.flight import lqr as lqr_mod
 from agriuav_jax.flight import px4 as px4_mod
 from agriuav_jax.flight.base import AttitudeInput, PositionInput
 from agriuav_jax.flight.laws import ControllerConfig
-from agriuav_jax.io import load_gains, save_gains
+from agriuav_jax.gains_file import load_gains, save_gains
 
 P = ag.UAVParams()
 SE3_I = dataclasses.replace(SE3Gains(), ki_pos=jnp.array([0.5, 0.5, 2.0]))

@@ -26,7 +26,7 @@ from agriuav_jax.flight import (
 )
 from agriuav_jax.flight import mass_estimator as me
 from agriuav_jax.flight.base import MassMeasurement
-from agriuav_jax.io import load_gains, save_gains
+from agriuav_jax.gains_file import load_gains, save_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 P = ag.UAVParams()

@@ -10,7 +10,8 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import montecarlo as mc
 from agriuav_jax.cli import main
-from agriuav_jax.io import output_dir, save_gains
+from agriuav_jax.gains_file import save_gains
+from agriuav_jax.io import output_dir
 from agriuav_jax.mass import evaluate
 
 FC = mc.FamilyConfig()

@@ -291,7 +291,7 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
 def test_the_checked_in_sprayer_tuning_is_the_sprayers_and_certified_over_its_range():
     from pathlib import Path
 
-    from agriuav_jax.io import gains_vehicle, load_gains
+    from agriuav_jax.gains_file import gains_vehicle, load_gains
     from agriuav_jax.recipe import load_recipe
 
     root = Path(__file__).parents[1]

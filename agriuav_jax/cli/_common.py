@@ -182,7 +182,7 @@ def gains_of(args):
     (its ``vehicle`` field; none: the paper's) is refused unless ``--any-vehicle``.
     **Returns:** ``(gains, certificates)``."""
     from ..flight import controller_of, get_controller
-    from ..io import gains_vehicle, load_gains
+    from ..gains_file import gains_vehicle, load_gains
     from ..synthesis import synthesize
 
     wanted = getattr(args, "controller", None)

@@ -32,7 +32,8 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..field.conditions import conditions_to_dict
-    from ..io import check_output_dir, output_dir, save_gains, write_json
+    from ..gains_file import save_gains
+    from ..io import check_output_dir, output_dir, write_json
     from ..mass import SCENARIOS
     from ..paper import metrics_table, run_scenarios, without_integral
     from ..plots import save_figure, z_error_comparison

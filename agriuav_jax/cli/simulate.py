@@ -38,7 +38,8 @@ def run(args) -> int:
     import jax
 
     from ..field.conditions import conditions_to_dict
-    from ..io import check_output_dir, load_mass_profile, output_dir, write_json
+    from ..io import check_output_dir, output_dir, write_json
+    from ..mass import load_mass_profile
     from ..paper import run_scenarios
     from ..reference import make_reference
     from ..simulate import simulate

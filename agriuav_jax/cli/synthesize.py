@@ -40,7 +40,8 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..flight import get_controller
-    from ..io import check_output_file, save_gains
+    from ..gains_file import save_gains
+    from ..io import check_output_file
     from ..synthesis import synthesize
 
     check_output_file(args.out)

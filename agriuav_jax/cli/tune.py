@@ -92,7 +92,8 @@ def run(args) -> int:
 
     from .. import plots, tuning
     from ..field.conditions import conditions_from_dict, conditions_to_dict, schedule
-    from ..io import check_output_dir, gains_to_dict, write_csv, write_json
+    from ..gains_file import gains_to_dict
+    from ..io import check_output_dir, write_csv, write_json
     from ..paper import run_scenarios
     from ..recipe import load_recipe
     from ..simulate import SimConfig

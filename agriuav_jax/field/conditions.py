@@ -32,6 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..io import load_settings
+
 __all__ = [
     "Motor",
     "Rates",
@@ -425,8 +427,6 @@ def load_conditions(name_or_path: str | Path | Conditions) -> Conditions:
 
     **Raises:** ``ValueError`` naming the file or ``section.key``.
     """
-    from ..io import load_settings
-
     return load_settings(name_or_path, Conditions, PRESETS, conditions_from_dict, "conditions file")
 
 

@@ -30,8 +30,13 @@ from . import mass_estimator as me
 from ._fields import check_keys
 from .base import Controller
 from .estimators import estimator_from_dict, estimator_of
-from .laws import position_control
-from .pdc_pid import PAPER, Setpoint, hover_setpoint, integrate_position
+from .laws import (
+    Setpoint,
+    hover_setpoint,  # noqa: F401  (the controller's hook, registered below)
+    integrate_position,
+    position_control,
+)
+from .pdc_pid import PAPER  # paper-adaptive is the paper's controller with a mass estimate
 
 __all__ = ["AdaptiveGains", "AdaptiveState", "PAPER_ADAPTIVE"]
 
@@ -125,19 +130,10 @@ def _from_dict(data: dict, where: str) -> AdaptiveGains:
     return AdaptiveGains(paper.K_pid, paper.K_ts, estimator_from_dict(data["estimator"], where))
 
 
-PAPER_ADAPTIVE = Controller(
+PAPER_ADAPTIVE = Controller.from_hooks(
+    globals(),
     name="paper-adaptive",
     params_type=AdaptiveGains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
-    attitude_reference=lambda sp: sp.attitude,
-    mass_belief=_mass_belief,
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
-    from_dict=_from_dict,
     seed=lambda lmi, uav=UAVParams(): AdaptiveGains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),
     lead_shape=PAPER.lead_shape,
     needs_accel=True,

@@ -23,7 +23,7 @@ the true state. Its own commands it knows.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
 from jax import Array
@@ -71,6 +71,11 @@ class AttitudeInput(NamedTuple):
     ang: Array
     rates: Array
     ang_rate: Array
+
+
+def _setpoint_attitude(sp):
+    """The Euler attitude (3, *batch) [rad] a setpoint with an ``attitude`` field asks for."""
+    return sp.attitude
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -135,6 +140,29 @@ class Controller:
     prepare: Callable = lambda gains, uav, period: gains  # noqa: E731
     needs_accel: bool | Callable = False
     doc: str = ""
+
+    @classmethod
+    def from_hooks(cls, hooks: Mapping, **fields) -> Controller:
+        """The controller whose functions are a module's hooks: ``hooks`` is the module's
+        ``globals()``, in which each function field ``F`` of this class is ``_F`` (or ``F``
+        for a public one, e.g. ``hover_setpoint``); ``fields`` give the rest (``name``,
+        ``params_type``, ``seed``, ``lead_shape``, ``doc``, ``needs_accel``) and override a
+        hook. ``attitude_reference`` defaults to the setpoint's ``attitude`` field and
+        ``prepare`` to the parameters unchanged. So a controller is a module and one
+        registration line, with no list of its functions to keep in step.
+
+        **Raises:** ``TypeError`` naming a function field the module lacks."""
+        for f in dataclasses.fields(cls):
+            if f.name in fields or f.type not in ("Callable", Callable):
+                continue
+            hook = hooks.get(f"_{f.name}", hooks.get(f.name))
+            if hook is not None:
+                fields[f.name] = hook
+            elif f.name == "attitude_reference":
+                fields[f.name] = _setpoint_attitude
+            elif f.default is dataclasses.MISSING:
+                raise TypeError(f"controller {fields.get('name')!r}: no hook '_{f.name}'")
+        return cls(**fields)
 
     def reads_accel(self, gains) -> bool:
         """Whether ``position`` reads the accelerometer with these parameters."""

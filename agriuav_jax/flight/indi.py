@@ -249,20 +249,11 @@ def _from_dict(data: dict, where: str) -> IndiGains:
     return IndiGains(**values)
 
 
-INDI = Controller(
+INDI = Controller.from_hooks(
+    globals(),
     name="indi",
     params_type=IndiGains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
-    attitude_reference=lambda sp: sp.attitude,
     mass_belief=lambda gains, uav, state: jnp.asarray(uav.m_hat),
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
-    from_dict=_from_dict,
-    seed=_seed,
     lead_shape=lambda gains: tuple(jnp.shape(gains.k_pos)[:-1]),
     needs_accel=True,
     doc="incremental nonlinear dynamic inversion (Smeur, Chu and de Croon 2016, 2018)",

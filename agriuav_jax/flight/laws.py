@@ -30,6 +30,11 @@ from ..dynamics import euler_rates
 from ..params import UAVParams
 
 __all__ = [
+    "Setpoint",
+    "hover_setpoint",
+    "integrate_position",
+    "integrate_attitude",
+    "weight_integral",
     "Gains",
     "ControllerConfig",
     "ControllerState",
@@ -239,3 +244,43 @@ def attitude_control(
     torque = jnp.sum(h[:, None] * per_rule, axis=0)  # eq. 31: sum_i h_i K_i X_E
     out_of_box = jnp.any((euler_rate < cfg.premise_min) | (euler_rate > cfg.premise_max), axis=0)
     return torque, err, out_of_box
+
+
+# The paper's loops as a controller's stages (shared by every controller that builds on
+# the paper's position loop or its integrators: paper, paper-adaptive, lqr, se3).
+
+
+class Setpoint(NamedTuple):
+    """What the position loop hands the attitude loop (held between its updates)."""
+
+    thrust: Array  # shape=(*batch), U1 [N]
+    attitude: Array  # shape=(3, *batch), Θ_ref = (φ_ref, θ_ref, ψ_ref = 0) [rad]
+
+
+def integrate_position(cfg, integral, err, dt):
+    """``∫e`` advanced by ``err`` (3, *batch) [m] over ``dt`` [s], clamped (anti-windup)."""
+    lim = cfg.pos_integral_limit
+    return jnp.clip(integral + err * dt, -lim, lim)
+
+
+def integrate_attitude(cfg, integral, err, dt):
+    """The attitude integrals ``q`` advanced by ``err`` (3, *batch) [rad] over ``dt``, clamped."""
+    lim = cfg.att_integral_limit
+    return jnp.clip(integral + err * dt, -lim, lim)
+
+
+def weight_integral(K_pid, uav: UAVParams, mass, believed):
+    """The position integral (3,) [m s] whose PID term asks for the vertical acceleration
+    ``g (mass / believed − 1)``: a hover with ``mass`` [kg] when the loop believes
+    ``believed`` [kg] (least squares, so a singular integral block still gives a guess)."""
+    a_z = uav.g * (mass / believed - 1.0)
+    K_i = jnp.asarray(K_pid)[:, 6:9]
+    return jnp.linalg.lstsq(K_i, jnp.stack([0.0 * a_z, 0.0 * a_z, a_z]))[0]
+
+
+def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
+    """The hover setpoint with ``mass`` [kg]: thrust ``m g``, level."""
+    return Setpoint(
+        thrust=jnp.full(batch_shape, mass * uav.g, dtype),
+        attitude=jnp.zeros((3,) + tuple(batch_shape), dtype),
+    )

@@ -41,8 +41,7 @@ from ..params import UAVParams
 from . import belief
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
-from .laws import _wrap_angle
-from .pdc_pid import integrate_position
+from .laws import _wrap_angle, integrate_position
 
 __all__ = ["LQRGains", "LQRState", "LQRSetpoint", "LQR", "dlqr", "design_model", "lqr_gain"]
 
@@ -297,22 +296,11 @@ def _from_dict(data: dict, where: str) -> LQRGains:
     return LQRGains(**values, estimator=belief.estimator_field(data, where))
 
 
-LQR = Controller(
+LQR = Controller.from_hooks(
+    globals(),
     name="lqr",
     params_type=LQRGains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
-    attitude_reference=lambda sp: sp.attitude,
-    mass_belief=_mass_belief,
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
-    from_dict=_from_dict,
-    seed=_seed,
     lead_shape=lambda gains: tuple(jnp.shape(gains.q_pos)[:-1]),
-    prepare=_prepare,
     needs_accel=lambda gains: gains.estimator is not None,
     doc="discrete LQR with integral action on the hover linearisation (python-control dlqr)",
 )

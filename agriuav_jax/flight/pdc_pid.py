@@ -9,8 +9,6 @@ every release before the interface, bitwise under ``ideal`` (``tests/test_flight
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -18,57 +16,24 @@ from jax import Array
 from ..params import UAVParams
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
-from .laws import ControllerState, Gains, attitude_control, position_control
+from .laws import (
+    ControllerState,
+    Gains,
+    Setpoint,
+    attitude_control,
+    hover_setpoint,  # noqa: F401  (the controller's hook, registered below)
+    integrate_attitude,
+    integrate_position,
+    position_control,
+    weight_integral,
+)
 
-__all__ = [
-    "Setpoint",
-    "PAPER",
-    "hover_setpoint",
-    "integrate_position",
-    "integrate_attitude",
-    "weight_integral",
-]
-
-
-class Setpoint(NamedTuple):
-    """What the position loop hands the attitude loop (held between its updates)."""
-
-    thrust: Array  # shape=(*batch), U1 [N]
-    attitude: Array  # shape=(3, *batch), Θ_ref = (φ_ref, θ_ref, ψ_ref = 0) [rad]
-
-
-def integrate_position(cfg, integral, err, dt):
-    """``∫e`` advanced by ``err`` (3, *batch) [m] over ``dt`` [s], clamped (anti-windup)."""
-    lim = cfg.pos_integral_limit
-    return jnp.clip(integral + err * dt, -lim, lim)
-
-
-def integrate_attitude(cfg, integral, err, dt):
-    """The attitude integrals ``q`` advanced by ``err`` (3, *batch) [rad] over ``dt``, clamped."""
-    lim = cfg.att_integral_limit
-    return jnp.clip(integral + err * dt, -lim, lim)
-
-
-def weight_integral(K_pid, uav: UAVParams, mass, believed):
-    """The position integral (3,) [m s] whose PID term asks for the vertical acceleration
-    ``g (mass / believed − 1)``: a hover with ``mass`` [kg] when the loop believes
-    ``believed`` [kg] (least squares, so a singular integral block still gives a guess)."""
-    a_z = uav.g * (mass / believed - 1.0)
-    K_i = jnp.asarray(K_pid)[:, 6:9]
-    return jnp.linalg.lstsq(K_i, jnp.stack([0.0 * a_z, 0.0 * a_z, a_z]))[0]
+__all__ = ["PAPER"]
 
 
 def _init(gains: Gains, uav: UAVParams, batch_shape, dtype) -> ControllerState:
     z = jnp.zeros((3,) + tuple(batch_shape), dtype)
     return ControllerState(z, z)
-
-
-def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> Setpoint:
-    """The hover setpoint with ``mass`` [kg]: thrust ``m g``, level."""
-    return Setpoint(
-        thrust=jnp.full(batch_shape, mass * uav.g, dtype),
-        attitude=jnp.zeros((3,) + tuple(batch_shape), dtype),
-    )
 
 
 def _position(gains: Gains, uav, cfg, state: ControllerState, inp, ref, dt):
@@ -114,19 +79,10 @@ def _from_dict(data: dict, where: str) -> Gains:
     )
 
 
-PAPER = Controller(
+PAPER = Controller.from_hooks(
+    globals(),
     name="paper",
     params_type=Gains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
-    attitude_reference=lambda sp: sp.attitude,
-    mass_belief=_mass_belief,
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
-    from_dict=_from_dict,
     seed=lambda lmi, uav=UAVParams(): Gains(K_pid=lmi.K_pid, K_ts=lmi.K_ts),  # lmi: uav's
     lead_shape=lambda gains: tuple(jnp.shape(gains.K_pid)[:-2]),
     doc="the paper's PID position loop with the nominal mass over the T-S fuzzy PDC (SPEC §6)",

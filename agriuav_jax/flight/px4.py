@@ -525,18 +525,11 @@ def from_values(data: dict, where: str) -> Px4Gains:
     return Px4Gains(**values, estimator=est)
 
 
-PX4_CASCADE = Controller(
+PX4_CASCADE = Controller.from_hooks(
+    globals(),
     name="px4",
     params_type=Px4Gains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
     attitude_reference=lambda sp: sp.euler,
-    mass_belief=_mass_belief,
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
     from_dict=from_values,
     seed=lambda lmi, uav=UAVParams(): Px4Gains(),  # any airframe's (their docstrings)
     lead_shape=lambda gains: tuple(jnp.shape(gains.MPC_XY_P)),

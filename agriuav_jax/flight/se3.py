@@ -42,7 +42,7 @@ from . import belief
 from ._fields import array_field, check_keys, check_shape
 from ._vectors import against, cross, normalize
 from .base import Controller
-from .pdc_pid import integrate_position
+from .laws import integrate_position
 
 __all__ = ["SE3Gains", "SE3State", "SE3Setpoint", "SE3", "attitude_error", "desired_attitude"]
 
@@ -205,19 +205,11 @@ def _from_dict(data: dict, where: str) -> SE3Gains:
     return SE3Gains(**values, estimator=belief.estimator_field(data, where))
 
 
-SE3 = Controller(
+SE3 = Controller.from_hooks(
+    globals(),
     name="se3",
     params_type=SE3Gains,
-    init=_init,
-    hover_setpoint=hover_setpoint,
-    position=_position,
-    attitude=_attitude,
     attitude_reference=lambda sp: euler_from_matrix(sp.R_des),
-    mass_belief=_mass_belief,
-    trim_guess=_trim_guess,
-    check=_check,
-    to_dict=_to_dict,
-    from_dict=_from_dict,
     seed=lambda lmi, uav=UAVParams(): SE3Gains(),  # any airframe's (their docstrings)
     lead_shape=lambda gains: tuple(jnp.shape(gains.kp_pos)[:-1]),
     needs_accel=lambda gains: gains.estimator is not None,

@@ -23,9 +23,9 @@ import math
 import jax
 import numpy as np
 
+from ..families import FamilyConfig
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..montecarlo import FamilyConfig
 from ..params import UAVParams
 from ..simulate import SimConfig
 

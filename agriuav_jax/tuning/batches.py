@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..montecarlo import FamilyConfig, sample_profiles
+from ..families import FamilyConfig, sample_profiles
 
 __all__ = ["History"]
 

@@ -83,7 +83,7 @@ class Constraints:
         ``params``; an empty ``mass_range`` in the recipe takes ``mass_range`` (the
         vehicle's [airframe, maximum take-off mass]; default the Monte-Carlo families'
         declared range, the paper's [m̂, 3] kg)."""
-        from ..montecarlo import FamilyConfig
+        from ..families import FamilyConfig
 
         rc = recipe["constraints"]
         return cls(

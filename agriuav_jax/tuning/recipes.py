@@ -7,9 +7,9 @@ import json
 
 import numpy as np
 
+from ..families import FamilyConfig, sample_profiles
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..montecarlo import FamilyConfig, sample_profiles
 from ..params import UAVParams
 from ..simulate import SimConfig
 from .batches import _block_len

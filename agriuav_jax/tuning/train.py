@@ -14,9 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..families import FamilyConfig
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..montecarlo import FamilyConfig
 from ..params import UAVParams
 from ..simulate import SimConfig
 from .adversary import Adversary

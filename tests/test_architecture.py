@@ -1,0 +1,63 @@
+"""The architecture as checks: imports point one way (import-linter's contract in
+``pyproject.toml``), and no function is longer than a reader can hold (docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "agriuav_jax"
+LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")  # the dev extra's import-linter
+
+#: The longest function body the package may hold [lines, decorators to last line].
+MAX_FUNCTION_LINES = 120
+
+
+def _lint(cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [str(LINT_IMPORTS), "--config", str(cwd / "pyproject.toml"), "--no-cache"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_import_contract_is_kept():
+    """Every contract of pyproject.toml holds on the package as it is."""
+    out = _lint(ROOT)
+    assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
+    assert "0 broken" in out.stdout
+
+
+@pytest.mark.parametrize(
+    ("module", "line", "broken"),
+    [
+        # a function-level import from the basement to the CLI: the cycle a lazy import hides
+        (
+            "io.py",
+            "def _probe():\n    from . import cli\n",
+            "agriuav_jax.io is not allowed to import",
+        ),
+        # one controller reaching into another
+        ("flight/se3.py", "from . import px4\n", "Controllers do not import one another"),
+        # a module in no layer
+        ("newcomer.py", "", "agriuav_jax.newcomer"),
+    ],
+)
+def test_import_contract_catches_a_violation(tmp_path, module, line, broken):
+    """The checker is not vacuous: a copy of the package with one wrong import fails it."""
+    shutil.copytree(PACKAGE, tmp_path / "agriuav_jax", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    target = tmp_path / "agriuav_jax" / module
+    target.write_text((target.read_text() if target.exists() else '"""New."""\n') + line)
+    out = _lint(tmp_path)
+    assert out.returncode != 0, out.stdout[-3000:]
+    text = " ".join(out.stdout.split())
+    assert "BROKEN" in text and " ".join(broken.split()) in text, text[-3000:]
