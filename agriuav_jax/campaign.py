@@ -31,6 +31,7 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -284,8 +285,6 @@ def run_campaign(
     **Raises:** ``ValueError`` for a bad output directory or a mismatched resume (every
     process raises it, so none is left waiting).
     """
-    from . import plots
-
     out = Path(out)
     mesh = mc.make_mesh() if mesh is None else mesh
     n = campaign.n
@@ -326,44 +325,8 @@ def run_campaign(
     wall = time.perf_counter() - start
     if not writer:
         return None, None
-
-    # the records once over (the header's columns, each rollout's family), the statistics
-    # one metric column at a time, profiles.csv a chunk at a time: memory does not grow
-    # with N beyond a few (N,) columns
-    param_names: list[str] = []
-    families: list[str] = []
-    codes = np.empty(n, np.int8)
-    for lo, hi, recs in _records(source, n, chunk):
-        for r in recs:
-            param_names += [k for k in r if k != "family" and k not in param_names]
-            if r["family"] not in families:
-                families.append(r["family"])
-        codes[lo:hi] = [families.index(r["family"]) for r in recs]
-    order = sorted(families)
-    codes = np.array([order.index(f) for f in families], np.int8)[codes]
-    where = _flat_columns(out)
-    family_config = getattr(profiles, "config", mc.FamilyConfig())
-    summary = {**campaign.to_dict(), "mass_range_kg": list(family_config.mass_range)}
-    del summary["chunk"], summary["block"], summary["gains"]  # they do not change results
-    if summary["vehicle"] is None:  # the paper's airframe: summary.json as before vehicles
-        del summary["vehicle"]
-    summary.update(
-        mc.summarize_columns(lambda k: _column(out, n_chunks, where[k]), list(where), codes, order)
-    )
-    del codes
-    header = ["index", "family", *param_names, *where]
-
-    def rows():
-        for c, (lo, _, recs) in enumerate(_records(source, n, chunk)):
-            cols = mc.flat_metrics(_chunk_metrics(out, c))
-            for i, r in enumerate(recs):
-                yield [
-                    lo + i,
-                    r["family"],
-                    *(r.get(name) for name in param_names),
-                    *(v[i] for v in cols.values()),
-                ]
-
+    ctx = _Finished(out, campaign, source, n_chunks, chunk, config)
+    summary, header, rows, where, order = _summary(ctx, getattr(profiles, "config", None))
     rmse_xyz = _column(out, n_chunks, where["rmse_xyz"])
     diverged = _column(out, n_chunks, where["diverged"])
     none = Metrics(**dict.fromkeys(Metrics._fields))
@@ -384,7 +347,7 @@ def run_campaign(
     rate = ran / wall if wall > 0 else float("nan")
 
     write_json(out / "summary.json", summary)
-    write_csv(out / "profiles.csv", header, rows())
+    write_csv(out / "profiles.csv", header, rows)
     write_npz(out / "z_error_percentiles.npz", t=t, percentiles=np.array(PERCENTILES), z_error=q)
     run = {
         "campaign": campaign.to_dict(),
@@ -401,28 +364,101 @@ def run_campaign(
         "worst_indices": [int(i) for i in worst],
     }
     write_json(out / "run.json", run)
+    _plots(ctx, where, t, q, worst, worst_sol, rmse_xyz, diverged)
+    del rmse_xyz, diverged
+    _drop_chunks(out, n_chunks)
+    return summary, run
+
+
+class _Finished(NamedTuple):
+    """A campaign whose chunks are all on disk: what its results are made from."""
+
+    out: Path
+    campaign: Campaign
+    source: object  # the profile source (SampledProfiles or HeldProfiles)
+    n_chunks: int
+    chunk: int
+    config: SimConfig
+
+
+def _summary(ctx: _Finished, family_config):
+    """``summary.json``'s content (the statistics one metric column at a time), and
+    ``profiles.csv``'s header and rows (a generator, a chunk at a time), the metric
+    columns' places in the chunk files and the families in order: memory does not grow
+    with N beyond a few (N,) columns."""
+    out, campaign, source, n_chunks, chunk = (
+        ctx.out,
+        ctx.campaign,
+        ctx.source,
+        ctx.n_chunks,
+        ctx.chunk,
+    )
+    n = campaign.n
+    # the records once over (the header's columns, each rollout's family)
+    param_names: list[str] = []
+    families: list[str] = []
+    codes = np.empty(n, np.int8)
+    for lo, hi, recs in _records(source, n, chunk):
+        for r in recs:
+            param_names += [k for k in r if k != "family" and k not in param_names]
+            if r["family"] not in families:
+                families.append(r["family"])
+        codes[lo:hi] = [families.index(r["family"]) for r in recs]
+    order = sorted(families)
+    codes = np.array([order.index(f) for f in families], np.int8)[codes]
+    where = _flat_columns(out)
+    family_config = family_config or mc.FamilyConfig()
+    summary = {**campaign.to_dict(), "mass_range_kg": list(family_config.mass_range)}
+    del summary["chunk"], summary["block"], summary["gains"]  # they do not change results
+    if summary["vehicle"] is None:  # the paper's airframe: summary.json as before vehicles
+        del summary["vehicle"]
+    summary.update(
+        mc.summarize_columns(lambda k: _column(out, n_chunks, where[k]), list(where), codes, order)
+    )
+    header = ["index", "family", *param_names, *where]
+
+    def rows():
+        for c, (lo, _, recs) in enumerate(_records(source, n, chunk)):
+            cols = mc.flat_metrics(_chunk_metrics(out, c))
+            for i, r in enumerate(recs):
+                yield [
+                    lo + i,
+                    r["family"],
+                    *(r.get(name) for name in param_names),
+                    *(v[i] for v in cols.values()),
+                ]
+
+    return summary, header, rows(), where, order
+
+
+def _plots(ctx: _Finished, where, t, q, worst, worst_sol, rmse_xyz, diverged) -> None:
+    """The campaign's figures: RMSE histograms, the z-error fan chart, the worst cases."""
+    from . import plots
+
+    out = ctx.out
     plots.save_figure(
         plots.histograms(
-            {"z-RMSE [m]": _column(out, n_chunks, where["rmse_z"]), "xyz-RMSE [m]": rmse_xyz}
+            {"z-RMSE [m]": _column(out, ctx.n_chunks, where["rmse_z"]), "xyz-RMSE [m]": rmse_xyz}
         ),
         out / "rmse_histograms.png",
     )
     plots.save_figure(plots.fan_chart_percentiles(t, q, PERCENTILES), out / "z_error_fan.png")
     labels = [
-        f"#{i} {source.take(int(i), int(i) + 1)[1][0]['family']}"
+        f"#{i} {ctx.source.take(int(i), int(i) + 1)[1][0]['family']}"
         + (" (diverged)" if diverged[i] else f" xyz-RMSE {rmse_xyz[i]:.3f} m")
         for i in worst
     ]
-    del rmse_xyz, diverged
     plots.save_figure(plots.worst_cases(worst_sol, labels), out / "worst_cases.png")
-    # every result is in place: drop the chunk files, the manifest last
+
+
+def _drop_chunks(out: Path, n_chunks: int) -> None:
+    """Every result is in place: drop the chunk files, the manifest last."""
     store = _chunks_dir(out)
     for k in range(n_chunks):
         for name in (f"{k:06d}.z.npy", f"{k:06d}.npz"):
             (store / name).unlink(missing_ok=True)
     (store / _MANIFEST).unlink(missing_ok=True)
     shutil.rmtree(store, ignore_errors=True)  # and what a killed write left behind
-    return summary, run
 
 
 def _share(done: list[int], error: str, n_chunks: int) -> list[int]:

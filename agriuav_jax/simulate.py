@@ -22,19 +22,15 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .dynamics import allocate, euler, mixer_inverse, rk4, state_layout
-from .field import sensors
-from .field.actuators import with_motor_lag
-from .field.conditions import IDEAL, Conditions, schedule, with_mean_wind
+from . import pipeline
+from .dynamics import euler, rk4, state_layout
+from .field.conditions import IDEAL, Conditions, Schedule, schedule, with_mean_wind
 from .field.noise import rollout_keys
-from .field.wind import init_wind_state, wind_filter, wind_step
-from .flight import AttitudeInput, PositionInput, controller_of
-from .flight import state_estimator as estimator
-from .flight.laws import ControllerConfig, Gains, _wrap_angle
+from .flight import controller_of
+from .flight.laws import ControllerConfig, Gains
 from .mass import MassProfile, evaluate_kfirst
-from .metrics import Accumulator, Metrics, MetricsConfig, accumulate, finalize, init_accumulator
+from .metrics import Accumulator, Metrics, MetricsConfig, finalize, init_accumulator
 from .params import UAVParams
-from .payload import n_states, with_moving_mass
 
 __all__ = [
     "SimConfig",
@@ -141,22 +137,23 @@ class Solution(NamedTuple):
 
 
 class _Field(NamedTuple):
-    """Carry of the field stages (absent parts are ``None``; nothing at all under ideal)."""
+    """The carry of the stages besides the plant and the controller (absent parts are
+    ``None``: all of them under the paper's ideal conditions)."""
 
-    hold: tuple  # (the controller's setpoint pytree, saturated (*batch) bool), held (ZOH)
+    hold: tuple | None  # (setpoint pytree, saturated (*batch) bool) held between updates
     wind: Array | None  # shape=(5, *batch), Dryden filter states
-    sens: sensors.SensorState | None
-    est: estimator.KalmanState | None
+    sens: object  # field.sensors.SensorState or None
+    est: object  # flight.state_estimator.KalmanState or None
     rotor: Array | None  # shape=(4, *batch), rotor speeds under motor lag [rad/s]
 
 
 class _Carry(NamedTuple):
     k: Array  # shape=(), dtype=int32, step index
-    state: Array  # shape=(12, *batch)
+    state: Array  # shape=(n, *batch), the rigid state in the layout's coordinates
     ctrl: object  # the controller's state pytree (flight.Controller.init), batch last
-    speeds: Array  # shape=(4, *batch), held rotor speeds [rad/s]
+    speeds: Array  # shape=(4, *batch), held rotor speed commands [rad/s]
     acc: Accumulator
-    field: _Field | None
+    field: _Field
     payload: Array | None = None  # shape=(4K, *batch), K moving payload parts (None: rigid)
 
 
@@ -195,250 +192,102 @@ def make_stepper(
     :func:`agriuav_jax.flight.controller_of`) shared or with trailing batch axes, ``keys``
     (*batch) PRNG keys (for noise and turbulence).
 
-    One step is the pipeline environment (wind) → sense → flight software (estimate →
-    position loop → attitude loop → mixer) → actuate → integrate → record; under ideal
-    conditions the field stages are absent (static) and both loops run on the true state.
-    The controller is a :class:`~agriuav_jax.flight.Controller`, called through its
-    interface at the loops' rates: the stepper never branches on which one runs.
-    ``wrench_map(u, k)`` (default none) maps the controller's wanted wrench (4, *batch) at
-    step ``k`` (int32 scalar) to the one the mixer receives: the point where
-    :mod:`agriuav_jax.analysis.linearize` breaks the loop (and injects a step-indexed wrench).
+    One step is the pipeline of :mod:`agriuav_jax.pipeline`: environment → sense →
+    estimate → control → allocate (the flight software at its loop rates) → actuate →
+    integrate → record. An effect that is off is its stage's identity, so the paper's
+    ideal plant is the same pipeline as the field plant. The controller is a
+    :class:`~agriuav_jax.flight.Controller`, called through its interface: the stepper
+    never branches on which one runs. ``wrench_map(u, k)`` (default none) maps the
+    controller's wanted wrench (4, *batch) at step ``k`` (int32 scalar) to the one the mixer
+    receives: the point where :mod:`agriuav_jax.analysis.linearize` breaks the loop (and
+    injects a step-indexed wrench).
     """
-    dtype = x0.dtype
-    batch_shape = x0.shape[1:]
+    dtype, batch_shape, dt = x0.dtype, x0.shape[1:], config.dt
     col = (1,) * len(batch_shape)  # reference vectors broadcast against (3, *batch)
-    dt = config.dt
-    ccfg, mcfg = config.controller, config.metrics
     fsw = controller_of(gains)
-    mix_inv = mixer_inverse(params)
-    inv_hover2 = 4.0 * params.b / (params.m_hat * params.g)  # 1 / w_hover²
-    integrate = INTEGRATORS[config.integrator]
     layout = state_layout(config.attitude)
-    to_internal, to_public = layout.to_internal, layout.to_public
-    deriv, project, attitude_of = layout.deriv, layout.project, layout.attitude
-    # a payload part that moves (payload/: a tank's slosh, a slung load) joins the state
-    part = params.payload
-    n_rigid = layout.n
-    if part is None:
-        dynamics = functools.partial(deriv, params)  # (x, w, mass, wind) -> dx
-    else:  # x: the rigid state and the part's (4)
-        dynamics = with_moving_mass(params, part, deriv, layout.frame, n_rigid, layout.rates)
+    sched = _loop_schedule(cond, config)
+    if keys is None:
+        keys = jax.random.key(0) if not batch_shape else rollout_keys(0, range(batch_shape[0]))
+    # what the controller computes once from its parameters (an LQR's gain matrix)
+    gains = fsw.prepare(gains, params, dt * sched.attitude)
+    needs_accel = fsw.reads_accel(gains)
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
 
-    field = not cond.ideal
-    sched = schedule(cond, dt)
-    if field and config.control_every != 1:
-        raise ValueError(
-            "SimConfig.control_every must be 1 with field conditions: set the loop rates "
-            "in the conditions' [rates] instead"
-        )
-    if keys is None:
-        keys = jax.random.key(0) if not batch_shape else rollout_keys(0, range(batch_shape[0]))
-    turbulent = cond.wind.on and cond.wind.turbulence != "none"
-    filt = None
-    if turbulent:
-        filt = jax.tree.map(lambda x: jnp.asarray(x, dtype), wind_filter(cond.wind, dt))
-    kalman = cond.estimator.kind == "kalman"
-    needs_accel = fsw.reads_accel(gains)
-    accelerometer = kalman or needs_accel
-    dt_pos, dt_att = dt * sched.position, dt * sched.attitude
-    dt_ctrl = dt * config.control_every
-    # what the controller computes once from its parameters (an LQR's gain matrix)
-    gains = fsw.prepare(gains, params, dt_att if field else dt_ctrl)
-    to_mixer = (lambda u, k: u) if wrench_map is None else wrench_map
+    environment = pipeline.make_environment(cond, dt, dtype)
+    observe = pipeline.make_observer(params, layout, needs_accel)
+    sense = pipeline.make_sensors(
+        cond, sched, dt, keys, needs_accel or cond.estimator.kind == "kalman"
+    )
+    estimate = pipeline.make_estimator(cond, sched, dt)
+    allocate = pipeline.make_allocation(params, wrench_map)
+    flight = pipeline.make_flight_software(
+        fsw, gains, params, config.controller, sched, dt, sense, estimate, allocate
+    )
+    actuators = pipeline.make_actuators(cond)
+    plant = pipeline.make_plant(params, layout, INTEGRATORS[config.integrator], dt)
+    record = pipeline.make_recorder(fsw, params, config.controller, config.metrics, ref_at, dt)
 
     def applied_speeds(c: _Carry) -> Array:
-        return c.field.rotor if cond.motor.lag else c.speeds
-
-    def exact_accel(c: _Carry, mass, wind):
-        """The true acceleration (3, *batch) [m/s²] at the step's start (an ideal
-        accelerometer), only for a controller that reads one."""
-        if not needs_accel:
-            return None
-        return deriv(params, c.state, applied_speeds(c), mass, wind)[3:6]
-
-    def control_ideal(c: _Carry, ref, pos, vel, ang, ang_rate, rates, accel):
-        """The flight software on the true state at every step (or every control_every)."""
-        ctrl, sp = fsw.position(
-            gains, params, ccfg, c.ctrl, PositionInput(pos, vel, accel), ref, dt_ctrl
-        )
-        ctrl, wrench = fsw.attitude(
-            gains, params, ccfg, ctrl, sp, AttitudeInput(ang, rates, ang_rate), dt_ctrl
-        )
-        speeds, saturated = allocate(params, to_mixer(wrench, c.k), mix_inv)
-        if config.control_every > 1:
-            run = (c.k % config.control_every) == 0
-            speeds = jnp.where(run, speeds, c.speeds)
-            ctrl = jax.tree.map(lambda new, old: jnp.where(run, new, old), ctrl, c.ctrl)
-            saturated = saturated & run
-        return speeds, saturated, sp, ctrl, c.field
-
-    def position_update(c: _Carry, f: _Field, ctrl, ref, pos, vel, accel):
-        """sense (GNSS, accelerometer) → estimate → position loop, at a position update."""
-        sens, est = f.sens, f.est
-        p_est, v_est = pos, vel
-        if cond.sensing:
-            fix, sens = sensors.gnss_fix(cond, sched, sens, pos, vel, keys, c.k)
-            p_est, v_est = fix[0:3], fix[3:6]
-            if accelerometer:
-                acc_m, sens = sensors.accelerometer(cond, sched, sens, vel, keys, c.k, dt)
-                accel = acc_m if needs_accel else None
-            if kalman:
-                est = estimator.kalman_update(cond, sched, est, acc_m, sens.pending, c.k, dt)
-                p_est, v_est = est.x[0], est.x[1]
-        ctrl, sp = fsw.position(
-            gains, params, ccfg, ctrl, PositionInput(p_est, v_est, accel), ref, dt_pos
-        )
-        return ctrl, f._replace(hold=(sp, f.hold[1]), sens=sens, est=est)
-
-    def attitude_update(c: _Carry, ref, pos, vel, ang, ang_rate, rates, accel):
-        """(position update when due) → IMU → attitude loop → mixer, at an attitude update."""
-        f, ctrl = c.field, c.ctrl
-        if sched.position == sched.attitude:
-            ctrl, f = position_update(c, f, ctrl, ref, pos, vel, accel)
-        else:
-            ctrl, f = jax.lax.cond(
-                c.k % sched.position == 0,
-                lambda a: position_update(c, a[1], a[0], ref, pos, vel, accel),
-                lambda a: a,
-                (ctrl, f),
-            )
-        sp = f.hold[0]
-        ang_m, rates_m, ang_rate_m = sensors.imu(cond, ang, rates, ang_rate, keys, c.k)
-        ctrl, wrench = fsw.attitude(
-            gains, params, ccfg, ctrl, sp, AttitudeInput(ang_m, rates_m, ang_rate_m), dt_att
-        )
-        speeds, saturated = allocate(params, to_mixer(wrench, c.k), mix_inv)
-        return speeds, ctrl, f._replace(hold=(sp, saturated))
-
-    def control_field(c: _Carry, *truth):
-        """The multi-rate flight software on what the sensors and the estimator give (ZOH)."""
-        if sched.attitude == 1:
-            speeds, ctrl, f = attitude_update(c, *truth)
-        else:
-            speeds, ctrl, f = jax.lax.cond(
-                c.k % sched.attitude == 0,
-                lambda: attitude_update(c, *truth),
-                lambda: (c.speeds, c.ctrl, c.field),
-            )
-        return speeds, f.hold[1], f.hold[0], ctrl, f
+        return actuators.applied(c.field.rotor, c.speeds)
 
     def step(c: _Carry, _) -> tuple[_Carry, None]:
         t = c.k.astype(dtype) * dt
         mass = evaluate_kfirst(times, masses, t)  # ZOH over the step (SPEC §2)
-        ref = ref_at(t)
-        pos, vel = c.state[0:3], c.state[3:6]
-        ang, ang_rate, tilt_cos, rates = attitude_of(c.state)
-
-        # environment: the air's velocity over the step (wind.py)
-        wind = None
-        f = c.field
-        if cond.wind.on:
-            wind, wind_state = wind_step(cond, filt, f.wind, keys, c.k, t)
-            f = f._replace(wind=wind_state)
-            c = c._replace(field=f)
-        # sense → flight software (sensors.py, estimator.py, flight/; SPEC §6)
-        truth = (ref, pos, vel, ang, ang_rate, rates, exact_accel(c, mass, wind))
-        control = control_field if field else control_ideal
-        speeds, saturated, sp, ctrl, f = control(c, *truth)
-
-        # record (metrics.py, SPEC §7): the true attitude against the one asked for
-        ang_ref = fsw.attitude_reference(sp)
-        ang_err = (ang - ang_ref).at[2].set(_wrap_angle(ang[2] - ang_ref[2]))
-        out_of_box = jnp.any((ang_rate < ccfg.premise_min) | (ang_rate > ccfg.premise_max), axis=0)
-        if not field and config.control_every > 1:
-            out_of_box = out_of_box & ((c.k % config.control_every) == 0)
-        err = pos - ref[0]
-        w2_rel = speeds * speeds * inv_hover2 - 1.0
-        excess = premise_excess(ccfg, ang_rate)
-        acc = accumulate(
-            c.acc,
-            mcfg,
-            t,
-            err,
-            ang,
-            ang_err,
-            saturated,
-            out_of_box,
-            effort=jnp.sum(w2_rel * w2_rel, axis=0),
-            premise_excess=jnp.sum(excess * excess, axis=0),
+        wind, wind_state = environment.step(c.field.wind, keys, c.k, t)
+        f = c.field._replace(wind=wind_state)
+        truth = observe(c.state, ref_at(t), applied_speeds(c), mass, wind)
+        speeds, saturated, sp, ctrl, f = flight.step(c.ctrl, c.speeds, f, truth, c.k)
+        acc = record.accumulate(c.acc, t, truth, sp, speeds, saturated)
+        x = plant.join(c.state, c.payload)
+        ode, z, unpack = actuators.ode(
+            lambda x, w: plant.derivative(x, w, mass, wind), speeds, x, f.rotor
         )
-
-        # actuate → integrate (actuators.py, dynamics.py, SPEC §2): one step with held
-        # commands, mass and wind
-        def plant(x, w):
-            return dynamics(x, w, mass, wind)
-
-        x_int = c.state if part is None else jnp.concatenate([c.state, c.payload])
-        n = x_int.shape[0]
-        if cond.motor.lag:
-            z = integrate(with_motor_lag(cond, plant, speeds, n), dt)(
-                jnp.concatenate([x_int, f.rotor])
-            )
-            z, rotor = z[:n], z[n:]
-        else:
-            z = integrate(lambda x: plant(x, speeds), dt)(x_int)
-        new = project(z[:n_rigid])
-        payload = None if part is None else z[n_rigid:n]
-        # Divergence (SPEC §7), judged on the new state's position and finiteness and on the
-        # tilt at the step's start (its cosine is at hand): one step late at worst.
-        err_new = new[0:3] - ref_at(t + dt)[0]
-        bad = (
-            ~jnp.all(jnp.isfinite(new), axis=0)
-            | (jnp.max(jnp.abs(err_new), axis=0) > mcfg.max_position_error)
-            | (tilt_cos < math.cos(mcfg.max_tilt))
+        x, rotor = unpack(plant.advance(ode, z))
+        new, payload = plant.split(x)
+        old = (c.state, f.rotor, c.payload)
+        acc, (new, rotor, payload) = record.judge(
+            acc, t, truth.tilt_cos, old, (new, rotor, payload)
         )
-        newly = bad & ~acc.diverged
-        acc = acc._replace(
-            diverged=acc.diverged | bad,
-            diverge_time=jnp.where(newly, t + dt, acc.diverge_time),
-        )
-        # Freeze a diverged rollout so that nothing downstream turns into NaN (SPEC §7).
-        new = jnp.where(acc.diverged[None], c.state, new)
-        if cond.motor.lag:
-            f = f._replace(rotor=jnp.where(acc.diverged[None], f.rotor, rotor))
-        if part is not None:
-            payload = jnp.where(acc.diverged[None], c.payload, payload)
-        return _Carry(c.k + 1, new, ctrl, speeds, acc, f, payload), None
+        return _Carry(c.k + 1, new, ctrl, speeds, acc, f._replace(rotor=rotor), payload), None
 
     hover = jnp.sqrt(params.m_hat * params.g / (4.0 * params.b))
-    field0 = None
-    if field:
-        hover_speeds = jnp.full((4,) + batch_shape, hover, dtype)
-        field0 = _Field(
-            hold=(
-                fsw.hover_setpoint(gains, params, params.m_hat, batch_shape, dtype),
-                jnp.zeros(batch_shape, bool),
-            ),
-            wind=init_wind_state(filt, keys, dtype) if turbulent else None,
-            sens=sensors.init_sensors(x0[0:3], x0[3:6]) if cond.sensing else None,
-            est=estimator.init_kalman(cond, x0[0:3], x0[3:6]) if kalman else None,
-            rotor=hover_speeds if cond.motor.lag else None,
-        )
+    hover_speeds = jnp.full((4,) + batch_shape, hover, dtype)
     carry0 = _Carry(
         k=jnp.zeros((), jnp.int32),
-        state=to_internal(x0),
+        state=layout.to_internal(x0),
         ctrl=fsw.init(gains, params, batch_shape, dtype),
-        speeds=jnp.full((4,) + batch_shape, hover, dtype),
+        speeds=hover_speeds,
         acc=init_accumulator(dtype, config.T, batch_shape),
-        field=field0,
-        payload=None if part is None else jnp.zeros((n_states(part),) + batch_shape, dtype),
+        field=_Field(
+            wind=environment.init(keys),
+            rotor=actuators.init(hover_speeds),
+            **flight.init(x0, batch_shape, dtype),
+        ),
+        payload=plant.init_payload(batch_shape, dtype),
     )
 
     def mass_belief(c: _Carry) -> Array:
         belief = fsw.mass_belief(gains, params, c.ctrl)  # (*batch), or shared: a scalar
         return jnp.broadcast_to(jnp.asarray(belief, dtype), batch_shape)
 
-    return Stepper(carry0, step, to_public, applied_speeds, ref_at, mass_belief)
+    return Stepper(carry0, step, layout.to_public, applied_speeds, ref_at, mass_belief)
 
 
-def premise_excess(ccfg: ControllerConfig, ang_rate: Array) -> Array:
-    """How far each premise (3, *batch) [rad/s] is outside the fuzzy box (0 inside)."""
-    return jnp.maximum(ang_rate - ccfg.premise_max, 0.0) + jnp.maximum(
-        ccfg.premise_min - ang_rate, 0.0
-    )
+def _loop_schedule(cond: Conditions, config: SimConfig) -> Schedule:
+    """The loops' and sensors' step counts: the conditions' (:func:`schedule`), or under
+    ideal conditions both loops every ``config.control_every`` steps."""
+    if cond.ideal:
+        n = config.control_every
+        return Schedule(position=n, attitude=n, gnss=1, delay=0, release=0)
+    if config.control_every != 1:
+        raise ValueError(
+            "SimConfig.control_every must be 1 with field conditions: set the loop rates "
+            "in the conditions' [rates] instead"
+        )
+    return schedule(cond, config.dt)
 
 
 def _rollout(
@@ -615,20 +464,13 @@ def simulate(
     (``metrics.diverged``), never raised.
     **Raises:** ``ValueError`` for bad shapes or conditions whose rates do not fit ``dt``.
     """
-    dtype = jnp.result_type(float)
-    x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
-    if x0.shape != (12,):
-        raise ValueError(f"x0 must have shape (12,), got {x0.shape}")
-    check_gains_shape(gains, batched=False)
     if profile.times.ndim != 1:
         raise ValueError(
             f"simulate takes one mass profile; got times of shape {profile.times.shape}"
         )
-    schedule(conditions, config.dt)  # rates against dt, before tracing
+    gains, x0 = _checked_inputs(gains, reference, x0, conditions, config)
     key = jax.random.key(0) if key is None else key
-    return _simulate(
-        params, _as_gains(gains, dtype), profile, reference, x0, config, conditions, key
-    )
+    return _simulate(params, gains, profile, reference, x0, config, conditions, key)
 
 
 def simulate_batch(
@@ -650,22 +492,30 @@ def simulate_batch(
     (default ``rollout_keys(0, range(B))``). **Returns:** a :class:`Solution` with leading
     axis B.
     """
-    dtype = jnp.result_type(float)
     if profiles.times.ndim != 2:
         raise ValueError(
             f"profiles must be batched (B, K); got times of shape {profiles.times.shape}"
         )
     batch = profiles.times.shape[0]
-    x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
-    if x0.shape not in ((12,), (batch, 12)):
-        raise ValueError(f"x0 must have shape (12,) or ({batch}, 12), got {x0.shape}")
-    batch_gains = bool(controller_of(gains).lead_shape(gains))
-    check_gains_shape(gains, batched=batch_gains, batch=batch)
-    schedule(conditions, config.dt)
+    gains, x0 = _checked_inputs(gains, reference, x0, conditions, config, batch)
     keys = rollout_keys(0, range(batch)) if keys is None else keys
-    return _simulate_batch(
-        params, _as_gains(gains, dtype), profiles, reference, x0, config, conditions, keys
-    )
+    return _simulate_batch(params, gains, profiles, reference, x0, config, conditions, keys)
+
+
+def _checked_inputs(gains, reference, x0, conditions, config, batch: int | None = None):
+    """The gains' leaves as arrays of the default float and ``x0`` (default at rest at
+    ``p_ref(0)``), checked for one rollout (``batch`` None) or ``batch`` of them, and the
+    conditions' rates against ``dt``, before tracing. **Raises:** ``ValueError`` naming the
+    field."""
+    dtype = jnp.result_type(float)
+    x0 = initial_state(reference, dtype) if x0 is None else jnp.asarray(x0, dtype)
+    shapes = ((12,),) if batch is None else ((12,), (batch, 12))
+    if x0.shape not in shapes:
+        raise ValueError(f"x0 must have shape {' or '.join(map(str, shapes))}, got {x0.shape}")
+    batched = batch is not None and bool(controller_of(gains).lead_shape(gains))
+    check_gains_shape(gains, batched=batched, batch=batch)
+    schedule(conditions, config.dt)
+    return _as_gains(gains, dtype), x0
 
 
 def check_gains_shape(gains, *, batched: bool, batch: int | None = None) -> None:

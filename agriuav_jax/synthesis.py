@@ -137,6 +137,74 @@ def _sym(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + m.T)
 
 
+def _lmi_inputs(A, B, Q, R, eta, input_scale):
+    """The LMI's data as float arrays and the input scaling ``d`` (m,), checked.
+    **Raises:** ``ValueError`` naming the argument with a wrong shape or value."""
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    R = np.asarray(R, dtype=float)
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise ValueError(f"A must have shape (r, n, n), got {A.shape}")
+    r, n, _ = A.shape
+    if B.ndim != 2 or B.shape[0] != n:
+        raise ValueError(f"B must have shape ({n}, m), got {B.shape}")
+    m = B.shape[1]
+    if Q.shape != (n, n) or np.min(np.linalg.eigvalsh(_sym(Q))) < -1e-12:
+        raise ValueError(f"Q must be a ({n}, {n}) positive semidefinite matrix")
+    if R.shape != (m, m) or np.min(np.linalg.eigvalsh(_sym(R))) <= 0.0:
+        raise ValueError(f"R must be a ({m}, {m}) positive definite matrix")
+    if not (np.isfinite(eta) and eta >= 0.0):
+        raise ValueError(f"eta (decay rate) must be finite and >= 0 [1/s], got {eta!r}")
+    d = np.ones(m) if input_scale is None else np.asarray(input_scale, dtype=float)
+    if d.shape != (m,) or np.any(d <= 0.0):
+        raise ValueError(f"input_scale must be ({m},) positive, got {d}")
+    return A, B, Q, R, d
+
+
+def _certificate(A, B, R, K, x, y, q_half, eta, tol, status, solve_time, mu) -> Certificate:
+    """The certificate of the gains ``K`` (r, m, n) with the LMI's ``X = x``, ``Y = y``,
+    re-checked in the original coordinates: X ≻ 0, each vertex's decay rate above ``eta``
+    and its Lyapunov residual ≤ 0, the Schur complement ≥ 0 (to ``tol`` of the scale)."""
+    r = A.shape[0]
+    r_half_orig = _sqrtm_psd(_sym(R))
+    lam_x = float(np.min(np.linalg.eigvalsh(x)))
+    decay, resid, schur = [], [], []
+    for i in range(r):
+        acl = A[i] + B @ K[i]
+        decay.append(float(-np.max(np.linalg.eigvals(acl).real)))
+        resid.append(float(np.max(np.linalg.eigvalsh(_sym(acl @ x + x @ acl.T) + 2.0 * eta * x))))
+        rk = r_half_orig @ K[i]
+        schur.append(float(np.min(np.linalg.eigvalsh(y - _sym(rk @ x @ rk.T)))))
+    mu_re = float(np.trace(q_half @ x @ q_half) + np.trace(y))
+    scale = max(1.0, float(np.max(np.abs(x))), float(np.max(np.abs(y))))
+    failures = []
+    if not lam_x > 0.0:
+        failures.append(f"lambda_min(X) = {lam_x:.3g} is not > 0")
+    for i, (dr, res) in enumerate(zip(decay, resid, strict=True)):
+        if not dr > eta:
+            failures.append(f"vertex {i + 1}: decay rate {dr:.4g} is not > eta = {eta}")
+        if not res <= tol * scale:
+            failures.append(f"vertex {i + 1}: Lyapunov residual {res:.3g} is not <= 0")
+    if not min(schur) >= -tol * scale:
+        failures.append(f"Schur complement margin {min(schur):.3g} < 0")
+    if not np.all(np.isfinite(K)):
+        failures.append("non-finite gains")
+    return Certificate(
+        status=status,
+        solve_time_s=solve_time,
+        mu=mu,
+        mu_recomputed=mu_re,
+        lambda_min_X=lam_x,
+        vertex_decay_rates=tuple(decay),
+        lyapunov_residuals=tuple(resid),
+        schur_margin=float(min(schur)),
+        eta=float(eta),
+        ok=not failures,
+        failures=tuple(failures),
+    )
+
+
 def solve_pdc_lmi(
     A: np.ndarray,
     B: np.ndarray,
@@ -169,26 +237,9 @@ def solve_pdc_lmi(
     """
     import cvxpy as cp
 
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    Q = np.asarray(Q, dtype=float)
-    R = np.asarray(R, dtype=float)
-    if A.ndim != 3 or A.shape[1] != A.shape[2]:
-        raise ValueError(f"A must have shape (r, n, n), got {A.shape}")
+    A, B, Q, R, d = _lmi_inputs(A, B, Q, R, eta, input_scale)
     r, n, _ = A.shape
-    if B.ndim != 2 or B.shape[0] != n:
-        raise ValueError(f"B must have shape ({n}, m), got {B.shape}")
     m = B.shape[1]
-    if Q.shape != (n, n) or np.min(np.linalg.eigvalsh(_sym(Q))) < -1e-12:
-        raise ValueError(f"Q must be a ({n}, {n}) positive semidefinite matrix")
-    if R.shape != (m, m) or np.min(np.linalg.eigvalsh(_sym(R))) <= 0.0:
-        raise ValueError(f"R must be a ({m}, {m}) positive definite matrix")
-    if not (np.isfinite(eta) and eta >= 0.0):
-        raise ValueError(f"eta (decay rate) must be finite and >= 0 [1/s], got {eta!r}")
-    d = np.ones(m) if input_scale is None else np.asarray(input_scale, dtype=float)
-    if d.shape != (m,) or np.any(d <= 0.0):
-        raise ValueError(f"input_scale must be ({m},) positive, got {d}")
-
     b_s = B * d[None, :]
     r_s = _sym(d[:, None] * R * d[None, :])
     r_half = _sqrtm_psd(r_s)
@@ -223,43 +274,8 @@ def solve_pdc_lmi(
     x_inv = np.linalg.inv(x)
     K = np.stack([d[:, None] * (W[i].value @ x_inv) for i in range(r)])
 
-    # Certificate in the original coordinates.
-    r_half_orig = _sqrtm_psd(_sym(R))
-    lam_x = float(np.min(np.linalg.eigvalsh(x)))
-    decay, resid, schur = [], [], []
-    for i in range(r):
-        acl = A[i] + B @ K[i]
-        decay.append(float(-np.max(np.linalg.eigvals(acl).real)))
-        resid.append(float(np.max(np.linalg.eigvalsh(_sym(acl @ x + x @ acl.T) + 2.0 * eta * x))))
-        rk = r_half_orig @ K[i]
-        schur.append(float(np.min(np.linalg.eigvalsh(y - _sym(rk @ x @ rk.T)))))
-    mu_re = float(np.trace(q_half @ x @ q_half) + np.trace(y))
-    scale = max(1.0, float(np.max(np.abs(x))), float(np.max(np.abs(y))))
-    failures = []
-    if not lam_x > 0.0:
-        failures.append(f"lambda_min(X) = {lam_x:.3g} is not > 0")
-    for i, (dr, res) in enumerate(zip(decay, resid, strict=True)):
-        if not dr > eta:
-            failures.append(f"vertex {i + 1}: decay rate {dr:.4g} is not > eta = {eta}")
-        if not res <= tol * scale:
-            failures.append(f"vertex {i + 1}: Lyapunov residual {res:.3g} is not <= 0")
-    if not min(schur) >= -tol * scale:
-        failures.append(f"Schur complement margin {min(schur):.3g} < 0")
-    if not np.all(np.isfinite(K)):
-        failures.append("non-finite gains")
-    cert = Certificate(
-        status=status,
-        solve_time_s=solve_time,
-        mu=float(mu.value),
-        mu_recomputed=mu_re,
-        lambda_min_X=lam_x,
-        vertex_decay_rates=tuple(decay),
-        lyapunov_residuals=tuple(resid),
-        schur_margin=float(min(schur)),
-        eta=float(eta),
-        ok=not failures,
-        failures=tuple(failures),
-    )
+    cert = _certificate(A, B, R, K, x, y, q_half, eta, tol, status, solve_time, float(mu.value))
+    failures = cert.failures
     if check and failures:
         raise LMIError("LMI solution fails its certificate: " + "; ".join(failures))
     return K, cert

@@ -1,7 +1,10 @@
-"""Rewrite one measured block of a Markdown file in place (between HTML-comment markers)."""
+"""What every benchmark shares: its argument parser (description from its docstring, and
+``--no-doc``), and the rewrite of one measured block of a Markdown file in place (between
+HTML-comment markers)."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 from pathlib import Path
@@ -21,3 +24,14 @@ def write_block(path: Path, name: str, text: str, title: str | None = None) -> N
     tmp = path.with_suffix(".tmp")
     tmp.write_text(new)
     os.replace(tmp, path)
+
+
+def bench_parser(doc: str) -> argparse.ArgumentParser:
+    """The argument parser a benchmark starts from: its module docstring ``doc`` as the
+    help's description (verbatim: the usage lines in it keep their layout) and ``--no-doc``
+    (print the figures only; leave ``docs/`` alone). The benchmark adds its own options."""
+    ap = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
+    return ap

@@ -15,7 +15,6 @@ rollouts). Prints the table and rewrites the ``NAME`` block of ``docs/falsificat
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.falsify import falsify  # noqa: E402
@@ -43,7 +42,7 @@ TITLES = {
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument(
         "--recipe",
         choices=sorted(TITLES),
@@ -55,7 +54,6 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=400, help="rollouts per search (400)")
     ap.add_argument("--first-seed", type=int, default=100, help="first falsification seed")
     ap.add_argument("--skip-seed", action="store_true", help="leave the LMI seed out")
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
     name = args.recipe
     recipe = load_recipe(ROOT / "tuning" / f"{name}.toml")

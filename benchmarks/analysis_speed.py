@@ -23,7 +23,6 @@ difference, and the fields beyond 1e-6). Writes the ``analysis-speed`` block of
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -34,7 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import write_block
+from _docblock import bench_parser, write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -151,13 +150,12 @@ def _texts(new, old, path=""):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--baseline-rev", required=True, help="git revision to compare with")
     ap.add_argument("--masses", type=int, default=9, help="certify's grid (default 9)")
     ap.add_argument(
         "--conditions", nargs="+", default=["ideal", "field"], help="certify's conditions"
     )
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
 
     robust = str(ROOT / "tuning/results/field_robust/gains.json")

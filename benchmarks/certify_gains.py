@@ -12,7 +12,6 @@ Runs ``agriuav_jax.certify.certify`` for each gain set and preset over the mass 
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.analysis.certify import certify  # noqa: E402
@@ -58,12 +57,11 @@ def _multi(report: dict) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--masses", type=int, default=9, help="grid points (default 9)")
     ap.add_argument(
         "--mass-range", type=float, nargs=2, default=None, metavar=("LO", "HI"), help="[kg]"
     )
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
     seed, _ = ag.synthesize()
     results = ROOT / "tuning" / "results"

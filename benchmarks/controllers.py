@@ -21,7 +21,6 @@ certificate mass and each controller's worst drop, to ``tuning/results/controlle
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -42,7 +41,7 @@ from agriuav_jax.flight import CONTROLLERS, controller_of  # noqa: E402
 from agriuav_jax.gains_file import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 P = ag.UAVParams()
@@ -66,7 +65,7 @@ def _throughput(gains, cond, batch=256, T=2.0) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--n", type=int, default=1024, help="held-out mixed histories")
     ap.add_argument("--seed", type=int, default=1, help="their seed")
     ap.add_argument("--T", type=float, default=50.0, help="horizon of every rollout [s]")
@@ -83,7 +82,6 @@ def main() -> None:
     ap.add_argument("--falsify-seeds", type=int, default=2, help="falsifier seeds (0: skip)")
     ap.add_argument("--falsify-budget", type=int, default=400, help="rollouts per search")
     ap.add_argument("--falsify-T", type=float, default=20.0, help="falsification horizon [s]")
-    ap.add_argument("--no-doc", action="store_true", help="print only")
     args = ap.parse_args()
 
     from agriuav_jax import synthesize

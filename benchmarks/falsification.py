@@ -20,7 +20,6 @@ random search spends until its first violation. Prints the figures and rewrites 
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import stl  # noqa: E402
@@ -117,7 +116,7 @@ def first_at_least(values, level=0.0):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--families", nargs="+", default=["ramp", "drop"])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--budget", type=int, default=400, help="rollouts per search (400)")
@@ -133,7 +132,6 @@ def main() -> None:
     ap.add_argument(
         "--req-grad-budget", type=int, default=400, help="the gradient search's budget there"
     )
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
 
     gains, _ = ag.synthesize()

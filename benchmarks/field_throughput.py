@@ -12,7 +12,6 @@ a temporary git worktree for the "before" case. Writes the ``field-throughput`` 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -22,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import write_block
+from _docblock import bench_parser, write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,7 +67,7 @@ def measure(name: str, batch: int, T: float, repeat: int, path: Path) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--batch", type=int, default=4096, help="rollouts per call (default 4096)")
     ap.add_argument("--T", type=float, default=20.0, help="horizon [s] (default 20)")
     ap.add_argument("--repeat", type=int, default=2, help="timed runs per process (best)")
@@ -76,7 +75,6 @@ def main() -> None:
     ap.add_argument(
         "--baseline-rev", default=None, help="git revision before the field stages (the 'before')"
     )
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
 
     cases = {"ideal": ROOT, "field": ROOT}

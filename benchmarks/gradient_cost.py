@@ -17,7 +17,6 @@ bodies. Writes the ``gradient`` block of ``docs/performance.md``.
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import sys
@@ -32,7 +31,7 @@ from agriuav_jax import montecarlo as mc
 from agriuav_jax import tuning as tn
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docblock import write_block
+from _docblock import bench_parser, write_block
 
 mc.use_every_cpu_core()  # before JAX starts its backend
 
@@ -73,12 +72,9 @@ def _loop_fusions(hlo: str) -> list[int]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = bench_parser(__doc__)
     ap.add_argument("--batches", type=int, nargs="+", default=[32, 256, 1024])
     ap.add_argument("--T", type=float, default=1.0, help="horizon [s]")
-    ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args()
 
     gains = ag.synthesize()[0]

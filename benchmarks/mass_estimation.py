@@ -18,7 +18,6 @@ Writes the ``mass-estimation`` block of ``docs/controllers.md``::
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import sys
@@ -40,7 +39,7 @@ from agriuav_jax.flight.oracle import OracleParams  # noqa: E402
 from agriuav_jax.gains_file import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 P = ag.UAVParams()
@@ -81,7 +80,7 @@ def _estimate_errors(sol, t_change: float) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--T", type=float, default=50.0, help="horizon of the cases [s]")
     ap.add_argument("--n", type=int, default=1024, help="held-out Monte-Carlo histories")
     ap.add_argument("--seed", type=int, default=1, help="their seed (the tuner's is 0)")
@@ -90,7 +89,6 @@ def main() -> None:
     ap.add_argument("--falsify-seeds", type=int, default=5, help="falsifier seeds (0: skip)")
     ap.add_argument("--falsify-budget", type=int, default=400, help="rollouts per search")
     ap.add_argument("--falsify-T", type=float, default=20.0, help="falsification horizon [s]")
-    ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
 
     field = ag.load_conditions("field")
@@ -256,7 +254,7 @@ def main() -> None:
     )
     print(line)
     lines.append(line)
-    if not args.no_write:
+    if not args.no_doc:
         write_block(
             ROOT / "docs" / "controllers.md",
             "mass-estimation",

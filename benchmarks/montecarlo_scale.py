@@ -12,7 +12,6 @@ grow with N (issue 19 §3: the profiles drawn per chunk, the statistics streamed
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -23,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import write_block
+from _docblock import bench_parser, write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,11 +61,10 @@ def _measure(n: int, T: float, chunk: int, gains: Path, tmp: Path) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--n", type=int, nargs="+", default=[100_000, 1_000_000], help="profile counts")
     ap.add_argument("--T", type=float, default=10.0, help="horizon [s] (default 10)")
     ap.add_argument("--chunk", type=int, default=1024, help="rollouts per chunk (default 1024)")
-    ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     args = ap.parse_args()
 
     from agriuav_jax import montecarlo as mc

@@ -12,7 +12,6 @@ functions), and reports the largest differences of the metrics. Writes the block
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ from agriuav_jax import montecarlo as mc
 from agriuav_jax.paper import run_scenarios
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 
 def roll_err(m: dict) -> float:
@@ -45,14 +44,11 @@ def runs(x64: bool, n: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = bench_parser(__doc__)
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument(
         "--doc", type=Path, default=Path(__file__).parents[1] / "docs" / "performance.md"
     )
-    ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args()
     p32, m32 = runs(False, args.n)
     p64, m64 = runs(True, args.n)

@@ -20,7 +20,6 @@ Writes the ``spraying`` block of ``docs/vehicles.md`` and ``docs/results/sprayin
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -42,7 +41,7 @@ from agriuav_jax.synthesis import synthesize  # noqa: E402
 from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,7 +57,7 @@ def cross_track(sol) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = bench_parser(__doc__)
     ap.add_argument("--T", type=float, default=100.0, help="mission horizon [s]")
     ap.add_argument("--rows", type=float, default=100.0, help="row length [m]")
     ap.add_argument("--spacing", type=float, default=18.0, help="row spacing [m]")
@@ -71,7 +70,6 @@ def main() -> None:
         default=["paper", "paper-adaptive", "se3", "lqr", "px4", "indi"],
         help="controllers to fly (default all six)",
     )
-    ap.add_argument("--no-doc", action="store_true", help="print only")
     args = ap.parse_args()
 
     from agriuav_jax.analysis.certify import Requirements, certify

@@ -36,7 +36,6 @@ try:  # crazyflow must come before scipy (it sets SCIPY_ARRAY_API); optional
 except ImportError:
     pass
 
-import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
@@ -51,7 +50,7 @@ import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docblock import write_block  # noqa: E402
+from _docblock import bench_parser, write_block  # noqa: E402
 from numpy_reference import NumpyClosedLoop, helix, mass_at  # noqa: E402
 
 
@@ -237,9 +236,7 @@ def crazyflow_run(batch: int, T: float) -> dict | str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = bench_parser(__doc__)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 256, 1024, 4096])
     ap.add_argument("--T", type=float, default=50.0, help="horizon of the JAX runs [s]")
     ap.add_argument("--numpy-T", type=float, default=0.5, help="horizon of the NumPy runs [s]")
@@ -248,7 +245,6 @@ def main() -> None:
     ap.add_argument(
         "--doc", type=Path, default=Path(__file__).parents[1] / "docs" / "performance.md"
     )
-    ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args()
     if args.quick:
         args.T, args.numpy_T, args.ivp_T = 1.0, 0.05, 0.2

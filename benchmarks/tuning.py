@@ -30,7 +30,6 @@ final gain set is feasible; block ``tuning-constrained``, figure
 
 from __future__ import annotations
 
-import argparse
 import os
 import resource
 import subprocess
@@ -49,7 +48,7 @@ from agriuav_jax import tuning as tn
 from agriuav_jax.tuning.constraints import Constraints, check, restore
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docblock import write_block
+from _docblock import bench_parser, write_block
 
 mc.use_every_cpu_core()  # before JAX starts its backend
 
@@ -104,9 +103,7 @@ def main() -> None:
     if "--memory-child" in sys.argv:
         memory_child(*sys.argv[sys.argv.index("--memory-child") + 1 :][:2])
         return
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = bench_parser(__doc__)
     ap.add_argument("--mode", choices=("pid9", "full"), default="pid9", help="what is tuned")
     ap.add_argument("--grad-mode", choices=("auto", "reverse", "forward"), default="auto")
     ap.add_argument("--lr", type=float, default=0.2, help="Adam's learning rate")
@@ -117,7 +114,6 @@ def main() -> None:
     ap.add_argument("--eval-n", type=int, default=1024)
     ap.add_argument("--constrained", action="store_true", help="see the module docstring")
     ap.add_argument("--no-memory", action="store_true", help="skip the 256 x 50 s memory runs")
-    ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args()
     if args.constrained:
         jax.config.update("jax_enable_x64", True)

@@ -190,3 +190,23 @@ def test_quaternion_rollout_agrees_with_euler_state_integration(lmi_gains):
     np.testing.assert_allclose(
         runs["quaternion"].metrics.rmse, runs["euler"].metrics.rmse, rtol=1e-8
     )
+
+
+def test_control_every_is_the_loop_rates_of_the_same_pipeline(lmi_gains):
+    """The ideal plant is the field pipeline with identity stages: ideal conditions with
+    both loops every 2 steps give the rollout and the metrics (saturation, premise box and
+    attitude error against the held setpoint, counted every step) of conditions that only
+    set both loops' rates to 500 Hz, bitwise."""
+    from agriuav_jax.field.conditions import conditions_from_dict
+
+    gains, _ = lmi_gains
+    prof = scenario("large-step")
+    cfg = SimConfig(T=0.5, save_every=50)
+    every = simulate(P, gains, prof, Helix(), config=dataclasses.replace(cfg, control_every=2))
+    rates = conditions_from_dict({"rates": {"position_hz": 500.0, "attitude_hz": 500.0}})
+    assert not rates.ideal and not rates.sensing
+    slow = simulate(P, gains, prof, Helix(), config=cfg, conditions=rates)
+    for a, b in zip(jax.tree.leaves(every), jax.tree.leaves(slow), strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    base = simulate(P, gains, prof, Helix(), config=cfg)
+    assert not np.array_equal(np.asarray(every.state), np.asarray(base.state))

@@ -238,12 +238,12 @@ def _closed_loop(cond, params, reference, dt, periods, fsw, probe: _Probe) -> Cl
             ctrl=fsw.trim_guess(gains, params, mass, c0.ctrl, timing),
             speeds=jnp.full((4,), hover, dtype),
         )
-        if c0.field is not None:
-            f = c0.field
-            hold = (fsw.hover_setpoint(gains, params, mass, (), dtype), f.hold[1])
-            rotor = None if f.rotor is None else jnp.full((4,), hover, dtype)
-            c0 = c0._replace(field=f._replace(hold=hold, rotor=rotor))
-        return c0
+        f = c0.field
+        if f.hold is not None:
+            f = f._replace(hold=(fsw.hover_setpoint(gains, params, mass, (), dtype), f.hold[1]))
+        if f.rotor is not None:
+            f = f._replace(rotor=jnp.full((4,), hover, dtype))
+        return c0._replace(field=f)
 
     def dynamic(c):
         return _split(c._replace(k=None, acc=None))

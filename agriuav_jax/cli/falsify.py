@@ -87,16 +87,13 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    import jax.numpy as jnp
     from tqdm import tqdm
 
     from .. import plots, stl
     from ..falsify import falsify
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
-    from ..mass import MassProfile
     from ..reference import make_reference
-    from ..simulate import simulate_batch
 
     config = sim_config_of(args)
     cond = conditions_of(args, config.dt)
@@ -143,30 +140,7 @@ def run(args) -> int:
         airframe_min=args.airframe_min,
     )
     bar.close()
-    k = min(4, len(r["values"]))
-    prof = MassProfile(jnp.asarray(r["times"][:k]), jnp.asarray(r["masses"][:k]))
-    if "conditions" in r:  # each under its own mean wind
-        sols = [
-            simulate_batch(
-                vehicle.params,
-                gains,
-                MassProfile(prof.times[i : i + 1], prof.masses[i : i + 1]),
-                reference,
-                config=config,
-                conditions=r["conditions"][i],
-            )
-            for i in range(k)
-        ]
-        t_s = np.asarray(sols[0].t)[0]
-        z_err = np.concatenate(
-            [np.asarray(x.state)[..., 2] - np.asarray(x.ref)[..., 2] for x in sols]
-        )
-    else:
-        sols = simulate_batch(
-            vehicle.params, gains, prof, reference, config=config, conditions=cond
-        )
-        t_s = np.asarray(sols.t)[0]
-        z_err = np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
+    t_s, z_err = _worst_z_errors(r, vehicle.params, gains, reference, config, cond)
     report = {
         "objective": r["objective"],
         "requirement": args.requirement,
@@ -209,3 +183,31 @@ def run(args) -> int:
         f"({r['rollouts_used']:.0f} rollouts, {r['wall_s']:.0f} s); wrote {args.out}/"
     )
     return 0
+
+
+def _worst_z_errors(r: dict, params, gains, reference, config, cond):
+    """The z error (k, S) [m] at the times (S,) [s] of the (at most) four worst histories of
+    the search ``r``, each under its own mean wind when the wind was searched."""
+    import jax.numpy as jnp
+
+    from ..mass import MassProfile
+    from ..simulate import simulate_batch
+
+    k = min(4, len(r["values"]))
+    prof = MassProfile(jnp.asarray(r["times"][:k]), jnp.asarray(r["masses"][:k]))
+    if "conditions" not in r:
+        sols = simulate_batch(params, gains, prof, reference, config=config, conditions=cond)
+        return np.asarray(sols.t)[0], np.asarray(sols.state)[..., 2] - np.asarray(sols.ref)[..., 2]
+    sols = [
+        simulate_batch(
+            params,
+            gains,
+            MassProfile(prof.times[i : i + 1], prof.masses[i : i + 1]),
+            reference,
+            config=config,
+            conditions=r["conditions"][i],
+        )
+        for i in range(k)
+    ]
+    z_err = np.concatenate([np.asarray(x.state)[..., 2] - np.asarray(x.ref)[..., 2] for x in sols])
+    return np.asarray(sols[0].t)[0], z_err

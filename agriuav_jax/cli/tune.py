@@ -87,16 +87,73 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    import jax
-    from tqdm import tqdm
+    """Tune, in phases: the job (recipe, vehicle, seed, constraints, adversary) → a
+    feasible start (phase 1 when the seed violates the constraints) → the optimiser's steps
+    with checkpoints → the evaluation (held-out sets, the paper's scenarios, the final
+    certificate) → the files."""
+    job = _job(args)
+    theta0, phase1 = None, None
+    if job.constraints.active:
+        start = _feasible_start(job)
+        if start is None:
+            return 3
+        theta0, phase1 = start
+    rid = _recipe_id(args, job)
+    _prepare_output(args)
+    t0 = time.perf_counter()
+    best, hist = _optimise(args, job, rid, theta0)
+    wall = time.perf_counter() - t0
+    tuned = job.param.gains(job.seed_gains, best)
+    report, before, after = _report(args, job, rid, best, tuned, hist, wall)
+    g = _gains_record(args, job, tuned, report, theta0, phase1)
+    _write(job.out, g, report, hist, before, after)
+    ev_seed, ev_tuned = report["heldout_seed_gains"], report["heldout_tuned_gains"]
+    change = report["rmse_z_reduction"]
+    change = f"{change:.1%} lower" if change >= 0 else f"{-change:.1%} higher"
+    print(
+        f"held-out mean z-RMSE: seed {ev_seed['rmse_z_mean']:.4f} m -> tuned "
+        f"{ev_tuned['rmse_z_mean']:.4f} m ({change}); diverged "
+        f"{ev_seed['diverged_rate']:.2%} -> {ev_tuned['diverged_rate']:.2%}; "
+        f"{report['rollouts_used']:.0f} rollouts, {wall:.0f} s"
+    )
+    print(f"wrote {job.out}/")
+    return 0
 
-    from .. import plots, tuning
+
+@dataclasses.dataclass
+class _Job:
+    """What a tuning run is, read and checked before any work."""
+
+    vehicle: object  # agriuav_jax.vehicle.Vehicle
+    recipe: dict
+    cond: object  # Conditions
+    out: Path
+    seed_gains: object
+    param: object  # GainParametrization
+    loss_cfg: object
+    sim: object  # SimConfig
+    tc: object  # TrainConfig
+    reference: object
+    optimizer: object
+    adv_cfg: object
+    adversary: object  # Adversary or None
+    constraints: object  # Constraints
+
+    @property
+    def on_vehicle(self) -> dict:
+        """The keywords that fly a rollout on the job's airframe and families."""
+        return {"params": self.vehicle.params, "family_config": self.vehicle.family_config()}
+
+
+def _job(args) -> _Job:
+    """The recipe with the command line's overrides, on the vehicle, with its checks.
+    **Raises:** ``ValueError`` naming what is wrong."""
+    from .. import tuning
     from ..field.conditions import conditions_from_dict, conditions_to_dict, schedule
-    from ..gains_file import gains_to_dict
-    from ..io import check_output_dir, write_csv, write_json
-    from ..paper import run_scenarios
+    from ..io import check_output_dir
     from ..recipe import load_recipe
-    from ..simulate import SimConfig
+    from ..tuning.adversary import Adversary, AdversaryConfig
+    from ..tuning.constraints import Constraints
 
     vehicle = vehicle_of(args)
     uav, families = vehicle.params, vehicle.family_config()
@@ -106,19 +163,15 @@ def run(args) -> int:
         cond = conditions_of(args)
     schedule(cond, recipe["sim"]["dt"])
     recipe["conditions"] = conditions_to_dict(cond)
-    out = args.out
-    ckpt = out / "checkpoint.npz"
     if args.resume:
-        if not ckpt.exists():
-            raise ValueError(f"--resume: no checkpoint at {ckpt}")
+        if not (args.out / "checkpoint.npz").exists():
+            raise ValueError(f"--resume: no checkpoint at {args.out / 'checkpoint.npz'}")
     else:
-        check_output_dir(out, args.force)
+        check_output_dir(args.out, args.force)
     seed_gains, _ = gains_of(args)
     param, loss_cfg, sim, tc, reference, opt = tuning.build(
         recipe, seed_gains, steps=args.steps, batch=args.batch, family_config=families
     )
-    from ..tuning.adversary import Adversary, AdversaryConfig
-
     if args.no_adversary:
         recipe["adversary"]["starts"] = 0
     adv_cfg = AdversaryConfig.from_recipe(recipe)
@@ -132,10 +185,6 @@ def run(args) -> int:
             "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
             "for a derivative-free baseline"
         )
-    from ..tuning.constraints import Constraints
-    from ..tuning.constraints import check as check_constraints
-
-    rc = recipe["constraints"]
     constraints = Constraints.from_recipe(recipe, cond, params=uav, mass_range=vehicle.mass_range)
     lo, hi = vehicle.profile_range
     if not lo <= constraints.mass_range[0] < constraints.mass_range[1] <= hi:
@@ -144,40 +193,88 @@ def run(args) -> int:
             f"vehicle {vehicle.name!r}'s masses [{lo:g}, {hi:g}] kg (an empty range takes its "
             f"[airframe, maximum take-off mass], {list(vehicle.mass_range)})"
         )
-    theta0, phase1 = None, None
-    if constraints.active:
-        jax.config.update("jax_enable_x64", True)  # the linearisation wants float64
-        ok, values = check_constraints(constraints, seed_gains)
-        if not ok and rc["restore"]:
-            from ..tuning.constraints import restore
-
-            print(
-                "agriuav tune: the seed gains violate the constraints; phase 1 climbs into "
-                "the feasible set",
-                file=sys.stderr,
-            )
-            theta0, phase1 = restore(constraints, param, seed_gains, target=rc["restore_target"])
-            ok, values = check_constraints(constraints, param.gains(seed_gains, theta0))
-        if not ok:
-            print(
-                f"agriuav tune: the constraints cannot be met: the "
-                f"{'phase-1 gains' if phase1 else 'seed gains'} violate them "
-                f"({values}); nothing written",
-                file=sys.stderr,
-            )
-            return 3
-    digest_of = {k: v for k, v in recipe.items() if k != "adversary" or adv_cfg.active}
-    if not vehicle.is_paper:  # a checkpoint is the vehicle's (the paper's digests unchanged)
-        digest_of["vehicle"] = vehicle.digest()
-    rid = tuning.recipe_digest(
-        {**digest_of, "method": args.method, "steps": tc.steps, "batch": tc.batch}
+    return _Job(
+        vehicle=vehicle,
+        recipe=recipe,
+        cond=cond,
+        out=args.out,
+        seed_gains=seed_gains,
+        param=param,
+        loss_cfg=loss_cfg,
+        sim=sim,
+        tc=tc,
+        reference=reference,
+        optimizer=opt,
+        adv_cfg=adv_cfg,
+        adversary=adversary,
+        constraints=constraints,
     )
-    out.mkdir(parents=True, exist_ok=True)
+
+
+def _feasible_start(job: _Job):
+    """``(theta0, phase-1 iterations)``: the seed when it meets the constraints, else where
+    phase 1 climbed to (``(None, None)`` for the seed itself); ``None`` when the
+    constraints cannot be met (the message printed)."""
+    import jax
+
+    from ..tuning.constraints import check as check_constraints
+    from ..tuning.constraints import restore
+
+    rc = job.recipe["constraints"]
+    theta0, phase1 = None, None
+    jax.config.update("jax_enable_x64", True)  # the linearisation wants float64
+    ok, values = check_constraints(job.constraints, job.seed_gains)
+    if not ok and rc["restore"]:
+        print(
+            "agriuav tune: the seed gains violate the constraints; phase 1 climbs into "
+            "the feasible set",
+            file=sys.stderr,
+        )
+        theta0, phase1 = restore(
+            job.constraints, job.param, job.seed_gains, target=rc["restore_target"]
+        )
+        ok, values = check_constraints(job.constraints, job.param.gains(job.seed_gains, theta0))
+    if not ok:
+        print(
+            f"agriuav tune: the constraints cannot be met: the "
+            f"{'phase-1 gains' if phase1 else 'seed gains'} violate them "
+            f"({values}); nothing written",
+            file=sys.stderr,
+        )
+        return None
+    return theta0, phase1
+
+
+def _recipe_id(args, job: _Job) -> str:
+    """The digest a checkpoint is tied to: the recipe (its adversary only when active), the
+    vehicle (not for the paper's: its digests unchanged), method, steps and batch."""
+    from .. import tuning
+
+    digest_of = {k: v for k, v in job.recipe.items() if k != "adversary" or job.adv_cfg.active}
+    if not job.vehicle.is_paper:
+        digest_of["vehicle"] = job.vehicle.digest()
+    return tuning.recipe_digest(
+        {**digest_of, "method": args.method, "steps": job.tc.steps, "batch": job.tc.batch}
+    )
+
+
+def _prepare_output(args) -> None:
+    """The output directory, emptied of files for ``--force`` (kept for ``--resume``)."""
+    args.out.mkdir(parents=True, exist_ok=True)
     if not args.resume and args.force:
-        for f in out.iterdir():
+        for f in args.out.iterdir():
             if f.is_file():
                 f.unlink()
-    t0 = time.perf_counter()
+
+
+def _optimise(args, job: _Job, rid: str, theta0):
+    """The optimiser's run with a progress bar: Adam (checkpointed, resumable) or a
+    derivative-free baseline at the same budget. **Returns:** ``(best θ, history)``."""
+    from tqdm import tqdm
+
+    from .. import tuning
+
+    recipe, tc = job.recipe, job.tc
     bar = tqdm(total=tc.steps, desc=f"tune ({args.method})", unit="step")
     held = {"loss": float("nan")}
 
@@ -187,64 +284,64 @@ def run(args) -> int:
         bar.set_postfix(loss=f"{row['train_loss']:.4f}", heldout=f"{held['loss']:.4f}")
         bar.update(1)
 
+    common = dict(
+        progress=progress,
+        conditions=job.cond,
+        constraints=job.constraints,
+        theta0=theta0,
+        params=job.vehicle.params,
+    )
+    problem = (job.seed_gains, job.param, job.loss_cfg, job.sim, tc, job.reference)
     if args.method == "adam":
         best, hist = tuning.train(
-            seed_gains,
-            param,
-            loss_cfg,
-            sim,
-            tc,
-            reference,
-            optimizer=opt,
+            *problem,
+            optimizer=job.optimizer,
             grad_mode=recipe["run"]["grad_mode"],
-            checkpoint=ckpt,
+            checkpoint=job.out / "checkpoint.npz",
             resume=args.resume,
             recipe_id=rid,
-            progress=progress,
-            conditions=cond,
-            constraints=constraints,
-            theta0=theta0,
-            adversary=adversary,
-            params=uav,
+            adversary=job.adversary,
+            **common,
         )
     else:
         budget = (
             recipe["baseline"]["budget_multiple"]
             * tc.steps
             * tc.batch
-            * tuning.gradient_cost(recipe["run"]["grad_mode"], param.size)
+            * tuning.gradient_cost(recipe["run"]["grad_mode"], job.param.size)
         )
         bar.total = max(1, int(budget // (recipe["baseline"]["popsize"] * tc.batch)))
         search = tuning.cmaes_search if args.method == "cmaes" else tuning.random_search
         best, hist = search(
-            seed_gains,
-            param,
-            loss_cfg,
-            sim,
-            tc,
-            reference,
+            *problem,
             budget=budget,
             popsize=recipe["baseline"]["popsize"],
             sigma=recipe["baseline"]["sigma"],
             rng_seed=tc.seed,
-            progress=progress,
-            conditions=cond,
-            constraints=constraints,
-            theta0=theta0,
-            params=uav,
+            **common,
         )
     bar.close()
-    wall = time.perf_counter() - t0
-    tuned = param.gains(seed_gains, best)
-    on = {"params": uav, "family_config": families}
-    ev_seed = tuning.evaluate_gains(seed_gains, recipe, reference, cond, **on)
-    ev_tuned = tuning.evaluate_gains(tuned, recipe, reference, cond, **on)
+    return best, hist
+
+
+def _report(args, job: _Job, rid: str, best, tuned, hist, wall: float):
+    """``report.json``'s content: the held-out sets and the paper's scenarios (the
+    vehicle's scaled ones) with the seed and the tuned gains. **Returns:** ``(report,
+    scenarios before, after)``."""
+    import jax
+
+    from .. import tuning
+    from ..metrics import metrics_to_dict
+    from ..paper import run_scenarios
+    from ..simulate import SimConfig
+
+    recipe, param, seed_gains, vehicle = job.recipe, job.param, job.seed_gains, job.vehicle
+    ev_seed = tuning.evaluate_gains(seed_gains, recipe, job.reference, job.cond, **job.on_vehicle)
+    ev_tuned = tuning.evaluate_gains(tuned, recipe, job.reference, job.cond, **job.on_vehicle)
     paper_cfg = SimConfig(T=50.0, save_every=10)
     scaled = {} if vehicle.is_paper else {"vehicle": vehicle}  # the scenarios on its range
-    before = run_scenarios(seed_gains, config=paper_cfg, conditions=cond, **scaled)
-    after = run_scenarios(tuned, config=paper_cfg, conditions=cond, **scaled)
-    from ..metrics import metrics_to_dict
-
+    before = run_scenarios(seed_gains, config=paper_cfg, conditions=job.cond, **scaled)
+    after = run_scenarios(tuned, config=paper_cfg, conditions=job.cond, **scaled)
     report = {
         "method": args.method,
         "grad_mode": (
@@ -255,8 +352,8 @@ def run(args) -> int:
         "recipe": str(args.config),
         "recipe_id": rid,
         "conditions": recipe["conditions"],
-        "steps": tc.steps,
-        "batch": tc.batch,
+        "steps": job.tc.steps,
+        "batch": job.tc.batch,
         "wall_s": wall,
         "rollouts_used": hist.rows[-1]["rollouts"],
         "theta": {k: float(v) for k, v in zip(param.names(), np.asarray(best), strict=True)},
@@ -274,20 +371,35 @@ def run(args) -> int:
     }
     if not vehicle.is_paper:
         report["vehicle"] = vehicle.record()
-    if adversary is not None:
+    if job.adversary is not None:
         report["adversary"] = {
-            **dataclasses.asdict(adv_cfg),
-            "grad_cost": adversary.grad_cost,
+            **dataclasses.asdict(job.adv_cfg),
+            "grad_cost": job.adversary.grad_cost,
             "worst_z_rmse_last_step": hist.rows[-1]["adversary_worst"],
         }
+    return report, before, after
+
+
+def _gains_record(args, job: _Job, tuned, report: dict, theta0, phase1) -> dict:
+    """``gains.json``'s content: the tuned gains, their closed-loop certificate when the
+    recipe has constraints (the full check of the final gains, also in ``report``), and how
+    they were tuned."""
+    from ..gains_file import gains_to_dict
+
+    vehicle, constraints, param, seed_gains = (
+        job.vehicle,
+        job.constraints,
+        job.param,
+        job.seed_gains,
+    )
     g = gains_to_dict(tuned, vehicle=None if vehicle.is_paper else vehicle)
     if constraints.active:  # verify the final gains with the full certificate
         from ..analysis.certify import Requirements, certify
 
         cert = certify(
             tuned,
-            params=uav,
-            conditions=cond,
+            params=vehicle.params,
+            conditions=job.cond,
             mass_range=constraints.mass_range,
             n_masses=constraints.n_masses,
             requirements=Requirements(
@@ -321,19 +433,17 @@ def run(args) -> int:
             else {"seed": controller_of(seed_gains).to_dict(seed_gains)}
         ),
     }
+    return g
+
+
+def _write(out: Path, g: dict, report: dict, hist, before, after) -> None:
+    """The run's files: gains, report, history (CSV) and the two figures."""
+    from .. import plots
+    from ..io import write_csv, write_json
+
     write_json(out / "gains.json", g)
     write_json(out / "report.json", report)
     header = list(hist.rows[0])
     write_csv(out / "history.csv", header, ([r[k] for k in header] for r in hist.rows))
     plots.save_figure(plots.loss_curves(hist.rows), out / "loss_curves.png")
     plots.save_figure(plots.before_after(before, after), out / "paper_before_after.png")
-    change = report["rmse_z_reduction"]
-    change = f"{change:.1%} lower" if change >= 0 else f"{-change:.1%} higher"
-    print(
-        f"held-out mean z-RMSE: seed {ev_seed['rmse_z_mean']:.4f} m -> tuned "
-        f"{ev_tuned['rmse_z_mean']:.4f} m ({change}); diverged "
-        f"{ev_seed['diverged_rate']:.2%} -> {ev_tuned['diverged_rate']:.2%}; "
-        f"{report['rollouts_used']:.0f} rollouts, {wall:.0f} s"
-    )
-    print(f"wrote {out}/")
-    return 0

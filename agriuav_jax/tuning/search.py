@@ -48,52 +48,22 @@ def _search(
     evaluate = make_heldout_evaluator(
         seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions, params=params
     )
-    rng = np.random.default_rng(rng_seed)
     history = History()
     best = np.zeros(param.size) if theta0 is None else np.asarray(theta0, float).copy()
     h0 = evaluate(best)[0]
     best_heldout, best_theta = h0, best.copy()
-    history.rows.append(
-        _row(
-            0,
-            float("nan"),
-            h0,
-            float("nan"),
-            float("nan"),
-            True,
-            0,
-            0,
-            jnp.asarray(best),
-            param,
-            0.0,
-        )
-    )
+    nan = float("nan")
+    history.rows.append(_row(0, nan, h0, nan, nan, True, 0, 0, jnp.asarray(best), param, 0.0))
     rollouts, gen = 0.0, 0
     # about ten held-out evaluations per run, as many as a gradient run of 10 x eval_every steps
     eval_every = max(tc.eval_every, int(budget // (popsize * tc.batch)) // 10)
-    if kind == "cmaes":
-        from cmaes import CMA
-
-        bounds = np.tile([-param.log_bound, param.log_bound], (param.size, 1))
-        opt = CMA(
-            mean=best.copy(),
-            sigma=sigma,
-            bounds=bounds,
-            seed=rng_seed,
-            population_size=popsize,
-        )
+    proposer = (_CMAES if kind == "cmaes" else _RandomSearch)(best, param, popsize, sigma, rng_seed)
     while rollouts + popsize * tc.batch <= budget:
         times, masses = _profiles(
             tc.family, tc.batch, tc.seed + gen + 1, sim.T, dtype, tc.family_config
         )
         keys = minibatch_keys(tc.seed + gen + 1, tc.batch)
-        if kind == "cmaes":
-            cands = [opt.ask() for _ in range(opt.population_size)]
-        else:
-            cands = [
-                np.clip(best + rng.normal(0, sigma, param.size), -param.log_bound, param.log_bound)
-                for _ in range(popsize - 1)
-            ] + [best]
+        cands = proposer.ask()
         # all candidates of a generation in one vectorised call (vmap over theta)
         c_loss, (c_div, _) = value_many(jnp.asarray(np.stack(cands), dtype), times, masses, keys)
         losses = [
@@ -103,26 +73,16 @@ def _search(
         if constraints is not None and constraints.active:  # infeasible: rejected
             losses = _feasible_losses(kind, losses, cands, constraints, param, seed_gains)
         rollouts += len(cands) * tc.batch
-        if kind == "cmaes":
-            opt.tell(list(zip(cands, losses, strict=True)))
-            incumbent = opt.mean.copy()
-        elif min(losses) < 1e6:  # else every candidate was rejected: keep the incumbent
-            incumbent = cands[int(np.argmin(losses))]
-            best = incumbent
-        else:
-            incumbent = best
+        incumbent = proposer.tell(cands, losses)
         gen += 1
-        h_loss = h_rmse = float("nan")
+        h_loss = h_rmse = nan
         h_div = -1
         if gen % eval_every == 0 or rollouts + popsize * tc.batch > budget:
             h_loss, h_div, h_rmse = evaluate(incumbent)
-            feasible = (
-                constraints is None
-                or not constraints.active
-                or check_constraints(constraints, param.gains(seed_gains, jnp.asarray(incumbent)))[
-                    0
-                ]
-            )
+            feasible = constraints is None or not constraints.active
+            if not feasible:
+                gains = param.gains(seed_gains, jnp.asarray(incumbent))
+                feasible = check_constraints(constraints, gains)[0]
             if h_div == 0 and h_loss < best_heldout and feasible:
                 best_heldout, best_theta = h_loss, incumbent.copy()
         row = _row(
@@ -130,7 +90,7 @@ def _search(
             float(np.min(losses)),
             h_loss,
             h_rmse,
-            float("nan"),
+            nan,
             True,
             0,
             h_div,
@@ -142,6 +102,47 @@ def _search(
         if progress is not None:
             progress(row)
     return jnp.asarray(best_theta, dtype), history
+
+
+class _CMAES:
+    """CMA-ES (the ``cmaes`` library) within the parametrisation's bounds: ``ask()`` a
+    generation, ``tell(cands, losses)`` it and get the incumbent (its mean)."""
+
+    def __init__(self, start, param, popsize, sigma, rng_seed):
+        from cmaes import CMA
+
+        bounds = np.tile([-param.log_bound, param.log_bound], (param.size, 1))
+        self.opt = CMA(
+            mean=start.copy(), sigma=sigma, bounds=bounds, seed=rng_seed, population_size=popsize
+        )
+
+    def ask(self) -> list:
+        return [self.opt.ask() for _ in range(self.opt.population_size)]
+
+    def tell(self, cands, losses):
+        self.opt.tell(list(zip(cands, losses, strict=True)))
+        return self.opt.mean.copy()
+
+
+class _RandomSearch:
+    """Random search around the best candidate so far (Gaussian steps of ``sigma``, clipped
+    to the bounds; the best itself is one of each generation's candidates)."""
+
+    def __init__(self, start, param, popsize, sigma, rng_seed):
+        self.best, self.param, self.popsize, self.sigma = start, param, popsize, sigma
+        self.rng = np.random.default_rng(rng_seed)
+
+    def ask(self) -> list:
+        p, bound = self.param, self.param.log_bound
+        return [
+            np.clip(self.best + self.rng.normal(0, self.sigma, p.size), -bound, bound)
+            for _ in range(self.popsize - 1)
+        ] + [self.best]
+
+    def tell(self, cands, losses):
+        if min(losses) < 1e6:  # else every candidate was rejected: keep the incumbent
+            self.best = cands[int(np.argmin(losses))]
+        return self.best
 
 
 def _feasible_losses(kind, losses, cands, constraints, param, seed_gains) -> list[float]:

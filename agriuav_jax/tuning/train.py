@@ -17,6 +17,7 @@ import optax
 from ..families import FamilyConfig
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
+from ..io import write_npz
 from ..params import UAVParams
 from ..simulate import SimConfig
 from .adversary import Adversary
@@ -86,8 +87,6 @@ class TrainConfig:
 
 def _save_checkpoint(path: Path, state: dict) -> None:
     """Atomic checkpoint: arrays in an NPZ, the rest in its JSON sidecar field."""
-    from ..io import write_npz
-
     arrays = ("theta", "good_theta", "best_theta")
     leaves = {f"opt_{i}": np.asarray(x) for i, x in enumerate(state["opt_leaves"])}
     meta = {k: v for k, v in state.items() if k not in ("opt_leaves", *arrays)}
@@ -183,103 +182,29 @@ def train(
     evaluate = make_heldout_evaluator(
         seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions, params=params
     )
-
     theta = (param.init() if theta0 is None else jnp.asarray(theta0)).astype(dtype)
-    opt_state = optimizer.init(theta)
-    treedef = jax.tree.structure(opt_state)
-    good_theta, good_state = theta, opt_state
-    start, factor, history, rollouts = 0, 1.0, History(), 0.0
     if resume:
-        if checkpoint is None or not Path(checkpoint).exists():
-            raise ValueError(f"--resume: no checkpoint at {checkpoint}")
-        st = _load_checkpoint(Path(checkpoint))
-        if st.get("recipe_id") != recipe_id:
-            raise ValueError(
-                f"--resume: the checkpoint {checkpoint} was written by another recipe "
-                f"({st.get('recipe_id')!r}; this one is {recipe_id!r})"
-            )
-        n_leaves = treedef.num_leaves
-        theta, good_theta = jnp.asarray(st["theta"]), jnp.asarray(st["good_theta"])
-        opt_state = jax.tree.unflatten(
-            treedef, [jnp.asarray(x) for x in st["opt_leaves"][:n_leaves]]
-        )
-        good_state = jax.tree.unflatten(
-            treedef, [jnp.asarray(x) for x in st["opt_leaves"][n_leaves:]]
-        )
-        best_theta = jnp.asarray(st["best_theta"])
-        start, factor, best_heldout = st["step"], st["factor"], st["best_heldout"]
-        history.rows, rollouts = st["history"], st["rollouts"]
-        if adversary is not None and st.get("adversary_s") is not None:
-            adversary.state = np.asarray(st["adversary_s"], float)
+        run = _restore(checkpoint, recipe_id, optimizer.init(theta), adversary)
     else:
-        h_loss, h_div, h_rmse = evaluate(theta)
-        best_heldout, best_theta = h_loss, theta
-        history.rows.append(
-            _row(
-                0,
-                float("nan"),
-                h_loss,
-                h_rmse,
-                float("nan"),
-                True,
-                0,
-                h_div,
-                theta,
-                param,
-                rollouts,
-            )
-        )
-        if adversary is not None:
-            history.rows[0]["adversary_worst"] = float("nan")
+        run = _start(theta, optimizer.init(theta), evaluate, param, adversary)
 
     last = tc.steps if stop_after is None else min(tc.steps, stop_after)
-    for step in range(start, last):
+    for step in range(run.step, last):
         cfg, (_, vg) = fns(step)
-        times, masses = _profiles(
-            tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype, tc.family_config
+        loss, div, grad, worst, adversary_cost = _step_gradient(
+            vg, step, cfg, tc, seed_gains, param, adversary, cost, theta=run.theta
         )
-        keys = minibatch_keys(tc.seed + step + 1, tc.batch)
-        (loss, (div, _)), grad = vg(theta, times, masses, keys)
-        worst = float("nan")
-        if adversary is not None:  # min-max: the worst profiles against the current gains
-            a_times, a_masses, a_wind, a_values, a_cost = adversary.worst(
-                param.gains(seed_gains, theta), cfg
-            )
-            k = len(a_values)
-            (a_loss, (a_div, _)), a_grad = vg(
-                theta,
-                jnp.asarray(a_times, dtype),
-                jnp.asarray(a_masses, dtype),
-                minibatch_keys(tc.seed + step + 1, k),
-                None if a_wind is None else jnp.asarray(a_wind, dtype),
-            )
-            w = adversary.cfg.weight
-            loss, grad = (1 - w) * loss + w * a_loss, (1 - w) * grad + w * a_grad
-            div = div + a_div
-            worst = float(a_values[0])
-            rollouts += a_cost + k * cost
-        loss, div = float(loss), int(div)
-        gnorm = float(jnp.linalg.norm(grad))
-        rollouts += tc.batch * cost
-        ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
-        evaluated, projected = theta, False
-        if ok:
-            good_theta, good_state = theta, opt_state
-            updates, opt_state = optimizer.update(grad, opt_state, theta)
-            theta = param.clip(theta + factor * updates)
-            if constraints is not None and constraints.active:  # keep the next θ feasible
-                theta, projected = feasible_step(constraints, param, seed_gains, good_theta, theta)
-                theta = jnp.asarray(theta, dtype)
-            factor = min(1.0, factor * 1.25)
-        else:
-            theta, opt_state = good_theta, good_state
-            factor *= 0.5
+        run.rollouts += adversary_cost
+        run.rollouts += tc.batch * cost
+        evaluated, ok, gnorm, projected = _guarded_update(
+            run, loss, div, grad, optimizer, param, seed_gains, constraints
+        )
         h_loss = h_rmse = float("nan")
         h_div = -1
         if ok and ((step + 1) % tc.eval_every == 0 or step + 1 == tc.steps):
             h_loss, h_div, h_rmse = evaluate(evaluated)
-            if h_div == 0 and h_loss < best_heldout:
-                best_heldout, best_theta = h_loss, evaluated
+            if h_div == 0 and h_loss < run.best_heldout:
+                run.best_heldout, run.best_theta = h_loss, evaluated
         row = _row(
             step + 1,
             loss,
@@ -291,33 +216,147 @@ def train(
             h_div,
             evaluated,
             param,
-            rollouts,
+            run.rollouts,
             projected,
         )
         if adversary is not None:
             row["adversary_worst"] = worst
-        history.rows.append(row)
+        run.history.rows.append(row)
+        run.step = step + 1
         if progress is not None:
             progress(row)
         if checkpoint is not None and ((step + 1) % tc.checkpoint_every == 0 or step + 1 == last):
-            _save_checkpoint(
-                Path(checkpoint),
-                {
-                    "step": step + 1,
-                    "factor": factor,
-                    "theta": theta,
-                    "good_theta": good_theta,
-                    "best_theta": best_theta,
-                    "best_heldout": best_heldout,
-                    "opt_leaves": jax.tree.leaves(opt_state) + jax.tree.leaves(good_state),
-                    "history": history.rows,
-                    "rollouts": rollouts,
-                    "recipe_id": recipe_id,
-                    "adversary_s": (
-                        None
-                        if adversary is None or adversary.state is None
-                        else np.asarray(adversary.state).tolist()
-                    ),
-                },
-            )
-    return best_theta, history
+            _save_checkpoint(Path(checkpoint), run.to_checkpoint(recipe_id, adversary))
+    return run.best_theta, run.history
+
+
+@dataclasses.dataclass
+class _Run:
+    """What a training run carries from step to step (and a checkpoint holds)."""
+
+    theta: jax.Array  # (n,) the current parameters
+    opt_state: object  # the optimiser's state at theta
+    good_theta: jax.Array  # the last accepted parameters, where a rejected step goes back
+    good_state: object
+    best_theta: jax.Array  # the accepted parameters with the lowest held-out loss
+    best_heldout: float
+    step: int = 0  # steps done
+    factor: float = 1.0  # the guard's step-size factor on the updates
+    rollouts: float = 0.0  # rollout-equivalents spent
+    history: History = dataclasses.field(default_factory=History)
+
+    def to_checkpoint(self, recipe_id: str, adversary: Adversary | None) -> dict:
+        return {
+            "step": self.step,
+            "factor": self.factor,
+            "theta": self.theta,
+            "good_theta": self.good_theta,
+            "best_theta": self.best_theta,
+            "best_heldout": self.best_heldout,
+            "opt_leaves": jax.tree.leaves(self.opt_state) + jax.tree.leaves(self.good_state),
+            "history": self.history.rows,
+            "rollouts": self.rollouts,
+            "recipe_id": recipe_id,
+            "adversary_s": (
+                None
+                if adversary is None or adversary.state is None
+                else np.asarray(adversary.state).tolist()
+            ),
+        }
+
+
+def _start(theta, opt_state, evaluate, param, adversary) -> _Run:
+    """A fresh run at ``theta``: the held-out loss of the start is history row 0."""
+    h_loss, h_div, h_rmse = evaluate(theta)
+    run = _Run(theta, opt_state, theta, opt_state, theta, h_loss)
+    nan = float("nan")
+    row = _row(0, nan, h_loss, h_rmse, nan, True, 0, h_div, theta, param, run.rollouts)
+    if adversary is not None:
+        row["adversary_worst"] = nan
+    run.history.rows.append(row)
+    return run
+
+
+def _restore(checkpoint, recipe_id: str, opt_state0, adversary) -> _Run:
+    """The run a checkpoint holds (``opt_state0``: the optimiser state's structure).
+    **Raises:** ``ValueError`` for a missing checkpoint or one of another recipe."""
+    if checkpoint is None or not Path(checkpoint).exists():
+        raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+    st = _load_checkpoint(Path(checkpoint))
+    if st.get("recipe_id") != recipe_id:
+        raise ValueError(
+            f"--resume: the checkpoint {checkpoint} was written by another recipe "
+            f"({st.get('recipe_id')!r}; this one is {recipe_id!r})"
+        )
+    treedef = jax.tree.structure(opt_state0)
+    n = treedef.num_leaves
+    leaves = [jnp.asarray(x) for x in st["opt_leaves"]]
+    run = _Run(
+        theta=jnp.asarray(st["theta"]),
+        opt_state=jax.tree.unflatten(treedef, leaves[:n]),
+        good_theta=jnp.asarray(st["good_theta"]),
+        good_state=jax.tree.unflatten(treedef, leaves[n:]),
+        best_theta=jnp.asarray(st["best_theta"]),
+        best_heldout=st["best_heldout"],
+        step=st["step"],
+        factor=st["factor"],
+        rollouts=st["rollouts"],
+    )
+    run.history.rows = st["history"]
+    if adversary is not None and st.get("adversary_s") is not None:
+        adversary.state = np.asarray(st["adversary_s"], float)
+    return run
+
+
+def _step_gradient(vg, step, cfg, tc, seed_gains, param, adversary, cost, *, theta):
+    """The loss, divergences and gradient of step ``step`` at ``theta`` on its minibatch
+    (and, for min–max tuning, on the worst profiles the adversary finds, weighted).
+    **Returns:** ``(loss, diverged, grad, worst z-RMSE or NaN, the adversary's
+    rollout-equivalents)``."""
+    dtype = jnp.result_type(float)
+    times, masses = _profiles(
+        tc.family, tc.batch, tc.seed + step + 1, cfg.T, dtype, tc.family_config
+    )
+    keys = minibatch_keys(tc.seed + step + 1, tc.batch)
+    (loss, (div, _)), grad = vg(theta, times, masses, keys)
+    worst, spent = float("nan"), 0.0
+    if adversary is not None:  # min-max: the worst profiles against the current gains
+        a_times, a_masses, a_wind, a_values, a_cost = adversary.worst(
+            param.gains(seed_gains, theta), cfg
+        )
+        k = len(a_values)
+        (a_loss, (a_div, _)), a_grad = vg(
+            theta,
+            jnp.asarray(a_times, dtype),
+            jnp.asarray(a_masses, dtype),
+            minibatch_keys(tc.seed + step + 1, k),
+            None if a_wind is None else jnp.asarray(a_wind, dtype),
+        )
+        w = adversary.cfg.weight
+        loss, grad = (1 - w) * loss + w * a_loss, (1 - w) * grad + w * a_grad
+        div = div + a_div
+        worst = float(a_values[0])
+        spent = a_cost + k * cost
+    return float(loss), int(div), grad, worst, spent
+
+
+def _guarded_update(run: _Run, loss, div, grad, optimizer, param, seed_gains, constraints):
+    """The guard: accept the step (update θ, projected to stay feasible) when the loss and
+    the gradient are finite and nothing diverged, else go back to the last accepted θ and
+    halve the step-size factor. **Returns:** ``(evaluated θ, ok, |grad|, projected)``."""
+    gnorm = float(jnp.linalg.norm(grad))
+    ok = math.isfinite(loss) and math.isfinite(gnorm) and div == 0
+    evaluated, projected = run.theta, False
+    if ok:
+        run.good_theta, run.good_state = run.theta, run.opt_state
+        updates, run.opt_state = optimizer.update(grad, run.opt_state, run.theta)
+        theta = param.clip(run.theta + run.factor * updates)
+        if constraints is not None and constraints.active:  # keep the next θ feasible
+            theta, projected = feasible_step(constraints, param, seed_gains, run.good_theta, theta)
+            theta = jnp.asarray(theta, jnp.result_type(float))
+        run.theta = theta
+        run.factor = min(1.0, run.factor * 1.25)
+    else:
+        run.theta, run.opt_state = run.good_theta, run.good_state
+        run.factor *= 0.5
+    return evaluated, ok, gnorm, projected
