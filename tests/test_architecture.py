@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -61,3 +62,26 @@ def test_import_contract_catches_a_violation(tmp_path, module, line, broken):
     assert out.returncode != 0, out.stdout[-3000:]
     text = " ".join(out.stdout.split())
     assert "BROKEN" in text and " ".join(broken.split()) in text, text[-3000:]
+
+
+def long_functions(root: Path = PACKAGE, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """``path:line name (n lines)`` of every function in ``root`` longer than ``limit``."""
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                first = min([node.lineno] + [d.lineno for d in node.decorator_list])
+                n = node.end_lineno - first + 1
+                if n > limit:
+                    out.append(f"{path.relative_to(root.parent)}:{node.lineno} {node.name} ({n})")
+    return out
+
+
+def test_no_function_longer_than_a_reader_can_hold():
+    assert long_functions() == []
+
+
+def test_long_function_rule_is_not_vacuous(tmp_path):
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    (tmp_path / "m.py").write_text(f"def short():\n    return 1\n\n\ndef long():\n{body}")
+    assert long_functions(tmp_path) == [f"{tmp_path.name}/m.py:5 long ({MAX_FUNCTION_LINES + 1})"]
