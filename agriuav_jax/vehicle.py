@@ -113,7 +113,7 @@ class Vehicle:
 
     def family_config(self):
         """The Monte-Carlo families' ranges for this vehicle
-        (:class:`~agriuav_jax.montecarlo.FamilyConfig`): ``paper``'s own for the paper;
+        (:class:`~agriuav_jax.families.FamilyConfig`): ``paper``'s own for the paper;
         otherwise its mass range, the smallest payload and the spray rates scaled by the
         payload range's ratio to the paper's (a sprayer's rates: its pump's flow / 8 to
         its flow)."""

@@ -85,3 +85,24 @@ def test_long_function_rule_is_not_vacuous(tmp_path):
     body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
     (tmp_path / "m.py").write_text(f"def short():\n    return 1\n\n\ndef long():\n{body}")
     assert long_functions(tmp_path) == [f"{tmp_path.name}/m.py:5 long ({MAX_FUNCTION_LINES + 1})"]
+
+
+def test_the_step_reads_as_a_short_pipeline():
+    """``make_stepper``'s step is a few lines that call the stages of
+    ``agriuav_jax/pipeline/`` in order, not a function holding their work."""
+    tree = ast.parse((PACKAGE / "simulate.py").read_text())
+    maker = next(n for n in ast.walk(tree) if getattr(n, "name", None) == "make_stepper")
+    step = next(n for n in ast.walk(maker) if getattr(n, "name", None) == "step")
+    assert step.end_lineno - step.lineno + 1 <= 60
+    nodes = [
+        n
+        for n in ast.walk(step)
+        if isinstance(n, ast.Call)
+        and isinstance(n.func, ast.Attribute)
+        and isinstance(n.func.value, ast.Name)
+    ]
+    nodes.sort(key=lambda n: (n.lineno, n.col_offset))
+    calls = [f"{n.func.value.id}.{n.func.attr}" for n in nodes]
+    order = ["environment.step", "flight.step", "record.accumulate", "actuators.ode"]
+    order += ["plant.advance", "record.judge"]
+    assert [c for c in calls if c in order] == order, calls
