@@ -35,3 +35,16 @@ def bench_parser(doc: str) -> argparse.ArgumentParser:
     )
     ap.add_argument("--no-doc", action="store_true", help="print only; leave the docs alone")
     return ap
+
+
+def publish(args, lines: list[str], path: Path, name: str, title: str | None = None) -> str:
+    """Print a benchmark's result ``lines`` (joined, with a final newline) and, unless
+    ``args.no_doc``, write them as block ``name`` of the Markdown file ``path`` (under
+    ``title`` when the block is new). **Returns:** the text."""
+    text = "\n".join(lines)
+    if not text.endswith("\n"):
+        text += "\n"
+    print(text)
+    if not args.no_doc:
+        write_block(path, name, text, title)
+    return text

@@ -24,7 +24,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
-from _docblock import bench_parser, write_block  # noqa: E402
+from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.falsify import falsify  # noqa: E402
@@ -132,10 +132,7 @@ def main() -> None:
         f"({held_a / held_m - 1:+.1%})."
     )
     lines.append("")
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(ROOT / "docs" / "falsification.md", name, text, TITLES[name])
+    publish(args, lines, ROOT / "docs" / "falsification.md", name, TITLES[name])
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from _docblock import bench_parser, write_block  # noqa: E402
+from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.analysis.certify import certify  # noqa: E402
@@ -104,15 +104,13 @@ def main() -> None:
             )
             print(lines[-1], flush=True)
     lines.append("")
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(
-            ROOT / "docs" / "tuning.md",
-            "certify",
-            text,
-            "## The closed-loop certificate of the gains (`benchmarks/certify_gains.py`)",
-        )
+    publish(
+        args,
+        lines,
+        ROOT / "docs" / "tuning.md",
+        "certify",
+        "## The closed-loop certificate of the gains (`benchmarks/certify_gains.py`)",
+    )
 
 
 if __name__ == "__main__":

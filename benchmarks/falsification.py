@@ -30,7 +30,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _docblock import bench_parser, write_block  # noqa: E402
+from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import stl  # noqa: E402
@@ -259,15 +259,13 @@ def main() -> None:
         "draws).",
         "",
     ]
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(
-            ROOT / "docs" / "falsification.md",
-            "falsification",
-            text,
-            "## Against derivative-free search at equal budget (`benchmarks/falsification.py`)",
-        )
+    publish(
+        args,
+        lines,
+        ROOT / "docs" / "falsification.md",
+        "falsification",
+        "## Against derivative-free search at equal budget (`benchmarks/falsification.py`)",
+    )
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import bench_parser, write_block
+from _docblock import bench_parser, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,15 +124,13 @@ def main() -> None:
             f"{r['rate']:.3g} | {vs} | {r['diverged']} |"
         )
     lines.append("")
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(
-            ROOT / "docs" / "performance.md",
-            "field-throughput",
-            text,
-            "## Field conditions (`benchmarks/field_throughput.py`)",
-        )
+    publish(
+        args,
+        lines,
+        ROOT / "docs" / "performance.md",
+        "field-throughput",
+        "## Field conditions (`benchmarks/field_throughput.py`)",
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import bench_parser, write_block
+from _docblock import bench_parser, publish
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -142,15 +142,13 @@ def main() -> None:
         "N × T/dt / (its vehicle-steps/s), which `benchmarks/throughput.py` measures on it.",
         "",
     ]
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(
-            ROOT / "docs" / "performance.md",
-            "montecarlo-scale",
-            text,
-            "## Monte-Carlo at scale (`benchmarks/montecarlo_scale.py`)",
-        )
+    publish(
+        args,
+        lines,
+        ROOT / "docs" / "performance.md",
+        "montecarlo-scale",
+        "## Monte-Carlo at scale (`benchmarks/montecarlo_scale.py`)",
+    )
 
 
 if __name__ == "__main__":

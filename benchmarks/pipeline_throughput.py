@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _docblock import bench_parser, write_block
+from _docblock import bench_parser, publish
 from field_throughput import measure
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,15 +66,13 @@ def main() -> None:
             f"{b['first_s']:.1f} / {p['first_s']:.1f} |"
         )
     lines.append("")
-    text = "\n".join(lines)
-    print(text)
-    if not args.no_doc:
-        write_block(
-            ROOT / "docs" / "performance.md",
-            "pipeline-throughput",
-            text,
-            "## The step as a pipeline (`benchmarks/pipeline_throughput.py`)",
-        )
+    publish(
+        args,
+        lines,
+        ROOT / "docs" / "performance.md",
+        "pipeline-throughput",
+        "## The step as a pipeline (`benchmarks/pipeline_throughput.py`)",
+    )
 
 
 if __name__ == "__main__":
