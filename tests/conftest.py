@@ -1,5 +1,9 @@
 """Test settings: float64 and loud broadcasting, as in diffrax's test suite.
 
+``AGRIUAV_COMPILE_REPORT=DIR`` records, per test, the seconds JAX spent tracing, lowering
+and compiling (XLA) against the test's wall time, one JSON file per process in ``DIR``;
+``python tests/compile_report.py DIR`` sums them: where the suite's time goes.
+
 Every test runs with ``jax_enable_x64`` (finite differences need it) and
 ``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails, on four fake CPU
 devices (``--xla_force_host_platform_device_count=4``).
@@ -13,9 +17,11 @@ starts empty, so a fresh clone's run still compiles everything once.
 """
 
 import atexit
+import json
 import os
 import shutil
 import tempfile
+import time
 
 # Four CPU devices, so that sharded runs are tested against one device (issue 3).
 os.environ["XLA_FLAGS"] = (
@@ -59,3 +65,43 @@ _UNGROUPED = (
     "test_payload.py",
     "test_vehicle.py",
 )
+
+
+_REPORT = os.environ.get("AGRIUAV_COMPILE_REPORT")
+if _REPORT:
+    import jax.monitoring
+
+    _current = {"test": None}
+    _times: dict = {}
+    _EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+        "/jax/core/compile/backend_compile_duration": "compile_s",
+    }
+
+    def _listen(event, secs, **kwargs):
+        key = _EVENTS.get(event)
+        if key is not None and _current["test"] is not None:
+            row = _times.setdefault(_current["test"], {})
+            row[key] = row.get(key, 0.0) + secs
+            if key == "compile_s":
+                row["programs"] = row.get("programs", 0) + 1
+
+    jax.monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current["test"] = item.nodeid
+        t0 = time.perf_counter()
+        try:
+            return (yield)
+        finally:
+            row = _times.setdefault(item.nodeid, {})
+            row["wall_s"] = time.perf_counter() - t0
+            _current["test"] = None
+
+    def pytest_sessionfinish(session):
+        os.makedirs(_REPORT, exist_ok=True)
+        name = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(os.path.join(_REPORT, f"{name}.json"), "w") as f:
+            json.dump(_times, f, indent=1)
