@@ -284,17 +284,17 @@ def test_jit_equals_eager_and_vmap_equals_a_loop(name):
     gs = [_with_scale(g, jnp.full(3, s)) for s in (-0.2, 0.3)]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *gs)
     batch = ag.simulate_batch(P, stacked, ag.stack_profiles(profs), ag.Helix(), config=cfg)
-    for i, prof in enumerate(profs):
-        one = ag.simulate(P, gs[i], prof, ag.Helix(), config=cfg)
+    ones = [ag.simulate(P, gs[i], prof, ag.Helix(), config=cfg) for i, prof in enumerate(profs)]
+    for i, one in enumerate(ones):
         np.testing.assert_allclose(batch.state[i], one.state, rtol=0, atol=1e-12)
+    # eager over the first 10 steps: the jitted rollout's first two samples (t = 0, 0.01 s)
     x0 = initial_state(ag.Helix(), jnp.float64)
     short = dataclasses.replace(cfg, T=0.01)
     with jax.disable_jit():
-        eager = _rollout(P, g, profs[0].times, profs[0].masses, ag.Helix(), x0, short)
-    jitted = ag.simulate(P, g, profs[0], ag.Helix(), config=short)
+        eager = _rollout(P, gs[0], profs[0].times, profs[0].masses, ag.Helix(), x0, short)
     # lqr's gain: expm and dlqr, compiled or not, agree to rounding (1e-15), which the
     # steps carry to ~1e-12 relative in the body rates
-    np.testing.assert_allclose(eager.state, jitted.state, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(eager.state, ones[0].state[:2], rtol=1e-10, atol=1e-12)
 
 
 # -- gains files ---------------------------------------------------------------------------------
