@@ -73,6 +73,10 @@ class AttitudeInput(NamedTuple):
     ang_rate: Array
 
 
+#: Hooks a controller module may define without the leading underscore.
+_PUBLIC_HOOKS = ("hover_setpoint",)
+
+
 def _setpoint_attitude(sp):
     """The Euler attitude (3, *batch) [rad] a setpoint with an ``attitude`` field asks for."""
     return sp.attitude
@@ -144,18 +148,21 @@ class Controller:
     @classmethod
     def from_hooks(cls, hooks: Mapping, **fields) -> Controller:
         """The controller whose functions are a module's hooks: ``hooks`` is the module's
-        ``globals()``, in which each function field ``F`` of this class is ``_F`` (or ``F``
-        for a public one, e.g. ``hover_setpoint``); ``fields`` give the rest (``name``,
-        ``params_type``, ``seed``, ``lead_shape``, ``doc``, ``needs_accel``) and override a
-        hook. ``attitude_reference`` defaults to the setpoint's ``attitude`` field and
-        ``prepare`` to the parameters unchanged. So a controller is a module and one
-        registration line, with no list of its functions to keep in step.
+        ``globals()``, in which each function field ``F`` of this class is ``_F`` (and
+        ``hover_setpoint``, which other modules call, may be public); ``fields`` give the
+        rest (``name``, ``params_type``, ``seed``, ``lead_shape``, ``doc``,
+        ``needs_accel``) and override a hook. ``attitude_reference`` defaults to the
+        setpoint's ``attitude`` field and ``prepare`` to the parameters unchanged. So a
+        controller is a module and one registration line, with no list of its functions to
+        keep in step.
 
         **Raises:** ``TypeError`` naming a function field the module lacks."""
         for f in dataclasses.fields(cls):
             if f.name in fields or f.type not in ("Callable", Callable):
                 continue
-            hook = hooks.get(f"_{f.name}", hooks.get(f.name))
+            hook = hooks.get(f"_{f.name}")
+            if hook is None and f.name in _PUBLIC_HOOKS:
+                hook = hooks.get(f.name)
             if hook is not None:
                 fields[f.name] = hook
             elif f.name == "attitude_reference":
