@@ -1,5 +1,7 @@
 """Controllers (SPEC §6): memberships, PID references, PDC law."""
 
+import types
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -98,3 +100,26 @@ def test_controller_config_validation():
         ControllerConfig(premise_min=1.0, premise_max=-1.0)
     with pytest.raises(ValueError, match="tilt_max"):
         ControllerConfig(tilt_max=2.0)
+
+
+def test_a_controller_is_registered_from_its_modules_hooks():
+    """``Controller.from_hooks`` reads ``_init``, ``_position`` ... (and a public
+    ``hover_setpoint``) from a module's globals, names a missing hook, and never picks up an
+    unrelated public function that shares a field's name."""
+    from agriuav_jax.flight import PAPER
+    from agriuav_jax.flight.base import Controller
+
+    hooks = {f"_{n}": getattr(PAPER, n) for n in ("init", "position", "attitude")}
+    hooks |= {f"_{n}": getattr(PAPER, n) for n in ("mass_belief", "trim_guess", "check")}
+    hooks |= {"_to_dict": PAPER.to_dict, "_from_dict": PAPER.from_dict}
+    hooks |= {"hover_setpoint": PAPER.hover_setpoint, "position": print, "check": print}
+    fields = dict(name="probe", params_type=object, seed=PAPER.seed, lead_shape=PAPER.lead_shape)
+    c = Controller.from_hooks(hooks, **fields)
+    assert c.position is PAPER.position and c.check is PAPER.check
+    assert c.hover_setpoint is PAPER.hover_setpoint
+    # the defaults: parameters unchanged, the setpoint's attitude field
+    assert c.prepare("gains", None, 0.1) == "gains"
+    assert c.attitude_reference(types.SimpleNamespace(attitude="euler")) == "euler"
+    del hooks["_attitude"]
+    with pytest.raises(TypeError, match="_attitude"):
+        Controller.from_hooks(hooks, **fields)
