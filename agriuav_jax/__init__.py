@@ -1,16 +1,19 @@
 """agriuav-jax: a differentiable JAX simulator of a load-carrying agricultural UAV.
 
 The public API is re-exported here; the implementation lives in modules and packages whose
-folders say where each part of the pipeline lives, and whose imports point one way::
+folders say where each part lives, in layers whose imports point one way (highest first;
+the import-linter contract in ``pyproject.toml``, docs/architecture.md)::
 
-    cli -> tuning, recipe, paper, campaign, montecarlo, analysis, plots, io
-    campaign -> montecarlo, io
-    tuning -> montecarlo -> simulate -> flight, field, dynamics, mass, reference, metrics
-    simulate -> flight (the flight software: state estimate, controllers, mass estimators)
-             -> field (conditions, wind, sensors, actuators, noise)  -> params
-    analysis (linearize, certify, margins) -> simulate  (python-control, cvxpy outside jit)
-    falsify -> stl, montecarlo, simulate
-    synthesis (NumPy/cvxpy, outside the jitted path) -> flight.laws, params
+    cli
+    tuning | campaign | recipe
+    analysis : falsify : montecarlo : paper : plots
+    simulate | synthesis | gains_file        (synthesis: NumPy/cvxpy, outside jit)
+    pipeline | autopilot                     (the step's stages)
+    flight                                   (controllers, estimators)
+    field                                    (conditions, wind, sensors, actuators, noise)
+    dynamics : payload : vehicle             (the plant)
+    _math : families : mass : metrics : params : reference : stl
+    io                                       (the file basement)
 
 See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
 """

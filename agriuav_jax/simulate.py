@@ -1,5 +1,7 @@
 """Closed-loop rollouts: plant + PID position loop + T-S fuzzy attitude loop (SPEC §2, §6, §7).
 
+The step is the pipeline of :mod:`agriuav_jax.pipeline` (environment → sense → estimate →
+control → allocate → actuate → integrate → record), wired by :func:`make_stepper`.
 A rollout is one ``lax.scan`` over fixed steps (RK4 by default, dt = 1 ms, zero-order hold on
 the rotor speeds and the mass over each step). It is nested: the outer scan emits one saved
 sample every ``save_every`` steps, the inner scan (wrapped in ``jax.checkpoint``) runs those
