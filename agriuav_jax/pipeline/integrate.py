@@ -44,19 +44,23 @@ def make_plant(params: UAVParams, layout: StateLayout, integrator: Callable, dt:
     """The plant of the airframe ``params`` (its ``payload`` parts) in the coordinates
     ``layout``, advanced by ``integrator(f, dt)`` (:data:`agriuav_jax.simulate.INTEGRATORS`)."""
     part, n = params.payload, layout.n
+
+    def advance(f, z):
+        return integrator(f, dt)(z)
+
     if part is None:
         rigid = functools.partial(layout.deriv, params)  # (x, w, mass, wind) -> dx
         return Plant(
             derivative=rigid,
             join=lambda state, payload: state,
             split=lambda x: (layout.project(x[:n]), None),
-            advance=lambda f, z: integrator(f, dt)(z),
+            advance=advance,
             init_payload=lambda batch_shape, dtype: None,
         )
     return Plant(
         derivative=with_moving_mass(params, part, layout.deriv, layout.frame, n, layout.rates),
         join=lambda state, payload: jnp.concatenate([state, payload]),
         split=lambda x: (layout.project(x[:n]), x[n:]),
-        advance=lambda f, z: integrator(f, dt)(z),
+        advance=advance,
         init_payload=lambda batch_shape, dtype: jnp.zeros((n_states(part),) + batch_shape, dtype),
     )
