@@ -1,6 +1,7 @@
 """Sum the per-test JAX times of a test run made with ``AGRIUAV_COMPILE_REPORT=DIR``
 (``tests/conftest.py``): per test and per file, the wall time and what of it JAX spent
-tracing, lowering and compiling (XLA, outside the notebooks' kernels).
+tracing, lowering and compiling (XLA, outside the notebooks' kernels), and per jitted
+function how often and how long XLA compiled it.
 
     AGRIUAV_COMPILE_REPORT=out/compile make test
     python tests/compile_report.py out/compile [--top 25]
@@ -45,6 +46,18 @@ def main() -> None:
                 f"{r.get('programs', 0):.0f} |"
             )
         print()
+    functions: dict[str, list] = defaultdict(lambda: [0, 0.0, set()])
+    for node, row in tests.items():
+        for fun, (n, secs) in row.get("functions", {}).items():
+            functions[fun][0] += n
+            functions[fun][1] += secs
+            functions[fun][2].add(node.split("::")[0])
+    if functions:
+        print("| jitted function | compilations | compile [s] | files |")
+        print("|---|---|---|---|")
+        top = sorted(functions.items(), key=lambda kv: -kv[1][1])[: args.top]
+        for fun, (n, secs, where) in top:
+            print(f"| {fun} | {n} | {secs:.1f} | {len(where)} |")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ and compiling (XLA) against the test's wall time, one JSON file per process in `
 
 Every test runs with ``jax_enable_x64`` (finite differences need it) and
 ``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails, on four fake CPU
-devices (``--xla_force_host_platform_device_count=4``).
+devices (``--xla_force_host_platform_device_count=4``), with XLA's CPU elemental emitters
+(``--xla_cpu_use_fusion_emitters=false``, where this jaxlib has the flag: they compile
+faster; ``AGRIUAV_TEST_XLA_DEFAULTS=1`` keeps XLA's default emitters).
 
 Compiled programs are shared through JAX's persistent compilation cache in a temporary
 directory of this session (removed at the end; ``JAX_COMPILATION_CACHE_DIR`` set by the user
@@ -20,13 +22,37 @@ import atexit
 import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 
-# Four CPU devices, so that sharded runs are tested against one device (issue 3).
-os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
-).strip()
+#: XLA compiling is most of the suite's time (``tests/compile_report.py``). XLA's CPU
+#: backend compiles this project's programs (long fused loops of small ops) in about 0.65
+#: of the time with its elemental IR emitters instead of its newer fusion emitters, to the
+#: same numbers; ``AGRIUAV_TEST_XLA_DEFAULTS=1`` runs the suite under XLA's defaults.
+#: (docs/performance.md, "The test suite".)
+_FAST_COMPILE = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _xla_knows(flag: str) -> bool:
+    """Whether this jaxlib accepts the XLA flag (XLA aborts on an unknown one): probed in a
+    child process, once per session (the xdist workers inherit the answer)."""
+    probe = "import jax; jax.numpy.zeros(1).block_until_ready()"
+    env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
+    run = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True)
+    return run.returncode == 0
+
+
+if "AGRIUAV_TEST_XLA_FLAGS" not in os.environ:  # the first process: the xdist controller
+    fast = os.environ.get("AGRIUAV_TEST_XLA_DEFAULTS") != "1" and _xla_knows(_FAST_COMPILE)
+    # Four CPU devices, so that sharded runs are tested against one device (issue 3).
+    os.environ["AGRIUAV_TEST_XLA_FLAGS"] = " ".join(
+        ["--xla_force_host_platform_device_count=4"] + ([_FAST_COMPILE] if fast else [])
+    )
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " " + os.environ["AGRIUAV_TEST_XLA_FLAGS"]
+    ).strip()
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: the xdist controller
     _cache = tempfile.mkdtemp(prefix="agriuav-jax-cache-")
@@ -86,6 +112,11 @@ if _REPORT:
             row[key] = row.get(key, 0.0) + secs
             if key == "compile_s":
                 row["programs"] = row.get("programs", 0) + 1
+                fun = row.setdefault("functions", {}).setdefault(
+                    kwargs.get("fun_name", "?"), [0, 0.0]
+                )
+                fun[0] += 1
+                fun[1] += secs
 
     jax.monitoring.register_event_duration_secs_listener(_listen)
 

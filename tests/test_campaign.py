@@ -154,7 +154,11 @@ def test_refused_resume_leaves_a_running_directory_alone(tmp_path, gains_file, c
 
 
 def _cli(*args, env_extra=None):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    # one device; conftest's compile flags without its four devices
+    flags = os.environ.get("AGRIUAV_TEST_XLA_FLAGS", "").split()
+    flags = [f for f in flags if "device_count" not in f]
+    flags = ["--xla_force_host_platform_device_count=1", *flags]
+    env = {**os.environ, "XLA_FLAGS": " ".join(flags)}
     env.update(env_extra or {})
     cmd = [sys.executable, "-m", "agriuav_jax.cli", "montecarlo", *args]
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -4,6 +4,7 @@ before the interface, the mass estimator on analytic cases and against finite di
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -61,7 +62,11 @@ def _rollouts_of(tree: Path, out: Path) -> dict:
         [sys.executable, "-c", _ROLLOUTS, str(tree), str(out)],
         check=True,
         capture_output=True,
-        env={"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu"},
+        env={
+            "PATH": "/usr/bin:/bin",
+            "JAX_PLATFORMS": "cpu",
+            "XLA_FLAGS": os.environ.get("AGRIUAV_TEST_XLA_FLAGS", ""),  # conftest's
+        },
     )
     return dict(np.load(out))
 
