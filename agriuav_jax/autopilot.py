@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 
 from .flight.px4 import INT_PARAMS, PX4_RANGES, Px4Gains, check_range, from_values, resolved
-from .io import atomic_write, read_text_file
+from .io import atomic_write, read_text_file, user_file
 from .params import UAVParams
 
 __all__ = ["write_px4_params", "read_px4_params", "px4_params_text"]
@@ -49,10 +49,13 @@ def write_px4_params(path: str | os.PathLike, gains: Px4Gains, uav: UAVParams = 
     atomic_write(path, lambda f: f.write(text))
 
 
+@user_file("parameter file")
 def read_px4_params(path: str | os.PathLike) -> Px4Gains:
     """The ``px4`` parameters of a ``.params`` file. **Raises:** ``ValueError`` naming the
-    line and the parameter for a malformed line, an unknown or repeated name, a type other
-    than REAL32, a non-number, or a value outside PX4's documented range."""
+    line and the parameter for a malformed line, a vehicle or component id that is not
+    MAVLink's (an integer 1–255), an unknown or repeated name, a type other than REAL32, a
+    non-number, or a value outside PX4's documented range. A leading UTF-8 byte-order mark
+    (Windows editors) is dropped."""
     path = Path(path)
     text = read_text_file(path, "parameter file")
     values: dict[str, float] = {}
@@ -66,7 +69,10 @@ def read_px4_params(path: str | os.PathLike) -> Px4Gains:
             raise ValueError(
                 f"{where}: expected 'vehicle-id component-id NAME VALUE TYPE', got {line!r}"
             )
-        _, _, name, value, kind = parts
+        sys_id, comp_id, name, value, kind = parts
+        for label, ident in (("vehicle id", sys_id), ("component id", comp_id)):
+            if not (ident.isdigit() and 1 <= int(ident) <= 255):  # MAVLink's ids
+                raise ValueError(f"{where}: the {label} must be an integer 1-255, got {ident!r}")
         if name not in PX4_RANGES:
             raise ValueError(
                 f"{where}: {name} is not a parameter of controller 'px4' (its parameters: "

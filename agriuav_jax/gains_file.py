@@ -14,7 +14,8 @@ from pathlib import Path
 
 from .autopilot import read_px4_params
 from .flight import CONTROLLERS, DEFAULT, controller_of, get_controller
-from .io import read_json, write_json
+from .io import read_json, user_file, write_json
+from .vehicle import PRESETS as VEHICLE_PRESETS
 from .vehicle import load_vehicle
 
 __all__ = ["GAINS_METADATA", "gains_to_dict", "save_gains", "load_gains", "gains_vehicle"]
@@ -52,7 +53,7 @@ def gains_vehicle(path: str | os.PathLike) -> dict:
     """``{"name", "digest"}`` of the vehicle a gains file was made for: its ``vehicle``
     field, or the paper's airframe for a file without one (every file written before
     vehicles) and for a ``.params`` file. **Raises:** ``ValueError`` for a malformed
-    field."""
+    field, or a preset's name with another airframe's digest."""
     default = load_vehicle("paper").record()
     path = Path(path)
     if path.suffix == ".params":
@@ -65,9 +66,17 @@ def gains_vehicle(path: str | os.PathLike) -> dict:
         and isinstance(rec.get("digest"), str)
     ):
         raise ValueError(f"gains file {path}: field 'vehicle' must be {{name, digest}} strings")
+    if rec["name"] in VEHICLE_PRESETS:  # a preset's name is that airframe
+        preset = load_vehicle(rec["name"]).digest()
+        if rec["digest"] != preset:
+            raise ValueError(
+                f"gains file {path}: field 'vehicle' names preset {rec['name']!r} but its "
+                f"digest {rec['digest']} is not that preset's ({preset})"
+            )
     return {"name": rec["name"], "digest": rec["digest"]}
 
 
+@user_file("gains file")
 def load_gains(path: str | os.PathLike):
     """Read a gains JSON file written by :func:`save_gains` (or by hand): the parameters of
     the controller its ``"controller"`` field names (default ``"paper"``, as in every file

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import io
 import json
 import math
@@ -34,6 +35,9 @@ __all__ = [
     "write_npy",
     "check_output_dir",
     "check_output_file",
+    "as_number",
+    "as_numbers",
+    "user_file",
     "read_text_file",
     "read_json",
     "read_tables",
@@ -123,12 +127,68 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
     atomic_write(Path(path), write)
 
 
+def as_number(value, where: str) -> float:
+    """``value`` of a user's file as a finite float; ``ValueError`` naming ``where`` unless
+    it is an ``int`` or a ``float`` (a string or a boolean is not a number) that is finite
+    and within a float's range (an integer of 400 digits is not)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where} must be a number, got {_short(value)}")
+    try:
+        v = float(value)
+    except OverflowError:
+        digits = len(str(abs(value)))
+        raise ValueError(
+            f"{where} must be a number within a float's range (|x| < 1.8e308), got an "
+            f"integer of {digits} digits"
+        ) from None
+    if not math.isfinite(v):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return v
+
+
+def as_numbers(values, where: str) -> list[float]:
+    """A flat list of :func:`as_number`; ``ValueError`` naming ``where`` (and the index)
+    unless ``values`` is a list of numbers."""
+    if not isinstance(values, list):
+        raise ValueError(f"{where} must be a list of numbers, got {_short(values)}")
+    return [as_number(v, f"{where}[{i}]") for i, v in enumerate(values)]
+
+
+def _short(value) -> str:
+    """``repr(value)``, cut to 60 characters (a user's 400-digit number or long table)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**60 else "a long integer"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def user_file(what: str):
+    """Decorator of a loader whose first argument is a user's file: a ``TypeError``,
+    ``OverflowError`` or ``RecursionError`` its checks did not foresee (a table where a
+    number belongs, a number a float cannot hold, a nesting too deep) becomes a
+    ``ValueError`` naming ``what`` and the file, which the CLI turns into exit 2. Wraps the
+    loaders only: a bug in the simulator keeps its traceback."""
+
+    def wrap(load):
+        @functools.wraps(load)
+        def checked(path, *args, **kwargs):
+            try:
+                return load(path, *args, **kwargs)
+            except (TypeError, OverflowError, RecursionError) as exc:
+                raise ValueError(
+                    f"{what} {path}: cannot be read ({type(exc).__name__}: {_short(str(exc))})"
+                ) from exc
+
+        return checked
+
+    return wrap
+
+
 def read_text_file(path: str | os.PathLike, what: str) -> str:
     """The UTF-8 text of an input file ``path``, or a ``ValueError`` naming ``what`` and the
     path when it is missing, a directory, unreadable or not text (a binary file)."""
     path = Path(path)
     try:
-        return path.read_bytes().decode("utf-8")
+        # utf-8-sig: a leading byte-order mark (as Windows editors save UTF-8) is dropped
+        return path.read_bytes().decode("utf-8-sig")
     except FileNotFoundError:
         raise ValueError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
@@ -164,6 +224,7 @@ def read_tables(path: str | os.PathLike, what: str, presets) -> dict:
     return raw
 
 
+@user_file("settings file")
 def load_settings(name_or_path, kind: type, presets, from_dict, what: str):
     """``name_or_path`` as a ``kind`` (returned as is), a preset name (``from_dict({"preset":
     name})``) or a file of tables (:func:`read_tables`) read by ``from_dict``, its
@@ -229,12 +290,15 @@ def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
     return path
 
 
-def check_output_file(path: str | os.PathLike) -> Path:
-    """Refuse an output file ``path`` that is a directory or cannot be created or written.
-    **Raises:** ``ValueError`` naming the path. Creates nothing."""
+def check_output_file(path: str | os.PathLike, force: bool = False) -> Path:
+    """Refuse an output file ``path`` that is a directory, that exists (unless ``force``)
+    or that cannot be created or written. **Raises:** ``ValueError`` naming the path.
+    Creates nothing."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"output file {path} is a directory")
+    if path.exists() and not force:
+        raise ValueError(f"output file {path} exists (use --force to replace it)")
     _check_creatable(path, "output file")
     return path
 

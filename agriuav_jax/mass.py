@@ -18,7 +18,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from .io import read_json
+from .io import as_numbers, read_json, user_file
 
 __all__ = [
     "MassProfile",
@@ -182,6 +182,7 @@ def scenario(
     return MassProfile.from_breakpoints(t, m)
 
 
+@user_file("mass file")
 def load_mass_profile(path: str | os.PathLike, valid_range: tuple[float, float] | None = None):
     """Read ``{"times": [s], "masses": [kg]}`` into a validated :class:`MassProfile`, its
     masses within ``valid_range`` [kg] (default the paper airframe's
@@ -193,15 +194,8 @@ def load_mass_profile(path: str | os.PathLike, valid_range: tuple[float, float] 
     data = read_json(path, "mass file")
     if not isinstance(data, dict) or set(data) - {"times", "masses"} or len(data) != 2:
         raise ValueError(f'mass file {path}: expected exactly {{"times": [...], "masses": [...]}}')
-    try:
-        times = np.asarray(data["times"], dtype=float)
-        masses = np.asarray(data["masses"], dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"mass file {path}: 'times' and 'masses' must be lists of numbers"
-        ) from exc
-    if times.ndim != 1:
-        raise ValueError(f"mass file {path}: 'times' must be a flat list")
+    times = np.asarray(as_numbers(data["times"], f"mass file {path}: 'times'"), dtype=float)
+    masses = np.asarray(as_numbers(data["masses"], f"mass file {path}: 'masses'"), dtype=float)
     if valid_range is None:
         return MassProfile.from_breakpoints(times, masses)
     return MassProfile.from_breakpoints(times, masses, valid_range=valid_range)

@@ -7,13 +7,12 @@ refused with a ``ValueError`` that names ``section.key``. The schema, with defau
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 
 from .families import FamilyConfig
 from .field.conditions import conditions_from_dict, conditions_to_dict
-from .io import read_text_file
+from .io import as_number, read_text_file, user_file
 
 __all__ = ["SCHEMA", "load_recipe", "validate_recipe"]
 
@@ -118,11 +117,7 @@ _NONNEG = {
 
 def _check_type(where: str, value, kind: type):
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"recipe: {where} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ValueError(f"recipe: {where} must be finite, got {value!r}")
-        return float(value)
+        return as_number(value, f"recipe: {where}")
     if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
         raise ValueError(f"recipe: {where} must be an integer, got {value!r}")
     if kind is not int and not isinstance(value, kind):
@@ -223,6 +218,7 @@ def _conditions(value) -> dict:
         raise ValueError(f"recipe: {exc}".replace("conditions: ", "[conditions] ", 1)) from None
 
 
+@user_file("recipe")
 def load_recipe(path: str | Path, m_hat: float | None = None) -> dict:
     """Read and validate a TOML recipe for an airframe of mass ``m_hat`` [kg] (default the
     paper's; :func:`validate_recipe`). **Raises:** ``ValueError`` (file, syntax or content)."""

@@ -42,11 +42,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 from pathlib import Path
 
 from .families import FamilyConfig
-from .io import load_settings
+from .io import as_number, load_settings
 from .mass import DEFAULT_MASS_RANGE
 from .params import UAVParams
 from .payload import BAFFLED_DAMPING, BARE_DAMPING, Parts, Slung, Tank, split_parts
@@ -204,6 +203,10 @@ _AIRFRAME = {
     "rho": (0.5, 1.5),
     "g": (9.7, 9.9),
     "omega_max": (1.0, 1e5),
+    # a smallest real airframe (a 10 g micro quadrotor: ~1e-6 kg m², 1 cm arms); a
+    # degenerate inertia would otherwise fail inside synthesis' eigen-solver
+    **{k: (1e-6, 1e4) for k in ("Ixx", "Iyy", "Izz")},
+    "arm": (0.01, 50.0),
 }
 _SPRAY = {"flow_rate": (0.0, 200.0), "height": (0.0, 100.0), "speed": (0.0, 50.0)}
 _TANK_NUM = {
@@ -214,16 +217,15 @@ _TANK_NUM = {
     "damping_ratio": (-1e-300, 0.999),  # 0 allowed (an undamped mode)
 }
 _TANK = {**_TANK_NUM, "shape": None, "baffled": None, "slosh": None}
+_TANK_DIMS = ("radius", "length", "width")
 _SLUNG = {"length": (0.0, 100.0), "fraction": (0.0, 1.0), "hinge": (-1e-300, 10.0)}
 _SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY, "tank": _TANK, "slung": _SLUNG}
 _TOP = ("preset", "name", *_SCHEMA)
 
 
 def _number(where: str, value, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"vehicle: {where} must be a number, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and lo < v <= hi):
+    v = as_number(value, f"vehicle: {where}")
+    if not lo < v <= hi:
         raise ValueError(f"vehicle: {where} must be > {lo:g} and <= {hi:g}, got {value!r}")
     return v
 
@@ -242,7 +244,7 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
     if unknown:
         raise ValueError(f"vehicle: unknown key or section {unknown[0]!r} (allowed: {_TOP})")
     preset = raw.get("preset", "paper")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise ValueError(f"vehicle: preset must be one of {sorted(PRESETS)}, got {preset!r}")
     base = PRESETS[preset]
     changed = any(section in raw for section in _SCHEMA)
@@ -259,6 +261,10 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
         keys = raw[section]
         if not isinstance(keys, dict):
             raise ValueError(f"vehicle: [{section}] must be a table")
+        shape = merged["tank"].get("shape", "cylinder")
+        if section == "tank" and keys.get("shape", shape) != shape:
+            # another shape: the preset's dimensions are not this tank's
+            merged["tank"] = {k: v for k, v in merged["tank"].items() if k not in _TANK_DIMS}
         for key, value in keys.items():
             if key not in _SCHEMA[section]:
                 raise ValueError(
@@ -306,7 +312,13 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
         spray = Spray(
             **{k: _number(f"spray.{k}", v, *_SPRAY[k]) for k, v in merged["spray"].items()}
         )
-    return Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank)
+    vehicle = Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank)
+    if changed and name in PRESETS and vehicle.digest() != load_vehicle(name).digest():
+        raise ValueError(
+            f"vehicle: name {name!r} is a preset's, and this airframe is not that preset: "
+            "give it a name of its own"
+        )
+    return vehicle
 
 
 def _tank(keys: dict):

@@ -151,7 +151,7 @@ def _bad_gains(tmp_path, **change):
                 "--gains",
                 _bad_gains(p, K_pid=[[float("nan")] * 9] * 3),
             ],
-            "non-finite",
+            r"field .K_pid.\[0\]\[0\] must be finite",
         ),
         (
             lambda p: [

@@ -327,7 +327,7 @@ def _adaptive_dict(adaptive):
         (lambda d: d["estimator"].update(speed=1), "field 'speed' is not a parameter"),
         (lambda d: d.update(K_pid=[[0.0] * 9] * 2), "field 'K_pid' must have shape"),
         (lambda d: d["estimator"].update(gate=[1.0, 2.0]), "field 'gate' must have shape"),
-        (lambda d: d["estimator"].update(accel_noise=float("nan")), "non-finite"),
+        (lambda d: d["estimator"].update(accel_noise=float("nan")), "must be finite"),
         (lambda d: d["estimator"].update(process_noise=-1.0), "estimator.process_noise"),
         (lambda d: d["estimator"].update(mass_min=1.0, mass_max=1.0), "mass_min"),
     ],

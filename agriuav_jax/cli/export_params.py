@@ -23,6 +23,7 @@ def add_parser(sub) -> None:
     s.add_argument("--gains", type=Path, required=True, help="px4 gains (JSON or .params)")
     s.add_argument("--format", choices=("px4",), default="px4", help="the autopilot (default px4)")
     s.add_argument("--out", type=Path, required=True, help="output file, FILE.params")
+    s.add_argument("--force", action="store_true", help="replace an existing --out file")
     add_vehicle(s)
 
 
@@ -33,7 +34,7 @@ def run(args) -> int:
 
     if args.out.suffix != ".params":
         raise ValueError(f"--out must end in .params (QGroundControl's format), got {args.out}")
-    check_output_file(args.out)
+    check_output_file(args.out, args.force)
     gains, _ = gains_of(args)  # a file made for another vehicle exits 2 (--any-vehicle)
     name = controller_of(gains).name
     if name != "px4":

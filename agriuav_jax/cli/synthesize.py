@@ -34,6 +34,7 @@ def add_parser(sub) -> None:
     s.add_argument(
         "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
     )
+    s.add_argument("--force", action="store_true", help="replace an existing --out file")
     add_controller(s)
     add_vehicle(s, check_gains=False)
 
@@ -44,7 +45,7 @@ def run(args) -> int:
     from ..io import check_output_file
     from ..synthesis import synthesize
 
-    check_output_file(args.out)
+    check_output_file(args.out, args.force)
     vehicle = vehicle_of(args)
     lmi, certs = synthesize(vehicle.params, eta=args.eta, pid_eta=args.pid_eta)
     gains = get_controller(args.controller or "paper").seed(lmi, vehicle.params)

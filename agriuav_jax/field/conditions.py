@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..io import load_settings
+from ..io import as_number, load_settings
 
 __all__ = [
     "Motor",
@@ -260,11 +260,7 @@ PRESETS: dict[str, dict] = {"ideal": {}, "field": _FIELD}
 
 
 def _number(where: str, value, lo: float, hi: float, strict: bool) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"conditions: {where} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"conditions: {where} must be finite, got {value!r}")
+    v = as_number(value, f"conditions: {where}")
     ok = (v > lo if strict else v >= lo) and v <= hi
     if not ok:
         lo_txt = f"> {lo:g}" if strict else f">= {lo:g}"
@@ -328,7 +324,7 @@ def conditions_from_dict(raw: dict) -> Conditions:
         raise ValueError("conditions: expected a table of sections")
     raw = dict(raw)
     preset = raw.pop("preset", "ideal")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise ValueError(f"conditions: preset must be one of {sorted(PRESETS)}, got {preset!r}")
     for section, keys in raw.items():
         if section not in _SCHEMA:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..io import as_number
+
 __all__ = ["array_field", "check_keys", "check_shape"]
 
 
@@ -12,15 +14,32 @@ def array_field(data: dict, key: str, shape: tuple[int, ...], where: str) -> np.
     ``where`` when it is missing, not numbers, of another shape or not finite."""
     if key not in data:
         raise ValueError(f"{where}: missing field {key!r} (shape {shape})")
+    numbers = _numbers(data[key], f"{where}: field {key!r}")
     try:
-        arr = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: field {key!r} must be numbers of shape {shape}") from exc
+        arr = np.asarray(numbers, dtype=float)
+    except ValueError:  # ragged nesting
+        raise ValueError(f"{where}: field {key!r} must be numbers of shape {shape}") from None
     if arr.shape != shape:
         raise ValueError(f"{where}: field {key!r} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{where}: field {key!r} has non-finite entries")
     return arr
+
+
+def _numbers(value, where: str):
+    """Nested lists of finite numbers (:func:`~agriuav_jax.io.as_number`: no strings, no
+    booleans, nothing a float cannot hold), their structure kept."""
+    if isinstance(value, list | tuple):
+        return [_numbers(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if not isinstance(value, int | float | str) and hasattr(value, "__array__"):
+        value = np.asarray(value)  # a Python caller's (NumPy or JAX) array
+    if isinstance(value, np.ndarray):  # its dtype is checked
+        if not np.issubdtype(value.dtype, np.number) or value.dtype == np.bool_:
+            raise ValueError(f"{where} must be numbers, got an array of {value.dtype}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{where} has non-finite entries")
+        return value
+    if isinstance(value, np.generic):
+        value = value.item()
+    return as_number(value, where)
 
 
 def check_keys(data: dict, allowed: set[str], where: str, controller: str) -> None:

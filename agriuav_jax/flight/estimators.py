@@ -44,4 +44,10 @@ def estimator_of(params) -> MassEstimator:
 def estimator_from_dict(data, where: str):
     """The parameters of a gains file's ``estimator`` field (``kind`` default ``kalman``)."""
     kind = data.get("kind", "kalman") if isinstance(data, dict) else "kalman"
+    in_files = sorted(k for k in ESTIMATORS if k != ORACLE.kind)  # the oracle: benchmarks only
+    if not (isinstance(kind, str) and kind in in_files):
+        raise ValueError(
+            f"{where}: field 'estimator.kind' = {kind!r} is not one of {', '.join(in_files)}"
+            + (" (the oracle, the true mass, is for benchmarks)" if kind == ORACLE.kind else "")
+        )
     return get_estimator(kind, where).from_dict(data, where)

@@ -55,6 +55,7 @@ from jax import Array
 
 from .. import _math
 from ..dynamics import euler_from_matrix, quat_from_euler
+from ..io import as_number
 from ..params import UAVParams
 from . import belief, filters
 from ._fields import check_keys
@@ -511,10 +512,7 @@ def from_values(data: dict, where: str) -> Px4Gains:
     check_keys(data, set(PX4_RANGES), where, "px4")
     values, hte = {}, {}
     for name, v in data.items():
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"{where}: {name} must be a number, got {v!r}") from None
+        v = as_number(v, f"{where}: {name}")
         check_range(name, v, where)
         if name in INT_PARAMS:
             if v != int(v):
