@@ -1,0 +1,275 @@
+"""Property-based tests of every file a user hands in (issue 31 §2), with Hypothesis.
+
+Each strategy starts from a valid file (a preset's vehicle and conditions, every
+controller's default gains, a ``.params`` file, a mass file, a tuning recipe, an STL
+requirement) and mutates it: a value replaced by a wrong type, NaN/inf, a huge or tiny
+number, unicode; a key deleted or added; a table nested where a number belongs; the text
+truncated. The property, for every loader: it returns a valid object that round-trips
+(written, read back, equal) with only finite numbers, or it raises ``ValueError`` (the
+project's input error, exit 2 in the CLI). Never another exception.
+
+The loaders run directly, not through the CLI, so the whole module takes seconds; the
+profile is fixed (``derandomize``, no example database), so CI sees the same examples on
+every run.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agriuav_jax.autopilot import px4_params_text, read_px4_params
+from agriuav_jax.field.conditions import (
+    PRESETS as CONDITION_PRESETS,
+)
+from agriuav_jax.field.conditions import (
+    conditions_from_dict,
+    conditions_to_dict,
+)
+from agriuav_jax.flight import CONTROLLERS, get_controller
+from agriuav_jax.flight.px4 import Px4Gains
+from agriuav_jax.gains_file import gains_to_dict, load_gains
+from agriuav_jax.mass import load_mass_profile
+from agriuav_jax.recipe import validate_recipe
+from agriuav_jax.stl import parse
+from agriuav_jax.synthesis import synthesize
+from agriuav_jax.vehicle import PRESETS as VEHICLE_PRESETS
+from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
+
+RECIPE = Path(__file__).parents[1] / "tuning" / "paper_robust.toml"
+FUZZ = settings(
+    max_examples=60,
+    derandomize=True,
+    database=None,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+
+#: What a hostile but realistic user puts where a value belongs.
+BAD_VALUES = st.one_of(
+    st.sampled_from([float("nan"), float("inf"), -float("inf"), 0, -1, 1e-300, 1e300]),
+    st.sampled_from([10**400, -(10**400), True, False, None, "", "1.2", "paper", "∞ ü 🚁"]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(),
+    st.text(max_size=8),
+    st.lists(st.floats(allow_nan=False, width=32), max_size=4),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+)
+
+
+def _paths(tree, prefix=()):
+    """Every path (tuple of keys/indices) to a node of a JSON-like tree, leaves included."""
+    out = [prefix] if prefix else []
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            out += _paths(v, (*prefix, k))
+    elif isinstance(tree, list):
+        for i, v in enumerate(tree):
+            out += _paths(v, (*prefix, i))
+    return out
+
+
+@st.composite
+def mutated(draw, valid: dict):
+    """``valid`` (a JSON-like tree) with one to three mutations."""
+    tree = copy.deepcopy(valid)
+    for _ in range(draw(st.integers(1, 3))):
+        paths = _paths(tree)
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent = tree
+        for k in path[:-1]:
+            parent = parent[k]
+        op = draw(st.sampled_from(["replace", "delete", "add", "nest"]))
+        key = path[-1]
+        if op == "replace":
+            parent[key] = draw(BAD_VALUES)
+        elif op == "delete" and isinstance(parent, dict):
+            del parent[key]
+        elif op == "add" and isinstance(parent, dict):
+            parent[draw(st.text(min_size=1, max_size=6))] = draw(BAD_VALUES)
+        elif op == "nest":
+            parent[key] = {"x": parent[key]} if draw(st.booleans()) else [parent[key]]
+    return tree
+
+
+def _finite(tree) -> bool:
+    """Every number among the leaves of a pytree or dataclass is finite."""
+    leaves = jax.tree.leaves(tree)
+    return all(
+        bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
+        for x in leaves
+        if isinstance(x, int | float | np.ndarray | jax.Array) and not isinstance(x, bool)
+    )
+
+
+def _same(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    if jax.tree.structure(a) != jax.tree.structure(b):
+        return False
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))
+
+
+# -- vehicle and conditions files -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("preset", sorted(VEHICLE_PRESETS))
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_vehicle_file_is_a_vehicle_that_round_trips_or_a_value_error(preset, data):
+    valid = {"preset": preset, **vehicle_to_dict(load_vehicle(preset))}
+    raw = data.draw(mutated(valid))
+    try:
+        v = vehicle_from_dict(raw)
+    except ValueError as exc:
+        assert str(exc).startswith("vehicle:"), exc
+        return
+    assert _finite(v.params) and math.isfinite(v.max_takeoff_mass)
+    assert vehicle_from_dict(vehicle_to_dict(v)) == v
+
+
+@pytest.mark.parametrize("preset", sorted(CONDITION_PRESETS))
+@FUZZ
+@given(data=st.data())
+def test_mutated_conditions_are_conditions_that_round_trip_or_a_value_error(preset, data):
+    valid = {"preset": "ideal", **conditions_to_dict(conditions_from_dict({"preset": preset}))}
+    raw = data.draw(mutated(valid))
+    try:
+        c = conditions_from_dict(raw)
+    except ValueError as exc:
+        assert str(exc).startswith("conditions:"), exc
+        return
+    assert _finite(c)
+    assert conditions_from_dict(conditions_to_dict(c)) == c
+
+
+# -- gains files, every controller, and .params ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def seeds():
+    lmi, _ = synthesize()
+    return {name: get_controller(name).seed(lmi) for name in sorted(CONTROLLERS)}
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_gains_file_is_gains_that_round_trip_or_a_value_error(
+    tmp_path_factory, seeds, name, data
+):
+    valid = json.loads(json.dumps(gains_to_dict(seeds[name])))
+    raw = data.draw(mutated(valid))
+    f = tmp_path_factory.mktemp("g") / "gains.json"
+    f.write_text(json.dumps(raw))
+    try:
+        g = load_gains(f)
+    except ValueError as exc:
+        assert "gains file" in str(exc), exc
+        return
+    assert _finite(g)
+    back = tmp_path_factory.mktemp("g") / "back.json"
+    back.write_text(json.dumps(gains_to_dict(g)))
+    assert _same(load_gains(back), g)
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_params_file_is_px4_gains_or_a_value_error(tmp_path_factory, data):
+    lines = px4_params_text(Px4Gains()).splitlines()
+    for _ in range(data.draw(st.integers(1, 3))):
+        i = data.draw(st.integers(0, len(lines) - 1))
+        op = data.draw(st.sampled_from(["token", "delete", "duplicate", "junk", "truncate"]))
+        if op == "token":
+            parts = lines[i].split("\t")
+            j = data.draw(st.integers(0, len(parts) - 1))
+            parts[j] = data.draw(st.sampled_from(["", "nan", "1e400", "-1", "0", "x", "1.5"]))
+            lines[i] = "\t".join(parts)
+        elif op == "delete":
+            del lines[i]
+        elif op == "duplicate":
+            lines.insert(i, lines[i])
+        elif op == "junk":
+            lines.insert(i, data.draw(st.text(max_size=20)))
+        else:
+            lines[i] = lines[i][: data.draw(st.integers(0, len(lines[i])))]
+        if not lines:
+            break
+    f = tmp_path_factory.mktemp("p") / "gains.params"
+    f.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
+    try:
+        g = read_px4_params(f)
+    except ValueError as exc:
+        assert "parameter file" in str(exc), exc
+        return
+    assert _finite(g)
+    again = tmp_path_factory.mktemp("p") / "again.params"
+    again.write_text(px4_params_text(g))
+    assert read_px4_params(again) == g or _same(read_px4_params(again), g)
+
+
+# -- mass files, recipes, requirements ---------------------------------------------------------
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_mass_file_is_a_profile_or_a_value_error(tmp_path_factory, data):
+    valid = {"times": [0.0, 10.0, 10.0, 30.0], "masses": [1.121, 1.121, 2.0, 1.5]}
+    raw = data.draw(mutated(valid))
+    f = tmp_path_factory.mktemp("m") / "mass.json"
+    f.write_text(json.dumps(raw))
+    try:
+        prof = load_mass_profile(f)
+    except ValueError as exc:
+        assert "mass" in str(exc), exc
+        return
+    assert _finite(prof)
+    assert np.all(np.diff(np.asarray(prof.times)) >= 0)
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_recipe_is_a_recipe_or_a_value_error(data):
+    valid = tomllib.loads(RECIPE.read_text())
+    raw = data.draw(mutated(valid))
+    try:
+        recipe = validate_recipe(raw)
+    except ValueError as exc:
+        assert str(exc).startswith("recipe:"), exc
+        return
+    assert isinstance(recipe, dict)
+    assert validate_recipe(recipe) == recipe
+
+
+REQUIREMENT = "always[0,T] (|e_z| <= 0.5 and tilt <= 35 deg) and eventually[0,10] e_xyz <= 0.1"
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_requirement_parses_or_raises_a_value_error(data):
+    text = REQUIREMENT
+    for _ in range(data.draw(st.integers(1, 3))):
+        i = data.draw(st.integers(0, len(text)))
+        op = data.draw(st.sampled_from(["insert", "delete", "truncate"]))
+        if op == "insert":
+            text = text[:i] + data.draw(st.text(max_size=3)) + text[i:]
+        elif op == "delete":
+            text = text[:i] + text[i + 1 :]
+        else:
+            text = text[:i]
+    try:
+        req = parse(text)
+    except ValueError as exc:
+        assert "requirement" in str(exc), exc
+        return
+    assert parse(req.text) == req
