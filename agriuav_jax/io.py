@@ -19,6 +19,7 @@ import functools
 import io
 import json
 import math
+import numbers
 import os
 import shutil
 import tempfile
@@ -129,9 +130,9 @@ def write_csv(path: str | os.PathLike, header: list[str], rows) -> None:
 
 def as_number(value, where: str) -> float:
     """``value`` of a user's file as a finite float; ``ValueError`` naming ``where`` unless
-    it is an ``int`` or a ``float`` (a string or a boolean is not a number) that is finite
-    and within a float's range (an integer of 400 digits is not)."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    it is a real number (``int``, ``float``, a NumPy scalar; a string or a boolean is not)
+    that is finite and within a float's range (an integer of 400 digits is not)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{where} must be a number, got {_short(value)}")
     try:
         v = float(value)

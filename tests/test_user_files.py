@@ -5,6 +5,7 @@ when it is valid. No rollout is compiled here: these are the loaders."""
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from agriuav_jax.autopilot import read_px4_params, write_px4_params
@@ -75,6 +76,7 @@ def test_numbers_are_numbers_not_strings_or_booleans(tmp_path, bad):
 
 def test_as_number_takes_ints_and_floats_only():
     assert as_number(3, "x") == 3.0 and as_number(2.5, "x") == 2.5
+    assert as_number(np.float32(0.5), "x") == 0.5 and as_number(np.int64(7), "x") == 7.0
     for bad, msg in [("1", "must be a number"), (False, "must be a number")]:
         with pytest.raises(ValueError, match=f"x {msg}"):
             as_number(bad, "x")
