@@ -1,5 +1,6 @@
 """Monte-Carlo runs on disk: resume after an interruption or a kill -9, two processes."""
 
+import errno
 import json
 import os
 import signal
@@ -17,6 +18,7 @@ from agriuav_jax import campaign as cp
 from agriuav_jax import montecarlo as mc
 from agriuav_jax.cli import main
 from agriuav_jax.gains_file import save_gains
+from agriuav_jax.io import atomic_write
 
 # 48 profiles of 0.4 s in chunks of at least 4: quick, and enough chunks (12 on one device)
 # that a kill lands between them.
@@ -61,6 +63,44 @@ def _campaign(lmi_gains, n=48, chunk=4):
     )
     profiles, records = mc.sample_profiles("mixed", n, 5, T=0.4)
     return campaign, gains, profiles, records
+
+
+def test_a_full_disk_exits_2_keeps_the_finished_chunks_and_resume_finishes(
+    tmp_path, gains_file, uninterrupted, monkeypatch, capsys
+):
+    """ENOSPC while the third chunk is written (issue 31 §4): exit 2 with the system's
+    message and where the finished chunks are, no partial file, the two finished chunks
+    kept; ``--resume`` then gives the uninterrupted run's results."""
+    out = tmp_path / "mc"
+    real = cp.write_npz
+    written = []
+
+    def fill_the_disk(path, **arrays):
+        if Path(path).parent.name == "chunks":
+            written.append(path)
+            if len(written) == 3:
+
+                def half_then_full(f):
+                    f.write(b"\x93NUMPY partial")
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+                atomic_write(path, half_then_full)
+        real(path, **arrays)
+
+    monkeypatch.setattr(cp, "write_npz", fill_the_disk)
+    argv = ["montecarlo", *ARGS, "--gains", str(gains_file), "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert os.strerror(errno.ENOSPC) in err and "--resume finishes" in err, err
+    assert not list(tmp_path.rglob("*.tmp")), "a partial file was left"
+    chunks = sorted((out / "chunks").glob("*.npz"))
+    assert [c.name for c in chunks] == [Path(p).name for p in written[:2]]
+    for c in chunks:
+        with np.load(c) as z:  # complete, readable
+            assert int(z["hi"]) > int(z["lo"])
+    monkeypatch.setattr(cp, "write_npz", real)
+    assert main([*argv, "--resume"]) == 0
+    _same_results(uninterrupted, out)
 
 
 def test_interrupted_run_resumes_to_the_same_result(tmp_path, lmi_gains, uninterrupted):

@@ -56,7 +56,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # a file system failure that no check foresaw (disk full ...)
         where = f" ({exc.filename})" if exc.filename else ""
-        print(f"agriuav {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        kept = ""
+        if args.command == "montecarlo" and getattr(args, "out", None) is not None:
+            kept = f"; finished chunks are in {args.out}/chunks (--resume finishes)"
+        print(f"agriuav {args.command}: error: {exc.strerror or exc}{where}{kept}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         if args.command == "montecarlo":
