@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -120,6 +121,16 @@ def _same(a, b) -> bool:
     return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))
 
 
+def _load_or_refused(load, arg, message: str):
+    """``load(arg)``, or ``None`` when it raises the project's input error (``ValueError``)
+    with a text matching ``message`` (a regular expression); any other exception fails."""
+    try:
+        return load(arg)
+    except ValueError as exc:
+        assert re.search(message, str(exc)), exc
+        return None
+
+
 # -- vehicle and conditions files -------------------------------------------------------------
 
 
@@ -129,10 +140,8 @@ def _same(a, b) -> bool:
 def test_a_mutated_vehicle_file_is_a_vehicle_that_round_trips_or_a_value_error(preset, data):
     valid = {"preset": preset, **vehicle_to_dict(load_vehicle(preset))}
     raw = data.draw(mutated(valid))
-    try:
-        v = vehicle_from_dict(raw)
-    except ValueError as exc:
-        assert str(exc).startswith("vehicle:"), exc
+    v = _load_or_refused(vehicle_from_dict, raw, r"^vehicle:")
+    if v is None:
         return
     assert _finite(v.params) and math.isfinite(v.max_takeoff_mass)
     assert vehicle_from_dict(vehicle_to_dict(v)) == v
@@ -144,10 +153,8 @@ def test_a_mutated_vehicle_file_is_a_vehicle_that_round_trips_or_a_value_error(p
 def test_mutated_conditions_are_conditions_that_round_trip_or_a_value_error(preset, data):
     valid = {"preset": "ideal", **conditions_to_dict(conditions_from_dict({"preset": preset}))}
     raw = data.draw(mutated(valid))
-    try:
-        c = conditions_from_dict(raw)
-    except ValueError as exc:
-        assert str(exc).startswith("conditions:"), exc
+    c = _load_or_refused(conditions_from_dict, raw, r"^conditions:")
+    if c is None:
         return
     assert _finite(c)
     assert conditions_from_dict(conditions_to_dict(c)) == c
@@ -172,10 +179,8 @@ def test_a_mutated_gains_file_is_gains_that_round_trip_or_a_value_error(
     raw = data.draw(mutated(valid))
     f = tmp_path_factory.mktemp("g") / "gains.json"
     f.write_text(json.dumps(raw))
-    try:
-        g = load_gains(f)
-    except ValueError as exc:
-        assert "gains file" in str(exc), exc
+    g = _load_or_refused(load_gains, f, "gains file")
+    if g is None:
         return
     assert _finite(g)
     back = tmp_path_factory.mktemp("g") / "back.json"
@@ -207,10 +212,8 @@ def test_a_mutated_params_file_is_px4_gains_or_a_value_error(tmp_path_factory, d
             break
     f = tmp_path_factory.mktemp("p") / "gains.params"
     f.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
-    try:
-        g = read_px4_params(f)
-    except ValueError as exc:
-        assert "parameter file" in str(exc), exc
+    g = _load_or_refused(read_px4_params, f, "parameter file")
+    if g is None:
         return
     assert _finite(g)
     again = tmp_path_factory.mktemp("p") / "again.params"
@@ -228,10 +231,8 @@ def test_a_mutated_mass_file_is_a_profile_or_a_value_error(tmp_path_factory, dat
     raw = data.draw(mutated(valid))
     f = tmp_path_factory.mktemp("m") / "mass.json"
     f.write_text(json.dumps(raw))
-    try:
-        prof = load_mass_profile(f)
-    except ValueError as exc:
-        assert "mass" in str(exc), exc
+    prof = _load_or_refused(load_mass_profile, f, "mass")
+    if prof is None:
         return
     assert _finite(prof)
     assert np.all(np.diff(np.asarray(prof.times)) >= 0)
@@ -242,10 +243,8 @@ def test_a_mutated_mass_file_is_a_profile_or_a_value_error(tmp_path_factory, dat
 def test_a_mutated_recipe_is_a_recipe_or_a_value_error(data):
     valid = tomllib.loads(RECIPE.read_text())
     raw = data.draw(mutated(valid))
-    try:
-        recipe = validate_recipe(raw)
-    except ValueError as exc:
-        assert str(exc).startswith("recipe:"), exc
+    recipe = _load_or_refused(validate_recipe, raw, r"^recipe:")
+    if recipe is None:
         return
     assert isinstance(recipe, dict)
     assert validate_recipe(recipe) == recipe
@@ -267,9 +266,7 @@ def test_a_mutated_requirement_parses_or_raises_a_value_error(data):
             text = text[:i] + text[i + 1 :]
         else:
             text = text[:i]
-    try:
-        req = parse(text)
-    except ValueError as exc:
-        assert "requirement" in str(exc), exc
+    req = _load_or_refused(parse, text, "requirement")
+    if req is None:
         return
     assert parse(req.text) == req
