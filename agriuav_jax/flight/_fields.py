@@ -32,13 +32,11 @@ def _numbers(value, where: str):
     if not isinstance(value, int | float | str) and hasattr(value, "__array__"):
         value = np.asarray(value)  # a Python caller's (NumPy or JAX) array
     if isinstance(value, np.ndarray):  # its dtype is checked
-        if not np.issubdtype(value.dtype, np.number) or value.dtype == np.bool_:
+        if not (np.issubdtype(value.dtype, np.integer) or np.issubdtype(value.dtype, np.floating)):
             raise ValueError(f"{where} must be numbers, got an array of {value.dtype}")
         if not np.all(np.isfinite(value)):
             raise ValueError(f"{where} has non-finite entries")
         return value
-    if isinstance(value, np.generic):
-        value = value.item()
     return as_number(value, where)
 
 
