@@ -40,7 +40,15 @@ from . import montecarlo as mc
 from .field.conditions import IDEAL, Conditions, conditions_to_dict
 from .flight import controller_of
 from .flight.laws import Gains
-from .io import check_output_dir, read_text_file, write_csv, write_json, write_npy, write_npz
+from .io import (
+    check_output_dir,
+    claim_output,
+    read_text_file,
+    write_csv,
+    write_json,
+    write_npy,
+    write_npz,
+)
 from .mass import MassProfile
 from .metrics import Metrics
 from .params import UAVParams
@@ -153,6 +161,7 @@ def prepare(out: Path, campaign: Campaign, chunk: int, *, resume: bool, force: b
                 f"this run would use {chunk} (--chunk rounded to whole --block on every "
                 "device: use as many devices as the first run)"
             )
+        claim_output(out)  # one resume at a time (a fresh run claims it in check_output_dir)
         return _done(out, n_chunks)
     check_output_dir(out, force)
     if out.is_dir() and force:

@@ -13,6 +13,7 @@ and parameter files, which must know the controllers and vehicles, is
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import csv
 import functools
@@ -22,6 +23,7 @@ import math
 import numbers
 import os
 import shutil
+import socket
 import tempfile
 import tomllib
 from collections.abc import Iterator
@@ -36,6 +38,8 @@ __all__ = [
     "write_npy",
     "check_output_dir",
     "check_output_file",
+    "claim_output",
+    "release_outputs",
     "as_number",
     "as_numbers",
     "user_file",
@@ -288,7 +292,79 @@ def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
         _check_creatable(path / "probe", what)
     else:
         _check_creatable(path, what)
+    claim_output(path)
     return path
+
+
+#: The outputs this process has claimed: path -> its lock file (:func:`claim_output`).
+_CLAIMED: dict[Path, Path] = {}
+
+
+def claim_output(path: str | os.PathLike) -> None:
+    """Claim output directory ``path`` for this process (two writers, one output): an
+    exclusive lock file ``.NAME.lock`` beside it holding this process's id and host, taken
+    by :func:`check_output_dir` and held until :func:`release_outputs` (the CLI's end of a
+    command) or the process's exit. A stale lock, whose process is gone, is taken over.
+    Claims nothing while the parent directory does not exist (nor in a directory it cannot
+    write: the output checks name that). Re-entrant. **Raises:** ``ValueError`` naming the
+    lock when another running process (of this host, or of another whose processes cannot
+    be checked) holds it."""
+    path = Path(path).absolute()
+    if path in _CLAIMED or not path.parent.is_dir():
+        return
+    lock = path.parent / f".{path.name}.lock"
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666 & ~_umask())
+        except FileExistsError:
+            holder = _lock_holder(lock)
+            if holder is None:  # stale: its process is gone
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(lock)
+                continue
+            raise ValueError(
+                f"output directory {path} is being written by {holder} (lock {lock}): wait "
+                "for it to finish, or remove the lock if no such run is active"
+            ) from None
+        except OSError:
+            return
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()} {socket.gethostname()}\n")
+        _CLAIMED[path] = lock
+        return
+    raise ValueError(f"output directory {path}: its lock {lock} keeps coming back")
+
+
+def _lock_holder(lock: Path) -> str | None:
+    """Who holds ``lock`` ("process P on HOST"), or ``None`` when it is stale (its process
+    gone, or unreadable)."""
+    try:
+        pid_text, host = lock.read_text().split()
+        pid = int(pid_text)
+    except (OSError, ValueError):
+        return None
+    if host == socket.gethostname():
+        if pid == os.getpid():
+            return None  # ours, left by an earlier claim of this process
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass  # alive, another user's
+    return f"process {pid} on {host}"
+
+
+def release_outputs() -> None:
+    """Remove the lock files of every output this process claimed."""
+    for path, lock in list(_CLAIMED.items()):
+        with contextlib.suppress(OSError):
+            if lock.read_text().split()[0] == str(os.getpid()):
+                lock.unlink()
+        del _CLAIMED[path]
+
+
+atexit.register(release_outputs)
 
 
 def check_output_file(path: str | os.PathLike, force: bool = False) -> Path:

@@ -4,6 +4,10 @@ when it is valid. No rollout is compiled here: these are the loaders."""
 
 import dataclasses
 import json
+import os
+import socket
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,7 +18,7 @@ from agriuav_jax.field.conditions import conditions_from_dict, load_conditions
 from agriuav_jax.flight.estimators import estimator_from_dict
 from agriuav_jax.flight.px4 import Px4Gains
 from agriuav_jax.gains_file import gains_to_dict, gains_vehicle, load_gains, save_gains
-from agriuav_jax.io import as_number, user_file
+from agriuav_jax.io import as_number, claim_output, release_outputs, user_file
 from agriuav_jax.mass import load_mass_profile
 from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict
 
@@ -192,3 +196,37 @@ def test_a_loaders_unforeseen_type_error_becomes_an_input_error_naming_the_file(
         load("w.json")
     with pytest.raises(KeyError):  # not the user's input: the bug keeps its traceback
         load("key")
+
+
+def test_a_second_writer_of_one_output_is_refused_naming_the_lock(tmp_path, capsys):
+    """Two writers, one --out (issue 31 §3): while this process holds the output, a second
+    process's command exits 2 naming the lock and writes nothing; the lock is removed when
+    the command ends, and a stale one (its process gone) is taken over."""
+    out = tmp_path / "sim"
+    lock = tmp_path / ".sim.lock"
+    claim_output(out)
+    try:
+        assert lock.exists()
+        argv = ["simulate", "--scenario", "constant", "--T", "0.01", "--out", str(out)]
+        cmd = [sys.executable, "-m", "agriuav_jax.cli", *argv]
+        second = subprocess.run(cmd, capture_output=True, text=True, env=_cli_env())
+        assert second.returncode == 2, second.stderr[-2000:]
+        assert f"lock {lock}" in second.stderr and "is being written by process" in second.stderr
+        assert not out.exists() and lock.exists()
+    finally:
+        release_outputs()
+    assert not lock.exists()
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        text=True,
+        capture_output=True,
+        check=True,
+    )
+    lock.write_text(f"{gone.stdout.strip()} {socket.gethostname()}\n")
+    assert main(argv) == 0  # the stale lock is taken over, and removed at the end
+    assert (out / "metrics.json").exists() and not lock.exists()
+
+
+def _cli_env() -> dict:
+    """The environment of a CLI subprocess: this one's, with conftest's XLA flags."""
+    return {**os.environ, "XLA_FLAGS": os.environ.get("AGRIUAV_TEST_XLA_FLAGS", "")}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..io import release_outputs
 from . import certify, export_params, falsify, montecarlo, reproduce, simulate, synthesize, tune
 from ._common import sim_config_of
 
@@ -68,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
             msg = "interrupted; nothing was written"
         print(f"agriuav {args.command}: {msg}", file=sys.stderr)
         return 130
+    finally:
+        release_outputs()  # the --out this command claimed (agriuav_jax.io.claim_output)
 
 
 if __name__ == "__main__":  # pragma: no cover
