@@ -3,7 +3,9 @@
 Every writer goes to a temporary path beside the target and renames it when complete, so
 an interrupted run leaves either the old result or the new one, never half of one. Every
 reader turns a missing, unreadable, binary or malformed file into a ``ValueError`` naming
-what the file is and its path.
+what the file is and its path; :func:`as_number` is what a number in a user's file must be,
+and :func:`user_file` wraps each loader so that nothing a file holds reaches the user as a
+traceback. An output directory is claimed by one process at a time (:func:`claim_output`).
 
 This module imports nothing of the package: it is the lowest layer (``pyproject.toml``'s
 import-linter contract), below everything that reads or writes files. The loader of gains
