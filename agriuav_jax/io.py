@@ -357,13 +357,17 @@ def _lock_holder(lock: Path) -> str | None:
     return f"process {pid} on {host}"
 
 
-def release_outputs() -> None:
-    """Remove the lock files of every output this process claimed."""
-    for path, lock in list(_CLAIMED.items()):
+def release_outputs(path: str | os.PathLike | None = None) -> None:
+    """Remove the lock file of output ``path`` (default: of every output) this process
+    claimed."""
+    only = None if path is None else Path(path).absolute()
+    for claimed, lock in list(_CLAIMED.items()):
+        if only is not None and claimed != only:
+            continue
         with contextlib.suppress(OSError):
             if lock.read_text().split()[0] == str(os.getpid()):
                 lock.unlink()
-        del _CLAIMED[path]
+        del _CLAIMED[claimed]
 
 
 atexit.register(release_outputs)
@@ -387,10 +391,20 @@ def output_dir(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``path`` only when the block completes.
 
     On any exception (Ctrl-C included) the temporary directory is removed and ``path`` is
-    untouched.
+    untouched. ``path`` is claimed (:func:`claim_output`) while the block runs and released
+    when it ends, however it ends.
     """
     path = check_output_dir(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
+    claim_output(path)  # now that its parent exists
+    try:
+        yield from _replace_when_complete(path)
+    finally:
+        release_outputs(path)
+
+
+def _replace_when_complete(path: Path) -> Iterator[Path]:
+    """:func:`output_dir`'s body: the temporary directory, renamed to ``path`` at the end."""
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
