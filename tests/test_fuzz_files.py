@@ -121,6 +121,13 @@ def _same(a, b) -> bool:
     return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))
 
 
+def _json_file(factory, name: str, obj) -> Path:
+    """``obj`` written as JSON to ``name`` in a new temporary directory of ``factory``."""
+    path = factory.mktemp("fuzz") / name
+    path.write_text(json.dumps(obj))
+    return path
+
+
 def _load_or_refused(load, arg, message: str):
     """``load(arg)``, or ``None`` when it raises the project's input error (``ValueError``)
     with a text matching ``message`` (a regular expression); any other exception fails."""
@@ -177,15 +184,11 @@ def test_a_mutated_gains_file_is_gains_that_round_trip_or_a_value_error(
 ):
     valid = json.loads(json.dumps(gains_to_dict(seeds[name])))
     raw = data.draw(mutated(valid))
-    f = tmp_path_factory.mktemp("g") / "gains.json"
-    f.write_text(json.dumps(raw))
-    g = _load_or_refused(load_gains, f, "gains file")
+    g = _load_or_refused(load_gains, _json_file(tmp_path_factory, "gains.json", raw), "gains file")
     if g is None:
         return
     assert _finite(g)
-    back = tmp_path_factory.mktemp("g") / "back.json"
-    back.write_text(json.dumps(gains_to_dict(g)))
-    assert _same(load_gains(back), g)
+    assert _same(load_gains(_json_file(tmp_path_factory, "back.json", gains_to_dict(g))), g)
 
 
 @FUZZ
@@ -229,9 +232,9 @@ def test_a_mutated_params_file_is_px4_gains_or_a_value_error(tmp_path_factory, d
 def test_a_mutated_mass_file_is_a_profile_or_a_value_error(tmp_path_factory, data):
     valid = {"times": [0.0, 10.0, 10.0, 30.0], "masses": [1.121, 1.121, 2.0, 1.5]}
     raw = data.draw(mutated(valid))
-    f = tmp_path_factory.mktemp("m") / "mass.json"
-    f.write_text(json.dumps(raw))
-    prof = _load_or_refused(load_mass_profile, f, "mass")
+    prof = _load_or_refused(
+        load_mass_profile, _json_file(tmp_path_factory, "mass.json", raw), "mass"
+    )
     if prof is None:
         return
     assert _finite(prof)

@@ -42,40 +42,42 @@ def test_a_list_preset_in_a_vehicle_file_exits_2(tmp_path, capsys):
     assert not out.exists()
 
 
+def _files_holding(root, bad) -> dict:
+    """A px4 gains file, a mass file and a paper gains file, each with ``bad`` where one
+    number belongs (``MPC_XY_P``, the second mass, ``K_pid[2][0]``)."""
+    files = {
+        "px4": {**gains_to_dict(Px4Gains()), "MPC_XY_P": bad},
+        "mass": {"times": [0, 1], "masses": [1.2, bad]},
+        "paper": {"K_pid": [[1.0] * 9] * 2 + [[bad] * 9], "K_ts": [[[0] * 9] * 3] * 8},
+    }
+    for name, data in files.items():
+        (root / f"{name}.json").write_text(json.dumps(data))
+    return {name: root / f"{name}.json" for name in files}
+
+
 def test_integers_too_large_for_a_float_name_their_field(tmp_path):
     with pytest.raises(ValueError, match=r"airframe\.m_hat must be a number within a float"):
         vehicle_from_dict({"airframe": {"m_hat": HUGE}})
     with pytest.raises(ValueError, match=r"motor\.time_constant must be a number within"):
         conditions_from_dict({"motor": {"time_constant": HUGE}})
-    g = tmp_path / "px4.json"
-    g.write_text(json.dumps({**gains_to_dict(Px4Gains()), "MPC_XY_P": HUGE}))
+    f = _files_holding(tmp_path, HUGE)
     with pytest.raises(ValueError, match="MPC_XY_P must be a number within a float"):
-        load_gains(g)
-    m = tmp_path / "m.json"
-    m.write_text(json.dumps({"times": [0, 1], "masses": [1.2, HUGE]}))
+        load_gains(f["px4"])
     with pytest.raises(ValueError, match=r"'masses'\[1\] must be a number within a float"):
-        load_mass_profile(m)
-    paper = tmp_path / "paper.json"
-    paper.write_text(json.dumps({"K_pid": [[HUGE] * 9] * 3, "K_ts": [[[0] * 9] * 3] * 8}))
-    with pytest.raises(ValueError, match=r"field 'K_pid'\[0\]\[0\] must be a number within"):
-        load_gains(paper)
+        load_mass_profile(f["mass"])
+    with pytest.raises(ValueError, match=r"field 'K_pid'\[2\]\[0\] must be a number within"):
+        load_gains(f["paper"])
 
 
 @pytest.mark.parametrize("bad", ["1.2", True, None, [1.2]])
 def test_numbers_are_numbers_not_strings_or_booleans(tmp_path, bad):
-    g = tmp_path / "px4.json"
-    g.write_text(json.dumps({**gains_to_dict(Px4Gains()), "MPC_XY_P": bad}))
+    f = _files_holding(tmp_path, bad)
     with pytest.raises(ValueError, match="MPC_XY_P must be a number"):
-        load_gains(g)
-    m = tmp_path / "m.json"
-    m.write_text(json.dumps({"times": [0, 1], "masses": [1.2, bad]}))
+        load_gains(f["px4"])
     with pytest.raises(ValueError, match=r"'masses'\[1\] must be a number"):
-        load_mass_profile(m)
-    paper = tmp_path / "paper.json"
-    k_pid = [[1.0] * 9] * 2 + [[bad] * 9]
-    paper.write_text(json.dumps({"K_pid": k_pid, "K_ts": [[[0] * 9] * 3] * 8}))
-    with pytest.raises(ValueError, match="field 'K_pid'"):
-        load_gains(paper)
+        load_mass_profile(f["mass"])
+    with pytest.raises(ValueError, match="field 'K_pid'"):  # a list there: its shape
+        load_gains(f["paper"])
 
 
 def test_as_number_takes_ints_and_floats_only():
