@@ -110,6 +110,16 @@ class Vehicle:
             return DEFAULT_MASS_RANGE
         return (0.5 * float(self.params.m_hat), 5.0 / 3.0 * float(self.max_takeoff_mass))
 
+    def check_masses(self, lo: float, hi: float, what: str, default: str) -> None:
+        """``ValueError`` naming ``what`` unless ``lo < hi`` lie in :attr:`profile_range`
+        [kg]; ``default`` says where the command's default range comes from."""
+        lo_v, hi_v = self.profile_range
+        if not lo_v <= lo < hi <= hi_v:
+            raise ValueError(
+                f"{what} [kg] must lie in vehicle {self.name!r}'s masses [{lo_v:g}, {hi_v:g}] "
+                f"kg ({default} its [airframe, maximum take-off mass], {list(self.mass_range)})"
+            )
+
     def family_config(self):
         """The Monte-Carlo families' ranges for this vehicle
         (:class:`~agriuav_jax.families.FamilyConfig`): ``paper``'s own for the paper;

@@ -73,13 +73,7 @@ def run(args) -> int:
     lo, hi = args.mass_range or vehicle.mass_range
     if not lo < hi:
         raise ValueError(f"--mass-range must satisfy LO < HI, got {lo} {hi}")
-    lo_v, hi_v = vehicle.profile_range
-    if not lo_v <= lo < hi <= hi_v:  # as tune's constraints.mass_range
-        raise ValueError(
-            f"--mass-range {lo:g} {hi:g} [kg] must lie in vehicle {vehicle.name!r}'s masses "
-            f"[{lo_v:g}, {hi_v:g}] kg (default its [airframe, maximum take-off mass], "
-            f"{list(vehicle.mass_range)})"
-        )
+    vehicle.check_masses(lo, hi, f"--mass-range {lo:g} {hi:g}", "default")
     check_output_dir(args.out, args.force)
     gains, _ = gains_of(args)
     report = certify(

@@ -186,13 +186,11 @@ def _job(args) -> _Job:
             "for a derivative-free baseline"
         )
     constraints = Constraints.from_recipe(recipe, cond, params=uav, mass_range=vehicle.mass_range)
-    lo, hi = vehicle.profile_range
-    if not lo <= constraints.mass_range[0] < constraints.mass_range[1] <= hi:
-        raise ValueError(
-            f"recipe: constraints.mass_range {list(constraints.mass_range)} [kg] must lie in "
-            f"vehicle {vehicle.name!r}'s masses [{lo:g}, {hi:g}] kg (an empty range takes its "
-            f"[airframe, maximum take-off mass], {list(vehicle.mass_range)})"
-        )
+    vehicle.check_masses(
+        *constraints.mass_range,
+        f"recipe: constraints.mass_range {list(constraints.mass_range)}",
+        "an empty range takes",
+    )
     return _Job(
         vehicle=vehicle,
         recipe=recipe,
