@@ -27,6 +27,7 @@ conditions files do::
     [tank]                     # the payload (less a slung load's part) is the tank's liquid
     shape = "cylinder"         # or "box" with length (body x) and width (body y) [m]
     radius = 0.22              # [m]
+    height = 0.35              # [m] inside: it must hold the largest payload's liquid
     baffled = true             # or damping_ratio = 0.01 (default bare wall: 0.002)
     slosh = true               # simulate its first slosh mode (default true; presets false)
 
@@ -42,6 +43,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 
 from .families import FamilyConfig
@@ -105,10 +107,23 @@ class Vehicle:
     def profile_range(self) -> tuple[float, float]:
         """The masses a payload history may hold for this airframe [kg]: the paper's
         ``DEFAULT_MASS_RANGE`` (0.5–5 kg) for the paper, ``[m̂ / 2, 5/3 · MTOW]`` (the same
-        proportions) for another."""
+        proportions) for another, its top no higher than a full tank
+        (``m̂ +`` :attr:`largest_payload`)."""
         if self.is_paper:
             return DEFAULT_MASS_RANGE
-        return (0.5 * float(self.params.m_hat), 5.0 / 3.0 * float(self.max_takeoff_mass))
+        m_hat = float(self.params.m_hat)
+        top = min(5.0 / 3.0 * float(self.max_takeoff_mass), m_hat + self.largest_payload)
+        return (0.5 * m_hat, top)
+
+    @property
+    def largest_payload(self) -> float:
+        """The heaviest payload its tank allows [kg]: the tank's :attr:`~Tank.capacity`,
+        plus a slung load's part of the payload (``capacity / (1 − fraction)``); ``inf``
+        without a tank, or when the slung load takes all of it."""
+        if self.tank is None:
+            return math.inf
+        fraction = sum(p.fraction for p in split_parts(self.params.payload) if isinstance(p, Slung))
+        return self.tank.capacity / (1.0 - fraction) if fraction < 1.0 else math.inf
 
     def check_masses(self, lo: float, hi: float, what: str, default: str) -> None:
         """``ValueError`` naming ``what`` unless ``lo < hi`` lie in :attr:`profile_range`
@@ -192,9 +207,9 @@ _HEAVY = {
         "omega_max": 220.0,  # 2100 rpm: 151 m/s tip speed
     },
     "spray": {"flow_rate": 24.0, "height": 2.5, "speed": 7.0},  # 40 L in 100 s
-    # a 0.45 × 0.35 m bare-walled box (40 L fill 0.25 m); slosh off unless asked (new
-    # effects default to off): [tank] slosh = true
-    "tank": {"shape": "box", "length": 0.45, "width": 0.35, "slosh": False},
+    # a 0.45 × 0.35 × 0.30 m bare-walled box (47 L; 40 L fill 0.25 m); slosh off unless
+    # asked (new effects default to off): [tank] slosh = true
+    "tank": {"shape": "box", "length": 0.45, "width": 0.35, "height": 0.30, "slosh": False},
 }
 
 PRESETS: dict[str, dict] = {"paper": _PAPER, "heavy-sprayer": _HEAVY}
@@ -223,11 +238,12 @@ _TANK_NUM = {
     "radius": (0.0, 10.0),
     "length": (0.0, 20.0),
     "width": (0.0, 20.0),
+    "height": (0.0, 20.0),
     "density": (100.0, 3000.0),
     "damping_ratio": (-1e-300, 0.999),  # 0 allowed (an undamped mode)
 }
 _TANK = {**_TANK_NUM, "shape": None, "baffled": None, "slosh": None}
-_TANK_DIMS = ("radius", "length", "width")
+_TANK_DIMS = ("radius", "length", "width", "height")
 _SLUNG = {"length": (0.0, 100.0), "fraction": (0.0, 1.0), "hinge": (-1e-300, 10.0)}
 _SCHEMA = {"airframe": _AIRFRAME, "spray": _SPRAY, "tank": _TANK, "slung": _SLUNG}
 _TOP = ("preset", "name", *_SCHEMA)
@@ -323,6 +339,15 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
             **{k: _number(f"spray.{k}", v, *_SPRAY[k]) for k, v in merged["spray"].items()}
         )
     vehicle = Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank)
+    payload = mtow - params.m_hat
+    if not payload <= vehicle.largest_payload * (1.0 + 1e-12):
+        need = tank.height * payload / vehicle.largest_payload
+        raise ValueError(
+            f"vehicle: the tank (tank.height = {tank.height:g} m) holds "
+            f"{tank.capacity:.4g} kg of liquid, less than the largest payload's "
+            f"(airframe.max_takeoff_mass - airframe.m_hat = {payload:.4g} kg): give "
+            f"tank.height >= {need:.4g} m, a wider tank, or a lower max_takeoff_mass"
+        )
     if changed and name in PRESETS and vehicle.digest() != load_vehicle(name).digest():
         raise ValueError(
             f"vehicle: name {name!r} is a preset's, and this airframe is not that preset: "
@@ -339,7 +364,7 @@ def _tank(keys: dict):
     for flag in ("baffled", "slosh"):
         if flag in keys and not isinstance(keys[flag], bool):
             raise ValueError(f"vehicle: tank.{flag} must be true or false, got {keys[flag]!r}")
-    need = ("radius",) if shape == "cylinder" else ("length", "width")
+    need = ("radius", "height") if shape == "cylinder" else ("length", "width", "height")
     for k in need:
         if k not in keys:
             raise ValueError(f"vehicle: a {shape} tank needs tank.{k} [m]")
@@ -369,6 +394,7 @@ def vehicle_to_dict(v: Vehicle) -> dict:
             if t.shape == "cylinder"
             else {"length": t.length, "width": t.width}
         )
+        dims["height"] = t.height
         out["tank"] = {
             "shape": t.shape,
             **{k: float(x) for k, x in dims.items()},

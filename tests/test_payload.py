@@ -164,7 +164,9 @@ def test_gradients_in_fill_and_damping_match_central_differences():
 def _tank_vehicle(**tank):
     from agriuav_jax.vehicle import vehicle_from_dict
 
-    return vehicle_from_dict({"tank": {"radius": 0.06, **tank}})  # the paper's airframe
+    return vehicle_from_dict(
+        {"tank": {"radius": 0.06, "height": 0.3, **tank}}
+    )  # the paper's airframe
 
 
 def test_slosh_off_is_todays_rollout_and_on_records_the_slosh():

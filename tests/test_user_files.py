@@ -20,7 +20,7 @@ from agriuav_jax.flight.px4 import Px4Gains
 from agriuav_jax.gains_file import gains_to_dict, gains_vehicle, load_gains, save_gains
 from agriuav_jax.io import as_number, claim_output, release_outputs, user_file
 from agriuav_jax.mass import load_mass_profile
-from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict
+from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
 
 HUGE = 10**400  # an integer no float can hold
 
@@ -141,13 +141,37 @@ def test_a_changed_airframe_cannot_take_a_presets_name():
 
 
 def test_a_users_tank_shape_replaces_the_presets():
-    v = vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"shape": "cylinder", "radius": 0.2}})
-    assert v.tank.shape == "cylinder" and v.tank.radius == 0.2
+    cylinder = {"shape": "cylinder", "radius": 0.2, "height": 0.4}
+    v = vehicle_from_dict({"preset": "heavy-sprayer", "tank": cylinder})
+    assert v.tank.shape == "cylinder" and v.tank.radius == 0.2 and v.tank.height == 0.4
     box = load_vehicle("heavy-sprayer").tank
     same = vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"width": 0.3}}).tank
     assert same.shape == "box" and same.length == box.length and same.width == 0.3
     with pytest.raises(ValueError, match="a cylinder tank needs tank.radius"):
         vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"shape": "cylinder"}})
+
+
+def test_a_tank_has_a_height_and_holds_the_largest_payload():
+    # 10 kg of liquid in a 2 × 2 cm box was simulated as a 25 m column
+    tiny = {"shape": "box", "length": 0.02, "width": 0.02, "height": 0.3}
+    raw = {"airframe": {"max_takeoff_mass": 11.121, "b": 1e-4}, "tank": tiny}
+    with pytest.raises(ValueError, match=r"tank.height >= 25 m"):
+        vehicle_from_dict(raw)
+    with pytest.raises(ValueError, match="a box tank needs tank.height"):
+        vehicle_from_dict({"tank": {"shape": "box", "length": 0.2, "width": 0.2}})
+    # the preset's 0.45 × 0.35 × 0.30 m box holds its 40 L, and no payload history may
+    # overfill it: the overload masses stop at a full tank
+    sprayer = load_vehicle("heavy-sprayer")
+    assert sprayer.tank.capacity == pytest.approx(1000 * 0.45 * 0.35 * 0.30)
+    assert sprayer.profile_range[1] == pytest.approx(50.0 + sprayer.tank.capacity)
+    with pytest.raises(ValueError, match="--mass-range"):
+        sprayer.check_masses(60.0, 100.0, "--mass-range 60 100", "default")
+    # a slung load carries its part: the tank holds the rest
+    slung = vehicle_from_dict(
+        {"preset": "heavy-sprayer", "slung": {"length": 2.0, "fraction": 0.5}}
+    )
+    assert slung.largest_payload == pytest.approx(2 * sprayer.tank.capacity)
+    assert vehicle_from_dict(vehicle_to_dict(sprayer)).digest() == sprayer.digest()
 
 
 def test_a_params_file_with_a_byte_order_mark_is_read(tmp_path):

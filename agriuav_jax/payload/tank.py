@@ -64,6 +64,10 @@ class Tank:
 
     - ``shape`` (static): ``"cylinder"`` (``radius``) or ``"box"`` (``length`` along body
       x, ``width`` along body y) [m].
+    - ``height`` (static) [m]: the tank's inner height; :attr:`capacity` is the liquid it
+      holds. The dynamics never read it (a fill is the payload the mass profile gives);
+      vehicle files check that the vehicle's largest payload fits (issue 31). The default
+      ``inf`` is a tank whose height is not known, for the model's own tests.
     - ``density`` [kg/m³]; ``damping_ratio`` ζ [-] of the first mode.
     - ``bottom`` [m]: height of the tank's bottom below the vehicle's centre of gravity
       (``h / 2`` of a half-full tank puts the liquid's centre at the vehicle's: the default
@@ -76,6 +80,7 @@ class Tank:
     width: float = 0.4
     density: float = 1000.0
     damping_ratio: float = BARE_DAMPING
+    height: float = dataclasses.field(default=math.inf, metadata=dict(static=True))
 
     @property
     def area(self):
@@ -83,6 +88,11 @@ class Tank:
         if self.shape == "cylinder":
             return math.pi * self.radius**2
         return self.length * self.width
+
+    @property
+    def capacity(self) -> float:
+        """The liquid mass a full tank holds [kg]: ``density · area · height``."""
+        return float(self.density * self.area * self.height)
 
     def fill_height(self, liquid_mass):
         """Liquid height ``h`` [m] of ``liquid_mass`` [kg] (any shape)."""
