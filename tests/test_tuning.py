@@ -1,6 +1,9 @@
 """Tuning (issue 4): loss gradients, a short run, resume, the guard, recipes, checked-in gains."""
 
+import errno
+import importlib
 import json
+import os
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -10,6 +13,7 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import tuning as tn
 from agriuav_jax.gains_file import load_gains
+from agriuav_jax.io import atomic_write
 from agriuav_jax.recipe import load_recipe, validate_recipe
 
 ROOT = Path(__file__).parents[1]
@@ -100,11 +104,39 @@ def test_short_tuning_lowers_heldout_loss(lmi_gains):
     assert not np.allclose(best, 0.0)
 
 
-def test_resume_equals_uninterrupted(tmp_path, lmi_gains):
+def test_resume_equals_uninterrupted(tmp_path, lmi_gains, monkeypatch):
+    """Resume after a stop, and after a full disk (issue 31 §4): ``ENOSPC`` while the
+    second checkpoint is written raises, leaves no partial file and keeps the first
+    checkpoint, from which ``resume`` gives the uninterrupted run."""
     gains, _ = lmi_gains
     param, lc, sim, tc = small()
     full_theta, full = tn.train(gains, param, lc, sim, tc, ag.Helix(), recipe_id="r")
     ck = tmp_path / "checkpoint.npz"
+    train_module = importlib.import_module("agriuav_jax.tuning.train")
+    real, saves = train_module.write_npz, []
+
+    def full_disk_on_the_second(path, **arrays):
+        saves.append(path)
+        if len(saves) == 2:
+
+            def half_then_full(f):
+                f.write(b"PK partial")
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+            atomic_write(path, half_then_full)
+        real(path, **arrays)
+
+    monkeypatch.setattr(train_module, "write_npz", full_disk_on_the_second)
+    with pytest.raises(OSError, match=os.strerror(errno.ENOSPC)):
+        tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, recipe_id="r")
+    monkeypatch.setattr(train_module, "write_npz", real)
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.npz"], "a partial file was left"
+    with np.load(ck) as z:  # the first checkpoint, complete
+        assert json.loads(bytes(z["meta"]).decode())["step"] == tc.checkpoint_every
+    theta, _ = tn.train(
+        gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True, recipe_id="r"
+    )
+    np.testing.assert_allclose(theta, full_theta, rtol=1e-12, atol=1e-14)
     tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, recipe_id="r", stop_after=3)
     theta, resumed = tn.train(
         gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, resume=True, recipe_id="r"
@@ -132,6 +164,28 @@ def test_resume_equals_uninterrupted(tmp_path, lmi_gains):
             resume=True,
             recipe_id="r",
         )
+
+
+def test_a_tune_stopped_by_the_file_system_says_which_checkpoint_is_kept(
+    tmp_path, monkeypatch, capsys
+):
+    """The CLI's answer to ``ENOSPC`` in ``tune`` (issue 31 §4): exit 2, the system's
+    message and the file, and the last complete checkpoint that ``--resume`` continues."""
+    from agriuav_jax import cli
+
+    out = tmp_path / "t"
+
+    def disk_full_after_a_checkpoint(args):
+        out.mkdir()
+        (out / "checkpoint.npz").write_bytes(b"PK")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out / "checkpoint.npz"))
+
+    monkeypatch.setitem(cli.COMMANDS, "tune", disk_full_after_a_checkpoint)
+    recipe = str(ROOT / "tuning" / "paper_robust.toml")
+    assert cli.main(["tune", "--config", recipe, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert os.strerror(errno.ENOSPC) in err, err
+    assert f"the last complete checkpoint is {out}/checkpoint.npz (--resume continues)" in err
 
 
 def test_guard_rejects_a_step_into_instability(lmi_gains):

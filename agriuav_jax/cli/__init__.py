@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from ..io import release_outputs
 from . import certify, export_params, falsify, montecarlo, reproduce, simulate, synthesize, tune
@@ -37,6 +38,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _kept(args) -> str:
+    """What a stopped ``montecarlo`` or ``tune`` leaves to resume from ("" for none)."""
+    out = getattr(args, "out", None)
+    if out is None:
+        return ""
+    if args.command == "montecarlo":
+        return f"finished chunks are in {out}/chunks (--resume finishes)"
+    if args.command == "tune" and (Path(out) / "checkpoint.npz").exists():
+        return f"the last complete checkpoint is {out}/checkpoint.npz (--resume continues)"
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
@@ -57,24 +70,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # a file system failure that no check foresaw (disk full ...)
         where = f" ({exc.filename})" if exc.filename else ""
-        kept = ""
-        if args.command == "montecarlo" and getattr(args, "out", None) is not None:
-            kept = f"; finished chunks are in {args.out}/chunks (--resume finishes)"
+        kept = _kept(args)
+        kept = f"; {kept}" if kept else ""
         print(f"agriuav {args.command}: error: {exc.strerror or exc}{where}{kept}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        if args.command == "montecarlo":
-            msg = f"interrupted; finished chunks are in {args.out}/chunks (--resume finishes)"
-        else:
-            msg = "interrupted; nothing was written"
+        msg = f"interrupted; {_kept(args) or 'nothing was written'}"
         print(f"agriuav {args.command}: {msg}", file=sys.stderr)
         return 130
     finally:
         release_outputs()  # the --out this command claimed (agriuav_jax.io.claim_output)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover
