@@ -10,7 +10,7 @@ import pytest
 
 import agriuav_jax as ag
 from agriuav_jax import linearize as lin
-from agriuav_jax.analysis.certify import certify
+from agriuav_jax.analysis.certify import certify, certify_work
 from agriuav_jax.cli import main
 from agriuav_jax.gains_file import load_gains, save_gains
 
@@ -263,8 +263,14 @@ def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
 
 def test_certify_report_and_a_destabilising_gain_set_exits_3(tmp_path, capsys, lmi_gains):
     seed, certs = lmi_gains
-    r = certify(seed, mass_range=(1.121, 3.0), n_masses=2)
+    done = []
+    r = certify(seed, mass_range=(1.121, 3.0), n_masses=2, progress=done.append)
     assert r["masses"] == [1.121, 3.0] and len(r["decay_rate"]) == 2
+    # the progress hook: each mass's trim, then its margins, then the windows tried
+    assert done[:4] == ["trim 1.121 kg", "trim 3 kg", "margins 1.121 kg", "margins 3 kg"]
+    assert r["lyapunov"]["window_s"] is not None and r["requirements"]["lyapunov"]["pass"]
+    tried = [w for w in done[4:] if w.startswith("Lyapunov")]
+    assert tried == done[4:] and 1 <= len(tried) and len(done) <= certify_work(2)
     assert all(0.1 < d < 0.3 for d in r["decay_rate"])
     assert r["per_mass"][0]["slowest_mode_hz"] > 0.3
     loops = r["per_mass"][0]["disk_margins"]["loops"]
@@ -279,9 +285,13 @@ def test_certify_report_and_a_destabilising_gain_set_exits_3(tmp_path, capsys, l
     path = tmp_path / "flipped.json"
     save_gains(path, ag.Gains(K_pid=bad, K_ts=seed.K_ts))
     out = tmp_path / "cert"
-    rc = main(["certify", "--gains", str(path), "--masses", "2", "--out", str(out)])
-    assert rc == 3, capsys.readouterr().err
+    argv = ["certify", "--gains", str(path), "--masses", "2", "--no-lyapunov", "--out", str(out)]
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 3, err
+    assert "certify" in err and "4/4" in err, err  # its progress bar, finished
     report = json.loads((out / "report.json").read_text())
+    assert report["lyapunov"]["status"] == "not asked" and "lyapunov" not in report["requirements"]
     assert report["certified"] is False and max(report["spectral_radius"]) > 1.0
     assert report["requirements"]["decay_rate"]["pass"] is False
     assert (out / "decay_vs_mass.png").stat().st_size > 1000

@@ -42,7 +42,7 @@ from ..params import UAVParams
 from . import linearize as lin
 from . import margins
 
-__all__ = ["Requirements", "certify", "common_lyapunov", "OMEGA"]
+__all__ = ["Requirements", "certify", "certify_work", "common_lyapunov", "OMEGA"]
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -300,7 +300,7 @@ def _no_common_p(Bs: list[np.ndarray], gamma: float, length: int = 3) -> bool:
     return False
 
 
-def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> dict:
+def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, progress=None) -> dict:
     """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
     grid (its ends first and last), decaying at ``decay_rate`` [1/s], over the shortest
     window of :data:`LYAPUNOV_WINDOWS` that works.
@@ -316,7 +316,8 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> d
     for the slowest interaction between the end points; under ``field`` the 1 s window).
 
     **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
-    None when no window works).
+    None when no window works). ``progress(label)``, when given, is called after each
+    window tried.
     """
     lyap = {
         "status": "infeasible",
@@ -328,6 +329,8 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float) -> d
         n_win = max(1, round(window / period))
         gamma = math.exp(-decay_rate * n_win * period)
         Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+        if progress is not None:
+            progress(f"Lyapunov {window:g} s window")
         if _no_common_p([Aw[0], Aw[-1]], gamma):
             continue
         status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
@@ -354,6 +357,7 @@ def certify(
     params: UAVParams = UAVParams(),
     requirements: Requirements = Requirements(),
     dt: float = 1e-3,
+    progress=None,
 ) -> dict:
     """Certify the closed loop of ``gains`` under ``conditions`` hovering at every mass of
     ``mass_range`` [kg] (``n_masses`` ≥ 2 points, both ends included).
@@ -364,7 +368,13 @@ def certify(
     (``disk_gain_margin_db``, ``disk_phase_margin_deg``: per mass the smallest over the
     loops, lifted for multi-rate loops; ``None`` where the loop is unstable),
     ``delay_margin_s``, ``lyapunov`` and
-    ``requirements`` with each one's value and pass/fail.
+    ``requirements`` with each one's value and pass/fail. Without
+    ``requirements.lyapunov`` no LMI is solved and ``lyapunov["status"]`` is
+    ``"not asked"``.
+
+    ``progress(label)``, when given, is called after each unit of work: a mass's trim and
+    linearisation, a mass's margins, a Lyapunov window tried; :func:`certify_work` counts
+    them at most (the windows stop at the first that holds).
 
     **Raises:** ``ValueError`` for a bad range or grid.
     """
@@ -376,12 +386,12 @@ def certify(
     loop = lin.closed_loop(conditions=conditions, params=params, dt=dt, gains=gains)
     masses = np.linspace(lo, hi, n_masses)
     with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
-        rows, As, omega = _per_mass(loop, masses, gains, params, dt)
+        rows, As, omega = _per_mass(loop, masses, gains, params, dt, progress)
         if requirements.lyapunov:
-            lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate)
+            lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate, progress)
         else:  # not asked for: no LMI solved
             lyap = {
-                "status": "not required",
+                "status": "not asked",
                 "decay_rate": requirements.min_decay_rate,
                 "window_s": None,
                 "holds_on_grid": None,
@@ -389,10 +399,19 @@ def certify(
     return _report(rows, lyap, loop, conditions, requirements, omega)
 
 
-def _per_mass(loop, masses, gains, params, dt) -> tuple[list[dict], list[np.ndarray], object]:
+def certify_work(n_masses: int, requirements: Requirements = Requirements()) -> int:
+    """The most ``progress`` calls :func:`certify` makes: ``2 n_masses`` (a trim and the
+    margins per mass) plus one per Lyapunov window when the matrix is asked for."""
+    return 2 * n_masses + (len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0)
+
+
+def _per_mass(
+    loop, masses, gains, params, dt, progress=None
+) -> tuple[list[dict], list[np.ndarray], object]:
     """Each mass's trim, hyperperiod matrix, decay and (where stable) margins: the trims and
     linearisations in JAX one after the other, the margins (NumPy, LAPACK: they release
     the GIL) on a thread per core. **Returns:** ``(rows, As, omega)``."""
+    tick = progress or (lambda label: None)
     rows, As, trims, omega = [], [], [], None
     for m in masses:
         z, res = lin.trim(loop, float(m), gains)
@@ -414,7 +433,11 @@ def _per_mass(loop, masses, gains, params, dt) -> tuple[list[dict], list[np.ndar
             "gain_margins_db": {ch: [None, None] for ch in lin.CHANNELS},
         }
         rows.append(row)
+        tick(f"trim {m:.4g} kg")
     stable = [i for i, r in enumerate(rows) if r["spectral_radius"] < 1.0]
+    for r in rows:
+        if r["spectral_radius"] >= 1.0:
+            tick(f"unstable at {r['mass']:.4g} kg: no margins")
     with concurrent.futures.ThreadPoolExecutor(margins.threads_for(len(stable))) as pool:
         found = pool.map(
             lambda i: _margins(loop, trims[i], rows[i]["mass"], gains, params, dt), stable
@@ -423,6 +446,7 @@ def _per_mass(loop, masses, gains, params, dt) -> tuple[list[dict], list[np.ndar
             omega = mg.pop("omega")
             rows[i]["gain_margins_db"] = {ch: d["gain_margins_db"] for ch, d in mg["loops"].items()}
             rows[i]["disk_margins"] = mg
+            tick(f"margins {rows[i]['mass']:.4g} kg")
     return rows, As, omega
 
 

@@ -26,6 +26,7 @@ def add_parser(sub) -> None:
         "lag, controllers, estimator, delays, multi-rate holds; noise and turbulence off) over "
         "one hyperperiod at its hover trim for N masses of the range, and report spectral radii, "
         "decay rates, a common Lyapunov matrix (LMI) and the margins at the plant input. "
+        "A progress bar counts the masses' trims, their margins and the Lyapunov windows. "
         "Writes DIR/report.json and figures. Exit status 0: certified; 3: analysed, not "
         "certified; 2: bad input.",
     )
@@ -49,6 +50,12 @@ def add_parser(sub) -> None:
         help="grid points over the range, both ends included, >= 2 (default 9)",
     )
     s.add_argument(
+        "--no-lyapunov",
+        action="store_true",
+        help="leave the common Lyapunov matrix out (no LMI solved; the report says it was "
+        "not asked); the decay rates and margins are still required",
+    )
+    s.add_argument(
         "--trajectory", choices=("hover",), default="hover", help="trim: hover (the only one)"
     )
     s.add_argument(
@@ -62,9 +69,10 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     import jax
+    from tqdm import tqdm
 
     from .. import plots
-    from ..analysis.certify import certify
+    from ..analysis.certify import Requirements, certify, certify_work
     from ..io import check_output_dir, output_dir, write_json
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64
@@ -76,9 +84,23 @@ def run(args) -> int:
     vehicle.check_masses(lo, hi, f"--mass-range {lo:g} {hi:g}", "default")
     check_output_dir(args.out, args.force)
     gains, _ = gains_of(args)
-    report = certify(
-        gains, conditions=cond, mass_range=(lo, hi), n_masses=args.masses, params=vehicle.params
-    )
+    req = Requirements(lyapunov=not args.no_lyapunov)
+    with tqdm(total=certify_work(args.masses, req), desc="certify", unit="task") as bar:
+
+        def progress(label):
+            bar.set_postfix_str(label)
+            bar.update(1)
+
+        report = certify(
+            gains,
+            conditions=cond,
+            mass_range=(lo, hi),
+            n_masses=args.masses,
+            params=vehicle.params,
+            requirements=req,
+            progress=progress,
+        )
+        bar.update(bar.total - bar.n)  # the Lyapunov windows after the first that holds
     report["gains"] = str(args.gains) if args.gains else "LMI seed (synthesize)"
     if not vehicle.is_paper:
         report["vehicle"] = vehicle.record()
@@ -88,6 +110,8 @@ def run(args) -> int:
             plots.save_figure(fig, tmp / f"{stem}.png")
     for name, r in report["requirements"].items():
         print(f"{name}: {r['value']} (required {r['required']}) {'pass' if r['pass'] else 'FAIL'}")
+    if args.no_lyapunov:
+        print("lyapunov: not asked (--no-lyapunov)")
     multi = [x for x in report["multi_loop_disk_gain_margin_db"] if x is not None]
     if multi:
         print(f"multi-loop disk gain margin (reported, not required): {min(multi):.2f} dB")
