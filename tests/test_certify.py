@@ -409,11 +409,42 @@ def test_a_block_triangular_pair_is_proven_by_its_components():
     assert _lyapunov([slow, A2], 0.8)[1] is None
 
 
+def _proves(P, A, gamma):
+    """The independent check: P ≻ 0 and ``Aᵀ P A − γ² P ≺ 0``, by plain eigenvalues."""
+    M = A.T @ P @ A - gamma**2 * P
+    return np.linalg.eigvalsh(P).min() > 0 and np.linalg.eigvalsh(M + M.T).max() < 0
+
+
+def test_the_lyapunov_equations_p_spares_the_sdp_and_the_sdp_remains_the_fallback(monkeypatch):
+    """Issue 32 §1: on a grid of nearby matrices a Lyapunov equation (here an end's) gives a
+    P that proves every one, and no SDP is solved; on a pair whose Lyapunov equations'
+    candidates all fail although a common P exists, the SDP finds it. Either P passes the
+    independent eigenvalue check."""
+    from agriuav_jax.analysis import certify as c
+
+    A1 = np.array([[0.5, 0.3, 2.0], [-0.2, 0.6, 1.0], [0.0, 0.0, 0.7]])
+    A2 = np.array([[0.6, -0.1, -3.0], [0.3, 0.4, 0.5], [0.0, 0.0, 0.5]])
+    grid = [A1, 0.5 * (A1 + A2), A2]
+    with monkeypatch.context() as m:
+        m.setattr(c, "_solve_lmi", lambda *a: pytest.fail("an SDP was solved"))
+        status, P, keep, holds = c.common_p(grid, 0.8)
+    assert status.startswith("lyapunov equation (") and holds and list(keep) == [0, 1, 2]
+    assert all(_proves(P, A, 0.8) for A in grid)
+    X = np.array([[0.459, -0.674], [-0.375, 0.327]])
+    Y = np.array([[-0.942, 0.162], [-0.243, 0.046]])
+    assert c._lyapunov_equation_p([X, Y], 0.95) is None
+    status, P, keep, holds = c.common_p([X, Y], 0.95)
+    assert status == "optimal" and holds and _proves(P, X, 0.95) and _proves(P, Y, 0.95)
+    # a growing product: proven impossible before either is tried
+    A = np.array([[0.5, 1.5], [0.0, 0.5]])
+    assert c.common_p([A, A.T], 0.8)[0] == "infeasible"
+
+
 def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check():
     """field_robust under ideal: the window the certificate reports is proven by its P —
     recomputed here, then checked with plain eigenvalues at every grid mass: P ≻ 0 and
     ``(A^N)ᵀ P A^N − γ² P ≺ 0`` on the kept states, the other columns zero."""
-    from agriuav_jax.analysis.certify import _lyapunov, common_lyapunov
+    from agriuav_jax.analysis.certify import common_lyapunov, common_p
 
     gains = load_gains(Path(__file__).parents[1] / "tuning/results/field_robust/gains.json")
     loop = lin.closed_loop()
@@ -426,8 +457,8 @@ def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check(
     n_win = round(lyap["window_s"] / loop.period)
     gamma = np.exp(-0.1 * n_win * loop.period)
     Aw = [np.linalg.matrix_power(A, n_win) for A in As]
-    _, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
-    assert np.linalg.eigvalsh(P).min() > 0
+    status, P, keep, _ = common_p(Aw, gamma)
+    assert status == lyap["status"] and np.linalg.eigvalsh(P).min() > 0
     rest = np.setdiff1d(np.arange(As[0].shape[0]), keep)
     for A in Aw:
         assert not rest.size or np.abs(A[:, rest]).max() <= 1e-12

@@ -42,7 +42,7 @@ from ..params import UAVParams
 from . import linearize as lin
 from . import margins
 
-__all__ = ["Requirements", "certify", "certify_work", "common_lyapunov", "OMEGA"]
+__all__ = ["Requirements", "certify", "certify_work", "common_lyapunov", "common_p", "OMEGA"]
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -300,6 +300,70 @@ def _no_common_p(Bs: list[np.ndarray], gamma: float, length: int = 3) -> bool:
     return False
 
 
+def _lyapunov_equation_p(Aw: list[np.ndarray], gamma: float):
+    """A common P from discrete Lyapunov equations, no SDP (issue 32 §1): ``P`` with
+    ``Cᵀ P C − γ² P = −I`` (balanced coordinates, scipy's Bartels–Stewart solver) for C
+    the centre mass's matrix, the grid's average, each end, and the sum of every grid
+    matrix's own P (each scaled to unit trace); the first candidate that the same
+    eigenvalue check as an SDP's P (:func:`_holds`) accepts at every matrix of ``Aw``.
+    O(n³) per candidate, where the SDP has n(n+1)/2 variables.
+
+    **Returns:** ``(name, P, keep)`` (P on the states ``keep`` that influence the future,
+    as :func:`_lyapunov`'s), or None when no candidate holds."""
+    import scipy.linalg
+
+    keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in Aw) > 1e-12)
+    Bs = [A[np.ix_(keep, keep)] for A in Aw]
+    _, (scale, _) = scipy.linalg.matrix_balance(Bs[len(Bs) // 2], permute=False, separate=True)
+    T, Ti = np.diag(scale), np.diag(1.0 / scale)
+    eye = np.eye(keep.size)
+
+    def solve(C):
+        if not float(np.max(np.abs(np.linalg.eigvals(C)))) < gamma:
+            return None  # C itself does not decay at the rate: no P for it
+        C = Ti @ C @ T
+        X = scipy.linalg.solve_discrete_lyapunov(C.T / gamma, eye)
+        X = Ti.T @ (0.5 * (X + X.T)) @ Ti  # back to the original coordinates
+        return X / np.trace(X) if np.all(np.isfinite(X)) else None
+
+    own = [solve(B) for B in Bs]
+    candidates = {
+        "centre": own[len(Bs) // 2],
+        "average": solve(sum(Bs) / len(Bs)),
+        "first end": own[0],
+        "last end": own[-1],
+        "sum over the grid": None if any(X is None for X in own) else sum(own),
+    }
+    for name, P in candidates.items():
+        if P is None or not float(np.min(np.linalg.eigvalsh(P))) > 0.0:
+            continue
+        if all(_holds(A, P, keep, gamma) for A in Aw):
+            return name, P, keep
+    return None
+
+
+def common_p(Aw: list[np.ndarray], gamma: float):
+    """A P ≻ 0 with ``Aᵀ P A ⪯ γ² P`` for every window matrix of ``Aw`` (a mass grid, its ends
+    first and last): the Lyapunov equations' candidates first
+    (:func:`_lyapunov_equation_p`), then the SDP on the end points (:func:`_lyapunov`).
+    Whatever finds P, :func:`_holds` checks it at every matrix.
+
+    **Returns:** ``(status, P, keep, holds_on_grid)``; status ``"lyapunov equation
+    (NAME)"`` for a candidate, the SDP's status otherwise; P None (and ``holds_on_grid``
+    None) when none is found: proven impossible by a growing product
+    (:func:`_no_common_p`, status ``"infeasible"``) or not found by the SDP."""
+    if _no_common_p([Aw[0], Aw[-1]], gamma):
+        return "infeasible", None, None, None
+    cheap = _lyapunov_equation_p(Aw, gamma)
+    if cheap is not None:
+        name, P, keep = cheap
+        return f"lyapunov equation ({name})", P, keep, True
+    status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
+    if P is None:
+        return status, None, keep, None
+    return status, P, keep, all(_holds(A, P, keep, gamma) for A in Aw)
+
+
 def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, progress=None) -> dict:
     """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
     grid (its ends first and last), decaying at ``decay_rate`` [1/s], over the shortest
@@ -314,6 +378,7 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, prog
     A window whose end-point models have a product that grows faster than γ per model
     (:func:`_no_common_p`) is infeasible without solving the LMI (the windows too short
     for the slowest interaction between the end points; under ``field`` the 1 s window).
+    Each window tries the Lyapunov equations' P before the SDP (:func:`common_p`).
 
     **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
     None when no window works). ``progress(label)``, when given, is called after each
@@ -329,14 +394,11 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, prog
         n_win = max(1, round(window / period))
         gamma = math.exp(-decay_rate * n_win * period)
         Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+        status, P, _, holds = common_p(Aw, gamma)
         if progress is not None:
             progress(f"Lyapunov {window:g} s window")
-        if _no_common_p([Aw[0], Aw[-1]], gamma):
-            continue
-        status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
         if P is None:
             continue
-        holds = all(_holds(A, P, keep, gamma) for A in Aw)
         lyap = {
             "status": status,
             "decay_rate": decay_rate,
