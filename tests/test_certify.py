@@ -438,6 +438,22 @@ def test_the_lyapunov_equations_p_spares_the_sdp_and_the_sdp_remains_the_fallbac
     # a growing product: proven impossible before either is tried
     A = np.array([[0.5, 1.5], [0.0, 0.5]])
     assert c.common_p([A, A.T], 0.8)[0] == "infeasible"
+    # the windows (period 1 s: 1, 2, 5, 10 steps), γ = 0.95 a step: a Lyapunov equation
+    # proves the pair over 2 s with no SDP; asked for the shortest window, the SDP finds
+    # one over 1 s, where every equation fails
+    rate = -np.log(0.95)
+    with monkeypatch.context() as m:
+        m.setattr(c, "_solve_lmi", lambda *a: pytest.fail("an SDP was solved"))
+        quick = c.common_lyapunov([X, Y], 1.0, rate)
+    assert quick["window_s"] == 2.0 and quick["holds_on_grid"], quick
+    assert quick["status"].startswith("lyapunov equation (")
+    shortest = c.common_lyapunov([X, Y], 1.0, rate, shortest=True)
+    assert shortest["window_s"] == 1.0 and shortest["status"] == "optimal", shortest
+    # a grid mass that decays slower than the rate: no window is tried
+    with monkeypatch.context() as m:
+        m.setattr(c, "_lyapunov_equation_p", lambda *a: pytest.fail("a window was tried"))
+        slow = c.common_lyapunov([0.5 * np.eye(2), 0.99 * np.eye(2), 0.5 * np.eye(2)], 1.0, 0.1)
+    assert slow["window_s"] is None and slow["status"].startswith("infeasible: grid mass 1")
 
 
 def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check():

@@ -364,10 +364,12 @@ def common_p(Aw: list[np.ndarray], gamma: float):
     return status, P, keep, all(_holds(A, P, keep, gamma) for A in Aw)
 
 
-def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, progress=None) -> dict:
+def common_lyapunov(
+    As: list[np.ndarray], period: float, decay_rate: float, progress=None, shortest=False
+) -> dict:
     """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
-    grid (its ends first and last), decaying at ``decay_rate`` [1/s], over the shortest
-    window of :data:`LYAPUNOV_WINDOWS` that works.
+    grid (its ends first and last), decaying at ``decay_rate`` [1/s], over a window of
+    :data:`LYAPUNOV_WINDOWS`.
 
     A common quadratic Lyapunov function of the per-step models does not exist even for the
     LMI seed gains (their two end-point models differ too much; tested). Over a window of
@@ -375,14 +377,20 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, prog
     so every W seconds the state's P-norm shrinks by e^{-η W} whichever mass (of the end
     points; then checked at every grid mass).
 
-    A window whose end-point models have a product that grows faster than γ per model
+    Cheapest first (issue 32 §1): a grid mass that decays slower than η has no such P at any
+    window (ρ(A) ≤ γ is necessary), so none is looked for. Then the Lyapunov equations'
+    candidates (:func:`_lyapunov_equation_p`, milliseconds) at every window, shortest
+    first; only when none holds, each window in turn with the SDP (:func:`common_p`). A
+    window whose end-point models have a product that grows faster than γ per model
     (:func:`_no_common_p`) is infeasible without solving the LMI (the windows too short
     for the slowest interaction between the end points; under ``field`` the 1 s window).
-    Each window tries the Lyapunov equations' P before the SDP (:func:`common_p`).
+    ``shortest=True`` reports the shortest window that has a P (each window's candidates
+    and then its SDP before the next window: the SDPs of the short windows are paid even
+    where a longer window's candidate holds).
 
     **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
     None when no window works). ``progress(label)``, when given, is called after each
-    window tried.
+    window tried, at most twice per window.
     """
     lyap = {
         "status": "infeasible",
@@ -390,21 +398,36 @@ def common_lyapunov(As: list[np.ndarray], period: float, decay_rate: float, prog
         "window_s": None,
         "holds_on_grid": None,
     }
+    tick = progress or (lambda label: None)
+    step_gamma = math.exp(-decay_rate * period)
+    slow = [i for i, A in enumerate(As) if np.max(np.abs(np.linalg.eigvals(A))) >= step_gamma]
+    if slow:
+        lyap["status"] = f"infeasible: grid mass {slow[0]} decays slower than {decay_rate:g} /s"
+        return lyap
+    windows = []
     for window in LYAPUNOV_WINDOWS:
         n_win = max(1, round(window / period))
         gamma = math.exp(-decay_rate * n_win * period)
-        Aw = [np.linalg.matrix_power(A, n_win) for A in As]
+        windows.append((n_win, gamma, [np.linalg.matrix_power(A, n_win) for A in As]))
+    if not shortest:
+        for n_win, gamma, Aw in windows:
+            tick(f"Lyapunov {n_win * period:g} s window, Lyapunov equations")
+            if _no_common_p([Aw[0], Aw[-1]], gamma):
+                continue
+            cheap = _lyapunov_equation_p(Aw, gamma)
+            if cheap is not None:
+                return {
+                    **lyap,
+                    "status": f"lyapunov equation ({cheap[0]})",
+                    "window_s": n_win * period,
+                    "holds_on_grid": True,
+                }
+    for n_win, gamma, Aw in windows:
         status, P, _, holds = common_p(Aw, gamma)
-        if progress is not None:
-            progress(f"Lyapunov {window:g} s window")
+        tick(f"Lyapunov {n_win * period:g} s window")
         if P is None:
             continue
-        lyap = {
-            "status": status,
-            "decay_rate": decay_rate,
-            "window_s": n_win * period,
-            "holds_on_grid": bool(holds),
-        }
+        lyap = {**lyap, "status": status, "window_s": n_win * period, "holds_on_grid": bool(holds)}
         if holds:
             break
     return lyap
@@ -463,8 +486,9 @@ def certify(
 
 def certify_work(n_masses: int, requirements: Requirements = Requirements()) -> int:
     """The most ``progress`` calls :func:`certify` makes: ``2 n_masses`` (a trim and the
-    margins per mass) plus one per Lyapunov window when the matrix is asked for."""
-    return 2 * n_masses + (len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0)
+    margins per mass) plus two per Lyapunov window when the matrix is asked for (its
+    Lyapunov equations, then its SDP where they fail)."""
+    return 2 * n_masses + (2 * len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0)
 
 
 def _per_mass(
