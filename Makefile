@@ -18,7 +18,7 @@ demo: $(STAMP)  ## the paper's four scenarios: figures, metrics and table in out
 	$(BIN)/agriuav reproduce --out out/reproduce --force
 
 test: $(STAMP)  ## the test suite (what CI runs)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=25
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=25
 
 lint: $(STAMP)  ## ruff, and the import contract of pyproject.toml (lint-imports)
 	$(BIN)/ruff check agriuav_jax tests benchmarks notebooks

@@ -78,10 +78,36 @@ def pytest_collection_modifyitems(config, items):
     """For pytest-xdist's ``--dist loadgroup`` (``make test``): each test file is one group,
     run on one worker (its module fixtures and compiled programs are shared), except the
     files of long, independent tests (the notebooks, each controller of the family), whose
-    tests go one by one to whichever worker is free."""
+    tests go one by one to whichever worker is free.
+
+    The longest work goes first (:data:`_LONGEST_FIRST`, then the rest in file order): with
+    ``--no-loadscope-reorder`` (``make test``) the scheduler hands out groups in collection
+    order, so a long group or notebook last would leave the other worker idle while it
+    runs, and the short files at the end fill both workers' tails. (xdist's own reorder
+    sorts groups by their number of tests, which puts every ungrouped test, the notebooks
+    among them, last.)"""
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    order = {id(item): k for k, item in enumerate(items)}
+    items.sort(key=lambda it: (rank.get(it.path.name, len(rank)), order[id(it)]))
     for item in items:
         if item.path.name not in _UNGROUPED:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
+
+
+#: Test files by their measured time, longest first (docs/performance.md, "The test suite";
+#: the order of the rest does not matter).
+_LONGEST_FIRST = (
+    "test_falsify.py",
+    "test_tuning.py",
+    "test_certify.py",
+    "test_notebooks.py",
+    "test_controller_family.py",
+    "test_field.py",
+    "test_simulate.py",
+    "test_flight.py",
+    "test_vehicle.py",
+    "test_payload.py",
+)
 
 
 #: Test files whose tests are spread over the workers one by one.
