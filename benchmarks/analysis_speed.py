@@ -42,8 +42,12 @@ import json, sys, time, warnings
 warnings.filterwarnings("ignore")
 import jax
 jax.config.update("jax_enable_x64", True)
+import os
 import agriuav_jax as ag
-from agriuav_jax.gains_file import load_gains
+if os.path.exists(os.path.join(os.path.dirname(ag.__file__), "gains_file.py")):
+    from agriuav_jax.gains_file import load_gains
+else:  # a revision from before the gains files had their module (0cd57fe)
+    from agriuav_jax.io import load_gains
 gains_name, cond_name, n, out = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 gains = ag.synthesize()[0] if gains_name == "seed" else load_gains(gains_name)
 cond = ag.load_conditions(cond_name)
@@ -62,8 +66,12 @@ warnings.filterwarnings("ignore")
 import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
+import os
 import agriuav_jax as ag
-from agriuav_jax.gains_file import load_gains
+if os.path.exists(os.path.join(os.path.dirname(ag.__file__), "gains_file.py")):
+    from agriuav_jax.gains_file import load_gains
+else:  # a revision from before the gains files had their module (0cd57fe)
+    from agriuav_jax.io import load_gains
 from agriuav_jax.tuning import constraints as cs
 from agriuav_jax.tuning.parametrization import GainParametrization
 seed = load_gains(sys.argv[1])

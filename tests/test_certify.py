@@ -250,7 +250,7 @@ def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
     """State 3 is a held value (written from states 1 and 2, read by nothing): the kept
     block diag(0.5, 0.6) has P = I with γ = 0.7, and its P must prove the full matrix; a
     state that is read (column nonzero) cannot be dropped."""
-    from agriuav_jax.analysis.certify import _holds, _lyapunov
+    from agriuav_jax.analysis.lyapunov import _holds, _lyapunov
 
     A = np.array([[0.5, 0.0, 0.0], [0.0, 0.6, 0.0], [3.0, 5.0, 0.0]])
     status, P, keep = _lyapunov([A, A], 0.7)
@@ -379,7 +379,7 @@ def test_a_growing_product_proves_the_lyapunov_lmi_infeasible():
     """Each of A and Aᵀ contracts (ρ = 0.5) but their product grows faster than γ² = 0.64:
     no common P exists for γ = 0.8, which the product test says without an LMI and the
     LMI solver confirms; for the same pair at γ = 2 neither objects."""
-    from agriuav_jax.analysis.certify import _lyapunov, _no_common_p
+    from agriuav_jax.analysis.lyapunov import _lyapunov, _no_common_p
 
     A = np.array([[0.5, 1.5], [0.0, 0.5]])
     assert np.max(np.abs(np.linalg.eigvals(A @ A.T))) > 0.8**2
@@ -394,7 +394,7 @@ def test_a_block_triangular_pair_is_proven_by_its_components():
     vehicle's loop under field): the LMI splits into its two components, the composed P
     (the feeding component weighted up) proves both matrices, as the LMI of the whole does;
     a component that cannot contract makes the whole infeasible."""
-    from agriuav_jax.analysis.certify import _components, _holds, _lyapunov, _solve_lmi
+    from agriuav_jax.analysis.lyapunov import _components, _holds, _lyapunov, _solve_lmi
 
     A1 = np.array([[0.5, 0.3, 2.0], [-0.2, 0.6, 1.0], [0.0, 0.0, 0.7]])
     A2 = np.array([[0.6, -0.1, -3.0], [0.3, 0.4, 0.5], [0.0, 0.0, 0.5]])
@@ -420,7 +420,7 @@ def test_the_lyapunov_equations_p_spares_the_sdp_and_the_sdp_remains_the_fallbac
     P that proves every one, and no SDP is solved; on a pair whose Lyapunov equations'
     candidates all fail although a common P exists, the SDP finds it. Either P passes the
     independent eigenvalue check."""
-    from agriuav_jax.analysis import certify as c
+    from agriuav_jax.analysis import lyapunov as c
 
     A1 = np.array([[0.5, 0.3, 2.0], [-0.2, 0.6, 1.0], [0.0, 0.0, 0.7]])
     A2 = np.array([[0.6, -0.1, -3.0], [0.3, 0.4, 0.5], [0.0, 0.0, 0.5]])
@@ -460,7 +460,7 @@ def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check(
     """field_robust under ideal: the window the certificate reports is proven by its P —
     recomputed here, then checked with plain eigenvalues at every grid mass: P ≻ 0 and
     ``(A^N)ᵀ P A^N − γ² P ≺ 0`` on the kept states, the other columns zero."""
-    from agriuav_jax.analysis.certify import common_lyapunov, common_p
+    from agriuav_jax.analysis.lyapunov import common_lyapunov, common_p
 
     gains = load_gains(Path(__file__).parents[1] / "tuning/results/field_robust/gains.json")
     loop = lin.closed_loop()

@@ -367,8 +367,8 @@ def test_lyapunov_requirement_in_the_constraints(lmi_gains):
     """``lyapunov = true`` adds one yes/no slack: the certificate's common Lyapunov matrix
     over the grid (the same verdict as ``certify``); it holds for the seed and fails for a
     loop that diverges (the height gain's sign flipped), and it is never differentiated."""
-    from agriuav_jax.analysis.certify import common_lyapunov
     from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
+    from agriuav_jax.analysis.lyapunov import common_lyapunov
     from agriuav_jax.tuning.constraints import LYAPUNOV, Constraints, check, slacks
 
     gains, _ = lmi_gains

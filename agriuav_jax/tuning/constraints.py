@@ -48,7 +48,7 @@ __all__ = [
 class Constraints:
     """What feasible means (``0`` switches a requirement off). Units: 1/s, dB, kg.
     ``lyapunov``: also require the certificate's common Lyapunov matrix over the grid
-    (:func:`agriuav_jax.analysis.certify.common_lyapunov`, decaying at ``min_decay_rate``): a
+    (:func:`agriuav_jax.analysis.lyapunov.common_lyapunov`, decaying at ``min_decay_rate``): a
     yes/no requirement without a gradient, which a step can only be halved away from.
     ``params``: the airframe whose loop is linearised (default the paper's)."""
 
@@ -164,7 +164,7 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
             per_mass[i] += job.result()
     out = [x for rows in per_mass for x in rows]
     if c.lyapunov:
-        from ..analysis.certify import common_lyapunov
+        from ..analysis.lyapunov import common_lyapunov
 
         stable = all(x.value + c.min_decay_rate > 0.0 for x in out if x.channel is None)
         holds = stable and bool(common_lyapunov(As, loop.period, c.min_decay_rate)["holds_on_grid"])
