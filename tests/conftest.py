@@ -74,6 +74,38 @@ def lmi_gains():
     return synthesize()
 
 
+@pytest.fixture
+def disk_full_at(monkeypatch):
+    """``disk_full_at(module, n, where=None)``: the ``n``-th call of ``module.write_npz`` on
+    a path ``where(path)`` accepts (every path by default) starts its file as
+    :func:`agriuav_jax.io.atomic_write` does, writes part of it and fails as a full disk
+    does (``OSError`` ``ENOSPC``); the other calls write. **Returns:** the paths that call
+    saw, in order (the n-th is the one that failed)."""
+    import errno
+
+    from agriuav_jax.io import atomic_write
+
+    def arm(module, n, where=None):
+        real, seen = module.write_npz, []
+
+        def write(path, **arrays):
+            if where is None or where(path):
+                seen.append(path)
+                if len(seen) == n:
+
+                    def partial(f):
+                        f.write(b"PK partial")
+                        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+                    atomic_write(path, partial)
+            real(path, **arrays)
+
+        monkeypatch.setattr(module, "write_npz", write)
+        return seen
+
+    return arm
+
+
 def pytest_collection_modifyitems(config, items):
     """For pytest-xdist's ``--dist loadgroup`` (``make test``): each test file is one group,
     run on one worker (its module fixtures and compiled programs are shared), except the

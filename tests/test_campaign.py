@@ -18,7 +18,6 @@ from agriuav_jax import campaign as cp
 from agriuav_jax import montecarlo as mc
 from agriuav_jax.cli import main
 from agriuav_jax.gains_file import save_gains
-from agriuav_jax.io import atomic_write
 
 # 48 profiles of 0.4 s in chunks of at least 4: quick, and enough chunks (12 on one device)
 # that a kill lands between them.
@@ -66,28 +65,14 @@ def _campaign(lmi_gains, n=48, chunk=4):
 
 
 def test_a_full_disk_exits_2_keeps_the_finished_chunks_and_resume_finishes(
-    tmp_path, gains_file, uninterrupted, monkeypatch, capsys
+    tmp_path, gains_file, uninterrupted, monkeypatch, capsys, disk_full_at
 ):
     """ENOSPC while the third chunk is written (issue 31 §4): exit 2 with the system's
     message and where the finished chunks are, no partial file, the two finished chunks
     kept; ``--resume`` then gives the uninterrupted run's results."""
     out = tmp_path / "mc"
     real = cp.write_npz
-    written = []
-
-    def fill_the_disk(path, **arrays):
-        if Path(path).parent.name == "chunks":
-            written.append(path)
-            if len(written) == 3:
-
-                def half_then_full(f):
-                    f.write(b"\x93NUMPY partial")
-                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-
-                atomic_write(path, half_then_full)
-        real(path, **arrays)
-
-    monkeypatch.setattr(cp, "write_npz", fill_the_disk)
+    written = disk_full_at(cp, 3, where=lambda path: Path(path).parent.name == "chunks")
     argv = ["montecarlo", *ARGS, "--gains", str(gains_file), "--out", str(out)]
     assert main(argv) == 2
     err = capsys.readouterr().err

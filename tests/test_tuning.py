@@ -13,7 +13,6 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import tuning as tn
 from agriuav_jax.gains_file import load_gains
-from agriuav_jax.io import atomic_write
 from agriuav_jax.recipe import load_recipe, validate_recipe
 
 ROOT = Path(__file__).parents[1]
@@ -104,7 +103,7 @@ def test_short_tuning_lowers_heldout_loss(lmi_gains):
     assert not np.allclose(best, 0.0)
 
 
-def test_resume_equals_uninterrupted(tmp_path, lmi_gains, monkeypatch):
+def test_resume_equals_uninterrupted(tmp_path, lmi_gains, monkeypatch, disk_full_at):
     """Resume after a stop, and after a full disk (issue 31 §4): ``ENOSPC`` while the
     second checkpoint is written raises, leaves no partial file and keeps the first
     checkpoint, from which ``resume`` gives the uninterrupted run."""
@@ -113,20 +112,8 @@ def test_resume_equals_uninterrupted(tmp_path, lmi_gains, monkeypatch):
     full_theta, full = tn.train(gains, param, lc, sim, tc, ag.Helix(), recipe_id="r")
     ck = tmp_path / "checkpoint.npz"
     train_module = importlib.import_module("agriuav_jax.tuning.train")
-    real, saves = train_module.write_npz, []
-
-    def full_disk_on_the_second(path, **arrays):
-        saves.append(path)
-        if len(saves) == 2:
-
-            def half_then_full(f):
-                f.write(b"PK partial")
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-
-            atomic_write(path, half_then_full)
-        real(path, **arrays)
-
-    monkeypatch.setattr(train_module, "write_npz", full_disk_on_the_second)
+    real = train_module.write_npz
+    disk_full_at(train_module, 2)
     with pytest.raises(OSError, match=os.strerror(errno.ENOSPC)):
         tn.train(gains, param, lc, sim, tc, ag.Helix(), checkpoint=ck, recipe_id="r")
     monkeypatch.setattr(train_module, "write_npz", real)
