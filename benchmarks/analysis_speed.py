@@ -96,15 +96,21 @@ print(json.dumps(res))
 """
 
 
-def _run(code: str, args: list[str], tree: Path) -> dict:
+def run_script(code: str, args: list[str], tree: Path, timeout: float | None = None) -> dict | None:
+    """Run ``code`` with ``args`` in a fresh process of ``tree``: the JSON of its last line
+    of output, or None when it ran past ``timeout`` [s]."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run(
-        [sys.executable, "-c", code, *args],
-        env=env,
-        cwd=tree,
-        capture_output=True,
-        text=True,
-    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code, *args],
+            env=env,
+            cwd=tree,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+    except subprocess.TimeoutExpired:
+        return None
     if out.returncode != 0:
         raise RuntimeError(f"{args}: {out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -182,7 +188,7 @@ def main() -> None:
                 r = {}
                 for rev, tree in trees.items():
                     out = tmp / f"{rev}-{cond}-{g == 'seed'}.json"
-                    r[rev] = _run(_CERTIFY, [g, cond, str(args.masses), str(out)], tree)
+                    r[rev] = run_script(_CERTIFY, [g, cond, str(args.masses), str(out)], tree)
                     r[rev]["report"] = json.loads(out.read_text())
                     print(
                         f"certify {gname} {cond} {rev}: {r[rev]['cold_s']:.1f} s cold, "
@@ -194,7 +200,7 @@ def main() -> None:
         r = {}
         for rev, tree in trees.items():
             out = tmp / f"{rev}-step.json"
-            r[rev] = _run(_STEP, [robust, str(out)], tree)
+            r[rev] = run_script(_STEP, [robust, str(out)], tree)
             r[rev]["report"] = json.loads(out.read_text())
             print(f"step {rev}: {r[rev]}", flush=True)
         diffs["tuning step"] = compare(r["now"]["report"], r["base"]["report"])

@@ -18,13 +18,12 @@ import json
 import os
 import platform
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from _docblock import bench_parser, publish
-from analysis_speed import compare
+from analysis_speed import compare, run_script
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ("px4_field", "indi_field")
@@ -62,19 +61,11 @@ print(json.dumps({"cold": res[0], "warm": res[1], "lyapunov": rep["lyapunov"],
 
 
 def _run(tree: Path, gains: Path, n: int, out: Path, timeout: float | None) -> dict | None:
-    """One case in a fresh process of ``tree``; None when it ran past ``timeout`` [s]."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
-    cmd = [sys.executable, "-c", _CERTIFY, str(gains), str(n), str(out)]
-    try:
-        done = subprocess.run(
-            cmd, env=env, cwd=tree, capture_output=True, text=True, timeout=timeout
-        )
-    except subprocess.TimeoutExpired:
-        return None
-    if done.returncode != 0:
-        raise RuntimeError(f"{gains}: {done.stderr[-2000:]}")
-    r = json.loads(done.stdout.strip().splitlines()[-1])
-    r["report"] = json.loads(out.read_text())
+    """One case in a fresh process of ``tree`` with its report; None when it ran past
+    ``timeout`` [s]."""
+    r = run_script(_CERTIFY, [str(gains), str(n), str(out)], tree, timeout)
+    if r is not None:
+        r["report"] = json.loads(out.read_text())
     return r
 
 

@@ -197,22 +197,27 @@ def _lyapunov_equation_p(Aw: list[np.ndarray], gamma: float):
     return None
 
 
-def common_p(Aw: list[np.ndarray], gamma: float):
+def common_p(Aw: list[np.ndarray], gamma: float, *, sdp: bool = True, tried: bool = False):
     """A P ≻ 0 with ``Aᵀ P A ⪯ γ² P`` for every window matrix of ``Aw`` (a mass grid, its ends
     first and last): the Lyapunov equations' candidates first
     (:func:`_lyapunov_equation_p`), then the SDP on the end points (:func:`_lyapunov`).
-    Whatever finds P, :func:`_holds` checks it at every matrix.
+    Whatever finds P, :func:`_holds` checks it at every matrix. ``sdp=False``: the cheap
+    steps only (status ``"no candidate"`` when they find nothing); ``tried=True``: they
+    have already failed for this window, so straight to the SDP.
 
     **Returns:** ``(status, P, keep, holds_on_grid)``; status ``"lyapunov equation
     (NAME)"`` for a candidate, the SDP's status otherwise; P None (and ``holds_on_grid``
     None) when none is found: proven impossible by a growing product
     (:func:`_no_common_p`, status ``"infeasible"``) or not found by the SDP."""
-    if _no_common_p([Aw[0], Aw[-1]], gamma):
-        return "infeasible", None, None, None
-    cheap = _lyapunov_equation_p(Aw, gamma)
-    if cheap is not None:
-        name, P, keep = cheap
-        return f"lyapunov equation ({name})", P, keep, True
+    if not tried:
+        if _no_common_p([Aw[0], Aw[-1]], gamma):
+            return "infeasible", None, None, None
+        cheap = _lyapunov_equation_p(Aw, gamma)
+        if cheap is not None:
+            name, P, keep = cheap
+            return f"lyapunov equation ({name})", P, keep, True
+        if not sdp:
+            return "no candidate", None, None, None
     status, P, keep = _lyapunov([Aw[0], Aw[-1]], gamma)
     if P is None:
         return status, None, keep, None
@@ -264,21 +269,18 @@ def common_lyapunov(
         n_win = max(1, round(window / period))
         gamma = math.exp(-decay_rate * n_win * period)
         windows.append((n_win, gamma, [np.linalg.matrix_power(A, n_win) for A in As]))
+    cheap_failed = {}  # window index -> what its cheap steps found ("infeasible" a proof)
     if not shortest:
-        for n_win, gamma, Aw in windows:
+        for k, (n_win, gamma, Aw) in enumerate(windows):
+            status, P, _, _ = common_p(Aw, gamma, sdp=False)
             tick(f"Lyapunov {n_win * period:g} s window, Lyapunov equations")
-            if _no_common_p([Aw[0], Aw[-1]], gamma):
-                continue
-            cheap = _lyapunov_equation_p(Aw, gamma)
-            if cheap is not None:
-                return {
-                    **lyap,
-                    "status": f"lyapunov equation ({cheap[0]})",
-                    "window_s": n_win * period,
-                    "holds_on_grid": True,
-                }
-    for n_win, gamma, Aw in windows:
-        status, P, _, holds = common_p(Aw, gamma)
+            if P is not None:
+                return {**lyap, "status": status, "window_s": n_win * period, "holds_on_grid": True}
+            cheap_failed[k] = status
+    for k, (n_win, gamma, Aw) in enumerate(windows):
+        if cheap_failed.get(k) == "infeasible":
+            continue  # proven impossible above
+        status, P, _, holds = common_p(Aw, gamma, tried=k in cheap_failed)
         tick(f"Lyapunov {n_win * period:g} s window")
         if P is None:
             continue
