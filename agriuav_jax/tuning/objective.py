@@ -84,9 +84,22 @@ def make_objective(
     ``keys`` (B,) the rollouts' PRNG keys (:func:`minibatch_keys`; unused under ideal),
     ``wind`` (B, 2) an optional mean wind per profile (speed [m/s], heading [rad];
     :func:`agriuav_jax.simulate.batch_rollout_in_winds`), else the conditions' own.
+
+    One compiled program per setting, shared by every call: the seed gains, the reference,
+    the airframe and the conditions are arguments of module-level jitted functions (only
+    ``param``, ``loss_cfg`` and ``config`` are static), not constants of a closure, so a
+    second tuner, evaluator or seed of the same setting traces and compiles nothing.
     """
-    objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
-    return jax.jit(objective), jax.jit(jax.value_and_grad(objective, has_aux=True))
+    data = (seed_gains, reference, params, conditions)
+    static = dict(param=param, loss_cfg=loss_cfg, config=config)
+
+    def value(theta, times, masses, keys=None, wind=None):
+        return _value(theta, times, masses, keys, wind, *data, **static)
+
+    def value_and_grad(theta, times, masses, keys=None, wind=None):
+        return _value_and_grad(theta, times, masses, keys, wind, *data, **static)
+
+    return value, value_and_grad
 
 
 def minibatch_keys(seed: int, n: int) -> jax.Array:
@@ -95,25 +108,88 @@ def minibatch_keys(seed: int, n: int) -> jax.Array:
     return rollout_keys(seed, range(n))
 
 
-def _objective(seed_gains, param, loss_cfg, config, reference, params, conditions=IDEAL):
-    """The un-jitted ``objective(θ, times, masses, keys=None, wind=None) -> (loss, aux)``
-    of :func:`make_objective`."""
+def _loss(
+    theta,
+    times,
+    masses,
+    keys,
+    wind,
+    seed_gains,
+    reference,
+    params,
+    conditions,
+    *,
+    param,
+    loss_cfg,
+    config,
+):
+    """``(loss, (diverged_count, mean z-RMSE))`` of the batch (B, K) at θ: the objective of
+    :func:`make_objective`, un-jitted, every array an argument."""
+    gains = param.gains(seed_gains, theta)
+    x0 = initial_state(reference, times.dtype)
+    prof = MassProfile(times, masses)
+    if wind is None:
+        sol = batch_rollout(params, gains, prof, reference, x0, config, conditions, keys)
+    else:  # each profile under its own mean wind (the adversary's worst cases)
+        sol = batch_rollout_in_winds(
+            params, gains, prof, reference, x0, config, conditions, keys, wind
+        )
+    m = sol.metrics
+    aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
+    return batch_loss(m, loss_cfg), aux
 
-    def objective(theta, times, masses, keys=None, wind=None):
-        gains = param.gains(seed_gains, theta)
-        x0 = initial_state(reference, times.dtype)
-        prof = MassProfile(times, masses)
-        if wind is None:
-            sol = batch_rollout(params, gains, prof, reference, x0, config, conditions, keys)
-        else:  # each profile under its own mean wind (the adversary's worst cases)
-            sol = batch_rollout_in_winds(
-                params, gains, prof, reference, x0, config, conditions, keys, wind
-            )
-        m = sol.metrics
-        aux = (jnp.sum(m.diverged), jnp.mean(m.rmse[:, 2]))
-        return batch_loss(m, loss_cfg), aux
 
-    return objective
+_STATIC = ("param", "loss_cfg", "config")
+_value = jax.jit(_loss, static_argnames=_STATIC)
+_value_and_grad = jax.jit(jax.value_and_grad(_loss, has_aux=True), static_argnames=_STATIC)
+
+
+def _forward(theta, times, masses, keys, wind, *data, **static):
+    """``((loss, aux), grad)`` of :func:`_loss` in forward mode: one rollout carries the
+    primal and the n tangents of the unit directions as one (n, ...) batch (``vmap`` of
+    ``jvp``; the primal is computed once)."""
+
+    def directional(v):
+        loss, dloss, aux = jax.jvp(
+            lambda th: _loss(th, times, masses, keys, wind, *data, **static),
+            (theta,),
+            (v,),
+            has_aux=True,
+        )
+        return loss, aux, dloss
+
+    basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+    loss, aux, grad = jax.vmap(directional, out_axes=(None, None, 0))(basis)
+    return (loss, aux), grad
+
+
+_forward_value_and_grad = jax.jit(_forward, static_argnames=_STATIC)
+
+
+def _many(thetas, times, masses, keys, seed_gains, reference, params, conditions, **static):
+    """Losses (P,) and aux of P candidates on the same B profiles: one batch of P·B."""
+    param, loss_cfg, config = static["param"], static["loss_cfg"], static["config"]
+    n_pop, batch = thetas.shape[0], times.shape[0]
+    gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
+    rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
+    tile = lambda x: jnp.tile(x, (n_pop,) + (1,) * (x.ndim - 1))  # noqa: E731
+    x0 = initial_state(reference, times.dtype)
+    sol = batch_rollout(
+        params,
+        jax.tree.map(rep, gains),
+        MassProfile(tile(times), tile(masses)),
+        reference,
+        x0,
+        config,
+        conditions,
+        None if keys is None else tile(keys),
+    )
+    m = jax.tree.map(lambda x: x.reshape((n_pop, batch) + x.shape[1:]), sol.metrics)
+    losses = jax.vmap(lambda mm: batch_loss(mm, loss_cfg))(m)
+    return losses, (jnp.sum(m.diverged, axis=1), jnp.mean(m.rmse[..., 2], axis=1))
+
+
+_value_many = jax.jit(_many, static_argnames=_STATIC)
 
 
 def make_population_objective(
@@ -128,29 +204,14 @@ def make_population_objective(
     """Jitted ``value_many(thetas (P, n), times, masses, keys=None)`` -> ``(losses (P,),
     (diverged (P,), mean z-RMSE (P,)))``: all P candidates on the same B profiles (and the
     same noise) as one batch of P·B rollouts with per-rollout gains (the fast layout for
-    the derivative-free baselines)."""
+    the derivative-free baselines). One program per setting, as :func:`make_objective`."""
+    data = (seed_gains, reference, params, conditions)
+    static = dict(param=param, loss_cfg=loss_cfg, config=config)
 
     def value_many(thetas, times, masses, keys=None):
-        n_pop, batch = thetas.shape[0], times.shape[0]
-        gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
-        rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
-        tile = lambda x: jnp.tile(x, (n_pop,) + (1,) * (x.ndim - 1))  # noqa: E731
-        x0 = initial_state(reference, times.dtype)
-        sol = batch_rollout(
-            params,
-            jax.tree.map(rep, gains),
-            MassProfile(tile(times), tile(masses)),
-            reference,
-            x0,
-            config,
-            conditions,
-            None if keys is None else tile(keys),
-        )
-        m = jax.tree.map(lambda x: x.reshape((n_pop, batch) + x.shape[1:]), sol.metrics)
-        losses = jax.vmap(lambda mm: batch_loss(mm, loss_cfg))(m)
-        return losses, (jnp.sum(m.diverged, axis=1), jnp.mean(m.rmse[..., 2], axis=1))
+        return _value_many(thetas, times, masses, keys, *data, **static)
 
-    return jax.jit(value_many)
+    return value_many
 
 
 def make_forward_objective(
@@ -159,22 +220,14 @@ def make_forward_objective(
     """As :func:`make_objective`, the gradient in forward mode: one rollout carries the primal
     and one tangent per tuned parameter (``vmap`` of ``jvp``), so memory does not grow with the
     horizon and cost grows with the number of parameters (:data:`GRAD_COST`)."""
-    objective = _objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
+    data = (seed_gains, reference, params, conditions)
+    static = dict(param=param, loss_cfg=loss_cfg, config=config)
+    value, _ = make_objective(seed_gains, param, loss_cfg, config, reference, params, conditions)
 
     def vg(theta, times, masses, keys=None, wind=None):
-        # One rollout carrying the n tangents of the unit directions beside the primal (vmap
-        # of jvp: the primal is computed once, the tangents as one (n, ...) batch).
-        def directional(v):
-            loss, dloss, aux = jax.jvp(
-                lambda th: objective(th, times, masses, keys, wind), (theta,), (v,), has_aux=True
-            )
-            return loss, aux, dloss
+        return _forward_value_and_grad(theta, times, masses, keys, wind, *data, **static)
 
-        basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
-        loss, aux, grad = jax.vmap(directional, out_axes=(None, None, 0))(basis)
-        return (loss, aux), grad
-
-    return jax.jit(objective), jax.jit(vg)
+    return value, vg
 
 
 def make_heldout_evaluator(
