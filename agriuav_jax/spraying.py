@@ -3,9 +3,10 @@ trajectory the vehicle can fly, the tank draining while it sprays, one closed-lo
 rollout, and where the liquid lands, with the applicators' metrics.
 
 :func:`plan_field` turns a field (a polygon, the row angle, the spacing, the headland)
-into the sortie: rows (:func:`~agriuav_jax.mission.coverage_rows`), a stop-and-turn
-trajectory (:func:`~agriuav_jax.mission.stop_and_turn`, spray on along the rows and off in
-the crossings) and the tank's mass history (:func:`~agriuav_jax.mission.drain`).
+into the sortie: rows (:func:`~agriuav_jax.mission.coverage_rows`), a jerk-limited
+trajectory (:func:`~agriuav_jax.mission.fly`, stop-and-turn or through turns at the speed
+their radius allows; spray on along the rows and off in the crossings) and the tank's
+mass history (:func:`~agriuav_jax.mission.drain`).
 :func:`fly_field` flies it (:func:`~agriuav_jax.simulate.simulate`) and lays the liquid
 released between saved samples at the flown positions
 (:func:`~agriuav_jax.mission.deposit`), on a 1 m grid in the rows' frame.
@@ -22,6 +23,7 @@ import numpy as np
 
 from .io import as_number
 from .mission import (
+    TURNS,
     Application,
     Grid,
     Pattern,
@@ -31,8 +33,8 @@ from .mission import (
     dose_metrics,
     drain,
     effective_swath,
+    fly,
     spray_pieces,
-    stop_and_turn,
 )
 from .simulate import SimConfig, simulate
 
@@ -60,9 +62,12 @@ class FieldMission:
     ``angle`` [deg from north towards east] ``spacing`` [m] apart (the swath), a
     ``headland`` [m] left along the boundary, the application ``rate`` [L/ha], the tank
     ``fill`` (0, 1] of its capacity at take-off, and the trajectory's ``accel`` [m/s²] and
-    ``jerk`` [m/s³] limits (PX4's auto-mission defaults). ``speed`` [m/s] and ``height`` [m]
-    default to the vehicle's ``[spray]``. A plan's own path: ``waypoints`` (W, 3) [m] and
-    ``spray`` (W - 1,) per leg (:func:`mission_of_plan`), flown instead of the rows."""
+    ``jerk`` [m/s³] limits (PX4's auto-mission defaults), and the ``turn`` style at the row
+    ends (:data:`~agriuav_jax.mission.TURNS`: ``"stop"``, stop-and-turn, or ``"radius"``,
+    through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
+    ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
+    path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
+    flown instead of the rows."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -76,9 +81,12 @@ class FieldMission:
     height: float | None = None
     waypoints: np.ndarray | None = None
     spray: np.ndarray | None = None
+    turn: str = "stop"
 
     def check(self) -> FieldMission:
         """Itself, or ``ValueError`` naming the field out of range."""
+        if self.turn not in TURNS:
+            raise ValueError(f"--turn must be one of {list(TURNS)}, got {self.turn!r}")
         for name in ("rate", "accel", "jerk", "speed", "height"):
             v = getattr(self, name)
             if v is not None and not as_number(v, f"--{name}") > 0.0:
@@ -135,8 +143,8 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
         spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
-    limits = dict(speed=speed, accel=mission.accel, jerk=mission.jerk)
-    ref = stop_and_turn(waypoints, **limits)
+    limits = dict(speed=speed, accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
+    ref = fly(waypoints, spray=spray, **limits)
     on = spray_pieces(waypoints, spray, **limits)
     dry, full = vehicle.mass_range
     liquid = mission.fill * (full - dry) / LIQUID_DENSITY

@@ -232,22 +232,17 @@ def _sprayer_rows():
     return np.concatenate([xy, np.full((len(xy), 1), 2.5)], axis=1)
 
 
-@pytest.mark.parametrize("tilt_deg", [30.0, 35.0])
-def test_the_trajectory_stays_within_its_limits_and_is_continuous(tilt_deg):
-    from agriuav_jax.mission import stop_and_turn
-
-    pts = np.concatenate([[[0.0, 0.0, 0.0]], _sprayer_rows()])
-    accel = G * np.tan(np.radians(tilt_deg))
-    ref = stop_and_turn(pts, speed=7.0, accel=accel, jerk=4.0)
+def _assert_within_limits_and_continuous(ref, speed, accel, tilt_deg):
+    """Speed, acceleration and the tilt the reference asks within their limits on a fine
+    sampling; each piece ends where the next begins (position, velocity, acceleration)."""
     t = jnp.linspace(0.0, ref.duration + 2.0, 20001)
     p, v, a = jax.vmap(ref)(t)
     p, v, a = (np.asarray(x) for x in (p, v, a))
-    assert np.max(np.linalg.norm(v, axis=1)) <= 7.0 * (1 + 1e-9)
+    assert np.max(np.linalg.norm(v, axis=1)) <= speed * (1 + 1e-9)
     assert np.max(np.linalg.norm(a, axis=1)) <= accel * (1 + 1e-9)
     # the tilt the reference asks: the thrust along (a_x, a_y, g + a_z)
     tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), G + a[:, 2]))
     assert np.max(tilt) <= tilt_deg + 1e-9
-    # each piece ends where the next begins: position, velocity and acceleration
     t0, p0, v0, a0, jk = (np.asarray(x) for x in (ref.t0, ref.p0, ref.v0, ref.a0, ref.j))
     for i in range(len(t0) - 1):
         d = t0[i + 1] - t0[i]
@@ -257,6 +252,18 @@ def test_the_trajectory_stays_within_its_limits_and_is_continuous(tilt_deg):
         np.testing.assert_allclose(end_p, p0[i + 1], atol=1e-7)
         np.testing.assert_allclose(end_v, v0[i + 1], atol=1e-9)
         np.testing.assert_allclose(end_a, a0[i + 1], atol=1e-9)
+    return p, v, a
+
+
+@pytest.mark.parametrize("tilt_deg", [30.0, 35.0])
+def test_the_trajectory_stays_within_its_limits_and_is_continuous(tilt_deg):
+    from agriuav_jax.mission import stop_and_turn
+
+    pts = np.concatenate([[[0.0, 0.0, 0.0]], _sprayer_rows()])
+    accel = G * np.tan(np.radians(tilt_deg))
+    ref = stop_and_turn(pts, speed=7.0, accel=accel, jerk=4.0)
+    _assert_within_limits_and_continuous(ref, 7.0, accel, tilt_deg)
+    t0, p0, v0, a0 = (np.asarray(x) for x in (ref.t0, ref.p0, ref.v0, ref.a0))
     # it stops at every waypoint, and holds the last one
     at_rest = [t0[i] for i in range(len(t0)) if np.allclose(v0[i], 0) and np.allclose(a0[i], 0)]
     for q in pts[1:]:
@@ -266,6 +273,44 @@ def test_the_trajectory_stays_within_its_limits_and_is_continuous(tilt_deg):
     tt = jnp.asarray(0.5 * (t0[3] + t0[4]))
     np.testing.assert_allclose(jax.jacfwd(lambda s: ref(s)[0])(tt), ref(tt)[1], atol=1e-9)
     np.testing.assert_allclose(jax.jacfwd(lambda s: ref(s)[1])(tt), ref(tt)[2], atol=1e-9)
+
+
+@pytest.mark.parametrize("tilt_deg", [30.0, 35.0])
+def test_radius_turns_keep_flying_at_the_speed_the_radius_allows_within_the_limits(tilt_deg):
+    """Issue 29 §3 / 30 §2: the rows end and start at v_turn = min(v, √(a r)) along the row,
+    r half the spacing; the turn between them is one ruckig profile whose acceleration
+    stays within the limit; p, v, a continuous; the sortie is shorter than stop-and-turn
+    and sprays the same volume (rate · swath · distance, whatever the speed profile)."""
+    from agriuav_jax.mission import Application, drain, fly, spray_pieces, turn_velocities
+
+    pts = _sprayer_rows()  # rows of 100 m, 18 m apart: legs row, crossing, row, crossing, row
+    spray = np.arange(len(pts) - 1) % 2 == 0
+    accel = G * np.tan(np.radians(tilt_deg))
+    limits = dict(speed=7.0, accel=accel, jerk=4.0)
+    ref = fly(pts, spray=spray, turn="radius", **limits)
+    _assert_within_limits_and_continuous(ref, 7.0, accel, tilt_deg)
+    v_turn = min(7.0, np.sqrt(accel * 9.0))
+    through = turn_velocities(pts, spray, 7.0, accel)
+    assert np.all(through[[0, -1]] == 0.0)  # from rest, to rest
+    for k in (1, 2, 3, 4):  # the row ends and starts next to a crossing, along their row
+        row = pts[k] - pts[k - 1] if k % 2 else pts[k + 1] - pts[k]
+        np.testing.assert_allclose(through[k], v_turn * row / np.linalg.norm(row), atol=1e-12)
+    # the reference passes each of them at that velocity
+    t0, p0, v0 = (np.asarray(x) for x in (ref.t0, ref.p0, ref.v0))
+    for k in (1, 2, 3, 4):
+        i = int(np.argmin(np.linalg.norm(p0 - pts[k], axis=1)))
+        np.testing.assert_allclose(p0[i], pts[k], atol=1e-9)
+        np.testing.assert_allclose(v0[i], through[k], atol=1e-9)
+    stop = fly(pts, **limits)
+    assert ref.duration < stop.duration - 4.0  # four stops fewer
+    app = Application(rate=20.0, swath=18.0)
+    on = spray_pieces(pts, spray, turn="radius", **limits)
+    wet = drain(ref, on, app, liquid=40.0, dry_mass=50.0)
+    assert wet.volume == pytest.approx(20.0 * 18.0 * 300.0 / 1e4, rel=1e-6)
+    with pytest.raises(ValueError, match="turn must be one of"):
+        fly(pts, spray=spray, turn="loop", **limits)
+    with pytest.raises(ValueError, match="needs the spray flags"):
+        fly(pts, turn="radius", **limits)
 
 
 def test_missions_of_one_capacity_share_one_compiled_program():

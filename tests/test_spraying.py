@@ -63,6 +63,7 @@ def test_a_crosswind_moves_liquid_off_the_field(tmp_path):
         (["--field", "20x30", "--fill", "2"], r"--fill must be in \(0, 1\]"),
         (["--field", "20x30", "--vehicle", "paper"], r"has no \[spray\]"),
         (["--field", "20x30", "--headland", "15"], r"headland 15.0 m leaves no field"),
+        (["--field", "20x30", "--turn", "loop"], r"--turn: invalid choice"),
     ],
 )
 def test_bad_spray_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):
@@ -172,3 +173,30 @@ def test_a_vehicle_files_spray_sets_the_rate_swath_and_pattern(tmp_path):
     assert vehicle_from_dict(vehicle_to_dict(preset)).digest() == preset.digest()
     with pytest.raises(ValueError, match=r"spray\.rate must be > 0"):
         vehicle_from_dict({"preset": "heavy-sprayer", "spray": {"rate": 0.0}})
+
+
+def test_radius_turns_spray_the_same_field_sooner_and_the_same_liquid():
+    """``--turn radius`` on the heavy sprayer's 200 × 100 m field: the rows and the volume
+    (rate · swath · distance) are stop-and-turn's, the sortie shorter, the spray on only
+    along the rows (no rollout: the plan)."""
+    import dataclasses
+
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.spraying import FieldMission, plan_field
+    from agriuav_jax.vehicle import load_vehicle
+
+    vehicle = load_vehicle("heavy-sprayer")
+    stop = FieldMission(polygon=rectangle_field(200.0, 100.0))
+    radius = dataclasses.replace(stop, turn="radius")
+    a, b = plan_field(vehicle, stop), plan_field(vehicle, radius)
+    np.testing.assert_array_equal(a.rows, b.rows)
+    assert b.sortie.volume == pytest.approx(a.sortie.volume, rel=1e-5)  # the drain's sampling
+    assert b.sortie.planned_area == pytest.approx(a.sortie.planned_area, rel=1e-5)
+    assert b.ref.duration < a.ref.duration
+    # the spray is on only on pieces that run along a row (zero cross-row velocity)
+    v0 = np.asarray(b.ref.v0)[b.on]
+    angle = np.asarray(b.rows[0, 1] - b.rows[0, 0])
+    across = np.array([-angle[1], angle[0]]) / np.linalg.norm(angle)
+    assert np.max(np.abs(v0[:, :2] @ across)) < 1e-9
+    with pytest.raises(ValueError, match="--turn must be one of"):
+        dataclasses.replace(stop, turn="loop").check()

@@ -3,10 +3,12 @@ the tank draining while it sprays, one closed-loop rollout and the dose on the g
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from pathlib import Path
 
+from ..mission.trajectory import TURNS
 from ._common import (
     add_conditions,
     add_controller,
@@ -40,12 +42,14 @@ def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
         "spray",
-        help="spray a WxL field: the rows flown stop-and-turn, the tank draining, the dose "
+        help="spray a WxL field: the rows flown stop-and-turn or through their turns, the "
+        "tank draining, the dose "
         "map [L/ha] and its CV, under/over-dosed area, drift and effective swath",
         description="Spray a field end to end (docs/spraying.md): rows along --angle, "
-        "--spacing apart, inside a --headland; a jerk-limited stop-and-turn trajectory at "
-        "the vehicle's [spray] speed and height; the flow proportional to the planned ground "
-        "speed at --rate L/ha, on along the rows only, up to the pump's flow; one rollout; "
+        "--spacing apart, inside a --headland; a jerk-limited trajectory at "
+        "the vehicle's [spray] speed and height, stop-and-turn or --turn radius; the flow "
+        "proportional to the planned ground speed at --rate L/ha, on along the rows only, "
+        "up to the pump's flow; one rollout; "
         "the liquid laid on a --cell grid. Writes DIR/metrics.json, DIR/dose.npz (dose "
         "(ny, nx) [L/ha], field and interior masks, cell centres (ny, nx, 2) [m]), "
         "DIR/dose.png, DIR/trajectory.npz (t (N,), state (N, 12), ref (N, 3), mass (N,) [kg], "
@@ -94,6 +98,14 @@ def add_parser(sub) -> None:
         "--cell", type=positive_float("--cell"), default=1.0, help="dose grid cell [m] (1)"
     )
     s.add_argument(
+        "--turn",
+        choices=TURNS,
+        default="stop",
+        help="at the row ends: stop (stop-and-turn, default) or radius (through the turn at "
+        "min(speed, sqrt(accel r)), r half the spacing, the acceleration within the "
+        "trajectory's limit)",
+    )
+    s.add_argument(
         "--gains",
         type=Path,
         default=None,
@@ -135,7 +147,8 @@ def run(args) -> int:
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or 9.0
     if args.plan is not None:
-        mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill).check()
+        mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill)
+        mission = dataclasses.replace(mission, turn=args.turn).check()
         where = f"plan {args.plan.name}"
     else:
         mission = FieldMission(
@@ -145,6 +158,7 @@ def run(args) -> int:
             headland=args.headland,
             rate=args.rate,
             fill=args.fill,
+            turn=args.turn,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     if args.gains is None and args.controller is None:

@@ -30,15 +30,19 @@ from .plan import to_local as to_local
 from .tank import Application as Application
 from .tank import Sortie as Sortie
 from .tank import drain as drain
+from .trajectory import TURNS as TURNS
 from .trajectory import PiecewiseJerk as PiecewiseJerk
+from .trajectory import fly as fly
 from .trajectory import spray_pieces as spray_pieces
 from .trajectory import stop_and_turn as stop_and_turn
+from .trajectory import turn_velocities as turn_velocities
 
 __all__ = [
     "Application",
     "Grid",
     "Pattern",
     "PiecewiseJerk",
+    "TURNS",
     "Sortie",
     "Plan",
     "Survey",
@@ -46,6 +50,7 @@ __all__ = [
     "check_polygon",
     "coverage_rows",
     "deposit",
+    "fly",
     "dose_metrics",
     "drain",
     "effective_swath",
@@ -54,5 +59,6 @@ __all__ = [
     "rectangle_field",
     "spray_pieces",
     "stop_and_turn",
+    "turn_velocities",
     "to_local",
 ]

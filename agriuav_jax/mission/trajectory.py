@@ -1,19 +1,33 @@
-"""A trajectory the vehicle can fly through a mission's waypoints (issue 30 §2, first
-part; docs/missions.md): each leg time-optimal under speed, acceleration and jerk limits
-(ruckig), joined stop-and-turn, as a reference ``(p, v, a)(t)`` the rollout follows.
+"""A trajectory the vehicle can fly through a mission's waypoints (issue 30 §2, issue 29
+§3; docs/missions.md): each leg time-optimal under speed, acceleration and jerk limits
+(ruckig), as a reference ``(p, v, a)(t)`` the rollout follows.
 
-Each leg from waypoint ``i`` to ``i + 1`` is a straight line flown from rest to rest: its
-arc length follows ruckig's jerk-limited, time-optimal profile (seven phases of constant
-jerk) within ``speed`` [m/s], ``accel`` [m/s²] and ``jerk`` [m/s³], so the position,
-velocity and acceleration are continuous everywhere and the acceleration never exceeds
-``accel``: level legs ask a tilt of at most ``atan(accel / g)``. Give ``accel = g tan(θ)``
-for a tilt limit θ. (Stop-and-turn at every waypoint, as sprayers fly row ends in their
-slow mode; a turn at the speed its radius allows is not built yet.)
+Two turn styles, one generator:
+
+- ``"stop"`` (stop-and-turn, as sprayers fly row ends in their slow mode): each leg from
+  waypoint ``i`` to ``i + 1`` is a straight line flown from rest to rest; its arc length
+  follows ruckig's jerk-limited, time-optimal profile (seven phases of constant jerk)
+  within ``speed`` [m/s], ``accel`` [m/s²] and ``jerk`` [m/s³].
+- ``"radius"`` (a turn at the speed its radius allows): where a sprayed row ends in an
+  unsprayed crossing to the next sprayed row, the vehicle keeps flying. It leaves the row
+  and enters the next one along their directions at the turn speed
+  ``v_turn = min(speed, √(accel · r))`` of a semicircle of radius ``r`` = half the
+  crossing (the spacing): the speed at which such a turn asks exactly ``accel``. The row
+  is one ruckig profile from ``v_turn`` (or rest) to ``v_turn`` (or rest) along its line,
+  with the full limits; the turn is one ruckig profile of the three axes from the row's
+  end state to the next row's start state, each axis within ``accel / √n`` and
+  ``jerk / √n`` (``n`` the axes that move), so that the acceleration's norm stays within
+  ``accel``. The other legs (to the first row, home) fly rest to rest.
+
+Either way position, velocity and acceleration are continuous everywhere and the
+acceleration never exceeds ``accel``: level flight asks a tilt of at most
+``atan(accel / g)``. Give ``accel = g tan(θ)`` for a tilt limit θ.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +37,10 @@ from jax.typing import ArrayLike
 
 from ..io import as_number
 
-__all__ = ["PiecewiseJerk", "spray_pieces", "stop_and_turn"]
+__all__ = ["PiecewiseJerk", "TURNS", "fly", "spray_pieces", "stop_and_turn", "turn_velocities"]
+
+#: The turn styles of :func:`fly`.
+TURNS = ("stop", "radius")
 
 
 @jax.tree_util.register_dataclass
@@ -58,21 +75,62 @@ class PiecewiseJerk:
         return float(t0[np.isfinite(t0)][-1])
 
 
-def _leg(length: float, speed: float, accel: float, jerk: float):
-    """ruckig's rest-to-rest profile over ``length`` [m]: the phases' durations, jerks and
-    starting (a, v, s), as NumPy arrays (7,), (7,), (8,) each."""
+def _ruckig(start, stop, v_start, v_stop, speed, accel, jerk):
+    """ruckig's time-optimal profile of the axes (D,) from ``(start, v_start)`` to ``(stop,
+    v_stop)``, at rest in acceleration at both ends, within the per-axis limits: the
+    constant-jerk pieces ``(durations (N,), p0, v0, a0, j (N, D))``."""
     from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-    inp = InputParameter(1)
-    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
-    inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [speed], [accel], [jerk]
-    traj = Trajectory(1)
-    result = Ruckig(1).calculate(inp, traj)
+    dofs = len(start)
+    inp = InputParameter(dofs)
+    inp.current_position, inp.current_velocity = list(start), list(v_start)
+    inp.current_acceleration = [0.0] * dofs
+    inp.target_position, inp.target_velocity = list(stop), list(v_stop)
+    inp.target_acceleration = [0.0] * dofs
+    inp.max_velocity, inp.max_acceleration = [speed] * dofs, [accel] * dofs
+    inp.max_jerk = [jerk] * dofs
+    traj = Trajectory(dofs)
+    result = Ruckig(dofs).calculate(inp, traj)
     if result != Result.Working:
-        raise ValueError(f"no trajectory for a {length} m leg: ruckig says {result}")
-    prof = traj.profiles[0][0]
-    return (np.asarray(x, float) for x in (prof.t, prof.j, prof.a, prof.v, prof.p))
+        raise ValueError(f"no trajectory from {list(start)} to {list(stop)}: ruckig says {result}")
+    if dofs == 1:  # one axis: its seven phases as they are
+        prof = traj.profiles[0][0]
+        keep = [n for n in range(7) if prof.t[n] > 0.0]
+        return (
+            [prof.t[n] for n in keep],
+            *(
+                [np.asarray([arr[n]], float) for n in keep]
+                for arr in (prof.p, prof.v, prof.a, prof.j)
+            ),
+        )
+    # the phases of every axis (each 7 of constant jerk), merged: between two consecutive
+    # boundaries every axis's jerk is constant
+    ends = [np.concatenate([[0.0], np.cumsum(p.t)]) for p in traj.profiles[0]]
+    marks = np.unique(np.concatenate(ends + [[traj.duration]]))
+    marks = marks[marks <= traj.duration]
+    durations, p0, v0, a0, jj = [], [], [], [], []
+    for lo, hi in zip(marks[:-1], marks[1:], strict=True):
+        if hi - lo <= 1e-12:
+            continue
+        state = []  # each axis's (p, v, a, j) at lo, from the phase that holds (lo, hi)
+        for prof, e in zip(traj.profiles[0], ends, strict=True):
+            n = min(int(np.searchsorted(e, 0.5 * (lo + hi), side="right")) - 1, 6)
+            tau = lo - e[n]
+            p, v, a, j = prof.p[n], prof.v[n], prof.a[n], prof.j[n]
+            if tau > 0.0:  # a boundary of another axis: this axis's phase evaluated there
+                p, v, a = (
+                    p + tau * (v + tau * (a / 2.0 + tau * j / 6.0)),
+                    v + tau * (a + tau * j / 2.0),
+                    a + tau * j,
+                )
+            state.append((p, v, a, j))
+        p, v, a, j = (np.asarray(x, float) for x in zip(*state, strict=True))
+        durations.append(hi - lo)
+        p0.append(p)
+        v0.append(v)
+        a0.append(a)
+        jj.append(j)
+    return durations, p0, v0, a0, jj
 
 
 def _check(pts, speed, accel, jerk) -> np.ndarray:
@@ -87,10 +145,40 @@ def _check(pts, speed, accel, jerk) -> np.ndarray:
     return pts
 
 
-def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float):
-    """The constant-jerk pieces of the stop-and-turn trajectory: lists of ``t0``, ``p0``,
-    ``v0``, ``a0``, ``j`` and the leg (index of the waypoint it leaves; -1: the final hold)
-    of each piece."""
+def _flags(pts, spray) -> np.ndarray:
+    on = np.asarray(spray, bool)
+    if on.shape != (len(pts) - 1,):
+        raise ValueError(f"spray needs one flag per leg ({len(pts) - 1},), got {on.shape}")
+    return on
+
+
+def turn_velocities(waypoints, spray, speed: float, accel: float) -> np.ndarray:
+    """The velocity [m/s] (W, 3) at each waypoint under the ``"radius"`` turn style (module
+    docstring): along the row at ``min(speed, √(accel · r))``, ``r`` half the crossing,
+    where a sprayed row meets an unsprayed crossing to another sprayed row; zero elsewhere
+    (the first and last waypoints, a row that starts or ends the spraying)."""
+    pts = np.asarray(waypoints, float)
+    on = _flags(pts, spray)
+    out = np.zeros_like(pts)
+    for k in range(1, len(pts) - 2):  # leg k crosses from the end of row k-1 to row k+1
+        if on[k] or not (on[k - 1] and on[k + 1]):
+            continue
+        rows = [pts[k] - pts[k - 1], pts[k + 2] - pts[k + 1]]
+        r = 0.5 * float(np.linalg.norm(pts[k + 1] - pts[k]))
+        if r == 0.0 or min(np.linalg.norm(d) for d in rows) == 0.0:
+            continue
+        v_turn = min(float(speed), math.sqrt(float(accel) * r))
+        out[k] = v_turn * rows[0] / np.linalg.norm(rows[0])
+        out[k + 1] = v_turn * rows[1] / np.linalg.norm(rows[1])
+    return out
+
+
+def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=None):
+    """The constant-jerk pieces through ``pts`` with the waypoint velocities ``through``
+    (W, 3) (default: at rest at each, stop-and-turn): lists of ``t0``, ``p0``, ``v0``,
+    ``a0``, ``j`` and the leg (index of the waypoint it leaves; -1: the final hold) of each
+    piece."""
+    through = np.zeros_like(pts) if through is None else np.asarray(through, float)
     t0, p0, v0, a0, jj, legs = [], [], [], [], [], []
     clock = 0.0
     for k in range(len(pts) - 1):
@@ -99,17 +187,29 @@ def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float):
         if length == 0.0:
             continue  # the same waypoint twice
         u = delta / length
-        durations, jerks, acc, vel, pos = _leg(length, float(speed), float(accel), float(jerk))
-        for n in range(7):
-            if durations[n] <= 0.0:
-                continue
+        va, vb = through[k], through[k + 1]
+        along = [float(va @ u), float(vb @ u)]
+        if all(np.allclose(v, s * u, atol=1e-9) for v, s in zip((va, vb), along, strict=True)):
+            # along the line (a row, or rest to rest): one axis, the full limits
+            durs, pos, vel, acc, jer = _ruckig(
+                [0.0], [length], along[:1], along[1:], speed, accel, jerk
+            )
+            pos = [pts[k] + x[0] * u for x in pos]
+            vel, acc, jer = ([x[0] * u for x in arr] for arr in (vel, acc, jer))
+        else:  # a turn: every moving axis within limit / sqrt(n), the norm within the limit
+            moving = (np.abs(delta) > 0) | (np.abs(va) > 0) | (np.abs(vb) > 0)
+            shrink = 1.0 / math.sqrt(max(1, int(moving.sum())))
+            durs, pos, vel, acc, jer = _ruckig(
+                pts[k], pts[k + 1], va, vb, speed, accel * shrink, jerk * shrink
+            )
+        for n, dur in enumerate(durs):
             t0.append(clock)
-            p0.append(pts[k] + pos[n] * u)
-            v0.append(vel[n] * u)
-            a0.append(acc[n] * u)
-            jj.append(jerks[n] * u)
+            p0.append(pos[n])
+            v0.append(vel[n])
+            a0.append(acc[n])
+            jj.append(jer[n])
             legs.append(k)
-            clock += durations[n]
+            clock += dur
     t0.append(clock)  # the hold at the last waypoint
     p0.append(pts[-1])
     for arr in (v0, a0, jj):
@@ -118,15 +218,35 @@ def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float):
     return t0, p0, v0, a0, jj, legs
 
 
-def stop_and_turn(
-    waypoints, speed: float, accel: float, jerk: float, capacity: int | None = None
+def _through(pts, spray, speed, accel, turn):
+    if turn not in TURNS:
+        raise ValueError(f"turn must be one of {list(TURNS)}, got {turn!r}")
+    if turn == "stop":
+        return None
+    if spray is None:
+        raise ValueError("turn = 'radius' needs the spray flags: the rows are the sprayed legs")
+    return turn_velocities(pts, spray, speed, accel)
+
+
+def fly(
+    waypoints,
+    speed: float,
+    accel: float,
+    jerk: float,
+    capacity: int | None = None,
+    *,
+    spray=None,
+    turn: str = "stop",
 ) -> PiecewiseJerk:
-    """The stop-and-turn trajectory through ``waypoints`` (W, 3) [m] within ``speed``
-    [m/s], ``accel`` [m/s²] and ``jerk`` [m/s³] (module docstring), starting at rest at the
-    first at t = 0. ``capacity``: pad to this many pieces (``ValueError`` if too few).
-    **Raises:** ``ValueError`` naming the limit or the waypoint that is not valid."""
+    """The trajectory through ``waypoints`` (W, 3) [m] within ``speed`` [m/s], ``accel``
+    [m/s²] and ``jerk`` [m/s³], starting at rest at the first at t = 0, with the turn style
+    ``turn`` (:data:`TURNS`, module docstring; ``"radius"`` needs ``spray`` (W - 1,), the
+    legs flown with the spray on: the rows). ``capacity``: pad to this many pieces
+    (``ValueError`` if too few). **Raises:** ``ValueError`` naming the limit or the
+    waypoint that is not valid."""
     pts = _check(waypoints, speed, accel, jerk)
-    t0, p0, v0, a0, jj, _ = _pieces(pts, speed, accel, jerk)
+    through = _through(pts, spray, speed, accel, turn)
+    t0, p0, v0, a0, jj, _ = _pieces(pts, speed, accel, jerk, through)
     n = len(t0)
     if capacity is not None:
         if capacity < n:
@@ -139,18 +259,31 @@ def stop_and_turn(
     return PiecewiseJerk(*(jnp.asarray(np.asarray(x, float)) for x in (t0, p0, v0, a0, jj)))
 
 
+def stop_and_turn(
+    waypoints, speed: float, accel: float, jerk: float, capacity: int | None = None
+) -> PiecewiseJerk:
+    """:func:`fly` with ``turn = "stop"``: at rest at every waypoint."""
+    return fly(waypoints, speed, accel, jerk, capacity)
+
+
 def spray_pieces(
-    waypoints, spray, speed: float, accel: float, jerk: float, capacity: int | None = None
+    waypoints,
+    spray,
+    speed: float,
+    accel: float,
+    jerk: float,
+    capacity: int | None = None,
+    *,
+    turn: str = "stop",
 ) -> np.ndarray:
-    """Which pieces of :func:`stop_and_turn` (same arguments) fly with the spray on:
-    ``spray`` (W - 1,) bool, leg ``k`` (to waypoint ``k + 1``) sprayed or not, as a plan's
+    """Which pieces of :func:`fly` (same arguments) fly with the spray on: ``spray`` (W -
+    1,) bool, leg ``k`` (to waypoint ``k + 1``) sprayed or not, as a plan's
     :attr:`~agriuav_jax.mission.plan.Waypoint.spray` gives it for the waypoint it flies to.
     **Returns:** (N,) bool, False for the final hold and the padding."""
     pts = _check(waypoints, speed, accel, jerk)
-    on = np.asarray(spray, bool)
-    if on.shape != (len(pts) - 1,):
-        raise ValueError(f"spray needs one flag per leg ({len(pts) - 1},), got {on.shape}")
-    legs = np.asarray(_pieces(pts, speed, accel, jerk)[5])
+    on = _flags(pts, spray)
+    through = _through(pts, on, speed, accel, turn)
+    legs = np.asarray(_pieces(pts, speed, accel, jerk, through)[5])
     flags = np.where(legs >= 0, on[np.maximum(legs, 0)], False)
     if capacity is not None:
         flags = np.concatenate([flags, np.zeros(max(0, capacity - len(flags)), bool)])
