@@ -67,7 +67,9 @@ class FieldMission:
     through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
     ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
     path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
-    flown instead of the rows."""
+    flown instead of the rows. ``refill`` [s]: when the tank runs dry, fly home, land,
+    refill the tank (full) for that long and fly on from where it ran dry (``None``: the
+    sortie ends dry)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -82,11 +84,16 @@ class FieldMission:
     waypoints: np.ndarray | None = None
     spray: np.ndarray | None = None
     turn: str = "stop"
+    refill: float | None = None
 
     def check(self) -> FieldMission:
         """Itself, or ``ValueError`` naming the field out of range."""
         if self.turn not in TURNS:
             raise ValueError(f"--turn must be one of {list(TURNS)}, got {self.turn!r}")
+        if self.refill is not None and not (
+            math.isfinite(as_number(self.refill, "--refill")) and self.refill >= 0.0
+        ):
+            raise ValueError(f"--refill must be a time >= 0 s, got {self.refill!r}")
         for name in ("rate", "accel", "jerk", "speed", "height"):
             v = getattr(self, name)
             if v is not None and not as_number(v, f"--{name}") > 0.0:
@@ -144,8 +151,6 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
         spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
     limits = dict(speed=speed, accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
-    ref = fly(waypoints, spray=spray, **limits)
-    on = spray_pieces(waypoints, spray, **limits)
     dry, full = vehicle.mass_range
     liquid = mission.fill * (full - dry) / LIQUID_DENSITY
     app = Application(
@@ -154,8 +159,82 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         max_flow=vehicle.spray.flow_rate,
         density=LIQUID_DENSITY,
     )
-    sortie = drain(ref, on, app, liquid=liquid, dry_mass=dry)
+    tank = dict(app=app, dry_mass=dry, refill_liquid=(full - dry) / LIQUID_DENSITY)
+    dwell, refills = None, ()
+    if mission.refill is not None:
+        waypoints, spray, dwell = _with_refills(
+            waypoints, spray, limits, tank, liquid, height, mission.refill
+        )
+    ref = fly(waypoints, spray=spray, dwell=dwell, **limits)
+    on = spray_pieces(waypoints, spray, dwell=dwell, **limits)
+    if dwell is not None:
+        refills = _refill_times(ref, waypoints, dwell)
+    sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
     return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid)
+
+
+#: The most tank fills one mission may need with ``refill``.
+MAX_SORTIES = 100
+
+
+def _with_refills(waypoints, spray, limits, tank, liquid, height, refill):
+    """The waypoints (W', 3), spray flags (W' - 1,) and dwell (W',) [s] of a mission that
+    flies home to land and refill each time the tank runs dry, then back to where it ran
+    dry: each sortie is planned on its own (:func:`~agriuav_jax.mission.fly`,
+    :func:`~agriuav_jax.mission.drain` with the tank it starts with), cut where it runs dry
+    (on a sprayed leg, a straight line), and joined by the trip home (at the spraying
+    height over home, down to 0 m, the refill, up again) and back, the spray off."""
+    home_air, home_ground = np.array([0.0, 0.0, height]), np.zeros(3)
+    pts, on = np.asarray(waypoints, float), np.asarray(spray, bool)
+    out_pts, out_on, out_dwell = [pts[:1]], [], [0.0]
+    fill = liquid
+    for _ in range(MAX_SORTIES):
+        ref = fly(pts, spray=on, **limits)
+        flags = spray_pieces(pts, on, **limits)
+        liq = dict(liquid=fill, refill_liquid=None)
+        sortie = drain(ref, flags, **{**tank, **liq})
+        if not sortie.dry:
+            out_pts.append(pts[1:])
+            out_on.append(on)
+            out_dwell += [0.0] * (len(pts) - 1)
+            return np.concatenate(out_pts), np.concatenate(out_on), np.asarray(out_dwell)
+        p_dry = np.asarray(ref(sortie.end)[0], float)
+        k = _leg_of(pts, on, p_dry)
+        trip = [p_dry, home_air, home_ground, home_air, p_dry]
+        out_pts += [pts[1 : k + 1], np.asarray(trip)]
+        out_on += [on[:k], [on[k], False, False, False, False]]
+        out_dwell += [0.0] * k + [0.0, 0.0, float(refill), 0.0, 0.0]
+        pts = np.concatenate([[p_dry], pts[k + 1 :]])
+        on = on[k:]
+        fill = tank["refill_liquid"]
+    raise ValueError(f"--refill: the field needs more than {MAX_SORTIES} tank fills")
+
+
+def _leg_of(pts, on, p) -> int:
+    """The sprayed leg (index of the waypoint it leaves) that holds the point ``p``."""
+    best, k_best = math.inf, -1
+    for k in np.flatnonzero(on):
+        a, b = pts[k], pts[k + 1]
+        d = b - a
+        u = np.clip((p - a) @ d / max(d @ d, 1e-300), 0.0, 1.0)
+        dist = float(np.linalg.norm(a + u * d - p))
+        if dist < best:
+            best, k_best = dist, int(k)
+    return k_best
+
+
+def _refill_times(ref, waypoints, dwell) -> tuple[float, ...]:
+    """When each refill starts: the hold pieces of ``ref`` at the waypoints with a
+    dwell."""
+    t0, p0 = np.asarray(ref.t0), np.asarray(ref.p0)
+    times = []
+    for w in np.flatnonzero(np.asarray(dwell) > 0.0):
+        gap = np.diff(t0)
+        hold = (np.linalg.norm(p0[:-1] - waypoints[w], axis=1) < 1e-9) & (
+            np.abs(gap - dwell[w]) < 1e-9
+        )
+        times += [float(t) for t in t0[:-1][hold]]
+    return tuple(sorted(set(times)))
 
 
 def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float = 1.0):
@@ -228,11 +307,13 @@ def _masks(grid: Grid, polygon, headland: float) -> tuple[np.ndarray, np.ndarray
 
 def release_volumes(sol) -> jax.Array:
     """The liquid [L] released over each saved interval of a rollout ``sol`` (S,): what
-    its mass lost to the next sample (``LIQUID_DENSITY``), 0 for the last."""
+    its mass lost to the next sample (``LIQUID_DENSITY``; a refill's gain is no release),
+    0 for the last."""
     from .vehicle import LIQUID_DENSITY
 
     mass = jnp.asarray(sol.mass)
-    return jnp.concatenate([(mass[:-1] - mass[1:]) / LIQUID_DENSITY, jnp.zeros(1, mass.dtype)])
+    lost = jnp.maximum(mass[:-1] - mass[1:], 0.0)
+    return jnp.concatenate([lost / LIQUID_DENSITY, jnp.zeros(1, mass.dtype)])
 
 
 def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -313,7 +394,7 @@ def fly_field(
         liquid_l=plan.sortie.volume,
         tank_l=plan.liquid,
         dry=plan.sortie.dry,
-        sorties=1,
+        sorties=plan.sortie.sorties,
         sprayed_area_m2=plan.sortie.sprayed_area,
         remaining_area_m2=plan.sortie.remaining_area,
         capped_share=plan.sortie.capped,

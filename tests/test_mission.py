@@ -395,6 +395,37 @@ def test_a_sortie_sprays_the_rate_over_the_rows_and_nothing_in_the_turns():
     assert crossing.sum() > 3 and np.ptp(m[crossing]) == 0.0
 
 
+def test_a_refill_at_a_hold_fills_the_tank_and_a_tank_empty_before_it_sprays_nothing():
+    """``drain(refills=...)``: a hold of 30 s at the end of row 1 (``fly(dwell=...)``),
+    the tank refilled there. 1 L (55.6 m of a 100 m row at 20 L/ha over 9 m) runs dry in
+    row 1 and sprays nothing until the hold; refilled to 4 L it sprays rows 2 and 3 whole
+    (3.6 L)."""
+    from agriuav_jax.mission import Application, drain, fly, spray_pieces
+
+    pts, spray = _rows()
+    dwell = np.zeros(len(pts))
+    dwell[1] = 30.0  # at the end of row 1
+    ref = fly(pts, dwell=dwell, **_LIMITS)
+    on = spray_pieces(pts, spray, dwell=dwell, **_LIMITS)
+    t0 = np.asarray(ref.t0)
+    hold = int(np.flatnonzero(np.isclose(np.diff(t0), 30.0))[0])
+    np.testing.assert_allclose(np.asarray(ref.p0)[hold], pts[1], atol=1e-12)
+    app = Application(rate=20.0, swath=9.0)
+    s = drain(ref, on, app, liquid=1.0, dry_mass=50.0, refills=(t0[hold],), refill_liquid=4.0)
+    per_m = 20.0 * 9.0 / 1e4  # [L/m]
+    assert s.sorties == 2 and not s.dry
+    assert s.volume == pytest.approx(1.0 + 200.0 * per_m, rel=1e-6)
+    assert s.sprayed_area == pytest.approx(9.0 * (1.0 / per_m + 200.0), rel=1e-6)
+    assert s.remaining_area == pytest.approx(9.0 * (100.0 - 1.0 / per_m), rel=1e-5)
+    t, m = np.asarray(s.profile.times), np.asarray(s.profile.masses)
+    i = int(np.flatnonzero(np.diff(m) > 0)[0])
+    assert t[i] == t[i + 1] == pytest.approx(t0[hold]) and m[i] == 50.0 and m[i + 1] == 54.0
+    with pytest.raises(ValueError, match="piece boundaries"):
+        drain(ref, on, app, liquid=0.1, dry_mass=50.0, refills=(t0[hold] + 0.1,))
+    with pytest.raises(ValueError, match="dwell needs one time per waypoint"):
+        fly(pts, dwell=dwell[:-1], **_LIMITS)
+
+
 def test_a_small_tank_runs_dry_and_reports_what_is_left():
     from agriuav_jax.mission import Application, drain, spray_pieces, stop_and_turn
 

@@ -64,6 +64,7 @@ def test_a_crosswind_moves_liquid_off_the_field(tmp_path):
         (["--field", "20x30", "--vehicle", "paper"], r"has no \[spray\]"),
         (["--field", "20x30", "--headland", "15"], r"headland 15.0 m leaves no field"),
         (["--field", "20x30", "--turn", "loop"], r"--turn: invalid choice"),
+        (["--field", "20x30", "--refill", "-5"], r"--refill"),
     ],
 )
 def test_bad_spray_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):
@@ -200,3 +201,44 @@ def test_radius_turns_spray_the_same_field_sooner_and_the_same_liquid():
     assert np.max(np.abs(v0[:, :2] @ across)) < 1e-9
     with pytest.raises(ValueError, match="--turn must be one of"):
         dataclasses.replace(stop, turn="loop").check()
+
+
+@pytest.mark.parametrize("turn", ["stop", "radius"])
+def test_a_refill_flies_home_lands_refills_and_sprays_the_rest(turn):
+    """Issue 30 §3 ``--refill``: a 30 % tank on the 200 × 100 m field runs dry in the first
+    sortie; the vehicle flies home, lands (0 m), the tank is refilled (full, 90 kg) during
+    the 60 s on the ground, and it flies back to where it ran dry and sprays the rest: two
+    sorties, the whole field, the liquid of one sortie with a full tank, the spray off on
+    the trip (no rollout: the plan)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.spraying import FieldMission, plan_field
+    from agriuav_jax.vehicle import load_vehicle
+
+    vehicle = load_vehicle("heavy-sprayer")
+    full = FieldMission(polygon=rectangle_field(200.0, 100.0), turn=turn)
+    low = dataclasses.replace(full, fill=0.3)
+    assert plan_field(vehicle, low).sortie.dry  # without --refill it ends dry
+    one, two = plan_field(vehicle, full), plan_field(vehicle, dataclasses.replace(low, refill=60.0))
+    s = two.sortie
+    assert s.sorties == 2 and not s.dry and s.remaining_area == pytest.approx(0.0, abs=1e-6)
+    assert s.volume == pytest.approx(one.sortie.volume, rel=1e-5)
+    assert s.planned_area == pytest.approx(one.sortie.planned_area, rel=1e-5)
+    t, m = np.asarray(s.profile.times), np.asarray(s.profile.masses)
+    up = np.flatnonzero(np.diff(m) > 1e-9)
+    assert len(up) == 1 and m[up[0] + 1] == pytest.approx(90.0)  # refilled, full
+    assert m[up[0]] == pytest.approx(50.0, abs=1e-6)  # it came home empty
+    t_refill = t[up[0] + 1]
+    p, v, _ = (np.asarray(x) for x in two.ref(jnp.asarray(t_refill + 30.0)))
+    np.testing.assert_allclose(p, [0.0, 0.0, 0.0], atol=1e-9)  # on the ground at home
+    np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    # the trip home and back is flown with the spray off, and the sortie takes longer
+    p0 = np.asarray(two.ref.p0)
+    home = np.linalg.norm(p0[:, :2], axis=1) < 1e-9
+    assert home.any() and not two.on[home].any()
+    assert two.ref.duration > one.ref.duration + 60.0
+    with pytest.raises(ValueError, match="--refill must be a time"):
+        dataclasses.replace(low, refill=-1.0).check()

@@ -98,6 +98,17 @@ def add_parser(sub) -> None:
         "--cell", type=positive_float("--cell"), default=1.0, help="dose grid cell [m] (1)"
     )
     s.add_argument(
+        "--refill",
+        type=nonneg_float("--refill"),
+        nargs="?",
+        const=120.0,
+        default=None,
+        metavar="SECONDS",
+        help="when the tank runs dry: fly home, land, refill (full) for SECONDS (120 when "
+        "given without a value) and fly on from where it ran dry; without it the sortie "
+        "ends dry and the area left is reported",
+    )
+    s.add_argument(
         "--turn",
         choices=TURNS,
         default="stop",
@@ -148,7 +159,7 @@ def run(args) -> int:
         args.spacing = vehicle.spray.swath or 9.0
     if args.plan is not None:
         mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill)
-        mission = dataclasses.replace(mission, turn=args.turn).check()
+        mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
         where = f"plan {args.plan.name}"
     else:
         mission = FieldMission(
@@ -159,6 +170,7 @@ def run(args) -> int:
             rate=args.rate,
             fill=args.fill,
             turn=args.turn,
+            refill=args.refill,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     if args.gains is None and args.controller is None:
@@ -214,11 +226,13 @@ def run(args) -> int:
         save_figure(fig, tmp / "dose.png")
     bar.update()
     bar.close()
+    sorties = f" in {m['sorties']} sorties" if m["sorties"] > 1 else ""
     print(
         f"{vehicle.name} on {where}: CV {m['cv']:.1%}, mean "
         f"{m['mean']:.2f} L/ha (target {args.rate:g}), under-dosed {m['under']:.1%}, over-dosed "
         f"{m['over']:.1%}, drift {m['drift_share']:.2%}, effective swath "
         f"{m['effective_swath_m']:.2f} m; {m['time_s']:.0f} s, {m['liquid_l']:.2f} L"
+        f"{sorties}"
         f"{' (ran dry)' if m['dry'] else ''}, diverged={m['diverged']} ({wall:.1f} s)"
     )
     print(f"wrote {args.out}/")

@@ -62,6 +62,7 @@ class Sortie:
       over the whole mission, and what was not reached.
     - ``capped`` [-]: the share of the sprayed distance flown faster than the pump can
       follow (the rate there below target).
+    - ``sorties``: tank fills flown (1 + the refills).
     """
 
     profile: MassProfile
@@ -72,6 +73,7 @@ class Sortie:
     planned_area: float
     remaining_area: float
     capped: float
+    sorties: int = 1
 
 
 def _sample(ref: PiecewiseJerk, spray: np.ndarray, step: float):
@@ -99,14 +101,20 @@ def drain(
     liquid: float,
     dry_mass: float,
     step: float = 0.25,
+    refills=(),
+    refill_liquid: float | None = None,
 ) -> Sortie:
     """The sortie of reference ``ref`` with the spray on in its pieces ``spray`` (N,) bool
     (:func:`~agriuav_jax.mission.spray_pieces`), metered by ``app``,
-    from ``liquid`` [L] in the tank on a vehicle of ``dry_mass`` [kg] without it.
+    from ``liquid`` [L] in the tank on a vehicle of ``dry_mass`` [kg] without it, filled
+    to ``refill_liquid`` [L] (default ``liquid``) at each time of ``refills`` [s] (piece
+    boundaries of ``ref``, in increasing order: the mass steps up there).
 
     The flow is integrated by the trapezoid rule on a grid at most ``step`` [s] apart that
     holds every piece boundary (the speed is a quadratic in time on each piece: the
     uncapped volume is exact to the grid's error in the arc length, 1e-6 of it at 0.25 s).
+    A tank that runs dry before a refill sprays nothing until it (that distance is not
+    reached); one that runs dry after the last refill ends the sortie there.
     **Raises:** ``ValueError`` naming the argument that is out of range."""
     if not as_number(liquid, "liquid") > 0.0:
         raise ValueError(f"liquid must be > 0 L, got {liquid!r}")
@@ -120,6 +128,11 @@ def drain(
             f"spray must have one flag per piece {np.shape(ref.t0)}, got {spray.shape}"
         )
     t, speed, on = _sample(ref, spray, step)
+    cuts = [int(np.searchsorted(t, r)) for r in refills]
+    if any(c >= len(t) or abs(t[c] - r) > 1e-9 for c, r in zip(cuts, refills, strict=True)):
+        raise ValueError(f"refills must be piece boundaries of the reference, got {refills!r}")
+    if any(b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=False)):
+        raise ValueError(f"refills must increase, got {refills!r}")
     demand = app.rate * app.swath * speed / _HA  # [L/s]
     cap = math.inf if app.max_flow is None else app.max_flow / 60.0  # [L/s]
     flow = np.minimum(demand, cap)
@@ -127,32 +140,52 @@ def drain(
     # piece of t[i], whose spray state is on[i]
     on_iv, dt = on[:-1], np.diff(t)
 
-    def integral(rate):
-        return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * dt * on_iv)])
+    def integral(rate, a, b):  # over samples a..b
+        iv = 0.5 * (rate[a + 1 : b + 1] + rate[a:b]) * dt[a:b] * on_iv[a:b]
+        return np.concatenate([[0.0], np.cumsum(iv)])
 
-    used, dist = integral(flow), integral(speed)
-    capped_dist = integral(speed * (demand > cap))
-    planned = app.swath * dist[-1]
-    dry = used[-1] > liquid
-    if dry:  # the tank runs dry in interval i: linear within it
-        i = int(np.searchsorted(used, liquid, side="left"))  # used[i-1] < liquid <= used[i]
-        frac = (liquid - used[i - 1]) / (used[i] - used[i - 1])
-        end = float(t[i - 1] + frac * (t[i] - t[i - 1]))
-        reached = dist[i - 1] + frac * (dist[i] - dist[i - 1])
-        capped = capped_dist[i - 1] + frac * (capped_dist[i] - capped_dist[i - 1])
-        t = np.append(t[:i], end)
-        used = np.append(used[:i], liquid)
-    else:
-        end, reached, capped = float(t[-1]), dist[-1], capped_dist[-1]
-    masses = dry_mass + app.density * np.maximum(liquid - used, 0.0)
-    profile = MassProfile(np.asarray(t, float), np.asarray(masses, float))
+    times, masses = [], []
+    volume = reached = capped = planned = 0.0
+    dry, end = False, float(t[-1])
+    bounds = [0, *cuts, len(t) - 1]
+    full = liquid if refill_liquid is None else as_number(refill_liquid, "refill_liquid")
+    if not full > 0.0:
+        raise ValueError(f"refill_liquid must be > 0 L, got {refill_liquid!r}")
+    for n, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+        last = n == len(bounds) - 2
+        liquid = liquid if n == 0 else full
+        used, dist = integral(flow, a, b), integral(speed, a, b)
+        capped_dist = integral(speed * (demand > cap), a, b)
+        tt = t[a : b + 1]
+        planned += app.swath * dist[-1]
+        if used[-1] > liquid * (1.0 + 1e-9):  # the tank runs dry in interval i: linear there
+            i = int(np.searchsorted(used, liquid, side="left"))  # used[i-1] < liquid <= used[i]
+            frac = (liquid - used[i - 1]) / (used[i] - used[i - 1])
+            t_dry = float(tt[i - 1] + frac * (tt[i] - tt[i - 1]))
+            reached += dist[i - 1] + frac * (dist[i] - dist[i - 1])
+            capped += capped_dist[i - 1] + frac * (capped_dist[i] - capped_dist[i - 1])
+            tt, used = np.append(tt[:i], t_dry), np.append(used[:i], liquid)
+            if last:
+                dry, end = True, t_dry
+            else:  # empty until the refill
+                tt, used = np.append(tt, t[b]), np.append(used, liquid)
+        else:
+            reached += dist[-1]
+            capped += capped_dist[-1]
+        volume += float(min(used[-1], liquid))
+        times.append(tt)
+        masses.append(dry_mass + app.density * np.maximum(liquid - used, 0.0))
+    profile = MassProfile(
+        np.asarray(np.concatenate(times), float), np.asarray(np.concatenate(masses), float)
+    )
     return Sortie(
         profile=profile,
         end=end,
         dry=bool(dry),
-        volume=float(used[-1]),
+        volume=volume,
         sprayed_area=float(app.swath * reached),
         planned_area=float(planned),
         remaining_area=float(planned - app.swath * reached),
         capped=float(capped / reached) if reached > 0.0 else 0.0,
+        sorties=len(cuts) + 1,
     )

@@ -173,11 +173,12 @@ def turn_velocities(waypoints, spray, speed: float, accel: float) -> np.ndarray:
     return out
 
 
-def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=None):
+def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=None, dwell=None):
     """The constant-jerk pieces through ``pts`` with the waypoint velocities ``through``
-    (W, 3) (default: at rest at each, stop-and-turn): lists of ``t0``, ``p0``, ``v0``,
-    ``a0``, ``j`` and the leg (index of the waypoint it leaves; -1: the final hold) of each
-    piece."""
+    (W, 3) (default: at rest at each, stop-and-turn) and a hold of ``dwell`` (W,) [s] at
+    each (default none): lists of ``t0``, ``p0``, ``v0``, ``a0``, ``j`` and the leg (index
+    of the waypoint it leaves, a hold the leg's that arrives there; -1: the final hold) of
+    each piece."""
     through = np.zeros_like(pts) if through is None else np.asarray(through, float)
     t0, p0, v0, a0, jj, legs = [], [], [], [], [], []
     clock = 0.0
@@ -210,12 +211,32 @@ def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=No
             jj.append(jer[n])
             legs.append(k)
             clock += dur
+        if dwell is not None and dwell[k + 1] > 0.0 and k + 1 < len(pts) - 1:
+            t0.append(clock)  # at rest at waypoint k + 1 for its dwell
+            p0.append(pts[k + 1])
+            for arr in (v0, a0, jj):
+                arr.append(np.zeros(3))
+            legs.append(k)
+            clock += float(dwell[k + 1])
     t0.append(clock)  # the hold at the last waypoint
     p0.append(pts[-1])
     for arr in (v0, a0, jj):
         arr.append(np.zeros(3))
     legs.append(-1)
     return t0, p0, v0, a0, jj, legs
+
+
+def _dwell(pts, dwell, through):
+    if dwell is None:
+        return None
+    d = np.asarray(dwell, float)
+    if d.shape != (len(pts),):
+        raise ValueError(f"dwell needs one time per waypoint ({len(pts)},), got {d.shape}")
+    if not np.all(np.isfinite(d) & (d >= 0.0)):
+        raise ValueError("dwell must be finite and >= 0 s")
+    if through is not None and np.any((d > 0.0) & np.any(through != 0.0, axis=1)):
+        raise ValueError("dwell at a waypoint the radius turns fly through")
+    return d
 
 
 def _through(pts, spray, speed, accel, turn):
@@ -237,16 +258,19 @@ def fly(
     *,
     spray=None,
     turn: str = "stop",
+    dwell=None,
 ) -> PiecewiseJerk:
     """The trajectory through ``waypoints`` (W, 3) [m] within ``speed`` [m/s], ``accel``
     [m/s²] and ``jerk`` [m/s³], starting at rest at the first at t = 0, with the turn style
     ``turn`` (:data:`TURNS`, module docstring; ``"radius"`` needs ``spray`` (W - 1,), the
-    legs flown with the spray on: the rows). ``capacity``: pad to this many pieces
-    (``ValueError`` if too few). **Raises:** ``ValueError`` naming the limit or the
-    waypoint that is not valid."""
+    legs flown with the spray on: the rows); ``dwell`` (W,) [s]: a hold at rest at each
+    waypoint (a refill at home). ``capacity``: pad to this many pieces (``ValueError`` if
+    too few). **Raises:** ``ValueError`` naming the limit or the waypoint that is not
+    valid."""
     pts = _check(waypoints, speed, accel, jerk)
     through = _through(pts, spray, speed, accel, turn)
-    t0, p0, v0, a0, jj, _ = _pieces(pts, speed, accel, jerk, through)
+    hold = _dwell(pts, dwell, through)
+    t0, p0, v0, a0, jj, _ = _pieces(pts, speed, accel, jerk, through, hold)
     n = len(t0)
     if capacity is not None:
         if capacity < n:
@@ -275,6 +299,7 @@ def spray_pieces(
     capacity: int | None = None,
     *,
     turn: str = "stop",
+    dwell=None,
 ) -> np.ndarray:
     """Which pieces of :func:`fly` (same arguments) fly with the spray on: ``spray`` (W -
     1,) bool, leg ``k`` (to waypoint ``k + 1``) sprayed or not, as a plan's
@@ -283,7 +308,8 @@ def spray_pieces(
     pts = _check(waypoints, speed, accel, jerk)
     on = _flags(pts, spray)
     through = _through(pts, on, speed, accel, turn)
-    legs = np.asarray(_pieces(pts, speed, accel, jerk, through)[5])
+    hold = _dwell(pts, dwell, through)
+    legs = np.asarray(_pieces(pts, speed, accel, jerk, through, hold)[5])
     flags = np.where(legs >= 0, on[np.maximum(legs, 0)], False)
     if capacity is not None:
         flags = np.concatenate([flags, np.zeros(max(0, capacity - len(flags)), bool)])
