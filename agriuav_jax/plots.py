@@ -355,3 +355,34 @@ def dose_figure(dose, centres, polygon, path, target: float, title: str = "") ->
     fig.colorbar(mesh, ax=ax, label="dose [L/ha]")
     fig.tight_layout()
     return fig
+
+
+def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figure:
+    """Dose maps side by side and the CV against the wind: ``maps`` {label: (dose (ny, nx)
+    [L/ha], centres (ny, nx, 2) [m])} in one row on one colour scale (0 to twice the
+    ``target`` [L/ha]), the field ``polygon`` (M, 2) [m] outlined; ``cv`` {label: (winds
+    (W,) [m/s], cv (W,) [-])} as lines in a last panel."""
+    n = len(maps)
+    fig, axes = plt.subplots(1, n + 1, figsize=(3.2 * (n + 1), 3.6))
+    poly = np.vstack([polygon, polygon[:1]])
+    mesh = None
+    for ax, (label, (dose, centres)) in zip(axes[:-1], maps.items(), strict=True):
+        mesh = ax.pcolormesh(
+            -centres[..., 1], centres[..., 0], np.asarray(dose), shading="nearest",
+            cmap="viridis", vmin=0.0, vmax=2.0 * target,
+        )  # fmt: skip
+        ax.plot(-poly[:, 1], poly[:, 0], color="white", lw=1.0)
+        ax.set_aspect("equal")
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("east [m]")
+    axes[0].set_ylabel("north [m]")
+    if mesh is not None:
+        fig.colorbar(mesh, ax=list(axes[:-1]), label="dose [L/ha]", shrink=0.8)
+    ax = axes[-1]
+    for label, (winds, values) in cv.items():
+        ax.plot(winds, 100.0 * np.asarray(values), "o-", label=label)
+    ax.axhline(25.0, color="k", lw=0.8, ls="--")
+    ax.set_xlabel("mean wind across the rows [m/s]")
+    ax.set_ylabel("CV of the dose [%]")
+    ax.legend(fontsize=7)
+    return fig
