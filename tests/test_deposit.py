@@ -143,3 +143,20 @@ def test_a_bad_pattern_is_refused_naming_the_field():
         Pattern(settling=0.0).check()
     with pytest.raises(ValueError, match=r"spray\.pattern\.spread"):
         Pattern(spread="wide").check()
+
+
+def test_the_comparison_figure_shows_each_map_and_the_cv_against_the_wind(tmp_path):
+    """``plots.dose_comparison_figure``: one panel per dose map on one colour scale (0 to
+    twice the target) and a last panel of CV [%] against the wind, written as a PNG."""
+    from agriuav_jax.plots import dose_comparison_figure, save_figure
+
+    centres = np.stack(np.meshgrid(np.arange(4.0), np.arange(5.0), indexing="ij"), axis=-1)
+    maps = {"a": (np.full((4, 5), 20.0), centres), "b": (np.full((4, 5), 10.0), centres)}
+    square = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0], [0.0, 4.0]])
+    fig = dose_comparison_figure(maps, square, 20.0, {"a": ([0, 3], [0.2, 0.3])})
+    axes = fig.axes
+    assert [ax.get_title() for ax in axes[:2]] == ["a", "b"]
+    assert axes[0].collections[0].get_clim() == (0.0, 40.0)
+    np.testing.assert_allclose(axes[2].lines[0].get_ydata(), [20.0, 30.0])
+    save_figure(fig, tmp_path / "cmp.png")
+    assert (tmp_path / "cmp.png").stat().st_size > 1000

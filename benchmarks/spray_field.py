@@ -1,0 +1,109 @@
+"""The field's results (issue 30 §7): the heavy sprayer on a ``--field`` (default 200 × 100
+m) flown by each controller's seed for this airframe (``Controller.seed(lmi, uav)``; no
+tuned sprayer set exists yet), in calm air (``ideal``) and under ``field`` with a mean wind
+of ``--winds`` m/s across the rows (toward the west; the preset's turbulence, sensors,
+rates and lag), the tank full, ``--turn`` at the row ends.
+
+Columns: CV of the dose over the interior, under- and over-dosed shares (< 80 %, > 120 %
+of the 20 L/ha target), the share of the liquid landing outside the field (drift), the
+effective swath of the pattern [m] (S386.2), the sortie [s], the largest |e_z| on the rows
+[m] and the cross-track RMSE there [m], and whether the rollout diverged. Writes the
+``spray-field`` block of ``docs/spraying.md``, ``docs/results/spray_field.json`` and
+``docs/figures/spray_field.png`` (the dose maps under the middle wind side by side, and the
+CV against the wind)::
+
+    python benchmarks/spray_field.py
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", False)  # as agriuav spray flies it
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docblock import bench_parser, publish  # noqa: E402
+
+from agriuav_jax.field.conditions import IDEAL, load_conditions, with_mean_wind  # noqa: E402
+from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.io import write_json  # noqa: E402
+from agriuav_jax.mission import rectangle_field  # noqa: E402
+from agriuav_jax.plots import dose_comparison_figure, save_figure  # noqa: E402
+from agriuav_jax.spraying import FieldMission, fly_field  # noqa: E402
+from agriuav_jax.synthesis import synthesize  # noqa: E402
+from agriuav_jax.vehicle import load_vehicle  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONTROLLERS = ["paper", "paper-adaptive", "se3", "lqr", "px4", "indi"]
+
+
+def main() -> None:
+    ap = bench_parser(__doc__)
+    ap.add_argument("--field", default="200x100", help="W x L [m] (default 200x100)")
+    ap.add_argument("--winds", type=float, nargs="+", default=[0.0, 3.0, 6.0])
+    ap.add_argument("--controllers", nargs="+", default=CONTROLLERS)
+    ap.add_argument("--turn", choices=["stop", "radius"], default="stop")
+    args = ap.parse_args()
+    w, length = (float(x) for x in args.field.lower().split("x"))
+    vehicle = load_vehicle("heavy-sprayer")
+    lmi, _ = synthesize(vehicle.params)
+    mission = FieldMission(polygon=rectangle_field(w, length), turn=args.turn).check()
+    field = load_conditions("field")
+    cases = [("ideal", 0.0, IDEAL)] + [
+        ("field", v, with_mean_wind(field, v, math.pi / 2)) for v in args.winds
+    ]
+    rows, results, maps = [], [], {}
+    mid = args.winds[len(args.winds) // 2]
+    for name in args.controllers:
+        gains = get_controller(name).seed(lmi, vehicle.params)
+        for label, wind, cond in cases:
+            t0 = time.perf_counter()
+            r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(0))
+            m = {k: v for k, v in r["metrics"].items() if not isinstance(v, dict)}
+            wall = time.perf_counter() - t0
+            results.append({"controller": name, "conditions": label, "wind_m_s": wind, **m})
+            rows.append(
+                f"| {name} | {label} | {wind:g} | {m['cv']:.1%} | {m['under']:.1%} | "
+                f"{m['over']:.1%} | {m['drift_share']:.2%} | {m['effective_swath_m']:.2f} | "
+                f"{m['time_s']:.0f} | {m['max_ez_rows_m']:.3f} | {m['cross_track_rmse_m']:.3f} "
+                f"| {m['diverged']} |"
+            )
+            print(rows[-1], f"({wall:.1f} s)", flush=True)
+            if label == "field" and wind == mid:
+                maps[f"{name}: CV {m['cv']:.1%}"] = (
+                    np.asarray(r["dose"]),
+                    np.asarray(r["grid"].centres()),
+                )
+    cv = {}
+    for name in args.controllers:
+        mine = [x for x in results if x["controller"] == name and x["conditions"] == "field"]
+        cv[name] = ([x["wind_m_s"] for x in mine], [x["cv"] for x in mine])
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
+        f"({jax.devices()[0].platform}), `python benchmarks/spray_field.py` "
+        f"(--field {args.field}, --turn {args.turn}): the heavy sprayer, each controller's "
+        "seed, the tank full, 20 L/ha over 9 m; `field` with the wind across the rows.",
+        "",
+        "| controller | conditions | wind [m/s] | CV | under | over | drift | eff. swath [m] "
+        "| sortie [s] | max \\|e_z\\| rows [m] | cross-track RMSE [m] | diverged |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    if not args.no_doc:
+        write_json(ROOT / "docs" / "results" / "spray_field.json", {"rows": results})
+        fig = dose_comparison_figure(maps, mission.polygon, mission.rate, cv)
+        fig.suptitle(f"dose under field, {mid:g} m/s across the rows")
+        save_figure(fig, ROOT / "docs" / "figures" / "spray_field.png")
+    publish(args, lines, ROOT / "docs" / "spraying.md", "spray-field",
+            "## Every controller on the field (`benchmarks/spray_field.py`)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
