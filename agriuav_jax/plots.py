@@ -359,14 +359,18 @@ def dose_figure(dose, centres, polygon, path, target: float, title: str = "") ->
 
 def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figure:
     """Dose maps side by side and the CV against the wind: ``maps`` {label: (dose (ny, nx)
-    [L/ha], centres (ny, nx, 2) [m])} in one row on one colour scale (0 to twice the
+    [L/ha], centres (ny, nx, 2) [m])} three to a row on one colour scale (0 to twice the
     ``target`` [L/ha]), the field ``polygon`` (M, 2) [m] outlined; ``cv`` {label: (winds
-    (W,) [m/s], cv (W,) [-])} as lines in a last panel."""
+    (W,) [m/s], cv (W,) [-])} as lines in a panel on the right."""
     n = len(maps)
-    fig, axes = plt.subplots(1, n + 1, figsize=(3.2 * (n + 1), 3.6))
+    cols = min(3, max(1, n))
+    rows = max(1, -(-n // cols))
+    fig = plt.figure(figsize=(4.0 * cols + 5.0, 2.8 * rows + 0.6))
+    grid = fig.add_gridspec(rows, cols + 1, width_ratios=[1.0] * cols + [1.2])
     poly = np.vstack([polygon, polygon[:1]])
-    mesh = None
-    for ax, (label, (dose, centres)) in zip(axes[:-1], maps.items(), strict=True):
+    mesh, map_axes = None, []
+    for i, (label, (dose, centres)) in enumerate(maps.items()):
+        ax = fig.add_subplot(grid[i // cols, i % cols])
         mesh = ax.pcolormesh(
             -centres[..., 1], centres[..., 0], np.asarray(dose), shading="nearest",
             cmap="viridis", vmin=0.0, vmax=2.0 * target,
@@ -374,15 +378,16 @@ def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figu
         ax.plot(-poly[:, 1], poly[:, 0], color="white", lw=1.0)
         ax.set_aspect("equal")
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel("east [m]")
-    axes[0].set_ylabel("north [m]")
-    if mesh is not None:
-        fig.colorbar(mesh, ax=list(axes[:-1]), label="dose [L/ha]", shrink=0.8)
-    ax = axes[-1]
+        ax.set_xlabel("east [m]", fontsize=8)
+        ax.set_ylabel("north [m]", fontsize=8)
+        map_axes.append(ax)
+    ax = fig.add_subplot(grid[:, cols])
     for label, (winds, values) in cv.items():
         ax.plot(winds, 100.0 * np.asarray(values), "o-", label=label)
     ax.axhline(25.0, color="k", lw=0.8, ls="--")
     ax.set_xlabel("mean wind across the rows [m/s]")
     ax.set_ylabel("CV of the dose [%]")
     ax.legend(fontsize=7)
+    if mesh is not None:
+        fig.colorbar(mesh, ax=map_axes, label="dose [L/ha]", shrink=0.9)
     return fig
