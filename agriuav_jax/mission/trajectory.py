@@ -22,9 +22,8 @@ Two turn styles, one generator:
 Either way position, velocity and acceleration are continuous everywhere and the
 acceleration never exceeds ``accel``: level flight asks a tilt of at most
 ``atan(accel / g)``. Give ``accel = g tan(θ)`` for a tilt limit θ. The speed limit holds on
-each axis of a turn (its norm is bounded by construction only on the straight legs; the
-time-optimal turn between two states at ``v_turn <= speed`` slows through the reversal,
-and the tests check the norm on the sprayer's missions).
+each axis of a turn: its norm is bounded by construction only on the straight legs, and
+the tests check it on the sprayer's missions, where it stays within ``speed``.
 """
 
 from __future__ import annotations
