@@ -242,3 +242,32 @@ def test_a_refill_flies_home_lands_refills_and_sprays_the_rest(turn):
     assert two.ref.duration > one.ref.duration + 60.0
     with pytest.raises(ValueError, match="--refill must be a time"):
         dataclasses.replace(low, refill=-1.0).check()
+
+
+@pytest.mark.parametrize("turn", ["stop", "radius"])
+def test_every_presets_mission_asks_a_tilt_within_the_sprayers_limit(turn):
+    """Issue 29 §3: the references the presets fly ask at most 35° of tilt (the sprayer's
+    limit; ``indi``'s ``tilt_max``): a sprayer's field sortie in either turn style, the
+    paper airframe's helix (SPEC §5), sampled every 10 ms."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    import agriuav_jax as ag
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.spraying import FieldMission, plan_field
+    from agriuav_jax.vehicle import PRESETS, load_vehicle
+
+    for name in PRESETS:
+        vehicle = load_vehicle(name)
+        if vehicle.spray is not None:
+            mission = FieldMission(polygon=rectangle_field(200.0, 100.0), turn=turn)
+            ref = plan_field(vehicle, dataclasses.replace(mission, refill=60.0, fill=0.3)).ref
+            end = ref.duration + 1.0
+        else:
+            ref, end = ag.Helix(), 50.0
+        _, _, a = jax.vmap(ref)(jnp.arange(0.0, end, 0.01))
+        a = np.asarray(a)
+        tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), 9.81 + a[:, 2]))
+        assert tilt.max() <= 35.0, (name, float(tilt.max()))
