@@ -379,7 +379,8 @@ def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figu
         ax.set_aspect("equal")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("east [m]", fontsize=8)
-        ax.set_ylabel("north [m]", fontsize=8)
+        if i % cols == 0:
+            ax.set_ylabel("north [m]", fontsize=8)
         map_axes.append(ax)
     ax = fig.add_subplot(grid[:, cols])
     for label, (winds, values) in cv.items():
