@@ -91,9 +91,10 @@ class FieldMission:
         if self.turn not in TURNS:
             raise ValueError(f"--turn must be one of {list(TURNS)}, got {self.turn!r}")
         if self.refill is not None and not (
-            math.isfinite(as_number(self.refill, "--refill")) and self.refill >= 0.0
+            math.isfinite(as_number(self.refill, "--refill")) and self.refill > 0.0
         ):
-            raise ValueError(f"--refill must be a time >= 0 s, got {self.refill!r}")
+            # > 0: the refill is the hold at home, which a zero dwell would not make
+            raise ValueError(f"--refill must be a time > 0 s, got {self.refill!r}")
         for name in ("rate", "accel", "jerk", "speed", "height"):
             v = getattr(self, name)
             if v is not None and not as_number(v, f"--{name}") > 0.0:
@@ -191,8 +192,7 @@ def _with_refills(waypoints, spray, limits, tank, liquid, height, refill):
     for _ in range(MAX_SORTIES):
         ref = fly(pts, spray=on, **limits)
         flags = spray_pieces(pts, on, **limits)
-        liq = dict(liquid=fill, refill_liquid=None)
-        sortie = drain(ref, flags, **{**tank, **liq})
+        sortie = drain(ref, flags, tank["app"], liquid=fill, dry_mass=tank["dry_mass"])
         if not sortie.dry:
             out_pts.append(pts[1:])
             out_on.append(on)

@@ -65,6 +65,7 @@ def test_a_crosswind_moves_liquid_off_the_field(tmp_path):
         (["--field", "20x30", "--headland", "15"], r"headland 15.0 m leaves no field"),
         (["--field", "20x30", "--turn", "loop"], r"--turn: invalid choice"),
         (["--field", "20x30", "--refill", "-5"], r"--refill"),
+        (["--field", "20x30", "--refill", "0"], r"--refill"),
     ],
 )
 def test_bad_spray_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):

@@ -99,7 +99,7 @@ def add_parser(sub) -> None:
     )
     s.add_argument(
         "--refill",
-        type=nonneg_float("--refill"),
+        type=positive_float("--refill"),
         nargs="?",
         const=120.0,
         default=None,
