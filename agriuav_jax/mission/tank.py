@@ -22,7 +22,7 @@ import numpy as np
 
 from ..io import as_number
 from ..mass import MassProfile
-from .trajectory import PiecewiseJerk
+from .trajectory import PiecewiseJerk, advance
 
 __all__ = ["Application", "Sortie", "drain"]
 
@@ -89,8 +89,8 @@ def _sample(ref: PiecewiseJerk, spray: np.ndarray, step: float):
     t = np.concatenate(times) if end > 0.0 else np.zeros(1)
     piece = np.clip(np.searchsorted(t0, t, side="right") - 1, 0, len(t0) - 1)
     tau = t - t0[piece]
-    v0, a0, j = (np.asarray(x)[piece] for x in (ref.v0, ref.a0, ref.j))
-    vel = v0 + tau[:, None] * (a0 + tau[:, None] * j / 2.0)
+    p0, v0, a0, j = (np.asarray(x)[piece] for x in (ref.p0, ref.v0, ref.a0, ref.j))
+    _, vel, _ = advance(p0, v0, a0, j, tau[:, None])
     return t, np.linalg.norm(vel, axis=1), spray[piece]
 
 

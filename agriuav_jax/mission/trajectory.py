@@ -39,10 +39,28 @@ from jax.typing import ArrayLike
 
 from ..io import as_number
 
-__all__ = ["PiecewiseJerk", "TURNS", "fly", "spray_pieces", "stop_and_turn", "turn_velocities"]
+__all__ = [
+    "PiecewiseJerk",
+    "TURNS",
+    "advance",
+    "fly",
+    "spray_pieces",
+    "stop_and_turn",
+    "turn_velocities",
+]
 
 #: The turn styles of :func:`fly`.
 TURNS = ("stop", "radius")
+
+
+def advance(p, v, a, j, tau):
+    """Position, velocity and acceleration ``tau`` [s] into a piece of constant jerk ``j``
+    that starts at ``(p, v, a)``: NumPy or JAX arrays, broadcast together."""
+    return (
+        p + tau * (v + tau * (a / 2.0 + tau * j / 6.0)),
+        v + tau * (a + tau * j / 2.0),
+        a + tau * j,
+    )
 
 
 @jax.tree_util.register_dataclass
@@ -64,11 +82,7 @@ class PiecewiseJerk:
         t = jnp.asarray(t)
         i = jnp.clip(jnp.searchsorted(self.t0, t, side="right") - 1, 0, self.t0.shape[0] - 1)
         tau = jnp.maximum(t - self.t0[i], 0.0)
-        p0, v0, a0, j = self.p0[i], self.v0[i], self.a0[i], self.j[i]
-        p = p0 + tau * (v0 + tau * (a0 / 2.0 + tau * j / 6.0))
-        v = v0 + tau * (a0 + tau * j / 2.0)
-        a = a0 + tau * j
-        return p, v, a
+        return advance(self.p0[i], self.v0[i], self.a0[i], self.j[i], tau)
 
     @property
     def duration(self) -> float:
@@ -120,11 +134,7 @@ def _ruckig(start, stop, v_start, v_stop, speed, accel, jerk):
             tau = lo - e[n]
             p, v, a, j = prof.p[n], prof.v[n], prof.a[n], prof.j[n]
             if tau > 0.0:  # a boundary of another axis: this axis's phase evaluated there
-                p, v, a = (
-                    p + tau * (v + tau * (a / 2.0 + tau * j / 6.0)),
-                    v + tau * (a + tau * j / 2.0),
-                    a + tau * j,
-                )
+                p, v, a = advance(p, v, a, j, tau)
             state.append((p, v, a, j))
         p, v, a, j = (np.asarray(x, float) for x in zip(*state, strict=True))
         durations.append(hi - lo)
