@@ -166,9 +166,21 @@ def _forward(theta, times, masses, keys, wind, *data, **static):
 _forward_value_and_grad = jax.jit(_forward, static_argnames=_STATIC)
 
 
-def _many(thetas, times, masses, keys, seed_gains, reference, params, conditions, **static):
+def _many(
+    thetas,
+    times,
+    masses,
+    keys,
+    seed_gains,
+    reference,
+    params,
+    conditions,
+    *,
+    param,
+    loss_cfg,
+    config,
+):
     """Losses (P,) and aux of P candidates on the same B profiles: one batch of P·B."""
-    param, loss_cfg, config = static["param"], static["loss_cfg"], static["config"]
     n_pop, batch = thetas.shape[0], times.shape[0]
     gains = jax.vmap(lambda th: param.gains(seed_gains, th))(thetas)
     rep = lambda x: jnp.repeat(x, batch, axis=0)  # noqa: E731
