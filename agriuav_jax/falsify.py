@@ -376,7 +376,9 @@ def falsify(
     """Search ``family``'s parameter box for the payload histories that maximise
     ``objective`` (or most violate the STL ``requirement``) for ``gains``.
 
-    **Arguments:** ``budget`` [rollouts] ≥ the cost of one value of all ``starts``;
+    **Arguments:** ``budget`` [rollouts] ≥ the cost of one value of all ``starts``
+    (``rollouts_used`` never exceeds it: where one value-and-gradient of all starts costs
+    more, the result is the starts' values alone);
     ``seed`` draws the starts (uniform in the box) and, under ``conditions`` with noise,
     every rollout shares the noise of ``jax.random.key(0)`` (what ``agriuav simulate``
     uses), so a written profile reproduces; ``tau``: the smooth robustness's temperature;
@@ -425,7 +427,10 @@ def falsify(
     t_start = time.perf_counter()
     s = jnp.asarray(rng.uniform(size=(starts, P)), dtype)
     grad_cost, (first, grad) = search.measure(gains, s)
-    used = float(starts * grad_cost)
+    # the starts' values and gradients, at their measured price; where that price is
+    # beyond the budget (a loaded machine can raise it), the starts' values alone, a
+    # random search of ``starts`` rollouts, and no gradient step
+    used = float(starts * grad_cost) if starts * grad_cost <= budget else float(starts)
     asc = Ascent(search, gains, s, first, grad, step)
     trace = [{"rollouts": used, "best": asc.best}]
     while used + starts * grad_cost <= budget:

@@ -13,7 +13,7 @@ import pytest
 import agriuav_jax as ag
 from agriuav_jax import stl
 from agriuav_jax.cli import main
-from agriuav_jax.falsify import breakpoints, falsify, family_box
+from agriuav_jax.falsify import breakpoints, falsify, family_box, make_search
 from agriuav_jax.mass import MassProfile
 from agriuav_jax.montecarlo import FamilyConfig
 from agriuav_jax.simulate import batch_rollout
@@ -92,6 +92,26 @@ def test_requirement_robustness_reproduces(lmi_gains):
     sol = ag.simulate(ag.UAVParams(), seed, prof, ag.Helix(), config=cfg)
     again = float(stl.robustness(req, stl.signals(sol)))
     assert abs(again - r["robustness"][0]) <= 1e-6 + 1e-3 * abs(again)
+
+
+def test_a_gradient_priced_beyond_the_budget_is_not_spent(lmi_gains, monkeypatch):
+    """Where one value-and-gradient of all starts costs more than the budget (a loaded
+    machine measured its price at 14 values on 3 starts and a budget of 40), the search
+    returns the starts' values and charges them alone: never more than the budget."""
+    from agriuav_jax.falsify import Search
+
+    seed, _ = lmi_gains
+    measure = Search.measure
+    monkeypatch.setattr(Search, "measure", lambda self, g, s: (7.0, measure(self, g, s, 1)[1]))
+    req = "always[0.5,T] |e_z| <= 0.05"
+    cfg = ag.SimConfig(T=2.0, save_every=10)
+    r = falsify(seed, "step", objective=None, requirement=req, budget=12, starts=2, config=cfg)
+    assert r["rollouts_used"] == 2 and len(r["trace"]) == 1 and r["grad_cost"] == 7.0
+    # the values are the starts' own: the seed's draws, evaluated once
+    search = make_search("step", 2, objective=None, requirement=req, config=cfg)
+    s0 = np.random.default_rng(0).uniform(size=(2, len(search.box.names)))
+    _, exact = search.value(seed, jnp.asarray(s0))
+    assert sorted(r["values"], reverse=True) == sorted(np.asarray(exact).tolist(), reverse=True)
 
 
 @pytest.mark.parametrize(
