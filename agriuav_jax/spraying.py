@@ -67,9 +67,10 @@ class FieldMission:
     through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
     ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
     path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
-    flown instead of the rows. ``refill`` [s]: when the tank runs dry, fly home, land,
-    refill the tank (full) for that long and fly on from where it ran dry (``None``: the
-    sortie ends dry)."""
+    flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
+    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
+    [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
+    fly on from where it ran dry (``None``: the sortie ends dry)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -83,6 +84,7 @@ class FieldMission:
     height: float | None = None
     waypoints: np.ndarray | None = None
     spray: np.ndarray | None = None
+    speeds: np.ndarray | None = None
     turn: str = "stop"
     refill: float | None = None
 
@@ -109,8 +111,9 @@ class FieldMission:
 class SprayPlan:
     """A field's sortie before it is flown: ``rows`` (K, 2, 2) [m], ``waypoints`` (W, 3)
     [m], ``spray`` (W - 1,) per leg, the trajectory ``ref`` and its pieces' spray flags
-    ``on``, the :class:`Sortie` (mass history, end, area), the ``speed``, ``height`` and
-    the ``liquid`` [L] at take-off."""
+    ``on``, the :class:`Sortie` (mass history, end, area), the ``speed`` (the rows' and the
+    transits'), ``height`` and the ``liquid`` [L] at take-off, and each leg's speed limit
+    ``speeds`` (W - 1,) [m/s]."""
 
     rows: np.ndarray
     waypoints: np.ndarray
@@ -121,6 +124,7 @@ class SprayPlan:
     speed: float
     height: float
     liquid: float
+    speeds: np.ndarray
 
 
 def pattern_of(vehicle) -> Pattern:
@@ -146,12 +150,17 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         rows = np.zeros((0, 2, 2))
         waypoints, spray = np.asarray(mission.waypoints, float), np.asarray(mission.spray, bool)
         height = float(np.mean(waypoints[1:][spray, 2])) if spray.any() else height
+        if mission.speeds is not None:
+            legs = np.asarray(mission.speeds, float)
+            speeds = np.where(np.isnan(legs), speed, legs)
     else:
         rows = coverage_rows(mission.polygon, mission.angle, mission.spacing, mission.headland)
         pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
         spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
-    limits = dict(speed=speed, accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
+    if mission.waypoints is None or mission.speeds is None:
+        speeds = np.full(len(waypoints) - 1, float(speed))
+    limits = dict(accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
     dry, full = vehicle.mass_range
     liquid = mission.fill * (full - dry) / LIQUID_DENSITY
     app = Application(
@@ -163,49 +172,55 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     tank = dict(app=app, dry_mass=dry, refill_liquid=(full - dry) / LIQUID_DENSITY)
     dwell, refills = None, ()
     if mission.refill is not None:
-        waypoints, spray, dwell = _with_refills(
-            waypoints, spray, limits, tank, liquid, height, mission.refill
+        waypoints, spray, speeds, dwell = _with_refills(
+            waypoints, spray, speeds, limits, tank, liquid, (height, speed), mission.refill
         )
-    ref = fly(waypoints, spray=spray, dwell=dwell, **limits)
-    on = spray_pieces(waypoints, spray, dwell=dwell, **limits)
+    ref = fly(waypoints, speeds, spray=spray, dwell=dwell, **limits)
+    on = spray_pieces(waypoints, spray, speeds, dwell=dwell, **limits)
     if dwell is not None:
         refills = _refill_times(ref, waypoints, dwell)
     sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
-    return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid)
+    return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds)
 
 
 #: The most tank fills one mission may need with ``refill``.
 MAX_SORTIES = 100
 
 
-def _with_refills(waypoints, spray, limits, tank, liquid, height, refill):
-    """The waypoints (W', 3), spray flags (W' - 1,) and dwell (W',) [s] of a mission that
-    flies home to land and refill each time the tank runs dry, then back to where it ran
-    dry: each sortie is planned on its own (:func:`~agriuav_jax.mission.fly`,
-    :func:`~agriuav_jax.mission.drain` with the tank it starts with), cut where it runs dry
-    (on a sprayed leg, a straight line), and joined by the trip home (at the spraying
-    height over home, down to 0 m, the refill, up again) and back, the spray off."""
+def _with_refills(waypoints, spray, speeds, limits, tank, liquid, transit, refill):
+    """The waypoints (W', 3), spray flags (W' - 1,), leg speeds (W' - 1,) [m/s] and dwell
+    (W',) [s] of a mission that flies home to land and refill each time the tank runs dry,
+    then back to where it ran dry: each sortie is planned on its own
+    (:func:`~agriuav_jax.mission.fly`, :func:`~agriuav_jax.mission.drain` with the tank it
+    starts with), cut where it runs dry (on a sprayed leg, a straight line, which keeps its
+    speed), and joined by the trip home (at the spraying height over home, down to 0 m,
+    the refill, up again) and back, the spray off, at the ``transit = (height, speed)``."""
+    height, v = transit
     home_air, home_ground = np.array([0.0, 0.0, height]), np.zeros(3)
     pts, on = np.asarray(waypoints, float), np.asarray(spray, bool)
-    out_pts, out_on, out_dwell = [pts[:1]], [], [0.0]
+    legs = np.asarray(speeds, float)
+    out_pts, out_on, out_v, out_dwell = [pts[:1]], [], [], [0.0]
     fill = liquid
     for _ in range(MAX_SORTIES):
-        ref = fly(pts, spray=on, **limits)
-        flags = spray_pieces(pts, on, **limits)
+        ref = fly(pts, legs, spray=on, **limits)
+        flags = spray_pieces(pts, on, legs, **limits)
         sortie = drain(ref, flags, tank["app"], liquid=fill, dry_mass=tank["dry_mass"])
         if not sortie.dry:
             out_pts.append(pts[1:])
             out_on.append(on)
+            out_v.append(legs)
             out_dwell += [0.0] * (len(pts) - 1)
-            return np.concatenate(out_pts), np.concatenate(out_on), np.asarray(out_dwell)
+            whole = (np.concatenate(x) for x in (out_pts, out_on, out_v))
+            return (*whole, np.asarray(out_dwell))
         p_dry = np.asarray(ref(sortie.end)[0], float)
         k = _leg_of(pts, on, p_dry)
         trip = [p_dry, home_air, home_ground, home_air, p_dry]
         out_pts += [pts[1 : k + 1], np.asarray(trip)]
         out_on += [on[:k], [on[k], False, False, False, False]]
+        out_v += [legs[:k], [legs[k], v, v, v, v]]
         out_dwell += [0.0] * k + [0.0, 0.0, float(refill), 0.0, 0.0]
         pts = np.concatenate([[p_dry], pts[k + 1 :]])
-        on = on[k:]
+        on, legs = on[k:], legs[k:]
         fill = tank["refill_liquid"]
     raise ValueError(f"--refill: the field needs more than {MAX_SORTIES} tank fills")
 
@@ -267,9 +282,11 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
         legs = MultiLineString([LineString(pts[k : k + 2, :2]) for k in np.flatnonzero(spray)])
         hull = legs.buffer(spacing / 2.0, cap_style="flat", join_style="mitre")
         polygon = np.asarray(hull.convex_hull.exterior.coords)[:-1]
+    # the speed in force on the way to each waypoint (DO_CHANGE_SPEED); NaN: the default
+    speeds = np.array([np.nan if w.speed is None else w.speed for w in plan.waypoints[1:]])
     return FieldMission(
         polygon=np.asarray(polygon, float), angle=angle, spacing=float(spacing), headland=headland,
-        rate=rate, fill=fill, waypoints=pts, spray=spray,
+        rate=rate, fill=fill, waypoints=pts, spray=spray, speeds=speeds,
     )  # fmt: skip
 
 

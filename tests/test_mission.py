@@ -313,6 +313,39 @@ def test_radius_turns_keep_flying_at_the_speed_the_radius_allows_within_the_limi
         fly(pts, turn="radius", **limits)
 
 
+def test_each_leg_is_flown_within_its_own_speed():
+    """``speed`` per leg (a plan's DO_CHANGE_SPEED): each leg within its own limit, a long
+    one reaching it; a radius turn within the two rows' and the crossing's; one speed per
+    leg, all equal, is the single speed bit for bit; a bad one is refused naming it."""
+    from agriuav_jax.mission import TURNS, fly, turn_velocities
+
+    pts = _sprayer_rows()  # row, crossing, row, crossing, row (100 m rows, 18 m apart)
+    spray = np.arange(len(pts) - 1) % 2 == 0
+    accel = G * np.tan(np.radians(35.0))
+    legs = np.array([7.0, 7.0, 4.0, 7.0, 6.0])
+    for turn in TURNS:
+        ref = fly(pts, legs, accel, 4.0, spray=spray, turn=turn)
+        t = jnp.linspace(0.0, ref.duration, 40001)
+        p, v, _ = (np.asarray(x) for x in jax.vmap(ref)(t))
+        speed = np.linalg.norm(v, axis=1)
+        for k in (0, 2, 4):  # each row: its own limit, reached mid-row
+            mid = (np.abs(p[:, 1] - pts[k, 1]) < 1e-9) & (
+                np.abs(p[:, 0] - 0.5 * (pts[k, 0] + pts[k + 1, 0])) < 30.0
+            )
+            assert mid.any() and np.max(speed[mid]) == pytest.approx(legs[k], abs=1e-6)
+        same = fly(pts, np.full(5, 7.0), accel, 4.0, spray=spray, turn=turn)
+        one = fly(pts, 7.0, accel, 4.0, spray=spray, turn=turn)
+        for a, b in zip(jax.tree.leaves(same), jax.tree.leaves(one), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    through = turn_velocities(pts, spray, legs, accel)
+    v_turn = min(4.0, np.sqrt(accel * 9.0))  # both turns touch the 4 m/s row
+    np.testing.assert_allclose(np.linalg.norm(through[1:5], axis=1), v_turn, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"speed needs a number or one per leg \(5,\)"):
+        fly(pts, [7.0, 7.0], accel, 4.0)
+    with pytest.raises(ValueError, match="speed must be > 0 on every leg"):
+        fly(pts, [7.0, 0.0, 7.0, 7.0, 7.0], accel, 4.0)
+
+
 def test_missions_of_one_capacity_share_one_compiled_program():
     from agriuav_jax.mission import stop_and_turn
 

@@ -142,6 +142,68 @@ def test_spray_flies_a_plan_and_sprays_only_where_it_says(tmp_path):
     assert 0.5 < m["mean_vs_target"] < 1.2
 
 
+def _leg_top_speeds(plan):
+    """The highest planned ground speed [m/s] on each leg of ``plan`` (a SprayPlan): the
+    reference sampled every 10 ms, each sample given to the leg it is nearest to."""
+    import jax
+    import jax.numpy as jnp
+
+    t = jnp.arange(0.0, plan.ref.duration, 0.01)
+    p, v, _ = (np.asarray(x) for x in jax.vmap(plan.ref)(t))
+    a, b = plan.waypoints[:-1], plan.waypoints[1:]
+    d = b - a
+    length2 = np.sum(d * d, axis=1)
+    u = np.clip(np.einsum("nkd,kd->nk", p[:, None] - a, d) / np.maximum(length2, 1e-12), 0, 1)
+    dist = np.linalg.norm(a + u[..., None] * d - p[:, None], axis=2)
+    dist[:, length2 == 0.0] = np.inf  # a waypoint given twice: no leg to fly
+    leg = np.argmin(dist, axis=1)
+    speed = np.linalg.norm(v, axis=1)
+    return np.array([speed[leg == k].max(initial=0.0) for k in range(len(d))])
+
+
+def test_a_plans_change_of_speed_sets_the_speed_of_the_legs_after_it(tmp_path):
+    """DO_CHANGE_SPEED 3 m/s after the sprayer goes on: the survey's legs are flown within
+    3 m/s (its 40 m transects reach it), the way in at the vehicle's [spray] speed; the
+    liquid is the same (the flow follows the ground speed), the sortie longer; with a
+    refill the cut leg and the rows after it keep 3 m/s and the trips home fly at the
+    vehicle's speed."""
+    import dataclasses
+
+    from agriuav_jax.spraying import mission_of_plan, plan_field
+    from agriuav_jax.vehicle import load_vehicle
+
+    vehicle = load_vehicle("heavy-sprayer")
+    path = _sprayer_plan(tmp_path / "field.plan")
+    data = json.loads(path.read_text())
+    change = {"type": "SimpleItem", "command": 178, "frame": 2, "autoContinue": True,
+              "params": [1, 3.0, -1, 0, 0, 0, 0]}  # fmt: skip
+    data["mission"]["items"].insert(3, change)  # after DO_SPRAYER on, before the survey
+    slow = tmp_path / "slow.plan"
+    slow.write_text(json.dumps(data))
+    fast, slowed = (plan_field(vehicle, mission_of_plan(f)) for f in (path, slow))
+    v = vehicle.spray.speed
+    np.testing.assert_array_equal(fast.speeds, np.full(len(fast.speeds), v))
+    np.testing.assert_array_equal(slowed.speeds, [v] + [3.0] * (len(slowed.speeds) - 1))
+    top = _leg_top_speeds(slowed)
+    assert np.all(top[1:] <= 3.0 + 1e-9) and top[0] <= v + 1e-9
+    # the way in, the survey's first point given twice (no leg), then transect, crossing,
+    # transect, crossing, transect: 40 m reach 3 m/s
+    assert top[1] == 0.0 and top[[2, 4, 6]] == pytest.approx(3.0, abs=1e-6)
+    assert np.max(_leg_top_speeds(fast)) > 3.5
+    assert slowed.sortie.volume == pytest.approx(fast.sortie.volume, rel=1e-5)
+    assert slowed.ref.duration > fast.ref.duration + 10.0
+    # a tank for about half the survey, refilled: the speeds go along with the cut
+    mission = dataclasses.replace(mission_of_plan(slow), fill=0.03, refill=30.0)
+    refilled = plan_field(vehicle, mission)
+    assert refilled.sortie.sorties >= 2
+    legs, on = refilled.speeds, refilled.spray
+    assert np.all(legs[on] == 3.0) and np.all(legs[1:][~on[1:]] > 0.0)
+    trips = np.flatnonzero(np.all(np.abs(refilled.waypoints[:, :2]) < 1e-9, axis=1))
+    assert len(trips) >= 3  # over home, down, up: each trip's legs at the vehicle's speed
+    assert np.all(legs[trips[trips < len(legs)]] == v)
+    assert refilled.sortie.volume == pytest.approx(slowed.sortie.volume, rel=1e-4)
+
+
 def test_a_plan_that_never_sprays_exits_2(tmp_path, capsys):
     plan = _sprayer_plan(tmp_path / "field.plan")
     data = json.loads(plan.read_text())

@@ -66,8 +66,9 @@ def add_parser(sub) -> None:
         "--plan",
         type=Path,
         metavar="F.plan",
-        help="a QGroundControl plan: its waypoints flown stop-and-turn with the sprayer's "
-        "state it sets (DO_SPRAYER/DO_SET_SERVO), the field and swath of its survey "
+        help="a QGroundControl plan: its waypoints flown with the sprayer's state it sets "
+        "(DO_SPRAYER/DO_SET_SERVO) and each leg at the speed it sets (DO_CHANGE_SPEED; "
+        "the vehicle's [spray] speed before the first), the field and swath of its survey "
         "(docs/missions.md); --angle and --spacing are the survey's",
     )
     s.add_argument(

@@ -24,6 +24,10 @@ acceleration never exceeds ``accel``: level flight asks a tilt of at most
 ``atan(accel / g)``. Give ``accel = g tan(θ)`` for a tilt limit θ. The speed limit holds on
 each axis of a turn: its norm is bounded by construction only on the straight legs, and
 the tests check it on the sprayer's missions, where it stays within ``speed``.
+
+``speed`` is one limit for every leg, or one per leg (a plan's ``DO_CHANGE_SPEED``): each
+leg is flown within its own, and a radius turn's speed is within the two rows' and the
+crossing's.
 """
 
 from __future__ import annotations
@@ -145,16 +149,33 @@ def _ruckig(start, stop, v_start, v_stop, speed, accel, jerk):
     return durations, p0, v0, a0, jj
 
 
-def _check(pts, speed, accel, jerk) -> np.ndarray:
+def _check(pts, speed, accel, jerk) -> tuple[np.ndarray, np.ndarray]:
+    """The waypoints (W, 3) and each leg's speed limit (W - 1,) [m/s], or ``ValueError``
+    naming what is not valid."""
     pts = np.asarray(pts, float)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
         raise ValueError(f"waypoints must be (W >= 2, 3), got shape {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("waypoints must be finite")
-    for name, v in (("speed", speed), ("accel", accel), ("jerk", jerk)):
+    for name, v in (("accel", accel), ("jerk", jerk)):
         if as_number(v, name) <= 0.0:
             raise ValueError(f"{name} must be > 0, got {v}")
-    return pts
+    return pts, _leg_speeds(pts, speed)
+
+
+def _leg_speeds(pts, speed) -> np.ndarray:
+    """``speed`` [m/s] as one limit per leg (W - 1,): a number for every leg, or one per
+    leg (a plan's ``DO_CHANGE_SPEED``)."""
+    if np.ndim(speed) == 0:
+        if as_number(speed, "speed") <= 0.0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        return np.full(len(pts) - 1, float(speed))
+    legs = np.asarray(speed, float)
+    if legs.shape != (len(pts) - 1,):
+        raise ValueError(f"speed needs a number or one per leg ({len(pts) - 1},), got {legs.shape}")
+    if not np.all(np.isfinite(legs) & (legs > 0.0)):
+        raise ValueError(f"speed must be > 0 on every leg, got {legs.tolist()}")
+    return legs
 
 
 def _flags(pts, spray) -> np.ndarray:
@@ -164,13 +185,16 @@ def _flags(pts, spray) -> np.ndarray:
     return on
 
 
-def turn_velocities(waypoints, spray, speed: float, accel: float) -> np.ndarray:
+def turn_velocities(waypoints, spray, speed, accel: float) -> np.ndarray:
     """The velocity [m/s] (W, 3) at each waypoint under the ``"radius"`` turn style (module
     docstring): along the row at ``min(speed, √(accel · r))``, ``r`` half the crossing,
     where a sprayed row meets an unsprayed crossing to another sprayed row; zero elsewhere
-    (the first and last waypoints, a row that starts or ends the spraying)."""
+    (the first and last waypoints, a row that starts or ends the spraying). ``speed``: a
+    number, or one per leg (W - 1,), where the turn speed is within the two rows' and the
+    crossing's."""
     pts = np.asarray(waypoints, float)
     on = _flags(pts, spray)
+    legs = _leg_speeds(pts, speed)
     out = np.zeros_like(pts)
     for k in range(1, len(pts) - 2):  # leg k crosses from the end of row k-1 to row k+1
         if on[k] or not (on[k - 1] and on[k + 1]):
@@ -179,14 +203,15 @@ def turn_velocities(waypoints, spray, speed: float, accel: float) -> np.ndarray:
         r = 0.5 * float(np.linalg.norm(pts[k + 1] - pts[k]))
         if r == 0.0 or min(np.linalg.norm(d) for d in rows) == 0.0:
             continue
-        v_turn = min(float(speed), math.sqrt(float(accel) * r))
+        v_turn = min(float(np.min(legs[k - 1 : k + 2])), math.sqrt(float(accel) * r))
         out[k] = v_turn * rows[0] / np.linalg.norm(rows[0])
         out[k + 1] = v_turn * rows[1] / np.linalg.norm(rows[1])
     return out
 
 
-def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=None, dwell=None):
-    """The constant-jerk pieces through ``pts`` with the waypoint velocities ``through``
+def _pieces(pts: np.ndarray, speed, accel: float, jerk: float, through=None, dwell=None):
+    """The constant-jerk pieces through ``pts``, leg k within ``speed[k]`` (W - 1,) [m/s],
+    with the waypoint velocities ``through``
     (W, 3) (default: at rest at each, stop-and-turn) and a hold of ``dwell`` (W,) [s] at
     each (default none): lists of ``t0``, ``p0``, ``v0``, ``a0``, ``j`` and the leg (index
     of the waypoint it leaves, a hold the leg's that arrives there; -1: the final hold) of
@@ -205,7 +230,7 @@ def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=No
         if all(np.allclose(v, s * u, atol=1e-9) for v, s in zip((va, vb), along, strict=True)):
             # along the line (a row, or rest to rest): one axis, the full limits
             durs, pos, vel, acc, jer = _ruckig(
-                [0.0], [length], along[:1], along[1:], speed, accel, jerk
+                [0.0], [length], along[:1], along[1:], speed[k], accel, jerk
             )
             pos = [pts[k] + x[0] * u for x in pos]
             vel, acc, jer = ([x[0] * u for x in arr] for arr in (vel, acc, jer))
@@ -213,7 +238,7 @@ def _pieces(pts: np.ndarray, speed: float, accel: float, jerk: float, through=No
             moving = (np.abs(delta) > 0) | (np.abs(va) > 0) | (np.abs(vb) > 0)
             shrink = 1.0 / math.sqrt(max(1, int(moving.sum())))
             durs, pos, vel, acc, jer = _ruckig(
-                pts[k], pts[k + 1], va, vb, speed, accel * shrink, jerk * shrink
+                pts[k], pts[k + 1], va, vb, speed[k], accel * shrink, jerk * shrink
             )
         for n, dur in enumerate(durs):
             t0.append(clock)
@@ -263,7 +288,7 @@ def _through(pts, spray, speed, accel, turn):
 
 def fly(
     waypoints,
-    speed: float,
+    speed,
     accel: float,
     jerk: float,
     capacity: int | None = None,
@@ -272,17 +297,18 @@ def fly(
     turn: str = "stop",
     dwell=None,
 ) -> PiecewiseJerk:
-    """The trajectory through ``waypoints`` (W, 3) [m] within ``speed`` [m/s], ``accel``
+    """The trajectory through ``waypoints`` (W, 3) [m] within ``speed`` [m/s] (a number,
+    or one per leg (W - 1,): leg k, to waypoint k + 1, within ``speed[k]``), ``accel``
     [m/s²] and ``jerk`` [m/s³], starting at rest at the first at t = 0, with the turn style
     ``turn`` (:data:`TURNS`, module docstring; ``"radius"`` needs ``spray`` (W - 1,), the
     legs flown with the spray on: the rows); ``dwell`` (W,) [s]: a hold at rest at each
     waypoint (a refill at home). ``capacity``: pad to this many pieces (``ValueError`` if
     too few). **Raises:** ``ValueError`` naming the limit or the waypoint that is not
     valid."""
-    pts = _check(waypoints, speed, accel, jerk)
-    through = _through(pts, spray, speed, accel, turn)
+    pts, legs = _check(waypoints, speed, accel, jerk)
+    through = _through(pts, spray, legs, accel, turn)
     hold = _dwell(pts, dwell, through)
-    t0, p0, v0, a0, jj, _ = _pieces(pts, speed, accel, jerk, through, hold)
+    t0, p0, v0, a0, jj, _ = _pieces(pts, legs, accel, jerk, through, hold)
     n = len(t0)
     if capacity is not None:
         if capacity < n:
@@ -296,7 +322,7 @@ def fly(
 
 
 def stop_and_turn(
-    waypoints, speed: float, accel: float, jerk: float, capacity: int | None = None
+    waypoints, speed, accel: float, jerk: float, capacity: int | None = None
 ) -> PiecewiseJerk:
     """:func:`fly` with ``turn = "stop"``: at rest at every waypoint."""
     return fly(waypoints, speed, accel, jerk, capacity)
@@ -305,7 +331,7 @@ def stop_and_turn(
 def spray_pieces(
     waypoints,
     spray,
-    speed: float,
+    speed,
     accel: float,
     jerk: float,
     capacity: int | None = None,
@@ -317,11 +343,11 @@ def spray_pieces(
     1,) bool, leg ``k`` (to waypoint ``k + 1``) sprayed or not, as a plan's
     :attr:`~agriuav_jax.mission.plan.Waypoint.spray` gives it for the waypoint it flies to.
     **Returns:** (N,) bool, False for the final hold and the padding."""
-    pts = _check(waypoints, speed, accel, jerk)
+    pts, speeds = _check(waypoints, speed, accel, jerk)
     on = _flags(pts, spray)
-    through = _through(pts, on, speed, accel, turn)
+    through = _through(pts, on, speeds, accel, turn)
     hold = _dwell(pts, dwell, through)
-    legs = np.asarray(_pieces(pts, speed, accel, jerk, through, hold)[5])
+    legs = np.asarray(_pieces(pts, speeds, accel, jerk, through, hold)[5])
     flags = np.where(legs >= 0, on[np.maximum(legs, 0)], False)
     if capacity is not None:
         flags = np.concatenate([flags, np.zeros(max(0, capacity - len(flags)), bool)])
