@@ -3,11 +3,14 @@ tank's slosh, for every controller of the registry (``--controllers``) on its se
 airframe (``Controller.seed(lmi, uav)``: the paper's loops on the LMI gains synthesized for
 it, lqr's and indi's defaults scaled to it, se3's and px4's as they are).
 
-Mission: a lawnmower of ``--rows`` m rows ``--spacing`` m apart at ``spray.speed`` (7 m/s)
-and ``spray.height`` (2.5 m), the tank draining from full (90 kg) at the pump's 24 L/min
-(empty at 100 s), T = ``--T``. Columns: z-RMSE, max |e_z|, the cross-track RMSE (the
-horizontal error across the path's direction), the largest tilt, the largest slosh
-displacement; the certificate (decay ≥ 0.1 /s, 6 dB disk margin, ``--masses`` points over
+Mission: ``--rows`` m rows ``--spacing`` m apart at ``spray.speed`` (7 m/s) and
+``spray.height`` (2.5 m), flown as a trajectory the vehicle can fly (issue 29 §3,
+:func:`agriuav_jax.mission.fly`: jerk-limited within PX4's auto-mission 3 m/s² and 4 m/s³,
+``--turn radius`` through the turns at √(a r), or ``stop``), the tank draining from full
+(90 kg) at the pump's 24 L/min (empty at 100 s), T = ``--T``. Columns: z-RMSE, max |e_z|,
+the cross-track RMSE (the horizontal error across the path's direction), the largest tilt,
+the largest slosh displacement, the share of steps and the longest stretch with the
+allocation saturated; the certificate (decay ≥ 0.1 /s, 6 dB disk margin, ``--masses`` points over
 [50, 90] kg) with and without the slosh mode in the loop; a Monte-Carlo over fill levels
 and flow rates (``--n`` spray histories of the vehicle's family: fill 4.3–40 kg, flow
 3–24 L/min, with refills).
@@ -37,6 +40,8 @@ jax.config.update("jax_enable_x64", True)
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.mission import fly  # noqa: E402
+from agriuav_jax.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
 from agriuav_jax.synthesis import synthesize  # noqa: E402
 from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 
@@ -56,12 +61,35 @@ def cross_track(sol) -> np.ndarray:
     return e[:, 0] * -d[:, 1] + e[:, 1] * d[:, 0]
 
 
+def _mission(rows: float, spacing: float, speed: float, height: float, turn: str):
+    """The rows (eight of ``rows`` m, ``spacing`` m apart, from home along north, the next
+    one west) flown by :func:`~agriuav_jax.mission.fly` at ``speed`` [m/s] and ``height``
+    [m] with PX4's auto-mission acceleration and jerk, the ``turn`` style at the row ends."""
+    pts = [[0.0, 0.0, height]]
+    for i in range(8):
+        ends = (0.0, rows) if i % 2 == 0 else (rows, 0.0)
+        pts += [[x, i * spacing, height] for x in ends]
+    pts = np.asarray(pts[1:])  # the first row starts at home
+    on = np.arange(len(pts) - 1) % 2 == 0  # the rows; the crossings between them off
+    return fly(pts, speed, PX4_ACCEL, PX4_JERK, spray=on, turn=turn)
+
+
+def _turn_speed(args, spray) -> float:
+    """The speed [m/s] the mission flies through its turns (0: stop-and-turn)."""
+    if args.turn == "stop":
+        return 0.0
+    return min(spray.speed, float(np.sqrt(PX4_ACCEL * args.spacing / 2.0)))
+
+
 def main() -> None:
     ap = bench_parser(__doc__)
     ap.add_argument("--T", type=float, default=100.0, help="mission horizon [s]")
     ap.add_argument("--rows", type=float, default=100.0, help="row length [m]")
     ap.add_argument("--spacing", type=float, default=18.0, help="row spacing [m]")
     ap.add_argument("--masses", type=int, default=5, help="certificate grid points")
+    ap.add_argument(
+        "--turn", choices=("radius", "stop"), default="radius", help="row-end turns (radius)"
+    )
     ap.add_argument("--n", type=int, default=256, help="Monte-Carlo spray histories")
     ap.add_argument("--mc-T", type=float, default=60.0, help="Monte-Carlo horizon [s]")
     ap.add_argument(
@@ -83,13 +111,7 @@ def main() -> None:
     spray = dry.spray
     lmi, _ = synthesize(dry.params)
     field = ag.load_conditions("field")
-    ref = ag.Lawnmower(
-        row_length=args.rows,
-        spacing=args.spacing,
-        speed=spray.speed,
-        altitude=spray.height,
-        ramp_time=4.0,
-    )
+    ref = _mission(args.rows, args.spacing, spray.speed, spray.height, args.turn)
     m_full, m_empty = dry.max_takeoff_mass, float(dry.params.m_hat)
     t_empty = (m_full - m_empty) / spray.drain_rate
     prof = ag.MassProfile(
@@ -101,8 +123,11 @@ def main() -> None:
     lines = [
         f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
         f"{jax.__version__}, float64, under `field`. Command: `python benchmarks/spraying.py`.\n",
-        f"Mission: lawnmower, {args.rows:g} m rows {args.spacing:g} m apart at "
-        f"{spray.speed:g} m/s and {spray.height:g} m, the tank draining {m_full:g} → "
+        f"Mission: {args.rows:g} m rows {args.spacing:g} m apart at "
+        f"{spray.speed:g} m/s and {spray.height:g} m, flown as a trajectory the vehicle can "
+        f"fly (`mission.fly`, turns `{args.turn}`: jerk-limited within {PX4_ACCEL:g} m/s² "
+        f"and {PX4_JERK:g} m/s³, {_turn_speed(args, spray):.1f} m/s through the turns), "
+        f"the tank draining {m_full:g} → "
         f"{m_empty:g} kg at {spray.flow_rate:g} L/min (empty at {t_empty:.0f} s), T = "
         f"{args.T:g} s; each controller's seed for the heavy sprayer (the paper's loops on "
         "the LMI gains synthesized for it); slosh: the 0.45 × 0.35 m "
@@ -112,8 +137,9 @@ def main() -> None:
         "common Lyapunov matrix.\n",
         "| controller | tank | z-RMSE [m] | max abs e_z [m] | cross-track RMSE [m] "
         "| max tilt [deg] | rates in the premise box [%] | max slosh, ≥ 4.3 kg on board [mm] "
+        "| allocation saturated [%] | longest saturated [s] "
         "| min decay [1/s] | min disk margin [dB] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     print("\n".join(lines), flush=True)
     rows = []
@@ -154,6 +180,8 @@ def main() -> None:
                     1.0 - float(sol.metrics.premise_out_of_bounds_fraction)
                 ),
                 "max_slosh_m": slosh,
+                "saturation_fraction": float(sol.metrics.saturation_fraction),
+                "saturation_longest_s": float(sol.metrics.saturation_longest),
                 "masses": [float(m) for m in rep["masses"]],
                 "decay_rate": [float(d) for d in rep["decay_rate"]],
                 "disk_gain_margin_db": [
@@ -167,7 +195,8 @@ def main() -> None:
                 f"| {flown} | {label} | {row['z_rmse']:.4f} | {row['max_abs_ez']:.3f} | "
                 f"{row['cross_track_rmse']:.4f} | {row['max_tilt_deg']:.1f} | "
                 f"{100 * row['premise_in_box_fraction']:.1f} | "
-                f"{1e3 * slosh:.1f} | {min(row['decay_rate']):.3f} | "
+                f"{1e3 * slosh:.1f} | {100 * row['saturation_fraction']:.1f} | "
+                f"{row['saturation_longest_s']:.2f} | {min(row['decay_rate']):.3f} | "
                 f"{'unstable' if disk is None else f'{disk:.2f}'} |"
             )
             print(line, flush=True)
