@@ -10,9 +10,13 @@ effective swath of the pattern [m] (S386.2), the sortie [s], the largest |e_z| o
 [m] and the cross-track RMSE there [m], and whether the rollout diverged. Writes the
 ``spray-field`` block of ``docs/spraying.md``, ``docs/results/spray_field.json`` and
 ``docs/figures/spray_field.png`` (the dose maps under the middle wind side by side, and the
-CV against the wind)::
+CV against the wind). ``--shape notch`` flies a field that is not a rectangle instead: the
+``--field`` less a 30 m wide notch cut 140 m in from its east side, so that the rows east
+of it are split in two (block ``spray-field-notch``, ``spray_field_notch.json`` and
+``.png``)::
 
     python benchmarks/spray_field.py
+    python benchmarks/spray_field.py --shape notch --winds 3
 """
 
 from __future__ import annotations
@@ -50,11 +54,19 @@ def main() -> None:
     ap.add_argument("--winds", type=float, nargs="+", default=[0.0, 3.0, 6.0])
     ap.add_argument("--controllers", nargs="+", default=CONTROLLERS)
     ap.add_argument("--turn", choices=["stop", "radius"], default="stop")
+    ap.add_argument(
+        "--shape",
+        choices=["rectangle", "notch"],
+        default="rectangle",
+        help="the --field rectangle, or it less a notch from its east side (module doc)",
+    )
     args = ap.parse_args()
     w, length = (float(x) for x in args.field.lower().split("x"))
     vehicle = load_vehicle("heavy-sprayer")
     lmi, _ = synthesize(vehicle.params)
-    mission = FieldMission(polygon=rectangle_field(w, length), turn=args.turn).check()
+    polygon = rectangle_field(w, length) if args.shape == "rectangle" else notched(w, length)
+    mission = FieldMission(polygon=polygon, turn=args.turn).check()
+    suffix = "" if args.shape == "rectangle" else f"_{args.shape}"
     field = load_conditions("field")
     cases = [("ideal", 0.0, IDEAL)] + [
         ("field", v, with_mean_wind(field, v, math.pi / 2)) for v in args.winds
@@ -88,7 +100,8 @@ def main() -> None:
     lines = [
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({jax.devices()[0].platform}), `python benchmarks/spray_field.py` "
-        f"(--field {args.field}, --turn {args.turn}): the heavy sprayer, each controller's "
+        f"(--field {args.field}, --shape {args.shape}, --turn {args.turn}): the heavy "
+        "sprayer, each controller's "
         "seed, the tank full, 20 L/ha over 9 m; `field` with the wind across the rows.",
         "",
         "| controller | conditions | wind [m/s] | CV | under | over | drift | eff. swath [m] "
@@ -97,12 +110,27 @@ def main() -> None:
         *rows,
     ]
     if not args.no_doc:
-        write_json(ROOT / "docs" / "results" / "spray_field.json", {"rows": results})
+        write_json(ROOT / "docs" / "results" / f"spray_field{suffix}.json", {"rows": results})
         fig = dose_comparison_figure(maps, mission.polygon, mission.rate, cv)
         fig.suptitle(f"dose under field, {mid:g} m/s across the rows")
-        save_figure(fig, ROOT / "docs" / "figures" / "spray_field.png")
-    publish(args, lines, ROOT / "docs" / "spraying.md", "spray-field",
-            "## Every controller on the field (`benchmarks/spray_field.py`)")  # fmt: skip
+        save_figure(fig, ROOT / "docs" / "figures" / f"spray_field{suffix}.png")
+    title = "## Every controller on the field (`benchmarks/spray_field.py`)"
+    if args.shape != "rectangle":
+        title = f"## Every controller on a field with a {args.shape}"
+    publish(args, lines, ROOT / "docs" / "spraying.md", "spray-field" + suffix.replace("_", "-"),
+            title)  # fmt: skip
+
+
+def notched(width: float, length: float) -> np.ndarray:
+    """The ``width`` (east) × ``length`` (north) [m] field less a notch 30 m wide across the
+    north and ``width - 60`` m deep from its east side, centred north-south: its corners
+    (8, 2) [m] (north, west). The rows along north east of the notch's end are split in
+    two."""
+    a, b = length / 2 - 15.0, length / 2 + 15.0
+    return np.array(
+        [[0.0, 0.0], [length, 0.0], [length, -width], [b, -width], [b, -60.0], [a, -60.0],
+         [a, -width], [0.0, -width]]
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
