@@ -262,12 +262,21 @@ def tuning_comparison(curves: dict[str, list[list[tuple[float, float]]]]) -> Fig
 
 def certificate_figures(report: dict) -> dict[str, Figure]:
     """``decay_vs_mass`` (decay rate [1/s] and spectral radius against mass [kg], with the
-    required decay) and, where the loop is single-rate, ``disk_margin_vs_frequency`` (the
-    loop-at-a-time disk gain margin [dB] of each wrench channel at the end masses)."""
+    required decay; with a payload part that moves, the other modes', the slowest payload
+    mode's and the part's own decay apart) and, where the loop is single-rate,
+    ``disk_margin_vs_frequency`` (the loop-at-a-time disk gain margin [dB] of each wrench
+    channel at the end masses)."""
     out = {}
     fig, ax = plt.subplots(figsize=(7, 4))
     m = np.asarray(report["masses"])
     ax.plot(m, report["decay_rate"], "o-", label="decay rate")
+    rows = report["per_mass"]
+    if rows and "payload_modes" in rows[0]:  # a part that moves: the modes apart
+        ax.plot(m, [r["decay_rate_rigid"] for r in rows], "s-", label="all but the payload's")
+        slowest = [min((p["decay_rate"] for p in r["payload_modes"]), default=np.nan) for r in rows]
+        own = [min((p["own_decay_rate"] for p in r["payload_modes"]), default=np.nan) for r in rows]
+        ax.plot(m, slowest, "^-", label="slowest payload mode")
+        ax.plot(m, own, ":", color="0.4", label="the part's own, vehicle held")
     req = report["requirements"]["decay_rate"]["required"]
     ax.axhline(req, color="C3", ls="--", lw=1, label=f"required {req:g} /s")
     ax.axhline(0.0, color="0.5", lw=0.6)

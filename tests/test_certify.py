@@ -305,6 +305,7 @@ def test_certify_report_and_a_destabilising_gain_set_exits_3(tmp_path, capsys, l
         (["--mass-range", "-1", "2"], "--mass-range must be finite and > 0"),
         (["--trajectory", "helix"], "invalid choice"),
         (["--conditions", "windy"], "does not exist"),
+        (["--min-payload-damping", "-0.5"], "--min-payload-damping must be finite and >= 0"),
     ],
 )
 def test_certify_bad_input_exits_2(tmp_path, capsys, args, message):

@@ -2,6 +2,7 @@
 gravity against SP-106's formulas; the coupled vehicle's momentum and energy; the damping's
 log decrement; gradients in the fill and the damping against central differences."""
 
+import dataclasses
 import functools
 
 import jax
@@ -213,6 +214,64 @@ def test_the_linearised_loop_has_the_coupled_slosh_mode():
     near = s[np.argmin(np.abs(np.abs(s.imag) - w))]
     assert abs(near.imag) == pytest.approx(w, rel=0.01)
     assert -near.real > 0  # damped
+    # the certificate's payload modes (issue 29 §4): one along x and one along y, at the
+    # coupled frequency, each with the liquid's own damping on a held vehicle, ζω (SP-106)
+    from agriuav_jax.analysis.certify import payload_modes
+
+    found = payload_modes(np.asarray(jacobian(loop, z, mass, gains)), loop.names,
+                          loop.period, v.params, mass)  # fmt: skip
+    modes = sorted(found["payload_modes"], key=lambda m: m["axis"])
+    assert [m["axis"] for m in modes] == ["x", "y"]
+    for m, w2 in zip(modes, np.asarray(model.omega2), strict=True):
+        assert 2 * np.pi * m["frequency_hz"] == pytest.approx(w, rel=0.01)
+        assert m["own_decay_rate"] == pytest.approx(0.01 * np.sqrt(w2), rel=1e-12)
+        assert 0.0 < m["decay_rate"] < found["decay_rate_rigid"]
+
+
+def _oscillators(tank, liquid, k_in_phase):
+    """A hand-checkable loop over one hyperperiod T = 0.02 s: a rigid mode pair (−1 and
+    −3 /s) and the liquid's two SP-106 oscillators, ``ξ̈ = −ω² ξ − 2ζω ξ̇ + k ξ̇`` along x (a
+    loop pushing the slosh in phase with its velocity: decay ζω − k/2) and ``k = 0`` along
+    y. **Returns:** ``(A, names, T)``."""
+    import scipy.linalg
+
+    model = slosh_model(tank, liquid)
+    wx, wy = np.sqrt(np.asarray(model.omega2))
+    zeta = tank.damping_ratio
+    Ac = np.zeros((6, 6))
+    Ac[0:2, 0:2] = [[0.0, 1.0], [-3.0, -4.0]]
+    Ac[2, 4] = Ac[3, 5] = 1.0
+    Ac[4, 2], Ac[4, 4] = -(wx**2), -2 * zeta * wx + k_in_phase
+    Ac[5, 3], Ac[5, 5] = -(wy**2), -2 * zeta * wy
+    names = ["state.z", "state.vz", "payload.xi_x", "payload.xi_y", "payload.xi_dot_x",
+             "payload.xi_dot_y"]  # fmt: skip
+    return scipy.linalg.expm(0.02 * Ac), names, 0.02
+
+
+def test_the_payload_requirement_on_hand_checkable_oscillators():
+    """The certificate's payload modes on a loop known by hand: the liquid alone decays at
+    its own ζω along each axis (ratio 1, certified at half); a loop feeding the slosh back
+    in phase with its velocity by k lowers the decay to ζω − k/2 (ratio 1 − k/(2ζω)), which
+    fails below half and, past 2ζω, is unstable; the rigid modes keep their −1 /s."""
+    from agriuav_jax.analysis.certify import _payload_requirement, payload_modes
+
+    tank = Tank(shape="box", length=0.45, width=0.35, damping_ratio=0.025)
+    params = dataclasses.replace(UAVParams(), payload=tank)
+    mass, liquid = 3.121, 2.0
+    model = slosh_model(tank, liquid)
+    own = 0.025 * np.sqrt(np.asarray(model.omega2))
+    for k_over, ratio, passes in ((0.0, 1.0, True), (1.2, 0.4, False), (2.2, -0.1, False)):
+        A, names, T = _oscillators(tank, liquid, k_over * own[0])
+        found = payload_modes(A, names, T, params, mass)
+        assert found["decay_rate_rigid"] == pytest.approx(1.0, rel=1e-9)
+        by_axis = {m["axis"]: m for m in found["payload_modes"]}
+        assert sorted(by_axis) == ["x", "y"]
+        np.testing.assert_allclose([by_axis[a]["own_decay_rate"] for a in "xy"], own, rtol=1e-12)
+        assert by_axis["x"]["decay_rate"] == pytest.approx(own[0] * ratio, rel=1e-9, abs=1e-12)
+        assert by_axis["y"]["decay_rate"] == pytest.approx(own[1], rel=1e-9)
+        req = _payload_requirement([found], 0.5)
+        assert req["value"] == pytest.approx(min(ratio, 1.0), abs=1e-9)
+        assert req["pass"] is passes and req["stable"] is (ratio > 0)
 
 
 def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thrust():

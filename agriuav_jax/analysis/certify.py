@@ -22,6 +22,16 @@ hover trim. From its transition matrix A(m):
   a multi-rate loop the multi-loop disk margin is a certified lower bound
   (:func:`agriuav_jax.analysis.margins.multi_loop_disk_margin`).
 
+With a payload part that moves (a sloshing tank, a slung load: ``UAVParams.payload``) the
+loop has **payload modes**: the eigenvalues whose participation factors (right times left
+eigenvector, per state) lie more than half on the part's states. A bare-walled tank's
+slosh decays at its own ζω ≈ 0.01 /s, physics that no gain reaches, so the decay
+requirement applies to the other modes, and the payload modes have their own: stable, and
+decaying at least ``min_payload_damping`` of what the part damps itself on a vehicle held
+still (its ``2 ζ ω / 2`` along that axis; SP-106's for a tank, none for a slung load's
+cable, so stable is all a pendulum is asked). A loop that feeds the slosh back in phase
+with its velocity lowers that decay, and fails (issue 29 §4; docs/certificate.md).
+
 ``certified`` is true when every requirement holds (:class:`Requirements`).
 """
 
@@ -43,7 +53,7 @@ from . import linearize as lin
 from . import margins
 from .lyapunov import LYAPUNOV_WINDOWS, common_lyapunov
 
-__all__ = ["Requirements", "certify", "certify_work", "OMEGA"]
+__all__ = ["Requirements", "certify", "certify_work", "payload_modes", "OMEGA"]
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -57,11 +67,15 @@ class Requirements:
     - ``min_gain_margin_db`` [dB]: loop-at-a-time disk gain margin at every mass (6 dB:
       disk α ≥ 0.667, ±36.9°), lifted over the hyperperiod where the loop is multi-rate.
     - ``lyapunov``: require a common Lyapunov matrix for the end points, holding on the grid.
+    - ``min_payload_damping`` [-]: with a payload part that moves, each payload mode's decay
+      rate at least this fraction of the part's own damping on a held vehicle (0.5: half of
+      it), and the mode stable; the ``min_decay_rate`` then applies to the other modes.
     """
 
     min_decay_rate: float = 0.1
     min_gain_margin_db: float = 6.0
     lyapunov: bool = True
+    min_payload_damping: float = 0.5
 
 
 def _loop_transfer(loop, z, mass, gains, params, channels):
@@ -255,6 +269,8 @@ def _per_mass(
             "slowest_mode_states": dominant,
             "gain_margins_db": {ch: [None, None] for ch in lin.CHANNELS},
         }
+        if params.payload is not None:
+            row.update(payload_modes(A, loop.names, loop.period, params, float(m)))
         rows.append(row)
         tick(f"trim {m:.4g} kg")
     stable = [i for i, r in enumerate(rows) if r["spectral_radius"] < 1.0]
@@ -273,6 +289,71 @@ def _per_mass(
     return rows, As, omega
 
 
+def payload_modes(A, names, period: float, params: UAVParams, mass: float) -> dict:
+    """The payload modes of the hyperperiod matrix ``A`` (n, n) of a loop with states
+    ``names`` at ``mass`` [kg] (module docstring): each eigenvalue whose participation
+    factors lie more than half on payload states, given to the part and axis with the
+    largest share, with its decay rate and frequency and the part's own decay on a held
+    vehicle there (``damping_per_mass / 2`` = ζω [1/s]). **Returns:** ``{"payload_modes":
+    [{part, axis, decay_rate, own_decay_rate, frequency_hz}, ...], "decay_rate_rigid"}``,
+    the latter the slowest decay of the other modes [1/s] (``inf`` without any)."""
+    import scipy.linalg
+
+    from ..payload.coupling import each_moving, split_parts
+
+    parts = split_parts(params.payload)
+    lam, left, right = scipy.linalg.eig(A, left=True, right=True)
+    share = np.abs(np.conj(left) * right)  # (n states, n modes): participation factors
+    share = share / np.maximum(share.sum(axis=0, keepdims=True), 1e-300)
+    slots = {}  # (part, axis) -> state rows (displacement and velocity)
+    for k, name in enumerate(names):
+        if name.startswith("payload"):
+            head, _, state = name.partition(".")
+            part = int(head[len("payload[") : -1]) if "[" in head else 0
+            slots.setdefault((part, state[-1]), []).append(k)
+    zero = tuple(jnp.zeros(4) for _ in parts)
+    own = [np.asarray(mv[2], float) / 2.0 for mv in each_moving(parts, params, mass, zero)]
+    modes, rigid = [], math.inf
+    for j, mu in enumerate(lam):
+        decay = -math.log(max(abs(mu), 1e-300)) / period
+        by_slot = {key: float(share[rows, j].sum()) for key, rows in slots.items()}
+        if sum(by_slot.values()) <= 0.5:
+            rigid = min(rigid, decay) if abs(mu) > 0 else rigid  # held states: exact zeros
+            continue
+        part, axis = max(by_slot, key=by_slot.get)
+        if mu.imag < 0:
+            continue  # a complex pair: one entry
+        modes.append(
+            {
+                "part": part,
+                "axis": axis,
+                "decay_rate": decay,
+                "own_decay_rate": float(own[part]["xy".index(axis)]),
+                "frequency_hz": abs(float(np.angle(mu))) / (2 * math.pi * period),
+            }
+        )
+    return {"payload_modes": modes, "decay_rate_rigid": rigid}
+
+
+def _payload_requirement(rows, fraction: float) -> dict:
+    """The payload modes' requirement over the masses (:class:`Requirements`): the smallest
+    ratio of a mode's decay to its part's own, every mode stable."""
+    worst, stable = math.inf, True
+    for r in rows:
+        for mode in r["payload_modes"]:
+            stable = stable and mode["decay_rate"] > 0.0
+            if mode["own_decay_rate"] > 0.0:
+                worst = min(worst, mode["decay_rate"] / mode["own_decay_rate"])
+    value = None if worst == math.inf else worst
+    return {
+        "required": fraction,
+        "kind": "each payload mode stable, its decay over the part's own on a held vehicle",
+        "value": value,
+        "stable": stable,
+        "pass": stable and (value is None or value >= fraction),
+    }
+
+
 def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
     """The certificate's report from the per-mass rows and the Lyapunov result."""
     status = lyap["status"]
@@ -285,11 +366,14 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
 
     decay = [r["decay_rate"] for r in rows]
     margin = [smallest_margin(r) for r in rows]
+    moving = "payload_modes" in rows[0]
+    # with a payload part, the decay requirement is the other modes' (module docstring)
+    required_decay = min(r["decay_rate_rigid"] if moving else r["decay_rate"] for r in rows)
     req = {
         "decay_rate": {
             "required": requirements.min_decay_rate,
-            "value": min(decay),
-            "pass": min(decay) >= requirements.min_decay_rate,
+            "value": required_decay,
+            "pass": required_decay >= requirements.min_decay_rate,
         },
         "gain_margin_db": {
             "required": requirements.min_gain_margin_db,
@@ -299,6 +383,9 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
             "pass": None not in margin and min(margin) >= requirements.min_gain_margin_db,
         },
     }
+    if moving:
+        req["decay_rate"]["modes"] = "all but the payload's (payload_damping)"
+        req["payload_damping"] = _payload_requirement(rows, requirements.min_payload_damping)
     if requirements.lyapunov:
         if lyap["window_s"] is None:
             text = f"none found for the end points ({status})"

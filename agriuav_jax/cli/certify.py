@@ -56,6 +56,16 @@ def add_parser(sub) -> None:
         "not asked); the decay rates and margins are still required",
     )
     s.add_argument(
+        "--min-payload-damping",
+        type=number("--min-payload-damping", float, 0.0, strict=False),
+        default=0.5,
+        metavar="FRACTION",
+        help="with a payload part that moves (a sloshing tank, a slung load): each payload "
+        "mode stable and decaying at least FRACTION of the part's own damping on a held "
+        "vehicle (default 0.5); the decay requirement then applies to the other modes "
+        "(docs/certificate.md)",
+    )
+    s.add_argument(
         "--trajectory", choices=("hover",), default="hover", help="trim: hover (the only one)"
     )
     s.add_argument(
@@ -84,7 +94,7 @@ def run(args) -> int:
     vehicle.check_masses(lo, hi, f"--mass-range {lo:g} {hi:g}", "default")
     check_output_dir(args.out, args.force)
     gains, _ = gains_of(args)
-    req = Requirements(lyapunov=not args.no_lyapunov)
+    req = Requirements(lyapunov=not args.no_lyapunov, min_payload_damping=args.min_payload_damping)
     with tqdm(total=certify_work(args.masses, req), desc="certify", unit="task") as bar:
 
         def progress(label):
