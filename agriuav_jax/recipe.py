@@ -71,6 +71,9 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "restore_target": (float, 0.01),  # smallest slack phase 1 ends at (1/s, or relative)
         # the certificate's common Lyapunov matrix too (a yes/no check at every step)
         "lyapunov": (bool, False),
+        # with a payload part that moves: each payload mode's decay at least this fraction
+        # of the part's own on a held vehicle; min_decay_rate then binds the other modes
+        "min_payload_damping": (float, 0.5),
     },
 }
 
@@ -110,6 +113,7 @@ _NONNEG = {
     ("constraints", "min_decay_rate"),
     ("constraints", "min_gain_margin_db"),
     ("constraints", "restore_target"),
+    ("constraints", "min_payload_damping"),
     ("adversary", "starts"),
     ("adversary", "seed"),
 }

@@ -75,6 +75,42 @@ def test_decay_rate_gradient_matches_finite_differences(lmi_gains):
     assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-3, (grad, fd)
 
 
+def test_one_modes_decay_and_a_payload_slack_have_exact_gradients(lmi_gains):
+    """``mode_decay_rate`` (one eigenvalue's decay, what a loop with a payload part tunes
+    against): at the slowest eigenvalue it is ``decay_rate``, value and derivative; a
+    payload mode's slack (``decay / own − fraction``) through ``slack_value_and_grad``
+    against central differences, here on a faster mode of the paper's loop."""
+    from agriuav_jax.tuning import GainParametrization
+    from agriuav_jax.tuning.constraints import PAYLOAD, Constraints, Slack, slack_value_and_grad
+
+    seed, _ = lmi_gains
+    loop = lin.closed_loop()
+    z, _ = lin.trim(loop, 1.5, seed)
+    lam = np.linalg.eigvals(np.asarray(lin.jacobian(loop, z, 1.5, seed)))
+    slow = complex(lam[np.argmax(np.abs(lam))])
+
+    def gains(s):
+        return ag.Gains(K_pid=seed.K_pid * s, K_ts=seed.K_ts)
+
+    one = jax.jacfwd(lambda s: lin.mode_decay_rate(gains(s), 1.5, loop, slow))(1.0)
+    whole = jax.jacfwd(lambda s: lin.decay_rate(gains(s), 1.5, loop))(1.0)
+    np.testing.assert_allclose(float(one), float(whole), rtol=1e-10)
+    # a payload slack (own decay 2 /s) on a faster mode, of modulus near 0.9: decay / 2 − 0.5
+    fast = complex(lam[np.argmin(np.abs(np.abs(lam) - 0.9))])
+    c = Constraints(min_decay_rate=0.1, mass_range=(1.2, 1.5))
+    param = GainParametrization("pid9")
+    slack = Slack(1.5, PAYLOAD, 0.0, mode=fast, own=2.0)
+    theta = np.zeros(param.size)
+    value, grad = slack_value_and_grad(c, param, seed, theta, slack)
+    assert value == pytest.approx(-np.log(abs(fast)) / loop.period / 2.0 - 0.5, rel=1e-9)
+    h = 1e-4
+    i = int(np.argmax(np.abs(grad)))
+    up = slack_value_and_grad(c, param, seed, theta + h * np.eye(param.size)[i], slack)[0]
+    down = slack_value_and_grad(c, param, seed, theta - h * np.eye(param.size)[i], slack)[0]
+    assert abs(grad[i]) > 1e-3
+    assert grad[i] == pytest.approx((up - down) / (2 * h), rel=1e-5)
+
+
 def test_phase1_restore_climbs_from_an_infeasible_seed_into_the_feasible_set(lmi_gains):
     """Over [0.9 m̂, 3 kg] the seed's thrust channel has a disk margin under 6 dB at 3 kg
     (4.97 dB); restore's projected gradient ascent on the smallest slack ends feasible,

@@ -228,6 +228,38 @@ def test_the_linearised_loop_has_the_coupled_slosh_mode():
         assert 0.0 < m["decay_rate"] < found["decay_rate_rigid"]
 
 
+def test_the_tuners_constraints_follow_the_payload_modes():
+    """Constraints on a loop with a tank (issue 29 §4): per mass one decay slack of the
+    modes but the slosh's and one slack per slosh mode, ``decay / own − 0.5``, as the
+    certificate finds them (their gradients: ``tests/test_certify.py``)."""
+    from agriuav_jax.analysis.certify import payload_modes
+    from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
+    from agriuav_jax.synthesis import synthesize
+    from agriuav_jax.tuning.constraints import PAYLOAD, Constraints, check, slacks
+
+    v = _tank_vehicle(damping_ratio=0.01)
+    gains, _ = synthesize()
+    c = Constraints(min_decay_rate=0.1, mass_range=(1.221, 1.621), n_masses=2, params=v.params)
+    s = slacks(c, gains)
+    loop = closed_loop(params=v.params)
+    ratios = []
+    for m in (1.221, 1.621):
+        mine = [x for x in s if x.mass == m]
+        assert [x.channel for x in mine] == [None, PAYLOAD, PAYLOAD]
+        z, _ = trim(loop, m, gains)
+        want = payload_modes(np.asarray(jacobian(loop, z, m, gains)), loop.names, loop.period,
+                             v.params, m)  # fmt: skip
+        assert mine[0].value == pytest.approx(want["decay_rate_rigid"] - 0.1, rel=1e-9)
+        mode = sorted(p["decay_rate"] / p["own_decay_rate"] for p in want["payload_modes"])
+        np.testing.assert_allclose(sorted(x.value + 0.5 for x in mine[1:]), mode, rtol=1e-9)
+        ratios += mode
+    feasible, info = check(c, gains)
+    assert feasible == all(x.value >= 0 for x in s)
+    assert info["payload_damping_min"] == pytest.approx(min(ratios), rel=1e-9)
+    with pytest.raises(ValueError, match="constraints.min_payload_damping must be >= 0"):
+        Constraints(min_payload_damping=-1.0)
+
+
 def _oscillators(tank, liquid, k_in_phase):
     """A hand-checkable loop over one hyperperiod T = 0.02 s: a rigid mode pair (−1 and
     −3 /s) and the liquid's two SP-106 oscillators, ``ξ̈ = −ω² ξ − 2ζω ξ̇ + k ξ̇`` along x (a

@@ -53,7 +53,14 @@ from . import linearize as lin
 from . import margins
 from .lyapunov import LYAPUNOV_WINDOWS, common_lyapunov
 
-__all__ = ["Requirements", "certify", "certify_work", "payload_modes", "OMEGA"]
+__all__ = [
+    "Requirements",
+    "certify",
+    "certify_work",
+    "payload_modes",
+    "split_payload_modes",
+    "OMEGA",
+]
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -289,14 +296,14 @@ def _per_mass(
     return rows, As, omega
 
 
-def payload_modes(A, names, period: float, params: UAVParams, mass: float) -> dict:
-    """The payload modes of the hyperperiod matrix ``A`` (n, n) of a loop with states
-    ``names`` at ``mass`` [kg] (module docstring): each eigenvalue whose participation
-    factors lie more than half on payload states, given to the part and axis with the
-    largest share, with its decay rate and frequency and the part's own decay on a held
-    vehicle there (``damping_per_mass / 2`` = ζω [1/s]). **Returns:** ``{"payload_modes":
-    [{part, axis, decay_rate, own_decay_rate, frequency_hz}, ...], "decay_rate_rigid"}``,
-    the latter the slowest decay of the other modes [1/s] (``inf`` without any)."""
+def split_payload_modes(A, names, period: float, params: UAVParams, mass: float):
+    """The eigenvalues of the hyperperiod matrix ``A`` (n, n) of a loop with states ``names``
+    at ``mass`` [kg], told apart (module docstring): each whose participation factors lie
+    more than half on payload states is a payload mode, given to the part and axis with
+    the largest share (one of each complex pair). **Returns:** ``(modes, rigid)``:
+    ``modes`` a list of ``(part, axis, eigenvalue, own)`` with the part's own decay on a
+    held vehicle there ``own`` = ``damping_per_mass / 2`` = ζω [1/s], and ``rigid`` the
+    other modes' eigenvalue of largest modulus (``None`` without any)."""
     import scipy.linalg
 
     from ..payload.coupling import each_moving, split_parts
@@ -313,26 +320,44 @@ def payload_modes(A, names, period: float, params: UAVParams, mass: float) -> di
             slots.setdefault((part, state[-1]), []).append(k)
     zero = tuple(jnp.zeros(4) for _ in parts)
     own = [np.asarray(mv[2], float) / 2.0 for mv in each_moving(parts, params, mass, zero)]
-    modes, rigid = [], math.inf
+    modes, rigid = [], None
     for j, mu in enumerate(lam):
-        decay = -math.log(max(abs(mu), 1e-300)) / period
         by_slot = {key: float(share[rows, j].sum()) for key, rows in slots.items()}
         if sum(by_slot.values()) <= 0.5:
-            rigid = min(rigid, decay) if abs(mu) > 0 else rigid  # held states: exact zeros
-            continue
-        part, axis = max(by_slot, key=by_slot.get)
-        if mu.imag < 0:
-            continue  # a complex pair: one entry
-        modes.append(
+            if rigid is None or abs(mu) > abs(rigid):
+                rigid = complex(mu)
+        elif mu.imag >= 0:  # a complex pair: one entry
+            part, axis = max(by_slot, key=by_slot.get)
+            modes.append((part, axis, complex(mu), float(own[part]["xy".index(axis)])))
+    return modes, rigid
+
+
+def _decay(mu, period: float) -> float:
+    """``−ln |μ| / T_h`` [1/s] of an eigenvalue of the hyperperiod matrix (inf at 0: a held
+    state)."""
+    return math.inf if mu == 0 else -math.log(abs(mu)) / period
+
+
+def payload_modes(A, names, period: float, params: UAVParams, mass: float) -> dict:
+    """The payload modes of the hyperperiod matrix ``A`` (n, n) at ``mass`` [kg]
+    (:func:`split_payload_modes`), as the report gives them. **Returns:**
+    ``{"payload_modes": [{part, axis, decay_rate, own_decay_rate, frequency_hz}, ...],
+    "decay_rate_rigid"}``, the latter the slowest decay of the other modes [1/s] (``inf``
+    without any)."""
+    modes, rigid = split_payload_modes(A, names, period, params, mass)
+    return {
+        "payload_modes": [
             {
                 "part": part,
                 "axis": axis,
-                "decay_rate": decay,
-                "own_decay_rate": float(own[part]["xy".index(axis)]),
+                "decay_rate": _decay(mu, period),
+                "own_decay_rate": own,
                 "frequency_hz": abs(float(np.angle(mu))) / (2 * math.pi * period),
             }
-        )
-    return {"payload_modes": modes, "decay_rate_rigid": rigid}
+            for part, axis, mu, own in modes
+        ],
+        "decay_rate_rigid": math.inf if rigid is None else _decay(rigid, period),
+    }
 
 
 def _payload_requirement(rows, fraction: float) -> dict:

@@ -396,6 +396,18 @@ def decay_rate(gains: Gains, mass, loop: ClosedLoop | None = None) -> jax.Array:
     return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period
 
 
+def mode_decay_rate(gains: Gains, mass, loop: ClosedLoop, near: complex) -> jax.Array:
+    """``−ln |λ| / T_h`` [1/s] of the eigenvalue ``λ`` of ``∂Φ/∂z`` nearest to ``near`` at
+    the hover trim with ``mass`` [kg]: one mode's decay (a payload mode, or the slowest of
+    the others: :func:`agriuav_jax.analysis.certify.split_payload_modes`), differentiable in
+    the gains as :func:`decay_rate` is (the choice of the eigenvalue is not differentiated:
+    it is the same mode on a neighbourhood of the gains)."""
+    z = _trim_step(loop, mass, gains)
+    lam = jnp.linalg.eigvals(jacobian(loop, z, mass, gains))
+    k = jnp.argmin(jnp.abs(jax.lax.stop_gradient(lam) - near))
+    return -jnp.log(jnp.abs(lam[k])) / loop.period
+
+
 def lifted_matrices(loop: ClosedLoop, z, mass, gains: Gains):
     """The realisation ``(A, B, C, D)`` of :func:`lifted_sensitivity` as JAX arrays: a JAX
     function of ``z`` and the gains (channel-major, see there)."""

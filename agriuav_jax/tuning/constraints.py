@@ -59,6 +59,7 @@ class Constraints:
     conditions: Conditions = IDEAL
     lyapunov: bool = False
     params: UAVParams = UAVParams()
+    min_payload_damping: float = 0.5
 
     def __post_init__(self):
         lo, hi = self.mass_range
@@ -70,6 +71,10 @@ class Constraints:
             raise ValueError(f"constraints.n_masses must be an integer >= 2, got {self.n_masses}")
         if self.min_decay_rate < 0.0 or self.min_gain_margin_db < 0.0:
             raise ValueError("constraints: min_decay_rate and min_gain_margin_db must be >= 0")
+        if not (math.isfinite(self.min_payload_damping) and self.min_payload_damping >= 0.0):
+            raise ValueError(
+                f"constraints.min_payload_damping must be >= 0, got {self.min_payload_damping}"
+            )
 
     @classmethod
     def from_recipe(
@@ -94,6 +99,7 @@ class Constraints:
             conditions=conditions,
             lyapunov=rc["lyapunov"],
             params=params,
+            min_payload_damping=rc["min_payload_damping"],
         )
 
     @property
@@ -104,18 +110,32 @@ class Constraints:
 class Slack(NamedTuple):
     """One requirement at one mass: ``channel`` None is the decay requirement (slack
     ``decay − min_decay_rate`` [1/s]), :data:`LYAPUNOV` the common Lyapunov matrix over the
-    grid (+1 found and holding, −1 not; ``mass`` NaN; no gradient), else the disk margin of
-    that wrench channel (slack ``α / α_required − 1``, dimensionless; α smallest at the
-    lifted frequency ``omega`` [rad/s]). Units: kg."""
+    grid (+1 found and holding, −1 not; ``mass`` NaN; no gradient), :data:`PAYLOAD` a
+    payload mode's (slack ``decay / own − min_payload_damping``, dimensionless, with
+    ``own`` the part's own decay on a held vehicle [1/s]; where that is 0, a slung load's
+    cable, the decay itself: stability), else the disk margin of that wrench channel (slack
+    ``α / α_required − 1``, dimensionless; α smallest at the lifted frequency ``omega``
+    [rad/s]). ``mode``: the eigenvalue of the hyperperiod matrix the slack follows, where
+    the loop has a payload part that moves (the decay requirement then is the other
+    modes': docs/certificate.md, "Payload modes"). Units: kg."""
 
     mass: float
     channel: int | None
     value: float
     omega: float | None = None
+    mode: complex | None = None
+    own: float | None = None
 
 
 #: The ``channel`` of the Lyapunov requirement's :class:`Slack`.
 LYAPUNOV = -1
+#: The ``channel`` of a payload mode's :class:`Slack`.
+PAYLOAD = -2
+
+
+def _smooth(s: Slack) -> bool:
+    """Whether the slack has a gradient (the decay, a payload mode, a disk margin)."""
+    return s.channel is None or s.channel == PAYLOAD or s.omega is not None
 
 
 def required_alpha(gain_margin_db: float) -> float:
@@ -152,7 +172,11 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
             z, _ = lin.trim(loop, m, gains)
             As.append(np.asarray(lin.jacobian(loop, z, m, gains)))
             rho = float(np.max(np.abs(np.linalg.eigvals(As[-1]))))
-            rows = [Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate)]
+            rows = (
+                _payload_slacks(c, As[-1], loop, m)
+                if c.params.payload is not None
+                else [Slack(m, None, -math.log(rho) / loop.period - c.min_decay_rate)]
+            )
             if c.min_gain_margin_db > 0.0:
                 if rho >= 1.0:  # no margin to speak of: the loop is unstable
                     rows += [Slack(m, j, -1.0) for j in range(4)]
@@ -172,23 +196,44 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
     return out
 
 
+def _payload_slacks(c: Constraints, A, loop, m: float) -> list[Slack]:
+    """The decay slack of the modes but the payload's and one slack per payload mode at the
+    mass ``m`` [kg] (:class:`Slack`), from the hyperperiod matrix ``A``."""
+    from ..analysis.certify import split_payload_modes
+
+    modes, rigid = split_payload_modes(A, loop.names, loop.period, c.params, m)
+    out = []
+    if rigid is not None:
+        decay = -math.log(abs(rigid)) / loop.period if rigid != 0 else math.inf
+        out.append(Slack(m, None, decay - c.min_decay_rate, mode=rigid))
+    for _, _, mu, own in modes:
+        decay = -math.log(abs(mu)) / loop.period
+        value = decay / own - c.min_payload_damping if own > 0.0 else decay
+        out.append(Slack(m, PAYLOAD, value, mode=mu, own=own))
+    return out
+
+
 def _feasible(s: list[Slack]) -> bool:
     return all(x.value >= 0.0 for x in s)
 
 
 def check(c: Constraints, gains: Gains) -> tuple[bool, dict]:
-    """Whether ``gains`` are feasible, with the worst decay rate [1/s] over the grid, the
-    smallest disk margin α over masses and channels and whether the common Lyapunov matrix
-    holds (each None when not required)."""
+    """Whether ``gains`` are feasible, with the worst decay rate [1/s] over the grid (of the
+    modes but the payload's, where the loop has a payload part that moves), the smallest
+    disk margin α over masses and channels, whether the common Lyapunov matrix holds and
+    the smallest ratio of a payload mode's decay to the part's own (each None when not
+    required or not there)."""
     s = slacks(c, gains)
     worst = min(x.value for x in s if x.channel is None) + c.min_decay_rate
-    disks = [x.value for x in s if x.channel is not None and x.channel != LYAPUNOV]
+    disks = [x.value for x in s if x.channel is not None and x.channel not in (LYAPUNOV, PAYLOAD)]
     alpha = (min(disks) + 1.0) * required_alpha(c.min_gain_margin_db) if disks else None
     lyap = [x.value > 0 for x in s if x.channel == LYAPUNOV]
+    ratios = [x.value + c.min_payload_damping for x in s if x.channel == PAYLOAD and x.own]
     return _feasible(s), {
         "decay_rate_min": worst,
         "disk_margin_min": alpha,
         "lyapunov": lyap[0] if lyap else None,
+        "payload_damping_min": min(ratios) if ratios else None,
     }
 
 
@@ -202,6 +247,11 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
 
     def f(th):
         g = param.gains(seed_gains, th)
+        if s.mode is not None:  # one mode of a loop with a payload part
+            decay = lin.mode_decay_rate(g, s.mass, loop, s.mode)
+            if s.channel == PAYLOAD:
+                return decay / s.own - c.min_payload_damping if s.own > 0.0 else decay
+            return decay - c.min_decay_rate
         if s.channel is None:
             return lin.decay_rate(g, s.mass, loop) - c.min_decay_rate
         return lin.disk_margin_at(g, s.mass, loop, s.channel, s.omega) / alpha_req - 1.0
@@ -229,7 +279,7 @@ def feasible_step(
     if _feasible(s):
         return cand, False
     bad = sorted(
-        (x for x in s if x.value < 0 and (x.channel is None or x.omega is not None)),
+        (x for x in s if x.value < 0 and _smooth(x)),
         key=lambda x: x.value,
     )[:active]
     grads = [slack_value_and_grad(c, param, seed_gains, theta, x)[1] for x in bad]
@@ -278,7 +328,7 @@ def restore(
     for it in range(1, max_iter + 1):
         if low >= target:
             break
-        smooth = [x for x in s if x.channel is None or x.omega is not None]  # differentiable
+        smooth = [x for x in s if _smooth(x)]  # differentiable
         worst = sorted(smooth, key=lambda x: x.value)[:active]
         vg = [slack_value_and_grad(c, param, seed_gains, theta, x) for x in worst]
         v = np.array([a for a, _ in vg])
