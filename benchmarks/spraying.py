@@ -10,7 +10,8 @@ Mission: ``--rows`` m rows ``--spacing`` m apart at ``spray.speed`` (7 m/s) and
 (90 kg) at the pump's 24 L/min (empty at 100 s), T = ``--T``. Columns: z-RMSE, max |e_z|,
 the cross-track RMSE (the horizontal error across the path's direction), the largest tilt,
 the largest slosh displacement, the share of steps and the longest stretch with the
-allocation saturated; the certificate (decay ≥ 0.1 /s, 6 dB disk margin, ``--masses`` points over
+allocation saturated; the certificate (decay ≥ 0.1 /s of the modes but the slosh's, the slosh
+modes at least half their own damping, 6 dB disk margin, ``--masses`` points over
 [50, 90] kg) with and without the slosh mode in the loop; a Monte-Carlo over fill levels
 and flow rates (``--n`` spray histories of the vehicle's family: fill 4.3–40 kg, flow
 3–24 L/min, with refills).
@@ -133,13 +134,15 @@ def main() -> None:
         "the LMI gains synthesized for it); slosh: the 0.45 × 0.35 m "
         "box tank's first modes, bare wall (ζ = 0.002) or baffled (ζ = 0.025). Certificate: "
         f"{args.masses} masses over [{cert_range[0]:.1f}, {cert_range[1]:g}] kg (the lightest "
-        "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s and 6 dB, no "
-        "common Lyapunov matrix.\n",
+        "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s of all modes "
+        "but the slosh's, each slosh mode stable and decaying at least half of the liquid's "
+        "own ζω on a held vehicle (docs/certificate.md), 6 dB, no common Lyapunov matrix.\n",
         "| controller | tank | z-RMSE [m] | max abs e_z [m] | cross-track RMSE [m] "
         "| max tilt [deg] | rates in the premise box [%] | max slosh, ≥ 4.3 kg on board [mm] "
         "| allocation saturated [%] | longest saturated [s] "
-        "| min decay [1/s] | min disk margin [dB] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| min decay [1/s] | min decay, all but the slosh [1/s] | slosh decay / its own "
+        "| min disk margin [dB] | certified |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     print("\n".join(lines), flush=True)
     rows = []
@@ -166,6 +169,8 @@ def main() -> None:
                 params=v.params,
                 requirements=Requirements(lyapunov=False),
             )
+            rq = rep["requirements"]
+            slosh_ratio = rq.get("payload_damping", {}).get("value")
             disks = [d for d in rep["disk_gain_margin_db"] if d is not None]
             disk = min(disks) if len(disks) == len(rep["masses"]) else None
             row = {
@@ -188,6 +193,9 @@ def main() -> None:
                     None if d is None else float(d) for d in rep["disk_gain_margin_db"]
                 ],
                 "certified": bool(rep["certified"]),
+                "decay_rate_other_modes_min": float(rq["decay_rate"]["value"]),
+                "slosh_decay_over_own_min": slosh_ratio,
+                "payload_modes": [r.get("payload_modes") for r in rep["per_mass"]],
             }
             rows.append(row)
             flown = f"{name} (diverged)" if row["diverged"] else name
@@ -197,7 +205,9 @@ def main() -> None:
                 f"{100 * row['premise_in_box_fraction']:.1f} | "
                 f"{1e3 * slosh:.1f} | {100 * row['saturation_fraction']:.1f} | "
                 f"{row['saturation_longest_s']:.2f} | {min(row['decay_rate']):.3f} | "
-                f"{'unstable' if disk is None else f'{disk:.2f}'} |"
+                f"{row['decay_rate_other_modes_min']:.3f} | "
+                f"{'–' if slosh_ratio is None else f'{slosh_ratio:.2f}'} | "
+                f"{'unstable' if disk is None else f'{disk:.2f}'} | {row['certified']} |"
             )
             print(line, flush=True)
             lines.append(line)
