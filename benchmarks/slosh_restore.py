@@ -111,7 +111,10 @@ def main() -> None:
                 "certificates": {k: r["requirements"] for k, r in certs.items()},
             },
         )
-    title = "## A loop that pumps the slosh, climbed back (`benchmarks/slosh_restore.py`)"
+    title = (
+        "## A loop that pumps the slosh, climbed back (`benchmarks/slosh_restore.py`, "
+        f"{args.conditions})"
+    )
     publish(args, lines, ROOT / "docs" / "vehicles.md", f"slosh-restore-{args.conditions}", title)
 
 
