@@ -150,16 +150,15 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         rows = np.zeros((0, 2, 2))
         waypoints, spray = np.asarray(mission.waypoints, float), np.asarray(mission.spray, bool)
         height = float(np.mean(waypoints[1:][spray, 2])) if spray.any() else height
-        if mission.speeds is not None:
-            legs = np.asarray(mission.speeds, float)
-            speeds = np.where(np.isnan(legs), speed, legs)
     else:
         rows = coverage_rows(mission.polygon, mission.angle, mission.spacing, mission.headland)
         pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
         spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
-    if mission.waypoints is None or mission.speeds is None:
-        speeds = np.full(len(waypoints) - 1, float(speed))
+    speeds = np.full(len(waypoints) - 1, float(speed))  # every leg at the one speed
+    if mission.waypoints is not None and mission.speeds is not None:  # the plan's own
+        legs = np.asarray(mission.speeds, float)
+        speeds = np.where(np.isnan(legs), speed, legs)
     limits = dict(accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
     dry, full = vehicle.mass_range
     liquid = mission.fill * (full - dry) / LIQUID_DENSITY

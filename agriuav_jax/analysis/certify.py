@@ -57,6 +57,7 @@ __all__ = [
     "Requirements",
     "certify",
     "certify_work",
+    "mode_decay",
     "payload_modes",
     "split_payload_modes",
     "OMEGA",
@@ -332,9 +333,9 @@ def split_payload_modes(A, names, period: float, params: UAVParams, mass: float)
     return modes, rigid
 
 
-def _decay(mu, period: float) -> float:
-    """``−ln |μ| / T_h`` [1/s] of an eigenvalue of the hyperperiod matrix (inf at 0: a held
-    state)."""
+def mode_decay(mu, period: float) -> float:
+    """``−ln |μ| / T_h`` [1/s] of an eigenvalue ``μ`` of the hyperperiod matrix over
+    ``period`` [s] (inf at 0: a held state)."""
     return math.inf if mu == 0 else -math.log(abs(mu)) / period
 
 
@@ -350,13 +351,13 @@ def payload_modes(A, names, period: float, params: UAVParams, mass: float) -> di
             {
                 "part": part,
                 "axis": axis,
-                "decay_rate": _decay(mu, period),
+                "decay_rate": mode_decay(mu, period),
                 "own_decay_rate": own,
                 "frequency_hz": abs(float(np.angle(mu))) / (2 * math.pi * period),
             }
             for part, axis, mu, own in modes
         ],
-        "decay_rate_rigid": math.inf if rigid is None else _decay(rigid, period),
+        "decay_rate_rigid": math.inf if rigid is None else mode_decay(rigid, period),
     }
 
 

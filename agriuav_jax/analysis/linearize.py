@@ -391,9 +391,14 @@ def decay_rate(gains: Gains, mass, loop: ClosedLoop | None = None) -> jax.Array:
     Forward mode (``jax.jacfwd``) is the quicker here for a few tuned parameters.
     """
     loop = closed_loop(gains=gains) if loop is None else loop
+    return -jnp.log(jnp.max(jnp.abs(_eigenvalues(loop, mass, gains)))) / loop.period
+
+
+def _eigenvalues(loop: ClosedLoop, mass, gains: Gains) -> jax.Array:
+    """The eigenvalues of ``∂Φ/∂z`` at the hover trim with ``mass`` [kg], differentiable in
+    the gains (the trim's dependence carried by :func:`_trim_step`)."""
     z = _trim_step(loop, mass, gains)
-    A = jacobian(loop, z, mass, gains)
-    return -jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(A)))) / loop.period
+    return jnp.linalg.eigvals(jacobian(loop, z, mass, gains))
 
 
 def mode_decay_rate(gains: Gains, mass, loop: ClosedLoop, near: complex) -> jax.Array:
@@ -402,8 +407,7 @@ def mode_decay_rate(gains: Gains, mass, loop: ClosedLoop, near: complex) -> jax.
     the others: :func:`agriuav_jax.analysis.certify.split_payload_modes`), differentiable in
     the gains as :func:`decay_rate` is (the choice of the eigenvalue is not differentiated:
     it is the same mode on a neighbourhood of the gains)."""
-    z = _trim_step(loop, mass, gains)
-    lam = jnp.linalg.eigvals(jacobian(loop, z, mass, gains))
+    lam = _eigenvalues(loop, mass, gains)
     k = jnp.argmin(jnp.abs(jax.lax.stop_gradient(lam) - near))
     return -jnp.log(jnp.abs(lam[k])) / loop.period
 

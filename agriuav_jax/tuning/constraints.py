@@ -199,15 +199,15 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
 def _payload_slacks(c: Constraints, A, loop, m: float) -> list[Slack]:
     """The decay slack of the modes but the payload's and one slack per payload mode at the
     mass ``m`` [kg] (:class:`Slack`), from the hyperperiod matrix ``A``."""
-    from ..analysis.certify import split_payload_modes
+    from ..analysis.certify import mode_decay, split_payload_modes
 
     modes, rigid = split_payload_modes(A, loop.names, loop.period, c.params, m)
     out = []
     if rigid is not None:
-        decay = -math.log(abs(rigid)) / loop.period if rigid != 0 else math.inf
+        decay = mode_decay(rigid, loop.period)
         out.append(Slack(m, None, decay - c.min_decay_rate, mode=rigid))
     for _, _, mu, own in modes:
-        decay = -math.log(abs(mu)) / loop.period
+        decay = mode_decay(mu, loop.period)
         value = decay / own - c.min_payload_damping if own > 0.0 else decay
         out.append(Slack(m, PAYLOAD, value, mode=mu, own=own))
     return out
