@@ -282,6 +282,21 @@ def test_disk_margin_gradient_matches_finite_differences(lmi_gains):
     assert abs(grad - fd) < 1e-5 * abs(fd) and abs(fd) > 1e-2, (grad, fd)
 
 
+def test_a_mass_the_loop_cannot_hover_fails_the_trim_requirement(lmi_gains):
+    """7 kg on the paper's airframe, whose rotors carry 5.99 kg at most: Newton's method
+    finds no fixed point there (its residual stays 1e-3), so the certificate's ``trim``
+    requirement fails naming 7 kg; at 3 kg the trim is a fixed point to rounding."""
+    from agriuav_jax.analysis.certify import TRIM_TOLERANCE, Requirements, certify
+
+    seed, _ = lmi_gains
+    r = certify(seed, mass_range=(3.0, 7.0), n_masses=2, requirements=Requirements(lyapunov=False))
+    trim = r["requirements"]["trim"]
+    assert trim["masses_without"] == [7.0] and trim["pass"] is False and not r["certified"]
+    low, high = r["per_mass"]
+    assert low["trim_found"] and low["trim_residual"] < 1e-12
+    assert not high["trim_found"] and high["trim_residual"] > 1e3 * TRIM_TOLERANCE
+
+
 def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
     """State 3 is a held value (written from states 1 and 2, read by nothing): the kept
     block diag(0.5, 0.6) has P = I with γ = 0.7, and its P must prove the full matrix; a

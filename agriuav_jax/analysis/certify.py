@@ -32,6 +32,12 @@ still (its ``2 ζ ω / 2`` along that axis; SP-106's for a tank, none for a slun
 cable, so stable is all a pendulum is asked). A loop that feeds the slosh back in phase
 with its velocity lowers that decay, and fails (issue 29 §4; docs/certificate.md).
 
+Every mass must have a hover trim: a fixed point of the hyperperiod map, found by Newton's
+method to a residual ``max |Φ(z) − z|`` at most :data:`TRIM_TOLERANCE` × max(1, |z|∞). Where
+the loop cannot hover (its thrust or a clamp of its controller cannot carry the mass), the
+linearisation there is of no fixed point and means nothing, and the requirement ``trim``
+fails, naming the masses.
+
 ``certified`` is true when every requirement holds (:class:`Requirements`).
 """
 
@@ -62,6 +68,9 @@ __all__ = [
     "split_payload_modes",
     "OMEGA",
 ]
+
+#: The largest trim residual, relative to max(1, |z|∞), of a mass that has a hover trim.
+TRIM_TOLERANCE = 1e-8
 
 #: Frequency grid of the disk margins [rad/s] (up to the Nyquist frequency of 1 ms).
 OMEGA = np.logspace(-2, math.log10(math.pi / 1e-3) - 1e-3, 400)
@@ -271,6 +280,7 @@ def _per_mass(
         row = {
             "mass": float(m),
             "trim_residual": float(res),
+            "trim_found": float(res) <= TRIM_TOLERANCE * max(1.0, float(np.max(np.abs(z)))),
             "spectral_radius": rho,
             "decay_rate": -math.log(rho) / loop.period,
             "slowest_mode_hz": abs(float(np.angle(lam[i]))) / (2 * math.pi * loop.period),
@@ -395,7 +405,15 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
     moving = "payload_modes" in rows[0]
     # with a payload part, the decay requirement is the other modes' (module docstring)
     required_decay = min(r["decay_rate_rigid"] if moving else r["decay_rate"] for r in rows)
+    untrimmed = [r["mass"] for r in rows if not r["trim_found"]]
     req = {
+        "trim": {
+            "required": f"a hover fixed point at every mass (residual <= {TRIM_TOLERANCE:g} "
+            "max(1, |z|))",
+            "value": max(r["trim_residual"] for r in rows),
+            "masses_without": untrimmed,
+            "pass": not untrimmed,
+        },
         "decay_rate": {
             "required": requirements.min_decay_rate,
             "value": required_decay,
