@@ -297,6 +297,21 @@ def test_a_mass_the_loop_cannot_hover_fails_the_trim_requirement(lmi_gains):
     assert not high["trim_found"] and high["trim_residual"] > 1e3 * TRIM_TOLERANCE
 
 
+def test_a_state_the_simulator_would_freeze_is_no_fixed_point_of_the_analysis_map(lmi_gains):
+    """A rollout 50 m off its reference is judged diverged and frozen by the simulator
+    (SPEC §7); the analysis map does not freeze it, or every such state would be a "trim"
+    with Φ' = I: the hover lifted 100 m moves (it starts down) and its Jacobian is not I."""
+    seed, _ = lmi_gains
+    loop, m = lin.closed_loop(), 1.5
+    z, _ = lin.trim(loop, m, seed)
+    iz, ivz = loop.names.index("state.z"), loop.names.index("state.vz")
+    far = z.at[iz].add(100.0)
+    out = np.asarray(loop.phi(far, m, seed, jax.numpy.ones(4)))
+    assert out[ivz] < 0.0 and out[iz] < float(far[iz])
+    J = np.asarray(lin.jacobian(loop, far, m, seed))
+    assert np.max(np.abs(J - np.eye(J.shape[0]))) > 1e-6
+
+
 def test_lyapunov_on_the_kept_block_proves_a_loop_with_held_values():
     """State 3 is a held value (written from states 1 and 2, read by nothing): the kept
     block diag(0.5, 0.6) has P = I with γ = 0.7, and its P must prove the full matrix; a

@@ -241,8 +241,9 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
     assert float(np.max(np.abs(field.state[:, :3] - field.ref))) < 0.2
     for cond in (ag.IDEAL, ag.load_conditions("field")):
         loop = lin.closed_loop(gains=g, conditions=cond)
-        # 2.2 kg: within PX4's hover-thrust estimate's range (m̂ g / T_max + 0.2: 2.32 kg)
-        for m in (P.m_hat, 2.2):
+        # 2.2 kg: within PX4's hover-thrust estimate's range (m̂ g / T_max + 0.2: 2.32 kg);
+        # px4 also at 2.8 kg, beyond it: the estimate at its bound, the integral the rest
+        for m in (P.m_hat, 2.2) + ((2.8,) if name == "px4" else ()):
             z, res = lin.trim(loop, m, g)
             assert float(res) < 1e-9
             # the weight and the drag of the mean wind on the vehicle at rest

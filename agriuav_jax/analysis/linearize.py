@@ -38,6 +38,7 @@ from ..flight import controller_of, get_controller
 from ..flight.base import LoopTiming
 from ..flight.laws import Gains
 from ..mass import MassProfile
+from ..metrics import MetricsConfig
 from ..params import UAVParams
 from ..payload import PART_STATES
 from ..simulate import SimConfig, initial_state, make_stepper
@@ -199,6 +200,14 @@ class _Probe:
         return isinstance(other, _Probe) and self.key == other.key
 
 
+#: The closed loop's map is the loop's own, not the simulator's divergence guard: a rollout
+#: judged diverged (position error beyond ``max_position_error``, tilt beyond ``max_tilt``)
+#: is frozen, and every frozen state would be a fixed point of Φ with Φ' = I, a "trim"
+#: thousands of metres from the reference that Newton's method can walk into (px4 at 2.8 kg
+#: on the paper airframe did: z = −3057 m). Only a non-finite state is still frozen.
+_NO_FREEZE = MetricsConfig(max_position_error=math.inf, max_tilt=math.pi * (1.0 - 1e-9))
+
+
 @functools.lru_cache(maxsize=32)
 def _closed_loop(cond, params, reference, dt, periods, fsw, probe: _Probe) -> ClosedLoop:
     from ..dynamics import mixer_matrix
@@ -207,7 +216,9 @@ def _closed_loop(cond, params, reference, dt, periods, fsw, probe: _Probe) -> Cl
     sched = schedule(cond, dt)
     every = sched.attitude if not cond.ideal else 1
     timing = LoopTiming(sched.position * dt, sched.position // sched.attitude)
-    config = SimConfig(T=H * dt, dt=dt, save_every=H, attitude="euler", checkpoint=False)
+    config = SimConfig(
+        T=H * dt, dt=dt, save_every=H, attitude="euler", checkpoint=False, metrics=_NO_FREEZE
+    )
     mixer = jnp.asarray(mixer_matrix(params))
 
     def carry(mass, gains, scale, brk=None, offset=None, inject=None):
@@ -325,15 +336,34 @@ def trim(
     scale = jnp.ones(4) if scale is None else jnp.asarray(scale)
     z = loop.guess(mass, gains)
     eye = jnp.eye(z.shape[0], dtype=z.dtype)
+    r = loop.phi(z, mass, gains, scale) - z
     for _ in range(iterations):
-        r = loop.phi(z, mass, gains, scale) - z
-        if not isinstance(r, jax.core.Tracer) and float(jnp.max(jnp.abs(r))) <= 1e-13 * float(
-            jnp.max(jnp.abs(z))
-        ):
+        concrete = not isinstance(r, jax.core.Tracer)
+        if concrete and float(jnp.max(jnp.abs(r))) <= 1e-13 * float(jnp.max(jnp.abs(z))):
             break  # converged to rounding (not under a transformation: the steps unroll there)
         J = jacobian(loop, z, mass, gains, scale)
-        z = z - jnp.linalg.lstsq(J - eye, r)[0]
-    return z, jnp.max(jnp.abs(loop.phi(z, mass, gains, scale) - z))
+        dz = jnp.linalg.lstsq(J - eye, r)[0]
+        if not concrete:
+            z = z - dz
+            r = loop.phi(z, mass, gains, scale) - z
+            continue
+        z, r = _backtrack(loop, z, r, dz, mass, gains, scale)
+    return z, jnp.max(jnp.abs(r))
+
+
+def _backtrack(loop: ClosedLoop, z, r, dz, mass, gains: Gains, scale, halvings: int = 30):
+    """Newton's step ``z − t dz`` with ``t`` halved from 1 until the residual falls (a
+    saturation or a neutral direction can make the full step overshoot far; near the
+    fixed point the full step is taken and the convergence stays quadratic); the last
+    step tried where none lowers it. **Returns:** ``(z, Φ(z) − z)``."""
+    now, t = float(jnp.max(jnp.abs(r))), 1.0
+    for _ in range(halvings):
+        z_try = z - t * dz
+        r_try = loop.phi(z_try, mass, gains, scale) - z_try
+        if float(jnp.max(jnp.abs(r_try))) < now:
+            break
+        t *= 0.5
+    return z_try, r_try
 
 
 def jacobian(loop: ClosedLoop, z, mass, gains: Gains, scale=None, brk=None, offset=None):

@@ -561,9 +561,9 @@ def _trim_guess(gains: Px4Gains, uav: UAVParams, mass, state: Px4State, timing):
     """The vertical velocity integral whose thrust carries ``mass`` [kg] (at most 1 g, PX4's
     clamp: beyond ``2 h T_max / g`` the loop holds height only with a position error)."""
     ht = hover_thrust(gains, uav)
-    if gains.MPC_USE_HTE:  # the estimate at the mass: nothing left for the integral
+    if gains.MPC_USE_HTE:  # the estimate at the mass, within its range: the integral the rest
         state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
-        ht = mass * uav.g / max_thrust(uav)
+        ht = belief.mass(gains.estimator, uav, state.belief) * uav.g / max_thrust(uav)
     need = _G * (mass * uav.g / (max_thrust(uav) * ht) - 1.0)
     vz = jnp.clip(jnp.asarray(need, state.vel_int.dtype), -_G, _G)
     state = state._replace(vel_int=state.vel_int.at[2].set(vz))
