@@ -372,6 +372,16 @@ def test_log_parametrization_scales_every_parameter_of_any_controller(lmi_gains)
     # the paper's gains under "log": K_pid's zeros stay zero
     k = GainParametrization.for_seed(lmi_gains[0], "log").gains(lmi_gains[0], jnp.full(243, 0.1))
     np.testing.assert_array_equal(np.asarray(k.K_pid) == 0, np.asarray(lmi_gains[0].K_pid) == 0)
+    # px4 with tune_estimator: its estimator's declared field (HTE_HT_NOISE) last, the
+    # estimator's other fields and the gains' untouched by its θ
+    h = GainParametrization.for_seed(Px4Gains(), "log", log_bound=1.0, tune_estimator=True)
+    n = GainParametrization.for_seed(Px4Gains(), "log", log_bound=1.0).size
+    assert h.size == n + 1 and h.names()[-1] == "log_estimator_ht_noise_0"
+    g = h.gains(Px4Gains(), jnp.zeros(h.size).at[-1].set(0.4))
+    assert float(g.estimator.ht_noise) == pytest.approx(0.0036 * np.exp(0.4), rel=1e-15)
+    assert float(g.estimator.thr_range) == 0.2 and g.MPC_XY_VEL_P_ACC == Px4Gains().MPC_XY_VEL_P_ACC
+    with pytest.raises(ValueError, match="declares no tunable parameters"):
+        GainParametrization.for_seed(SE3Gains(), "log", tune_estimator=True)
 
 
 # -- px4: PX4's laws where we wrote them smoothly, and the parameter file -----------------------

@@ -24,7 +24,7 @@ in a level hover (roll and pitch within 5°, climb rate below 0.6 m/s), bounded 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +50,10 @@ class Px4Params:
     ``HTE_HT_ERR_INIT`` [normalised thrust], ``thr_range`` ``HTE_THR_RANGE`` (the bound
     around the configured hover thrust m̂ g / T_max), ``takeoff_time`` [s] (``MPC_TKO_RAMP_T``:
     the estimate is used from then on)."""
+
+    #: what ``[params] tune_estimator`` tunes under ``mode = "log"`` (the estimate's process
+    #: noise sets how fast it follows the mass: px4's slowest mode near the bound)
+    TUNABLE: ClassVar[tuple[str, ...]] = ("ht_noise",)
 
     ht_noise: Array = 0.0036
     acc_gate: Array = 3.0

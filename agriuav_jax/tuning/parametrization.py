@@ -59,6 +59,10 @@ class GainParametrization:
                 if not f.metadata.get("static")
                 and isinstance(getattr(seed, f.name), jax.Array | np.ndarray | float | int)
             ]
+            full = dict(zip(("tune_ts_scale", "log_bound", "ts_axis_scales", "tune_estimator"),
+                            args, strict=False), **kwargs)  # fmt: skip
+            if full.get("tune_estimator"):  # the nested estimator's declared fields too
+                fields += _estimator_fields(seed)
             return cls(mode, *args, layout=tuple(fields), **kwargs)
         if not hasattr(seed, "K_pid"):
             raise ValueError(
@@ -70,12 +74,10 @@ class GainParametrization:
     def __post_init__(self):
         if self.mode not in ("pid9", "full", "log"):
             raise ValueError(f"mode must be 'pid9', 'full' or 'log', got {self.mode!r}")
-        if self.mode == "log" and (
-            self.tune_ts_scale or self.ts_axis_scales or self.tune_estimator
-        ):
+        if self.mode == "log" and (self.tune_ts_scale or self.ts_axis_scales):
             raise ValueError(
-                "params.mode = 'log' scales every parameter already: tune_ts_scale, "
-                "ts_axis_scales and tune_estimator are for the paper's loops (pid9, full)"
+                "params.mode = 'log' scales every parameter already: tune_ts_scale and "
+                "ts_axis_scales are for the paper's loops (pid9, full)"
             )
         if self.mode == "log" and not self.layout:
             raise ValueError("mode 'log' needs the seed's layout: GainParametrization.for_seed")
@@ -108,11 +110,18 @@ class GainParametrization:
         """The gains at ``theta`` (clipped), for the seed gains ``seed``."""
         theta = self.clip(theta)
         if self.mode == "log":
-            out, i = {}, 0
+            out, est, i = {}, {}, 0
             for name, n in self.layout:
-                v = jnp.asarray(getattr(seed, name))
-                out[name] = v * jnp.exp(theta[i : i + n]).reshape(v.shape)
+                outer, _, inner = name.partition(".")
+                v = jnp.asarray(
+                    getattr(getattr(seed, outer), inner) if inner else getattr(seed, name)
+                )
+                (est if inner else out)[inner or name] = v * jnp.exp(theta[i : i + n]).reshape(
+                    v.shape
+                )
                 i += n
+            if est:
+                out["estimator"] = dataclasses.replace(seed.estimator, **est)
             return dataclasses.replace(seed, **out)
         k_seed = jnp.asarray(seed.K_pid)
         if self.mode == "pid9":
@@ -160,7 +169,7 @@ class GainParametrization:
         """Labels of the θ entries (for ``history.csv``)."""
         if self.mode == "log":
             return [
-                f"log_{name}_{'xyz'[i] if n == 3 else i}"
+                f"log_{name.replace('.', '_')}_{'xyz'[i] if n == 3 else i}"
                 for name, n in self.layout
                 for i in range(n)
             ]
@@ -172,3 +181,17 @@ class GainParametrization:
             out = out + ["ts_scale_roll", "ts_scale_pitch", "ts_scale_yaw"]
         out = out + (["ts_scale"] if self.tune_ts_scale else [])
         return out + (["log_process_noise", "log_accel_noise"] if self.tune_estimator else [])
+
+
+def _estimator_fields(seed) -> list[tuple[str, int]]:
+    """``("estimator.NAME", size)`` for the fields the seed's estimator declares tunable
+    (``TUNABLE``: PX4's ``HTE_HT_NOISE``, whose hover-thrust estimate is px4's slowest mode
+    near its bound); ``ValueError`` for a seed without one."""
+    est = getattr(seed, "estimator", None)
+    names = getattr(type(est), "TUNABLE", ()) if est is not None else ()
+    if not names:
+        raise ValueError(
+            f"params.tune_estimator with mode 'log': {type(seed).__name__}'s estimator "
+            f"({type(est).__name__}) declares no tunable parameters"
+        )
+    return [(f"estimator.{n}", int(np.size(getattr(est, n)))) for n in names]
