@@ -327,11 +327,13 @@ def _join(floats, rest):
 
 
 def trim(
-    loop: ClosedLoop, mass, gains: Gains, scale=None, iterations: int = 10
+    loop: ClosedLoop, mass, gains: Gains, scale=None, iterations: int = 30
 ) -> tuple[jax.Array, jax.Array]:
     """The fixed point ``Φ(z*) = z*`` at ``mass`` [kg] near the hover guess, by Newton's
     method (least-squares steps, so a neutral direction does not stop it), at most
-    ``iterations`` steps, fewer once the residual is at rounding level. **Returns:**
+    ``iterations`` steps, fewer once the residual is at rounding level (most trims take
+    3–6; px4 with its hover-thrust estimate on its bound, whose test-ratio filter starts
+    far from its fixed value, about 15). **Returns:**
     ``(z*, residual)`` with the residual ``max |Φ(z*) − z*|``."""
     scale = jnp.ones(4) if scale is None else jnp.asarray(scale)
     z = loop.guess(mass, gains)
