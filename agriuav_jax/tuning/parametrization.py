@@ -59,11 +59,10 @@ class GainParametrization:
                 if not f.metadata.get("static")
                 and isinstance(getattr(seed, f.name), jax.Array | np.ndarray | float | int)
             ]
-            full = dict(zip(("tune_ts_scale", "log_bound", "ts_axis_scales", "tune_estimator"),
-                            args, strict=False), **kwargs)  # fmt: skip
-            if full.get("tune_estimator"):  # the nested estimator's declared fields too
-                fields += _estimator_fields(seed)
-            return cls(mode, *args, layout=tuple(fields), **kwargs)
+            p = cls(mode, *args, layout=tuple(fields), **kwargs)
+            if p.tune_estimator:  # the nested estimator's declared fields too
+                p = dataclasses.replace(p, layout=p.layout + tuple(_estimator_fields(seed)))
+            return p
         if not hasattr(seed, "K_pid"):
             raise ValueError(
                 f"params.mode = {mode!r} tunes K_pid, which controller "
