@@ -207,10 +207,15 @@ def _payload_slacks(c: Constraints, A, loop, m: float) -> list[Slack]:
         decay = mode_decay(rigid, loop.period)
         out.append(Slack(m, None, decay - c.min_decay_rate, mode=rigid))
     for _, _, mu, own in modes:
-        decay = mode_decay(mu, loop.period)
-        value = decay / own - c.min_payload_damping if own > 0.0 else decay
+        value = _payload_value(c, mode_decay(mu, loop.period), own)
         out.append(Slack(m, PAYLOAD, value, mode=mu, own=own))
     return out
+
+
+def _payload_value(c: Constraints, decay, own: float):
+    """A payload mode's slack from its decay [1/s] and the part's own ``own`` [1/s]
+    (:class:`Slack`): ``decay / own − min_payload_damping``, or the decay where own is 0."""
+    return decay / own - c.min_payload_damping if own > 0.0 else decay
 
 
 def _feasible(s: list[Slack]) -> bool:
@@ -250,7 +255,7 @@ def slack_value_and_grad(c: Constraints, param, seed_gains: Gains, theta, s: Sla
         if s.mode is not None:  # one mode of a loop with a payload part
             decay = lin.mode_decay_rate(g, s.mass, loop, s.mode)
             if s.channel == PAYLOAD:
-                return decay / s.own - c.min_payload_damping if s.own > 0.0 else decay
+                return _payload_value(c, decay, s.own)
             return decay - c.min_decay_rate
         if s.channel is None:
             return lin.decay_rate(g, s.mass, loop) - c.min_decay_rate
