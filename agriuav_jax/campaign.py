@@ -54,7 +54,18 @@ from .metrics import Metrics
 from .params import UAVParams
 from .simulate import SimConfig
 
-__all__ = ["Campaign", "gains_digest", "prepare", "run_campaign", "PERCENTILES"]
+__all__ = [
+    "Campaign",
+    "gains_digest",
+    "prepare",
+    "run_campaign",
+    "PERCENTILES",
+    "chunk_path",
+    "write_npz_chunk",
+    "rollouts_in",
+    "share_verdict",
+    "drop_chunk_store",
+]
 
 #: Percentiles of the z error over time in ``z_error_percentiles.npz``.
 PERCENTILES = (5, 25, 50, 75, 95)
@@ -113,14 +124,24 @@ def _chunks_dir(out: Path) -> Path:
     return Path(out) / "chunks"
 
 
-def _rollouts_in(chunks, chunk: int, n: int) -> int:
+def chunk_path(out: Path, k: int) -> Path:
+    """Chunk ``k``'s committed file in the store of ``out``."""
+    return _chunks_dir(out) / f"{k:06d}.npz"
+
+
+def write_npz_chunk(out: Path, k: int, **arrays) -> None:
+    """Commit chunk ``k`` of a campaign in ``out``: its arrays in one NPZ, written to a
+    temporary name and renamed (a chunk is done when this file exists)."""
+    write_npz(chunk_path(out, k), **arrays)
+
+
+def rollouts_in(chunks, chunk: int, n: int) -> int:
     """How many rollouts the chunks ``chunks`` (indices) of ``chunk`` rollouts hold."""
     return sum(min(chunk, n - k * chunk) for k in chunks)
 
 
 def _done(out: Path, n_chunks: int) -> list[int]:
-    d = _chunks_dir(out)
-    return [k for k in range(n_chunks) if (d / f"{k:06d}.npz").exists()]
+    return [k for k in range(n_chunks) if chunk_path(out, k).exists()]
 
 
 def prepare(out: Path, campaign: Campaign, chunk: int, *, resume: bool, force: bool) -> list:
@@ -175,7 +196,7 @@ def prepare(out: Path, campaign: Campaign, chunk: int, *, resume: bool, force: b
 def _write_chunk(out: Path, k: int, lo: int, hi: int, metrics: Metrics, z: np.ndarray) -> None:
     d = _chunks_dir(out)
     write_npy(d / f"{k:06d}.z.npy", z)
-    write_npz(d / f"{k:06d}.npz", lo=lo, hi=hi, **metrics._asdict())  # the commit
+    write_npz_chunk(out, k, lo=lo, hi=hi, **metrics._asdict())  # the commit
 
 
 def _chunk_metrics(out: Path, k: int) -> Metrics:
@@ -310,9 +331,9 @@ def run_campaign(
             done = prepare(out, campaign, chunk, resume=resume, force=force)
         except ValueError as exc:
             error = str(exc)
-    done = _share(done, error, n_chunks)
+    done = share_verdict(done, error, n_chunks)
     if on_start is not None:
-        on_start(_rollouts_in(done, chunk, n), n)
+        on_start(rollouts_in(done, chunk, n), n)
     start = time.perf_counter()
     for k, lo, hi, metrics, z in mc.iter_chunks(
         gains,
@@ -352,7 +373,7 @@ def run_campaign(
     )
     t = mc.saved_times(config)
     q = _z_percentiles(out, n_chunks, t.size, n)
-    ran = n - _rollouts_in(done, chunk, n)
+    ran = n - rollouts_in(done, chunk, n)
     rate = ran / wall if wall > 0 else float("nan")
 
     write_json(out / "summary.json", summary)
@@ -375,7 +396,7 @@ def run_campaign(
     write_json(out / "run.json", run)
     _plots(ctx, where, t, q, worst, worst_sol, rmse_xyz, diverged)
     del rmse_xyz, diverged
-    _drop_chunks(out, n_chunks)
+    drop_chunk_store(out, n_chunks)
     return summary, run
 
 
@@ -460,7 +481,7 @@ def _plots(ctx: _Finished, where, t, q, worst, worst_sol, rmse_xyz, diverged) ->
     plots.save_figure(plots.worst_cases(worst_sol, labels), out / "worst_cases.png")
 
 
-def _drop_chunks(out: Path, n_chunks: int) -> None:
+def drop_chunk_store(out: Path, n_chunks: int) -> None:
     """Every result is in place: drop the chunk files, the manifest last."""
     store = _chunks_dir(out)
     for k in range(n_chunks):
@@ -470,7 +491,7 @@ def _drop_chunks(out: Path, n_chunks: int) -> None:
     shutil.rmtree(store, ignore_errors=True)  # and what a killed write left behind
 
 
-def _share(done: list[int], error: str, n_chunks: int) -> list[int]:
+def share_verdict(done: list[int], error: str, n_chunks: int) -> list[int]:
     """Process 0's verdict (an error, or the chunks already done) on every process."""
     if jax.process_count() == 1:
         if error:

@@ -59,6 +59,9 @@ __all__ = [
     "use_every_cpu_core",
     "init_distributed",
     "chunk_size",
+    "global_array",
+    "to_host",
+    "stats",
     "iter_chunks",
     "run",
     "saved_times",
@@ -179,13 +182,13 @@ def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
     return jax.jit(fn)
 
 
-def _global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
+def global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
     """A sharded array from a host array that every process holds in full (the profiles are
     sampled deterministically, so on several hosts each one samples the same N)."""
     return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
 
-def _to_host(x: jax.Array) -> np.ndarray:
+def to_host(x: jax.Array) -> np.ndarray:
     """The whole array on this host (gathered from the other processes on several hosts)."""
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
@@ -249,13 +252,13 @@ def iter_chunks(
         part, _ = source.take(lo, hi)
         pad = np.minimum(np.arange(chunk), hi - lo - 1)  # same shape every call
         idx = lo + pad
-        t_c = _global_array(np.asarray(part.times)[pad].astype(dtype), sharding)
-        m_c = _global_array(np.asarray(part.masses)[pad].astype(dtype), sharding)
-        k_c = _global_array(np.asarray(jax.random.key_data(rollout_keys(seed, idx))), sharding)
+        t_c = global_array(np.asarray(part.times)[pad].astype(dtype), sharding)
+        m_c = global_array(np.asarray(part.masses)[pad].astype(dtype), sharding)
+        k_c = global_array(np.asarray(jax.random.key_data(rollout_keys(seed, idx))), sharding)
         metrics, z_err = runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
         keep = hi - lo
-        metrics = jax.tree.map(lambda x, k=keep: _to_host(x)[:k], metrics)
-        yield k, lo, hi, metrics, _to_host(z_err)[:keep]
+        metrics = jax.tree.map(lambda x, k=keep: to_host(x)[:k], metrics)
+        yield k, lo, hi, metrics, to_host(z_err)[:keep]
 
 
 def run(
@@ -334,7 +337,8 @@ def flat_metrics(m: Metrics) -> dict[str, np.ndarray]:
 _STAT_KEYS = ("mean", "std", "median", "p95", "p99", "max", "min")
 
 
-def _stats(v: np.ndarray) -> dict:
+def stats(v: np.ndarray) -> dict:
+    """Mean, std, median, p95, p99, max and min of ``v`` (N,) (each None where N is 0)."""
     v = np.asarray(v, dtype=float)
     if v.size == 0:
         return {k: None for k in _STAT_KEYS}
@@ -396,19 +400,19 @@ def summarize_columns(
     metrics, not_diverged = {}, {}
     for k in names:
         v = column(k)
-        metrics[k], not_diverged[k] = _stats(v), _stats(v[ok])
+        metrics[k], not_diverged[k] = stats(v), stats(v[ok])
     return {
         "n": int(n),
         "diverged": {"count": int(diverged.sum()), "rate": float(diverged.mean())},
         "saturation": {
             "rollouts_with_any": int((sat > 0).sum()),
             "rate_of_rollouts": float((sat > 0).mean()),
-            "time_fraction": _stats(sat),
+            "time_fraction": stats(sat),
         },
         "premise_box": {
             "rollouts_with_any_excursion": int((oob > 0).sum()),
             "rate_of_rollouts": float((oob > 0).mean()),
-            "time_fraction": _stats(oob),
+            "time_fraction": stats(oob),
         },
         "metrics": metrics,
         "metrics_not_diverged": not_diverged,

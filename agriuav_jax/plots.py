@@ -366,6 +366,28 @@ def dose_figure(dose, centres, polygon, path, target: float, title: str = "") ->
     return fig
 
 
+def spray_campaign_figure(cv, under, wind_speed, target: float) -> Figure:
+    """A spraying Monte-Carlo at a glance: the distributions of the dose CV and of the
+    under-dosed share of the interior (< 80 % of the ``target`` [L/ha]), each (N,) [-],
+    and the CV against the draw's mean ``wind_speed`` (N,) [m/s]."""
+    cv, under, wind = (np.asarray(x, float) for x in (cv, under, wind_speed))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for ax, v, name in ((axes[0], cv, "dose CV [%]"), (axes[1], under, "under-dosed area [%]")):
+        ax.hist(100.0 * v, bins=min(30, max(5, v.size // 2)), color="C0", alpha=0.85)
+        for q, style in ((50, "-"), (95, "--")):
+            ax.axvline(100.0 * np.percentile(v, q), color="C3", ls=style, lw=1.0, label=f"p{q}")
+        ax.set_xlabel(name)
+        ax.set_ylabel("draws")
+        ax.legend(loc="best", fontsize="small")
+    axes[0].axvline(25.0, color="k", ls=":", lw=1.0, label="CV 25 %")
+    axes[2].scatter(wind, 100.0 * cv, s=12, alpha=0.7)
+    axes[2].set_xlabel("mean wind [m/s]")
+    axes[2].set_ylabel("dose CV [%]")
+    fig.suptitle(f"{cv.size} sorties, target {target:g} L/ha")
+    fig.tight_layout()
+    return fig
+
+
 def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figure:
     """Dose maps side by side and the CV against the wind: ``maps`` {label: (dose (ny, nx)
     [L/ha], centres (ny, nx, 2) [m])} three to a row on one colour scale (0 to twice the

@@ -50,6 +50,8 @@ __all__ = [
     "lay",
     "spray_state",
     "fly_field",
+    "outcome",
+    "sortie_metrics",
 ]
 
 #: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
@@ -347,8 +349,8 @@ def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: 
             dt: float, save_every: int) -> dict:  # fmt: skip
     """What a flight of ``mission`` needs before it flies: ``plan`` (:class:`SprayPlan`),
     ``config`` (its :class:`~agriuav_jax.simulate.SimConfig`, 2 s past the sortie's end),
-    ``wind`` (3,) [m/s] the conditions' mean, ``grid`` and the ``field`` and ``interior``
-    masks (ny, nx)."""
+    ``wind`` (3,) [m/s] the conditions' mean, ``grid``, the ``field`` and ``interior``
+    masks (ny, nx) and the ``rows`` samples the tracking metrics are taken over."""
     pattern.check()
     plan = plan_field(vehicle, mission)
     period = save_every * dt
@@ -357,7 +359,10 @@ def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: 
     wind = np.asarray(conditions.wind.mean, float) if conditions.wind.on else np.zeros(3)
     grid = _grid(plan, mission, pattern, wind, cell)
     field, interior = _masks(grid, mission.polygon, mission.headland)
-    return dict(plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior)
+    rows = _rows_flown(plan, config)
+    return dict(
+        plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior, rows=rows
+    )
 
 
 def fly_field(
@@ -388,23 +393,27 @@ def fly_field(
     conditions = IDEAL if conditions is None else conditions
     pattern = pattern_of(vehicle) if pattern is None else pattern
     setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every)
-    plan, grid, field, interior = (setup[k] for k in ("plan", "grid", "field", "interior"))
+    plan = setup["plan"]
     sol = simulate(
         vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup["config"],
         conditions=conditions, key=key,
     )  # fmt: skip
-    dose, beyond, volume = lay(sol, grid, pattern, setup["wind"])
-    cells = dose * grid.cell**2 / 1e4
-    m = {k: float(v) for k, v in dose_metrics(dose, interior, field, mission.rate).items()}
-    released = float(jnp.sum(volume))
-    in_field = float(jnp.sum(jnp.where(jnp.asarray(field), cells, 0.0)))
-    m.update(_tracking(sol, plan))
-    m.update(
-        released_l=released,
-        on_grid_l=float(jnp.sum(cells)),
-        beyond_grid_l=float(beyond),
-        outside_field_l=released - in_field,
-        drift_share=(released - in_field) / released if released > 0 else 0.0,
+    dose, m = outcome(sol, setup, mission.rate, pattern, setup["wind"])
+    m = {k: float(v) for k, v in m.items()}
+    m["diverged"] = bool(m["diverged"])
+    m.update(sortie_metrics(plan, pattern))
+    return dict(
+        plan=plan, solution=sol, grid=setup["grid"], dose=dose, field=setup["field"],
+        interior=setup["interior"], metrics=m,
+    )  # fmt: skip
+
+
+def sortie_metrics(plan: SprayPlan, pattern: Pattern) -> dict:
+    """What the plan alone sets (JSON-ready): the effective swath [m] of ``pattern`` at
+    the plan's height, the sortie's time [s] and liquid [L], the tank at take-off [L],
+    whether it ran dry, the sorties, the area sprayed and left [m²] and the share flown
+    faster than the pump follows."""
+    return dict(
         effective_swath_m=effective_swath(pattern, plan.height),
         time_s=plan.sortie.end,
         liquid_l=plan.sortie.volume,
@@ -414,11 +423,36 @@ def fly_field(
         sprayed_area_m2=plan.sortie.sprayed_area,
         remaining_area_m2=plan.sortie.remaining_area,
         capped_share=plan.sortie.capped,
-        diverged=bool(sol.metrics.diverged),
     )
-    return dict(
-        plan=plan, solution=sol, grid=grid, dose=dose, field=field, interior=interior, metrics=m
+
+
+def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.Array, dict]:
+    """Where a flown sortie's liquid landed and how well it tracked its rows; traceable
+    (under ``vmap`` over rollouts and ``grad``).
+
+    ``sol`` a :class:`~agriuav_jax.simulate.Solution` of ``setup``'s plan (:func:`prepare`:
+    its ``plan``, ``config``, ``grid`` and masks), ``rate`` [L/ha] the target, ``wind`` (3,)
+    [m/s] the mean wind the droplets drift in. **Returns:** ``(dose (ny, nx) [L/ha],
+    metrics)``, the metrics JAX scalars: :func:`~agriuav_jax.mission.dose_metrics`'s,
+    ``released_l``, ``on_grid_l``, ``beyond_grid_l``, ``outside_field_l`` [L] and
+    ``drift_share`` [-], ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples
+    flown with the spray on, and ``diverged``."""
+    grid, field = setup["grid"], jnp.asarray(setup["field"])
+    dose, beyond, volume = lay(sol, grid, pattern, wind)
+    cells = dose * grid.cell**2 / 1e4
+    m = dose_metrics(dose, setup["interior"], setup["field"], rate)
+    released = jnp.sum(volume)
+    outside = released - jnp.sum(jnp.where(field, cells, 0.0))
+    m.update(_tracking(sol.state, setup["rows"]))
+    m.update(
+        released_l=released,
+        on_grid_l=jnp.sum(cells),
+        beyond_grid_l=beyond,
+        outside_field_l=outside,
+        drift_share=jnp.where(released > 0, outside / jnp.maximum(released, 1e-30), 0.0),
+        diverged=sol.metrics.diverged,
     )
+    return dose, m
 
 
 def spray_state(plan: SprayPlan, t) -> np.ndarray:
@@ -428,21 +462,33 @@ def spray_state(plan: SprayPlan, t) -> np.ndarray:
     return plan.on[piece]
 
 
-def _tracking(sol, plan: SprayPlan) -> dict:
-    """The largest height error and the cross-track RMSE [m] over the samples flown with
-    the spray on (the rows)."""
-    t = jnp.asarray(sol.t)
-    p, v, _ = jax.vmap(plan.ref)(t)
-    on = spray_state(plan, t)
-    err = np.asarray(sol.state[:, 0:3] - p)
-    vel = np.asarray(v)
-    speed = np.linalg.norm(vel[:, :2], axis=1)
-    across = np.stack([-vel[:, 1], vel[:, 0]], 1) / np.maximum(speed, 1e-9)[:, None]
-    cross = np.sum(err[:, :2] * across, axis=1)
-    sel = on & (speed > 1e-6)
-    if not sel.any():
-        return {"max_ez_rows_m": 0.0, "cross_track_rmse_m": 0.0}
+def _rows_flown(plan: SprayPlan, config) -> dict:
+    """The samples of a rollout of ``config`` that the plan flies with the spray on and
+    moving (``sel`` (S,) bool), the reference positions there (``p`` (S, 3) [m]) and the
+    horizontal unit vector across the track (``across`` (S, 2)): NumPy, computed once,
+    before any tracing."""
+    t = _saved_times(config)
+    p, v, _ = (np.asarray(x, float) for x in jax.vmap(plan.ref)(jnp.asarray(t)))
+    speed = np.linalg.norm(v[:, :2], axis=1)
+    across = np.stack([-v[:, 1], v[:, 0]], 1) / np.maximum(speed, 1e-9)[:, None]
+    return {"sel": spray_state(plan, t) & (speed > 1e-6), "p": p, "across": across}
+
+
+def _tracking(state, rows: dict) -> dict:
+    """The largest height error and the cross-track RMSE [m] of the flown ``state`` (S, 12)
+    over the ``rows`` samples (:func:`_rows_flown`; 0 where there is none); traceable."""
+    sel = rows["sel"]
+    err = state[:, 0:3] - jnp.asarray(rows["p"], state.dtype)
+    cross = jnp.sum(err[:, :2] * jnp.asarray(rows["across"], state.dtype), axis=1)
+    n = max(int(sel.sum()), 1)
     return {
-        "max_ez_rows_m": float(np.max(np.abs(err[sel, 2]))),
-        "cross_track_rmse_m": float(np.sqrt(np.mean(cross[sel] ** 2))),
+        "max_ez_rows_m": jnp.max(jnp.where(sel, jnp.abs(err[:, 2]), 0.0)),
+        "cross_track_rmse_m": jnp.sqrt(jnp.sum(jnp.where(sel, cross**2, 0.0)) / n),
     }
+
+
+def _saved_times(config) -> np.ndarray:
+    """The sample times (S,) [s] of a rollout of ``config``, as the rollout computes its
+    ``Solution.t`` (in the default float)."""
+    dtype = jnp.result_type(float)
+    return np.asarray(jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * config.dt))

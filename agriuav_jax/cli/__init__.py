@@ -59,11 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _kept(args) -> str:
-    """What a stopped ``montecarlo`` or ``tune`` leaves to resume from ("" for none)."""
+    """What a stopped ``montecarlo``, ``spray --n`` or ``tune`` leaves to resume from ("" for
+    none)."""
     out = getattr(args, "out", None)
     if out is None:
         return ""
-    if args.command == "montecarlo":
+    if args.command == "montecarlo" or (
+        args.command == "spray" and getattr(args, "n", None) and (Path(out) / "chunks").exists()
+    ):
         return f"finished chunks are in {out}/chunks (--resume finishes)"
     if args.command == "tune" and (Path(out) / "checkpoint.npz").exists():
         return f"the last complete checkpoint is {out}/checkpoint.npz (--resume continues)"
@@ -74,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``agriuav`` console script. Returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("montecarlo", "tune"):
+    if (
+        args.command in ("montecarlo", "tune")
+        or getattr(args, "n", None)
+        and args.command == "spray"
+    ):
         from ..montecarlo import use_every_cpu_core
 
         use_every_cpu_core()

@@ -115,6 +115,44 @@ def vehicle_of(args):
     return load_vehicle(getattr(args, "vehicle", "paper"))
 
 
+def add_distributed(q) -> None:
+    """``--distributed`` / ``--coordinator`` / ``--num-processes`` / ``--process-id``: a run
+    on several processes or hosts (JAX's multi-process runtime; docs/monte-carlo.md)."""
+    q.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join JAX's multi-process runtime, with the coordinator, process count and id "
+        "detected from a cluster launcher (SLURM, Open MPI, Kubernetes; docs/monte-carlo.md)",
+    )
+    q.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        default=None,
+        help="several processes: address of process 0's coordinator (with --num-processes "
+        "and --process-id); every process runs the same command, process 0 writes",
+    )
+    q.add_argument(
+        "--num-processes",
+        type=positive_int("--num-processes"),
+        default=None,
+        help="several processes: how many take part, >= 1",
+    )
+    q.add_argument(
+        "--process-id",
+        type=nonneg_int("--process-id"),
+        default=None,
+        help="several processes: this one's id in [0, --num-processes)",
+    )
+
+
+def join_distributed(args) -> None:
+    """Join JAX's multi-process runtime where the command line asks for it."""
+    if args.distributed or args.coordinator is not None:
+        from ..montecarlo import init_distributed
+
+        init_distributed(args.coordinator, args.num_processes, args.process_id)
+
+
 def add_sim_args(q) -> None:
     """The arguments of a rollout: trajectory, horizon, step, samples, gains, controller,
     --force, conditions."""

@@ -6,9 +6,11 @@ import math
 from pathlib import Path
 
 from ._common import (
+    add_distributed,
     add_sim_args,
     conditions_of,
     gains_of,
+    join_distributed,
     nonneg_int,
     positive_int,
     sim_config_of,
@@ -56,31 +58,7 @@ def add_parser(sub) -> None:
         help=f"rollouts vectorised together on a device (default {BLOCK})",
     )
     s.add_argument("--x64", action="store_true", help="float64 (to check float32 results)")
-    s.add_argument(
-        "--distributed",
-        action="store_true",
-        help="join JAX's multi-process runtime, with the coordinator, process count and id "
-        "detected from a cluster launcher (SLURM, Open MPI, Kubernetes; docs/monte-carlo.md)",
-    )
-    s.add_argument(
-        "--coordinator",
-        metavar="HOST:PORT",
-        default=None,
-        help="several processes: address of process 0's coordinator (with --num-processes "
-        "and --process-id); every process runs the same command, process 0 writes",
-    )
-    s.add_argument(
-        "--num-processes",
-        type=positive_int("--num-processes"),
-        default=None,
-        help="several processes: how many take part, >= 1",
-    )
-    s.add_argument(
-        "--process-id",
-        type=nonneg_int("--process-id"),
-        default=None,
-        help="several processes: this one's id in [0, --num-processes)",
-    )
+    add_distributed(s)
     s.add_argument(
         "--out",
         type=Path,
@@ -107,8 +85,7 @@ def run(args) -> int:
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    if args.distributed or args.coordinator is not None:
-        mc.init_distributed(args.coordinator, args.num_processes, args.process_id)
+    join_distributed(args)
     n_steps = round(args.T / args.dt)
     cond = conditions_of(args, sim_config_of(args).dt)
     gains, _ = gains_of(args)

@@ -12,10 +12,14 @@ from ..mission.trajectory import TURNS
 from ._common import (
     add_conditions,
     add_controller,
+    add_distributed,
     conditions_of,
     gains_of,
+    join_distributed,
     nonneg_float,
+    nonneg_int,
     positive_float,
+    positive_int,
     vehicle_of,
 )
 
@@ -36,6 +40,45 @@ def _field_size(text: str) -> tuple[float, float]:
     if not (w > 0 and length > 0 and w < 1e5 and length < 1e5):
         raise argparse.ArgumentTypeError(f"--field sides must be in (0, 1e5) m, got {text!r}")
     return w, length
+
+
+def _add_monte_carlo(s) -> None:
+    """``--n`` and the options of a Monte-Carlo over winds and fills."""
+    mc = s.add_argument_group(
+        "Monte-Carlo (--n)",
+        "N sorties, draw i from (--seed, i): the mean wind's speed uniform in [0, --wind-max] "
+        "and its heading in [0, 360) deg, the turbulence (its intensity set by the speed, "
+        "where --conditions has turbulence) and the fill at take-off in [--fill-min, 1]; "
+        "in chunks that --resume finishes. Writes DIR/summary.json (statistics of every "
+        "metric), DIR/draws.csv (one row per sortie), DIR/mean_dose.npz, DIR/run.json and "
+        "DIR/spray_montecarlo.png (docs/spraying.md). Needs --conditions with a [wind] "
+        "(e.g. field); not with --refill.",
+    )
+    mc.add_argument("--n", type=positive_int("--n"), default=None, help="number of sorties, >= 1")
+    mc.add_argument(
+        "--wind-max",
+        type=nonneg_float("--wind-max"),
+        default=6.0,
+        help="largest mean wind drawn [m/s] (6)",
+    )
+    mc.add_argument(
+        "--fill-min",
+        type=positive_float("--fill-min"),
+        default=0.5,
+        help="emptiest tank at take-off drawn, (0, 1] (0.5)",
+    )
+    mc.add_argument(
+        "--chunk",
+        type=positive_int("--chunk"),
+        default=16,
+        help="sorties per compiled call, >= 1 (memory grows with it; 16)",
+    )
+    mc.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish an interrupted --n run in --out: same arguments required",
+    )
+    add_distributed(mc)
 
 
 def add_parser(sub) -> None:
@@ -133,7 +176,13 @@ def add_parser(sub) -> None:
         help="a vehicle with a [spray] (default heavy-sprayer)",
     )
     s.add_argument("--any-vehicle", action="store_true", help="fly gains made for another vehicle")
-    s.add_argument("--seed", type=int, default=0, help="PRNG seed of the noise and turbulence (0)")
+    s.add_argument(
+        "--seed",
+        type=nonneg_int("--seed"),
+        default=0,
+        help="PRNG seed of the noise and turbulence, and of the draws with --n (0)",
+    )
+    _add_monte_carlo(s)
     s.add_argument("--out", type=Path, default=Path("out/spray"), help="output directory")
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
 
@@ -149,7 +198,11 @@ def run(args) -> int:
     from ..plots import dose_figure, save_figure
     from ..spraying import FieldMission, fly_field, mission_of_plan, spray_state
 
-    check_output_dir(args.out, args.force)
+    if args.n is None and (args.resume or args.distributed or args.coordinator is not None):
+        flag = "--resume" if args.resume else "--distributed/--coordinator"
+        raise ValueError(f"{flag} is for a Monte-Carlo run: give --n")
+    if args.n is None:
+        check_output_dir(args.out, args.force)
     vehicle = vehicle_of(args)
     if vehicle.spray is None:
         raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
@@ -176,6 +229,8 @@ def run(args) -> int:
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it
+    if args.n is not None:
+        return _monte_carlo(args, vehicle, mission, cond, where)
     bar = tqdm(total=3, desc="spray", unit="stage")
     bar.set_postfix_str("gains")
     gains, _ = gains_of(args)
@@ -235,6 +290,68 @@ def run(args) -> int:
         f"{m['effective_swath_m']:.2f} m; {m['time_s']:.0f} s, {m['liquid_l']:.2f} L"
         f"{sorties}"
         f"{' (ran dry)' if m['dry'] else ''}, diverged={m['diverged']} ({wall:.1f} s)"
+    )
+    print(f"wrote {args.out}/")
+    return 0
+
+
+def _advance(bar, k: int) -> None:
+    """``k`` more sorties done: the bar moves, and no chunk is compiling any more."""
+    bar.set_postfix_str("")
+    bar.update(k)
+
+
+def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
+    """``--n``: the sorties of :mod:`agriuav_jax.spray_campaign`, with a progress bar."""
+    import jax
+    from tqdm import tqdm
+
+    from ..campaign import gains_digest
+    from ..field.conditions import conditions_to_dict
+    from ..spray_campaign import SprayCampaign, mission_record, run_spray_campaign
+
+    join_distributed(args)
+    gains, _ = gains_of(args)
+    campaign = SprayCampaign(
+        n=args.n,
+        seed=args.seed,
+        wind_max=args.wind_max,
+        fill_min=args.fill_min,
+        chunk=args.chunk,
+        mission=mission_record(mission),
+        gains=gains_digest(gains),
+        conditions=conditions_to_dict(cond),
+        vehicle=vehicle.record(),
+        cell=args.cell,
+    ).check()
+    bars = []
+
+    def on_start(done: int, total: int) -> None:
+        bars.append(
+            tqdm(total=total, initial=done, unit="sortie", desc="spray --n",
+                 disable=jax.process_index() != 0)
+        )  # fmt: skip
+        if done:
+            bars[0].write(f"resuming: {done} of {total} sorties already done")
+        bars[0].set_postfix_str("the first chunk compiles")
+
+    try:
+        summary, run = run_spray_campaign(
+            args.out, campaign, vehicle, gains, mission, cond, resume=args.resume,
+            force=args.force, progress=lambda k: _advance(bars[0], k), on_start=on_start,
+        )  # fmt: skip
+    finally:
+        for bar in bars:
+            bar.close()
+    if summary is None:  # several processes: the first one writes
+        return 0
+    m = summary["metrics"]
+    print(
+        f"{vehicle.name} on {where}, {args.n} sorties (winds 0-{args.wind_max:g} m/s, fill "
+        f"{args.fill_min:g}-1): CV mean {m['cv']['mean']:.1%}, p95 {m['cv']['p95']:.1%}; "
+        f"under-dosed mean {m['under']['mean']:.1%}, p95 {m['under']['p95']:.1%}; drift mean "
+        f"{m['drift_share']['mean']:.2%}; diverged {summary['diverged']['count']} "
+        f"({run['wall_s']:.1f} s, {run['draws_per_s']:.2f} sorties/s)"
     )
     print(f"wrote {args.out}/")
     return 0
