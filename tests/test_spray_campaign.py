@@ -61,6 +61,7 @@ def test_a_run_stopped_after_a_chunk_resumes_to_the_sorties_flown_one_by_one(tmp
 
     out = tmp_path / "mc"
     args = [*FIELD, "--conditions", "field", "--n", "2", "--chunk", "1", "--seed", "5"]
+    args += ["--fill-min", "0.6"]  # the fill drawn too
     real = sc.run_spray_campaign
 
     def stop_after_first(*a, **kw):

@@ -64,8 +64,10 @@ def _add_monte_carlo(s) -> None:
     mc.add_argument(
         "--fill-min",
         type=positive_float("--fill-min"),
-        default=0.5,
-        help="emptiest tank at take-off drawn, (0, 1] (0.5)",
+        default=1.0,
+        help="emptiest tank at take-off drawn, (0, 1] (default 1: every sortie takes off "
+        "full, so the draws are the weather's; below 1 a tank may run dry before the field "
+        "is done, and the area left counts as under-dosed)",
     )
     mc.add_argument(
         "--chunk",
