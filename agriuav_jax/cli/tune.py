@@ -209,6 +209,16 @@ def _job(args) -> _Job:
     )
 
 
+def _phase1_line(row: dict) -> None:
+    """One line on the error stream per phase-1 iteration (a long climb shows it moves)."""
+    print(
+        f"agriuav tune: phase 1 iteration {row['iter']}: smallest slack {row['min_slack']:.4g}"
+        f" (feasible: {row['feasible']}), step {row['step']:.3g}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def _feasible_start(job: _Job):
     """``(theta0, phase-1 iterations)``: the seed when it meets the constraints, else where
     phase 1 climbed to (``(None, None)`` for the seed itself); ``None`` when the
@@ -229,8 +239,9 @@ def _feasible_start(job: _Job):
             file=sys.stderr,
         )
         theta0, phase1 = restore(
-            job.constraints, job.param, job.seed_gains, target=rc["restore_target"]
-        )
+            job.constraints, job.param, job.seed_gains, target=rc["restore_target"],
+            progress=_phase1_line,
+        )  # fmt: skip
         ok, values = check_constraints(job.constraints, job.param.gains(job.seed_gains, theta0))
     if not ok:
         print(
