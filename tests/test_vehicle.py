@@ -3,6 +3,7 @@ sprayer's numbers and its re-synthesized gains, bad files naming ``section.key``
 for one vehicle refused on another."""
 
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -290,20 +291,36 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
     assert names[0] == "payload[0].xi_x" and names[-1] == "payload[1].xi_dot_y"
 
 
-def test_the_checked_in_sprayer_tuning_is_the_sprayers_and_certified_over_its_range():
-    from pathlib import Path
+_ROOT = Path(__file__).parents[1]
+_SPRAYER_SETS = sorted((_ROOT / "tuning" / "results").glob("*_sprayer"))
 
+
+@pytest.mark.parametrize("res", _SPRAYER_SETS, ids=lambda p: p.name)
+def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(res):
+    """Each ``tuning/results/NAME_sprayer`` (issue 29 §4) was tuned on the sprayer with its
+    bare-walled tank sloshing (tuning/vehicles/heavy-sprayer-slosh.toml), is a valid file of
+    its controller, certified over the vehicle's [50, 90] kg with the slosh modes damped at
+    least half their own, and tracks the held-out field histories no worse than its seed."""
     from agriuav_jax.gains_file import gains_vehicle, load_gains
     from agriuav_jax.recipe import load_recipe
 
-    root = Path(__file__).parents[1]
-    res = root / "tuning" / "results" / "paper-adaptive_sprayer"
-    v = load_vehicle("heavy-sprayer")
+    v = load_vehicle(_ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml")
+    assert v.params.payload is not None  # the tank sloshes
     assert gains_vehicle(res / "gains.json") == v.record()
-    load_gains(res / "gains.json")  # a valid paper-adaptive file
+    load_gains(res / "gains.json")  # a valid file of its controller
     cert = json.loads((res / "gains.json").read_text())["closed_loop_certificate"]
     assert cert["certified"] and cert["masses"][0] == 50.0 and cert["masses"][-1] == 90.0
+    damping = cert["requirements"]["payload_damping"]
+    assert damping["pass"] and damping["stable"] and damping["value"] >= 0.5
     report = json.loads((res / "report.json").read_text())
     held = report["heldout_tuned_gains"]
-    assert held["rmse_z_mean"] < report["heldout_seed_gains"]["rmse_z_mean"]
-    assert load_recipe(root / "tuning" / "sprayer_field.toml")["constraints"]["mass_range"] == []
+    assert held["rmse_z_mean"] <= report["heldout_seed_gains"]["rmse_z_mean"]
+    assert held["diverged_rate"] == 0.0
+    recipe = load_recipe(_ROOT / "tuning" / "sprayer_slosh.toml")
+    assert recipe["constraints"]["mass_range"] == [] and report["recipe"].endswith(
+        "sprayer_slosh.toml"
+    )
+
+
+def test_there_is_a_sloshing_sprayer_tuning_for_the_sprayers_default_controller():
+    assert any(p.name == "paper-adaptive_sprayer" for p in _SPRAYER_SETS)
