@@ -13,10 +13,12 @@ effective swath of the pattern [m] (S386.2), the sortie [s], the largest |e_z| o
 CV against the wind). ``--shape notch`` flies a field that is not a rectangle instead: the
 ``--field`` less a 30 m wide notch cut 140 m in from its east side, so that the rows east
 of it are split in two (block ``spray-field-notch``, ``spray_field_notch.json`` and
-``.png``)::
+``.png``). ``--tuned`` flies the sprayer with its tank sloshing, each controller's seed and
+its ``tuning/results/NAME_sprayer`` set where one exists (block ``spray-field-tuned``)::
 
     python benchmarks/spray_field.py
     python benchmarks/spray_field.py --shape notch --winds 3
+    python benchmarks/spray_field.py --tuned --controllers paper-adaptive
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from _docblock import bench_parser, publish  # noqa: E402
 
 from agriuav_jax.field.conditions import IDEAL, load_conditions, with_mean_wind  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
 from agriuav_jax.mission import rectangle_field  # noqa: E402
 from agriuav_jax.plots import dose_comparison_figure, save_figure  # noqa: E402
@@ -45,6 +48,7 @@ from agriuav_jax.synthesis import synthesize  # noqa: E402
 from agriuav_jax.vehicle import load_vehicle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+SLOSH = ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml"
 CONTROLLERS = ["paper", "paper-adaptive", "se3", "lqr", "px4", "indi"]
 
 
@@ -60,21 +64,34 @@ def main() -> None:
         default="rectangle",
         help="the --field rectangle, or it less a notch from its east side (module doc)",
     )
+    ap.add_argument(
+        "--tuned",
+        action="store_true",
+        help="fly the sprayer with its tank sloshing (tuning/vehicles/heavy-sprayer-slosh.toml), "
+        "each controller's seed and its tuning/results/NAME_sprayer set where one exists",
+    )
     args = ap.parse_args()
     w, length = (float(x) for x in args.field.lower().split("x"))
-    vehicle = load_vehicle("heavy-sprayer")
+    vehicle = load_vehicle(SLOSH if args.tuned else "heavy-sprayer")
     lmi, _ = synthesize(vehicle.params)
     polygon = rectangle_field(w, length) if args.shape == "rectangle" else notched(w, length)
     mission = FieldMission(polygon=polygon, turn=args.turn).check()
-    suffix = "" if args.shape == "rectangle" else f"_{args.shape}"
+    suffix = ("" if args.shape == "rectangle" else f"_{args.shape}") + (
+        "_tuned" if args.tuned else ""
+    )
     field = load_conditions("field")
     cases = [("ideal", 0.0, IDEAL)] + [
         ("field", v, with_mean_wind(field, v, math.pi / 2)) for v in args.winds
     ]
     rows, results, maps = [], [], {}
     mid = args.winds[len(args.winds) // 2]
+    sets = []
     for name in args.controllers:
-        gains = get_controller(name).seed(lmi, vehicle.params)
+        sets.append((name, get_controller(name).seed(lmi, vehicle.params)))
+        tuned = ROOT / "tuning" / "results" / f"{name}_sprayer" / "gains.json"
+        if args.tuned and tuned.exists():
+            sets.append((f"{name} (tuned)", load_gains(tuned)))
+    for name, gains in sets:
         for label, wind, cond in cases:
             t0 = time.perf_counter()
             r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(0))
@@ -94,15 +111,16 @@ def main() -> None:
                     np.asarray(r["grid"].centres()),
                 )
     cv = {}
-    for name in args.controllers:
+    for name, _ in sets:
         mine = [x for x in results if x["controller"] == name and x["conditions"] == "field"]
         cv[name] = ([x["wind_m_s"] for x in mine], [x["cv"] for x in mine])
     lines = [
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({jax.devices()[0].platform}), `python benchmarks/spray_field.py` "
         f"(--field {args.field}, --shape {args.shape}, --turn {args.turn}): the heavy "
-        "sprayer, each controller's "
-        "seed, the tank full, 20 L/ha over 9 m; `field` with the wind across the rows.",
+        f"sprayer{' with its tank sloshing (bare walls), --tuned' if args.tuned else ''}, each "
+        f"controller's seed{' and its tuned sprayer set' if args.tuned else ''}, the tank full, "
+        "20 L/ha over 9 m; `field` with the wind across the rows.",
         "",
         "| controller | conditions | wind [m/s] | CV | under | over | drift | eff. swath [m] "
         "| sortie [s] | max \\|e_z\\| rows [m] | cross-track RMSE [m] | diverged |",
@@ -117,6 +135,8 @@ def main() -> None:
     title = "## Every controller on the field (`benchmarks/spray_field.py`)"
     if args.shape != "rectangle":
         title = f"## Every controller on a field with a {args.shape}"
+    if args.tuned:
+        title = "## The tuned sprayer sets on the field, the tank sloshing"
     publish(args, lines, ROOT / "docs" / "spraying.md", "spray-field" + suffix.replace("_", "-"),
             title)  # fmt: skip
 

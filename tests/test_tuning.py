@@ -370,3 +370,26 @@ def test_lyapunov_requirement_in_the_constraints(lmi_gains):
     flipped = ag.Gains(jnp.asarray(gains.K_pid).at[2, 4].multiply(-1.0), gains.K_ts)
     ok, values = check(c, flipped)
     assert not ok and values["lyapunov"] is False
+
+
+def test_phase1_takes_a_step_that_damps_a_mode_while_the_margins_sit_on_their_plateau():
+    """An unstable loop's disk margins sit at −1 whatever the step (issue 29 §4: lqr on the
+    sloshing sprayer): a step that raises the payload mode's slack and leaves them there is
+    taken; one that lowers the smallest slack, or changes nothing, is not; where the
+    smallest grows the step is taken whatever the others do."""
+    from agriuav_jax.tuning.constraints import PAYLOAD, Slack, improves
+
+    def slacks(payload, margin=-1.0, decay=0.4):
+        return [
+            Slack(90.0, None, decay),
+            Slack(90.0, 1, margin),
+            Slack(90.0, 2, margin),
+            Slack(90.0, PAYLOAD, payload, own=0.016),
+        ]
+
+    old = slacks(-0.875)
+    assert improves(slacks(-0.80), old)  # the plateau stays, the mode is damped more
+    assert not improves(slacks(-0.90), old)
+    assert not improves(slacks(-0.875), old)  # no change: no step
+    assert not improves(slacks(-0.5, margin=-1.01), old)  # the smallest fell
+    assert improves(slacks(-0.95, margin=-0.9), old)  # the smallest grew

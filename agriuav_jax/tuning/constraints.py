@@ -41,6 +41,7 @@ __all__ = [
     "slack_value_and_grad",
     "feasible_step",
     "restore",
+    "improves",
 ]
 
 
@@ -218,6 +219,24 @@ def _payload_value(c: Constraints, decay, own: float):
     return decay / own - c.min_payload_damping if own > 0.0 else decay
 
 
+#: Slack values closer than this are a tie in :func:`improves` (a plateau).
+_TIE = 1e-12
+
+
+def improves(new: list[Slack], old: list[Slack]) -> bool:
+    """Whether phase 1 should take a step from slacks ``old`` to ``new``: their values sorted
+    ascending compare lexicographically, ties within :data:`_TIE`. So the step is taken when
+    the smallest slack grows, and also when it stays on a plateau while the next ones grow.
+    Such a plateau is the disk margins of a loop a payload mode makes unstable: each sits at
+    −1 whatever the step, until the mode is stable again. On it, comparing the smallest alone
+    rejected every step that damped the mode (lqr on the sloshing sprayer, issue 29 §4)."""
+    a, b = sorted(x.value for x in new), sorted(x.value for x in old)
+    for x, y in zip(a, b, strict=False):  # a payload mode may join or leave the split
+        if abs(x - y) > _TIE:
+            return x > y
+    return False
+
+
 def _feasible(s: list[Slack]) -> bool:
     return all(x.value >= 0.0 for x in s)
 
@@ -318,8 +337,9 @@ def restore(
     Maximises the smallest slack (:func:`slacks`) by projected gradient ascent within the
     parametrisation's bounds: each iteration differentiates the ``active`` smallest slacks
     (:func:`slack_value_and_grad`), steps by ``step`` (in θ, the log of the gains) along the
-    normalised gradient of their soft minimum, and keeps the step only if the smallest slack
-    grows (else the step halves). Ends when every slack is at least ``target`` (1/s for the
+    normalised gradient of their soft minimum, and keeps the step only if the slacks improve
+    (:func:`improves`: the smallest grows, or stays on a plateau while the next grow; else
+    the step halves). Ends when every slack is at least ``target`` (1/s for the
     decay, relative for the disk margins: a
     buffer, so the guarded tuning that follows does not start on the boundary).
 
@@ -345,7 +365,7 @@ def restore(
         while step > 1e-4:
             cand = np.asarray(param.clip(jnp.asarray(theta + step * d / norm)))
             s_new = slacks(c, param.gains(seed_gains, jnp.asarray(cand)))
-            if min(x.value for x in s_new) > low:
+            if improves(s_new, s):
                 theta, s, low = cand, s_new, min(x.value for x in s_new)
                 step = min(0.3, 1.5 * step)
                 break
