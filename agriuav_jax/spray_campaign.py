@@ -45,7 +45,7 @@ from .field.noise import rollout_keys
 from .io import write_csv, write_json, write_npz
 from .mass import MassProfile, stack_profiles
 from .simulate import batch_rollout, initial_state
-from .spraying import FieldMission, outcome, pattern_of, plan_field, prepare, sortie_metrics
+from .spraying import FieldMission, outcome, pattern_of, prepare, sortie_metrics, sortie_with_fill
 
 __all__ = ["SprayCampaign", "draws", "mission_record", "run_spray_campaign", "METRICS"]
 
@@ -210,6 +210,7 @@ def run_spray_campaign(
         vehicle, dataclasses.replace(mission, fill=1.0), worst, pattern, campaign.cell,
         campaign.dt, campaign.save_every,
     )  # fmt: skip
+    plan = setup["plan"]  # the route every draw flies; each fill its own mass history
     n, devices = campaign.n, int(mesh.devices.size)
     chunk = -(-min(campaign.chunk, n) // devices) * devices
     n_chunks = -(-n // chunk)
@@ -233,10 +234,7 @@ def run_spray_campaign(
             continue
         lo, hi = k * chunk, min((k + 1) * chunk, n)
         d = draws(campaign, lo, hi)
-        sorties = [
-            plan_field(vehicle, dataclasses.replace(mission, fill=float(f))).sortie
-            for f in d["fill"]
-        ]
+        sorties = [sortie_with_fill(vehicle, mission, plan, float(f)) for f in d["fill"]]
         profiles = [x.profile for x in sorties]
         for name, attr in (("time_s", "end"), ("liquid_l", "volume"),
                            ("remaining_area_m2", "remaining_area")):  # fmt: skip
@@ -280,8 +278,7 @@ def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, devices)
             dose = f["dose_sum"] if dose is None else dose + f["dose_sum"]
     cols = {k: np.concatenate(v) for k, v in cols.items()}
     n = campaign.n
-    plan = setup["plan"]
-    fixed = sortie_metrics(plan, pattern)
+    fixed = sortie_metrics(setup["plan"], pattern)
     summary = {
         **campaign.to_dict(),
         "effective_swath_m": fixed["effective_swath_m"],

@@ -52,6 +52,7 @@ __all__ = [
     "fly_field",
     "outcome",
     "sortie_metrics",
+    "sortie_with_fill",
 ]
 
 #: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
@@ -141,8 +142,6 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     """The sortie of ``mission`` for ``vehicle`` (a :class:`~agriuav_jax.vehicle.Vehicle`
     with a ``[spray]``): its dry mass is the low end of its mass range, a full tank the
     rest (``LIQUID_DENSITY``). **Raises:** ``ValueError`` naming the field."""
-    from .vehicle import LIQUID_DENSITY
-
     if vehicle.spray is None:
         raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
     mission.check()
@@ -162,15 +161,8 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         legs = np.asarray(mission.speeds, float)
         speeds = np.where(np.isnan(legs), speed, legs)
     limits = dict(accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
-    dry, full = vehicle.mass_range
-    liquid = mission.fill * (full - dry) / LIQUID_DENSITY
-    app = Application(
-        rate=mission.rate,
-        swath=mission.spacing,
-        max_flow=vehicle.spray.flow_rate,
-        density=LIQUID_DENSITY,
-    )
-    tank = dict(app=app, dry_mass=dry, refill_liquid=(full - dry) / LIQUID_DENSITY)
+    tank = _tank(vehicle, mission)
+    liquid = _liquid(vehicle, mission.fill)
     dwell, refills = None, ()
     if mission.refill is not None:
         waypoints, spray, speeds, dwell = _with_refills(
@@ -182,6 +174,42 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         refills = _refill_times(ref, waypoints, dwell)
     sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
     return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds)
+
+
+def _tank(vehicle, mission: FieldMission) -> dict:
+    """The metering and the tank of ``mission`` on ``vehicle``: ``app``
+    (:class:`~agriuav_jax.mission.Application`), ``dry_mass`` [kg] (the low end of its mass
+    range) and ``refill_liquid`` [L] (a full tank: the rest of its range)."""
+    from .vehicle import LIQUID_DENSITY
+
+    dry, full = vehicle.mass_range
+    app = Application(
+        rate=mission.rate,
+        swath=mission.spacing,
+        max_flow=vehicle.spray.flow_rate,
+        density=LIQUID_DENSITY,
+    )
+    return dict(app=app, dry_mass=dry, refill_liquid=(full - dry) / LIQUID_DENSITY)
+
+
+def _liquid(vehicle, fill: float) -> float:
+    """The liquid [L] in ``vehicle``'s tank at ``fill`` of its capacity."""
+    from .vehicle import LIQUID_DENSITY
+
+    dry, full = vehicle.mass_range
+    return fill * (full - dry) / LIQUID_DENSITY
+
+
+def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: float) -> Sortie:
+    """The sortie of ``plan`` (planned for ``mission`` on ``vehicle``, without refills) with
+    the tank at ``fill`` (0, 1] of its capacity at take-off: the same route and flow, its
+    own mass history and end (:func:`~agriuav_jax.mission.drain`); what :func:`plan_field`
+    would give with ``mission.fill = fill``, without planning the route again."""
+    tank = _tank(vehicle, mission)
+    return drain(
+        plan.ref, plan.on, tank["app"], liquid=_liquid(vehicle, fill),
+        dry_mass=tank["dry_mass"],
+    )  # fmt: skip
 
 
 #: The most tank fills one mission may need with ``refill``.

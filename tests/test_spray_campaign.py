@@ -140,3 +140,22 @@ def test_a_resume_with_other_draws_is_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"wind_max=6.0, not 3.0 \(--wind-max\)"):
         store.prepare(tmp_path / "run", other, 1, resume=True, force=False)
     assert jax.process_count() == 1
+
+
+def test_a_fill_on_the_planned_route_is_the_sortie_planned_with_that_fill():
+    """``sortie_with_fill`` (what each draw uses: the route planned once) equals
+    ``plan_field`` with that fill, dry or not."""
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.spraying import FieldMission, plan_field, sortie_with_fill
+    from agriuav_jax.vehicle import load_vehicle
+
+    vehicle = load_vehicle("heavy-sprayer")
+    mission = FieldMission(polygon=rectangle_field(200.0, 100.0))
+    plan = plan_field(vehicle, mission)
+    for fill in (1.0, 0.6):  # 0.6 runs dry: the field needs 86 % of the tank
+        want = plan_field(vehicle, dataclasses.replace(mission, fill=fill)).sortie
+        got = sortie_with_fill(vehicle, mission, plan, fill)
+        np.testing.assert_array_equal(got.profile.times, want.profile.times)
+        np.testing.assert_array_equal(got.profile.masses, want.profile.masses)
+        assert (got.end, got.dry, got.volume) == (want.end, want.dry, want.volume)
+    assert got.dry and not plan.sortie.dry
