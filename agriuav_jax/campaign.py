@@ -58,6 +58,7 @@ __all__ = [
     "Campaign",
     "gains_digest",
     "prepare",
+    "open_store",
     "run_campaign",
     "PERCENTILES",
     "chunk_path",
@@ -325,13 +326,7 @@ def run_campaign(
     n_chunks = -(-n // chunk)
     config = SimConfig(T=campaign.T, dt=campaign.dt, save_every=campaign.save_every)
     writer = jax.process_index() == 0
-    error, done = "", []
-    if writer:
-        try:
-            done = prepare(out, campaign, chunk, resume=resume, force=force)
-        except ValueError as exc:
-            error = str(exc)
-    done = share_verdict(done, error, n_chunks)
+    done = open_store(out, campaign, chunk, n_chunks, resume=resume, force=force)
     if on_start is not None:
         on_start(rollouts_in(done, chunk, n), n)
     start = time.perf_counter()
@@ -489,6 +484,20 @@ def drop_chunk_store(out: Path, n_chunks: int) -> None:
             (store / name).unlink(missing_ok=True)
     (store / _MANIFEST).unlink(missing_ok=True)
     shutil.rmtree(store, ignore_errors=True)  # and what a killed write left behind
+
+
+def open_store(out: Path, campaign, chunk: int, n_chunks: int, *, resume: bool,
+               force: bool) -> list[int]:  # fmt: skip
+    """:func:`prepare` on process 0, and its verdict on every process: the chunks already
+    done, or the ``ValueError`` it raised (raised on every process, so none is left
+    waiting)."""
+    error, done = "", []
+    if jax.process_index() == 0:
+        try:
+            done = prepare(out, campaign, chunk, resume=resume, force=force)
+        except ValueError as exc:
+            error = str(exc)
+    return share_verdict(done, error, n_chunks)
 
 
 def share_verdict(done: list[int], error: str, n_chunks: int) -> list[int]:

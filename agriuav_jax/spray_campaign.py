@@ -40,7 +40,7 @@ from jax.sharding import PartitionSpec as P
 
 from . import campaign as store
 from . import montecarlo as mc
-from .field.conditions import Conditions
+from .field.conditions import Conditions, with_mean_wind
 from .field.noise import rollout_keys
 from .io import write_csv, write_json, write_npz
 from .mass import MassProfile, stack_profiles
@@ -143,19 +143,15 @@ def _runner(setup, params, gains, conditions, pattern, rate, mesh):
     w20 = conditions.wind.turbulence != "none"
 
     def one(times, masses, speed, towards, key_data):
-        h = _heading(towards)
-        w = conditions.wind
-        wind = dataclasses.replace(
-            w,
-            mean=(speed * jnp.cos(h), speed * jnp.sin(h), jnp.asarray(w.mean[2]) * 1.0),
-            w20=speed if w20 else w.w20,
-        )
-        cond = dataclasses.replace(conditions, wind=wind)
+        cond = with_mean_wind(conditions, speed, _heading(towards))
+        if w20:  # the turbulence's intensity follows the drawn wind
+            cond = dataclasses.replace(cond, wind=dataclasses.replace(cond.wind, w20=speed))
         key = jax.random.wrap_key_data(key_data)
         prof = MassProfile(times[None], masses[None])
         sol = batch_rollout(params, gains, prof, reference, x0, config, cond, key[None])
         sol = jax.tree.map(lambda x: x[0], sol)
-        drift = jnp.stack([speed * jnp.cos(h), speed * jnp.sin(h), jnp.zeros_like(speed)])
+        mean = cond.wind.mean
+        drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift
         return outcome(sol, setup, rate, pattern, drift)
 
     def chunk(times, masses, speed, towards, key_data, keep):
@@ -217,16 +213,11 @@ def run_spray_campaign(
     gains = jax.tree.map(lambda x: jnp.asarray(x, jnp.result_type(float)), gains)
     runner = _runner(setup, vehicle.params, gains, conditions, pattern, mission.rate, mesh)
     writer = jax.process_index() == 0
-    error, done = "", []
-    if writer:
-        try:
-            done = store.prepare(out, campaign, chunk, resume=resume, force=force)
-        except ValueError as exc:
-            error = str(exc)
-    done = store.share_verdict(done, error, n_chunks)
+    done = store.open_store(out, campaign, chunk, n_chunks, resume=resume, force=force)
     if on_start is not None:
         on_start(store.rollouts_in(done, chunk, n), n)
     sharding = NamedSharding(mesh, P("batch"))
+    dtype = np.dtype(jnp.result_type(float))
     knots = None
     start = time.perf_counter()
     for k in range(n_chunks):
@@ -242,7 +233,6 @@ def run_spray_campaign(
         knots = max([knots or 0] + [p.num_breakpoints for p in profiles])
         prof = stack_profiles([p.padded(knots) for p in profiles])
         pad = np.minimum(np.arange(chunk), hi - lo - 1)  # the same shape every chunk
-        dtype = np.dtype(jnp.result_type(float))
         host = [
             np.asarray(prof.times)[pad].astype(dtype),
             np.asarray(prof.masses)[pad].astype(dtype),
