@@ -75,6 +75,25 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         # of the part's own on a held vehicle; min_decay_rate then binds the other modes
         "min_payload_damping": (float, 0.5),
     },
+    # tuning for the deposit of a field's sorties (agriuav_jax.tuning.deposit): width and
+    # length 0 = off; the loss cv_weight · CV + under_weight · (smoothed under-dosed share)
+    "deposit": {
+        "width": (float, 0.0),  # [m]
+        "length": (float, 0.0),  # [m]
+        "angle": (float, 0.0),  # [deg], compass
+        "spacing": (float, 9.0),  # [m]
+        "headland": (float, 4.5),  # [m]
+        "rate": (float, 20.0),  # [L/ha]
+        "turn": (str, "radius"),
+        "wind_max": (float, 6.0),  # [m/s]
+        "fill_min": (float, 1.0),  # (0, 1]
+        "cv_weight": (float, 1.0),
+        "under_weight": (float, 1.0),
+        "under_softness": (float, 0.05),  # of the target rate
+        "cell": (float, 1.0),  # [m]
+        "save_every": (int, 100),  # [steps] between releases
+        "evaluate_n": (int, 32),  # sorties of the report's evaluation
+    },
 }
 
 _CHOICES = {
@@ -84,6 +103,7 @@ _CHOICES = {
     ("params", "mode"): ("pid9", "full", "log"),
     ("run", "grad_mode"): ("auto", "reverse", "forward"),
     ("adversary", "family"): ("step", "ramp", "spray", "drop"),
+    ("deposit", "turn"): ("stop", "radius"),
 }
 _POSITIVE = {
     ("sim", "T"),
@@ -101,6 +121,12 @@ _POSITIVE = {
     ("baseline", "popsize"),
     ("baseline", "sigma"),
     ("baseline", "budget_multiple"),
+    ("deposit", "spacing"),
+    ("deposit", "rate"),
+    ("deposit", "under_softness"),
+    ("deposit", "cell"),
+    ("deposit", "save_every"),
+    ("deposit", "evaluate_n"),
 }
 _NONNEG = {
     ("train", "seed"),
@@ -116,6 +142,12 @@ _NONNEG = {
     ("constraints", "min_payload_damping"),
     ("adversary", "starts"),
     ("adversary", "seed"),
+    ("deposit", "width"),
+    ("deposit", "length"),
+    ("deposit", "headland"),
+    ("deposit", "wind_max"),
+    ("deposit", "cv_weight"),
+    ("deposit", "under_weight"),
 }
 
 
@@ -204,8 +236,24 @@ def validate_recipe(raw: dict, m_hat: float | None = None) -> dict:
         out["constraints"]["mass_range"] = [float(x) for x in mr]
     if out["constraints"]["n_masses"] < 2:
         raise ValueError("recipe: constraints.n_masses must be >= 2")
+    _check_deposit(out["deposit"])
     out["conditions"] = _conditions(conditions)
     return out
+
+
+def _check_deposit(d: dict) -> None:
+    """The ``[deposit]`` ranges the schema's signs do not say. **Raises:** ``ValueError``."""
+    if (d["width"] > 0.0) != (d["length"] > 0.0):
+        raise ValueError(
+            "recipe: deposit.width and deposit.length must both be > 0 (a field) or both 0 "
+            f"(off), got {d['width']} and {d['length']}"
+        )
+    if not d["wind_max"] <= 30.0:
+        raise ValueError(f"recipe: deposit.wind_max must be in [0, 30] m/s, got {d['wind_max']}")
+    if not 0.0 < d["fill_min"] <= 1.0:
+        raise ValueError(f"recipe: deposit.fill_min must be in (0, 1], got {d['fill_min']}")
+    if d["width"] > 0.0 and not d["cv_weight"] + d["under_weight"] > 0.0:
+        raise ValueError("recipe: deposit.cv_weight or deposit.under_weight must be > 0")
 
 
 def _conditions(value) -> dict:

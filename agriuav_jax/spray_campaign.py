@@ -40,12 +40,19 @@ from jax.sharding import PartitionSpec as P
 
 from . import campaign as store
 from . import montecarlo as mc
-from .field.conditions import Conditions, with_mean_wind
+from .field.conditions import Conditions
 from .field.noise import rollout_keys
 from .io import write_csv, write_json, write_npz
-from .mass import MassProfile, stack_profiles
-from .simulate import batch_rollout, initial_state
-from .spraying import FieldMission, outcome, pattern_of, prepare, sortie_metrics, sortie_with_fill
+from .mass import stack_profiles
+from .spraying import (
+    FieldMission,
+    fly_draw,
+    pattern_of,
+    prepare,
+    sortie_metrics,
+    sortie_with_fill,
+    weather_draws,
+)
 
 __all__ = ["SprayCampaign", "draws", "mission_record", "run_spray_campaign", "METRICS"]
 
@@ -116,43 +123,21 @@ def mission_record(mission: FieldMission) -> dict:
 
 
 def draws(campaign: SprayCampaign, lo: int, hi: int) -> dict[str, np.ndarray]:
-    """Draws ``[lo, hi)``: ``wind_speed`` [m/s], ``wind_towards_deg`` (compass: 0 north,
-    90 east) and ``fill`` [-], each (hi − lo,); draw i from ``(seed, i)`` alone."""
-    out = {"wind_speed": [], "wind_towards_deg": [], "fill": []}
-    for i in range(lo, hi):
-        u = np.random.default_rng([campaign.seed, i]).random(3)
-        out["wind_speed"].append(campaign.wind_max * u[0])
-        out["wind_towards_deg"].append(360.0 * u[1])
-        out["fill"].append(campaign.fill_min + (1.0 - campaign.fill_min) * u[2])
-    return {k: np.asarray(v, float) for k, v in out.items()}
-
-
-def _heading(towards_deg):
-    """Compass degrees (towards east from north) as the local frame's heading [rad] (from
-    +x, north, counterclockwise towards +y, west)."""
-    return -jnp.deg2rad(towards_deg)
+    """Draws ``[lo, hi)`` of ``campaign`` (:func:`~agriuav_jax.spraying.weather_draws`):
+    ``wind_speed`` [m/s], ``wind_towards_deg`` (compass) and ``fill`` [-], each (hi − lo,)."""
+    return weather_draws(campaign.seed, lo, hi, campaign.wind_max, campaign.fill_min)
 
 
 def _runner(setup, params, gains, conditions, pattern, rate, mesh):
     """The jitted chunk: per draw (its profile (K,) times and masses, wind speed, compass
-    heading, noise key data) a rollout and its :func:`~agriuav_jax.spraying.outcome`;
+    heading, noise key data) a sortie and its outcome (:func:`~agriuav_jax.spraying.fly_draw`);
     returns the (C,) metrics and the chunk's dose summed over its first ``keep`` draws."""
-    plan, config = setup["plan"], setup["config"]
-    reference = plan.ref
-    x0 = initial_state(reference, jnp.result_type(float))
-    w20 = conditions.wind.turbulence != "none"
 
     def one(times, masses, speed, towards, key_data):
-        cond = with_mean_wind(conditions, speed, _heading(towards))
-        if w20:  # the turbulence's intensity follows the drawn wind
-            cond = dataclasses.replace(cond, wind=dataclasses.replace(cond.wind, w20=speed))
-        key = jax.random.wrap_key_data(key_data)
-        prof = MassProfile(times[None], masses[None])
-        sol = batch_rollout(params, gains, prof, reference, x0, config, cond, key[None])
-        sol = jax.tree.map(lambda x: x[0], sol)
-        mean = cond.wind.mean
-        drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift
-        return outcome(sol, setup, rate, pattern, drift)
+        return fly_draw(
+            setup, params, gains, conditions, pattern, rate, times, masses, speed, towards,
+            key_data,
+        )  # fmt: skip
 
     def chunk(times, masses, speed, towards, key_data, keep):
         dose, m = jax.vmap(one)(times, masses, speed, towards, key_data)

@@ -21,7 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .field.conditions import with_mean_wind
 from .io import as_number
+from .mass import MassProfile
 from .mission import (
     TURNS,
     Application,
@@ -36,7 +38,7 @@ from .mission import (
     fly,
     spray_pieces,
 )
-from .simulate import SimConfig, simulate
+from .simulate import SimConfig, batch_rollout, initial_state, simulate
 
 __all__ = [
     "FieldMission",
@@ -53,6 +55,8 @@ __all__ = [
     "outcome",
     "sortie_metrics",
     "sortie_with_fill",
+    "weather_draws",
+    "fly_draw",
 ]
 
 #: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
@@ -464,7 +468,8 @@ def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.
     metrics)``, the metrics JAX scalars: :func:`~agriuav_jax.mission.dose_metrics`'s,
     ``released_l``, ``on_grid_l``, ``beyond_grid_l``, ``outside_field_l`` [L] and
     ``drift_share`` [-], ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples
-    flown with the spray on, and ``diverged``."""
+    flown with the spray on, the whole sortie's height RMSE ``rmse_z_m`` [m], and
+    ``diverged``."""
     grid, field = setup["grid"], jnp.asarray(setup["field"])
     dose, beyond, volume = lay(sol, grid, pattern, wind)
     cells = dose * grid.cell**2 / 1e4
@@ -478,6 +483,7 @@ def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.
         beyond_grid_l=beyond,
         outside_field_l=outside,
         drift_share=jnp.where(released > 0, outside / jnp.maximum(released, 1e-30), 0.0),
+        rmse_z_m=sol.metrics.rmse[2],
         diverged=sol.metrics.diverged,
     )
     return dose, m
@@ -520,3 +526,47 @@ def _saved_times(config) -> np.ndarray:
     ``Solution.t`` (in the default float)."""
     dtype = jnp.result_type(float)
     return np.asarray(jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * config.dt))
+
+
+def weather_draws(seed: int, lo: int, hi: int, wind_max: float, fill_min: float) -> dict:
+    """Draws ``[lo, hi)`` of a sortie's weather and tank: ``wind_speed`` uniform in
+    [0, ``wind_max``] [m/s], ``wind_towards_deg`` uniform in [0, 360) (compass: 0 north, 90
+    east) and ``fill`` uniform in [``fill_min``, 1] [-], each (hi − lo,); draw i from
+    ``(seed, i)`` alone (so a draw does not depend on how the draws are chunked)."""
+    out = {"wind_speed": [], "wind_towards_deg": [], "fill": []}
+    for i in range(lo, hi):
+        u = np.random.default_rng([seed, i]).random(3)
+        out["wind_speed"].append(wind_max * u[0])
+        out["wind_towards_deg"].append(360.0 * u[1])
+        out["fill"].append(fill_min + (1.0 - fill_min) * u[2])
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
+def _heading(towards_deg):
+    """Compass degrees (towards east from north) as the local frame's heading [rad] (from
+    +x, north, counterclockwise towards +y, west)."""
+    return -jnp.deg2rad(towards_deg)
+
+
+def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
+             times, masses, speed, towards, key_data) -> tuple[jax.Array, dict]:  # fmt: skip
+    """One sortie of ``setup``'s plan (:func:`prepare`) in one draw's weather, and where its
+    liquid landed (:func:`outcome`); traceable, and ``vmap``-able over the draws.
+
+    The draw: its mass history ``times``, ``masses`` (K,) [s, kg] (the plan's route with its
+    fill, :func:`sortie_with_fill`), the mean wind's ``speed`` [m/s] and compass heading
+    ``towards`` [deg] (``conditions``' mean wind replaced; where they have turbulence, its
+    ``w20`` is the drawn speed: light air, light turbulence), and the noise key's data
+    ``key_data``. **Returns:** ``(dose (ny, nx) [L/ha], metrics)`` as :func:`outcome`."""
+    reference = setup["plan"].ref
+    x0 = initial_state(reference, jnp.result_type(float))
+    cond = with_mean_wind(conditions, speed, _heading(towards))
+    if conditions.wind.turbulence != "none":
+        cond = dataclasses.replace(cond, wind=dataclasses.replace(cond.wind, w20=speed))
+    key = jax.random.wrap_key_data(key_data)
+    prof = MassProfile(times[None], masses[None])
+    sol = batch_rollout(params, gains, prof, reference, x0, setup["config"], cond, key[None])
+    sol = jax.tree.map(lambda x: x[0], sol)
+    mean = cond.wind.mean
+    drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift
+    return outcome(sol, setup, rate, pattern, drift)

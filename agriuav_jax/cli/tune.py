@@ -116,6 +116,12 @@ def run(args) -> int:
         f"{ev_seed['diverged_rate']:.2%} -> {ev_tuned['diverged_rate']:.2%}; "
         f"{report['rollouts_used']:.0f} rollouts, {wall:.0f} s"
     )
+    if job.task is not None:
+        d0, d1 = report["deposit_seed_gains"], report["deposit_tuned_gains"]
+        print(
+            f"deposit on {d0['n']} sorties: CV {d0['cv_mean']:.2%} -> {d1['cv_mean']:.2%}, "
+            f"under-dosed {d0['under_mean']:.2%} -> {d1['under_mean']:.2%}"
+        )
     print(f"wrote {job.out}/")
     return 0
 
@@ -138,6 +144,7 @@ class _Job:
     adv_cfg: object
     adversary: object  # Adversary or None
     constraints: object  # Constraints
+    task: object = None  # tuning.deposit.DepositTask for a [deposit] recipe, else None
 
     @property
     def on_vehicle(self) -> dict:
@@ -191,6 +198,7 @@ def _job(args) -> _Job:
         f"recipe: constraints.mass_range {list(constraints.mass_range)}",
         "an empty range takes",
     )
+    task = _deposit_task(args, recipe, vehicle, seed_gains, param, cond, tc, adversary)
     return _Job(
         vehicle=vehicle,
         recipe=recipe,
@@ -206,7 +214,30 @@ def _job(args) -> _Job:
         adv_cfg=adv_cfg,
         adversary=adversary,
         constraints=constraints,
+        task=task,
     )
+
+
+def _deposit_task(args, recipe, vehicle, seed_gains, param, cond, tc, adversary):
+    """The deposit objective of a ``[deposit]`` recipe (:mod:`agriuav_jax.tuning.deposit`),
+    else ``None``. **Raises:** ``ValueError`` naming what a deposit tuning cannot take."""
+    from ..tuning.deposit import DepositConfig, DepositTask
+
+    cfg = DepositConfig.from_recipe(recipe)
+    if not cfg.active:
+        return None
+    if args.method != "adam":
+        raise ValueError("recipe: [deposit] tunes with --method adam (the gradient of the dose)")
+    if adversary is not None:
+        raise ValueError("recipe: [deposit] tuning takes no [adversary] (adversary.starts = 0)")
+    if vehicle.spray is None:
+        raise ValueError(
+            f"recipe: [deposit] needs a vehicle that sprays; {vehicle.name} has no [spray]"
+        )
+    return DepositTask(
+        cfg, vehicle, seed_gains, param, cond, batch=tc.batch, seed=tc.seed,
+        heldout_n=tc.heldout_n, heldout_seed=tc.heldout_seed, dt=recipe["sim"]["dt"],
+    )  # fmt: skip
 
 
 def _phase1_line(row: dict) -> None:
@@ -259,7 +290,11 @@ def _recipe_id(args, job: _Job) -> str:
     vehicle (not for the paper's: its digests unchanged), method, steps and batch."""
     from .. import tuning
 
-    digest_of = {k: v for k, v in job.recipe.items() if k != "adversary" or job.adv_cfg.active}
+    digest_of = {
+        k: v
+        for k, v in job.recipe.items()
+        if (k != "adversary" or job.adv_cfg.active) and (k != "deposit" or job.task is not None)
+    }
     if not job.vehicle.is_paper:
         digest_of["vehicle"] = job.vehicle.digest()
     return tuning.recipe_digest(
@@ -310,6 +345,7 @@ def _optimise(args, job: _Job, rid: str, theta0):
             resume=args.resume,
             recipe_id=rid,
             adversary=job.adversary,
+            task=job.task,
             **common,
         )
     else:
@@ -380,6 +416,10 @@ def _report(args, job: _Job, rid: str, best, tuned, hist, wall: float):
     }
     if not vehicle.is_paper:
         report["vehicle"] = vehicle.record()
+    if job.task is not None:  # the deposit on the evaluation's sorties, seed and tuned
+        ev = recipe["evaluate"]["seed"], recipe["deposit"]["evaluate_n"]
+        report["deposit_seed_gains"] = job.task.evaluate(seed_gains, *ev)
+        report["deposit_tuned_gains"] = job.task.evaluate(tuned, *ev)
     if job.adversary is not None:
         report["adversary"] = {
             **dataclasses.asdict(job.adv_cfg),

@@ -18,6 +18,7 @@ from .deposit import Pattern as Pattern
 from .deposit import deposit as deposit
 from .deposit import dose_metrics as dose_metrics
 from .deposit import effective_swath as effective_swath
+from .deposit import soft_under as soft_under
 from .field import check_polygon as check_polygon
 from .field import coverage_rows as coverage_rows
 from .field import rectangle_field as rectangle_field
@@ -57,6 +58,7 @@ __all__ = [
     "plan_from_dict",
     "read_plan",
     "rectangle_field",
+    "soft_under",
     "spray_pieces",
     "stop_and_turn",
     "turn_velocities",

@@ -171,6 +171,17 @@ def dose_metrics(dose: Array, interior: np.ndarray, field: np.ndarray, target: f
     }
 
 
+def soft_under(dose: Array, interior: np.ndarray, target: float, softness: float = 0.05):
+    """The share of ``interior`` (ny, nx) bool under-dosed (< 80 % of ``target`` [L/ha]) as a
+    smooth function of the ``dose`` (ny, nx) [L/ha], for a loss to differentiate: each cell
+    counts ``σ((0.8 − dose/target) / softness)`` (a logistic step ``softness`` of the target
+    wide) instead of :func:`dose_metrics`'s 0 or 1, whose gradient is zero. Tends to
+    ``under`` as ``softness`` → 0 (off the cells exactly at 80 %)."""
+    inside = jnp.asarray(interior, bool)
+    step = jax.nn.sigmoid((0.8 - dose / target) / softness)
+    return jnp.sum(jnp.where(inside, step, 0.0)) / jnp.sum(inside)
+
+
 def single_pass(pattern: Pattern, height: float, y: np.ndarray) -> np.ndarray:
     """The single pass's cross-track pattern at ``y`` (M,) [m] from the track, per metre of
     track and per litre per metre released (1/m): the cross-track normal at ``height``."""

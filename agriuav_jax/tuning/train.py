@@ -129,6 +129,7 @@ def train(
     theta0=None,
     adversary: Adversary | None = None,
     params: UAVParams = UAVParams(),
+    task=None,
 ) -> tuple[jax.Array, History]:
     """Tune θ with ``optimizer`` (default :func:`default_optimizer`) on fresh minibatches.
 
@@ -155,7 +156,10 @@ def train(
     profiles the adversary finds against the current gains, weighted by its ``weight``
     (the row's ``adversary_worst`` is the largest z-RMSE [m] it found); ``params``: the
     airframe every rollout flies (default the paper's; its profiles' ranges are
-    ``tc.family_config``).
+    ``tc.family_config``); ``task``: another objective than the mass profiles' tracking
+    (:class:`_ProfileTask`), with ``step(θ, t) -> (loss, diverged, gradient, worst or NaN,
+    rollout-equivalents spent)`` on minibatch ``t`` and ``heldout(θ) -> (loss, diverged,
+    mean z-RMSE [m])``: the deposit of :class:`.deposit.DepositTask` (no adversary with it).
 
     **Returns:** ``(best_theta, history)``: the accepted θ with the lowest held-out loss and
     no held-out divergence, and one history row per step.
@@ -164,61 +168,36 @@ def train(
     """
     optimizer = optimizer or default_optimizer()
     dtype = jnp.result_type(float)
-    grad_mode = resolve_grad_mode(grad_mode, param.size)
-    cost = grad_cost if grad_cost is not None else gradient_cost(grad_mode, param.size)
-    maker = make_objective if grad_mode == "reverse" else make_forward_objective
-    phases = sorted(tc.curriculum) or [(0, sim.T)]
-    cache: dict = {}
-
-    def fns(step):
-        T = max(((s_, t_) for s_, t_ in phases if s_ <= step), default=phases[0])[1]
-        cfg = dataclasses.replace(sim, T=T, save_every=_block_len(T, sim.dt))
-        if cfg not in cache:
-            cache[cfg] = maker(
-                seed_gains, param, loss_cfg, cfg, reference, params=params, conditions=conditions
-            )
-        return cfg, cache[cfg]
-
-    evaluate = make_heldout_evaluator(
-        seed_gains, param, loss_cfg, sim, tc, reference, conditions=conditions, params=params
-    )
+    if task is not None and adversary is not None:
+        raise ValueError("recipe: [deposit] tuning takes no [adversary] (set adversary.starts = 0)")
+    if task is None:
+        task = _ProfileTask(
+            seed_gains, param, loss_cfg, sim, tc, reference, grad_mode, grad_cost,
+            conditions=conditions, params=params, adversary=adversary,
+        )  # fmt: skip
     theta = (param.init() if theta0 is None else jnp.asarray(theta0)).astype(dtype)
     if resume:
         run = _restore(checkpoint, recipe_id, optimizer.init(theta), adversary)
     else:
-        run = _start(theta, optimizer.init(theta), evaluate, param, adversary)
+        run = _start(theta, optimizer.init(theta), task.heldout, param, adversary)
 
     last = tc.steps if stop_after is None else min(tc.steps, stop_after)
     for step in range(run.step, last):
-        cfg, (_, vg) = fns(step)
-        loss, div, grad, worst, adversary_cost = _step_gradient(
-            vg, step, cfg, tc, seed_gains, param, adversary, cost, theta=run.theta
-        )
-        run.rollouts += adversary_cost
-        run.rollouts += tc.batch * cost
+        loss, div, grad, worst, spent = task.step(run.theta, step)
+        run.rollouts += spent
         evaluated, ok, gnorm, projected = _guarded_update(
             run, loss, div, grad, optimizer, param, seed_gains, constraints
         )
         h_loss = h_rmse = float("nan")
         h_div = -1
         if ok and ((step + 1) % tc.eval_every == 0 or step + 1 == tc.steps):
-            h_loss, h_div, h_rmse = evaluate(evaluated)
+            h_loss, h_div, h_rmse = task.heldout(evaluated)
             if h_div == 0 and h_loss < run.best_heldout:
                 run.best_heldout, run.best_theta = h_loss, evaluated
         row = _row(
-            step + 1,
-            loss,
-            h_loss,
-            h_rmse,
-            gnorm,
-            ok,
-            div,
-            h_div,
-            evaluated,
-            param,
-            run.rollouts,
-            projected,
-        )
+            step + 1, loss, h_loss, h_rmse, gnorm, ok, div, h_div, evaluated, param,
+            run.rollouts, projected,
+        )  # fmt: skip
         if adversary is not None:
             row["adversary_worst"] = worst
         run.history.rows.append(row)
@@ -228,6 +207,45 @@ def train(
         if checkpoint is not None and ((step + 1) % tc.checkpoint_every == 0 or step + 1 == last):
             _save_checkpoint(Path(checkpoint), run.to_checkpoint(recipe_id, adversary))
     return run.best_theta, run.history
+
+
+class _ProfileTask:
+    """The default objective of :func:`train`: tracking on minibatches of mass profiles
+    (``tc``'s family; the curriculum's horizon at each step, each horizon compiled once),
+    with the adversary's worst profiles for min–max tuning, and the held-out profiles'
+    loss (:func:`.objective.make_heldout_evaluator`). ``step(θ, t) -> (loss, diverged,
+    gradient, worst z-RMSE [m] or NaN, rollout-equivalents spent)``; ``heldout(θ) ->
+    (loss, diverged, mean z-RMSE [m])``."""
+
+    def __init__(self, seed_gains, param, loss_cfg, sim, tc, reference, grad_mode, grad_cost,
+                 *, conditions, params, adversary):  # fmt: skip
+        grad_mode = resolve_grad_mode(grad_mode, param.size)
+        self.cost = grad_cost if grad_cost is not None else gradient_cost(grad_mode, param.size)
+        self.maker = make_objective if grad_mode == "reverse" else make_forward_objective
+        self.phases = sorted(tc.curriculum) or [(0, sim.T)]
+        self.problem = (seed_gains, param, loss_cfg)
+        self.sim, self.tc, self.reference = sim, tc, reference
+        self.on = dict(params=params, conditions=conditions)
+        self.adversary, self.cache = adversary, {}
+        self.heldout = make_heldout_evaluator(
+            seed_gains, param, loss_cfg, sim, tc, reference, **self.on
+        )
+
+    def _fns(self, step):
+        """The config and objective of step ``step``'s horizon (compiled once per horizon)."""
+        T = max(((s_, t_) for s_, t_ in self.phases if s_ <= step), default=self.phases[0])[1]
+        cfg = dataclasses.replace(self.sim, T=T, save_every=_block_len(T, self.sim.dt))
+        if cfg not in self.cache:
+            self.cache[cfg] = self.maker(*self.problem, cfg, self.reference, **self.on)
+        return cfg, self.cache[cfg]
+
+    def step(self, theta, step: int):
+        cfg, (_, vg) = self._fns(step)
+        seed_gains, param, _ = self.problem
+        loss, div, grad, worst, spent = _step_gradient(
+            vg, step, cfg, self.tc, seed_gains, param, self.adversary, self.cost, theta=theta
+        )
+        return loss, div, grad, worst, spent + self.tc.batch * self.cost
 
 
 @dataclasses.dataclass
