@@ -128,3 +128,30 @@ def test_the_deposit_loss_gradient_matches_central_differences_and_a_step_descen
     assert hist.rows[1]["rollouts"] == task.cost
     np.testing.assert_allclose(hist.rows[0]["heldout_loss"], task.heldout(theta)[0])
     assert np.isfinite(hist.rows[1]["heldout_loss"])
+
+
+def test_the_checked_in_deposit_tuning_is_the_sloshing_sprayers_and_certified():
+    """``tuning/results/paper-adaptive_sprayer_deposit`` (tuning/sprayer_deposit.toml) is a
+    valid ``paper-adaptive`` file for the sprayer with its tank sloshing, certified over
+    its [50, 90] kg with the slosh damped at least half its own, seeded by the z-RMSE-tuned
+    set, and its report's deposit evaluation flew every sortie without a divergence."""
+    import json
+
+    from agriuav_jax.flight import controller_of
+    from agriuav_jax.gains_file import gains_vehicle, load_gains
+    from agriuav_jax.vehicle import load_vehicle
+
+    res = ROOT / "tuning" / "results" / "paper-adaptive_sprayer_deposit"
+    v = load_vehicle(ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml")
+    assert gains_vehicle(res / "gains.json") == v.record()
+    assert controller_of(load_gains(res / "gains.json")).name == "paper-adaptive"
+    record = json.loads((res / "gains.json").read_text())
+    cert = record["closed_loop_certificate"]
+    assert cert["certified"] and cert["masses"][0] == 50.0 and cert["masses"][-1] == 90.0
+    assert cert["requirements"]["payload_damping"]["pass"]
+    report = json.loads((res / "report.json").read_text())
+    assert report["recipe"].endswith("sprayer_deposit.toml")
+    for key in ("deposit_seed_gains", "deposit_tuned_gains"):
+        assert report[key]["diverged_rate"] == 0.0 and report[key]["n"] >= 32
+    z_rmse = load_gains(ROOT / "tuning" / "results" / "paper-adaptive_sprayer" / "gains.json")
+    np.testing.assert_array_equal(record["tuning"]["seed_K_pid"], np.asarray(z_rmse.K_pid))
