@@ -230,10 +230,6 @@ def _deposit_task(args, recipe, vehicle, seed_gains, param, cond, tc, adversary)
         raise ValueError("recipe: [deposit] tunes with --method adam (the gradient of the dose)")
     if adversary is not None:
         raise ValueError("recipe: [deposit] tuning takes no [adversary] (adversary.starts = 0)")
-    if vehicle.spray is None:
-        raise ValueError(
-            f"recipe: [deposit] needs a vehicle that sprays; {vehicle.name} has no [spray]"
-        )
     return DepositTask(
         cfg, vehicle, seed_gains, param, cond, batch=tc.batch, seed=tc.seed,
         heldout_n=tc.heldout_n, heldout_seed=tc.heldout_seed, dt=recipe["sim"]["dt"],

@@ -141,10 +141,9 @@ class DepositTask:
         self.cost = 3.0 * batch
         self._heldout_draws = self._draws(heldout_seed, heldout_n)
         self._metrics = jax.jit(self._per_draw)
-        self._value = jax.jit(lambda th, d: self._loss(self._gains(th), d))
-        self._value_and_grad = jax.jit(
-            jax.value_and_grad(lambda th, d: self._loss(self._gains(th), d), has_aux=True)
-        )
+        loss = lambda th, d: self._loss(self._gains(th), d)  # noqa: E731
+        self._value = jax.jit(loss)
+        self._value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
 
     def _gains(self, theta):
         return self.param.gains(self.seed_gains, theta)
@@ -184,11 +183,15 @@ class DepositTask:
 
         return jax.vmap(with_soft)(*draws)
 
+    def _per_sortie(self, m: dict):
+        """Each sortie's loss (n,) from its metrics: ``cv_weight · CV + under_weight ·
+        under~``."""
+        return self.cfg.cv_weight * m["cv"] + self.cfg.under_weight * m["under_soft"]
+
     def _loss(self, gains, draws):
         """``(mean loss, (diverged count, mean z-RMSE [m]))`` of the sorties ``draws``."""
         m = self._per_draw(gains, draws)
-        per = self.cfg.cv_weight * m["cv"] + self.cfg.under_weight * m["under_soft"]
-        return jnp.mean(per), (jnp.sum(m["diverged"]), jnp.mean(m["rmse_z_m"]))
+        return jnp.mean(self._per_sortie(m)), (jnp.sum(m["diverged"]), jnp.mean(m["rmse_z_m"]))
 
     def step(self, theta, t: int):
         """``(loss, diverged, gradient, NaN, rollout-equivalents spent)`` at ``theta`` on
@@ -207,7 +210,7 @@ class DepositTask:
         mean and p95 of the CV, the mean under-dosed and over-dosed shares, drift share,
         the loss, the largest |e_z| on the rows and the cross-track RMSE [m], diverged."""
         m = {k: np.asarray(v) for k, v in self._metrics(gains, self._draws(seed, n)).items()}
-        per = self.cfg.cv_weight * m["cv"] + self.cfg.under_weight * m["under_soft"]
+        per = self._per_sortie(m)
         return {
             "n": int(n),
             "seed": int(seed),
