@@ -9,7 +9,10 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet uv  # uv resolves and installs in parallel: 41 s, not 197 s
-	$(BIN)/python -m uv pip install --quiet --python $(BIN)/python -e '.[dev]' \
+	# --compile-bytecode: with PYTHONDONTWRITEBYTECODE set (as on this project's machines)
+	# no import writes a .pyc, so every process (test workers, notebook kernels, CLI
+	# subprocesses) compiled jax, scipy and matplotlib from source: 5 s each (docs/performance.md)
+	$(BIN)/python -m uv pip install --quiet --compile-bytecode --python $(BIN)/python -e '.[dev]' \
 	  || $(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 

@@ -20,6 +20,14 @@ Writes the ``spraying`` block of ``docs/vehicles.md`` and ``docs/results/sprayin
 (what ``notebooks/09_spraying_drone.ipynb`` reads)::
 
     python benchmarks/spraying.py
+
+With ``--tuned FILE...`` (issue 29 §6) the rows are those gains files' sets (each flown
+with the three tanks, whatever vehicle its file names), then the seeds of ``--controllers``
+(none unless given: a controller with no tuned set); they go to the ``spraying-tuned``
+block and ``docs/results/spraying_tuned.json``, and the Monte-Carlo (of the seed) is
+skipped::
+
+    python benchmarks/spraying.py --tuned tuning/results/*_sprayer/gains.json --controllers lqr
 """
 
 from __future__ import annotations
@@ -40,7 +48,8 @@ jax.config.update("jax_enable_x64", True)
 
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
-from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.flight import CONTROLLERS, controller_of, get_controller  # noqa: E402
+from agriuav_jax.gains_file import load_gains  # noqa: E402
 from agriuav_jax.mission import fly  # noqa: E402
 from agriuav_jax.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
 from agriuav_jax.synthesis import synthesize  # noqa: E402
@@ -96,10 +105,15 @@ def main() -> None:
     ap.add_argument(
         "--controllers",
         nargs="+",
-        default=["paper", "paper-adaptive", "se3", "lqr", "px4", "indi"],
-        help="controllers to fly (default all six)",
+        default=None,
+        help="controllers to fly on their seeds (default all six; with --tuned, none)",
+    )
+    ap.add_argument(
+        "--tuned", type=Path, nargs="*", default=None, help="gains files to fly (their sets)"
     )
     args = ap.parse_args()
+    if args.controllers is None:
+        args.controllers = [] if args.tuned else list(CONTROLLERS)
 
     from agriuav_jax.analysis.certify import Requirements, certify
 
@@ -111,6 +125,24 @@ def main() -> None:
     )
     spray = dry.spray
     lmi, _ = synthesize(dry.params)
+    tuned = [load_gains(p) for p in args.tuned or []]  # (a file may name another vehicle)
+    sets = [(f"{controller_of(g).name} (tuned)", g) for g in tuned]
+    sets += [(name, get_controller(name).seed(lmi, dry.params)) for name in args.controllers]
+    what = (
+        "the tuned sets "
+        + ", ".join(f"`{p}`" for p in args.tuned)
+        + (" and the seeds of " + ", ".join(args.controllers) if args.controllers else "")
+        if args.tuned
+        else "each controller's seed for the heavy sprayer (the paper's loops on the LMI "
+        "gains synthesized for it)"
+    )
+    command = "python benchmarks/spraying.py" + (
+        " --tuned "
+        + " ".join(str(p) for p in args.tuned)
+        + (" --controllers " + " ".join(args.controllers) if args.controllers else "")
+        if args.tuned
+        else ""
+    )
     field = ag.load_conditions("field")
     ref = _mission(args.rows, args.spacing, spray.speed, spray.height, args.turn)
     m_full, m_empty = dry.max_takeoff_mass, float(dry.params.m_hat)
@@ -123,15 +155,14 @@ def main() -> None:
     cert_range = (m_empty + fc.min_payload, m_full)  # with liquid to slosh
     lines = [
         f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
-        f"{jax.__version__}, float64, under `field`. Command: `python benchmarks/spraying.py`.\n",
+        f"{jax.__version__}, float64, under `field`. Command: `{command}`.\n",
         f"Mission: {args.rows:g} m rows {args.spacing:g} m apart at "
         f"{spray.speed:g} m/s and {spray.height:g} m, flown as a trajectory the vehicle can "
         f"fly (`mission.fly`, turns `{args.turn}`: jerk-limited within {PX4_ACCEL:g} m/s² "
         f"and {PX4_JERK:g} m/s³, {_turn_speed(args, spray):.1f} m/s through the turns), "
         f"the tank draining {m_full:g} → "
         f"{m_empty:g} kg at {spray.flow_rate:g} L/min (empty at {t_empty:.0f} s), T = "
-        f"{args.T:g} s; each controller's seed for the heavy sprayer (the paper's loops on "
-        "the LMI gains synthesized for it); slosh: the 0.45 × 0.35 m "
+        f"{args.T:g} s; {what}; slosh: the 0.45 × 0.35 m "
         "box tank's first modes, bare wall (ζ = 0.002) or baffled (ζ = 0.025). Certificate: "
         f"{args.masses} masses over [{cert_range[0]:.1f}, {cert_range[1]:g}] kg (the lightest "
         "with the family's smallest payload: liquid to slosh), decay ≥ 0.1 /s of all modes "
@@ -146,8 +177,7 @@ def main() -> None:
     ]
     print("\n".join(lines), flush=True)
     rows = []
-    for name in args.controllers:
-        g = get_controller(name).seed(lmi, dry.params)
+    for name, g in sets:
         for label, v in (("rigid", dry), ("slosh", wet), ("slosh, baffled", baffled)):
             sol = ag.simulate(v.params, g, prof, ref, config=cfg, conditions=field)
             ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
@@ -212,6 +242,10 @@ def main() -> None:
             print(line, flush=True)
             lines.append(line)
 
+    if args.tuned:  # the tuned sets' rows alone; the Monte-Carlo is the seed run's
+        lines.append(f"\n({time.perf_counter() - t_start:.0f} s in all.)\n")
+        _write(args, lines, rows, [], "spraying-tuned", "spraying_tuned.json")
+        return
     # Monte-Carlo over fill levels and flow rates: the spray family in the vehicle's ranges
     profs, _ = mc.sample_profiles("spray", args.n, 0, T=args.mc_T, config=fc)
     mcfg = ag.SimConfig(T=args.mc_T, save_every=100)
@@ -247,16 +281,23 @@ def main() -> None:
         print(line, flush=True)
         lines.append(line)
     lines.append(f"\n({time.perf_counter() - t_start:.0f} s in all.)\n")
-    out = ROOT / "docs" / "results" / "spraying.json"
+    _write(args, lines, rows, mc_rows, "spraying", "spraying.json")
+
+
+def _write(args, lines: list, rows: list, mc_rows: list, block: str, name: str) -> None:
+    """``docs/results/NAME`` (atomically) and, unless ``--no-doc``, the ``block`` of
+    docs/vehicles.md."""
+    out = ROOT / "docs" / "results" / name
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
-    data = {"header": lines[:2], "mission": vars(args), "rows": rows, "montecarlo": mc_rows}
+    mission = {k: [str(p) for p in v] if k == "tuned" and v else v for k, v in vars(args).items()}
+    data = {"header": lines[:2], "mission": mission, "rows": rows, "montecarlo": mc_rows}
     tmp.write_text(json.dumps(data, indent=1) + "\n")
     os.replace(tmp, out)
     if not args.no_doc:
         title = "## Measured: the heavy sprayer spraying a field"
-        write_block(ROOT / "docs" / "vehicles.md", "spraying", "\n".join(lines) + "\n", title)
-        print("wrote the spraying block of docs/vehicles.md and docs/results/spraying.json")
+        write_block(ROOT / "docs" / "vehicles.md", block, "\n".join(lines) + "\n", title)
+        print(f"wrote the {block} block of docs/vehicles.md and docs/results/{name}")
 
 
 if __name__ == "__main__":
