@@ -405,23 +405,42 @@ _QUATS = [
 def test_attitude_control_convergence():
     """Every pair of PX4's eight attitudes, opposite thrust axes included: the rate setpoint
     shrinks at every step, with the state flipped to its antipode every step (no unwinding),
-    and the state reaches the goal within 100 steps."""
+    and the state reaches the goal within 100 steps. PX4's loop over the pairs, run for the
+    64 pairs at once (each pair stops at its own step, as PX4's does)."""
     g = _attitude_gains((0.5, 0.6, 0.3), 0.4, 100.0)
-    update = jax.jit(lambda q, qd: px4.attitude_control(g, q, qd))
-    for a in _QUATS:
-        for b in _QUATS:
-            state, goal = _unit(a), _unit(b)
-            prev = np.full(3, 1000.0)
-            for _ in range(100):  # PX4's iteration timeout
-                new = vec(update(jnp.asarray(quat(state)), jnp.asarray(quat(goal))))
-                assert np.all(np.isfinite(new)), (a, b)
-                state = -qmul(state, axis_angle(new))  # the antipode, to test unwinding
-                if np.linalg.norm(new) >= np.linalg.norm(prev):
-                    break  # the rate setpoint stopped shrinking: converged
-                prev = new
-            else:
-                pytest.fail(f"no convergence within 100 steps from {a} to {b}")
-            np.testing.assert_allclose(canonical(state), canonical(goal), atol=1e-4)
+    update = jax.jit(jax.vmap(lambda q, qd: px4.attitude_control(g, q, qd)))
+    mul = jax.jit(jax.vmap(px4._qmul))
+    flip = np.array([1.0, 1.0, -1.0, -1.0])  # quat(): a quaternion either way, per row
+    pairs = [(a, b) for a in _QUATS for b in _QUATS]
+    state = np.array([_unit(a) for a, _ in pairs])
+    goal = np.array([_unit(b) for _, b in pairs])
+    prev = np.full((len(pairs), 3), 1000.0)
+    active = np.ones(len(pairs), bool)
+    for _ in range(100):  # PX4's iteration timeout
+        new = vec(np.asarray(update(jnp.asarray(state * flip), jnp.asarray(goal * flip))))
+        assert np.all(np.isfinite(new[active])), [pairs[i] for i in np.flatnonzero(active)]
+        angle = np.linalg.norm(new, axis=1, keepdims=True)
+        turn = np.where(  # matrix::AxisAnglef -> Quatf, per row (axis_angle above)
+            angle < 1e-10,
+            np.array([1.0, 0.0, 0.0, 0.0]),
+            np.concatenate(
+                [np.cos(angle / 2), np.sin(angle / 2) * new / np.maximum(angle, 1e-300)], 1
+            ),
+        )
+        moved = -np.asarray(mul(jnp.asarray(state), jnp.asarray(turn)))  # the antipode
+        state = np.where(active[:, None], moved, state)
+        # the rate setpoint stopped shrinking: that pair converged
+        stop = active & (np.linalg.norm(new, axis=1) >= np.linalg.norm(prev, axis=1))
+        prev = np.where((active & ~stop)[:, None], new, prev)
+        active &= ~stop
+        if not active.any():
+            break
+    else:
+        pytest.fail(
+            f"no convergence within 100 steps: {[pairs[i] for i in np.flatnonzero(active)]}"
+        )
+    for (a, b), q, qd in zip(pairs, state, goal, strict=True):
+        np.testing.assert_allclose(canonical(q), canonical(qd), atol=1e-4, err_msg=f"{a} -> {b}")
 
 
 def test_attitude_yaw_weight_scaling():
