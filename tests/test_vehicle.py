@@ -316,10 +316,12 @@ def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(
     held = report["heldout_tuned_gains"]
     assert held["rmse_z_mean"] <= report["heldout_seed_gains"]["rmse_z_mean"]
     assert held["diverged_rate"] == 0.0
-    recipe = load_recipe(_ROOT / "tuning" / "sprayer_slosh.toml")
-    assert recipe["constraints"]["mass_range"] == [] and report["recipe"].endswith(
-        "sprayer_slosh.toml"
-    )
+    # sprayer_slosh.toml, or its px4 sibling (HTE_HT_NOISE tuned, the constraints on 9 masses)
+    name = Path(report["recipe"]).name
+    assert name in ("sprayer_slosh.toml", "sprayer_slosh_px4.toml")
+    recipe = load_recipe(_ROOT / "tuning" / name)
+    assert recipe["constraints"]["mass_range"] == []  # the vehicle's own [50, 90] kg
+    assert recipe["constraints"]["min_payload_damping"] == 0.5
 
 
 def test_there_is_a_sloshing_sprayer_tuning_for_the_sprayers_default_controller():
