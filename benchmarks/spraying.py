@@ -32,7 +32,6 @@ skipped::
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -50,6 +49,7 @@ import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import CONTROLLERS, controller_of, get_controller  # noqa: E402
 from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.io import write_json  # noqa: E402
 from agriuav_jax.mission import fly  # noqa: E402
 from agriuav_jax.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
 from agriuav_jax.synthesis import synthesize  # noqa: E402
@@ -128,18 +128,17 @@ def main() -> None:
     tuned = [load_gains(p) for p in args.tuned or []]  # (a file may name another vehicle)
     sets = [(f"{controller_of(g).name} (tuned)", g) for g in tuned]
     sets += [(name, get_controller(name).seed(lmi, dry.params)) for name in args.controllers]
+    seeds = ", ".join(args.controllers)
     what = (
-        "the tuned sets "
-        + ", ".join(f"`{p}`" for p in args.tuned)
-        + (" and the seeds of " + ", ".join(args.controllers) if args.controllers else "")
+        "the tuned sets " + ", ".join(f"`{p}`" for p in args.tuned)
         if args.tuned
         else "each controller's seed for the heavy sprayer (the paper's loops on the LMI "
         "gains synthesized for it)"
-    )
+    ) + (f" and the seeds of {seeds}" if args.tuned and seeds else "")
     command = "python benchmarks/spraying.py" + (
         " --tuned "
-        + " ".join(str(p) for p in args.tuned)
-        + (" --controllers " + " ".join(args.controllers) if args.controllers else "")
+        + " ".join(map(str, args.tuned))
+        + (f" --controllers {' '.join(args.controllers)}" if seeds else "")
         if args.tuned
         else ""
     )
@@ -285,15 +284,11 @@ def main() -> None:
 
 
 def _write(args, lines: list, rows: list, mc_rows: list, block: str, name: str) -> None:
-    """``docs/results/NAME`` (atomically) and, unless ``--no-doc``, the ``block`` of
-    docs/vehicles.md."""
-    out = ROOT / "docs" / "results" / name
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
+    """``docs/results/NAME`` (atomically, :func:`agriuav_jax.io.write_json`) and, unless
+    ``--no-doc``, the ``block`` of docs/vehicles.md."""
     mission = {k: [str(p) for p in v] if k == "tuned" and v else v for k, v in vars(args).items()}
     data = {"header": lines[:2], "mission": mission, "rows": rows, "montecarlo": mc_rows}
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    os.replace(tmp, out)
+    write_json(ROOT / "docs" / "results" / name, data)
     if not args.no_doc:
         title = "## Measured: the heavy sprayer spraying a field"
         write_block(ROOT / "docs" / "vehicles.md", block, "\n".join(lines) + "\n", title)
