@@ -1,8 +1,8 @@
 """The field's results (issue 30 §7): the heavy sprayer on a ``--field`` (default 200 × 100
-m) flown by each controller's seed for this airframe (``Controller.seed(lmi, uav)``; no
-tuned sprayer set exists yet), in calm air (``ideal``) and under ``field`` with a mean wind
-of ``--winds`` m/s across the rows (toward the west; the preset's turbulence, sensors,
-rates and lag), the tank full, ``--turn`` at the row ends.
+m) flown by each controller's seed for this airframe (``Controller.seed(lmi, uav)``;
+``--tuned`` below adds the tuned sprayer sets), in calm air (``ideal``) and under
+``field`` with a mean wind of ``--winds`` m/s across the rows (toward the west; the
+preset's turbulence, sensors, rates and lag), the tank full, ``--turn`` at the row ends.
 
 Columns: CV of the dose over the interior, under- and over-dosed shares (< 80 %, > 120 %
 of the 20 L/ha target), the share of the liquid landing outside the field (drift), the
