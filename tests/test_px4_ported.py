@@ -410,23 +410,16 @@ def test_attitude_control_convergence():
     g = _attitude_gains((0.5, 0.6, 0.3), 0.4, 100.0)
     update = jax.jit(jax.vmap(lambda q, qd: px4.attitude_control(g, q, qd)))
     mul = jax.jit(jax.vmap(px4._qmul))
-    flip = np.array([1.0, 1.0, -1.0, -1.0])  # quat(): a quaternion either way, per row
     pairs = [(a, b) for a in _QUATS for b in _QUATS]
     state = np.array([_unit(a) for a, _ in pairs])
     goal = np.array([_unit(b) for _, b in pairs])
     prev = np.full((len(pairs), 3), 1000.0)
     active = np.ones(len(pairs), bool)
     for _ in range(100):  # PX4's iteration timeout
-        new = vec(np.asarray(update(jnp.asarray(state * flip), jnp.asarray(goal * flip))))
+        ours = [jnp.asarray(np.array([quat(q) for q in qs])) for qs in (state, goal)]
+        new = vec(np.asarray(update(*ours)))
         assert np.all(np.isfinite(new[active])), [pairs[i] for i in np.flatnonzero(active)]
-        angle = np.linalg.norm(new, axis=1, keepdims=True)
-        turn = np.where(  # matrix::AxisAnglef -> Quatf, per row (axis_angle above)
-            angle < 1e-10,
-            np.array([1.0, 0.0, 0.0, 0.0]),
-            np.concatenate(
-                [np.cos(angle / 2), np.sin(angle / 2) * new / np.maximum(angle, 1e-300)], 1
-            ),
-        )
+        turn = np.array([axis_angle(v) for v in new])
         moved = -np.asarray(mul(jnp.asarray(state), jnp.asarray(turn)))  # the antipode
         state = np.where(active[:, None], moved, state)
         # the rate setpoint stopped shrinking: that pair converged
