@@ -169,6 +169,43 @@ def test_margins_of_an_integrator_loop_are_the_analytic_ones():
     assert mg.delay_margin(GL, 1.0, max_s=10.0) == 2
 
 
+def test_a_lightly_damped_mode_between_two_grid_points_is_not_missed():
+    """S(z) = 1 + q/(z − p) + r/(z − λ) + r/(z − λ̄) at T = 1 s: a broad low-frequency
+    hump (p = 0.8, q = 0.14: |S − 1/2| = 1.2 at DC) and a lightly damped mode, λ =
+    (1 − ε) e^{iθ}, θ ≈ 0.94 rad halfway (geometrically) between two points of the margins'
+    grid, whose peak |S − 1/2| ≈ |r|/ε = 2 is ε/θ ≈ 1e-4 wide, far narrower than the
+    grid's 3 % (a bare-walled tank's slosh, ζ ≈ 0.002, is such a mode). On the grid the
+    hump is the worst point, and refining around it gives 1/1.2; the mode's frequencies
+    (:func:`margins.mode_frequencies`) give the true margin, which a dense sweep around θ
+    finds: loop-at-a-time (curve or pruned) and multi-loop."""
+    from agriuav_jax.analysis import margins as mg
+
+    grid = mg.frequency_grid(1.0)
+    theta, eps, r, p, q = float(np.sqrt(grid[260] * grid[261])), 1e-4, 2e-4, 0.8, 0.14
+    lam = (1 - eps) * np.exp(1j * theta)
+    # a real realisation: the rotation-contraction (its (1, 1) resolvent entry is
+    # ½/(z − λ) + ½/(z − λ̄)) and the real pole
+    A = np.array([[lam.real, -lam.imag, 0.0], [lam.imag, lam.real, 0.0], [0.0, 0.0, p]])
+    B = np.array([[1.0], [0.0], [1.0]])
+    C = np.array([[2 * r, 0.0, q]])
+    D = np.array([[1.0]])
+    z = np.exp(1j * np.concatenate([grid, theta * (1 + np.linspace(-1e-2, 1e-2, 400001))]))
+    S = D[0, 0] + (C @ np.linalg.solve(z[:, None, None] * np.eye(3) - A, B))[:, 0, 0]
+    exact = 1 / np.max(np.abs(S - 0.5))
+    assert exact < 0.7  # |S − 1/2| ≥ |r|/ε − 1/2 − |q|/|z − p| > 1.4 at the peak
+    on_grid = 1 / np.max(np.abs(S[: len(grid)] - 0.5))
+    assert abs(on_grid - 1 / 1.2) < 1e-3  # the hump at DC: what the grid alone finds
+    for curve in (True, False):
+        alpha, alpha_w, w = mg.disk_margin(A, B, C, D, 1.0, curve=curve)
+        assert abs(alpha - exact) < 1e-6 * exact, curve
+        assert abs(w - theta) < 2 * eps * theta
+        assert abs(np.nanmin(alpha_w) - on_grid) < 1e-9  # the curve stays on the grid
+    # two channels, the second a plain S = 1: the bound is the first channel's margin
+    B2, C2, D2 = np.hstack([B, np.zeros((3, 1))]), np.vstack([C, np.zeros((1, 3))]), np.eye(2)
+    alpha, _, _ = mg.multi_loop_disk_margin(A, B2, C2, D2, 1.0, 2)
+    assert abs(alpha - exact) < 1e-6 * exact
+
+
 def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
     """The ideal loop is single-rate (N = 1 update per hyperperiod): the disk margins from
     its lifted realisation equal python-control's ``disk_margins`` per channel, and the

@@ -111,29 +111,32 @@ def _loop_transfer(loop, z, mass, gains, params, channels):
     return A, B, C[list(channels), :]
 
 
-def _python_control_disk(loop, z, mass, gains, params, dt):
-    """Loop-at-a-time and multi-loop disk margins of a single-rate loop (python-control)."""
+def _python_control_disk(loop, z, mass, gains, params, dt, extra=()):
+    """Loop-at-a-time and multi-loop disk margins of a single-rate loop (python-control), on
+    ``OMEGA`` and the ``extra`` frequencies [rad/s] (the lightly damped modes' resonances,
+    :func:`agriuav_jax.analysis.margins.mode_frequencies`); the curves on ``OMEGA``."""
     import control as ct
 
+    grid = np.union1d(OMEGA, np.asarray(extra, float))
+    on_omega = np.searchsorted(grid, OMEGA)
     per_loop = []
     for j in range(4):
         A, B, C = _loop_transfer(loop, z, mass, gains, params, [j])
         L = ct.ss(A, B, -C, np.zeros((1, 1)), dt)  # negative feedback: u_p = -L(-u)
-        dm, dgm, dpm = ct.disk_margins(L, OMEGA)
-        _, dgm_w, _ = ct.disk_margins(L, OMEGA, returnall=True)
+        dm_w, dgm_w, dpm_w = ct.disk_margins(L, grid, returnall=True)
         per_loop.append(
             {
-                "disk_margin": float(dm),
-                "disk_gain_margin_db": float(dgm),
-                "disk_phase_margin_deg": float(dpm),
-                "disk_gain_margin_db_vs_omega": np.asarray(dgm_w, float).tolist(),
+                "disk_margin": float(np.min(dm_w)),
+                "disk_gain_margin_db": float(np.min(dgm_w)),
+                "disk_phase_margin_deg": float(np.min(dpm_w)),
+                "disk_gain_margin_db_vs_omega": np.asarray(dgm_w, float)[on_omega].tolist(),
             }
         )
     multi = None
     try:
         A, B, C = _loop_transfer(loop, z, mass, gains, params, [0, 1, 2, 3])
         L = ct.ss(A, B, -C, np.zeros((4, 4)), dt)
-        dm, dgm, dpm = ct.disk_margins(L, OMEGA)
+        dm, dgm, dpm = ct.disk_margins(L, grid)
         multi = {
             "disk_margin": float(dm),
             "disk_gain_margin_db": float(dgm),
@@ -180,7 +183,8 @@ def _margins(loop, z, mass, gains, params, dt) -> dict:
             )
         loops[ch] = row
     if single_rate:
-        per_loop, multi = _python_control_disk(loop, z, mass, gains, params, dt)
+        extra = margins.mode_frequencies(np.linalg.eigvals(A), loop.period)
+        per_loop, multi = _python_control_disk(loop, z, mass, gains, params, dt, extra)
         for ch, d in zip(lin.CHANNELS, per_loop, strict=True):
             loops[ch].update(d)
         if multi is not None:

@@ -45,6 +45,7 @@ import numpy as np
 __all__ = [
     "threads_for",
     "frequency_grid",
+    "mode_frequencies",
     "Modal",
     "modal",
     "sensitivity_response",
@@ -74,6 +75,40 @@ def frequency_grid(period: float, n: int = 300) -> np.ndarray:
     period 2π / T_h and conjugate-symmetric, so [0, π/T_h] covers every base frequency)."""
     top = math.pi / period
     return np.logspace(math.log10(top) - 4.0, math.log10(top) - 1e-4, n)
+
+
+#: Largest damping ratio ζ = σ/Ω of a closed-loop mode whose frequencies are added to the
+#: grid. A mode of ζ resonates over a relative band of about ζ; the grid's points are 3 %
+#: apart, so a lightly damped mode (a bare-walled tank's slosh: ζ ≈ 0.002) can fall
+#: between two of them and its peak of the sensitivity go unseen (docs/certificate.md,
+#: "Lightly damped modes").
+LIGHT_DAMPING = 0.2
+
+
+def mode_frequencies(lam, period: float, max_damping: float = LIGHT_DAMPING) -> np.ndarray:
+    """The lifted frequencies [rad/s] at which the lightly damped modes of a closed loop
+    resonate, for :func:`disk_margin` and :func:`multi_loop_disk_margin` to evaluate besides
+    their grid: for each eigenvalue λ of its hyperperiod matrix (``lam`` (n,), period
+    ``period`` [s]) with Ω = |arg λ| / T_h > 0 and decay σ = −ln|λ| / T_h below
+    ``max_damping`` Ω, the points Ω − σ, Ω and Ω + σ (its peak and half-power points)
+    within (0, π/T_h). **Returns:** sorted, without repeats (a complex pair gives one Ω)."""
+    lam = np.asarray(lam, complex)
+    w = np.abs(np.angle(lam)) / period
+    with np.errstate(divide="ignore"):
+        sigma = -np.log(np.abs(lam)) / period
+    light = (w > 0.0) & (np.abs(sigma) < max_damping * w)
+    w, sigma = w[light], np.abs(sigma[light])
+    pts = np.concatenate([w - sigma, w, w + sigma])
+    top = math.pi / period
+    return np.unique(pts[(pts > 0.0) & (pts < top)])
+
+
+def _merged(omega, values, extra, extra_values) -> tuple[np.ndarray, np.ndarray]:
+    """The grid and the extra frequencies with their values, in frequency order."""
+    w = np.concatenate([np.asarray(omega, float), np.asarray(extra, float)])
+    v = np.concatenate([np.asarray(values, float), np.asarray(extra_values, float)])
+    order = np.argsort(w, kind="stable")
+    return w[order], v[order]
 
 
 class Modal(NamedTuple):
@@ -207,10 +242,12 @@ def disk_margin(
         rho = _rho_shifted(sensitivity_response(A, B, C, D, omega, period, form))
     else:
         rho = _pruned_rho(form, omega, period)
+    # and at the lightly damped modes' resonances, which can fall between grid points
+    extra = mode_frequencies(form.lam if form is not None else np.linalg.eigvals(A), period)
+    rho_x = _rho_shifted(sensitivity_response(A, B, C, D, extra, period, form))
     rho_max, w_max = _refined_peak(
         lambda w: float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period, form))[0]),
-        omega,
-        rho,
+        *_merged(omega, rho, extra, rho_x),
     )
     return 1.0 / rho_max, 1.0 / rho, w_max
 
@@ -387,12 +424,23 @@ def multi_loop_disk_margin(
                 best = max(best, float(bound[k]))
             p = k
     k_max = int(np.nanargmax(bound))
+    d_max = scale[k_max]
+    # and at the lightly damped modes' resonances, which can fall between grid points: each
+    # optimised unless σ̄ at the best grid point's scaling (≥ the bound) is below the largest
+    extra = mode_frequencies(form.lam if form is not None else np.linalg.eigvals(A), period)
+    extra_bound = np.full(len(extra), np.nan)
+    for i, X in enumerate(sensitivity_response(A, B, C, D, extra, period, form) - shift):
+        d = scales(d_max)
+        if _top_singular(d[:, None] * X / d[None, :])[0] >= best * _SKIP:
+            extra_bound[i], log_d = mu_upper_bound(X, blocks, d_max)
+            if extra_bound[i] > best:
+                best, d_max = float(extra_bound[i]), log_d
 
     def at(w):
         S = sensitivity_response(A, B, C, D, [w], period, form)[0]
-        return mu_upper_bound(S - shift, blocks, scale[k_max])[0]
+        return mu_upper_bound(S - shift, blocks, d_max)[0]
 
-    mu_max, w_max = _refined_peak(at, omega, bound)
+    mu_max, w_max = _refined_peak(at, *_merged(omega, bound, extra, extra_bound))
     return 1.0 / mu_max, 1.0 / bound, w_max
 
 
