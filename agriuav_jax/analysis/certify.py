@@ -427,6 +427,7 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
             "required": requirements.min_gain_margin_db,
             "kind": "disk, loop-at-a-time"
             + ("" if loop.steps == 1 else ", lifted over the hyperperiod (multi-rate loop)"),
+            "frequencies": margins.FREQUENCIES,
             "value": None if None in margin else min(margin),
             "pass": None not in margin and min(margin) >= requirements.min_gain_margin_db,
         },

@@ -46,6 +46,7 @@ __all__ = [
     "threads_for",
     "frequency_grid",
     "mode_frequencies",
+    "FREQUENCIES",
     "Modal",
     "modal",
     "sensitivity_response",
@@ -83,6 +84,12 @@ def frequency_grid(period: float, n: int = 300) -> np.ndarray:
 #: between two of them and its peak of the sensitivity go unseen (docs/certificate.md,
 #: "Lightly damped modes").
 LIGHT_DAMPING = 0.2
+
+
+#: Where the disk margins are evaluated, as a certificate records it
+#: (``requirements.gain_margin_db.frequencies``): a certificate without it was made on the
+#: grid alone, before the lightly damped modes were added (2026-12-22), and may be optimistic.
+FREQUENCIES = "grid and the lightly damped modes' resonances"
 
 
 def mode_frequencies(lam, period: float, max_damping: float = LIGHT_DAMPING) -> np.ndarray:
