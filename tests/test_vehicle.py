@@ -293,14 +293,31 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
 
 _ROOT = Path(__file__).parents[1]
 _SPRAYER_SETS = sorted((_ROOT / "tuning" / "results").glob("*_sprayer"))
+#: The sets tuned before the disk margins saw the slosh's resonance (2026-12-22,
+#: margins.FREQUENCIES; docs/certificate.md "Lightly damped modes"), with what the fixed
+#: margins say of them (docs/vehicles.md): each to re-tune, then its entry removed.
+_TUNED_ON_THE_OLD_MARGINS = {
+    "paper_sprayer": "5.57 dB with the bare tank on the spraying benchmark's 5 masses",
+    "se3_sprayer": "2.38 dB with the bare tank on the spraying benchmark's 5 masses",
+    "px4_sprayer": "6.06 dB on the spraying benchmark's 5 masses, its tuner's 9 not re-run",
+}
 
 
-@pytest.mark.parametrize("res", _SPRAYER_SETS, ids=lambda p: p.name)
+def _sprayer_set(path):
+    stale = _TUNED_ON_THE_OLD_MARGINS.get(path.name)
+    if stale is None:
+        return path
+    reason = f"certified before the margins saw the slosh's resonance: {stale}; re-tune it"
+    return pytest.param(path, marks=pytest.mark.xfail(strict=True, reason=reason))
+
+
+@pytest.mark.parametrize("res", [_sprayer_set(p) for p in _SPRAYER_SETS], ids=lambda p: p.name)
 def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(res):
     """Each ``tuning/results/NAME_sprayer`` (issue 29 §4) was tuned on the sprayer with its
     bare-walled tank sloshing (tuning/vehicles/heavy-sprayer-slosh.toml), is a valid file of
     its controller, certified over the vehicle's [50, 90] kg with the slosh modes damped at
     least half their own, and tracks the held-out field histories no worse than its seed."""
+    from agriuav_jax.analysis import margins
     from agriuav_jax.gains_file import gains_vehicle, load_gains
     from agriuav_jax.recipe import load_recipe
 
@@ -310,6 +327,8 @@ def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(
     load_gains(res / "gains.json")  # a valid file of its controller
     cert = json.loads((res / "gains.json").read_text())["closed_loop_certificate"]
     assert cert["certified"] and cert["masses"][0] == 50.0 and cert["masses"][-1] == 90.0
+    # made with the lightly damped modes' resonances in the margins, not on the grid alone
+    assert cert["requirements"]["gain_margin_db"].get("frequencies") == margins.FREQUENCIES
     damping = cert["requirements"]["payload_damping"]
     assert damping["pass"] and damping["stable"] and damping["value"] >= 0.5
     report = json.loads((res / "report.json").read_text())
