@@ -297,7 +297,6 @@ _SPRAYER_SETS = sorted((_ROOT / "tuning" / "results").glob("*_sprayer"))
 #: margins.FREQUENCIES; docs/certificate.md "Lightly damped modes"), with what the fixed
 #: margins say of them (docs/vehicles.md): each to re-tune, then its entry removed.
 _TUNED_ON_THE_OLD_MARGINS = {
-    "paper_sprayer": "5.57 dB with the bare tank on the spraying benchmark's 5 masses",
     "se3_sprayer": "2.38 dB with the bare tank on the spraying benchmark's 5 masses",
     "px4_sprayer": "6.06 dB on the spraying benchmark's 5 masses, its tuner's 9 not re-run",
 }
