@@ -110,6 +110,12 @@ def mode_frequencies(lam, period: float, max_damping: float = LIGHT_DAMPING) -> 
     return np.unique(pts[(pts > 0.0) & (pts < top)])
 
 
+def _resonances(A, form, period) -> np.ndarray:
+    """:func:`mode_frequencies` of the loop whose hyperperiod matrix is ``A``, from its
+    modal ``form``'s eigenvalues where there is one."""
+    return mode_frequencies(form.lam if form is not None else np.linalg.eigvals(A), period)
+
+
 def _merged(omega, values, extra, extra_values) -> tuple[np.ndarray, np.ndarray]:
     """The grid and the extra frequencies with their values, in frequency order."""
     w = np.concatenate([np.asarray(omega, float), np.asarray(extra, float)])
@@ -250,7 +256,7 @@ def disk_margin(
     else:
         rho = _pruned_rho(form, omega, period)
     # and at the lightly damped modes' resonances, which can fall between grid points
-    extra = mode_frequencies(form.lam if form is not None else np.linalg.eigvals(A), period)
+    extra = _resonances(A, form, period)
     rho_x = _rho_shifted(sensitivity_response(A, B, C, D, extra, period, form))
     rho_max, w_max = _refined_peak(
         lambda w: float(_rho_shifted(sensitivity_response(A, B, C, D, [w], period, form))[0]),
@@ -434,7 +440,7 @@ def multi_loop_disk_margin(
     d_max = scale[k_max]
     # and at the lightly damped modes' resonances, which can fall between grid points: each
     # optimised unless σ̄ at the best grid point's scaling (≥ the bound) is below the largest
-    extra = mode_frequencies(form.lam if form is not None else np.linalg.eigvals(A), period)
+    extra = _resonances(A, form, period)
     extra_bound = np.full(len(extra), np.nan)
     for i, X in enumerate(sensitivity_response(A, B, C, D, extra, period, form) - shift):
         d = scales(d_max)
