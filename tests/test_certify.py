@@ -14,7 +14,8 @@ from agriuav_jax.analysis.certify import certify, certify_work
 from agriuav_jax.cli import main
 from agriuav_jax.gains_file import load_gains, save_gains
 
-TUNED = Path(__file__).parents[1] / "tuning" / "results" / "paper_robust" / "gains.json"
+_ROOT = Path(__file__).parents[1]
+TUNED = _ROOT / "tuning" / "results" / "paper_robust" / "gains.json"
 
 
 def test_z_axis_eigenvalues_are_the_hand_computed_ones(lmi_gains):
@@ -585,3 +586,69 @@ def test_the_composed_lyapunov_matrix_holds_on_the_grid_by_an_independent_check(
         K = A[np.ix_(keep, keep)]
         M = K.T @ P @ K - gamma**2 * P
         assert np.linalg.eigvalsh(0.5 * (M + M.T)).max() < 0
+
+
+def _small_recipe(tmp_path, min_gain_margin_db=6.0):
+    """tuning/controllers_field.toml on the ideal plant with a 2-mass grid: a cheap check."""
+    text = (_ROOT / "tuning" / "controllers_field.toml").read_text()
+    text = text.replace('conditions = "field"', 'conditions = "ideal"')
+    text = text.replace("n_masses = 5", "n_masses = 2")
+    text = text.replace("min_gain_margin_db = 6.0", f"min_gain_margin_db = {min_gain_margin_db}")
+    path = tmp_path / f"recipe_{min_gain_margin_db:g}.toml"
+    path.write_text(text)
+    return path
+
+
+def test_recertify_remakes_the_files_certificate_and_keeps_the_gains(tmp_path, capsys):
+    """``agriuav recertify`` replaces a tuned file's closed-loop certificate with the one its
+    recipe's constraints give now, summarises the old one under ``previous`` (a grid-only
+    one as such), leaves every other field as it was, and says not certified with exit 3
+    when the requirements are not met; ``--dry-run`` writes nothing."""
+    from agriuav_jax.analysis import margins
+
+    src = _ROOT / "tuning" / "results" / "paper_field" / "gains.json"
+    path = tmp_path / "gains.json"
+    path.write_text(src.read_text())
+    before = json.loads(src.read_text())
+    assert "frequencies" not in before["closed_loop_certificate"]["requirements"]["gain_margin_db"]
+
+    assert main(["recertify", str(path), "--recipe", str(_small_recipe(tmp_path))]) == 0
+    after = json.loads(path.read_text())
+    cert = after.pop("closed_loop_certificate")
+    before.pop("closed_loop_certificate")
+    assert after == before  # the gains and the rest untouched
+    assert cert["masses"] == [1.0089, 3.0] and cert["certified"]
+    reqs = cert["requirements"]
+    assert reqs["gain_margin_db"]["frequencies"] == margins.FREQUENCIES
+    assert reqs["decay_rate"]["value"] == pytest.approx(min(cert["decay_rate"]))
+    assert all(r["pass"] for r in reqs.values())
+    prev = cert["previous"]
+    assert prev["certified"] and prev["frequencies"] == "grid"
+    assert prev["gain_margin_db"] == pytest.approx(6.038, abs=1e-3)
+    assert "now: certified True" in capsys.readouterr().out
+
+    # 40 dB: not certified, exit 3 (a dry run: the file is left as it was)
+    strict = str(_small_recipe(tmp_path, 40.0))
+    text = path.read_text()
+    assert main(["recertify", str(path), "--recipe", strict, "--dry-run"]) == 3
+    assert path.read_text() == text
+    out = capsys.readouterr().out
+    assert "now: certified False" in out and "wrote" not in out
+
+
+def test_recertify_bad_input_exits_2(tmp_path, capsys):
+    """A file without a recipe, a file of another vehicle: exit 2 naming what, file untouched."""
+    data = json.loads((_ROOT / "tuning" / "results" / "paper_field" / "gains.json").read_text())
+    data.pop("tuning")
+    path = tmp_path / "gains.json"
+    path.write_text(json.dumps(data))
+    text = path.read_text()
+    for args, message in [
+        ([], "no tuning.recipe; give --recipe"),
+        (["--recipe", "tuning/controllers_field.toml", "--vehicle", "heavy-sprayer"], "made for"),
+    ]:
+        with pytest.raises(SystemExit) as exc:
+            raise SystemExit(main(["recertify", str(path), *args]))
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err
+        assert path.read_text() == text

@@ -439,26 +439,7 @@ def _gains_record(args, job: _Job, tuned, report: dict, theta0, phase1) -> dict:
     )
     g = gains_to_dict(tuned, vehicle=None if vehicle.is_paper else vehicle)
     if constraints.active:  # verify the final gains with the full certificate
-        from ..analysis.certify import Requirements, certify
-
-        cert = certify(
-            tuned,
-            params=vehicle.params,
-            conditions=job.cond,
-            mass_range=constraints.mass_range,
-            n_masses=constraints.n_masses,
-            requirements=Requirements(
-                min_decay_rate=constraints.min_decay_rate,
-                min_gain_margin_db=constraints.min_gain_margin_db,
-                lyapunov=constraints.lyapunov,
-            ),
-        )
-        g["closed_loop_certificate"] = {
-            "certified": cert["certified"],
-            "requirements": cert["requirements"],
-            "masses": cert["masses"],
-            "decay_rate": cert["decay_rate"],
-        }
+        g["closed_loop_certificate"] = constraints.certificate(tuned)
         report["closed_loop_certificate"] = g["closed_loop_certificate"]
         if phase1 is not None:
             report["phase1"] = {

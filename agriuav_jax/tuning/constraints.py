@@ -107,6 +107,30 @@ class Constraints:
     def active(self) -> bool:
         return self.min_decay_rate > 0.0 or self.min_gain_margin_db > 0.0 or self.lyapunov
 
+    def certificate(self, gains) -> dict:
+        """The full check of ``gains`` against these constraints: the closed-loop certificate
+        (:func:`agriuav_jax.analysis.certify.certify`) on the grid of ``n_masses`` over
+        ``mass_range`` [kg] under ``conditions``, with these requirements. **Returns:** the
+        record a tuned gains file keeps as ``closed_loop_certificate``: ``certified``,
+        ``requirements`` (each one's value and pass), ``masses`` [kg] and ``decay_rate``
+        [1/s] per mass."""
+        from ..analysis.certify import Requirements, certify
+
+        cert = certify(
+            gains,
+            params=self.params,
+            conditions=self.conditions,
+            mass_range=self.mass_range,
+            n_masses=self.n_masses,
+            requirements=Requirements(
+                min_decay_rate=self.min_decay_rate,
+                min_gain_margin_db=self.min_gain_margin_db,
+                lyapunov=self.lyapunov,
+                min_payload_damping=self.min_payload_damping,
+            ),
+        )
+        return {k: cert[k] for k in ("certified", "requirements", "masses", "decay_rate")}
+
 
 class Slack(NamedTuple):
     """One requirement at one mass: ``channel`` None is the decay requirement (slack
