@@ -298,8 +298,6 @@ _SPRAYER_SETS = sorted((_ROOT / "tuning" / "results").glob("*_sprayer"))
 #: margins say of them (docs/vehicles.md): each to re-tune, then its entry removed.
 _TUNED_ON_THE_OLD_MARGINS = {
     "se3_sprayer": "2.38 dB with the bare tank on the spraying benchmark's 5 masses",
-    "px4_sprayer": "the fixed margins certify it on its 9 masses (6.06 dB at 90 kg), but the "
-    "file's certificate is the old one's",
 }
 
 
