@@ -602,13 +602,15 @@ def _small_recipe(tmp_path, min_gain_margin_db=6.0):
 def test_recertify_remakes_the_files_certificate_and_keeps_the_gains(tmp_path, capsys):
     """``agriuav recertify`` replaces a tuned file's closed-loop certificate with the one its
     recipe's constraints give now, summarises the old one under ``previous`` (a grid-only
-    one as such), leaves every other field as it was, and says not certified with exit 3
+    one as such), leaves every other field as it was, does the same to the tuner's
+    report.json beside it, and says not certified with exit 3
     when the requirements are not met; ``--dry-run`` writes nothing."""
     from agriuav_jax.analysis import margins
 
     src = _ROOT / "tuning" / "results" / "paper_field" / "gains.json"
     path = tmp_path / "gains.json"
     path.write_text(src.read_text())
+    (tmp_path / "report.json").write_text((src.parent / "report.json").read_text())
     before = json.loads(src.read_text())
     assert "frequencies" not in before["closed_loop_certificate"]["requirements"]["gain_margin_db"]
 
@@ -626,6 +628,11 @@ def test_recertify_remakes_the_files_certificate_and_keeps_the_gains(tmp_path, c
     assert prev["certified"] and prev["frequencies"] == "grid"
     assert prev["gain_margin_db"] == pytest.approx(6.038, abs=1e-3)
     assert "now: certified True" in capsys.readouterr().out
+    report = json.loads((tmp_path / "report.json").read_text())  # the tuner's, kept as one
+    assert report.pop("closed_loop_certificate") == cert
+    old_report = json.loads((src.parent / "report.json").read_text())
+    old_report.pop("closed_loop_certificate")
+    assert report == old_report
 
     # 40 dB: not certified, exit 3 (a dry run: the file is left as it was)
     strict = str(_small_recipe(tmp_path, 40.0))

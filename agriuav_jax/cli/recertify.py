@@ -1,6 +1,7 @@
 """``agriuav recertify``: make a tuned gains file's closed-loop certificate again, with the
 requirements, conditions and mass grid of the recipe that tuned it, and write it into the
-file in place. For a certificate made by an older version of the check (docs/certificate.md,
+file in place (and into the tuner's ``report.json`` beside it, when that holds the same old
+certificate). For a certificate made by an older version of the check (docs/certificate.md,
 "Lightly damped modes"), without tuning the gains again."""
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ def add_parser(sub) -> None:
         "(agriuav certify) on the recipe's mass grid under its conditions, with its "
         "decay, margin, Lyapunov and payload-damping requirements. The file's "
         "closed_loop_certificate is replaced (atomically; every other field as it was) and "
-        "the one it replaces summarised under closed_loop_certificate.previous. The gains "
+        "the one it replaces summarised under closed_loop_certificate.previous; so is the "
+        "report.json beside it when it holds the same old certificate (the tuner's report). The gains "
         "are not changed. Exit status 0: certified; 3: checked, not certified (the file then "
         "says so); 2: bad input.",
     )
@@ -111,7 +113,24 @@ def run(args) -> int:
         print(f"was: {_summary(old)}")
     print(f"now: {_summary(cert)}")
     if not args.dry_run:
+        report = _tuning_report(args.gains, old)
         data["closed_loop_certificate"] = cert
         write_json(args.gains, data)
         print(f"wrote {args.gains}")
+        if report is not None:  # the tuner's report beside it said the same: keep them one
+            report["closed_loop_certificate"] = cert
+            write_json(args.gains.parent / "report.json", report)
+            print(f"wrote {args.gains.parent / 'report.json'}")
     return 0 if cert["certified"] else 3
+
+
+def _tuning_report(gains_path: Path, old: dict | None) -> dict | None:
+    """The ``report.json`` that ``agriuav tune`` wrote beside ``gains_path``, when it holds
+    the very certificate being replaced (the same tuning run's); else None."""
+    from ..io import read_json
+
+    path = gains_path.parent / "report.json"
+    if old is None or not path.is_file():
+        return None
+    report = read_json(path, "tuning report")
+    return report if report.get("closed_loop_certificate") == old else None
