@@ -3,6 +3,11 @@
 Every section and key is checked: an unknown key, a wrong type or an out-of-range value is
 refused with a ``ValueError`` that names ``section.key``. The schema, with defaults, is
 :data:`SCHEMA`; ``tuning/paper_robust.toml`` is the documented example.
+
+A recipe may start from another: a top-level ``base = "other.toml"`` (a path relative to
+the file) takes that recipe's tables and lays this file's keys over them, section by section
+and key by key, so a variant names only what it changes (``tuning/px4_field.toml``). The
+merged recipe is what is validated, and what a checkpoint's digest covers.
 """
 
 from __future__ import annotations
@@ -274,9 +279,35 @@ def _conditions(value) -> dict:
 def load_recipe(path: str | Path, m_hat: float | None = None) -> dict:
     """Read and validate a TOML recipe for an airframe of mass ``m_hat`` [kg] (default the
     paper's; :func:`validate_recipe`). **Raises:** ``ValueError`` (file, syntax or content)."""
-    path = Path(path)
+    return validate_recipe(_read_tables(Path(path), ()), m_hat)
+
+
+def _read_tables(path: Path, children: tuple[Path, ...]) -> dict:
+    """The tables of the recipe at ``path`` with those of its ``base`` recipe (a path
+    relative to it) beneath them: the base's tables, then this file's keys over them, key by
+    key within a section. ``children`` are the files that named this one as their base (a
+    cycle is refused)."""
     try:
         raw = tomllib.loads(read_text_file(path, "recipe"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"recipe {path} is not valid TOML: {exc}") from None
-    return validate_recipe(raw, m_hat)
+    if "base" not in raw:
+        return raw
+    base = raw.pop("base")
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"recipe {path}: base must be the path of a recipe, got {base!r}")
+    base_path = path.parent / base
+    seen = (*children, path.resolve())
+    if base_path.resolve() in seen:
+        raise ValueError(f"recipe {path}: base {base!r} makes a cycle of recipes")
+    return _merged(_read_tables(base_path, seen), raw)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys over it, tables merged key by key, at every depth."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            value = _merged(out[key], value)
+        out[key] = value
+    return out

@@ -219,6 +219,41 @@ def test_default_recipe_is_valid():
     assert r["params"]["mode"] == "pid9" and r["evaluate"]["n"] >= 1024
 
 
+def test_a_recipe_with_a_base_is_the_base_with_its_keys_over_it(tmp_path):
+    """``base = "other.toml"``: the base's tables with this file's keys laid over them, key
+    by key, through a chain of bases; the merged recipe is what is validated. A missing
+    base, a base that is not a string and a cycle are refused, naming the file."""
+    (tmp_path / "a.toml").write_text('conditions = "field"\n[train]\nbatch = 8\nsteps = 3\n')
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.toml").write_text('base = "../a.toml"\n[train]\nsteps = 5\n')
+    (tmp_path / "c.toml").write_text('base = "sub/b.toml"\n[sim]\nT = 7.0\n')
+    r = load_recipe(tmp_path / "c.toml")
+    assert (r["train"]["batch"], r["train"]["steps"], r["sim"]["T"]) == (8, 5, 7.0)
+    assert r["conditions"] == load_recipe(tmp_path / "a.toml")["conditions"]
+    expected = dict(load_recipe(tmp_path / "a.toml"))
+    expected["train"] = {**expected["train"], "steps": 5}
+    expected["sim"] = {**expected["sim"], "T": 7.0}
+    assert r == expected
+    # the checked-in variants: px4's are controllers_field / sprayer_slosh with two keys
+    for child, parent in [
+        ("px4_field", "controllers_field"),
+        ("sprayer_slosh_px4", "sprayer_slosh"),
+    ]:
+        c, p = (load_recipe(ROOT / "tuning" / f"{n}.toml") for n in (child, parent))
+        assert c["params"]["tune_estimator"] and not p["params"]["tune_estimator"]
+        assert (c["constraints"]["n_masses"], p["constraints"]["n_masses"]) == (9, 5)
+        for section in ("train", "sim", "heldout", "evaluate", "loss", "optimizer"):
+            assert c[section] == p[section], section
+    for text, message in [
+        ('base = "nowhere.toml"\n', "nowhere.toml does not exist"),
+        ("base = 3\n", "base must be the path of a recipe"),
+        ('base = "loop.toml"\n', "makes a cycle"),
+    ]:
+        (tmp_path / "loop.toml").write_text(text)
+        with pytest.raises(ValueError, match=message):
+            load_recipe(tmp_path / "loop.toml")
+
+
 def test_cli_tune_bad_input(tmp_path, capsys):
     from agriuav_jax.cli import main
 
