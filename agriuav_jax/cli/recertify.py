@@ -23,8 +23,8 @@ def add_parser(sub) -> None:
         "closed_loop_certificate is replaced (atomically; every other field as it was) and "
         "the one it replaces summarised under closed_loop_certificate.previous; so is the "
         "report.json beside it when it holds the same old certificate (the tuner's "
-        "report). The gains are not changed. Exit status 0: certified; 3: checked, not certified (the file then "
-        "says so); 2: bad input.",
+        "report). The gains are not changed. Exit status 0: certified; 3: checked, not "
+        "certified (the file then says so); 2: bad input.",
     )
     s.add_argument("gains", type=Path, metavar="GAINS", help="a tuned gains JSON file")
     s.add_argument(
