@@ -125,9 +125,10 @@ def solution_metrics(sol: Solution) -> dict:
 def trajectory_arrays(sol: Solution) -> dict[str, np.ndarray]:
     """The arrays of ``trajectory.npz``: ``t`` (N,), ``state`` (N, 12), ``ref`` (N, 3),
     ``mass`` (N,) [kg], ``mass_estimate`` (N,) [kg] (what the flight software believes),
-    ``rotor_speeds`` (N, 4); with a moving payload part (a sloshing tank, a slung load)
-    ``payload`` (N, 4) its ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]."""
-    keys = ("t", "state", "ref", "mass", "mass_estimate", "rotor_speeds")
+    ``rotor_speeds`` (N, 4), ``saturation`` (N,) the share of the steps before each sample
+    in which the allocation was saturated; with a moving payload part (a sloshing tank, a
+    slung load) ``payload`` (N, 4) its ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]."""
+    keys = ("t", "state", "ref", "mass", "mass_estimate", "rotor_speeds", "saturation")
     out = {k: np.asarray(getattr(sol, k)) for k in keys}
     if sol.payload is not None:
         out["payload"] = np.asarray(sol.payload)

@@ -125,6 +125,9 @@ class Solution(NamedTuple):
       m/s] each, in the order of ``UAVParams.payload`` (:mod:`agriuav_jax.payload`: a
       tank's slosh, a slung load, or :class:`~agriuav_jax.payload.Parts` of both) for a
       vehicle with any, else ``None``.
+    - ``saturation``: (S,) the share of the ``save_every`` steps before each sample in which
+      the allocation was saturated (the request did not fit the rotors; 0 at t = 0): the
+      series whose mean is ``metrics.saturation_fraction``.
     """
 
     t: Array
@@ -136,6 +139,7 @@ class Solution(NamedTuple):
     final_state: Array
     mass_estimate: Array
     payload: Array | None = None
+    saturation: Array | None = None
 
 
 class _Field(NamedTuple):
@@ -317,6 +321,7 @@ def _rollout(
             applied_speeds(c),
             belief(c),
             c.payload,
+            c.acc.sat_steps,  # saturated steps so far: differenced into the series below
         )
         body = jax.checkpoint(step) if config.checkpoint else step
         run = lambda c0: jax.lax.scan(body, c0, None, length=config.save_every)[0]  # noqa: E731
@@ -325,7 +330,7 @@ def _rollout(
         return run(c), sample
 
     n_blocks = config.n_steps // config.save_every
-    last, (states, masses_s, speeds, beliefs, parts) = jax.lax.scan(
+    last, (states, masses_s, speeds, beliefs, parts, sat_steps) = jax.lax.scan(
         block, carry0, None, length=n_blocks
     )
     t_s = jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * dt)
@@ -344,6 +349,8 @@ def _rollout(
         final_state=final,
         mass_estimate=append(beliefs, belief(last)),
         payload=None if parts is None else append(parts, last.payload),
+        saturation=jnp.diff(append(sat_steps, last.acc.sat_steps), axis=0, prepend=0.0)
+        / config.save_every,
     )
 
 
@@ -360,6 +367,7 @@ def _batch_first(sol: Solution, batch: int) -> Solution:
         final_state=move(sol.final_state),
         mass_estimate=move(sol.mass_estimate),
         payload=None if sol.payload is None else move(sol.payload),
+        saturation=move(sol.saturation),
     )
 
 

@@ -236,8 +236,17 @@ def test_the_metrics_count_how_often_and_how_long_the_allocation_saturated(lmi_g
 
     T = 2.0
     heavy = ag.MassProfile(np.array([0.0, T]), np.array([5.5, 5.5]))
-    m = ag.simulate(P, lmi_gains[0], heavy, ag.Helix(), config=ag.SimConfig(T=T)).metrics
+    sol = ag.simulate(P, lmi_gains[0], heavy, ag.Helix(), config=ag.SimConfig(T=T))
+    m = sol.metrics
     saturated_time = float(m.saturation_fraction) * T
+    # the per-sample series (trajectory.npz's saturation): shares in [0, 1], none at t = 0,
+    # whose mean over the intervals is the metrics' fraction
+    series = np.asarray(sol.saturation)
+    assert series.shape == sol.t.shape and series[0] == 0.0
+    assert np.all((series >= 0.0) & (series <= 1.0)) and 0.0 < series.max()
+    assert series[1:].mean() == pytest.approx(float(m.saturation_fraction), abs=1e-12)
+    # a sample saturated throughout is 10 saturated steps in a row: within the longest stretch
+    assert (series == 1.0).any() <= (float(m.saturation_longest) >= 10 * 1e-3 - 1e-12)
     n = float(m.saturation_episodes)
     assert saturated_time > 0.1 and n >= 1
     assert saturated_time / n - 1e-9 <= float(m.saturation_longest) <= saturated_time + 1e-9
