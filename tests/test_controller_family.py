@@ -326,6 +326,8 @@ def test_gains_file_round_trip(tmp_path, name):
         ("px4", lambda d: d.update(MPC_XY_P=2.5), "MPC_XY_P = 2.5 is outside PX4's range"),
         ("indi", lambda d: d.update(effectiveness=[1.0, 0.0, 1.0]), "'effectiveness' must be > 0"),
         ("indi", lambda d: d.update(cutoff=-5.0), "field 'cutoff' must be in"),
+        ("indi", lambda d: d.update(notch_outer=-1.0), "field 'notch_outer' must be in"),
+        ("indi", lambda d: d.update(notch_bandwidth=0.0), "field 'notch_bandwidth' must be in"),
         ("px4", lambda d: d.update(MC_ROLL_P="x"), "MC_ROLL_P must be a number"),
         ("px4", lambda d: d.update(MPC_XY_KP=1.0), "field 'MPC_XY_KP' is not a parameter"),
     ],
@@ -555,6 +557,58 @@ def test_butterworth_is_unit_at_dc_and_half_power_at_its_cutoff():
         y, st2 = filters.biquad((b0, b1, b2, a1, a2), st, jnp.asarray(2.5))
         np.testing.assert_allclose(float(y), 2.5, rtol=1e-14)
     assert filters.butterworth2(600.0, 1e-3) is None  # above Nyquist: no filter
+
+
+def test_the_notch_is_scipys_iirnotch_and_removes_its_frequency():
+    """The flight filters' notch (the form of PX4's NotchFilter) has scipy's ``iirnotch``
+    coefficients for Q = f₀ / B: zero gain at f₀, unity at DC and Nyquist; a sine at f₀
+    through it dies out while a constant passes."""
+    from scipy import signal
+
+    from agriuav_jax.flight import filters
+
+    for f0, bw, dt in ((1.55, 0.8, 0.02), (40.0, 10.0, 1e-3)):
+        b0, b1, b2, a1, a2 = filters.notch2(f0, bw, dt)
+        b, a = signal.iirnotch(f0, f0 / bw, fs=1.0 / dt)
+        np.testing.assert_allclose([b0, b1, b2], b, rtol=1e-12)
+        np.testing.assert_allclose([1.0, a1, a2], a, rtol=1e-12)
+        for f, want in ((0.0, 1.0), (0.5 / dt, 1.0), (f0, 0.0)):
+            z = np.exp(-1j * 2 * np.pi * f * dt)
+            h = (b0 + b1 * z + b2 * z**2) / (1 + a1 * z + a2 * z**2)
+            np.testing.assert_allclose(abs(h), want, atol=1e-12)
+        n = int(round(40.0 / (bw * dt)))  # 40 time constants of the notch's poles
+        t = np.arange(n) * dt
+        st, ys = filters.biquad_init(jnp.zeros(2)), []
+        for x in np.stack([np.sin(2 * np.pi * f0 * t), np.full(n, 3.0)], axis=1):
+            y, st = filters.biquad((b0, b1, b2, a1, a2), st, jnp.asarray(x))
+            ys.append(np.asarray(y))
+        tail = np.asarray(ys)[-n // 10 :]
+        assert np.max(np.abs(tail[:, 0])) < 1e-3 and np.allclose(tail[:, 1], 3.0, rtol=1e-9)
+    assert filters.notch2(0.0, 1.0, 0.02) is None  # no notch
+    with pytest.raises(ValueError, match="Nyquist"):
+        filters.notch2(30.0, 1.0, 0.02)
+
+
+def test_an_indi_notch_is_off_by_default_and_round_trips_when_on(tmp_path):
+    """indi's notches default to none (its files and rollouts as before: no state, no key);
+    one set is written and read back, and the rollout with it is another."""
+    g = IndiGains()
+    assert "notch_outer" not in CONTROLLERS["indi"].to_dict(g)
+    assert CONTROLLERS["indi"].init(g, P, (), jnp.float64).outer_notch is None
+    notched = dataclasses.replace(g, notch_outer=1.5, notch_inner=2.0, notch_bandwidth=0.7)
+    path = tmp_path / "g.json"
+    save_gains(path, notched)
+    back = load_gains(path)
+    assert jax.tree.structure(back) == jax.tree.structure(notched)  # the statics included
+    for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(notched), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    cfg = ag.SimConfig(T=2.0, save_every=100)
+    prof = ag.MassProfile(np.array([0.0, 1.0, 1.0, 2.0]), np.array([P.m_hat, P.m_hat, 2.0, 2.0]))
+    z = [
+        np.asarray(ag.simulate(P, x, prof, ag.Hover(), config=cfg).state[:, 2])
+        for x in (g, notched)
+    ]
+    assert np.all(np.isfinite(z[1])) and not np.array_equal(z[0], z[1])
 
 
 def test_indi_rejects_the_large_step_without_a_mass_estimate_or_integrator():

@@ -1,5 +1,6 @@
 """Discrete filters the flight software runs (batch last): PX4's second-order Butterworth
-low-pass (``LowPassFilter2p``: the bilinear transform with pre-warping, direct form II) and a
+low-pass (``LowPassFilter2p``: the bilinear transform with pre-warping, direct form II), a
+second-order notch (as PX4's ``NotchFilter`` for its gyro's ``IMU_GYRO_NF0_FRQ``) and a
 first-order low-pass. Cut-offs and periods are static floats; states are arrays.
 """
 
@@ -10,7 +11,7 @@ import math
 import jax.numpy as jnp
 from jax import Array
 
-__all__ = ["butterworth2", "biquad_init", "biquad", "lowpass_alpha"]
+__all__ = ["butterworth2", "notch2", "biquad_init", "biquad", "lowpass_alpha"]
 
 
 def butterworth2(cutoff_hz: float, dt: float):
@@ -26,6 +27,27 @@ def butterworth2(cutoff_hz: float, dt: float):
     a1 = 2.0 * (ohm * ohm - 1.0) / c
     a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
     return b0, 2.0 * b0, b0, a1, a2
+
+
+def notch2(freq_hz: float, bandwidth_hz: float, dt: float):
+    """The coefficients ``(b0, b1, b2, a1, a2)`` of a second-order notch at ``freq_hz``
+    [Hz], ``bandwidth_hz`` [Hz] wide between its −3 dB points, sampled every ``dt`` [s]:
+    the bilinear transform of ``(s² + ω₀²) / (s² + B s + ω₀²)`` with the centre and the
+    width pre-warped, ``α = tan(π B dt)``, ``β = −cos(2π f₀ dt)``, ``b = (1, 2β, 1) / (1 + α)``,
+    ``a = (2β, 1 − α) / (1 + α)`` (the form of PX4's ``NotchFilter::setParameters``): unity at
+    0 and at Nyquist, zero at ``freq_hz``. ``None`` (no filter) for a frequency ≤ 0."""
+    if freq_hz <= 0.0:
+        return None
+    fs = 1.0 / dt
+    if not (freq_hz < fs / 2 and 0.0 < bandwidth_hz < fs / 2):
+        raise ValueError(
+            f"notch: frequency {freq_hz} Hz and bandwidth {bandwidth_hz} Hz must lie in "
+            f"(0, {fs / 2:g}) Hz, the Nyquist frequency of the {dt} s period"
+        )
+    alpha = math.tan(math.pi * bandwidth_hz / fs)
+    beta = -math.cos(2.0 * math.pi * freq_hz / fs)
+    k = 1.0 / (1.0 + alpha)
+    return k, 2.0 * beta * k, k, 2.0 * beta * k, (1.0 - alpha) * k
 
 
 def biquad_init(x0: Array) -> Array:

@@ -62,6 +62,7 @@ _FIELDS = {
     "effectiveness": (3,),
 }
 _SCALARS = ("act_tau", "cutoff", "cutoff_outer", "tilt_max")
+_NOTCH = ("notch_inner", "notch_outer", "notch_bandwidth")
 
 
 def _vec(*v):
@@ -80,7 +81,12 @@ class IndiGains:
     - ``effectiveness`` (3,) [1/(kg m²)]: G, the angular acceleration per torque (seed: 1/J);
     - static settings: ``act_tau`` [s], the actuator model's time constant (seed 0.03, the
       field preset's rotor lag); ``cutoff`` [Hz] the inner filter (20), ``cutoff_outer``
-      [Hz] the outer filter (5), ``tilt_max`` [rad] the attitude command's limit (35°).
+      [Hz] the outer filter (5), ``tilt_max`` [rad] the attitude command's limit (35°);
+      ``notch_inner``, ``notch_outer`` [Hz]: a second-order notch of ``notch_bandwidth``
+      [Hz] (:func:`~agriuav_jax.flight.filters.notch2`) after the inner (outer) loop's
+      low-pass, on the measurement and on the actuator model alike, so both stay equally
+      delayed (0: none, the default). For a payload mode the loop should leave alone: a
+      sloshing tank's (docs/vehicles.md).
     """
 
     k_pos: Array = _vec(2.25, 2.25, 4.0)
@@ -92,6 +98,9 @@ class IndiGains:
     cutoff: float = dataclasses.field(default=20.0, metadata=dict(static=True))
     cutoff_outer: float = dataclasses.field(default=5.0, metadata=dict(static=True))
     tilt_max: float = dataclasses.field(default=0.6108652381980153, metadata=dict(static=True))
+    notch_inner: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    notch_outer: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    notch_bandwidth: float = dataclasses.field(default=0.5, metadata=dict(static=True))
 
 
 class IndiState(NamedTuple):
@@ -106,6 +115,8 @@ class IndiState(NamedTuple):
     accel_filt: Array  # shape=(4, 3, *batch), the accelerometer's outer filter
     att_filt: Array  # shape=(4, 2, *batch), roll and pitch through the outer filter
     att_last: Array  # shape=(2, *batch), the last measured roll and pitch [rad]
+    inner_notch: Array | None = None  # shape=(4, 6, *batch): (ω̇_f, τ_f)'s notch, if any
+    outer_notch: Array | None = None  # shape=(4, 6, *batch): (a_f, φ_f, θ_f, U1_f)'s notch
 
 
 class IndiSetpoint(NamedTuple):
@@ -116,14 +127,19 @@ class IndiSetpoint(NamedTuple):
 
 
 def _init(gains: IndiGains, uav: UAVParams, batch_shape, dtype) -> IndiState:
-    return _hover_state(uav, uav.m_hat, tuple(batch_shape), dtype)
+    return _hover_state(gains, uav, uav.m_hat, tuple(batch_shape), dtype)
 
 
-def _hover_state(uav, mass, shape, dtype) -> IndiState:
+def _hover_state(gains: IndiGains, uav, mass, shape, dtype) -> IndiState:
     """The state of a hover with ``mass`` [kg]: the actuators at its weight, filters settled."""
     z3 = jnp.zeros((3,) + shape, dtype)
     weight = jnp.full(shape, mass * uav.g, dtype)
+    z6 = jnp.zeros((6,) + shape, dtype)
     return IndiState(
+        inner_notch=filters.biquad_init(z6) if gains.notch_inner > 0.0 else None,
+        outer_notch=(
+            filters.biquad_init(z6.at[5].set(weight)) if gains.notch_outer > 0.0 else None
+        ),
         torque_act=z3,
         torque_filt=filters.biquad_init(z3),
         rate_prev=z3,
@@ -159,6 +175,11 @@ def _position(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, inp, ref,
     a_f, accel_filt = filters.biquad(outer, state.accel_filt, inp.accel)
     att_f, att_filt = filters.biquad(outer, state.att_filt, state.att_last)
     u1_f, thrust_filt = filters.biquad(outer, state.thrust_filt, state.thrust_act)
+    notch = filters.notch2(gains.notch_outer, gains.notch_bandwidth, dt)
+    y, outer_notch = filters.biquad(
+        notch, state.outer_notch, jnp.concatenate([a_f, att_f, u1_f[None]])
+    )
+    a_f, att_f, u1_f = y[0:3], y[3:5], y[5]
     nu = (
         against(gains.k_pos, inp.pos) * (p_ref - inp.pos)
         + against(gains.k_vel, inp.vel) * (v_ref - inp.vel)
@@ -181,7 +202,12 @@ def _position(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, inp, ref,
     pitch = jnp.clip(att_f[1] + d[1], -gains.tilt_max, gains.tilt_max)
     u1 = jnp.maximum(u1_f + uav.m_hat * d[2], 0.0)
     sp = IndiSetpoint(u1, jnp.stack([roll, pitch, jnp.zeros_like(roll)]))
-    state = state._replace(accel_filt=accel_filt, att_filt=att_filt, thrust_filt=thrust_filt)
+    state = state._replace(
+        accel_filt=accel_filt,
+        att_filt=att_filt,
+        thrust_filt=thrust_filt,
+        outer_notch=outer_notch,
+    )
     return state, sp
 
 
@@ -190,6 +216,9 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
     w = inp.rates
     w_dot, wdot_filt = filters.biquad(inner, state.wdot_filt, (w - state.rate_prev) / dt)
     tau_f, torque_filt = filters.biquad(inner, state.torque_filt, state.torque_act)
+    notch = filters.notch2(gains.notch_inner, gains.notch_bandwidth, dt)
+    y, inner_notch = filters.biquad(notch, state.inner_notch, jnp.concatenate([w_dot, tau_f]))
+    w_dot, tau_f = y[0:3], y[3:6]
     err = (sp.attitude - inp.ang).at[2].set(_wrap_angle(sp.attitude[2] - inp.ang[2]))
     nu = against(gains.k_att, w) * err - against(gains.k_rate, w) * w
     tau = tau_f + (nu - w_dot) / against(gains.effectiveness, w)
@@ -206,13 +235,14 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
         wdot_filt=wdot_filt,
         thrust_act=state.thrust_act + a * (reached[0] - state.thrust_act),
         att_last=inp.ang[0:2],
+        inner_notch=inner_notch,
     )
     return state, wrench
 
 
 def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing):
     """A settled hover with ``mass`` [kg] (the actuators carrying its weight)."""
-    return _hover_state(uav, mass, state.thrust_act.shape, state.thrust_act.dtype)
+    return _hover_state(gains, uav, mass, state.thrust_act.shape, state.thrust_act.dtype)
 
 
 def _seed(lmi, uav: UAVParams = UAVParams()) -> IndiGains:
@@ -230,11 +260,14 @@ def _check(gains: IndiGains, lead: tuple[int, ...]) -> None:
 
 def _to_dict(gains: IndiGains) -> dict:
     out = {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
-    return {**out, **{n: float(getattr(gains, n)) for n in _SCALARS}}
+    out.update({n: float(getattr(gains, n)) for n in _SCALARS})
+    if gains.notch_inner > 0.0 or gains.notch_outer > 0.0:  # written only when in use
+        out.update({n: float(getattr(gains, n)) for n in _NOTCH})
+    return out
 
 
 def _from_dict(data: dict, where: str) -> IndiGains:
-    check_keys(data, set(_FIELDS) | set(_SCALARS), where, "indi")
+    check_keys(data, set(_FIELDS) | set(_SCALARS) | set(_NOTCH), where, "indi")
     values = {n: array_field(data, n, s, where) for n, s in _FIELDS.items()}
     for n, v in values.items():
         if np.any(v <= 0.0):
@@ -245,6 +278,14 @@ def _from_dict(data: dict, where: str) -> IndiGains:
             hi = 1.5 if n == "tilt_max" else (1.0 if n == "act_tau" else 1000.0)
             if not 0.0 < v <= hi:
                 raise ValueError(f"{where}: field {n!r} must be in (0, {hi:g}], got {v!r}")
+            values[n] = v
+    for n in _NOTCH:  # [Hz]: 0 is no notch; the bandwidth > 0
+        if n in data:
+            v = float(array_field(data, n, (), where))
+            lo_ok = v > 0.0 if n == "notch_bandwidth" else v >= 0.0
+            if not (lo_ok and v <= 1000.0):
+                bound = "(0, 1000]" if n == "notch_bandwidth" else "[0, 1000] (0: none)"
+                raise ValueError(f"{where}: field {n!r} must be in {bound} Hz, got {v!r}")
             values[n] = v
     return IndiGains(**values)
 
