@@ -609,10 +609,14 @@ def test_recertify_remakes_the_files_certificate_and_keeps_the_gains(tmp_path, c
 
     src = _ROOT / "tuning" / "results" / "paper_field" / "gains.json"
     path = tmp_path / "gains.json"
-    path.write_text(src.read_text())
-    (tmp_path / "report.json").write_text((src.parent / "report.json").read_text())
     before = json.loads(src.read_text())
-    assert "frequencies" not in before["closed_loop_certificate"]["requirements"]["gain_margin_db"]
+    old = before["closed_loop_certificate"]  # as a certificate made on the grid alone reads
+    old.pop("previous", None)
+    old["requirements"]["gain_margin_db"].pop("frequencies", None)
+    path.write_text(json.dumps(before))
+    report = json.loads((src.parent / "report.json").read_text())
+    report["closed_loop_certificate"] = old  # the tuner's report said the same
+    (tmp_path / "report.json").write_text(json.dumps(report))
 
     assert main(["recertify", str(path), "--recipe", str(_small_recipe(tmp_path))]) == 0
     after = json.loads(path.read_text())
@@ -628,11 +632,10 @@ def test_recertify_remakes_the_files_certificate_and_keeps_the_gains(tmp_path, c
     assert prev["certified"] and prev["frequencies"] == "grid"
     assert prev["gain_margin_db"] == pytest.approx(6.038, abs=1e-3)
     assert "now: certified True" in capsys.readouterr().out
-    report = json.loads((tmp_path / "report.json").read_text())  # the tuner's, kept as one
-    assert report.pop("closed_loop_certificate") == cert
-    old_report = json.loads((src.parent / "report.json").read_text())
-    old_report.pop("closed_loop_certificate")
-    assert report == old_report
+    new_report = json.loads((tmp_path / "report.json").read_text())  # the tuner's, kept as one
+    assert new_report.pop("closed_loop_certificate") == cert
+    report.pop("closed_loop_certificate")
+    assert new_report == report
 
     # 40 dB: not certified, exit 3 (a dry run: the file is left as it was)
     strict = str(_small_recipe(tmp_path, 40.0))
