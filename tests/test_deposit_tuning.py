@@ -150,13 +150,6 @@ def test_the_checked_in_deposit_tuning_is_the_sloshing_sprayers():
         assert report[key]["diverged_rate"] == 0.0 and report[key]["n"] >= 32
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="tuned (2026-12-21) before the disk margins saw the slosh's resonance "
-    "(margins.FREQUENCIES, docs/certificate.md 'Lightly damped modes'): 3.6 dB at 90 kg "
-    "under the fixed margins, and seeded by the paper-adaptive_sprayer set since re-tuned; "
-    "re-tune it (tuning/sprayer_deposit.toml) and remove this mark",
-)
 def test_the_checked_in_deposit_tuning_is_certified_and_seeded_by_the_z_rmse_set():
     """The deposit set is certified over the sprayer's [50, 90] kg with the slosh damped at
     least half its own, by a certificate whose margins see the lightly damped modes, and was

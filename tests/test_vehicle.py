@@ -293,23 +293,9 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
 
 _ROOT = Path(__file__).parents[1]
 _SPRAYER_SETS = sorted((_ROOT / "tuning" / "results").glob("*_sprayer"))
-#: The sets tuned before the disk margins saw the slosh's resonance (2026-12-22,
-#: margins.FREQUENCIES; docs/certificate.md "Lightly damped modes"), with what the fixed
-#: margins say of them (docs/vehicles.md): each to re-tune, then its entry removed.
-_TUNED_ON_THE_OLD_MARGINS = {
-    "se3_sprayer": "2.38 dB with the bare tank on the spraying benchmark's 5 masses",
-}
 
 
-def _sprayer_set(path):
-    stale = _TUNED_ON_THE_OLD_MARGINS.get(path.name)
-    if stale is None:
-        return path
-    reason = f"certified before the margins saw the slosh's resonance: {stale}; re-tune it"
-    return pytest.param(path, marks=pytest.mark.xfail(strict=True, reason=reason))
-
-
-@pytest.mark.parametrize("res", [_sprayer_set(p) for p in _SPRAYER_SETS], ids=lambda p: p.name)
+@pytest.mark.parametrize("res", _SPRAYER_SETS, ids=lambda p: p.name)
 def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(res):
     """Each ``tuning/results/NAME_sprayer`` (issue 29 §4) was tuned on the sprayer with its
     bare-walled tank sloshing (tuning/vehicles/heavy-sprayer-slosh.toml), is a valid file of
