@@ -109,13 +109,16 @@ def gains_digest(gains: Gains) -> str:
     whose digest is the one of every release before the controller registry; another
     controller's name goes first, and for the controllers after ``paper-adaptive`` the
     parameters' structure, whose static settings (px4's limits and filters, an absent
-    optional field) are not leaves): equal gains, equal digest."""
+    optional field) are not leaves; for those two a named ``allocation``): equal gains, equal
+    digest."""
     h = hashlib.sha256()
     name = controller_of(gains).name
     if name != "paper":
         h.update(name.encode())
     if name not in ("paper", "paper-adaptive"):  # the two whose digests predate this
         h.update(str(jax.tree.structure(gains)).encode())
+    elif getattr(gains, "allocation", None) is not None:  # a file's allocation, when named
+        h.update(f"allocation={gains.allocation}".encode())
     for a in jax.tree.leaves(gains):
         h.update(np.ascontiguousarray(np.asarray(a, dtype=np.float64)).tobytes())
     return h.hexdigest()

@@ -9,11 +9,13 @@ the CLI). The file basement it writes and reads through is :mod:`agriuav_jax.io`
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
 from .autopilot import read_px4_params
 from .flight import CONTROLLERS, DEFAULT, controller_of, get_controller
+from .flight.allocation import ALLOCATIONS
 from .io import read_json, user_file, write_json
 from .vehicle import PRESETS as VEHICLE_PRESETS
 from .vehicle import load_vehicle
@@ -32,6 +34,8 @@ def gains_to_dict(gains, certificates: dict | None = None, vehicle=None) -> dict
     (:class:`~agriuav_jax.vehicle.Vehicle`, optional) the airframe they were made for."""
     fsw = controller_of(gains)
     out = {"controller": fsw.name, **fsw.to_dict(gains)}
+    if getattr(gains, "allocation", None) is not None:  # written only when it overrides
+        out["allocation"] = gains.allocation
     if vehicle is not None:
         out["vehicle"] = vehicle.record()
     if certificates is not None:
@@ -82,10 +86,13 @@ def load_gains(path: str | os.PathLike):
     the controller its ``"controller"`` field names (default ``"paper"``, as in every file
     written before the registry), e.g. :class:`~agriuav_jax.flight.laws.Gains`; or a
     QGroundControl ``.params`` file, the ``px4`` controller's parameters
-    (:func:`agriuav_jax.autopilot.read_px4_params`).
+    (:func:`agriuav_jax.autopilot.read_px4_params`). An ``"allocation"`` field (``"clip"``
+    or ``"px4"``, docs/controllers.md "Control allocation") replaces the allocation the
+    controller's stack uses.
 
     **Raises:** ``ValueError`` naming the field when the file is not JSON, names an unknown
-    controller, or a field is missing, extra, of the wrong shape, non-finite or out of range.
+    controller or allocation, or a field is missing, extra, of the wrong shape, non-finite
+    or out of range.
     """
     path = Path(path)
     if path.suffix == ".params":  # a QGroundControl parameter file: px4's parameters
@@ -100,5 +107,14 @@ def load_gains(path: str | os.PathLike):
             f"{where}: field 'controller' = {name!r} is not a registered controller "
             f"({', '.join(sorted(CONTROLLERS))})"
         )
-    fields = {k: v for k, v in data.items() if k not in GAINS_METADATA}
-    return get_controller(name).from_dict(fields, where)
+    fields = {k: v for k, v in data.items() if k not in GAINS_METADATA + ("allocation",)}
+    gains = get_controller(name).from_dict(fields, where)
+    if "allocation" not in data:
+        return gains
+    allocation = data["allocation"]
+    if allocation not in ALLOCATIONS:
+        raise ValueError(
+            f"{where}: field 'allocation' = {allocation!r} is not an allocation "
+            f"({', '.join(ALLOCATIONS)}; absent: the controller's own)"
+        )
+    return dataclasses.replace(gains, allocation=allocation)

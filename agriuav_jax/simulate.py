@@ -228,7 +228,7 @@ def make_stepper(
         cond, sched, dt, keys, needs_accel or cond.estimator.kind == "kalman"
     )
     estimate = pipeline.make_estimator(cond, sched, dt)
-    allocate = pipeline.make_allocation(params, wrench_map, fsw.allocation(gains))
+    allocate = pipeline.make_allocation(params, wrench_map, fsw.allocation_of(gains))
     flight = pipeline.make_flight_software(
         fsw, gains, params, config.controller, sched, dt, sense, estimate, allocate
     )

@@ -250,3 +250,52 @@ def test_the_metrics_count_how_often_and_how_long_the_allocation_saturated(lmi_g
     n = float(m.saturation_episodes)
     assert saturated_time > 0.1 and n >= 1
     assert saturated_time / n - 1e-9 <= float(m.saturation_longest) <= saturated_time + 1e-9
+
+
+def test_a_gains_file_may_name_the_allocation_its_controller_runs(tmp_path, lmi_gains):
+    """``"allocation"`` in a gains file replaces the stack's own (and is written back only
+    when set): paper's loop with PX4's desaturation flies a hover that saturates nothing as
+    with its clip (to rounding) and a heavy lift that saturates otherwise; px4's parameters
+    may take the clip; an unknown name is refused, naming the field."""
+    import dataclasses
+    import json
+
+    import agriuav_jax as ag
+    from agriuav_jax.flight import controller_of
+    from agriuav_jax.flight.px4 import Px4Gains
+    from agriuav_jax.gains_file import load_gains, save_gains
+
+    paper = lmi_gains[0]
+    path = tmp_path / "g.json"
+    save_gains(path, paper)
+    assert "allocation" not in json.loads(path.read_text())
+    data = json.loads(path.read_text())
+    data["allocation"] = "px4"
+    path.write_text(json.dumps(data))
+    desat = load_gains(path)
+    assert desat.allocation == "px4"
+    assert controller_of(desat).allocation_of(desat) == Allocation("px4", 0)
+    assert controller_of(paper).allocation_of(paper) == Allocation()
+    save_gains(tmp_path / "back.json", desat)
+    assert json.loads((tmp_path / "back.json").read_text())["allocation"] == "px4"
+    px4 = dataclasses.replace(Px4Gains(MC_AIRMODE=1), allocation="clip")
+    assert controller_of(px4).allocation_of(px4) == Allocation()
+    assert controller_of(Px4Gains(MC_AIRMODE=1)).allocation_of(Px4Gains(MC_AIRMODE=1)) == (
+        Allocation("px4", 1)
+    )
+
+    cfg = ag.SimConfig(T=1.0, save_every=50)
+    light = ag.MassProfile(np.array([0.0, 1.0]), np.array([P.m_hat, P.m_hat]))
+    heavy = ag.MassProfile(np.array([0.0, 2.0]), np.array([5.5, 5.5]))
+    a, b = (ag.simulate(P, g, light, ag.Helix(), config=cfg) for g in (paper, desat))
+    assert float(a.metrics.saturation_fraction) == 0.0
+    np.testing.assert_allclose(np.asarray(b.state), np.asarray(a.state), rtol=1e-9, atol=1e-12)
+    cfg = ag.SimConfig(T=2.0, save_every=50)  # as the metrics test above: it saturates
+    a, b = (ag.simulate(P, g, heavy, ag.Helix(), config=cfg) for g in (paper, desat))
+    assert float(a.metrics.saturation_fraction) > 0.0
+    assert np.max(np.abs(np.asarray(b.state) - np.asarray(a.state))) > 1e-6
+
+    data["allocation"] = "wls"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="field 'allocation' = 'wls' is not an allocation"):
+        load_gains(path)

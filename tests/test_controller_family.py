@@ -632,3 +632,5 @@ def test_campaign_digest_tells_apart_gains_that_differ_only_in_a_static_setting(
     assert gains_digest(a) != gains_digest(b)
     assert gains_digest(a) == gains_digest(Px4Gains())
     assert gains_digest(SE3Gains()) != gains_digest(SE3_I)
+    paper = ag.Gains(jnp.ones((3, 9)), jnp.ones((8, 3, 9)))  # a named allocation is flown too
+    assert gains_digest(paper) != gains_digest(dataclasses.replace(paper, allocation="px4"))

@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..io import as_number
 
-__all__ = ["array_field", "check_keys", "check_shape"]
+__all__ = ["array_field", "check_keys", "check_shape", "allocation_field"]
+
+
+def allocation_field():
+    """Every parameter class's last field, ``allocation``: ``None`` (the allocation the
+    controller's stack uses, :meth:`~agriuav_jax.flight.Controller.allocation_of`) or the
+    name of one of :data:`~agriuav_jax.flight.allocation.ALLOCATIONS` that a gains file's
+    ``"allocation"`` puts in its place. Static: part of the compiled program."""
+    return dataclasses.field(default=None, metadata=dict(static=True))
 
 
 def array_field(data: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:

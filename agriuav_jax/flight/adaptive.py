@@ -27,7 +27,7 @@ from jax import Array
 from ..params import UAVParams
 from . import belief
 from . import mass_estimator as me
-from ._fields import check_keys
+from ._fields import allocation_field, check_keys
 from .base import Controller
 from .estimators import estimator_from_dict, estimator_of
 from .laws import (
@@ -53,6 +53,7 @@ class AdaptiveGains:
     K_pid: Array
     K_ts: Array
     estimator: object = me.MassEstimatorParams()
+    allocation: str | None = allocation_field()
 
 
 class AdaptiveState(NamedTuple):

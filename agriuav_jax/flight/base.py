@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 from jax import Array
 
-from .allocation import CLIP
+from .allocation import CLIP, Allocation
 
 __all__ = [
     "LoopTiming",
@@ -177,6 +177,17 @@ class Controller:
             elif f.default is dataclasses.MISSING:
                 raise TypeError(f"controller {fields.get('name')!r}: no hook '_{f.name}'")
         return cls(**fields)
+
+    def allocation_of(self, gains) -> Allocation:
+        """The control allocation a rollout with ``gains`` runs: the one a gains file's
+        ``"allocation"`` names (the parameters' static ``allocation``; ``px4``'s with the
+        parameters' ``MC_AIRMODE`` where they have one, else 0), or the stack's own
+        (:attr:`allocation`). **Raises:** ``ValueError`` for an unknown name."""
+        override = getattr(gains, "allocation", None)
+        if override is None:
+            return self.allocation(gains)
+        airmode = int(getattr(gains, "MC_AIRMODE", 0)) if override == "px4" else 0
+        return Allocation(override, airmode)
 
     def reads_accel(self, gains) -> bool:
         """Whether ``position`` reads the accelerometer with these parameters."""

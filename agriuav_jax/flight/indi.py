@@ -46,7 +46,7 @@ from jax import Array
 from ..dynamics import allocate, rotor_wrench, thrust_direction
 from ..params import UAVParams
 from . import filters
-from ._fields import array_field, check_keys, check_shape
+from ._fields import allocation_field, array_field, check_keys, check_shape
 from ._vectors import against
 from .base import Controller
 from .laws import _wrap_angle
@@ -101,6 +101,7 @@ class IndiGains:
     notch_inner: float = dataclasses.field(default=0.0, metadata=dict(static=True))
     notch_outer: float = dataclasses.field(default=0.0, metadata=dict(static=True))
     notch_bandwidth: float = dataclasses.field(default=0.5, metadata=dict(static=True))
+    allocation: str | None = allocation_field()
 
 
 class IndiState(NamedTuple):

@@ -28,6 +28,7 @@ from jax import Array
 from .. import _math
 from ..dynamics import euler_rates
 from ..params import UAVParams
+from ._fields import allocation_field
 
 __all__ = [
     "Setpoint",
@@ -59,10 +60,14 @@ class Gains:
       stabilising gains have negative entries (``a = a_ref - k_p e - k_d ė - k_i ∫e``).
     - ``K_ts``: (8, 3, 9) attitude PDC gains of eq. 31, rule order of Table 1
       [N m/rad, N m s/rad, N m/(rad s)].
+    - ``allocation``: ``None`` (the paper's per-rotor clip) or the allocation a gains file
+      names instead (every controller's parameters end with this static field,
+      :func:`~agriuav_jax.flight._fields.allocation_field`).
     """
 
     K_pid: Array
     K_ts: Array
+    allocation: str | None = allocation_field()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,7 +39,7 @@ from .. import _math
 from ..dynamics import mixer_inverse, state_derivative
 from ..params import UAVParams
 from . import belief
-from ._fields import array_field, check_keys, check_shape
+from ._fields import allocation_field, array_field, check_keys, check_shape
 from .base import Controller
 from .laws import _wrap_angle, integrate_position
 
@@ -74,6 +74,7 @@ class LQRGains:
         default_factory=lambda: jnp.array([1 / 5.0**2, 1 / 0.5**2, 1 / 0.5**2, 1 / 0.5**2])
     )
     estimator: object = None
+    allocation: str | None = allocation_field()
 
 
 class Prepared(NamedTuple):

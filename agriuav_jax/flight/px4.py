@@ -63,7 +63,7 @@ from ..dynamics import euler_from_matrix, quat_from_euler
 from ..io import as_number
 from ..params import UAVParams
 from . import belief, filters
-from ._fields import check_keys
+from ._fields import allocation_field, check_keys
 from ._vectors import against, cross, normalize
 from .allocation import Allocation
 from .base import Controller
@@ -226,6 +226,7 @@ class Px4Gains:
     MPC_USE_HTE: int = _static(1)
     MC_AIRMODE: int = _static(0)
     estimator: Px4Params = dataclasses.field(default_factory=Px4Params)
+    allocation: str | None = allocation_field()
 
 
 class Px4State(NamedTuple):

@@ -39,7 +39,7 @@ from jax import Array
 from ..dynamics import euler_from_matrix, rotation_matrix
 from ..params import UAVParams
 from . import belief
-from ._fields import array_field, check_keys, check_shape
+from ._fields import allocation_field, array_field, check_keys, check_shape
 from ._vectors import against, cross, normalize
 from .base import Controller
 from .laws import integrate_position
@@ -68,6 +68,7 @@ class SE3Gains:
     kp_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 310.0))
     kd_att: Array = dataclasses.field(default_factory=lambda: jnp.full(3, 57.0))
     estimator: object = None
+    allocation: str | None = allocation_field()
 
 
 class SE3State(NamedTuple):
