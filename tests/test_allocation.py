@@ -284,13 +284,12 @@ def test_a_gains_file_may_name_the_allocation_its_controller_runs(tmp_path, lmi_
         Allocation("px4", 1)
     )
 
-    cfg = ag.SimConfig(T=1.0, save_every=50)
-    light = ag.MassProfile(np.array([0.0, 1.0]), np.array([P.m_hat, P.m_hat]))
-    heavy = ag.MassProfile(np.array([0.0, 2.0]), np.array([5.5, 5.5]))
+    cfg = ag.SimConfig(T=2.0, save_every=50)  # one program per allocation for both masses
+    light = ag.MassProfile(np.array([0.0, 2.0]), np.array([P.m_hat, P.m_hat]))
+    heavy = ag.MassProfile(np.array([0.0, 2.0]), np.array([5.5, 5.5]))  # saturates (above)
     a, b = (ag.simulate(P, g, light, ag.Helix(), config=cfg) for g in (paper, desat))
     assert float(a.metrics.saturation_fraction) == 0.0
     np.testing.assert_allclose(np.asarray(b.state), np.asarray(a.state), rtol=1e-9, atol=1e-12)
-    cfg = ag.SimConfig(T=2.0, save_every=50)  # as the metrics test above: it saturates
     a, b = (ag.simulate(P, g, heavy, ag.Helix(), config=cfg) for g in (paper, desat))
     assert float(a.metrics.saturation_fraction) > 0.0
     assert np.max(np.abs(np.asarray(b.state) - np.asarray(a.state))) > 1e-6
