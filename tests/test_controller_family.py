@@ -578,10 +578,13 @@ def test_the_notch_is_scipys_iirnotch_and_removes_its_frequency():
             np.testing.assert_allclose(abs(h), want, atol=1e-12)
         n = int(round(40.0 / (bw * dt)))  # 40 time constants of the notch's poles
         t = np.arange(n) * dt
-        st, ys = filters.biquad_init(jnp.zeros(2)), []
-        for x in np.stack([np.sin(2 * np.pi * f0 * t), np.full(n, 3.0)], axis=1):
-            y, st = filters.biquad((b0, b1, b2, a1, a2), st, jnp.asarray(x))
-            ys.append(np.asarray(y))
+        xs = jnp.asarray(np.stack([np.sin(2 * np.pi * f0 * t), np.full(n, 3.0)], axis=1))
+
+        def step(st, x, coef=(b0, b1, b2, a1, a2)):
+            y, st = filters.biquad(coef, st, x)
+            return st, y
+
+        ys = jax.lax.scan(step, filters.biquad_init(jnp.zeros(2)), xs)[1]
         tail = np.asarray(ys)[-n // 10 :]
         assert np.max(np.abs(tail[:, 0])) < 1e-3 and np.allclose(tail[:, 1], 3.0, rtol=1e-9)
     assert filters.notch2(0.0, 1.0, 0.02) is None  # no notch
