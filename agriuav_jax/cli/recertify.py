@@ -81,9 +81,10 @@ def run(args) -> int:
     vehicle = vehicle_of(args)
     data = read_json(args.gains, "gains file")
     gains = load_gains(args.gains)
-    if gains_vehicle(args.gains) != vehicle.record() and not args.any_vehicle:
+    made_for = gains_vehicle(args.gains)
+    if made_for != vehicle.record() and not args.any_vehicle:
         raise ValueError(
-            f"{args.gains} was made for vehicle {gains_vehicle(args.gains)['name']!r}, not "
+            f"{args.gains} was made for vehicle {made_for['name']!r}, not "
             f"--vehicle {args.vehicle!r} (give its vehicle, or --any-vehicle)"
         )
     recipe_path = args.recipe or data.get("tuning", {}).get("recipe")
