@@ -212,6 +212,35 @@ def conditions_of(args, dt: float | None = None):
     return cond
 
 
+def recipe_conditions(args, recipe: dict):
+    """A recipe's conditions, or the command's ``--conditions`` in their place, checked
+    against the recipe's step ``sim.dt`` [s]."""
+    from ..field.conditions import conditions_from_dict, schedule
+
+    if args.conditions is not None:
+        return conditions_of(args, recipe["sim"]["dt"])
+    cond = conditions_from_dict(recipe["conditions"])
+    schedule(cond, recipe["sim"]["dt"])
+    return cond
+
+
+def recipe_constraints(recipe: dict, cond, vehicle):
+    """The recipe's ``[constraints]`` on ``vehicle`` under ``cond``
+    (:class:`~agriuav_jax.tuning.constraints.Constraints`), its mass range checked against
+    the vehicle's. **Raises:** ``ValueError`` naming the range."""
+    from ..tuning.constraints import Constraints
+
+    constraints = Constraints.from_recipe(
+        recipe, cond, params=vehicle.params, mass_range=vehicle.mass_range
+    )
+    vehicle.check_masses(
+        *constraints.mass_range,
+        f"recipe: constraints.mass_range {list(constraints.mass_range)}",
+        "an empty range takes",
+    )
+    return constraints
+
+
 def gains_of(args):
     """The parameters of ``--gains`` (their file names the controller), or the default (seed)
     parameters of ``--controller`` (default ``paper``) on the LMI gains synthesized now for

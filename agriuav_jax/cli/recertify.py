@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_vehicle, vehicle_of
+from ._common import add_vehicle, recipe_conditions, recipe_constraints, vehicle_of
 
 
 def add_parser(sub) -> None:
@@ -71,11 +71,9 @@ def _summary(cert: dict) -> str:
 def run(args) -> int:
     import jax
 
-    from ..field.conditions import conditions_from_dict, load_conditions, schedule
     from ..gains_file import gains_vehicle, load_gains
     from ..io import read_json, write_json
     from ..recipe import load_recipe
-    from ..tuning.constraints import Constraints
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64 (certify)
     vehicle = vehicle_of(args)
@@ -91,22 +89,9 @@ def run(args) -> int:
     if recipe_path is None:
         raise ValueError(f"{args.gains}: no tuning.recipe; give --recipe")
     recipe = load_recipe(recipe_path, m_hat=float(vehicle.params.m_hat))
-    cond = (
-        load_conditions(args.conditions)
-        if args.conditions is not None
-        else conditions_from_dict(recipe["conditions"])
-    )
-    schedule(cond, recipe["sim"]["dt"])
-    constraints = Constraints.from_recipe(
-        recipe, cond, params=vehicle.params, mass_range=vehicle.mass_range
-    )
+    constraints = recipe_constraints(recipe, recipe_conditions(args, recipe), vehicle)
     if not constraints.active:
         raise ValueError(f"recipe {recipe_path}: [constraints] asks for nothing to certify")
-    vehicle.check_masses(
-        *constraints.mass_range,
-        f"recipe: constraints.mass_range {list(constraints.mass_range)}",
-        "an empty range takes",
-    )
     old = data.get("closed_loop_certificate")
     cert = constraints.certificate(gains)
     cert["previous"] = _previous(old)

@@ -14,9 +14,10 @@ from ..flight import controller_of
 from ._common import (
     add_controller,
     add_vehicle,
-    conditions_of,
     gains_of,
     positive_int,
+    recipe_conditions,
+    recipe_constraints,
     vehicle_of,
 )
 
@@ -156,19 +157,15 @@ def _job(args) -> _Job:
     """The recipe with the command line's overrides, on the vehicle, with its checks.
     **Raises:** ``ValueError`` naming what is wrong."""
     from .. import tuning
-    from ..field.conditions import conditions_from_dict, conditions_to_dict, schedule
+    from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir
     from ..recipe import load_recipe
     from ..tuning.adversary import Adversary, AdversaryConfig
-    from ..tuning.constraints import Constraints
 
     vehicle = vehicle_of(args)
     uav, families = vehicle.params, vehicle.family_config()
     recipe = load_recipe(args.config, m_hat=float(uav.m_hat))
-    cond = conditions_from_dict(recipe["conditions"])
-    if args.conditions is not None:
-        cond = conditions_of(args)
-    schedule(cond, recipe["sim"]["dt"])
+    cond = recipe_conditions(args, recipe)
     recipe["conditions"] = conditions_to_dict(cond)
     if args.resume:
         if not (args.out / "checkpoint.npz").exists():
@@ -192,12 +189,7 @@ def _job(args) -> _Job:
             "adversary.starts > 0 (min-max tuning) needs --method adam; use --no-adversary "
             "for a derivative-free baseline"
         )
-    constraints = Constraints.from_recipe(recipe, cond, params=uav, mass_range=vehicle.mass_range)
-    vehicle.check_masses(
-        *constraints.mass_range,
-        f"recipe: constraints.mass_range {list(constraints.mass_range)}",
-        "an empty range takes",
-    )
+    constraints = recipe_constraints(recipe, cond, vehicle)
     task = _deposit_task(args, recipe, vehicle, seed_gains, param, cond, tc, adversary)
     return _Job(
         vehicle=vehicle,
