@@ -4,7 +4,9 @@ its ``PreviousMixingTests`` tables for ``MC_AIRMODE`` 0, 1 and 2 in
 ``tests/data/px4_sequential_desaturation.csv``, PX4's tolerance 1e-4), and the properties
 the flight stacks rely on, on this airframe: the request when it fits, roll and pitch kept
 before yaw when it does not, continuity in the request and gradients against central
-differences away from the switching points, and ``clip`` bitwise the paper's mixer.
+differences away from the switching points, and ``clip`` bitwise the paper's mixer; ``wls``
+(the INDI's weighted least squares, Paparazzi's ``wls_alloc``) against SciPy's bounded
+least squares, the optimum of the same problem.
 
 PX4's control axes are NED/FRD (thrust ``z`` negative up; pitch and yaw about FRD's y and
 z); ours ``(U1, τx, τy, τz)`` are up/FLU: the same request is ``(−T_z, roll, −pitch,
@@ -29,9 +31,14 @@ from agriuav_jax import UAVParams
 from agriuav_jax.dynamics import allocate as paper_allocate
 from agriuav_jax.dynamics import mixer_inverse, rotor_wrench
 from agriuav_jax.flight.allocation import (
+    WLS_GAMMA,
+    WLS_ITERATIONS,
+    WLS_PRIORITIES,
     Allocation,
     make_allocator,
     sequential_desaturation,
+    wls_active_set,
+    wls_effectiveness,
 )
 
 P = UAVParams()
@@ -209,7 +216,7 @@ def test_clip_is_the_papers_mixer_bit_for_bit():
 
 def test_a_bad_allocation_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="allocation.kind"):
-        Allocation("wls")
+        Allocation("ganged")
     with pytest.raises(ValueError, match="MC_AIRMODE"):
         Allocation("px4", 3)
 
@@ -294,7 +301,113 @@ def test_a_gains_file_may_name_the_allocation_its_controller_runs(tmp_path, lmi_
     assert float(a.metrics.saturation_fraction) > 0.0
     assert np.max(np.abs(np.asarray(b.state) - np.asarray(a.state))) > 1e-6
 
-    data["allocation"] = "wls"
+    data["allocation"] = "ganged"
     path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="field 'allocation' = 'wls' is not an allocation"):
+    with pytest.raises(ValueError, match="field 'allocation' = 'ganged' is not an allocation"):
         load_gains(path)
+
+
+# -- wls: the INDI's weighted least squares -------------------------------------------------
+
+
+def _requests(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` wrenches (4, n) around hover, a third to half of them beyond the rotors."""
+    rng = np.random.default_rng(seed)
+    spread = np.array([[15.0], [1.5], [1.5], [0.3]])
+    return rng.normal(size=(4, n)) * spread + np.array([[25.0], [0.0], [0.0], [0.0]])
+
+
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-10), (np.float32, 1e-5)])
+def test_wls_is_the_optimum_of_its_bounded_least_squares(dtype, tol):
+    """Paparazzi's problem ``min ‖u‖² + γ² ‖W_v (B u − v)‖²`` over ``0 ≤ u ≤ 1``: the
+    active-set result is SciPy's bounded-variable least squares (an independent solver of
+    the same strictly convex problem), in at most 10 iterations, float64 and float32."""
+    from scipy.optimize import lsq_linear
+
+    B, scale = wls_effectiveness(P)
+    w_v = np.asarray(WLS_PRIORITIES)
+    wrench = _requests(300)
+    v = np.asarray(scale)[:, None] * wrench
+    ones = jnp.ones(4, dtype)
+    u, used = wls_active_set(
+        jnp.asarray(B, dtype),
+        jnp.asarray(v, dtype),
+        0 * ones,
+        ones,
+        jnp.asarray(w_v, dtype),
+        ones,
+        0 * ones,
+    )
+    assert u.dtype == dtype and np.all(np.asarray(used) <= WLS_ITERATIONS)
+    stacked = np.vstack([WLS_GAMMA * w_v[:, None] * np.asarray(B), np.eye(4)])
+    saturated = 0
+    for i in range(v.shape[1]):
+        rhs = np.concatenate([WLS_GAMMA * w_v * v[:, i], np.zeros(4)])
+        ref = lsq_linear(stacked, rhs, bounds=(0.0, 1.0), method="bvls", tol=1e-14).x
+        np.testing.assert_allclose(np.asarray(u[:, i], float), ref, atol=tol)
+        saturated += bool(np.any(ref <= 0.0) or np.any(ref >= 1.0))
+    assert 50 < saturated < 250  # both kinds of request were tried
+
+
+def test_wls_delivers_a_request_that_fits_and_gives_up_yaw_first():
+    """A request within the rotors' range is delivered (the inverse mix, to 1e-9); a yaw
+    request beyond it costs yaw, while thrust, roll and pitch (weighted 100, 1000, 1000
+    against yaw's 1) stay within 1e-3 of theirs, where ``clip`` loses them by tenths."""
+    mix_inv = mixer_inverse(P)
+    wls = make_allocator(Allocation("wls"), P)
+    fits = jnp.array([0.5 * 4 * _T_R, 0.3, -0.2, 0.05])
+    speeds, saturated = wls(fits, mix_inv)
+    assert not bool(saturated)
+    np.testing.assert_allclose(np.asarray(rotor_wrench(P, speeds)), np.asarray(fits), rtol=1e-9)
+    w = jnp.array([0.4 * 4 * _T_R, 0.8, -0.6, 1.0])  # yaw 1 N m: beyond the rotors' reach
+    speeds, saturated = wls(w, mix_inv)
+    got = np.asarray(rotor_wrench(P, speeds))
+    assert bool(saturated)
+    np.testing.assert_allclose(got[:3], np.asarray(w[:3]), rtol=1e-3)
+    assert 0.0 < got[3] < 0.9 * float(w[3])
+    clipped = np.asarray(rotor_wrench(P, paper_allocate(P, w, mix_inv)[0]))
+    assert np.max(np.abs(clipped[:3] - np.asarray(w[:3]))) > 0.1
+
+
+def test_wls_is_continuous_and_its_gradient_matches_central_differences():
+    mix_inv = mixer_inverse(P)
+    alloc = make_allocator(Allocation("wls"), P)
+
+    def thrusts(w):
+        return alloc(w, mix_inv)[0] ** 2
+
+    base = jnp.array([0.8 * 4 * _T_R, 0.3, 0.0, 0.0])
+    yaws = jnp.linspace(0.0, 1.5, 101)
+    u = np.asarray(jax.vmap(lambda y: thrusts(base.at[3].set(y)))(yaws))
+    assert np.max(np.abs(np.diff(u, axis=0))) < 0.05 * P.omega_max**2
+    for w in (
+        jnp.array([0.8 * 4 * _T_R, 0.3, -0.2, 0.9]),  # saturated: yaw given up
+        jnp.array([0.5 * 4 * _T_R, 0.1, 0.1, 0.01]),  # within the range
+    ):
+        jac = np.asarray(jax.jacobian(thrusts)(w))
+        h = 1e-6 * np.maximum(np.abs(np.asarray(w)), 1.0)
+        fd = np.stack(
+            [
+                (np.asarray(thrusts(w.at[j].add(h[j]))) - np.asarray(thrusts(w.at[j].add(-h[j]))))
+                / (2 * h[j])
+                for j in range(4)
+            ],
+            axis=1,
+        )
+        assert np.all(np.isfinite(jac))
+        np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
+
+
+def test_indi_runs_its_authors_wls_and_its_actuator_model_follows_the_allocation():
+    """``indi`` declares ``wls``; a gains file's ``"allocation"`` replaces it, in the
+    allocate stage and in the controller's actuator model alike."""
+    import dataclasses
+
+    from agriuav_jax.flight import CONTROLLERS
+    from agriuav_jax.flight.indi import _allocation
+
+    indi = CONTROLLERS["indi"]
+    seed = indi.seed(None, P)
+    assert indi.allocation_of(seed) == Allocation("wls")
+    clip = dataclasses.replace(seed, allocation="clip")
+    assert indi.allocation_of(clip) == _allocation(clip) == Allocation("clip")

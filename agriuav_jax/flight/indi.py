@@ -31,6 +31,11 @@ through the outer filter ``cutoff_outer``, ``f_f = ‖a_f + g e3‖`` the measur
 thrust; the commands are ``φ_cmd = φ_f + Δφ``, ``θ_cmd = θ_f + Δθ`` (within ``tilt_max``)
 and ``U1 = U1_f + m̂ Δf`` with ``U1_f`` the filtered actuator-model thrust. m̂ only scales
 the loop gain of the thrust increment: a heavier vehicle's weight is already in ``U1_f``.
+
+**Allocation** (its authors' implementation, Smeur, Höppener and de Wagter 2017): the
+weighted least squares ``wls`` of :mod:`~agriuav_jax.flight.allocation`, yaw weighted
+lowest so that a saturating request gives up yaw first; the actuator model follows the
+same allocation. A gains file's ``"allocation"`` may name another.
 """
 
 from __future__ import annotations
@@ -43,11 +48,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..dynamics import allocate, rotor_wrench, thrust_direction
+from ..dynamics import mixer_inverse, rotor_wrench, thrust_direction
 from ..params import UAVParams
 from . import filters
 from ._fields import allocation_field, array_field, check_keys, check_shape
 from ._vectors import against
+from .allocation import Allocation, make_allocator
 from .base import Controller
 from .laws import _wrap_angle
 
@@ -224,9 +230,9 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
     nu = against(gains.k_att, w) * err - against(gains.k_rate, w) * w
     tau = tau_f + (nu - w_dot) / against(gains.effectiveness, w)
     wrench = jnp.concatenate([sp.thrust[None], tau])
-    # the actuator model: the rotors follow what the mixer can give (the command within the
+    # the actuator model: the rotors follow what the allocation gives (the command within the
     # rotor limits: an increment on an unreachable torque would wind up) with a first-order lag
-    speeds, _ = allocate(uav, wrench)
+    speeds, _ = make_allocator(_allocation(gains), uav)(wrench, mixer_inverse(uav))
     reached = rotor_wrench(uav, speeds)
     a = dt / (gains.act_tau + dt)
     state = state._replace(
@@ -239,6 +245,14 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
         inner_notch=inner_notch,
     )
     return state, wrench
+
+
+def _allocation(gains: IndiGains) -> Allocation:
+    """The allocation ``indi``'s stack runs: its authors' weighted least squares with yaw
+    weighted lowest (``wls``: Smeur, Höppener and de Wagter 2017, Paparazzi's
+    ``stabilization_indi``), or the one the parameters' ``allocation`` names. Its actuator
+    model follows the same allocation."""
+    return Allocation(gains.allocation or "wls")
 
 
 def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing):
