@@ -8,7 +8,12 @@ Every test runs with ``jax_enable_x64`` (finite differences need it) and
 ``jax_numpy_rank_promotion="raise"`` so that an accidental broadcast fails, on four fake CPU
 devices (``--xla_force_host_platform_device_count=4``), with XLA's CPU elemental emitters
 (``--xla_cpu_use_fusion_emitters=false``, where this jaxlib has the flag: they compile
-faster; ``AGRIUAV_TEST_XLA_DEFAULTS=1`` keeps XLA's default emitters).
+faster), and with JAX's ``jax_disable_most_optimizations`` (LLVM at ``-O0``: the suite
+spent 15 % less CPU, docs/performance.md); ``AGRIUAV_TEST_XLA_DEFAULTS=1`` keeps XLA's
+defaults for both. A test marked ``xla_optimized`` (a property of the optimised program
+itself: the Monte-Carlo's bitwise reproducibility over chunks and devices, which holds for
+the programs users run and not for ``-O0``'s) runs with the optimisations on and the
+in-memory caches cleared around it.
 
 Every process does its linear algebra on one BLAS thread (``OPENBLAS_NUM_THREADS=1``
 unless the user set it): two workers on two cores with two OpenBLAS threads each slowed the
@@ -49,6 +54,9 @@ def _xla_knows(flag: str) -> bool:
 
 
 if "AGRIUAV_TEST_XLA_FLAGS" not in os.environ:  # the first process: the xdist controller
+    if os.environ.get("AGRIUAV_TEST_XLA_DEFAULTS") != "1":
+        # read by JAX at import in every process of the run: workers, kernels, subprocesses
+        os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
     fast = os.environ.get("AGRIUAV_TEST_XLA_DEFAULTS") != "1" and _xla_knows(_FAST_COMPILE)
     # Four CPU devices, so that sharded runs are tested against one device (issue 3).
     os.environ["AGRIUAV_TEST_XLA_FLAGS"] = " ".join(
@@ -79,6 +87,31 @@ threadpool_limits(int(os.environ["OPENBLAS_NUM_THREADS"]), "blas")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "xla_optimized: run with XLA's optimisations on (a property of the optimised program)",
+    )
+
+
+@pytest.fixture(autouse=True)
+def _xla_optimized(request):
+    """Under the ``xla_optimized`` mark, the test compiles with JAX's optimisations on (the
+    session's ``-O0`` off), with the compiled programs of before and of the test dropped so
+    that neither kind is reused by the other (the persistent cache keys them apart)."""
+    if request.node.get_closest_marker("xla_optimized") is None:
+        yield
+        return
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.clear_caches()
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+        jax.clear_caches()
 
 
 @pytest.fixture(scope="session")

@@ -101,10 +101,13 @@ def small_run(lmi_gains):
     return gains, prof, rec, cfg, base
 
 
+@pytest.mark.xla_optimized  # bitwise: the optimised program's property (conftest.py)
 def test_sharded_and_chunked_equal_unsharded(small_run):
-    gains, prof, _, cfg, base = small_run
+    gains, prof, _, cfg, _ = small_run
     assert len(jax.devices()) == 4
-    for n_dev, chunk in [(4, 1000), (4, 3), (2, 7)]:
+    runs = [(1, 1000), (4, 1000), (4, 3), (2, 7)]  # the first unsharded, in one chunk
+    base = None
+    for n_dev, chunk in runs:
         got = mc.run(
             gains,
             prof,
@@ -115,6 +118,7 @@ def test_sharded_and_chunked_equal_unsharded(small_run):
             mesh=mc.make_mesh(jax.devices()[:n_dev]),
         )
         assert got.devices == n_dev
+        base = got if base is None else base
         for a, b in zip(jax.tree.leaves(base.metrics), jax.tree.leaves(got.metrics), strict=True):
             np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(base.z_error, got.z_error)
@@ -271,6 +275,7 @@ def test_interrupted_output_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.xla_optimized  # bitwise: the optimised program's property (conftest.py)
 def test_float32_results_do_not_depend_on_chunking_or_devices(lmi_gains):
     """The default float32 path (vectorised polynomial atan2) is bitwise reproducible too."""
     gains, _ = lmi_gains
