@@ -224,8 +224,8 @@ def wls_active_set(
     u_min, u_max, u_pref = col(u_min), col(u_max), col(u_pref)
     A = jnp.concatenate([gamma * w_v[:, None] * B, jnp.diag(w_u)]).astype(dtype)  # (m, n_u)
     b = jnp.concatenate([gamma * col(w_v) * v, col(w_u) * u_pref])  # (m, *batch)
+    n_v = B.shape[0]
     A_b = A.reshape(A.shape + tail)
-    eye = jnp.eye(n_u, dtype=dtype).reshape((n_u, n_u) + tail)
     # a multiplier below −tol frees its bound (Paparazzi: FLT_EPSILON, absolute; here scaled
     # to the problem, so that float32 and float64 both mean "negative beyond rounding")
     tol = 100 * jnp.finfo(dtype).eps * jnp.max(jnp.abs(A)) * (jnp.max(jnp.abs(b), axis=0) + 1.0)
@@ -244,10 +244,16 @@ def wls_active_set(
         free = active == 0  # (n_u, *batch)
         if first:  # every control free: the unconstrained optimum
             p = jnp.einsum("ij,j...->i...", pinv, b) - u
-        else:  # the active ones held (a unit row each keeps the matrix of full column rank)
-            stacked = jnp.concatenate([A_b * free[None], eye * (~free)[None]])
-            rhs = jnp.concatenate([residual(u), jnp.zeros_like(u)])
-            p = jnp.where(free, _householder_lstsq(stacked, rhs), 0.0)
+        else:  # the active ones held: their columns keep only their W_u row, whose
+            # right-hand side is zeroed, so their step is 0 and the matrix keeps full rank
+            keep = jnp.concatenate(
+                [
+                    jnp.broadcast_to(free[None], (n_v,) + free.shape),
+                    jnp.ones((n_u,) + free.shape, bool),
+                ]
+            )
+            rhs = jnp.concatenate([residual(u)[:n_v], residual(u)[n_v:] * free])
+            p = jnp.where(free, _householder_lstsq(A_b * keep, rhs), 0.0)
         u_opt = u + p
         outside = free & ((u_opt > u_max) | (u_opt < u_min))
         # within the bounds: the multipliers of the active bounds
