@@ -7,6 +7,13 @@ ratio to ``clip`` and the share of steps saturated; writes the ``allocation-thro
 block of ``docs/performance.md``::
 
     python benchmarks/allocation.py --batch 1024 --T 10
+
+``--sprayer``: instead, ``indi``'s seed flying the heavy sprayer's mission of
+``benchmarks/spraying.py`` (its rows, turns and draining tank, under ``field``, float64)
+with each allocation and each tank (rigid, sloshing, baffled): height and cross-track
+errors, tilt and saturation; the ``allocation-sprayer`` block of ``docs/vehicles.md``::
+
+    python benchmarks/allocation.py --sprayer
 """
 
 from __future__ import annotations
@@ -28,12 +35,69 @@ ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("clip", "px4", "wls")
 
 
+def sprayer(args) -> None:
+    """``--sprayer``: the heavy sprayer's mission with each allocation (module docstring)."""
+    jax.config.update("jax_enable_x64", True)
+    import spraying as sp
+
+    from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict
+
+    dry = load_vehicle("heavy-sprayer")
+    tanks = {
+        "rigid": dry,
+        "slosh": vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"slosh": True}}),
+        "slosh, baffled": vehicle_from_dict(
+            {"preset": "heavy-sprayer", "tank": {"slosh": True, "baffled": True}}
+        ),
+    }
+    spray, T = dry.spray, 100.0
+    ref = sp._mission(100.0, 18.0, spray.speed, spray.height, "radius")
+    m_full, m_empty = dry.max_takeoff_mass, float(dry.params.m_hat)
+    t_empty = (m_full - m_empty) / spray.drain_rate
+    prof = ag.MassProfile(
+        np.array([0.0, t_empty, max(T, t_empty + 1.0)]), np.array([m_full, m_empty, m_empty])
+    )
+    cfg = ag.SimConfig(T=T, save_every=10)
+    field = ag.load_conditions("field")
+    seed = CONTROLLERS["indi"].seed(ag.synthesize(dry.params)[0], dry.params)
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()} CPU, JAX "
+        f"{jax.__version__}, float64, under `field`: `indi`'s seed on `benchmarks/spraying.py`'s "
+        f"mission (T = {T:g} s, the tank draining {m_full:g} → {m_empty:g} kg), each "
+        'allocation by the gains\' `"allocation"`. Command: '
+        "`python benchmarks/allocation.py --sprayer`",
+        "",
+        "| allocation | tank | diverged | z-RMSE [m] | cross-track RMSE [m] | max tilt [deg] "
+        "| saturated [%] | longest saturated [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind in KINDS:
+        g = dataclasses.replace(seed, allocation=kind)
+        for label, v in tanks.items():
+            sol = ag.simulate(v.params, g, prof, ref, config=cfg, conditions=field)
+            ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
+            ct = sp.cross_track(sol)
+            x = np.asarray(sol.state)
+            tilt = np.degrees(np.arccos(np.cos(x[:, 6]) * np.cos(x[:, 7])))
+            lines.append(
+                f"| {kind} | {label} | {'yes' if bool(sol.metrics.diverged) else 'no'} | "
+                f"{np.sqrt(np.mean(ez**2)):.4f} | {np.sqrt(np.mean(ct**2)):.3f} | "
+                f"{tilt.max():.1f} | {100 * float(sol.metrics.saturation_fraction):.2f} | "
+                f"{float(sol.metrics.saturation_longest):.2f} |"
+            )
+            print(lines[-1], flush=True)
+    publish(args, lines, ROOT / "docs" / "vehicles.md", "allocation-sprayer")
+
+
 def main() -> None:
     ap = bench_parser(__doc__)
     ap.add_argument("--batch", type=int, default=1024, help="rollouts per call (default 1024)")
     ap.add_argument("--T", type=float, default=10.0, help="horizon [s] (default 10)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best)")
+    ap.add_argument("--sprayer", action="store_true", help="indi on the sprayer's mission")
     args = ap.parse_args()
+    if args.sprayer:
+        return sprayer(args)
     P = ag.UAVParams()
     seed = CONTROLLERS["indi"].seed(None, P)
     masses = np.linspace(P.m_hat, 3.0, args.batch)
