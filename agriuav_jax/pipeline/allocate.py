@@ -1,8 +1,9 @@
 """Stage ``allocate``: the controller's wanted wrench ``(U1, τx, τy, τz)`` to rotor-speed
 commands through the allocation its flight stack uses
 (:class:`agriuav_jax.flight.allocation.Allocation`: ``clip``, SPEC §2's inverse mixer with
-each ω² clipped to ``[0, ω_max²]``, every controller's default and the paper's; or ``px4``,
-PX4's sequential desaturation), with the saturation flag the metrics count.
+each ω² clipped to ``[0, ω_max²]``, every controller's default and the paper's; ``px4``,
+PX4's sequential desaturation; or ``wls``, the INDI's weighted least squares), with the
+saturation flag the metrics count.
 """
 
 from __future__ import annotations
