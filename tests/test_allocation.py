@@ -174,17 +174,18 @@ def test_roll_and_pitch_are_kept_before_yaw():
     assert np.max(np.abs(clipped[:3] - np.asarray(w[:3]))) > 1e-3
 
 
-def test_the_allocation_is_continuous_and_its_gradient_matches_central_differences():
+@pytest.mark.parametrize("kind", ["px4", "wls"])
+def test_the_allocation_is_continuous_and_its_gradient_matches_central_differences(kind):
     mix_inv = mixer_inverse(P)
-    alloc = _px4(0)
+    alloc = make_allocator(Allocation(kind), P)
 
     def thrusts(w):
         return alloc(w, mix_inv)[0] ** 2
 
     # continuity across the saturation boundary: a fine sweep of yaw has no jump
     base = jnp.array([0.8 * 4 * _T_R, 0.3, 0.0, 0.0])
-    yaws = np.linspace(0.0, 1.5, 3001)
-    u = np.stack([np.asarray(thrusts(base.at[3].set(y))) for y in yaws[::30]])
+    yaws = jnp.linspace(0.0, 1.5, 101)
+    u = np.asarray(jax.vmap(lambda y: thrusts(base.at[3].set(y)))(yaws))
     assert np.max(np.abs(np.diff(u, axis=0))) < 0.05 * P.omega_max**2
     # the gradient in the request, saturated (yaw given up) and not
     for w in (
@@ -201,6 +202,7 @@ def test_the_allocation_is_continuous_and_its_gradient_matches_central_differenc
             ],
             axis=1,
         )
+        assert np.all(np.isfinite(jac))
         np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
 
 
@@ -367,35 +369,6 @@ def test_wls_delivers_a_request_that_fits_and_gives_up_yaw_first():
     assert 0.0 < got[3] < 0.9 * float(w[3])
     clipped = np.asarray(rotor_wrench(P, paper_allocate(P, w, mix_inv)[0]))
     assert np.max(np.abs(clipped[:3] - np.asarray(w[:3]))) > 0.1
-
-
-def test_wls_is_continuous_and_its_gradient_matches_central_differences():
-    mix_inv = mixer_inverse(P)
-    alloc = make_allocator(Allocation("wls"), P)
-
-    def thrusts(w):
-        return alloc(w, mix_inv)[0] ** 2
-
-    base = jnp.array([0.8 * 4 * _T_R, 0.3, 0.0, 0.0])
-    yaws = jnp.linspace(0.0, 1.5, 101)
-    u = np.asarray(jax.vmap(lambda y: thrusts(base.at[3].set(y)))(yaws))
-    assert np.max(np.abs(np.diff(u, axis=0))) < 0.05 * P.omega_max**2
-    for w in (
-        jnp.array([0.8 * 4 * _T_R, 0.3, -0.2, 0.9]),  # saturated: yaw given up
-        jnp.array([0.5 * 4 * _T_R, 0.1, 0.1, 0.01]),  # within the range
-    ):
-        jac = np.asarray(jax.jacobian(thrusts)(w))
-        h = 1e-6 * np.maximum(np.abs(np.asarray(w)), 1.0)
-        fd = np.stack(
-            [
-                (np.asarray(thrusts(w.at[j].add(h[j]))) - np.asarray(thrusts(w.at[j].add(-h[j]))))
-                / (2 * h[j])
-                for j in range(4)
-            ],
-            axis=1,
-        )
-        assert np.all(np.isfinite(jac))
-        np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
 
 
 def test_indi_runs_its_authors_wls_and_its_actuator_model_follows_the_allocation():
