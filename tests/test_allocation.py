@@ -313,7 +313,7 @@ def test_a_gains_file_may_name_the_allocation_its_controller_runs(tmp_path, lmi_
 
 
 def _requests(n: int, seed: int = 0) -> np.ndarray:
-    """``n`` wrenches (4, n) around hover, a third to half of them beyond the rotors."""
+    """``n`` wrenches (4, n) around hover, many beyond the rotors (189 of the first 300)."""
     rng = np.random.default_rng(seed)
     spread = np.array([[15.0], [1.5], [1.5], [0.3]])
     return rng.normal(size=(4, n)) * spread + np.array([[25.0], [0.0], [0.0], [0.0]])
