@@ -252,7 +252,8 @@ def wls_active_set(
                     jnp.ones((n_u,) + free.shape, bool),
                 ]
             )
-            rhs = jnp.concatenate([residual(u)[:n_v], residual(u)[n_v:] * free])
+            r = residual(u)
+            rhs = jnp.concatenate([r[:n_v], r[n_v:] * free])
             p = jnp.where(free, _householder_lstsq(A_b * keep, rhs), 0.0)
         u_opt = u + p
         outside = free & ((u_opt > u_max) | (u_opt < u_min))
