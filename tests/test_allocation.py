@@ -373,14 +373,29 @@ def test_wls_delivers_a_request_that_fits_and_gives_up_yaw_first():
 
 def test_indi_runs_its_authors_wls_and_its_actuator_model_follows_the_allocation():
     """``indi`` declares ``wls``; a gains file's ``"allocation"`` replaces it, in the
-    allocate stage and in the controller's actuator model alike."""
+    allocate stage and in the controller's actuator model alike: after one attitude update
+    on a request that saturates, the model's torque is the lagged wrench of that
+    allocation's rotor speeds."""
     import dataclasses
 
-    from agriuav_jax.flight import CONTROLLERS
-    from agriuav_jax.flight.indi import _allocation
+    from agriuav_jax.flight import CONTROLLERS, AttitudeInput
+    from agriuav_jax.flight.indi import IndiSetpoint
 
     indi = CONTROLLERS["indi"]
     seed = indi.seed(None, P)
     assert indi.allocation_of(seed) == Allocation("wls")
-    clip = dataclasses.replace(seed, allocation="clip")
-    assert indi.allocation_of(clip) == _allocation(clip) == Allocation("clip")
+    dt, torques = 1e-3, {}
+    for kind in ("clip", "wls"):
+        g = dataclasses.replace(seed, allocation=kind)
+        assert indi.allocation_of(g) == Allocation(kind)
+        state = indi.init(g, P, (), jnp.float64)
+        sp = IndiSetpoint(jnp.asarray(0.9 * 4 * _T_R), jnp.array([0.3, -0.2, 1.0]))
+        zero = jnp.zeros(3)
+        state, wrench = indi.attitude(g, P, None, state, sp, AttitudeInput(zero, zero, zero), dt)
+        speeds, saturated = make_allocator(Allocation(kind), P)(wrench, mixer_inverse(P))
+        assert bool(saturated)
+        lag = dt / (g.act_tau + dt)  # the model starts from zero torque
+        expected = lag * np.asarray(rotor_wrench(P, speeds))[1:]
+        np.testing.assert_allclose(np.asarray(state.torque_act), expected, rtol=1e-12)
+        torques[kind] = expected
+    assert np.max(np.abs(torques["clip"] - torques["wls"])) > 1e-3 * np.max(np.abs(torques["wls"]))

@@ -232,7 +232,7 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
     wrench = jnp.concatenate([sp.thrust[None], tau])
     # the actuator model: the rotors follow what the allocation gives (the command within the
     # rotor limits: an increment on an unreachable torque would wind up) with a first-order lag
-    speeds, _ = make_allocator(_allocation(gains), uav)(wrench, mixer_inverse(uav))
+    speeds, _ = make_allocator(INDI.allocation_of(gains), uav)(wrench, mixer_inverse(uav))
     reached = rotor_wrench(uav, speeds)
     a = dt / (gains.act_tau + dt)
     state = state._replace(
@@ -250,9 +250,10 @@ def _attitude(gains: IndiGains, uav: UAVParams, cfg, state: IndiState, sp: IndiS
 def _allocation(gains: IndiGains) -> Allocation:
     """The allocation ``indi``'s stack runs: its authors' weighted least squares with yaw
     weighted lowest (``wls``: Smeur, Höppener and de Wagter 2017, Paparazzi's
-    ``stabilization_indi``), or the one the parameters' ``allocation`` names. Its actuator
-    model follows the same allocation."""
-    return Allocation(gains.allocation or "wls")
+    ``stabilization_indi``). A file's ``allocation`` replaces it through
+    :meth:`~agriuav_jax.flight.Controller.allocation_of`, which the actuator model reads
+    too."""
+    return Allocation("wls")
 
 
 def _trim_guess(gains: IndiGains, uav: UAVParams, mass, state: IndiState, timing):
