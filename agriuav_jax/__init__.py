@@ -1,70 +1,148 @@
 """agriuav-jax: a differentiable JAX simulator of a load-carrying agricultural UAV.
 
-The public API is re-exported here; the implementation lives in modules and packages whose
-folders say where each part lives, in layers whose imports point one way (highest first;
-the import-linter contract in ``pyproject.toml``, docs/architecture.md)::
+This module is the public face: the names below are the stable API (docs/architecture.md,
+"The public face"). Everything else lives in the folders of its layer, whose imports point
+one way, highest first (the import-linter contract in ``pyproject.toml``)::
 
-    cli
-    tuning | campaign | recipe
-    analysis : falsify : montecarlo : paper : plots
-    simulate | synthesis | gains_file        (synthesis: NumPy/cvxpy, outside jit)
-    pipeline | autopilot                     (the step's stages)
-    flight                                   (controllers, estimators)
-    field                                    (conditions, wind, sensors, actuators, noise)
-    dynamics : payload : vehicle             (the plant)
-    _math : families : mass : metrics : params : reference : stl
-    io                                       (the file basement)
+    cli                       the commands
+    tuning                    gradient tuner, baselines, recipes
+    mission                   plans, fields, tanks, doses; spraying, the paper's scenarios
+    ensemble | analysis       Monte-Carlo and campaigns | certificates, STL, falsifier
+    sim | gains               rollouts (pipeline, metrics) | the LMI, gains and .params files
+    flight                    the flight software: controllers, estimators
+    field                     conditions, wind, sensors, actuators, noise
+    model                     the plant: parameters, vehicles, dynamics, payload, mass, references
+    io | plots                the file basement | figures
 
-See ``SPEC.md`` (shared) and ``docs/`` for the model and the decisions taken.
+A layer's ``__init__`` is its face; the paper's internals (``flight.laws``,
+``model.dynamics``) stay in their modules. See ``SPEC.md`` (shared) and ``docs/`` for the
+model and the decisions taken.
 """
 
-from . import campaign as campaign
-from . import montecarlo as montecarlo
-from . import tuning as tuning
-from .analysis import certify as certify
-from .analysis import linearize as linearize
-from .dynamics import allocate as allocate
-from .dynamics import euler_rate_matrix as euler_rate_matrix
-from .dynamics import mixer_inverse as mixer_inverse
-from .dynamics import mixer_matrix as mixer_matrix
-from .dynamics import rotation_matrix as rotation_matrix
-from .dynamics import rotor_wrench as rotor_wrench
-from .dynamics import state_derivative as state_derivative
+from .analysis.certificate import Requirements as Requirements
+from .analysis.certificate import certify as certify
+from .ensemble.campaign import Campaign as Campaign
+from .ensemble.campaign import run_campaign as run_campaign
+from .ensemble.montecarlo import MonteCarloResult as MonteCarloResult
+from .ensemble.montecarlo import run as monte_carlo
 from .field.conditions import IDEAL as IDEAL
 from .field.conditions import Conditions as Conditions
 from .field.conditions import conditions_from_dict as conditions_from_dict
 from .field.conditions import conditions_to_dict as conditions_to_dict
 from .field.conditions import load_conditions as load_conditions
-from .field.noise import rollout_keys as rollout_keys
 from .field.wind import sample_wind as sample_wind
+from .flight import CONTROLLERS as CONTROLLERS
+from .flight import AdaptiveGains as AdaptiveGains
+from .flight import Controller as Controller
+from .flight import IndiGains as IndiGains
+from .flight import LQRGains as LQRGains
+from .flight import MassEstimatorParams as MassEstimatorParams
+from .flight import Px4Gains as Px4Gains
+from .flight import SE3Gains as SE3Gains
+from .flight import controller_of as controller_of
+from .flight import get_controller as get_controller
 from .flight.laws import ControllerConfig as ControllerConfig
-from .flight.laws import ControllerState as ControllerState
 from .flight.laws import Gains as Gains
-from .flight.laws import attitude_control as attitude_control
-from .flight.laws import memberships as memberships
-from .flight.laws import pid_gain_matrix as pid_gain_matrix
-from .flight.laws import position_control as position_control
-from .flight.laws import rule_vertices as rule_vertices
-from .mass import SCENARIOS as SCENARIOS
-from .mass import MassProfile as MassProfile
-from .mass import scenario as scenario
-from .mass import stack_profiles as stack_profiles
-from .metrics import Metrics as Metrics
-from .metrics import MetricsConfig as MetricsConfig
-from .metrics import metrics_to_dict as metrics_to_dict
-from .params import UAVParams as UAVParams
-from .reference import TRAJECTORIES as TRAJECTORIES
-from .reference import Helix as Helix
-from .reference import Hover as Hover
-from .reference import Lawnmower as Lawnmower
-from .reference import make_reference as make_reference
-from .simulate import SimConfig as SimConfig
-from .simulate import Solution as Solution
-from .simulate import initial_state as initial_state
-from .simulate import simulate as simulate
-from .simulate import simulate_batch as simulate_batch
-from .synthesis import Certificate as Certificate
-from .synthesis import LMIError as LMIError
-from .synthesis import synthesize as synthesize
+from .gains.files import load_gains as load_gains
+from .gains.files import save_gains as save_gains
+from .gains.synthesis import Certificate as Certificate
+from .gains.synthesis import LMIError as LMIError
+from .gains.synthesis import synthesize as synthesize
+from .mission.spray_campaign import SprayCampaign as SprayCampaign
+from .mission.spray_campaign import run_spray_campaign as run_spray_campaign
+from .mission.spraying import FieldMission as FieldMission
+from .mission.spraying import fly_field as fly_field
+from .model.families import FamilyConfig as FamilyConfig
+from .model.families import sample_profiles as sample_profiles
+from .model.mass import SCENARIOS as SCENARIOS
+from .model.mass import MassProfile as MassProfile
+from .model.mass import load_mass_profile as load_mass_profile
+from .model.mass import scenario as scenario
+from .model.mass import stack_profiles as stack_profiles
+from .model.params import UAVParams as UAVParams
+from .model.reference import TRAJECTORIES as TRAJECTORIES
+from .model.reference import Helix as Helix
+from .model.reference import Hover as Hover
+from .model.reference import Lawnmower as Lawnmower
+from .model.reference import make_reference as make_reference
+from .model.vehicle import Vehicle as Vehicle
+from .model.vehicle import load_vehicle as load_vehicle
+from .sim.metrics import Metrics as Metrics
+from .sim.metrics import MetricsConfig as MetricsConfig
+from .sim.metrics import metrics_to_dict as metrics_to_dict
+from .sim.rollout import SimConfig as SimConfig
+from .sim.rollout import Solution as Solution
+from .sim.rollout import initial_state as initial_state
+from .sim.rollout import simulate as simulate
+from .sim.rollout import simulate_batch as simulate_batch
+from .tuning.train import train as tune
 
 __version__ = "0.1.0"
+
+#: The stable public names (tests/test_architecture.py checks this list against the module).
+__all__ = [
+    # rollouts
+    "simulate",
+    "simulate_batch",
+    "initial_state",
+    "SimConfig",
+    "Solution",
+    "Metrics",
+    "MetricsConfig",
+    "metrics_to_dict",
+    # the plant and what it flies
+    "UAVParams",
+    "Vehicle",
+    "load_vehicle",
+    "MassProfile",
+    "SCENARIOS",
+    "scenario",
+    "stack_profiles",
+    "load_mass_profile",
+    "FamilyConfig",
+    "sample_profiles",
+    "Helix",
+    "Hover",
+    "Lawnmower",
+    "TRAJECTORIES",
+    "make_reference",
+    # the field
+    "Conditions",
+    "IDEAL",
+    "load_conditions",
+    "conditions_from_dict",
+    "conditions_to_dict",
+    "sample_wind",
+    # controllers: the registry and every controller's parameter type
+    "CONTROLLERS",
+    "Controller",
+    "get_controller",
+    "controller_of",
+    "ControllerConfig",
+    "Gains",
+    "AdaptiveGains",
+    "SE3Gains",
+    "LQRGains",
+    "Px4Gains",
+    "IndiGains",
+    "MassEstimatorParams",
+    # design, certificate, tuning
+    "synthesize",
+    "Certificate",
+    "LMIError",
+    "certify",
+    "Requirements",
+    "tune",
+    # gains files
+    "load_gains",
+    "save_gains",
+    # ensembles and missions
+    "monte_carlo",
+    "MonteCarloResult",
+    "run_campaign",
+    "Campaign",
+    "fly_field",
+    "FieldMission",
+    "run_spray_campaign",
+    "SprayCampaign",
+]

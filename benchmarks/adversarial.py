@@ -4,7 +4,7 @@ Both come from a min–max recipe, ``tuning/NAME.toml`` (``adversarial``: ideal 
 ``adversarial_field``: field conditions, the adversary searching the mean wind too):
 ``agriuav tune --config tuning/NAME.toml --out tuning/results/NAME`` and the same with
 ``--no-adversary --out tuning/results/NAME_mean_only``. Each gain set (and the LMI seed,
-unless ``--skip-seed``) gets a **fresh** falsification (``agriuav_jax.falsify.falsify``,
+unless ``--skip-seed``) gets a **fresh** falsification (``agriuav_jax.analysis.falsifier.falsify``,
 seeds other than the adversary's, the recipe's horizon and conditions) on each family, and
 its held-out mean z-RMSE comes from the run's ``report.json`` (the recipe's ``[evaluate]``
 rollouts). Prints the table and rewrites the ``NAME`` block of ``docs/falsification.md``::
@@ -27,11 +27,11 @@ import numpy as np  # noqa: E402
 from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax.falsify import falsify  # noqa: E402
+from agriuav_jax.analysis.falsifier import falsify  # noqa: E402
 from agriuav_jax.field.conditions import conditions_from_dict  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
-from agriuav_jax.recipe import load_recipe  # noqa: E402
-from agriuav_jax.simulate import SimConfig  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
+from agriuav_jax.sim.rollout import SimConfig  # noqa: E402
+from agriuav_jax.tuning.recipe import load_recipe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "tuning" / "results"

@@ -40,7 +40,7 @@ def sprayer(args) -> None:
     jax.config.update("jax_enable_x64", True)
     import spraying as sp
 
-    from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict
+    from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict
 
     dry = load_vehicle("heavy-sprayer")
     tanks = {
@@ -102,7 +102,7 @@ def main() -> None:
     seed = CONTROLLERS["indi"].seed(None, P)
     masses = np.linspace(P.m_hat, 3.0, args.batch)
     step = args.T / 2
-    profiles = ag.mass.stack_profiles(
+    profiles = ag.stack_profiles(
         [
             ag.MassProfile(np.array([0.0, step, step, args.T]), np.array([P.m_hat, P.m_hat, m, m]))
             for m in masses

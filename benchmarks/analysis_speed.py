@@ -44,7 +44,10 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import os
 import agriuav_jax as ag
-if os.path.exists(os.path.join(os.path.dirname(ag.__file__), "gains_file.py")):
+here = os.path.dirname(ag.__file__)
+if os.path.isdir(os.path.join(here, "gains")):  # the tree in folders (issue 48)
+    from agriuav_jax.gains import load_gains
+elif os.path.exists(os.path.join(here, "gains_file.py")):
     from agriuav_jax.gains_file import load_gains
 else:  # a revision from before the gains files had their module (0cd57fe)
     from agriuav_jax.io import load_gains
@@ -54,7 +57,8 @@ cond = ag.load_conditions(cond_name)
 times = []
 for _ in range(2):
     t0 = time.perf_counter()
-    rep = ag.certify.certify(gains, conditions=cond, n_masses=n, mass_range=(1.0089, 3.0))
+    certify = ag.certify if callable(ag.certify) else ag.certify.certify
+    rep = certify(gains, conditions=cond, n_masses=n, mass_range=(1.0089, 3.0))
     times.append(time.perf_counter() - t0)
 json.dump(rep, open(out, "w"))
 print(json.dumps({"cold_s": times[0], "warm_s": times[1]}))
@@ -68,7 +72,10 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import os
 import agriuav_jax as ag
-if os.path.exists(os.path.join(os.path.dirname(ag.__file__), "gains_file.py")):
+here = os.path.dirname(ag.__file__)
+if os.path.isdir(os.path.join(here, "gains")):  # the tree in folders (issue 48)
+    from agriuav_jax.gains import load_gains
+elif os.path.exists(os.path.join(here, "gains_file.py")):
     from agriuav_jax.gains_file import load_gains
 else:  # a revision from before the gains files had their module (0cd57fe)
     from agriuav_jax.io import load_gains

@@ -34,8 +34,12 @@ warnings.filterwarnings("ignore")
 import jax
 jax.config.update("jax_enable_x64", True)
 import agriuav_jax as ag
-from agriuav_jax.analysis import certify as c
-from agriuav_jax.gains_file import load_gains
+try:
+    from agriuav_jax.analysis import certificate as c
+    from agriuav_jax.gains import load_gains
+except ImportError:  # a revision from before the tree was in folders (issue 48)
+    from agriuav_jax.analysis import certify as c
+    from agriuav_jax.gains_file import load_gains
 gains_path, n, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 gains, cond = load_gains(gains_path), ag.load_conditions("field")
 kw = dict(conditions=cond, n_masses=n, mass_range=(1.0089, 3.0))

@@ -22,9 +22,9 @@ jax.config.update("jax_enable_x64", True)
 from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax.analysis.certify import certify  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
-from agriuav_jax.montecarlo import FamilyConfig  # noqa: E402
+from agriuav_jax.analysis.certificate import certify  # noqa: E402
+from agriuav_jax.ensemble.montecarlo import FamilyConfig  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -36,9 +36,9 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.ensemble import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import CONTROLLERS, controller_of  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser, write_block  # noqa: E402
@@ -85,8 +85,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from agriuav_jax import synthesize
-    from agriuav_jax.analysis.certify import Requirements, certify
-    from agriuav_jax.falsify import falsify
+    from agriuav_jax.analysis.certificate import Requirements, certify
+    from agriuav_jax.analysis.falsifier import falsify
 
     field = ag.load_conditions("field")
     lmi, _ = synthesize()

@@ -31,10 +31,10 @@ from _docblock import bench_parser, publish  # noqa: E402
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax.field.conditions import IDEAL  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
+from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.mission import Pattern, dose_metrics, rectangle_field  # noqa: E402
-from agriuav_jax.spraying import FieldMission, lay, prepare  # noqa: E402
-from agriuav_jax.synthesis import synthesize  # noqa: E402
-from agriuav_jax.vehicle import load_vehicle  # noqa: E402
+from agriuav_jax.mission.spraying import FieldMission, lay, prepare  # noqa: E402
+from agriuav_jax.model.vehicle import load_vehicle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

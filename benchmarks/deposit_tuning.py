@@ -28,13 +28,13 @@ from _docblock import bench_parser, publish  # noqa: E402
 
 from agriuav_jax.field.conditions import conditions_from_dict  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
+from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
-from agriuav_jax.recipe import load_recipe  # noqa: E402
-from agriuav_jax.synthesis import synthesize  # noqa: E402
+from agriuav_jax.model.vehicle import load_vehicle  # noqa: E402
 from agriuav_jax.tuning import GainParametrization  # noqa: E402
-from agriuav_jax.tuning.deposit import DepositConfig, DepositTask  # noqa: E402
-from agriuav_jax.vehicle import load_vehicle  # noqa: E402
+from agriuav_jax.tuning.deposit_task import DepositConfig, DepositTask  # noqa: E402
+from agriuav_jax.tuning.recipe import load_recipe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "tuning" / "sprayer_deposit.toml"

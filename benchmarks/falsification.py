@@ -3,7 +3,7 @@
 For each family and seed, three searches for the worst payload history of the LMI seed
 gains, each allowed the same number of rollouts:
 
-- **gradient**: ``agriuav_jax.falsify.falsify`` (multi-start projected ascent, a
+- **gradient**: ``agriuav_jax.analysis.falsifier.falsify`` (multi-start projected ascent, a
   value-and-gradient charged at its measured cost in rollouts);
 - **random**: profiles drawn as ``agriuav montecarlo`` draws them
   (``montecarlo.sample_profiles``, instantaneous events), the worst kept;
@@ -33,12 +33,12 @@ import numpy as np  # noqa: E402
 from _docblock import bench_parser, publish  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import stl  # noqa: E402
-from agriuav_jax.falsify import _objective_fn, breakpoints, falsify, family_box  # noqa: E402
-from agriuav_jax.mass import MassProfile  # noqa: E402
-from agriuav_jax.montecarlo import sample_profiles  # noqa: E402
-from agriuav_jax.params import UAVParams  # noqa: E402
-from agriuav_jax.simulate import batch_rollout, initial_state  # noqa: E402
+from agriuav_jax.analysis import stl  # noqa: E402
+from agriuav_jax.analysis.falsifier import _objective_fn, breakpoints, falsify, family_box  # noqa: E402
+from agriuav_jax.ensemble.montecarlo import sample_profiles  # noqa: E402
+from agriuav_jax.model.mass import MassProfile  # noqa: E402
+from agriuav_jax.model.params import UAVParams  # noqa: E402
+from agriuav_jax.sim.rollout import batch_rollout, initial_state  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CHUNK = 8  # rollouts per evaluation call (the gradient search's starts)

@@ -32,7 +32,10 @@ import json, os, sys, time
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
 import jax, numpy as np
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
+try:
+    from agriuav_jax.ensemble import montecarlo as mc
+except ImportError:  # a revision from before the tree was in folders (issue 48)
+    from agriuav_jax import montecarlo as mc
 batch, T, repeat, name = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 gains, _ = ag.synthesize()
 prof, _ = mc.sample_profiles("mixed", batch, 0, T=T)

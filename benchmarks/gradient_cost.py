@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
 from agriuav_jax import tuning as tn
+from agriuav_jax.ensemble import montecarlo as mc
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docblock import bench_parser, write_block

@@ -32,11 +32,11 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.ensemble import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import AdaptiveGains, MassEstimatorParams, get_controller  # noqa: E402
 from agriuav_jax.flight.hover_thrust import ArduPilotParams, Px4Params  # noqa: E402
 from agriuav_jax.flight.oracle import OracleParams  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser, write_block  # noqa: E402
@@ -206,7 +206,7 @@ def main() -> None:
         lines.append(row)
 
     if args.falsify_seeds:
-        from agriuav_jax.falsify import falsify
+        from agriuav_jax.analysis.falsifier import falsify
 
         fcfg = ag.SimConfig(T=args.falsify_T, save_every=10)
         lines += [

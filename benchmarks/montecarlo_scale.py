@@ -67,7 +67,7 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=1024, help="rollouts per chunk (default 1024)")
     args = ap.parse_args()
 
-    from agriuav_jax import montecarlo as mc
+    from agriuav_jax.ensemble import montecarlo as mc
 
     t0 = time.perf_counter()
     mc.sample_profiles("mixed", 10_000, 0, T=args.T)

@@ -20,8 +20,8 @@ import jax
 import numpy as np
 
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
-from agriuav_jax.paper import run_scenarios
+from agriuav_jax.ensemble import montecarlo as mc
+from agriuav_jax.mission.paper import run_scenarios
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docblock import bench_parser, write_block  # noqa: E402

@@ -23,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 import agriuav_jax as ag  # noqa: E402
 from agriuav_jax import plots  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser  # noqa: E402

@@ -30,15 +30,15 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser, publish  # noqa: E402
 
-from agriuav_jax.analysis.certify import Requirements, certify  # noqa: E402
+from agriuav_jax.analysis.certificate import Requirements, certify  # noqa: E402
 from agriuav_jax.field.conditions import load_conditions  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
-from agriuav_jax.gains_file import gains_to_dict  # noqa: E402
+from agriuav_jax.gains.files import gains_to_dict  # noqa: E402
+from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
-from agriuav_jax.synthesis import synthesize  # noqa: E402
+from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 from agriuav_jax.tuning import GainParametrization  # noqa: E402
 from agriuav_jax.tuning.constraints import Constraints, check, restore  # noqa: E402
-from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

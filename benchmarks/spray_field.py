@@ -39,13 +39,13 @@ from _docblock import bench_parser, publish  # noqa: E402
 
 from agriuav_jax.field.conditions import IDEAL, load_conditions, with_mean_wind  # noqa: E402
 from agriuav_jax.flight import get_controller  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
+from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
 from agriuav_jax.mission import rectangle_field  # noqa: E402
+from agriuav_jax.mission.spraying import FieldMission, fly_field  # noqa: E402
+from agriuav_jax.model.vehicle import load_vehicle  # noqa: E402
 from agriuav_jax.plots import dose_comparison_figure, save_figure  # noqa: E402
-from agriuav_jax.spraying import FieldMission, fly_field  # noqa: E402
-from agriuav_jax.synthesis import synthesize  # noqa: E402
-from agriuav_jax.vehicle import load_vehicle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SLOSH = ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml"

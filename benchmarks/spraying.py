@@ -46,14 +46,14 @@ import numpy as np  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.ensemble import montecarlo as mc  # noqa: E402
 from agriuav_jax.flight import CONTROLLERS, controller_of, get_controller  # noqa: E402
-from agriuav_jax.gains_file import load_gains  # noqa: E402
+from agriuav_jax.gains.files import load_gains  # noqa: E402
+from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
 from agriuav_jax.mission import fly  # noqa: E402
-from agriuav_jax.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
-from agriuav_jax.synthesis import synthesize  # noqa: E402
-from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
+from agriuav_jax.mission.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
+from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser, write_block  # noqa: E402
@@ -115,7 +115,7 @@ def main() -> None:
     if args.controllers is None:
         args.controllers = [] if args.tuned else list(CONTROLLERS)
 
-    from agriuav_jax.analysis.certify import Requirements, certify
+    from agriuav_jax.analysis.certificate import Requirements, certify
 
     t_start = time.perf_counter()
     dry = load_vehicle("heavy-sprayer")

@@ -47,7 +47,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import agriuav_jax as ag  # noqa: E402
-from agriuav_jax import montecarlo as mc  # noqa: E402
+from agriuav_jax.ensemble import montecarlo as mc  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docblock import bench_parser, write_block  # noqa: E402
@@ -123,7 +123,8 @@ def solve_ivp_rollout(gains, T: float) -> dict:
 
 def flops_per_vehicle_step(gains, batch: int = 128) -> float:
     """XLA's FLOP count of one RK4 quaternion step (controllers + plant) per vehicle."""
-    from agriuav_jax.dynamics import (
+    from agriuav_jax.flight.laws import ControllerConfig, attitude_control, position_control
+    from agriuav_jax.model.dynamics import (
         allocate,
         mixer_inverse,
         normalize_quat_state,
@@ -131,7 +132,6 @@ def flops_per_vehicle_step(gains, batch: int = 128) -> float:
         rk4,
         state_derivative_quat,
     )
-    from agriuav_jax.flight.laws import ControllerConfig, attitude_control, position_control
 
     params, ccfg = ag.UAVParams(), ControllerConfig()
 

@@ -42,9 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
 from agriuav_jax import plots
 from agriuav_jax import tuning as tn
+from agriuav_jax.ensemble import montecarlo as mc
 from agriuav_jax.tuning.constraints import Constraints, check, restore
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -28,8 +28,6 @@ import numpy as np
 import pytest
 
 from agriuav_jax import UAVParams
-from agriuav_jax.dynamics import allocate as paper_allocate
-from agriuav_jax.dynamics import mixer_inverse, rotor_wrench
 from agriuav_jax.flight.allocation import (
     WLS_GAMMA,
     WLS_ITERATIONS,
@@ -40,6 +38,8 @@ from agriuav_jax.flight.allocation import (
     wls_active_set,
     wls_effectiveness,
 )
+from agriuav_jax.model.dynamics import allocate as paper_allocate
+from agriuav_jax.model.dynamics import mixer_inverse, rotor_wrench
 
 P = UAVParams()
 _TABLE = pathlib.Path(__file__).parent / "data" / "px4_sequential_desaturation.csv"
@@ -226,7 +226,7 @@ def test_a_bad_allocation_is_refused_naming_the_field():
 def test_the_metrics_count_how_often_and_how_long_the_allocation_saturated(lmi_gains):
     """A hand-made pattern of saturated steps: fraction, longest stretch [s] and the number
     of stretches; and in a rollout, the stretches add up to at most the saturated time."""
-    from agriuav_jax.metrics import MetricsConfig, accumulate, finalize, init_accumulator
+    from agriuav_jax.sim.metrics import MetricsConfig, accumulate, finalize, init_accumulator
 
     pattern = [False, True, True, False, True, True, True, False, False, True]
     dt = 0.01
@@ -272,7 +272,7 @@ def test_a_gains_file_may_name_the_allocation_its_controller_runs(tmp_path, lmi_
     import agriuav_jax as ag
     from agriuav_jax.flight import controller_of
     from agriuav_jax.flight.px4 import Px4Gains
-    from agriuav_jax.gains_file import load_gains, save_gains
+    from agriuav_jax.gains.files import load_gains, save_gains
 
     paper = lmi_gains[0]
     path = tmp_path / "g.json"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from agriuav_jax.cli import main
-from agriuav_jax.gains_file import save_gains
+from agriuav_jax.gains.files import save_gains
 
 RECIPE = Path(__file__).parents[1] / "tuning" / "paper_robust.toml"
 SIM = ["--T", "0.1"]

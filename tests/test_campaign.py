@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import campaign as cp
-from agriuav_jax import montecarlo as mc
 from agriuav_jax.cli import main
-from agriuav_jax.gains_file import save_gains
+from agriuav_jax.ensemble import campaign as cp
+from agriuav_jax.ensemble import montecarlo as mc
+from agriuav_jax.gains.files import save_gains
 
 # 48 profiles of 0.4 s in chunks of at least 4: quick, and enough chunks (12 on one device)
 # that a kill lands between them.

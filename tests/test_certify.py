@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import linearize as lin
-from agriuav_jax.analysis.certify import certify, certify_work
+from agriuav_jax.analysis import linearize as lin
+from agriuav_jax.analysis.certificate import certify, certify_work
 from agriuav_jax.cli import main
-from agriuav_jax.gains_file import load_gains, save_gains
+from agriuav_jax.gains.files import load_gains, save_gains
 
 _ROOT = Path(__file__).parents[1]
 TUNED = _ROOT / "tuning" / "results" / "paper_robust" / "gains.json"
@@ -212,8 +212,8 @@ def test_lifted_margins_of_a_time_invariant_loop_are_python_controls(lmi_gains):
     its lifted realisation equal python-control's ``disk_margins`` per channel, and the
     lifted realisation closes back to the Jacobian."""
     from agriuav_jax.analysis import margins as mg
-    from agriuav_jax.analysis.certify import _python_control_disk
-    from agriuav_jax.params import UAVParams
+    from agriuav_jax.analysis.certificate import _python_control_disk
+    from agriuav_jax.model.params import UAVParams
 
     seed, _ = lmi_gains
     m = 3.0
@@ -254,8 +254,8 @@ def test_multi_loop_disk_margin_is_python_controls_on_a_single_rate_loop(lmi_gai
     complex scalars); the refined search can only find a smaller margin, and the
     multi-loop margin is below every loop-at-a-time one."""
     from agriuav_jax.analysis import margins as mg
-    from agriuav_jax.analysis.certify import OMEGA, _python_control_disk
-    from agriuav_jax.params import UAVParams
+    from agriuav_jax.analysis.certificate import OMEGA, _python_control_disk
+    from agriuav_jax.model.params import UAVParams
 
     seed, _ = lmi_gains
     m = 1.0
@@ -324,7 +324,7 @@ def test_a_mass_the_loop_cannot_hover_fails_the_trim_requirement(lmi_gains):
     """7 kg on the paper's airframe, whose rotors carry 5.99 kg at most: Newton's method
     finds no fixed point there (its residual stays 1e-3), so the certificate's ``trim``
     requirement fails naming 7 kg; at 3 kg the trim is a fixed point to rounding."""
-    from agriuav_jax.analysis.certify import TRIM_TOLERANCE, Requirements, certify
+    from agriuav_jax.analysis.certificate import TRIM_TOLERANCE, Requirements, certify
 
     seed, _ = lmi_gains
     r = certify(seed, mass_range=(3.0, 7.0), n_masses=2, requirements=Requirements(lyapunov=False))

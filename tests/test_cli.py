@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agriuav_jax.cli import main
-from agriuav_jax.gains_file import load_gains, save_gains
+from agriuav_jax.gains.files import load_gains, save_gains
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from agriuav_jax.field.conditions import (
     load_conditions,
     schedule,
 )
-from agriuav_jax.gains_file import save_gains
+from agriuav_jax.gains.files import save_gains
 
 
 def test_presets_and_round_trip(tmp_path):
@@ -122,7 +122,7 @@ def test_simulate_and_montecarlo_record_the_conditions(tmp_path, lmi_gains):
 
 
 def test_recipe_conditions_table_and_preset(tmp_path):
-    from agriuav_jax.recipe import load_recipe
+    from agriuav_jax.tuning.recipe import load_recipe
 
     path = tmp_path / "r.toml"
     path.write_text('conditions = "field"\n[train]\nsteps = 2\n')

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import linearize as lin
+from agriuav_jax.analysis import linearize as lin
 from agriuav_jax.cli import main
 from agriuav_jax.flight import (
     CONTROLLERS,
@@ -27,7 +27,8 @@ from agriuav_jax.flight import lqr as lqr_mod
 from agriuav_jax.flight import px4 as px4_mod
 from agriuav_jax.flight.base import AttitudeInput, PositionInput
 from agriuav_jax.flight.laws import ControllerConfig
-from agriuav_jax.gains_file import load_gains, save_gains
+from agriuav_jax.gains.files import load_gains, save_gains
+from agriuav_jax.model import dynamics
 
 P = ag.UAVParams()
 SE3_I = dataclasses.replace(SE3Gains(), ki_pos=jnp.array([0.5, 0.5, 2.0]))
@@ -116,7 +117,7 @@ def test_se3_equals_rotorpy_se3control_on_random_states():
         ref_ctrl.kp_att, ref_ctrl.kd_att = np.asarray(g.kp_att), np.asarray(g.kd_att)
         x, v, w = rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 2, 3)
         ang = rng.uniform(-0.6, 0.6, 3) * np.array([1.0, 1.0, 3.0])
-        R = np.asarray(ag.dynamics.rotation_matrix(jnp.asarray(ang)))
+        R = np.asarray(dynamics.rotation_matrix(jnp.asarray(ang)))
         flat = {
             "x": rng.normal(0, 1, 3),
             "x_dot": rng.normal(0, 1, 3),
@@ -130,7 +131,7 @@ def test_se3_equals_rotorpy_se3control_on_random_states():
         ref = tuple(jnp.asarray(flat[k]) for k in ("x", "x_dot", "x_ddot"))
         c = se3.init(g, P, (), jnp.float64)
         c, sp = se3.position(g, P, cfg, c, PositionInput(jnp.asarray(x), jnp.asarray(v)), ref, 1e-3)
-        ang_rate = ag.dynamics.euler_rates(jnp.asarray(ang), jnp.asarray(w))
+        ang_rate = dynamics.euler_rates(jnp.asarray(ang), jnp.asarray(w))
         _, wrench = se3.attitude(
             g, P, cfg, c, sp, AttitudeInput(jnp.asarray(ang), jnp.asarray(w), ang_rate), 1e-3
         )
@@ -247,7 +248,7 @@ def test_hover_at_the_seed_and_the_trim_thrust_carries_weight_and_drag(name):
             z, res = lin.trim(loop, m, g)
             assert float(res) < 1e-9
             # the weight and the drag of the mean wind on the vehicle at rest
-            drag = np.asarray(ag.dynamics.drag_force(P, -jnp.asarray(cond.wind.mean)))
+            drag = np.asarray(dynamics.drag_force(P, -jnp.asarray(cond.wind.mean)))
             thrust = np.hypot(m * P.g, np.hypot(drag[0], drag[1]))
             u = np.asarray(lin.trim_wrench(loop, z, m, g, P))
             np.testing.assert_allclose(u, [thrust, 0, 0, 0], atol=1e-8 * m * P.g)
@@ -274,7 +275,7 @@ def test_gradient_of_a_rollout_against_central_differences(name):
 
 @pytest.mark.parametrize("name", ["se3+ki", "lqr", "px4", "indi"])
 def test_jit_equals_eager_and_vmap_equals_a_loop(name):
-    from agriuav_jax.simulate import _rollout, initial_state
+    from agriuav_jax.sim.rollout import _rollout, initial_state
 
     g = FAMILY[name]
     cfg = ag.SimConfig(T=0.1, save_every=10)
@@ -430,7 +431,7 @@ def test_px4_attitude_law_equals_px4s_own_form_on_random_attitudes():
     for _ in range(20):
         ang = rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 4])
         ang_d = rng.uniform(-0.5, 0.5, 3) * np.array([1, 1, 4])
-        q, qd = (np.asarray(ag.dynamics.quat_from_euler(jnp.asarray(a))) for a in (ang, ang_d))
+        q, qd = (np.asarray(dynamics.quat_from_euler(jnp.asarray(a))) for a in (ang, ang_d))
         want = _px4_attitude_reference(q, qd, (6.5, 6.5, 2.8), 0.4)
         # the rate loop's P alone: the torque is P (rate_sp − 0) at zero rates, unscaled
         sp = px4_mod.Px4Setpoint(jnp.asarray(0.5), jnp.asarray(qd), jnp.asarray(ang_d))
@@ -447,7 +448,7 @@ def test_px4_attitude_law_equals_px4s_own_form_on_random_attitudes():
 
 
 def test_px4_params_file_round_trip_and_bad_files(tmp_path, capsys):
-    from agriuav_jax.autopilot import read_px4_params, write_px4_params
+    from agriuav_jax.gains.autopilot import read_px4_params, write_px4_params
 
     g = dataclasses.replace(
         Px4Gains(),
@@ -624,12 +625,12 @@ def test_indi_rejects_the_large_step_without_a_mass_estimate_or_integrator():
     ez = np.asarray(sol.state[:, 2] - sol.ref[:, 2])
     assert np.max(np.abs(ez)) < 0.3 and abs(ez[-1]) < 1e-3, (np.max(np.abs(ez)), ez[-1])
     # the thrust the vehicle ends with is the new weight
-    u = ag.dynamics.rotor_wrench(P, jnp.asarray(sol.rotor_speeds[-1]))[0]
+    u = dynamics.rotor_wrench(P, jnp.asarray(sol.rotor_speeds[-1]))[0]
     np.testing.assert_allclose(float(u), 2.5 * P.g, rtol=1e-4)
 
 
 def test_campaign_digest_tells_apart_gains_that_differ_only_in_a_static_setting():
-    from agriuav_jax.campaign import gains_digest
+    from agriuav_jax.ensemble.campaign import gains_digest
 
     a, b = Px4Gains(), dataclasses.replace(Px4Gains(), MPC_TILTMAX_AIR=30.0)
     assert gains_digest(a) != gains_digest(b)

@@ -6,15 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import (
-    ControllerConfig,
-    UAVParams,
+from agriuav_jax import ControllerConfig, UAVParams
+from agriuav_jax.flight.laws import (
+    attitude_control,
     memberships,
     pid_gain_matrix,
     position_control,
     rule_vertices,
 )
-from agriuav_jax.flight.laws import attitude_control
 
 P = UAVParams()
 CFG = ControllerConfig()
@@ -82,7 +81,7 @@ def test_pdc_law_is_the_blend_of_rule_gains():
     ang_ref = jnp.array([0.02, 0.01, 0.0])
     q = jnp.array([0.01, 0.02, -0.03])
     torque, err, oob = attitude_control(CFG, k_ts, ang, rates, ang_ref, q)
-    from agriuav_jax import euler_rate_matrix
+    from agriuav_jax.model.dynamics import euler_rate_matrix
 
     prem = euler_rate_matrix(ang) @ rates
     x_e = jnp.array([err[0], prem[0], err[1], prem[1], err[2], prem[2], *q])

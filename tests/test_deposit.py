@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from agriuav_jax.mission.deposit import (
+from agriuav_jax.mission.dose import (
     Grid,
     Pattern,
     deposit,

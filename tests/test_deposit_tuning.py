@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from agriuav_jax.mission import dose_metrics, soft_under
-from agriuav_jax.recipe import load_recipe, validate_recipe
+from agriuav_jax.tuning.recipe import load_recipe, validate_recipe
 
 ROOT = Path(__file__).parents[1]
 
@@ -90,11 +90,11 @@ def test_the_deposit_loss_gradient_matches_central_differences_and_a_step_descen
     from agriuav_jax import tuning as tn
     from agriuav_jax.field.conditions import load_conditions
     from agriuav_jax.flight import get_controller
-    from agriuav_jax.reference import Helix
-    from agriuav_jax.simulate import SimConfig
-    from agriuav_jax.synthesis import synthesize
-    from agriuav_jax.tuning.deposit import DepositConfig, DepositTask
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.gains.synthesis import synthesize
+    from agriuav_jax.model.reference import Helix
+    from agriuav_jax.model.vehicle import load_vehicle
+    from agriuav_jax.sim.rollout import SimConfig
+    from agriuav_jax.tuning.deposit_task import DepositConfig, DepositTask
 
     vehicle = load_vehicle("heavy-sprayer")
     seed = get_controller("paper-adaptive").seed(synthesize(vehicle.params)[0], vehicle.params)
@@ -137,8 +137,8 @@ def test_the_checked_in_deposit_tuning_is_the_sloshing_sprayers():
     import json
 
     from agriuav_jax.flight import controller_of
-    from agriuav_jax.gains_file import gains_vehicle, load_gains
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.gains.files import gains_vehicle, load_gains
+    from agriuav_jax.model.vehicle import load_vehicle
 
     res = ROOT / "tuning" / "results" / "paper-adaptive_sprayer_deposit"
     v = load_vehicle(ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml")
@@ -157,7 +157,7 @@ def test_the_checked_in_deposit_tuning_is_certified_and_seeded_by_the_z_rmse_set
     import json
 
     from agriuav_jax.analysis import margins
-    from agriuav_jax.gains_file import load_gains
+    from agriuav_jax.gains.files import load_gains
 
     res = ROOT / "tuning" / "results" / "paper-adaptive_sprayer_deposit"
     record = json.loads((res / "gains.json").read_text())

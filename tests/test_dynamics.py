@@ -5,17 +5,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import (
-    UAVParams,
+from agriuav_jax import UAVParams
+from agriuav_jax.model.dynamics import (
     allocate,
+    drag_force,
+    euler,
     euler_rate_matrix,
+    gyroscopic_torque,
     mixer_inverse,
     mixer_matrix,
+    rk4,
     rotation_matrix,
     rotor_wrench,
     state_derivative,
 )
-from agriuav_jax.dynamics import drag_force, euler, gyroscopic_torque, rk4
 
 P = UAVParams()
 
@@ -134,7 +137,7 @@ def test_integrator_orders():
 
 
 def test_float32_atan2_and_asin_are_accurate():
-    from agriuav_jax import _math
+    from agriuav_jax.model import _math
 
     rng = np.random.default_rng(0)
     y = np.concatenate(
@@ -162,7 +165,7 @@ def test_float32_atan2_and_asin_are_accurate():
 
 @pytest.mark.parametrize("seed", range(4))
 def test_quaternion_state_matches_euler_state(seed):
-    from agriuav_jax.dynamics import (
+    from agriuav_jax.model.dynamics import (
         euler_from_quat,
         euler_rates,
         quat_attitude,

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import stl
+from agriuav_jax.analysis import stl
+from agriuav_jax.analysis.falsifier import breakpoints, falsify, family_box, make_search
 from agriuav_jax.cli import main
-from agriuav_jax.falsify import breakpoints, falsify, family_box, make_search
-from agriuav_jax.mass import MassProfile
-from agriuav_jax.montecarlo import FamilyConfig
-from agriuav_jax.simulate import batch_rollout
+from agriuav_jax.ensemble.montecarlo import FamilyConfig
+from agriuav_jax.model.mass import MassProfile
+from agriuav_jax.sim.rollout import batch_rollout
 
 AIRFRAME_MIN = 1.0089  # [kg], 0.9 m̂: the searched airframe may be lighter than m̂
 
@@ -98,7 +98,7 @@ def test_a_gradient_priced_beyond_the_budget_is_not_spent(lmi_gains, monkeypatch
     """Where one value-and-gradient of all starts costs more than the budget (a loaded
     machine measured its price at 14 values on 3 starts and a budget of 40), the search
     returns the starts' values and charges them alone: never more than the budget."""
-    from agriuav_jax.falsify import Search
+    from agriuav_jax.analysis.falsifier import Search
 
     seed, _ = lmi_gains
     measure = Search.measure
@@ -220,7 +220,7 @@ def test_min_max_tuning_step_adds_the_adversarys_worst_profiles(lmi_gains):
     ],
 )
 def test_bad_adversary_recipes_are_refused(raw, message):
-    from agriuav_jax.recipe import validate_recipe
+    from agriuav_jax.tuning.recipe import validate_recipe
 
     with pytest.raises(ValueError, match=message):
         validate_recipe(raw)
@@ -264,7 +264,7 @@ def test_min_max_tuning_under_field_trains_each_worst_case_under_its_own_wind(lm
     (vmap against a loop), and the tuning objective with ``wind`` is their mean."""
     from agriuav_jax import tuning as tn
     from agriuav_jax.field.conditions import PRESETS, conditions_from_dict, with_mean_wind
-    from agriuav_jax.simulate import _simulate_batch, batch_rollout_in_winds, initial_state
+    from agriuav_jax.sim.rollout import _simulate_batch, batch_rollout_in_winds, initial_state
     from agriuav_jax.tuning.objective import LossConfig, make_objective, minibatch_keys
 
     gains, _ = lmi_gains

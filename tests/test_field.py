@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
-from agriuav_jax.dynamics import rk4
+from agriuav_jax.ensemble import montecarlo as mc
 from agriuav_jax.field import sensors
 from agriuav_jax.field.actuators import with_motor_lag
 from agriuav_jax.field.conditions import conditions_from_dict, load_conditions, schedule
 from agriuav_jax.field.noise import rollout_keys
 from agriuav_jax.flight import state_estimator as est
+from agriuav_jax.model.dynamics import rk4
 
 FIELD = load_conditions("field")
 

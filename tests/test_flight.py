@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import linearize as lin
+from agriuav_jax.analysis import linearize as lin
 from agriuav_jax.cli import main
 from agriuav_jax.flight import (
     CONTROLLERS,
@@ -27,7 +27,7 @@ from agriuav_jax.flight import (
 )
 from agriuav_jax.flight import mass_estimator as me
 from agriuav_jax.flight.base import MassMeasurement
-from agriuav_jax.gains_file import load_gains, save_gains
+from agriuav_jax.gains.files import load_gains, save_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 P = ag.UAVParams()
@@ -243,7 +243,7 @@ def test_adaptive_jit_equals_eager_and_vmap_equals_a_loop(adaptive):
         one = ag.simulate(P, adaptive, prof, ag.Hover(), config=cfg)
         np.testing.assert_allclose(batch.state[i], one.state, rtol=0, atol=1e-12)
         np.testing.assert_allclose(batch.mass_estimate[i], one.mass_estimate, atol=1e-12)
-    from agriuav_jax.simulate import _rollout, initial_state
+    from agriuav_jax.sim.rollout import _rollout, initial_state
 
     x0 = initial_state(ag.Hover(), jnp.float64)
     with jax.disable_jit():
@@ -451,8 +451,8 @@ def test_estimator_kind_in_gains_files(tmp_path, lmi_gains):
 def test_field_adaptive_recipe_tunes_the_estimator(adaptive):
     """tuning/field_adaptive.toml: field_robust's constraints with the Lyapunov requirement,
     and the estimator's two noise parameters among the tuned θ."""
-    from agriuav_jax.recipe import load_recipe
-    from agriuav_jax.tuning import recipes
+    from agriuav_jax.tuning import from_recipe as recipes
+    from agriuav_jax.tuning.recipe import load_recipe
 
     r = load_recipe(ROOT / "tuning" / "field_adaptive.toml")
     robust = load_recipe(ROOT / "tuning" / "field_robust.toml")

@@ -29,7 +29,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agriuav_jax.autopilot import px4_params_text, read_px4_params
+from agriuav_jax.analysis.stl import parse
 from agriuav_jax.field.conditions import (
     PRESETS as CONDITION_PRESETS,
 )
@@ -39,13 +39,13 @@ from agriuav_jax.field.conditions import (
 )
 from agriuav_jax.flight import CONTROLLERS, get_controller
 from agriuav_jax.flight.px4 import Px4Gains
-from agriuav_jax.gains_file import gains_to_dict, load_gains
-from agriuav_jax.mass import load_mass_profile
-from agriuav_jax.recipe import validate_recipe
-from agriuav_jax.stl import parse
-from agriuav_jax.synthesis import synthesize
-from agriuav_jax.vehicle import PRESETS as VEHICLE_PRESETS
-from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
+from agriuav_jax.gains.autopilot import px4_params_text, read_px4_params
+from agriuav_jax.gains.files import gains_to_dict, load_gains
+from agriuav_jax.gains.synthesis import synthesize
+from agriuav_jax.model.mass import load_mass_profile
+from agriuav_jax.model.vehicle import PRESETS as VEHICLE_PRESETS
+from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
+from agriuav_jax.tuning.recipe import validate_recipe
 
 RECIPE = Path(__file__).parents[1] / "tuning" / "paper_robust.toml"
 FUZZ = settings(

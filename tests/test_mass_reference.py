@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agriuav_jax import SCENARIOS, Helix, Hover, Lawnmower, MassProfile, scenario, stack_profiles
-from agriuav_jax.mass import evaluate
+from agriuav_jax.model.mass import evaluate
 
 
 def test_piecewise_linear_with_jump_and_constant_ends():

@@ -367,7 +367,7 @@ def test_a_rollout_follows_the_trajectory_and_a_second_mission_reuses_its_progra
     mission of the same capacity runs in the same compiled rollout (the pieces are leaves)."""
     import agriuav_jax as ag
     from agriuav_jax.mission import stop_and_turn
-    from agriuav_jax.simulate import _simulate
+    from agriuav_jax.sim.rollout import _simulate
 
     pts = np.array([[0.0, 0.0, 1.0], [3.0, 0.0, 1.0], [3.0, -2.0, 1.0], [0.0, -2.0, 1.0]])
     cfg = ag.SimConfig(T=1.0)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import montecarlo as mc
 from agriuav_jax.cli import main
-from agriuav_jax.gains_file import save_gains
+from agriuav_jax.ensemble import montecarlo as mc
+from agriuav_jax.gains.files import save_gains
 from agriuav_jax.io import output_dir
-from agriuav_jax.mass import evaluate
+from agriuav_jax.model.mass import evaluate
 
 FC = mc.FamilyConfig()
 

@@ -14,7 +14,7 @@ from numpy_reference import NumpyClosedLoop  # noqa: E402
 
 def test_numpy_reference_matches_jax_rollout(lmi_gains):
     gains, _ = lmi_gains
-    profiles, _ = ag.montecarlo.sample_profiles("mixed", 6, 3, T=2.0)
+    profiles, _ = ag.sample_profiles("mixed", 6, 3, T=2.0)
     ref = NumpyClosedLoop(dataclasses.asdict(ag.UAVParams()), gains.K_pid, gains.K_ts)
     x_np, rmse_np = ref.rollout(np.asarray(profiles.times), np.asarray(profiles.masses), 2.0, 1e-3)
     for attitude in ("euler", "quaternion"):

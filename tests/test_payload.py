@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agriuav_jax import dynamics as dyn
-from agriuav_jax.params import UAVParams
-from agriuav_jax.payload import (
+from agriuav_jax.model import dynamics as dyn
+from agriuav_jax.model.params import UAVParams
+from agriuav_jax.model.payload import (
     XI_CYLINDER,
     Tank,
     slosh_model,
@@ -163,7 +163,7 @@ def test_gradients_in_fill_and_damping_match_central_differences():
 
 
 def _tank_vehicle(**tank):
-    from agriuav_jax.vehicle import vehicle_from_dict
+    from agriuav_jax.model.vehicle import vehicle_from_dict
 
     return vehicle_from_dict(
         {"tank": {"radius": 0.06, "height": 0.3, **tank}}
@@ -172,7 +172,7 @@ def _tank_vehicle(**tank):
 
 def test_slosh_off_is_todays_rollout_and_on_records_the_slosh():
     import agriuav_jax as ag
-    from agriuav_jax.synthesis import synthesize
+    from agriuav_jax.gains.synthesis import synthesize
 
     off = _tank_vehicle(slosh=False)
     assert off.params == UAVParams() and off.tank is not None
@@ -192,7 +192,7 @@ def test_slosh_off_is_todays_rollout_and_on_records_the_slosh():
 
 def test_the_linearised_loop_has_the_coupled_slosh_mode():
     from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
-    from agriuav_jax.synthesis import synthesize
+    from agriuav_jax.gains.synthesis import synthesize
 
     v = _tank_vehicle(damping_ratio=0.01)
     gains, _ = synthesize()
@@ -216,7 +216,7 @@ def test_the_linearised_loop_has_the_coupled_slosh_mode():
     assert -near.real > 0  # damped
     # the certificate's payload modes (issue 29 §4): one along x and one along y, at the
     # coupled frequency, each with the liquid's own damping on a held vehicle, ζω (SP-106)
-    from agriuav_jax.analysis.certify import payload_modes
+    from agriuav_jax.analysis.certificate import payload_modes
 
     found = payload_modes(np.asarray(jacobian(loop, z, mass, gains)), loop.names,
                           loop.period, v.params, mass)  # fmt: skip
@@ -232,9 +232,9 @@ def test_the_tuners_constraints_follow_the_payload_modes():
     """Constraints on a loop with a tank (issue 29 §4): per mass one decay slack of the
     modes but the slosh's and one slack per slosh mode, ``decay / own − 0.5``, as the
     certificate finds them (their gradients: ``tests/test_certify.py``)."""
-    from agriuav_jax.analysis.certify import payload_modes
+    from agriuav_jax.analysis.certificate import payload_modes
     from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
-    from agriuav_jax.synthesis import synthesize
+    from agriuav_jax.gains.synthesis import synthesize
     from agriuav_jax.tuning.constraints import PAYLOAD, Constraints, check, slacks
 
     v = _tank_vehicle(damping_ratio=0.01)
@@ -285,7 +285,7 @@ def test_the_payload_requirement_on_hand_checkable_oscillators():
     its own ζω along each axis (ratio 1, certified at half); a loop feeding the slosh back
     in phase with its velocity by k lowers the decay to ζω − k/2 (ratio 1 − k/(2ζω)), which
     fails below half and, past 2ζω, is unstable; the rigid modes keep their −1 /s."""
-    from agriuav_jax.analysis.certify import _payload_requirement, payload_modes
+    from agriuav_jax.analysis.certificate import _payload_requirement, payload_modes
 
     tank = Tank(shape="box", length=0.45, width=0.35, damping_ratio=0.025)
     params = dataclasses.replace(UAVParams(), payload=tank)
@@ -307,7 +307,7 @@ def test_the_payload_requirement_on_hand_checkable_oscillators():
 
 
 def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thrust():
-    from agriuav_jax.payload import Slung
+    from agriuav_jax.model.payload import Slung
 
     P = UAVParams()
     load, length = 0.8, 1.5
@@ -323,8 +323,8 @@ def test_slung_load_swings_at_the_coupled_pendulums_frequency_under_constant_thr
 
 def test_the_heavy_sprayers_box_tank_sloshes_in_a_jitted_rollout():
     import agriuav_jax as ag
-    from agriuav_jax.synthesis import synthesize
-    from agriuav_jax.vehicle import vehicle_from_dict
+    from agriuav_jax.gains.synthesis import synthesize
+    from agriuav_jax.model.vehicle import vehicle_from_dict
 
     v = vehicle_from_dict({"preset": "heavy-sprayer", "tank": {"slosh": True}})
     gains, _ = synthesize(v.params)
@@ -336,7 +336,7 @@ def test_the_heavy_sprayers_box_tank_sloshes_in_a_jitted_rollout():
 
 
 def _both(fraction=0.4, length=1.2, hinge=0.1, radius=0.1, damping=0.0):
-    from agriuav_jax.payload import Parts, Slung
+    from agriuav_jax.model.payload import Parts, Slung
 
     slung = Slung(length=length, fraction=fraction, hinge=hinge)
     return Parts((slung, Tank(radius=radius, damping_ratio=damping)))
@@ -403,7 +403,7 @@ def test_on_a_held_vehicle_each_part_keeps_its_own_frequency():
 
 
 def test_parts_of_one_are_that_part():
-    from agriuav_jax.payload import Parts
+    from agriuav_jax.model.payload import Parts
 
     tank = Tank(radius=0.1, damping_ratio=0.01)
     mass = UAVParams().m_hat + 0.5

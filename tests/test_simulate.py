@@ -19,8 +19,8 @@ from agriuav_jax import (
     simulate_batch,
     stack_profiles,
 )
-from agriuav_jax.paper import without_integral
-from agriuav_jax.simulate import _simulate
+from agriuav_jax.mission.paper import without_integral
+from agriuav_jax.sim.rollout import _simulate
 
 P = UAVParams()
 

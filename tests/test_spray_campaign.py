@@ -22,7 +22,7 @@ FIELD = ["spray", "--field", "20x30", "--headland", "2"]
 
 
 def test_draws_depend_on_seed_and_index_only():
-    from agriuav_jax.spray_campaign import SprayCampaign, draws
+    from agriuav_jax.mission.spray_campaign import SprayCampaign, draws
 
     c = SprayCampaign(
         n=10, seed=3, wind_max=6.0, fill_min=0.5, chunk=4, mission={}, gains="", conditions={},
@@ -47,17 +47,17 @@ def _rows(path):
 def test_a_run_stopped_after_a_chunk_resumes_to_the_sorties_flown_one_by_one(tmp_path, capsys):
     """Two sorties in chunks of one under `field`: the run stops after its first chunk
     (the progress callback interrupts it), ``--resume`` finishes it, and each row of
-    ``draws.csv`` is that draw's sortie flown alone by :func:`~agriuav_jax.spraying.
+    ``draws.csv`` is that draw's sortie flown alone by :func:`~agriuav_jax.mission.spraying.
     fly_field` (the same mean wind, turbulence intensity, noise key and fill): the
     tracking and the liquid to 1e-5, and the summary's statistics are the rows'."""
-    from agriuav_jax import spray_campaign as sc
     from agriuav_jax.field.conditions import load_conditions
     from agriuav_jax.field.noise import rollout_keys
     from agriuav_jax.flight import get_controller
+    from agriuav_jax.gains.synthesis import synthesize
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.spraying import FieldMission, fly_field
-    from agriuav_jax.synthesis import synthesize
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.mission import spray_campaign as sc
+    from agriuav_jax.mission.spraying import FieldMission, fly_field
+    from agriuav_jax.model.vehicle import load_vehicle
 
     out = tmp_path / "mc"
     args = [*FIELD, "--conditions", "field", "--n", "2", "--chunk", "1", "--seed", "5"]
@@ -128,8 +128,8 @@ def test_bad_monte_carlo_input_exits_2_and_writes_nothing(tmp_path, capsys, extr
 
 def test_a_resume_with_other_draws_is_refused(tmp_path, capsys):
     """A stored run's manifest names the option that differs (no rollout is flown)."""
-    from agriuav_jax import campaign as store
-    from agriuav_jax.spray_campaign import SprayCampaign
+    from agriuav_jax.ensemble import campaign as store
+    from agriuav_jax.mission.spray_campaign import SprayCampaign
 
     c = SprayCampaign(
         n=2, seed=0, wind_max=6.0, fill_min=0.5, chunk=1, mission={}, gains="", conditions={},
@@ -146,8 +146,8 @@ def test_a_fill_on_the_planned_route_is_the_sortie_planned_with_that_fill():
     """``sortie_with_fill`` (what each draw uses: the route planned once) equals
     ``plan_field`` with that fill, dry or not."""
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.spraying import FieldMission, plan_field, sortie_with_fill
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.mission.spraying import FieldMission, plan_field, sortie_with_fill
+    from agriuav_jax.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("heavy-sprayer")
     mission = FieldMission(polygon=rectangle_field(200.0, 100.0))

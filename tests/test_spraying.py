@@ -169,8 +169,8 @@ def test_a_plans_change_of_speed_sets_the_speed_of_the_legs_after_it(tmp_path):
     vehicle's speed."""
     import dataclasses
 
-    from agriuav_jax.spraying import mission_of_plan, plan_field
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.mission.spraying import mission_of_plan, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("heavy-sprayer")
     path = _sprayer_plan(tmp_path / "field.plan")
@@ -219,7 +219,7 @@ def test_a_vehicle_files_spray_sets_the_rate_swath_and_pattern(tmp_path):
     """``[spray] rate, swath, spread``: the sortie sprays 15 L/ha over 10 m rows, and the
     effective swath is the pattern's (3.375 σ, σ = 1.2 · 2.5 m); the preset's digest (what
     its gains files record) is unchanged by the optional keys."""
-    from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
+    from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
 
     path = tmp_path / "sprayer.toml"
     path.write_text('preset = "heavy-sprayer"\n[spray]\nrate = 15.0\nswath = 10.0\nspread = 1.2\n')
@@ -246,8 +246,8 @@ def test_radius_turns_spray_the_same_field_sooner_and_the_same_liquid():
     import dataclasses
 
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.spraying import FieldMission, plan_field
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("heavy-sprayer")
     stop = FieldMission(polygon=rectangle_field(200.0, 100.0))
@@ -278,8 +278,8 @@ def test_a_refill_flies_home_lands_refills_and_sprays_the_rest(turn):
     import jax.numpy as jnp
 
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.spraying import FieldMission, plan_field
-    from agriuav_jax.vehicle import load_vehicle
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("heavy-sprayer")
     full = FieldMission(polygon=rectangle_field(200.0, 100.0), turn=turn)
@@ -319,8 +319,8 @@ def test_every_presets_mission_asks_a_tilt_within_the_sprayers_limit(turn):
 
     import agriuav_jax as ag
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.spraying import FieldMission, plan_field
-    from agriuav_jax.vehicle import PRESETS, load_vehicle
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import PRESETS, load_vehicle
 
     for name in PRESETS:
         vehicle = load_vehicle(name)

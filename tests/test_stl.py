@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import agriuav_jax as ag
-from agriuav_jax import stl
+from agriuav_jax.analysis import stl
 
 # ours, rtamt's spelling of the same requirement (rtamt: seconds, abs(), explicit brackets)
 PAIRS = [

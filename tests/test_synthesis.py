@@ -5,7 +5,7 @@ import pytest
 from scipy.linalg import solve_continuous_are
 
 from agriuav_jax import LMIError
-from agriuav_jax.synthesis import (
+from agriuav_jax.gains.synthesis import (
     ATTITUDE_R,
     attitude_vertex_models,
     solve_pdc_lmi,

@@ -12,8 +12,8 @@ import pytest
 
 import agriuav_jax as ag
 from agriuav_jax import tuning as tn
-from agriuav_jax.gains_file import load_gains
-from agriuav_jax.recipe import load_recipe, validate_recipe
+from agriuav_jax.gains.files import load_gains
+from agriuav_jax.tuning.recipe import load_recipe, validate_recipe
 
 ROOT = Path(__file__).parents[1]
 

@@ -12,15 +12,15 @@ import sys
 import numpy as np
 import pytest
 
-from agriuav_jax.autopilot import read_px4_params, write_px4_params
 from agriuav_jax.cli import main
 from agriuav_jax.field.conditions import conditions_from_dict, load_conditions
 from agriuav_jax.flight.estimators import estimator_from_dict
 from agriuav_jax.flight.px4 import Px4Gains
-from agriuav_jax.gains_file import gains_to_dict, gains_vehicle, load_gains, save_gains
+from agriuav_jax.gains.autopilot import read_px4_params, write_px4_params
+from agriuav_jax.gains.files import gains_to_dict, gains_vehicle, load_gains, save_gains
 from agriuav_jax.io import as_number, claim_output, release_outputs, user_file
-from agriuav_jax.mass import load_mass_profile
-from agriuav_jax.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
+from agriuav_jax.model.mass import load_mass_profile
+from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict, vehicle_to_dict
 
 HUGE = 10**400  # an integer no float can hold
 

@@ -11,9 +11,9 @@ import pytest
 
 import agriuav_jax as ag
 from agriuav_jax.cli import main
-from agriuav_jax.montecarlo import FamilyConfig, sample_profiles
-from agriuav_jax.synthesis import synthesize
-from agriuav_jax.vehicle import PRESETS, load_vehicle, vehicle_from_dict, vehicle_to_dict
+from agriuav_jax.ensemble.montecarlo import FamilyConfig, sample_profiles
+from agriuav_jax.gains.synthesis import synthesize
+from agriuav_jax.model.vehicle import PRESETS, load_vehicle, vehicle_from_dict, vehicle_to_dict
 
 jax.config.update("jax_enable_x64", True)
 
@@ -104,7 +104,7 @@ def test_every_controllers_seed_holds_the_sprayers_hover_through_a_large_step(na
 
 
 def test_paper_synthesis_is_unchanged_by_the_inertia_scaled_weight():
-    from agriuav_jax.synthesis import ATTITUDE_R, synthesize_attitude_gains
+    from agriuav_jax.gains.synthesis import ATTITUDE_R, synthesize_attitude_gains
 
     k_default, _ = synthesize_attitude_gains()
     k_spec, _ = synthesize_attitude_gains(R=ATTITUDE_R)
@@ -233,7 +233,7 @@ def test_tune_flies_the_vehicle_and_records_it(tmp_path, capsys):
     final = report["paper_scenarios"]["constant"]["tuned"]
     assert final["rmse"]["xyz"] < 0.1 and not final["diverged"]
     # the constraint grid defaults to the vehicle's range; a paper range is refused
-    from agriuav_jax.recipe import load_recipe
+    from agriuav_jax.tuning.recipe import load_recipe
 
     rec = load_recipe(recipe, m_hat=v.params.m_hat)
     rec["constraints"]["min_decay_rate"] = 0.1
@@ -248,8 +248,8 @@ def test_tune_flies_the_vehicle_and_records_it(tmp_path, capsys):
 
 
 def test_export_params_uses_the_vehicles_normalisation(tmp_path, capsys):
-    from agriuav_jax.autopilot import read_px4_params
     from agriuav_jax.flight.px4 import resolved
+    from agriuav_jax.gains.autopilot import read_px4_params
 
     v = load_vehicle("heavy-sprayer")
     gains = tmp_path / "px4.json"
@@ -271,7 +271,7 @@ def test_a_sloshing_tank_and_a_slung_load_on_one_vehicle():
     import jax.numpy as jnp
 
     from agriuav_jax.analysis.linearize import _names
-    from agriuav_jax.payload import Parts, Slung, Tank
+    from agriuav_jax.model.payload import Parts, Slung, Tank
 
     raw = {"preset": "heavy-sprayer", "tank": {"slosh": True}, "slung": {"length": 3.0}}
     with pytest.raises(ValueError, match="slung.fraction must be < 1"):
@@ -302,8 +302,8 @@ def test_the_checked_in_sprayer_tunings_are_the_sloshing_sprayers_and_certified(
     its controller, certified over the vehicle's [50, 90] kg with the slosh modes damped at
     least half their own, and tracks the held-out field histories no worse than its seed."""
     from agriuav_jax.analysis import margins
-    from agriuav_jax.gains_file import gains_vehicle, load_gains
-    from agriuav_jax.recipe import load_recipe
+    from agriuav_jax.gains.files import gains_vehicle, load_gains
+    from agriuav_jax.tuning.recipe import load_recipe
 
     v = load_vehicle(_ROOT / "tuning" / "vehicles" / "heavy-sprayer-slosh.toml")
     assert v.params.payload is not None  # the tank sloshes

@@ -1,6 +1,6 @@
 """The exact discrete-time closed loop of the simulator, linearised at a hover trim.
 
-The map is the simulator's own step (:func:`agriuav_jax.simulate.make_stepper`: plant,
+The map is the simulator's own step (:func:`agriuav_jax.sim.rollout.make_stepper`: plant,
 motor lag, both controllers, sensors, estimator, delays and multi-rate holds), in Euler
 coordinates, with noise and turbulence off (the mean wind and gusts stay), composed over
 one hyperperiod of the loops (``H`` steps, the least common multiple of the loop and fix
@@ -14,8 +14,8 @@ accumulators are outputs, not state.
 - :func:`jacobian` is ``∂Φ/∂z`` at the trim by ``jax.jacfwd``; its eigenvalues say whether
   the vehicle returns to hover and how fast: spectral radius ρ, decay rate ``−ln ρ / T_h``.
 - ``wrench_map`` breaks the loop at the plant input (the four wrench channels U1, τx, τy,
-  τz): :mod:`agriuav_jax.analysis.certify` scales a channel there for gain margins, and overrides it
-  for the loop transfer of the disk margins.
+  τz): :mod:`agriuav_jax.analysis.certificate` scales a channel there for gain margins, and
+  overrides it for the loop transfer of the disk margins.
 
 Everything is a JAX function of the gains, so a decay rate has an exact gradient.
 """
@@ -37,11 +37,11 @@ from ..field.conditions import IDEAL, Conditions, schedule
 from ..flight import controller_of, get_controller
 from ..flight.base import LoopTiming
 from ..flight.laws import Gains
-from ..mass import MassProfile
-from ..metrics import MetricsConfig
-from ..params import UAVParams
-from ..payload import PART_STATES
-from ..simulate import SimConfig, initial_state, make_stepper
+from ..model.mass import MassProfile
+from ..model.params import UAVParams
+from ..model.payload import PART_STATES
+from ..sim.metrics import MetricsConfig
+from ..sim.rollout import SimConfig, initial_state, make_stepper
 
 __all__ = [
     "ClosedLoop",
@@ -162,7 +162,7 @@ def closed_loop(
 
     **Raises:** ``ValueError`` for conditions whose rates do not fit ``dt``.
     """
-    from ..reference import Hover
+    from ..model.reference import Hover
 
     if not (isinstance(periods, int) and periods >= 1):
         raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
@@ -210,7 +210,7 @@ _NO_FREEZE = MetricsConfig(max_position_error=math.inf, max_tilt=math.pi * (1.0 
 
 @functools.lru_cache(maxsize=32)
 def _closed_loop(cond, params, reference, dt, periods, fsw, probe: _Probe) -> ClosedLoop:
-    from ..dynamics import mixer_matrix
+    from ..model.dynamics import mixer_matrix
 
     H = hyperperiod(cond, dt) * periods
     sched = schedule(cond, dt)
@@ -397,7 +397,7 @@ def next_speeds(loop: ClosedLoop, z, mass, gains: Gains) -> tuple[list[int], np.
 def trim_wrench(loop: ClosedLoop, z, mass, gains: Gains, params: UAVParams = UAVParams()):
     """The wrench (4,) [N, N m] the mixer receives at the trim ``z`` (``M ω²`` of the rotor
     speeds the next step commands): a JAX function of ``z`` and the gains."""
-    from ..dynamics import mixer_matrix
+    from ..model.dynamics import mixer_matrix
 
     idx = jnp.asarray([loop.names.index(f"speeds[{k}]") for k in range(4)])
     speeds = loop.phi(z, mass, gains, jnp.ones(4))[idx]
@@ -436,7 +436,7 @@ def _eigenvalues(loop: ClosedLoop, mass, gains: Gains) -> jax.Array:
 def mode_decay_rate(gains: Gains, mass, loop: ClosedLoop, near: complex) -> jax.Array:
     """``−ln |λ| / T_h`` [1/s] of the eigenvalue ``λ`` of ``∂Φ/∂z`` nearest to ``near`` at
     the hover trim with ``mass`` [kg]: one mode's decay (a payload mode, or the slowest of
-    the others: :func:`agriuav_jax.analysis.certify.split_payload_modes`), differentiable in
+    the others: :func:`agriuav_jax.analysis.certificate.split_payload_modes`), differentiable in
     the gains as :func:`decay_rate` is (the choice of the eigenvalue is not differentiated:
     it is the same mode on a neighbourhood of the gains)."""
     lam = _eigenvalues(loop, mass, gains)

@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         or getattr(args, "n", None)
         and args.command == "spray"
     ):
-        from ..montecarlo import use_every_cpu_core
+        from ..ensemble.montecarlo import use_every_cpu_core
 
         use_every_cpu_core()
     import matplotlib

@@ -110,7 +110,7 @@ def add_vehicle(q, check_gains: bool = True) -> None:
 
 def vehicle_of(args):
     """The ``--vehicle`` of a command (the paper's airframe when it has none)."""
-    from ..vehicle import load_vehicle
+    from ..model.vehicle import load_vehicle
 
     return load_vehicle(getattr(args, "vehicle", "paper"))
 
@@ -148,7 +148,7 @@ def add_distributed(q) -> None:
 def join_distributed(args) -> None:
     """Join JAX's multi-process runtime where the command line asks for it."""
     if args.distributed or args.coordinator is not None:
-        from ..montecarlo import init_distributed
+        from ..ensemble.montecarlo import init_distributed
 
         init_distributed(args.coordinator, args.num_processes, args.process_id)
 
@@ -156,7 +156,7 @@ def join_distributed(args) -> None:
 def add_sim_args(q) -> None:
     """The arguments of a rollout: trajectory, horizon, step, samples, gains, controller,
     --force, conditions."""
-    from ..reference import TRAJECTORIES
+    from ..model.reference import TRAJECTORIES
 
     q.add_argument(
         "--trajectory",
@@ -195,7 +195,7 @@ def add_sim_args(q) -> None:
 
 
 def sim_config_of(args):
-    from ..simulate import SimConfig
+    from ..sim.rollout import SimConfig
 
     n = round(args.T / args.dt)
     save_every = args.save_every if args.save_every is not None else math.gcd(n, 10)
@@ -249,8 +249,8 @@ def gains_of(args):
     (its ``vehicle`` field; none: the paper's) is refused unless ``--any-vehicle``.
     **Returns:** ``(gains, certificates)``."""
     from ..flight import controller_of, get_controller
-    from ..gains_file import gains_vehicle, load_gains
-    from ..synthesis import synthesize
+    from ..gains.files import gains_vehicle, load_gains
+    from ..gains.synthesis import synthesize
 
     wanted = getattr(args, "controller", None)
     vehicle = vehicle_of(args)
@@ -285,7 +285,7 @@ def gains_of(args):
 
 def write_case(outdir: Path, name: str, sol, title: str) -> dict:
     from ..io import write_json, write_npz
-    from ..paper import solution_metrics, trajectory_arrays
+    from ..mission.paper import solution_metrics, trajectory_arrays
     from ..plots import save_figure, scenario_figures
 
     outdir.mkdir(parents=True, exist_ok=True)

@@ -82,7 +82,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from .. import plots
-    from ..analysis.certify import Requirements, certify, certify_work
+    from ..analysis.certificate import Requirements, certify, certify_work
     from ..io import check_output_dir, output_dir, write_json
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64

@@ -28,8 +28,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..autopilot import write_px4_params
     from ..flight import controller_of
+    from ..gains.autopilot import write_px4_params
     from ..io import check_output_file
 
     if args.out.suffix != ".params":

@@ -25,7 +25,8 @@ def add_parser(sub) -> None:
         help="search a family's payload histories for the worst case (gradient ascent)",
         description="Multi-start projected gradient ascent over a mass-profile family's "
         "parameters (within the ranges Monte-Carlo draws them from) for the histories that "
-        "maximise the z tracking error, or most violate an STL requirement (agriuav_jax.stl, "
+        "maximise the z tracking error, or most violate an STL requirement "
+        "(agriuav_jax.analysis.stl, "
         "e.g. 'always[2,T] |e_z| <= 0.5'). The budget counts rollouts (a value-and-gradient "
         "at its measured cost). Writes DIR/worst/00.json, 01.json ... (mass-file format, "
         "worst first: agriuav simulate --mass-file reproduces each), DIR/report.json "
@@ -89,11 +90,12 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from .. import plots, stl
-    from ..falsify import falsify
+    from .. import plots
+    from ..analysis import stl
+    from ..analysis.falsifier import falsify
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
-    from ..reference import make_reference
+    from ..model.reference import make_reference
 
     config = sim_config_of(args)
     cond = conditions_of(args, config.dt)
@@ -190,8 +192,8 @@ def _worst_z_errors(r: dict, params, gains, reference, config, cond):
     the search ``r``, each under its own mean wind when the wind was searched."""
     import jax.numpy as jnp
 
-    from ..mass import MassProfile
-    from ..simulate import simulate_batch
+    from ..model.mass import MassProfile
+    from ..sim.rollout import simulate_batch
 
     k = min(4, len(r["values"]))
     prof = MassProfile(jnp.asarray(r["times"][:k]), jnp.asarray(r["masses"][:k]))

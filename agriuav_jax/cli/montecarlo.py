@@ -20,7 +20,7 @@ from ._common import (
 
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
-    from ..montecarlo import BLOCK, FAMILIES
+    from ..ensemble.montecarlo import BLOCK, FAMILIES
 
     s = sub.add_parser(
         "montecarlo",
@@ -78,10 +78,10 @@ def run(args) -> int:
     import jax
     from tqdm import tqdm
 
-    from .. import montecarlo as mc
-    from ..campaign import Campaign, gains_digest, run_campaign
+    from ..ensemble import montecarlo as mc
+    from ..ensemble.campaign import Campaign, gains_digest, run_campaign
     from ..field.conditions import conditions_to_dict
-    from ..reference import make_reference
+    from ..model.reference import make_reference
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)

@@ -71,9 +71,9 @@ def _summary(cert: dict) -> str:
 def run(args) -> int:
     import jax
 
-    from ..gains_file import gains_vehicle, load_gains
+    from ..gains.files import gains_vehicle, load_gains
     from ..io import read_json, write_json
-    from ..recipe import load_recipe
+    from ..tuning.recipe import load_recipe
 
     jax.config.update("jax_enable_x64", True)  # eigenvalues near 1 want float64 (certify)
     vehicle = vehicle_of(args)

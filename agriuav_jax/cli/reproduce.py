@@ -32,10 +32,10 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..field.conditions import conditions_to_dict
-    from ..gains_file import save_gains
+    from ..gains.files import save_gains
     from ..io import check_output_dir, output_dir, write_json
-    from ..mass import SCENARIOS
-    from ..paper import metrics_table, run_scenarios, without_integral
+    from ..mission.paper import metrics_table, run_scenarios, without_integral
+    from ..model.mass import SCENARIOS
     from ..plots import save_figure, z_error_comparison
 
     config = sim_config_of(args)

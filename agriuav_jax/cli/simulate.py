@@ -10,7 +10,7 @@ from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, vehic
 
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
-    from ..mass import SCENARIOS
+    from ..model.mass import SCENARIOS
 
     s = sub.add_parser(
         "simulate",
@@ -39,10 +39,10 @@ def run(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
-    from ..mass import load_mass_profile
-    from ..paper import run_scenarios
-    from ..reference import make_reference
-    from ..simulate import simulate
+    from ..mission.paper import run_scenarios
+    from ..model.mass import load_mass_profile
+    from ..model.reference import make_reference
+    from ..sim.rollout import simulate
 
     config = sim_config_of(args)
     cond = conditions_of(args, config.dt)

@@ -197,8 +197,8 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
     from ..mission import rectangle_field
+    from ..mission.spraying import FieldMission, fly_field, mission_of_plan, spray_state
     from ..plots import dose_figure, save_figure
-    from ..spraying import FieldMission, fly_field, mission_of_plan, spray_state
 
     if args.n is None and (args.resume or args.distributed or args.coordinator is not None):
         flag = "--resume" if args.resume else "--distributed/--coordinator"
@@ -304,13 +304,13 @@ def _advance(bar, k: int) -> None:
 
 
 def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
-    """``--n``: the sorties of :mod:`agriuav_jax.spray_campaign`, with a progress bar."""
+    """``--n``: the sorties of :mod:`agriuav_jax.mission.spray_campaign`, with a progress bar."""
     import jax
     from tqdm import tqdm
 
-    from ..campaign import gains_digest
+    from ..ensemble.campaign import gains_digest
     from ..field.conditions import conditions_to_dict
-    from ..spray_campaign import SprayCampaign, mission_record, run_spray_campaign
+    from ..mission.spray_campaign import SprayCampaign, mission_record, run_spray_campaign
 
     join_distributed(args)
     gains, _ = gains_of(args)

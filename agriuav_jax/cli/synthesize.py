@@ -41,9 +41,9 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from ..flight import get_controller
-    from ..gains_file import save_gains
+    from ..gains.files import save_gains
+    from ..gains.synthesis import synthesize
     from ..io import check_output_file
-    from ..synthesis import synthesize
 
     check_output_file(args.out, args.force)
     vehicle = vehicle_of(args)

@@ -131,7 +131,7 @@ def run(args) -> int:
 class _Job:
     """What a tuning run is, read and checked before any work."""
 
-    vehicle: object  # agriuav_jax.vehicle.Vehicle
+    vehicle: object  # agriuav_jax.model.vehicle.Vehicle
     recipe: dict
     cond: object  # Conditions
     out: Path
@@ -159,8 +159,8 @@ def _job(args) -> _Job:
     from .. import tuning
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir
-    from ..recipe import load_recipe
     from ..tuning.adversary import Adversary, AdversaryConfig
+    from ..tuning.recipe import load_recipe
 
     vehicle = vehicle_of(args)
     uav, families = vehicle.params, vehicle.family_config()
@@ -211,9 +211,9 @@ def _job(args) -> _Job:
 
 
 def _deposit_task(args, recipe, vehicle, seed_gains, param, cond, tc, adversary):
-    """The deposit objective of a ``[deposit]`` recipe (:mod:`agriuav_jax.tuning.deposit`),
+    """The deposit objective of a ``[deposit]`` recipe (:mod:`agriuav_jax.tuning.deposit_task`),
     else ``None``. **Raises:** ``ValueError`` naming what a deposit tuning cannot take."""
-    from ..tuning.deposit import DepositConfig, DepositTask
+    from ..tuning.deposit_task import DepositConfig, DepositTask
 
     cfg = DepositConfig.from_recipe(recipe)
     if not cfg.active:
@@ -364,9 +364,9 @@ def _report(args, job: _Job, rid: str, best, tuned, hist, wall: float):
     import jax
 
     from .. import tuning
-    from ..metrics import metrics_to_dict
-    from ..paper import run_scenarios
-    from ..simulate import SimConfig
+    from ..mission.paper import run_scenarios
+    from ..sim.metrics import metrics_to_dict
+    from ..sim.rollout import SimConfig
 
     recipe, param, seed_gains, vehicle = job.recipe, job.param, job.seed_gains, job.vehicle
     ev_seed = tuning.evaluate_gains(seed_gains, recipe, job.reference, job.cond, **job.on_vehicle)
@@ -421,7 +421,7 @@ def _gains_record(args, job: _Job, tuned, report: dict, theta0, phase1) -> dict:
     """``gains.json``'s content: the tuned gains, their closed-loop certificate when the
     recipe has constraints (the full check of the final gains, also in ``report``), and how
     they were tuned."""
-    from ..gains_file import gains_to_dict
+    from ..gains.files import gains_to_dict
 
     vehicle, constraints, param, seed_gains = (
         job.vehicle,

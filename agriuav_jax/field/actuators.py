@@ -1,5 +1,5 @@
 """Actuation stage: the wanted wrench to rotor-speed commands (SPEC §2 mixer with
-saturation, :func:`agriuav_jax.dynamics.allocate`), and the rotors' first-order lag.
+saturation, :func:`agriuav_jax.model.dynamics.allocate`), and the rotors' first-order lag.
 
 With ``[motor] time_constant`` τ_m > 0 each rotor speed ω_k is part of the integrated
 state and follows its saturated command: ``ω̇_k = (ω_cmd,k − ω_k) / τ_m``, integrated
@@ -14,7 +14,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 from jax import Array
 
-from ..dynamics import allocate
+from ..model.dynamics import allocate
 from .conditions import Conditions
 
 __all__ = ["allocate", "with_motor_lag"]

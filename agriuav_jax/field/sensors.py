@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..dynamics import euler_rates
+from ..model.dynamics import euler_rates
 from . import noise
 from .conditions import Conditions, Schedule
 

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..params import UAVParams
+from ..model.params import UAVParams
 from . import belief
 from . import mass_estimator as me
 from ._fields import allocation_field, check_keys

@@ -4,7 +4,7 @@
 Three allocations (docs/controllers.md, "Control allocation"):
 
 - ``clip`` (the paper's, SPEC §2): the inverse mixer, each ``ω²`` clipped to
-  ``[0, ω_max²]`` (:func:`agriuav_jax.dynamics.allocate`). Whatever does not fit is lost
+  ``[0, ω_max²]`` (:func:`agriuav_jax.model.dynamics.allocate`). Whatever does not fit is lost
   on whichever rotor saturates, so a saturated yaw request costs roll, pitch and thrust.
 - ``px4``: PX4's ``ControlAllocationSequentialDesaturation`` (v1.15, module
   ``control_allocator``), on the rotors' normalised thrusts ``u = ω² / ω_max² ∈ [0, 1]``.
@@ -51,9 +51,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..dynamics import allocate as clip_allocate
-from ..dynamics import mixer_matrix
-from ..params import UAVParams
+from ..model.dynamics import allocate as clip_allocate
+from ..model.dynamics import mixer_matrix
+from ..model.params import UAVParams
 
 __all__ = [
     "Allocation",
@@ -317,8 +317,8 @@ def _wls(params: UAVParams, wrench: Array) -> Array:
 def make_allocator(allocation: Allocation, params: UAVParams) -> Callable:
     """``allocate(wrench (4, *batch) [N, N m], mix_inv) -> (speeds (4, *batch) [rad/s],
     saturated (*batch) bool)`` for the airframe ``params``; ``mix_inv`` (4, 4) is
-    :func:`agriuav_jax.dynamics.mixer_inverse` (precomputed by the caller). ``clip`` is
-    :func:`agriuav_jax.dynamics.allocate` itself (the paper's rollouts bit for bit)."""
+    :func:`agriuav_jax.model.dynamics.mixer_inverse` (precomputed by the caller). ``clip`` is
+    :func:`agriuav_jax.model.dynamics.allocate` itself (the paper's rollouts bit for bit)."""
     if allocation.kind == "clip":
         return lambda wrench, mix_inv: clip_allocate(params, wrench, mix_inv)
     w2_max = params.omega_max**2

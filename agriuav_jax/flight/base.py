@@ -1,7 +1,7 @@
 """The flight-software interface: what a controller is to the simulator (docs/controllers.md).
 
 Everything the vehicle's computer does between its sensors and the mixer is one stage of
-the step (:func:`agriuav_jax.simulate.make_stepper`): the state estimate of the conditions
+the step (:func:`agriuav_jax.sim.rollout.make_stepper`): the state estimate of the conditions
 (GNSS, IMU, Kalman filter) feeds a :class:`Controller`, whose two updates run at the
 conditions' loop rates, and the mixer turns its wanted wrench into rotor commands.
 

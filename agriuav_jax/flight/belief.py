@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from ..params import UAVParams
+from ..model.params import UAVParams
 from .base import MassMeasurement
 from .estimators import estimator_from_dict, estimator_of
 

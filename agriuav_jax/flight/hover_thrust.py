@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..params import UAVParams
+from ..model.params import UAVParams
 from ._fields import check_shape, read_fields
 from .base import MassEstimator, MassMeasurement
 

@@ -48,8 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..dynamics import mixer_inverse, rotor_wrench, thrust_direction
-from ..params import UAVParams
+from ..model.dynamics import mixer_inverse, rotor_wrench, thrust_direction
+from ..model.params import UAVParams
 from . import filters
 from ._fields import allocation_field, array_field, check_keys, check_shape
 from ._vectors import against

@@ -9,7 +9,7 @@
   ``(U2, U3, U4) = sum_i h_i K_i X_E`` (eq. 31, plus sign per SPEC §9.5).
 
 Both are pure functions; the gains are a pytree (:class:`Gains`) so ``jax.grad`` with
-respect to the gains works. Like :mod:`agriuav_jax.dynamics`, they take components on the
+respect to the gains works. Like :mod:`agriuav_jax.model.dynamics`, they take components on the
 leading axis and any trailing batch shape (``pos`` (3, *batch) ...); batched gains carry the
 batch last too (``K_pid`` (3, 9, *batch), ``K_ts`` (8, 3, 9, *batch)). Settings that change
 the program (bounds, limits) live in the hashable, static :class:`ControllerConfig`.
@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .. import _math
-from ..dynamics import euler_rates
-from ..params import UAVParams
+from ..model import _math
+from ..model.dynamics import euler_rates
+from ..model.params import UAVParams
 from ._fields import allocation_field
 
 __all__ = [

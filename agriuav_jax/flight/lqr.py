@@ -1,7 +1,7 @@
 """Controller ``"lqr"``: a discrete LQR with integral action, designed on the plant linearised
 at hover, whose tunable parameters are the weights Q and R, not the gain (docs/controllers.md).
 
-**Design model.** The 12-state ODE of SPEC §2 (:func:`agriuav_jax.dynamics.state_derivative`)
+**Design model.** The 12-state ODE of SPEC §2 (:func:`agriuav_jax.model.dynamics.state_derivative`)
 with the wrench ``w = (U1, τx, τy, τz)`` as input (the mixer inverted, unsaturated), linearised
 at a level hover of the nominal mass m̂ (``jax.jacfwd``: ``A`` (12, 12), ``B`` (12, 4)),
 held over the attitude loop's period ``h`` (zero-order hold, ``expm`` of ``[[A, B], [0, 0]] h``)
@@ -35,9 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .. import _math
-from ..dynamics import mixer_inverse, state_derivative
-from ..params import UAVParams
+from ..model import _math
+from ..model.dynamics import mixer_inverse, state_derivative
+from ..model.params import UAVParams
 from . import belief
 from ._fields import allocation_field, array_field, check_keys, check_shape
 from .base import Controller

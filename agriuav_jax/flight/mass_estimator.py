@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..params import UAVParams
+from ..model.params import UAVParams
 from ._fields import array_field, check_keys, check_shape
 from .base import MassEstimator, MassMeasurement
 

@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..mass import evaluate_kfirst
-from ..params import UAVParams
+from ..model.mass import evaluate_kfirst
+from ..model.params import UAVParams
 from ._fields import check_shape
 from .base import MassEstimator, MassMeasurement
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..params import UAVParams
+from ..model.params import UAVParams
 from ._fields import array_field, check_keys, check_shape
 from .base import Controller
 from .laws import (

@@ -58,10 +58,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .. import _math
-from ..dynamics import euler_from_matrix, quat_from_euler
 from ..io import as_number
-from ..params import UAVParams
+from ..model import _math
+from ..model.dynamics import euler_from_matrix, quat_from_euler
+from ..model.params import UAVParams
 from . import belief, filters
 from ._fields import allocation_field, check_keys
 from ._vectors import against, cross, normalize

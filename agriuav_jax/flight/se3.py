@@ -13,7 +13,7 @@ Attitude loop (at its rate, on the IMU's attitude R and body rates Ω):
     U1 = F_des · R e3,   e_R = ½ vee(R_dᵀ R − Rᵀ R_d),   e_Ω = Ω − (0, 0, ψ̇_d)
     τ = J (−k_R ⊙ e_R − k_Ω ⊙ e_Ω) + Ω × J Ω                                        [N m]
 
-with ``J = diag(Ixx, Iyy, Izz)`` of :class:`~agriuav_jax.params.UAVParams`. The attitude
+with ``J = diag(Ixx, Iyy, Izz)`` of :class:`~agriuav_jax.model.params.UAVParams`. The attitude
 gains are multiplied by the inertia (RotorPy's meaning, [1/s²] and [1/s]); every gain is a
 3-vector per axis. Seed: RotorPy's defaults (``rotorpy/controllers/quadrotor_control.py``,
 v3.0.0: ``kp_pos = (6.5, 6.5, 15)``, ``kd_pos = (4, 4, 9)``, ``kp_att = 310``,
@@ -36,8 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ..dynamics import euler_from_matrix, rotation_matrix
-from ..params import UAVParams
+from ..model.dynamics import euler_from_matrix, rotation_matrix
+from ..model.params import UAVParams
 from . import belief
 from ._fields import allocation_field, array_field, check_keys, check_shape
 from ._vectors import against, cross, normalize

@@ -1,33 +1,53 @@
-"""Missions: what a ground station plans for the vehicle to fly (issue 30 §1).
+"""Missions: what the vehicle is sent to fly, and the jobs built on them (docs/missions.md,
+docs/spraying.md).
+
+What a ground station plans:
 
 - :mod:`~agriuav_jax.mission.plan`: QGroundControl ``.plan`` files (their simple items and
   survey complex items) in this simulator's local frame at the planned home.
-- :mod:`~agriuav_jax.mission.field`: a field given directly, its coverage rows clipped to
+- :mod:`~agriuav_jax.mission.coverage`: a field given directly, its coverage rows clipped to
   it (shapely).
 - :mod:`~agriuav_jax.mission.trajectory`: a jerk-limited, time-optimal trajectory through
   waypoints (ruckig), as a reference the rollout follows.
 - :mod:`~agriuav_jax.mission.tank`: the tank draining while the vehicle sprays, at an
   application rate [L/ha]: the mass history of a sortie, and where it runs dry.
-- :mod:`~agriuav_jax.mission.deposit`: where the liquid lands: the dose map [L/ha] on a
-  ground grid (differentiable), its CV, under- and over-dosed shares, drift and the
-  effective swath.
+- :mod:`~agriuav_jax.mission.dose`: where the liquid lands: the dose map [L/ha] on a ground
+  grid (differentiable), its CV, under- and over-dosed shares, drift and the effective
+  swath.
+
+The jobs, flown through :mod:`agriuav_jax.sim`:
+
+- :mod:`~agriuav_jax.mission.spraying`: a field sprayed end to end: rows → trajectory →
+  sortie → one rollout → dose and its metrics (``agriuav spray``).
+- :mod:`~agriuav_jax.mission.spray_campaign`: N sorties over drawn winds, turbulence and
+  fills through the ensemble's chunk store (``agriuav spray --n``).
+- :mod:`~agriuav_jax.mission.paper`: the paper's four mass scenarios (§4) on one batched
+  call, and its metrics table (``agriuav reproduce``).
 """
 
-from .deposit import Grid as Grid
-from .deposit import Pattern as Pattern
-from .deposit import deposit as deposit
-from .deposit import dose_metrics as dose_metrics
-from .deposit import effective_swath as effective_swath
-from .deposit import soft_under as soft_under
-from .field import check_polygon as check_polygon
-from .field import coverage_rows as coverage_rows
-from .field import rectangle_field as rectangle_field
+from .coverage import check_polygon as check_polygon
+from .coverage import coverage_rows as coverage_rows
+from .coverage import rectangle_field as rectangle_field
+from .dose import Grid as Grid
+from .dose import Pattern as Pattern
+from .dose import deposit as deposit
+from .dose import dose_metrics as dose_metrics
+from .dose import effective_swath as effective_swath
+from .dose import soft_under as soft_under
+from .paper import metrics_table as metrics_table
+from .paper import run_scenarios as run_scenarios
 from .plan import Plan as Plan
 from .plan import Survey as Survey
 from .plan import Waypoint as Waypoint
 from .plan import plan_from_dict as plan_from_dict
 from .plan import read_plan as read_plan
 from .plan import to_local as to_local
+from .spray_campaign import SprayCampaign as SprayCampaign
+from .spray_campaign import run_spray_campaign as run_spray_campaign
+from .spraying import FieldMission as FieldMission
+from .spraying import SprayPlan as SprayPlan
+from .spraying import fly_field as fly_field
+from .spraying import plan_field as plan_field
 from .tank import Application as Application
 from .tank import Sortie as Sortie
 from .tank import drain as drain
@@ -39,6 +59,14 @@ from .trajectory import stop_and_turn as stop_and_turn
 from .trajectory import turn_velocities as turn_velocities
 
 __all__ = [
+    "FieldMission",
+    "SprayPlan",
+    "SprayCampaign",
+    "fly_field",
+    "plan_field",
+    "run_spray_campaign",
+    "run_scenarios",
+    "metrics_table",
     "Application",
     "Grid",
     "Pattern",

@@ -47,7 +47,7 @@ import os
 import numpy as np
 
 from ..io import as_number, read_json, short_repr, user_file
-from .field import check_polygon
+from .coverage import check_polygon
 
 __all__ = ["Plan", "Survey", "Waypoint", "plan_from_dict", "read_plan", "to_local"]
 

@@ -8,7 +8,7 @@ distance is ``rate · swath · distance / 10⁴``, whatever the speed profile.
 
 The flow follows the mission's planned ground speed (the reference ``v(t)``), so the mass
 history is a function of the mission alone, computed before the rollout, as
-:class:`~agriuav_jax.mass.MassProfile` breakpoints: a tracking error moves where the liquid
+:class:`~agriuav_jax.model.mass.MassProfile` breakpoints: a tracking error moves where the liquid
 lands, not how much leaves the tank. When the tank runs dry before the mission ends the
 sortie ends there, and what is left of the planned area is reported.
 """
@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from ..io import as_number
-from ..mass import MassProfile
+from ..model.mass import MassProfile
 from .trajectory import PiecewiseJerk, advance
 
 __all__ = ["Application", "Sortie", "drain"]

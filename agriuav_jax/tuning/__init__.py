@@ -1,7 +1,7 @@
 """Gradient-based tuning of the PID gains, seeded by the LMI, robust across mass profiles.
 
-This module sits beside :mod:`agriuav_jax.simulate` and :mod:`agriuav_jax.montecarlo` and
-calls them. Its pieces:
+This package sits above :mod:`agriuav_jax.sim` and :mod:`agriuav_jax.ensemble` and calls
+them. Its pieces:
 
 - :class:`GainParametrization`: ``K = K_seed ⊙ exp(θ)`` (sign-preserving, a multiplicative
   step in every direction), θ clipped to ``[-log_bound, log_bound]``. What is tuned: the 9
@@ -31,6 +31,9 @@ from .batches import _profiles as _profiles
 from .cost import GRAD_COST as GRAD_COST
 from .cost import gradient_cost as gradient_cost
 from .cost import resolve_grad_mode as resolve_grad_mode
+from .from_recipe import build as build
+from .from_recipe import evaluate_gains as evaluate_gains
+from .from_recipe import recipe_digest as recipe_digest
 from .objective import LossConfig as LossConfig
 from .objective import batch_loss as batch_loss
 from .objective import make_forward_objective as make_forward_objective
@@ -38,9 +41,6 @@ from .objective import make_objective as make_objective
 from .objective import make_population_objective as make_population_objective
 from .objective import minibatch_keys as minibatch_keys
 from .parametrization import GainParametrization as GainParametrization
-from .recipes import build as build
-from .recipes import evaluate_gains as evaluate_gains
-from .recipes import recipe_digest as recipe_digest
 from .search import cmaes_search as cmaes_search
 from .search import random_search as random_search
 from .train import TrainConfig as TrainConfig

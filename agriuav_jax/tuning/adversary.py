@@ -1,11 +1,12 @@
 """Adversarial (min–max) tuning: worst payload histories against the current gains, found
-by the falsifier's gradient ascent (:mod:`agriuav_jax.falsify`), added to every minibatch.
+by the falsifier's gradient ascent (:mod:`agriuav_jax.analysis.falsifier`), added to every
+minibatch.
 
 A recipe's ``[adversary]`` (:class:`AdversaryConfig`) names a family (its parameter box,
-:func:`agriuav_jax.falsify.family_box`), a number of ``starts`` and of ``ascent_steps`` per
-tuning step, and a ``weight``. The adversary is persistent: its K starts keep their place in
-the box between tuning steps, so each step re-evaluates them at the new gains and climbs
-``ascent_steps`` further (a few ascent steps per descent step, as in adversarial training,
+:func:`agriuav_jax.analysis.falsifier.family_box`), a number of ``starts`` and of
+``ascent_steps`` per tuning step, and a ``weight``. The adversary is persistent: its K
+starts keep their place in the box between tuning steps, so each step re-evaluates them at
+the new gains and climbs ``ascent_steps`` further (a few ascent steps per descent step, as in adversarial training,
 instead of a fresh search each time). The tuning loss of a step is then
 
     (1 − weight) · loss(minibatch) + weight · loss(the K worst profiles)
@@ -23,11 +24,11 @@ import math
 import jax
 import numpy as np
 
-from ..families import FamilyConfig
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..params import UAVParams
-from ..simulate import SimConfig
+from ..model.families import FamilyConfig
+from ..model.params import UAVParams
+from ..sim.rollout import SimConfig
 
 __all__ = ["AdversaryConfig", "Adversary"]
 
@@ -38,7 +39,7 @@ class AdversaryConfig:
     0 turns the adversary off), ``ascent_steps`` per tuning step (≥ 1), ``weight`` in (0, 1)
     of the worst profiles in the loss, ``step``: the ascent's first step length
     (normalised box), ``seed``: draws the starts, ``airframe_min`` [kg]: also search the
-    airframe's mass in [airframe_min, m_hat] (:func:`agriuav_jax.falsify.make_search`;
+    airframe's mass in [airframe_min, m_hat] (:func:`agriuav_jax.analysis.falsifier.make_search`;
     default ``None``: the airframe is m_hat; the search checks it against its airframe's
     m_hat)."""
 
@@ -75,7 +76,7 @@ class AdversaryConfig:
     @classmethod
     def from_recipe(cls, recipe: dict) -> AdversaryConfig:
         """From a validated recipe's ``[adversary]`` (``airframe_min = 0``: off; the recipe
-        checked it against its vehicle's m̂, :func:`agriuav_jax.recipe.validate_recipe`)."""
+        checked it against its vehicle's m̂, :func:`agriuav_jax.tuning.recipe.validate_recipe`)."""
         raw = dict(recipe["adversary"])
         raw["airframe_min"] = raw.get("airframe_min") or None
         return cls(**raw)
@@ -110,7 +111,7 @@ class Adversary:
         self.grad_cost: float | None = None
 
     def _search(self, config: SimConfig):
-        from ..falsify import make_search
+        from ..analysis.falsifier import make_search
 
         if config not in self._searches:
             self._searches[config] = make_search(
@@ -133,7 +134,7 @@ class Adversary:
         first), their mean wind (K, 2) (speed [m/s], heading [rad]) where the conditions
         have wind (the search's box then holds it), else ``None``, their z-RMSE [m] (K,)
         and the rollouts this cost."""
-        from ..falsify import Ascent
+        from ..analysis.falsifier import Ascent
 
         search = self._search(config)
         if self.state is None:

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..families import FamilyConfig, sample_profiles
+from ..model.families import FamilyConfig, sample_profiles
 
 __all__ = ["History"]
 
@@ -24,13 +24,13 @@ class History:
 
 def _profiles(family, n, seed, T, dtype, config: FamilyConfig = FamilyConfig()):
     """Profiles (n, K) as arrays of ``family`` over the ranges of ``config`` (the vehicle's,
-    :meth:`agriuav_jax.vehicle.Vehicle.family_config`), sharded over all devices when n
+    :meth:`agriuav_jax.model.vehicle.Vehicle.family_config`), sharded over all devices when n
     divides evenly (GSPMD then splits the batched rollout and its gradient across them)."""
     prof, _ = sample_profiles(family, n, seed, T=T, config=config)
     times, masses = jnp.asarray(prof.times, dtype), jnp.asarray(prof.masses, dtype)
     n_dev = len(jax.devices())
     if n_dev > 1 and n % n_dev == 0:
-        from ..montecarlo import make_mesh
+        from ..ensemble.montecarlo import make_mesh
 
         sharding = jax.sharding.NamedSharding(make_mesh(), jax.sharding.PartitionSpec("batch"))
         times, masses = jax.device_put(times, sharding), jax.device_put(masses, sharding)

@@ -9,7 +9,7 @@ implies the classical gain margins of as many dB and a phase margin). The gradie
 rejects a step whose gains are infeasible (as it rejects a diverging one), the
 derivative-free baselines give infeasible candidates the rejected loss, so every accepted
 step is feasible; the final gains are then certified by
-:func:`agriuav_jax.analysis.certify.certify`.
+:func:`agriuav_jax.analysis.certificate.certify`.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from ..analysis import linearize as lin
 from ..analysis import margins
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
-from ..params import UAVParams
+from ..model.params import UAVParams
 
 __all__ = [
     "Constraints",
@@ -89,7 +89,7 @@ class Constraints:
         ``params``; an empty ``mass_range`` in the recipe takes ``mass_range`` (the
         vehicle's [airframe, maximum take-off mass]; default the Monte-Carlo families'
         declared range, the paper's [m̂, 3] kg)."""
-        from ..families import FamilyConfig
+        from ..model.families import FamilyConfig
 
         rc = recipe["constraints"]
         return cls(
@@ -109,12 +109,12 @@ class Constraints:
 
     def certificate(self, gains) -> dict:
         """The full check of ``gains`` against these constraints: the closed-loop certificate
-        (:func:`agriuav_jax.analysis.certify.certify`) on the grid of ``n_masses`` over
+        (:func:`agriuav_jax.analysis.certificate.certify`) on the grid of ``n_masses`` over
         ``mass_range`` [kg] under ``conditions``, with these requirements. **Returns:** the
         record a tuned gains file keeps as ``closed_loop_certificate``: ``certified``,
         ``requirements`` (each one's value and pass), ``masses`` [kg] and ``decay_rate``
         [1/s] per mass."""
-        from ..analysis.certify import Requirements, certify
+        from ..analysis.certificate import Requirements, certify
 
         cert = certify(
             gains,
@@ -224,7 +224,7 @@ def slacks(c: Constraints, gains: Gains) -> list[Slack]:
 def _payload_slacks(c: Constraints, A, loop, m: float) -> list[Slack]:
     """The decay slack of the modes but the payload's and one slack per payload mode at the
     mass ``m`` [kg] (:class:`Slack`), from the hyperperiod matrix ``A``."""
-    from ..analysis.certify import mode_decay, split_payload_modes
+    from ..analysis.certificate import mode_decay, split_payload_modes
 
     modes, rigid = split_payload_modes(A, loop.names, loop.period, c.params, m)
     out = []

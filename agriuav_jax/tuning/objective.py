@@ -13,9 +13,9 @@ import jax.numpy as jnp
 from ..field.conditions import IDEAL, Conditions
 from ..field.noise import rollout_keys
 from ..flight.laws import Gains
-from ..mass import MassProfile
-from ..params import UAVParams
-from ..simulate import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
+from ..model.mass import MassProfile
+from ..model.params import UAVParams
+from ..sim.rollout import SimConfig, batch_rollout, batch_rollout_in_winds, initial_state
 from .batches import _block_len, _profiles
 from .parametrization import GainParametrization
 
@@ -83,7 +83,7 @@ def make_objective(
     Both return ``(loss, (diverged_count, mean z-RMSE))``; ``times``/``masses`` are (B, K),
     ``keys`` (B,) the rollouts' PRNG keys (:func:`minibatch_keys`; unused under ideal),
     ``wind`` (B, 2) an optional mean wind per profile (speed [m/s], heading [rad];
-    :func:`agriuav_jax.simulate.batch_rollout_in_winds`), else the conditions' own.
+    :func:`agriuav_jax.sim.rollout.batch_rollout_in_winds`), else the conditions' own.
 
     One compiled program per setting, shared by every call: the seed gains, the reference,
     the airframe and the conditions are arguments of module-level jitted functions (only

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..field.conditions import IDEAL, Conditions
-from ..params import UAVParams
+from ..model.params import UAVParams
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints
 from .constraints import check as check_constraints

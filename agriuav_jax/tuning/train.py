@@ -14,12 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ..families import FamilyConfig
 from ..field.conditions import IDEAL, Conditions
 from ..flight.laws import Gains
 from ..io import write_npz
-from ..params import UAVParams
-from ..simulate import SimConfig
+from ..model.families import FamilyConfig
+from ..model.params import UAVParams
+from ..sim.rollout import SimConfig
 from .adversary import Adversary
 from .batches import History, _block_len, _profiles, _row
 from .constraints import Constraints, feasible_step
@@ -57,7 +57,7 @@ class TrainConfig:
     - ``heldout_T`` [s]: horizon of the held-out evaluations (default ``sim.T``); longer than
       the training horizon, it keeps gains that are unstable over long runs from being chosen.
     - ``family_config``: the families' mass ranges and rates [kg, kg/s] of the minibatches and
-      the held-out set (the vehicle's, :meth:`agriuav_jax.vehicle.Vehicle.family_config`;
+      the held-out set (the vehicle's, :meth:`agriuav_jax.model.vehicle.Vehicle.family_config`;
       default the paper's).
     """
 

@@ -1,0 +1,562 @@
+"""Spraying a field end to end (issue 30; docs/spraying.md): the field's rows, a
+trajectory the vehicle can fly, the tank draining while it sprays, one closed-loop
+rollout, and where the liquid lands, with the applicators' metrics.
+
+:func:`plan_field` turns a field (a polygon, the row angle, the spacing, the headland)
+into the sortie: rows (:func:`~agriuav_jax.mission.coverage_rows`), a jerk-limited
+trajectory (:func:`~agriuav_jax.mission.fly`, stop-and-turn or through turns at the speed
+their radius allows; spray on along the rows and off in the crossings) and the tank's
+mass history (:func:`~agriuav_jax.mission.drain`).
+:func:`fly_field` flies it (:func:`~agriuav_jax.sim.rollout.simulate`) and lays the liquid
+released between saved samples at the flown positions
+(:func:`~agriuav_jax.mission.dose`), on a 1 m grid in the rows' frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..field.conditions import with_mean_wind
+from ..io import as_number
+from ..model.mass import MassProfile
+from ..sim.rollout import SimConfig, batch_rollout, initial_state, simulate
+from .coverage import coverage_rows
+from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
+from .tank import Application, Sortie, drain
+from .trajectory import TURNS, fly, spray_pieces
+
+__all__ = [
+    "FieldMission",
+    "Sortie",
+    "SprayPlan",
+    "pattern_of",
+    "plan_field",
+    "mission_of_plan",
+    "prepare",
+    "release_volumes",
+    "lay",
+    "spray_state",
+    "fly_field",
+    "outcome",
+    "sortie_metrics",
+    "sortie_with_fill",
+    "weather_draws",
+    "fly_draw",
+]
+
+#: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
+PX4_ACCEL, PX4_JERK = 3.0, 4.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldMission:
+    """A field to spray: ``polygon`` (M, 2) [m] (north, west from home), rows along
+    ``angle`` [deg from north towards east] ``spacing`` [m] apart (the swath), a
+    ``headland`` [m] left along the boundary, the application ``rate`` [L/ha], the tank
+    ``fill`` (0, 1] of its capacity at take-off, and the trajectory's ``accel`` [m/s²] and
+    ``jerk`` [m/s³] limits (PX4's auto-mission defaults), and the ``turn`` style at the row
+    ends (:data:`~agriuav_jax.mission.TURNS`: ``"stop"``, stop-and-turn, or ``"radius"``,
+    through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
+    ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
+    path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
+    flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
+    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
+    [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
+    fly on from where it ran dry (``None``: the sortie ends dry)."""
+
+    polygon: np.ndarray
+    angle: float = 0.0
+    spacing: float = 9.0
+    headland: float = 4.5
+    rate: float = 20.0
+    fill: float = 1.0
+    accel: float = PX4_ACCEL
+    jerk: float = PX4_JERK
+    speed: float | None = None
+    height: float | None = None
+    waypoints: np.ndarray | None = None
+    spray: np.ndarray | None = None
+    speeds: np.ndarray | None = None
+    turn: str = "stop"
+    refill: float | None = None
+
+    def check(self) -> FieldMission:
+        """Itself, or ``ValueError`` naming the field out of range."""
+        if self.turn not in TURNS:
+            raise ValueError(f"--turn must be one of {list(TURNS)}, got {self.turn!r}")
+        if self.refill is not None and not (
+            math.isfinite(as_number(self.refill, "--refill")) and self.refill > 0.0
+        ):
+            # > 0: the refill is the hold at home, which a zero dwell would not make
+            raise ValueError(f"--refill must be a time > 0 s, got {self.refill!r}")
+        for name in ("rate", "accel", "jerk", "speed", "height"):
+            v = getattr(self, name)
+            if v is not None and not as_number(v, f"--{name}") > 0.0:
+                raise ValueError(f"--{name} must be > 0, got {v!r}")
+        fill = as_number(self.fill, "--fill")
+        if not 0.0 < fill <= 1.0:
+            raise ValueError(f"--fill must be in (0, 1], got {self.fill!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class SprayPlan:
+    """A field's sortie before it is flown: ``rows`` (K, 2, 2) [m], ``waypoints`` (W, 3)
+    [m], ``spray`` (W - 1,) per leg, the trajectory ``ref`` and its pieces' spray flags
+    ``on``, the :class:`Sortie` (mass history, end, area), the ``speed`` (the rows' and the
+    transits'), ``height`` and the ``liquid`` [L] at take-off, and each leg's speed limit
+    ``speeds`` (W - 1,) [m/s]."""
+
+    rows: np.ndarray
+    waypoints: np.ndarray
+    spray: np.ndarray
+    ref: object
+    on: np.ndarray
+    sortie: Sortie
+    speed: float
+    height: float
+    liquid: float
+    speeds: np.ndarray
+
+
+def pattern_of(vehicle) -> Pattern:
+    """The ground pattern of ``vehicle``'s ``[spray]`` (its ``spread``, ``along`` and
+    ``settling``, each :class:`Pattern`'s default where the file gives none)."""
+    base, spray = Pattern(), vehicle.spray
+    pick = {k: getattr(spray, k, None) for k in ("spread", "along", "settling")}
+    return Pattern(**{k: getattr(base, k) if v is None else v for k, v in pick.items()})
+
+
+def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
+    """The sortie of ``mission`` for ``vehicle`` (a :class:`~agriuav_jax.model.vehicle.Vehicle`
+    with a ``[spray]``): its dry mass is the low end of its mass range, a full tank the
+    rest (``LIQUID_DENSITY``). **Raises:** ``ValueError`` naming the field."""
+    if vehicle.spray is None:
+        raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
+    mission.check()
+    speed = mission.speed or vehicle.spray.speed
+    height = mission.height or vehicle.spray.height
+    if mission.waypoints is not None:  # a plan's path
+        rows = np.zeros((0, 2, 2))
+        waypoints, spray = np.asarray(mission.waypoints, float), np.asarray(mission.spray, bool)
+        height = float(np.mean(waypoints[1:][spray, 2])) if spray.any() else height
+    else:
+        rows = coverage_rows(mission.polygon, mission.angle, mission.spacing, mission.headland)
+        pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
+        waypoints = np.column_stack([pts, np.full(len(pts), height)])
+        spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
+    speeds = np.full(len(waypoints) - 1, float(speed))  # every leg at the one speed
+    if mission.waypoints is not None and mission.speeds is not None:  # the plan's own
+        legs = np.asarray(mission.speeds, float)
+        speeds = np.where(np.isnan(legs), speed, legs)
+    limits = dict(accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
+    tank = _tank(vehicle, mission)
+    liquid = _liquid(vehicle, mission.fill)
+    dwell, refills = None, ()
+    if mission.refill is not None:
+        waypoints, spray, speeds, dwell = _with_refills(
+            waypoints, spray, speeds, limits, tank, liquid, (height, speed), mission.refill
+        )
+    ref = fly(waypoints, speeds, spray=spray, dwell=dwell, **limits)
+    on = spray_pieces(waypoints, spray, speeds, dwell=dwell, **limits)
+    if dwell is not None:
+        refills = _refill_times(ref, waypoints, dwell)
+    sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
+    return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds)
+
+
+def _tank(vehicle, mission: FieldMission) -> dict:
+    """The metering and the tank of ``mission`` on ``vehicle``: ``app``
+    (:class:`~agriuav_jax.mission.Application`), ``dry_mass`` [kg] (the low end of its mass
+    range) and ``refill_liquid`` [L] (a full tank: the rest of its range)."""
+    from ..model.vehicle import LIQUID_DENSITY
+
+    dry, full = vehicle.mass_range
+    app = Application(
+        rate=mission.rate,
+        swath=mission.spacing,
+        max_flow=vehicle.spray.flow_rate,
+        density=LIQUID_DENSITY,
+    )
+    return dict(app=app, dry_mass=dry, refill_liquid=(full - dry) / LIQUID_DENSITY)
+
+
+def _liquid(vehicle, fill: float) -> float:
+    """The liquid [L] in ``vehicle``'s tank at ``fill`` of its capacity."""
+    from ..model.vehicle import LIQUID_DENSITY
+
+    dry, full = vehicle.mass_range
+    return fill * (full - dry) / LIQUID_DENSITY
+
+
+def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: float) -> Sortie:
+    """The sortie of ``plan`` (planned for ``mission`` on ``vehicle``, without refills) with
+    the tank at ``fill`` (0, 1] of its capacity at take-off: the same route and flow, its
+    own mass history and end (:func:`~agriuav_jax.mission.drain`); what :func:`plan_field`
+    would give with ``mission.fill = fill``, without planning the route again."""
+    tank = _tank(vehicle, mission)
+    return drain(
+        plan.ref, plan.on, tank["app"], liquid=_liquid(vehicle, fill),
+        dry_mass=tank["dry_mass"],
+    )  # fmt: skip
+
+
+#: The most tank fills one mission may need with ``refill``.
+MAX_SORTIES = 100
+
+
+def _with_refills(waypoints, spray, speeds, limits, tank, liquid, transit, refill):
+    """The waypoints (W', 3), spray flags (W' - 1,), leg speeds (W' - 1,) [m/s] and dwell
+    (W',) [s] of a mission that flies home to land and refill each time the tank runs dry,
+    then back to where it ran dry: each sortie is planned on its own
+    (:func:`~agriuav_jax.mission.fly`, :func:`~agriuav_jax.mission.drain` with the tank it
+    starts with), cut where it runs dry (on a sprayed leg, a straight line, which keeps its
+    speed), and joined by the trip home (at the spraying height over home, down to 0 m,
+    the refill, up again) and back, the spray off, at the ``transit = (height, speed)``."""
+    height, v = transit
+    home_air, home_ground = np.array([0.0, 0.0, height]), np.zeros(3)
+    pts, on = np.asarray(waypoints, float), np.asarray(spray, bool)
+    legs = np.asarray(speeds, float)
+    out_pts, out_on, out_v, out_dwell = [pts[:1]], [], [], [0.0]
+    fill = liquid
+    for _ in range(MAX_SORTIES):
+        ref = fly(pts, legs, spray=on, **limits)
+        flags = spray_pieces(pts, on, legs, **limits)
+        sortie = drain(ref, flags, tank["app"], liquid=fill, dry_mass=tank["dry_mass"])
+        if not sortie.dry:
+            out_pts.append(pts[1:])
+            out_on.append(on)
+            out_v.append(legs)
+            out_dwell += [0.0] * (len(pts) - 1)
+            whole = (np.concatenate(x) for x in (out_pts, out_on, out_v))
+            return (*whole, np.asarray(out_dwell))
+        p_dry = np.asarray(ref(sortie.end)[0], float)
+        k = _leg_of(pts, on, p_dry)
+        trip = [p_dry, home_air, home_ground, home_air, p_dry]
+        out_pts += [pts[1 : k + 1], np.asarray(trip)]
+        out_on += [on[:k], [on[k], False, False, False, False]]
+        out_v += [legs[:k], [legs[k], v, v, v, v]]
+        out_dwell += [0.0] * k + [0.0, 0.0, float(refill), 0.0, 0.0]
+        pts = np.concatenate([[p_dry], pts[k + 1 :]])
+        on, legs = on[k:], legs[k:]
+        fill = tank["refill_liquid"]
+    raise ValueError(f"--refill: the field needs more than {MAX_SORTIES} tank fills")
+
+
+def _leg_of(pts, on, p) -> int:
+    """The sprayed leg (index of the waypoint it leaves) that holds the point ``p``."""
+    best, k_best = math.inf, -1
+    for k in np.flatnonzero(on):
+        a, b = pts[k], pts[k + 1]
+        d = b - a
+        u = np.clip((p - a) @ d / max(d @ d, 1e-300), 0.0, 1.0)
+        dist = float(np.linalg.norm(a + u * d - p))
+        if dist < best:
+            best, k_best = dist, int(k)
+    return k_best
+
+
+def _refill_times(ref, waypoints, dwell) -> tuple[float, ...]:
+    """When each refill starts: the hold pieces of ``ref`` at the waypoints with a
+    dwell."""
+    t0, p0 = np.asarray(ref.t0), np.asarray(ref.p0)
+    times = []
+    for w in np.flatnonzero(np.asarray(dwell) > 0.0):
+        gap = np.diff(t0)
+        hold = (np.linalg.norm(p0[:-1] - waypoints[w], axis=1) < 1e-9) & (
+            np.abs(gap - dwell[w]) < 1e-9
+        )
+        times += [float(t) for t in t0[:-1][hold]]
+    return tuple(sorted(set(times)))
+
+
+def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float = 1.0):
+    """A QGroundControl ``.plan`` file as a :class:`FieldMission`: its waypoints in flight
+    order with the sprayer's state on the way to each (``DO_SPRAYER``/``DO_SET_SERVO``), the
+    field its survey's polygon (the first survey's), the swath its transect spacing and the
+    dose grid along its transect angle;
+    without a survey, the field is the sprayed legs widened by half the ``--spacing``
+    default (9 m) and that the swath. **Raises:** ``ValueError`` naming the plan's item
+    and field, or a plan that never sprays."""
+    from shapely.geometry import LineString, MultiLineString
+
+    from .plan import read_plan
+
+    plan = read_plan(path)
+    pts = plan.positions()
+    spray = np.array([w.spray for w in plan.waypoints[1:]], bool)
+    if not spray.any():
+        raise ValueError(
+            f"{path}: the plan never turns the sprayer on (DO_SPRAYER or DO_SET_SERVO)"
+        )
+    first = int(np.flatnonzero(spray)[0])  # the first sprayed leg's direction, compass
+    d = pts[first + 1] - pts[first]
+    angle = float(np.degrees(np.arctan2(-d[1], d[0])))  # north-west to degrees towards east
+    if plan.surveys:
+        polygon, spacing = plan.surveys[0].polygon, plan.surveys[0].spacing
+        angle = plan.surveys[0].angle  # QGroundControl's transect angle: compass degrees
+    else:
+        spacing = FieldMission.spacing
+        legs = MultiLineString([LineString(pts[k : k + 2, :2]) for k in np.flatnonzero(spray)])
+        hull = legs.buffer(spacing / 2.0, cap_style="flat", join_style="mitre")
+        polygon = np.asarray(hull.convex_hull.exterior.coords)[:-1]
+    # the speed in force on the way to each waypoint (DO_CHANGE_SPEED); NaN: the default
+    speeds = np.array([np.nan if w.speed is None else w.speed for w in plan.waypoints[1:]])
+    return FieldMission(
+        polygon=np.asarray(polygon, float), angle=angle, spacing=float(spacing), headland=headland,
+        rate=rate, fill=fill, waypoints=pts, spray=spray, speeds=speeds,
+    )  # fmt: skip
+
+
+def _grid(plan: SprayPlan, mission: FieldMission, pattern: Pattern, wind, cell: float) -> Grid:
+    """A grid in the rows' frame over the field, with a margin for the footprint's tails
+    (5 σ at 1.5 × the spraying height: room for the flown height's excursions) and the
+    drift."""
+    angle = -math.radians(mission.angle)  # compass degrees (towards east = -west) to NWU
+    c, s = math.cos(angle), math.sin(angle)
+    poly = np.asarray(mission.polygon, float)
+    gx = c * poly[:, 0] + s * poly[:, 1]
+    gy = -s * poly[:, 0] + c * poly[:, 1]
+    drift = float(np.hypot(wind[0], wind[1])) * plan.height * 1.5 / pattern.settling
+    margin = 5.0 * max(pattern.spread * plan.height * 1.5, pattern.along) + drift + cell
+    lo = np.array([gx.min() - margin, gy.min() - margin])
+    nx = math.ceil((gx.max() + margin - lo[0]) / cell)
+    ny = math.ceil((gy.max() + margin - lo[1]) / cell)
+    origin = (c * lo[0] - s * lo[1], s * lo[0] + c * lo[1])
+    return Grid(origin=origin, angle=angle, cell=cell, shape=(ny, nx))
+
+
+def _masks(grid: Grid, polygon, headland: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (ny, nx) whose centres lie in the field, and in its interior (less the
+    headland)."""
+    import shapely
+    from shapely.geometry import Polygon
+
+    poly = Polygon(np.asarray(polygon, float))
+    inner = poly.buffer(-headland, join_style="mitre") if headland > 0.0 else poly
+    xy = grid.centres()
+    field = shapely.contains_xy(poly, xy[..., 0], xy[..., 1])
+    interior = shapely.contains_xy(inner, xy[..., 0], xy[..., 1])
+    return np.asarray(field), np.asarray(interior)
+
+
+def release_volumes(sol) -> jax.Array:
+    """The liquid [L] released over each saved interval of a rollout ``sol`` (S,): what
+    its mass lost to the next sample (``LIQUID_DENSITY``; a refill's gain is no release),
+    0 for the last."""
+    from ..model.vehicle import LIQUID_DENSITY
+
+    mass = jnp.asarray(sol.mass)
+    lost = jnp.maximum(mass[:-1] - mass[1:], 0.0)
+    return jnp.concatenate([lost / LIQUID_DENSITY, jnp.zeros(1, mass.dtype)])
+
+
+def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The liquid of rollout ``sol`` on ``grid``: each saved interval's release laid at the
+    flown position and velocity of its start, in the mean ``wind`` (3,) [m/s].
+    **Returns:** ``(dose (ny, nx) [L/ha], beyond [L], released (S,) [L])``; traceable."""
+    volume = release_volumes(sol)
+    cells, beyond = deposit(
+        grid, pattern, sol.state[:, 0:3], sol.state[:, 3:6], volume, jnp.asarray(wind)
+    )
+    return cells / grid.cell**2 * 1e4, beyond, volume
+
+
+def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
+            dt: float, save_every: int) -> dict:  # fmt: skip
+    """What a flight of ``mission`` needs before it flies: ``plan`` (:class:`SprayPlan`),
+    ``config`` (its :class:`~agriuav_jax.sim.rollout.SimConfig`, 2 s past the sortie's end),
+    ``wind`` (3,) [m/s] the conditions' mean, ``grid``, the ``field`` and ``interior``
+    masks (ny, nx) and the ``rows`` samples the tracking metrics are taken over."""
+    pattern.check()
+    plan = plan_field(vehicle, mission)
+    period = save_every * dt
+    T = math.ceil((plan.sortie.end + 2.0) / period) * period
+    config = SimConfig(T=T, dt=dt, save_every=save_every)
+    wind = np.asarray(conditions.wind.mean, float) if conditions.wind.on else np.zeros(3)
+    grid = _grid(plan, mission, pattern, wind, cell)
+    field, interior = _masks(grid, mission.polygon, mission.headland)
+    rows = _rows_flown(plan, config)
+    return dict(
+        plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior, rows=rows
+    )
+
+
+def fly_field(
+    vehicle,
+    gains,
+    mission: FieldMission,
+    *,
+    conditions=None,
+    key=None,
+    pattern: Pattern | None = None,
+    cell: float = 1.0,
+    dt: float = 1e-3,
+    save_every: int = 100,
+) -> dict:
+    """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
+    and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
+    ``cell`` [m] grid (``save_every · dt`` [s] between releases).
+
+    **Returns:** a dict: ``plan`` (:class:`SprayPlan`), ``solution``
+    (:class:`~agriuav_jax.sim.rollout.Solution`), ``grid`` (:class:`Grid`), ``dose`` (ny, nx)
+    [L/ha], ``field`` and ``interior`` (ny, nx) bool, and ``metrics`` (a JSON-ready dict:
+    CV, mean dose against target, under- and over-dosed shares of the interior, the liquid
+    released [L] and outside the field [L] with its share, the effective swath [m], the
+    sortie's time [s], liquid [L], sprayed and remaining area [m²], and the tracking on
+    the rows: largest |e_z| [m] and cross-track RMSE [m])."""
+    from ..field.conditions import IDEAL
+
+    conditions = IDEAL if conditions is None else conditions
+    pattern = pattern_of(vehicle) if pattern is None else pattern
+    setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every)
+    plan = setup["plan"]
+    sol = simulate(
+        vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup["config"],
+        conditions=conditions, key=key,
+    )  # fmt: skip
+    dose, m = outcome(sol, setup, mission.rate, pattern, setup["wind"])
+    m = {k: float(v) for k, v in m.items()}
+    m["diverged"] = bool(m["diverged"])
+    m.update(sortie_metrics(plan, pattern))
+    return dict(
+        plan=plan, solution=sol, grid=setup["grid"], dose=dose, field=setup["field"],
+        interior=setup["interior"], metrics=m,
+    )  # fmt: skip
+
+
+def sortie_metrics(plan: SprayPlan, pattern: Pattern) -> dict:
+    """What the plan alone sets (JSON-ready): the effective swath [m] of ``pattern`` at
+    the plan's height, the sortie's time [s] and liquid [L], the tank at take-off [L],
+    whether it ran dry, the sorties, the area sprayed and left [m²] and the share flown
+    faster than the pump follows."""
+    return dict(
+        effective_swath_m=effective_swath(pattern, plan.height),
+        time_s=plan.sortie.end,
+        liquid_l=plan.sortie.volume,
+        tank_l=plan.liquid,
+        dry=plan.sortie.dry,
+        sorties=plan.sortie.sorties,
+        sprayed_area_m2=plan.sortie.sprayed_area,
+        remaining_area_m2=plan.sortie.remaining_area,
+        capped_share=plan.sortie.capped,
+    )
+
+
+def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.Array, dict]:
+    """Where a flown sortie's liquid landed and how well it tracked its rows; traceable
+    (under ``vmap`` over rollouts and ``grad``).
+
+    ``sol`` a :class:`~agriuav_jax.sim.rollout.Solution` of ``setup``'s plan (:func:`prepare`:
+    its ``plan``, ``config``, ``grid`` and masks), ``rate`` [L/ha] the target, ``wind`` (3,)
+    [m/s] the mean wind the droplets drift in. **Returns:** ``(dose (ny, nx) [L/ha],
+    metrics)``, the metrics JAX scalars: :func:`~agriuav_jax.mission.dose_metrics`'s,
+    ``released_l``, ``on_grid_l``, ``beyond_grid_l``, ``outside_field_l`` [L] and
+    ``drift_share`` [-], ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples
+    flown with the spray on, the whole sortie's height RMSE ``rmse_z_m`` [m], and
+    ``diverged``."""
+    grid, field = setup["grid"], jnp.asarray(setup["field"])
+    dose, beyond, volume = lay(sol, grid, pattern, wind)
+    cells = dose * grid.cell**2 / 1e4
+    m = dose_metrics(dose, setup["interior"], setup["field"], rate)
+    released = jnp.sum(volume)
+    outside = released - jnp.sum(jnp.where(field, cells, 0.0))
+    m.update(_tracking(sol.state, setup["rows"]))
+    m.update(
+        released_l=released,
+        on_grid_l=jnp.sum(cells),
+        beyond_grid_l=beyond,
+        outside_field_l=outside,
+        drift_share=jnp.where(released > 0, outside / jnp.maximum(released, 1e-30), 0.0),
+        rmse_z_m=sol.metrics.rmse[2],
+        diverged=sol.metrics.diverged,
+    )
+    return dose, m
+
+
+def spray_state(plan: SprayPlan, t) -> np.ndarray:
+    """Whether the spray is on at times ``t`` (S,) [s] of the plan: its piece's flag."""
+    t0 = np.asarray(plan.ref.t0)
+    piece = np.clip(np.searchsorted(t0, np.asarray(t), side="right") - 1, 0, len(t0) - 1)
+    return plan.on[piece]
+
+
+def _rows_flown(plan: SprayPlan, config) -> dict:
+    """The samples of a rollout of ``config`` that the plan flies with the spray on and
+    moving (``sel`` (S,) bool), the reference positions there (``p`` (S, 3) [m]) and the
+    horizontal unit vector across the track (``across`` (S, 2)): NumPy, computed once,
+    before any tracing."""
+    t = _saved_times(config)
+    p, v, _ = (np.asarray(x, float) for x in jax.vmap(plan.ref)(jnp.asarray(t)))
+    speed = np.linalg.norm(v[:, :2], axis=1)
+    across = np.stack([-v[:, 1], v[:, 0]], 1) / np.maximum(speed, 1e-9)[:, None]
+    return {"sel": spray_state(plan, t) & (speed > 1e-6), "p": p, "across": across}
+
+
+def _tracking(state, rows: dict) -> dict:
+    """The largest height error and the cross-track RMSE [m] of the flown ``state`` (S, 12)
+    over the ``rows`` samples (:func:`_rows_flown`; 0 where there is none); traceable."""
+    sel = rows["sel"]
+    err = state[:, 0:3] - jnp.asarray(rows["p"], state.dtype)
+    cross = jnp.sum(err[:, :2] * jnp.asarray(rows["across"], state.dtype), axis=1)
+    n = max(int(sel.sum()), 1)
+    return {
+        "max_ez_rows_m": jnp.max(jnp.where(sel, jnp.abs(err[:, 2]), 0.0)),
+        "cross_track_rmse_m": jnp.sqrt(jnp.sum(jnp.where(sel, cross**2, 0.0)) / n),
+    }
+
+
+def _saved_times(config) -> np.ndarray:
+    """The sample times (S,) [s] of a rollout of ``config``, as the rollout computes its
+    ``Solution.t`` (in the default float)."""
+    dtype = jnp.result_type(float)
+    return np.asarray(jnp.arange(config.n_saved, dtype=dtype) * (config.save_every * config.dt))
+
+
+def weather_draws(seed: int, lo: int, hi: int, wind_max: float, fill_min: float) -> dict:
+    """Draws ``[lo, hi)`` of a sortie's weather and tank: ``wind_speed`` uniform in
+    [0, ``wind_max``] [m/s], ``wind_towards_deg`` uniform in [0, 360) (compass: 0 north, 90
+    east) and ``fill`` uniform in [``fill_min``, 1] [-], each (hi − lo,); draw i from
+    ``(seed, i)`` alone (so a draw does not depend on how the draws are chunked)."""
+    out = {"wind_speed": [], "wind_towards_deg": [], "fill": []}
+    for i in range(lo, hi):
+        u = np.random.default_rng([seed, i]).random(3)
+        out["wind_speed"].append(wind_max * u[0])
+        out["wind_towards_deg"].append(360.0 * u[1])
+        out["fill"].append(fill_min + (1.0 - fill_min) * u[2])
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
+def _heading(towards_deg):
+    """Compass degrees (towards east from north) as the local frame's heading [rad] (from
+    +x, north, counterclockwise towards +y, west)."""
+    return -jnp.deg2rad(towards_deg)
+
+
+def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
+             times, masses, speed, towards, key_data) -> tuple[jax.Array, dict]:  # fmt: skip
+    """One sortie of ``setup``'s plan (:func:`prepare`) in one draw's weather, and where its
+    liquid landed (:func:`outcome`); traceable, and ``vmap``-able over the draws.
+
+    The draw: its mass history ``times``, ``masses`` (K,) [s, kg] (the plan's route with its
+    fill, :func:`sortie_with_fill`), the mean wind's ``speed`` [m/s] and compass heading
+    ``towards`` [deg] (``conditions``' mean wind replaced; where they have turbulence, its
+    ``w20`` is the drawn speed: light air, light turbulence), and the noise key's data
+    ``key_data``. **Returns:** ``(dose (ny, nx) [L/ha], metrics)`` as :func:`outcome`."""
+    reference = setup["plan"].ref
+    x0 = initial_state(reference, jnp.result_type(float))
+    cond = with_mean_wind(conditions, speed, _heading(towards))
+    if conditions.wind.turbulence != "none":
+        cond = dataclasses.replace(cond, wind=dataclasses.replace(cond.wind, w20=speed))
+    key = jax.random.wrap_key_data(key_data)
+    prof = MassProfile(times[None], masses[None])
+    sol = batch_rollout(params, gains, prof, reference, x0, setup["config"], cond, key[None])
+    sol = jax.tree.map(lambda x: x[0], sol)
+    mean = cond.wind.mean
+    drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift
+    return outcome(sol, setup, rate, pattern, drift)
