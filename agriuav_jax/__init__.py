@@ -48,9 +48,9 @@ from .gains.files import save_gains as save_gains
 from .gains.synthesis import Certificate as Certificate
 from .gains.synthesis import LMIError as LMIError
 from .gains.synthesis import synthesize as synthesize
+from .mission.settings import FieldMission as FieldMission
 from .mission.spray_campaign import SprayCampaign as SprayCampaign
 from .mission.spray_campaign import run_spray_campaign as run_spray_campaign
-from .mission.spraying import FieldMission as FieldMission
 from .mission.spraying import fly_field as fly_field
 from .model.families import FamilyConfig as FamilyConfig
 from .model.families import sample_profiles as sample_profiles

@@ -99,7 +99,7 @@ def test_the_deposit_loss_gradient_matches_central_differences_and_a_step_descen
     vehicle = load_vehicle("heavy-sprayer")
     seed = get_controller("paper-adaptive").seed(synthesize(vehicle.params)[0], vehicle.params)
     param = tn.GainParametrization.for_seed(seed, "log", False, 1.0, False, False)
-    cfg = DepositConfig(width=20.0, length=30.0, headland=2.0, fill_min=0.6)
+    cfg = DepositConfig(width=20.0, length=30.0, headland=2.0, fill_min=0.6, turn="radius")
     task = DepositTask(
         cfg, vehicle, seed, param, load_conditions("field"), batch=2, seed=0, heldout_n=2,
         heldout_seed=7,

@@ -137,7 +137,7 @@ def test_a_resume_with_other_draws_is_refused(tmp_path, capsys):
     )  # fmt: skip
     store.prepare(tmp_path / "run", c, 1, resume=False, force=False)
     other = dataclasses.replace(c, wind_max=3.0)
-    with pytest.raises(ValueError, match=r"wind_max=6.0, not 3.0 \(--wind-max\)"):
+    with pytest.raises(ValueError, match=r"wind_max=6.0, not 3.0 \(SprayCampaign.wind_max\)"):
         store.prepare(tmp_path / "run", other, 1, resume=True, force=False)
     assert jax.process_count() == 1
 

@@ -262,7 +262,7 @@ def test_radius_turns_spray_the_same_field_sooner_and_the_same_liquid():
     angle = np.asarray(b.rows[0, 1] - b.rows[0, 0])
     across = np.array([-angle[1], angle[0]]) / np.linalg.norm(angle)
     assert np.max(np.abs(v0[:, :2] @ across)) < 1e-9
-    with pytest.raises(ValueError, match="--turn must be one of"):
+    with pytest.raises(ValueError, match="FieldMission.turn must be one of"):
         dataclasses.replace(stop, turn="loop").check()
 
 
@@ -303,7 +303,7 @@ def test_a_refill_flies_home_lands_refills_and_sprays_the_rest(turn):
     home = np.linalg.norm(p0[:, :2], axis=1) < 1e-9
     assert home.any() and not two.on[home].any()
     assert two.ref.duration > one.ref.duration + 60.0
-    with pytest.raises(ValueError, match="--refill must be a time"):
+    with pytest.raises(ValueError, match="FieldMission.refill must be a time"):
         dataclasses.replace(low, refill=-1.0).check()
 
 

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..io import release_outputs
+from ..io import in_own_words, release_outputs
 from . import (
     certify,
     export_params,
@@ -25,7 +25,7 @@ from . import (
     synthesize,
     tune,
 )
-from ._common import sim_config_of
+from ._common import flag_names, sim_config_of
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             sim_config_of(args)  # validate T, dt, save_every before any work
         return COMMANDS[args.command](args)
     except ValueError as exc:  # bad input, infeasible LMI, failed certificate
+        exc = in_own_words(exc, flag_names())  # the library's names said as the flags
         print(f"agriuav {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file system failure that no check foresaw (disk full ...)

@@ -22,6 +22,7 @@ __all__ = [
     "conditions_of",
     "gains_of",
     "write_case",
+    "flag_names",
 ]
 
 
@@ -295,3 +296,29 @@ def write_case(outdir: Path, name: str, sol, title: str) -> dict:
     for stem, fig in scenario_figures(sol, title).items():
         save_figure(fig, outdir / f"{stem}.png")
     return metrics
+
+
+def flag_names() -> dict[str, str]:
+    """The library's names of what the flags set (:func:`agriuav_jax.io.in_own_words`):
+    ``FieldMission.refill`` → ``--refill``, every field of a campaign's settings to its flag,
+    ``resume=True`` → ``--resume``; :func:`agriuav_jax.cli.main` says errors with them."""
+    import dataclasses
+
+    from ..ensemble.campaign import Campaign
+    from ..mission.spray_campaign import SprayCampaign
+
+    names = {
+        "resume=True": "--resume",
+        "force=True": "--force",
+        "init_distributed.coordinator": "--coordinator",
+        "init_distributed.num_processes": "--num-processes",
+        "init_distributed.process_id": "--process-id",
+        "SprayWeather.wind_max": "--wind-max",
+        "SprayWeather.fill_min": "--fill-min",
+    }
+    for field in ("angle", "spacing", "headland", "rate", "fill", "turn", "refill"):
+        names[f"FieldMission.{field}"] = f"--{field}"
+    for owner in (Campaign, SprayCampaign):
+        for f in dataclasses.fields(owner):
+            names[f"{owner.__name__}.{f.name}"] = f"--{f.name.replace('_', '-')}"
+    return names

@@ -8,6 +8,7 @@ import re
 import time
 from pathlib import Path
 
+from ..mission.settings import FieldMission, SprayWeather
 from ..mission.trajectory import TURNS
 from ._common import (
     add_conditions,
@@ -22,6 +23,10 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
+
+#: The field's and the weather's defaults, as the library writes them (mission.settings).
+FIELD = {f.name: f.default for f in dataclasses.fields(FieldMission)}
+WEATHER = SprayWeather()
 
 
 def _field_size(text: str) -> tuple[float, float]:
@@ -58,13 +63,13 @@ def _add_monte_carlo(s) -> None:
     mc.add_argument(
         "--wind-max",
         type=nonneg_float("--wind-max"),
-        default=6.0,
-        help="largest mean wind drawn [m/s] (6)",
+        default=WEATHER.wind_max,
+        help=f"largest mean wind drawn [m/s] ({WEATHER.wind_max:g})",
     )
     mc.add_argument(
         "--fill-min",
         type=positive_float("--fill-min"),
-        default=1.0,
+        default=WEATHER.fill_min,
         help="emptiest tank at take-off drawn, (0, 1] (default 1: every sortie takes off "
         "full, so the draws are the weather's; below 1 a tank may run dry before the field "
         "is done, and the area left counts as under-dosed)",
@@ -117,28 +122,36 @@ def add_parser(sub) -> None:
         "(docs/missions.md); --angle and --spacing are the survey's",
     )
     s.add_argument(
-        "--angle", type=float, default=0.0, help="row angle [deg from north towards east] (0)"
+        "--angle",
+        type=float,
+        default=FIELD["angle"],
+        help=f"row angle [deg from north towards east] ({FIELD['angle']:g})",
     )
     s.add_argument(
         "--spacing",
         type=positive_float("--spacing"),
         default=None,
-        help="row spacing [m] (default the vehicle's [spray] swath, else 9)",
+        help=f"row spacing [m] (default the vehicle's [spray] swath, else {FIELD['spacing']:g})",
     )
     s.add_argument(
         "--headland",
         type=nonneg_float("--headland"),
-        default=4.5,
-        help="strip left along the boundary [m], excluded from the metrics (4.5)",
+        default=FIELD["headland"],
+        help=f"strip left along the boundary [m], excluded from the metrics "
+        f"({FIELD['headland']:g})",
     )
     s.add_argument(
         "--rate",
         type=positive_float("--rate"),
         default=None,
-        help="application rate [L/ha] (default the vehicle's [spray] rate, else 20)",
+        help=f"application rate [L/ha] (default the vehicle's [spray] rate, else "
+        f"{FIELD['rate']:g})",
     )
     s.add_argument(
-        "--fill", type=positive_float("--fill"), default=1.0, help="tank fill at take-off (0, 1]"
+        "--fill",
+        type=positive_float("--fill"),
+        default=FIELD["fill"],
+        help=f"tank fill at take-off (0, 1] ({FIELD['fill']:g})",
     )
     s.add_argument(
         "--cell", type=positive_float("--cell"), default=1.0, help="dose grid cell [m] (1)"
@@ -157,7 +170,7 @@ def add_parser(sub) -> None:
     s.add_argument(
         "--turn",
         choices=TURNS,
-        default="stop",
+        default=FIELD["turn"],
         help="at the row ends: stop (stop-and-turn, default) or radius (through the turn at "
         "min(speed, sqrt(accel r)), r half the spacing, the acceleration within the "
         "trajectory's limit)",
@@ -210,9 +223,9 @@ def run(args) -> int:
         raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
     cond = conditions_of(args, 1e-3)
     if args.rate is None:
-        args.rate = vehicle.spray.rate or 20.0
+        args.rate = vehicle.spray.rate or FIELD["rate"]
     if args.spacing is None:
-        args.spacing = vehicle.spray.swath or 9.0
+        args.spacing = vehicle.spray.swath or FIELD["spacing"]
     if args.plan is not None:
         mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill)
         mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
@@ -312,6 +325,12 @@ def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
     from ..field.conditions import conditions_to_dict
     from ..mission.spray_campaign import SprayCampaign, mission_record, run_spray_campaign
 
+    if mission.refill is not None:  # before the gains: the library says the same, later
+        raise ValueError("--n with --refill: each fill would fly another route; drop --refill")
+    if not cond.wind.on:
+        raise ValueError(
+            "--n draws the mean wind: give --conditions with a [wind] (e.g. --conditions field)"
+        )
     join_distributed(args)
     gains, _ = gains_of(args)
     campaign = SprayCampaign(

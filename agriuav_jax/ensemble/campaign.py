@@ -52,6 +52,7 @@ from ..model.mass import MassProfile
 from ..model.params import UAVParams
 from ..sim.metrics import Metrics
 from ..sim.rollout import SimConfig
+from . import chunks
 from . import montecarlo as mc
 
 __all__ = [
@@ -160,30 +161,32 @@ def prepare(out: Path, campaign: Campaign, chunk: int, *, resume: bool, force: b
     store = _chunks_dir(out)
     n_chunks = -(-campaign.n // chunk)
     manifest = {"campaign": campaign.to_dict(), "chunk_size": chunk, "chunks": n_chunks}
+    owner = type(campaign).__name__  # the settings' name in messages (the CLI's flags)
     if resume:
         if out.exists() and not out.is_dir():
-            raise ValueError(f"--resume: output directory {out} is an existing file")
+            raise ValueError(f"resume=True: output directory {out} is an existing file")
         path = store / _MANIFEST
         if not path.exists():
             raise ValueError(
-                f"--resume: {out} holds no unfinished run (no {path}); start it without --resume"
+                f"resume=True: {out} holds no unfinished run (no {path}); start it without "
+                "resume=True"
             )
         try:
             stored = json.loads(read_text_file(path, "run manifest"))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"--resume: run manifest {path} is not valid JSON: {exc}") from None
+            raise ValueError(f"resume=True: run manifest {path} is not valid JSON: {exc}") from None
         old = stored.get("campaign", {}) if isinstance(stored, dict) else {}
         for key, value in manifest["campaign"].items():
             if old.get(key) != value:
-                flag = "--gains" if key == "gains" else f"--{key.replace('_', '-')}"
                 raise ValueError(
-                    f"--resume: {out} was started with {key}={old.get(key)!r}, not {value!r} "
-                    f"({flag}); resume with the same arguments, or start anew with --force"
+                    f"resume=True: {out} was started with {key}={old.get(key)!r}, not "
+                    f"{value!r} ({owner}.{key}); resume with the same settings, or start anew "
+                    "with force=True"
                 )
         if stored.get("chunk_size") != chunk:
             raise ValueError(
-                f"--resume: {out} was run in chunks of {stored.get('chunk_size')} rollouts, "
-                f"this run would use {chunk} (--chunk rounded to whole --block on every "
+                f"resume=True: {out} was run in chunks of {stored.get('chunk_size')} rollouts, "
+                f"this run would use {chunk} ({owner}.chunk rounded to whole blocks on every "
                 "device: use as many devices as the first run)"
             )
         claim_output(out)  # one resume at a time (a fresh run claims it in check_output_dir)
@@ -320,12 +323,12 @@ def run_campaign(
     process raises it, so none is left waiting).
     """
     out = Path(out)
-    mesh = mc.make_mesh() if mesh is None else mesh
+    mesh = chunks.make_mesh() if mesh is None else mesh
     n = campaign.n
     source = mc.profile_source(profiles, records)
     if source.n != n:
         raise ValueError(f"profiles hold {source.n} histories, the campaign {n}")
-    chunk = mc.chunk_size(n, campaign.chunk, campaign.block, mesh.devices.size)
+    chunk = chunks.chunk_size(n, campaign.chunk, campaign.block, mesh.devices.size)
     n_chunks = -(-n // chunk)
     config = SimConfig(T=campaign.T, dt=campaign.dt, save_every=campaign.save_every)
     writer = jax.process_index() == 0
@@ -372,25 +375,13 @@ def run_campaign(
     t = mc.saved_times(config)
     q = _z_percentiles(out, n_chunks, t.size, n)
     ran = n - rollouts_in(done, chunk, n)
-    rate = ran / wall if wall > 0 else float("nan")
 
     write_json(out / "summary.json", summary)
     write_csv(out / "profiles.csv", header, rows)
     write_npz(out / "z_error_percentiles.npz", t=t, percentiles=np.array(PERCENTILES), z_error=q)
-    run = {
-        "campaign": campaign.to_dict(),
-        "wall_s": wall,
-        "rollouts_this_session": ran,
-        "chunks_resumed": len(done),
-        "rollouts_per_s": rate,
-        "vehicle_steps_per_s": rate * steps,
-        "devices": int(mesh.devices.size),
-        "processes": jax.process_count(),
-        "device_kind": jax.devices()[0].device_kind,
-        "chunk": chunk,
-        "jax": jax.__version__,
-        "worst_indices": [int(i) for i in worst],
-    }
+    run = chunks.run_record(campaign.to_dict(), wall, ran, len(done), mesh, chunk)
+    run["vehicle_steps_per_s"] = run["rollouts_per_s"] * steps
+    run["worst_indices"] = [int(i) for i in worst]
     write_json(out / "run.json", run)
     _plots(ctx, where, t, q, worst, worst_sol, rmse_xyz, diverged)
     del rmse_xyz, diverged

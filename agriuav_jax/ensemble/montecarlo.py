@@ -27,7 +27,7 @@ from collections.abc import Callable, Container
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
+from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from ..field.conditions import IDEAL, Conditions, schedule
@@ -46,6 +46,7 @@ from ..model.mass import MassProfile
 from ..model.params import UAVParams
 from ..sim.metrics import Metrics
 from ..sim.rollout import SimConfig, Solution, batch_rollout, check_gains_shape, initial_state
+from .chunks import chunk_size, global_array, host_rows, make_mesh, map_chunks, to_host
 
 __all__ = [
     "FAMILIES",
@@ -86,12 +87,6 @@ def use_every_cpu_core() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
-def make_mesh(devices=None) -> Mesh:
-    """A 1-D device mesh with axis ``"batch"`` over ``devices`` (default: all JAX devices)."""
-    devices = jax.devices() if devices is None else list(devices)
-    return Mesh(np.asarray(devices), ("batch",))
-
-
 def init_distributed(
     coordinator: str | None = None,
     num_processes: int | None = None,
@@ -110,17 +105,21 @@ def init_distributed(
     given = [a is not None for a in (coordinator, num_processes, process_id)]
     if any(given) and not all(given):
         raise ValueError(
-            "--coordinator, --num-processes and --process-id go together: give all three "
+            "init_distributed.coordinator, init_distributed.num_processes and "
+            "init_distributed.process_id go together: give all three "
             "(or none, to let a cluster launcher set them)"
         )
     if all(given):
         host, _, port = coordinator.rpartition(":")
         if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ValueError(f"--coordinator must be HOST:PORT, got {coordinator!r}")
+            raise ValueError(f"init_distributed.coordinator must be HOST:PORT, got {coordinator!r}")
         if num_processes < 1:
-            raise ValueError(f"--num-processes must be >= 1, got {num_processes}")
+            raise ValueError(f"init_distributed.num_processes must be >= 1, got {num_processes}")
         if not 0 <= process_id < num_processes:
-            raise ValueError(f"--process-id must lie in [0, {num_processes - 1}], got {process_id}")
+            raise ValueError(
+                f"init_distributed.process_id must lie in [0, {num_processes - 1}], "
+                f"got {process_id}"
+            )
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     if all(given):
         jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
@@ -182,28 +181,6 @@ def _sharded_runner(config: SimConfig, mesh: Mesh, block: int) -> Callable:
     return jax.jit(fn)
 
 
-def global_array(host: np.ndarray, sharding: NamedSharding) -> jax.Array:
-    """A sharded array from a host array that every process holds in full (the profiles are
-    sampled deterministically, so on several hosts each one samples the same N)."""
-    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
-
-
-def to_host(x: jax.Array) -> np.ndarray:
-    """The whole array on this host (gathered from the other processes on several hosts)."""
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
-def chunk_size(n: int, chunk: int, block: int, n_devices: int) -> int:
-    """The chunk :func:`iter_chunks` really uses for ``n`` rollouts: ``chunk`` rounded up to
-    whole blocks on every device, and no more than ``n`` needs."""
-    unit = block * n_devices
-    return min(-(-chunk // unit), -(-n // unit)) * unit
-
-
 def iter_chunks(
     gains: Gains,
     profiles: MassProfile,
@@ -241,24 +218,26 @@ def iter_chunks(
     gains = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
     x0 = initial_state(reference, dtype)
     runner = _sharded_runner(config, mesh, block)
-    sharding = NamedSharding(mesh, P("batch"))
     source = profile_source(profiles)
     n = source.n
     chunk = chunk_size(n, chunk, block, mesh.devices.size)
-    for k, lo in enumerate(range(0, n, chunk)):
-        if k in skip:
-            continue
-        hi = min(lo + chunk, n)
+
+    def inputs(lo, hi):
         part, _ = source.take(lo, hi)
-        pad = np.minimum(np.arange(chunk), hi - lo - 1)  # same shape every call
-        idx = lo + pad
-        t_c = global_array(np.asarray(part.times)[pad].astype(dtype), sharding)
-        m_c = global_array(np.asarray(part.masses)[pad].astype(dtype), sharding)
-        k_c = global_array(np.asarray(jax.random.key_data(rollout_keys(seed, idx))), sharding)
-        metrics, z_err = runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
-        keep = hi - lo
-        metrics = jax.tree.map(lambda x, k=keep: to_host(x)[:k], metrics)
-        yield k, lo, hi, metrics, to_host(z_err)[:keep]
+        keys = rollout_keys(seed, lo + np.arange(hi - lo))
+        return (
+            np.asarray(part.times).astype(dtype),
+            np.asarray(part.masses).astype(dtype),
+            np.asarray(jax.random.key_data(keys)),
+        )
+
+    def run_chunk(t_c, m_c, k_c, keep):
+        return runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
+
+    for k, lo, hi, (metrics, z_err) in map_chunks(
+        run_chunk, inputs, n, chunk, mesh=mesh, skip=skip
+    ):
+        yield k, lo, hi, host_rows(metrics, hi - lo), host_rows(z_err, hi - lo)
 
 
 def run(

@@ -3,6 +3,8 @@ results written atomically (docs/architecture.md).
 
 - :mod:`~agriuav_jax.io.files`: atomic JSON/NPZ/NPY/CSV writes, numbers checked by
   :func:`as_number`, loaders wrapped by :func:`user_file`, output directories and their locks.
+- :mod:`~agriuav_jax.io.names`: the names of settings in messages (``Owner.field`` in the
+  library, said in a front end's own words by :func:`in_own_words`).
 """
 
 from .files import as_number as as_number
@@ -23,6 +25,7 @@ from .files import write_csv as write_csv
 from .files import write_json as write_json
 from .files import write_npy as write_npy
 from .files import write_npz as write_npz
+from .names import in_own_words as in_own_words
 
 __all__ = [
     "atomic_write",
@@ -43,4 +46,5 @@ __all__ = [
     "load_settings",
     "write_csv",
     "output_dir",
+    "in_own_words",
 ]

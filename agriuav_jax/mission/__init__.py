@@ -17,6 +17,9 @@ What a ground station plans:
 
 The jobs, flown through :mod:`agriuav_jax.sim`:
 
+- :mod:`~agriuav_jax.mission.settings`: what a spray job is asked, its defaults and checks
+  written once: :class:`FieldMission` (the field, rows, tank, limits) and
+  :class:`SprayWeather` (the draws' wind and fill).
 - :mod:`~agriuav_jax.mission.spraying`: a field sprayed end to end: rows → trajectory →
   sortie → one rollout → dose and its metrics (``agriuav spray``).
 - :mod:`~agriuav_jax.mission.spray_campaign`: N sorties over drawn winds, turbulence and
@@ -42,9 +45,10 @@ from .plan import Waypoint as Waypoint
 from .plan import plan_from_dict as plan_from_dict
 from .plan import read_plan as read_plan
 from .plan import to_local as to_local
+from .settings import FieldMission as FieldMission
+from .settings import SprayWeather as SprayWeather
 from .spray_campaign import SprayCampaign as SprayCampaign
 from .spray_campaign import run_spray_campaign as run_spray_campaign
-from .spraying import FieldMission as FieldMission
 from .spraying import SprayPlan as SprayPlan
 from .spraying import fly_field as fly_field
 from .spraying import plan_field as plan_field
@@ -60,6 +64,7 @@ from .trajectory import turn_velocities as turn_velocities
 
 __all__ = [
     "FieldMission",
+    "SprayWeather",
     "SprayPlan",
     "SprayCampaign",
     "fly_field",

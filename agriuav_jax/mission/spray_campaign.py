@@ -27,7 +27,6 @@ distributions of the CV and the under-dosed area, and the CV against the wind).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,18 +38,19 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from ..ensemble import campaign as store
+from ..ensemble import chunks
 from ..ensemble import montecarlo as mc
 from ..field.conditions import Conditions
 from ..field.noise import rollout_keys
 from ..io import write_csv, write_json, write_npz
-from ..model.mass import stack_profiles
+from .settings import SprayWeather
 from .spraying import (
     FieldMission,
-    fly_draw,
+    fly_draws,
     pattern_of,
     prepare,
+    sortie_draws,
     sortie_metrics,
-    sortie_with_fill,
     weather_draws,
 )
 
@@ -105,13 +105,11 @@ class SprayCampaign:
         return dataclasses.asdict(self)
 
     def check(self) -> SprayCampaign:
-        """Itself, or ``ValueError`` naming the option out of range."""
+        """Itself, or ``ValueError`` naming the setting out of range (``SprayCampaign.n``,
+        ``SprayWeather.wind_max``, ``SprayWeather.fill_min``)."""
         if not (isinstance(self.n, int) and self.n >= 1):
-            raise ValueError(f"--n must be an integer >= 1, got {self.n!r}")
-        if not (math.isfinite(self.wind_max) and 0.0 <= self.wind_max <= 30.0):
-            raise ValueError(f"--wind-max must be in [0, 30] m/s, got {self.wind_max!r}")
-        if not (math.isfinite(self.fill_min) and 0.0 < self.fill_min <= 1.0):
-            raise ValueError(f"--fill-min must be in (0, 1], got {self.fill_min!r}")
+            raise ValueError(f"SprayCampaign.n must be an integer >= 1, got {self.n!r}")
+        SprayWeather(self.wind_max, self.fill_min).check()
         return self
 
 
@@ -132,17 +130,12 @@ def draws(campaign: SprayCampaign, lo: int, hi: int) -> dict[str, np.ndarray]:
 def _runner(setup, params, gains, conditions, pattern, rate, mesh):
     """The jitted chunk: per draw (its profile (K,) times and masses, wind speed, compass
     heading, noise key data) a sortie and its outcome
-    (:func:`~agriuav_jax.mission.spraying.fly_draw`);
+    (:func:`~agriuav_jax.mission.spraying.fly_draws`);
     returns the (C,) metrics and the chunk's dose summed over its first ``keep`` draws."""
 
-    def one(times, masses, speed, towards, key_data):
-        return fly_draw(
-            setup, params, gains, conditions, pattern, rate, times, masses, speed, towards,
-            key_data,
-        )  # fmt: skip
-
     def chunk(times, masses, speed, towards, key_data, keep):
-        dose, m = jax.vmap(one)(times, masses, speed, towards, key_data)
+        draws = (times, masses, speed, towards, key_data)
+        dose, m = fly_draws(setup, params, gains, conditions, pattern, rate, draws)
         used = (jnp.arange(dose.shape[0]) < keep)[:, None, None]
         return m, jnp.sum(jnp.where(used, dose, 0.0), axis=0)
 
@@ -178,10 +171,13 @@ def run_spray_campaign(
     fly another route), conditions without a wind, a bad output directory or resume."""
     campaign.check()
     if mission.refill is not None:
-        raise ValueError("--n with --refill: each fill would fly another route; drop --refill")
+        raise ValueError(
+            "a spray campaign with FieldMission.refill: each fill would fly another route"
+        )
     if not conditions.wind.on:
         raise ValueError(
-            "--n draws the mean wind: give --conditions with a [wind] (e.g. --conditions field)"
+            "a spray campaign draws the mean wind: its conditions need a [wind] (e.g. the "
+            "field preset)"
         )
     out = Path(out)
     mesh = mc.make_mesh() if mesh is None else mesh
@@ -194,8 +190,8 @@ def run_spray_campaign(
         campaign.dt, campaign.save_every,
     )  # fmt: skip
     plan = setup["plan"]  # the route every draw flies; each fill its own mass history
-    n, devices = campaign.n, int(mesh.devices.size)
-    chunk = -(-min(campaign.chunk, n) // devices) * devices
+    n = campaign.n
+    chunk = chunks.chunk_size(n, campaign.chunk, 1, mesh.devices.size)
     n_chunks = -(-n // chunk)
     gains = jax.tree.map(lambda x: jnp.asarray(x, jnp.result_type(float)), gains)
     runner = _runner(setup, vehicle.params, gains, conditions, pattern, mission.rate, mesh)
@@ -203,44 +199,45 @@ def run_spray_campaign(
     done = store.open_store(out, campaign, chunk, n_chunks, resume=resume, force=force)
     if on_start is not None:
         on_start(store.rollouts_in(done, chunk, n), n)
-    sharding = NamedSharding(mesh, P("batch"))
     dtype = np.dtype(jnp.result_type(float))
-    knots = None
-    start = time.perf_counter()
-    for k in range(n_chunks):
-        if k in done:
-            continue
-        lo, hi = k * chunk, min((k + 1) * chunk, n)
-        d = draws(campaign, lo, hi)
-        sorties = [sortie_with_fill(vehicle, mission, plan, float(f)) for f in d["fill"]]
-        profiles = [x.profile for x in sorties]
+    drawn = {"knots": 0}  # the most knots so far: a chunk's profiles pad to them
+
+    def inputs(lo, hi):
+        d, prof, sorties = sortie_draws(
+            vehicle, mission, plan, campaign.seed, lo, hi, campaign.wind_max,
+            campaign.fill_min, drawn["knots"],
+        )  # fmt: skip
+        drawn["knots"] = int(np.shape(prof.times)[1])
         for name, attr in (("time_s", "end"), ("liquid_l", "volume"),
                            ("remaining_area_m2", "remaining_area")):  # fmt: skip
             d[name] = np.array([getattr(x, attr) for x in sorties], float)
-        knots = max([knots or 0] + [p.num_breakpoints for p in profiles])
-        prof = stack_profiles([p.padded(knots) for p in profiles])
-        pad = np.minimum(np.arange(chunk), hi - lo - 1)  # the same shape every chunk
-        host = [
-            np.asarray(prof.times)[pad].astype(dtype),
-            np.asarray(prof.masses)[pad].astype(dtype),
-            d["wind_speed"][pad].astype(dtype),
-            d["wind_towards_deg"][pad].astype(dtype),
-            np.asarray(jax.random.key_data(rollout_keys(campaign.seed, lo + pad))),
-        ]
-        args = [mc.global_array(h, sharding) for h in host]
-        m, dose_sum = runner(*args, hi - lo)
-        m = {key: mc.to_host(v)[: hi - lo] for key, v in m.items()}
+        drawn["draws"] = d
+        keys = rollout_keys(campaign.seed, lo + np.arange(hi - lo))
+        return (
+            np.asarray(prof.times).astype(dtype),
+            np.asarray(prof.masses).astype(dtype),
+            d["wind_speed"].astype(dtype),
+            d["wind_towards_deg"].astype(dtype),
+            np.asarray(jax.random.key_data(keys)),
+        )
+
+    start = time.perf_counter()
+    for k, lo, hi, (m, dose_sum) in chunks.map_chunks(
+        runner, inputs, n, chunk, mesh=mesh, skip=set(done)
+    ):
+        m = chunks.host_rows(m, hi - lo)
         if writer:
+            d = drawn["draws"]
             store.write_npz_chunk(out, k, lo=lo, hi=hi, dose_sum=np.asarray(dose_sum), **d, **m)
         if progress is not None:
             progress(hi - lo)
     wall = time.perf_counter() - start
     if not writer:
         return None, None
-    return _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, devices)
+    return _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, mesh)
 
 
-def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, devices):
+def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, mesh):
     """The run's files from its chunk files, then the chunks dropped."""
     from .. import plots
 
@@ -274,18 +271,7 @@ def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, devices)
     )  # fmt: skip
     mean_dose = dose / n
     ran = n - store.rollouts_in(done, chunk, n)
-    run = {
-        "campaign": campaign.to_dict(),
-        "wall_s": wall,
-        "draws_this_session": ran,
-        "chunks_resumed": len(done),
-        "draws_per_s": ran / wall if wall > 0 else float("nan"),
-        "devices": devices,
-        "processes": jax.process_count(),
-        "device_kind": jax.devices()[0].device_kind,
-        "chunk": chunk,
-        "jax": jax.__version__,
-    }
+    run = chunks.run_record(campaign.to_dict(), wall, ran, len(done), mesh, chunk, unit="draws")
     write_json(out / "summary.json", summary)
     write_csv(out / "draws.csv", header, rows)
     write_npz(

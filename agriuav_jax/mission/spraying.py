@@ -16,19 +16,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..field.conditions import with_mean_wind
-from ..io import as_number
-from ..model.mass import MassProfile
+from ..model.mass import MassProfile, stack_profiles
 from ..sim.rollout import SimConfig, batch_rollout, initial_state, simulate
 from .coverage import coverage_rows
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
+from .settings import FieldMission
 from .tank import Application, Sortie, drain
-from .trajectory import TURNS, fly, spray_pieces
+from .trajectory import fly, spray_pieces
 
 __all__ = [
     "FieldMission",
@@ -46,62 +47,10 @@ __all__ = [
     "sortie_metrics",
     "sortie_with_fill",
     "weather_draws",
+    "sortie_draws",
+    "fly_draws",
     "fly_draw",
 ]
-
-#: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
-PX4_ACCEL, PX4_JERK = 3.0, 4.0
-
-
-@dataclasses.dataclass(frozen=True)
-class FieldMission:
-    """A field to spray: ``polygon`` (M, 2) [m] (north, west from home), rows along
-    ``angle`` [deg from north towards east] ``spacing`` [m] apart (the swath), a
-    ``headland`` [m] left along the boundary, the application ``rate`` [L/ha], the tank
-    ``fill`` (0, 1] of its capacity at take-off, and the trajectory's ``accel`` [m/s²] and
-    ``jerk`` [m/s³] limits (PX4's auto-mission defaults), and the ``turn`` style at the row
-    ends (:data:`~agriuav_jax.mission.TURNS`: ``"stop"``, stop-and-turn, or ``"radius"``,
-    through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
-    ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
-    path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
-    flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
-    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
-    [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
-    fly on from where it ran dry (``None``: the sortie ends dry)."""
-
-    polygon: np.ndarray
-    angle: float = 0.0
-    spacing: float = 9.0
-    headland: float = 4.5
-    rate: float = 20.0
-    fill: float = 1.0
-    accel: float = PX4_ACCEL
-    jerk: float = PX4_JERK
-    speed: float | None = None
-    height: float | None = None
-    waypoints: np.ndarray | None = None
-    spray: np.ndarray | None = None
-    speeds: np.ndarray | None = None
-    turn: str = "stop"
-    refill: float | None = None
-
-    def check(self) -> FieldMission:
-        """Itself, or ``ValueError`` naming the field out of range."""
-        if self.turn not in TURNS:
-            raise ValueError(f"--turn must be one of {list(TURNS)}, got {self.turn!r}")
-        if self.refill is not None and not (
-            math.isfinite(as_number(self.refill, "--refill")) and self.refill > 0.0
-        ):
-            # > 0: the refill is the hold at home, which a zero dwell would not make
-            raise ValueError(f"--refill must be a time > 0 s, got {self.refill!r}")
-        for name in ("rate", "accel", "jerk", "speed", "height"):
-            v = getattr(self, name)
-            if v is not None and not as_number(v, f"--{name}") > 0.0:
-                raise ValueError(f"--{name} must be > 0, got {v!r}")
-        fill = as_number(self.fill, "--fill")
-        if not 0.0 < fill <= 1.0:
-            raise ValueError(f"--fill must be in (0, 1], got {self.fill!r}")
-        return self
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,7 +86,7 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     with a ``[spray]``): its dry mass is the low end of its mass range, a full tank the
     rest (``LIQUID_DENSITY``). **Raises:** ``ValueError`` naming the field."""
     if vehicle.spray is None:
-        raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
+        raise ValueError(f"vehicle {vehicle.name} has no [spray]: it does not spray")
     mission.check()
     speed = mission.speed or vehicle.spray.speed
     height = mission.height or vehicle.spray.height
@@ -245,7 +194,7 @@ def _with_refills(waypoints, spray, speeds, limits, tank, liquid, transit, refil
         pts = np.concatenate([[p_dry], pts[k + 1 :]])
         on, legs = on[k:], legs[k:]
         fill = tank["refill_liquid"]
-    raise ValueError(f"--refill: the field needs more than {MAX_SORTIES} tank fills")
+    raise ValueError(f"FieldMission.refill: the field needs more than {MAX_SORTIES} tank fills")
 
 
 def _leg_of(pts, on, p) -> int:
@@ -532,6 +481,20 @@ def weather_draws(seed: int, lo: int, hi: int, wind_max: float, fill_min: float)
     return {k: np.asarray(v, float) for k, v in out.items()}
 
 
+def sortie_draws(vehicle, mission: FieldMission, plan: SprayPlan, seed: int, lo: int, hi: int,
+                 wind_max: float, fill_min: float, knots: int = 0):  # fmt: skip
+    """Draws ``[lo, hi)`` of ``seed`` flown on ``plan``'s route: their weather and fill
+    (:func:`weather_draws`), each fill's :class:`Sortie` (:func:`sortie_with_fill`) and
+    their mass histories padded to one number of knots (the most of them, at least
+    ``knots``) and stacked: ``(draws, profiles (hi − lo, K), sorties)``. The one chain the
+    spray campaign and the deposit tuner both draw through."""
+    d = weather_draws(seed, lo, hi, wind_max, fill_min)
+    sorties = [sortie_with_fill(vehicle, mission, plan, float(f)) for f in d["fill"]]
+    profiles = [x.profile for x in sorties]
+    k = max([knots] + [p.num_breakpoints for p in profiles])
+    return d, stack_profiles([p.padded(k) for p in profiles]), sorties
+
+
 def _heading(towards_deg):
     """Compass degrees (towards east from north) as the local frame's heading [rad] (from
     +x, north, counterclockwise towards +y, west)."""
@@ -560,3 +523,20 @@ def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
     mean = cond.wind.mean
     drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift
     return outcome(sol, setup, rate, pattern, drift)
+
+
+def fly_draws(setup, params, gains, conditions, pattern: Pattern, rate: float, draws,
+              per_draw: Callable | None = None):  # fmt: skip
+    """:func:`fly_draw` mapped (``vmap``) over ``draws`` = ``(times, masses)`` (n, K) [s, kg],
+    ``speed``, ``towards`` (n,) [m/s, deg] and the noise keys' data (n, 2). ``per_draw(dose,
+    metrics)`` is applied to each draw's outcome inside the map (default: both kept, dose
+    (n, ny, nx) [L/ha] and metrics (n,))."""
+
+    def one(times, masses, speed, towards, key_data):
+        out = fly_draw(
+            setup, params, gains, conditions, pattern, rate, times, masses, speed, towards,
+            key_data,
+        )  # fmt: skip
+        return out if per_draw is None else per_draw(*out)
+
+    return jax.vmap(one)(*draws)

@@ -6,8 +6,8 @@ A recipe's ``[adversary]`` (:class:`AdversaryConfig`) names a family (its parame
 :func:`agriuav_jax.analysis.falsifier.family_box`), a number of ``starts`` and of
 ``ascent_steps`` per tuning step, and a ``weight``. The adversary is persistent: its K
 starts keep their place in the box between tuning steps, so each step re-evaluates them at
-the new gains and climbs ``ascent_steps`` further (a few ascent steps per descent step, as in adversarial training,
-instead of a fresh search each time). The tuning loss of a step is then
+the new gains and climbs ``ascent_steps`` further (a few ascent steps per descent step, as
+in adversarial training, instead of a fresh search each time). The tuning loss of a step is then
 
     (1 − weight) · loss(minibatch) + weight · loss(the K worst profiles)
 

@@ -33,16 +33,16 @@ import numpy as np
 
 from ..field.conditions import Conditions
 from ..field.noise import rollout_keys
+from ..io import as_number
 from ..mission import rectangle_field, soft_under
+from ..mission.settings import SprayWeather, default
 from ..mission.spraying import (
     FieldMission,
-    fly_draw,
+    fly_draws,
     pattern_of,
     prepare,
-    sortie_with_fill,
-    weather_draws,
+    sortie_draws,
 )
-from ..model.mass import stack_profiles
 from .parametrization import GainParametrization
 
 __all__ = ["DepositConfig", "DepositTask"]
@@ -54,28 +54,56 @@ class DepositConfig:
 
     - ``width``, ``length`` [m]: the rectangular field (0: the recipe does not tune for the
       deposit); ``angle`` [deg, compass], ``spacing`` [m] (the swath), ``headland`` [m],
-      ``rate`` [L/ha], ``turn`` (``"stop"`` or ``"radius"``): as ``agriuav spray``'s options.
-    - ``wind_max`` [m/s], ``fill_min`` (0, 1]: the draws' ranges.
-    - ``cv_weight``, ``under_weight`` [-] and ``under_softness`` (of the target): the loss.
-    - ``cell`` [m]: the dose grid; ``save_every`` [steps]: between releases.
-    - ``evaluate_n``: sorties of the report's evaluation (seed ``evaluate.seed``).
+      ``rate`` [L/ha], ``turn`` (``"stop"`` or ``"radius"``): a
+      :class:`~agriuav_jax.mission.settings.FieldMission`'s, with its defaults.
+    - ``wind_max`` [m/s], ``fill_min`` (0, 1]: the draws' ranges, a
+      :class:`~agriuav_jax.mission.settings.SprayWeather`'s, with its defaults.
+    - ``cv_weight``, ``under_weight`` [-] (≥ 0, not both 0) and ``under_softness`` (of the
+      target, > 0): the loss.
+    - ``cell`` [m] (> 0): the dose grid; ``save_every`` [steps] (≥ 1): between releases.
+    - ``evaluate_n`` (≥ 1): sorties of the report's evaluation (seed ``evaluate.seed``).
     """
 
     width: float = 0.0
     length: float = 0.0
-    angle: float = 0.0
-    spacing: float = 9.0
-    headland: float = 4.5
-    rate: float = 20.0
-    turn: str = "radius"
-    wind_max: float = 6.0
-    fill_min: float = 1.0
+    angle: float = default(FieldMission, "angle")
+    spacing: float = default(FieldMission, "spacing")
+    headland: float = default(FieldMission, "headland")
+    rate: float = default(FieldMission, "rate")
+    turn: str = default(FieldMission, "turn")
+    wind_max: float = default(SprayWeather, "wind_max")
+    fill_min: float = default(SprayWeather, "fill_min")
     cv_weight: float = 1.0
     under_weight: float = 1.0
     under_softness: float = 0.05
     cell: float = 1.0
     save_every: int = 100
     evaluate_n: int = 32
+
+    def check(self) -> DepositConfig:
+        """Itself, or ``ValueError`` naming ``DepositConfig.field`` (and, for the settings
+        it shares, ``FieldMission.field`` and ``SprayWeather.field``: one check each)."""
+        if not (as_number(self.width, "DepositConfig.width") >= 0.0
+                and as_number(self.length, "DepositConfig.length") >= 0.0
+                and (self.width > 0.0) == (self.length > 0.0)):  # fmt: skip
+            raise ValueError(
+                "DepositConfig.width and DepositConfig.length must both be > 0 (a field) or "
+                f"both 0 (off), got {self.width} and {self.length}"
+            )
+        FieldMission(
+            polygon=None, angle=self.angle, spacing=self.spacing, headland=self.headland,
+            rate=self.rate, turn=self.turn,
+        ).check()  # fmt: skip
+        SprayWeather(self.wind_max, self.fill_min).check()
+        for name in ("cv_weight", "under_weight"):
+            if not as_number(getattr(self, name), f"DepositConfig.{name}") >= 0.0:
+                raise ValueError(f"DepositConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.active and not self.cv_weight + self.under_weight > 0.0:
+            raise ValueError("DepositConfig.cv_weight or DepositConfig.under_weight must be > 0")
+        for name in ("under_softness", "cell", "save_every", "evaluate_n"):
+            if not as_number(getattr(self, name), f"DepositConfig.{name}") > 0:
+                raise ValueError(f"DepositConfig.{name} must be > 0, got {getattr(self, name)}")
+        return self
 
     @property
     def active(self) -> bool:
@@ -152,13 +180,10 @@ class DepositTask:
     def _draws(self, seed: int, n: int) -> tuple:
         """Sorties ``0 … n − 1`` of ``seed``: (times, masses) (n, K) [s, kg], wind speed and
         compass heading (n,) [m/s, deg], the noise keys' data (n, 2)."""
-        d = weather_draws(seed, 0, n, self.cfg.wind_max, self.cfg.fill_min)
-        profiles = [
-            sortie_with_fill(self.vehicle, self.mission, self.setup["plan"], float(f)).profile
-            for f in d["fill"]
-        ]
-        knots = max([self.knots] + [p.num_breakpoints for p in profiles])
-        prof = stack_profiles([p.padded(knots) for p in profiles])
+        d, prof, _ = sortie_draws(
+            self.vehicle, self.mission, self.setup["plan"], seed, 0, n, self.cfg.wind_max,
+            self.cfg.fill_min, self.knots,
+        )  # fmt: skip
         dtype = jnp.result_type(float)
         return (
             jnp.asarray(prof.times, dtype),
@@ -171,18 +196,14 @@ class DepositTask:
     def _per_draw(self, gains, draws) -> dict:
         """The outcome's metrics (n,) of every sortie of ``draws`` flown with ``gains``."""
 
-        def one(times, masses, speed, towards, key_data):
-            return fly_draw(
-                self.setup, self.vehicle.params, gains, self.conditions, self.pattern,
-                self.cfg.rate, times, masses, speed, towards, key_data,
-            )  # fmt: skip
-
-        def with_soft(*args):
-            dose, m = one(*args)
+        def with_soft(dose, m):
             soft = soft_under(dose, self.setup["interior"], self.cfg.rate, self.cfg.under_softness)
             return {**m, "under_soft": soft}
 
-        return jax.vmap(with_soft)(*draws)
+        return fly_draws(
+            self.setup, self.vehicle.params, gains, self.conditions, self.pattern, self.cfg.rate,
+            draws, per_draw=with_soft,
+        )  # fmt: skip
 
     def _per_sortie(self, m: dict):
         """Each sortie's loss (n,) from its metrics: ``cv_weight · CV + under_weight ·

@@ -12,12 +12,14 @@ merged recipe is what is validated, and what a checkpoint's digest covers.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
 from ..field.conditions import conditions_from_dict, conditions_to_dict
-from ..io import as_number, read_text_file, user_file
+from ..io import as_number, in_own_words, read_text_file, user_file
 from ..model.families import FamilyConfig
+from .deposit_task import DepositConfig
 
 __all__ = ["SCHEMA", "load_recipe", "validate_recipe"]
 
@@ -81,24 +83,8 @@ SCHEMA: dict[str, dict[str, tuple[type, object]]] = {
         "min_payload_damping": (float, 0.5),
     },
     # tuning for the deposit of a field's sorties (agriuav_jax.tuning.deposit_task): width and
-    # length 0 = off; the loss cv_weight · CV + under_weight · (smoothed under-dosed share)
-    "deposit": {
-        "width": (float, 0.0),  # [m]
-        "length": (float, 0.0),  # [m]
-        "angle": (float, 0.0),  # [deg], compass
-        "spacing": (float, 9.0),  # [m]
-        "headland": (float, 4.5),  # [m]
-        "rate": (float, 20.0),  # [L/ha]
-        "turn": (str, "radius"),
-        "wind_max": (float, 6.0),  # [m/s]
-        "fill_min": (float, 1.0),  # (0, 1]
-        "cv_weight": (float, 1.0),
-        "under_weight": (float, 1.0),
-        "under_softness": (float, 0.05),  # of the target rate
-        "cell": (float, 1.0),  # [m]
-        "save_every": (int, 100),  # [steps] between releases
-        "evaluate_n": (int, 32),  # sorties of the report's evaluation
-    },
+    # length 0 = off; its keys, defaults and ranges are DepositConfig's (one check)
+    "deposit": {f.name: (type(f.default), f.default) for f in dataclasses.fields(DepositConfig)},
 }
 
 _CHOICES = {
@@ -108,7 +94,6 @@ _CHOICES = {
     ("params", "mode"): ("pid9", "full", "log"),
     ("run", "grad_mode"): ("auto", "reverse", "forward"),
     ("adversary", "family"): ("step", "ramp", "spray", "drop"),
-    ("deposit", "turn"): ("stop", "radius"),
 }
 _POSITIVE = {
     ("sim", "T"),
@@ -126,12 +111,6 @@ _POSITIVE = {
     ("baseline", "popsize"),
     ("baseline", "sigma"),
     ("baseline", "budget_multiple"),
-    ("deposit", "spacing"),
-    ("deposit", "rate"),
-    ("deposit", "under_softness"),
-    ("deposit", "cell"),
-    ("deposit", "save_every"),
-    ("deposit", "evaluate_n"),
 }
 _NONNEG = {
     ("train", "seed"),
@@ -147,12 +126,6 @@ _NONNEG = {
     ("constraints", "min_payload_damping"),
     ("adversary", "starts"),
     ("adversary", "seed"),
-    ("deposit", "width"),
-    ("deposit", "length"),
-    ("deposit", "headland"),
-    ("deposit", "wind_max"),
-    ("deposit", "cv_weight"),
-    ("deposit", "under_weight"),
 }
 
 
@@ -247,18 +220,14 @@ def validate_recipe(raw: dict, m_hat: float | None = None) -> dict:
 
 
 def _check_deposit(d: dict) -> None:
-    """The ``[deposit]`` ranges the schema's signs do not say. **Raises:** ``ValueError``."""
-    if (d["width"] > 0.0) != (d["length"] > 0.0):
-        raise ValueError(
-            "recipe: deposit.width and deposit.length must both be > 0 (a field) or both 0 "
-            f"(off), got {d['width']} and {d['length']}"
-        )
-    if not d["wind_max"] <= 30.0:
-        raise ValueError(f"recipe: deposit.wind_max must be in [0, 30] m/s, got {d['wind_max']}")
-    if not 0.0 < d["fill_min"] <= 1.0:
-        raise ValueError(f"recipe: deposit.fill_min must be in (0, 1], got {d['fill_min']}")
-    if d["width"] > 0.0 and not d["cv_weight"] + d["under_weight"] > 0.0:
-        raise ValueError("recipe: deposit.cv_weight or deposit.under_weight must be > 0")
+    """The ``[deposit]`` checked as :meth:`DepositConfig.check` checks it, its messages
+    naming the recipe's keys. **Raises:** ``ValueError``."""
+    names = {f"{owner}.{key}": f"deposit.{key}" for key in d
+             for owner in ("DepositConfig", "FieldMission", "SprayWeather")}  # fmt: skip
+    try:
+        DepositConfig(**d).check()
+    except ValueError as exc:
+        raise ValueError(f"recipe: {in_own_words(exc, names)}") from None
 
 
 def _conditions(value) -> dict:

@@ -299,11 +299,11 @@ def _restore(checkpoint, recipe_id: str, opt_state0, adversary) -> _Run:
     """The run a checkpoint holds (``opt_state0``: the optimiser state's structure).
     **Raises:** ``ValueError`` for a missing checkpoint or one of another recipe."""
     if checkpoint is None or not Path(checkpoint).exists():
-        raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+        raise ValueError(f"resume=True: no checkpoint at {checkpoint}")
     st = _load_checkpoint(Path(checkpoint))
     if st.get("recipe_id") != recipe_id:
         raise ValueError(
-            f"--resume: the checkpoint {checkpoint} was written by another recipe "
+            f"resume=True: the checkpoint {checkpoint} was written by another recipe "
             f"({st.get('recipe_id')!r}; this one is {recipe_id!r})"
         )
     treedef = jax.tree.structure(opt_state0)

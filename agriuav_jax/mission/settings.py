@@ -1,0 +1,106 @@
+"""What a spray job is asked (issue 48 §3): the field mission's settings and the weather its
+sorties are drawn in, each default written once here and checked in one place.
+
+:class:`FieldMission` (the field, its rows, the tank and the trajectory's limits) and
+:class:`SprayWeather` (the range the mean wind and the fill are drawn from) are what
+``agriuav spray`` builds from its flags, what a recipe's ``[deposit]`` builds from its keys
+(:class:`~agriuav_jax.tuning.deposit_task.DepositConfig` takes its defaults from them), and
+what the spray campaign and the deposit tuner fly. Their ``check`` raises ``ValueError``
+naming ``FieldMission.field`` or ``SprayWeather.field``; the CLI and the recipe say it in
+their own words (:func:`agriuav_jax.io.in_own_words`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..io import as_number
+from .trajectory import TURNS
+
+__all__ = ["FieldMission", "SprayWeather", "PX4_ACCEL", "PX4_JERK", "WIND_MAX", "default"]
+
+#: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
+PX4_ACCEL, PX4_JERK = 3.0, 4.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldMission:
+    """A field to spray: ``polygon`` (M, 2) [m] (north, west from home), rows along
+    ``angle`` [deg from north towards east] ``spacing`` [m] apart (the swath), a
+    ``headland`` [m] left along the boundary, the application ``rate`` [L/ha], the tank
+    ``fill`` (0, 1] of its capacity at take-off, and the trajectory's ``accel`` [m/s²] and
+    ``jerk`` [m/s³] limits (PX4's auto-mission defaults), and the ``turn`` style at the row
+    ends (:data:`~agriuav_jax.mission.TURNS`: ``"stop"``, stop-and-turn, or ``"radius"``,
+    through the turn at the speed its radius allows: :func:`~agriuav_jax.mission.fly`).
+    ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
+    path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
+    flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
+    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
+    [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
+    fly on from where it ran dry (``None``: the sortie ends dry)."""
+
+    polygon: np.ndarray
+    angle: float = 0.0
+    spacing: float = 9.0
+    headland: float = 4.5
+    rate: float = 20.0
+    fill: float = 1.0
+    accel: float = PX4_ACCEL
+    jerk: float = PX4_JERK
+    speed: float | None = None
+    height: float | None = None
+    waypoints: np.ndarray | None = None
+    spray: np.ndarray | None = None
+    speeds: np.ndarray | None = None
+    turn: str = "stop"
+    refill: float | None = None
+
+    def check(self) -> FieldMission:
+        """Itself, or ``ValueError`` naming the field out of range (``FieldMission.turn``
+        ...; the CLI says its flag, a recipe its key)."""
+        if self.turn not in TURNS:
+            raise ValueError(f"FieldMission.turn must be one of {list(TURNS)}, got {self.turn!r}")
+        if self.refill is not None and not as_number(self.refill, "FieldMission.refill") > 0.0:
+            # > 0: the refill is the hold at home, which a zero dwell would not make
+            raise ValueError(f"FieldMission.refill must be a time > 0 s, got {self.refill!r}")
+        as_number(self.angle, "FieldMission.angle")
+        for name in ("spacing", "rate", "accel", "jerk", "speed", "height"):
+            v = getattr(self, name)
+            if v is not None and not as_number(v, f"FieldMission.{name}") > 0.0:
+                raise ValueError(f"FieldMission.{name} must be > 0, got {v!r}")
+        if not as_number(self.headland, "FieldMission.headland") >= 0.0:
+            raise ValueError(f"FieldMission.headland must be >= 0 m, got {self.headland!r}")
+        if not 0.0 < as_number(self.fill, "FieldMission.fill") <= 1.0:
+            raise ValueError(f"FieldMission.fill must be in (0, 1], got {self.fill!r}")
+        return self
+
+
+#: The strongest mean wind a campaign may draw [m/s] (Beaufort 11: no one sprays in it).
+WIND_MAX = 30.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SprayWeather:
+    """The weather and tank a spray Monte-Carlo draws from (:func:`~agriuav_jax.mission.
+    spraying.weather_draws`): the mean wind's speed uniform in [0, ``wind_max``] [m/s] (its
+    heading uniform), and the fill at take-off uniform in [``fill_min``, 1] of the tank."""
+
+    wind_max: float = 6.0
+    fill_min: float = 1.0
+
+    def check(self) -> SprayWeather:
+        """Itself, or ``ValueError`` naming ``SprayWeather.wind_max`` or ``.fill_min``."""
+        if not 0.0 <= as_number(self.wind_max, "SprayWeather.wind_max") <= WIND_MAX:
+            raise ValueError(
+                f"SprayWeather.wind_max must be in [0, {WIND_MAX:g}] m/s, got {self.wind_max!r}"
+            )
+        if not 0.0 < as_number(self.fill_min, "SprayWeather.fill_min") <= 1.0:
+            raise ValueError(f"SprayWeather.fill_min must be in (0, 1], got {self.fill_min!r}")
+        return self
+
+
+def default(cls: type, name: str):
+    """The default of setting ``name`` of the dataclass ``cls``: where the others read it."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}[name]
