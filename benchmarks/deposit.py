@@ -51,18 +51,18 @@ def main() -> None:
     mission = FieldMission(polygon=rectangle_field(w, length))
     pattern = Pattern()
     s = prepare(vehicle, mission, IDEAL, pattern, 1.0, 1e-3, 100)
-    plan, grid = s["plan"], s["grid"]
+    plan, grid = s.plan, s.grid
 
     def rollout(scale):
         g = type(gains)(K_pid=gains.K_pid * scale, K_ts=gains.K_ts, estimator=gains.estimator)
-        return ag.simulate(vehicle.params, g, plan.sortie.profile, plan.ref, config=s["config"])
+        return ag.simulate(vehicle.params, g, plan.sortie.profile, plan.ref, config=s.config)
 
     def track(scale):
         return rollout(scale).metrics.rmse[2]
 
     def dose(scale):
-        d, _, _ = lay(rollout(scale), grid, pattern, s["wind"])
-        return dose_metrics(d, s["interior"], s["field"], mission.rate)["cv"]
+        d, _, _ = lay(rollout(scale), grid, pattern, s.wind)
+        return dose_metrics(d, s.interior, s.field, mission.rate)["cv"]
 
     cases = {
         "track, forward": jax.jit(track),

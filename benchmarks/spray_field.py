@@ -95,7 +95,7 @@ def main() -> None:
         for label, wind, cond in cases:
             t0 = time.perf_counter()
             r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(0))
-            m = {k: v for k, v in r["metrics"].items() if not isinstance(v, dict)}
+            m = {k: v for k, v in r.metrics.items() if not isinstance(v, dict)}
             wall = time.perf_counter() - t0
             results.append({"controller": name, "conditions": label, "wind_m_s": wind, **m})
             rows.append(
@@ -107,8 +107,8 @@ def main() -> None:
             print(rows[-1], f"({wall:.1f} s)", flush=True)
             if label == "field" and wind == mid:
                 maps[f"{name}: CV {m['cv']:.1%}"] = (
-                    np.asarray(r["dose"]),
-                    np.asarray(r["grid"].centres()),
+                    np.asarray(r.dose),
+                    np.asarray(r.grid.centres()),
                 )
     cv = {}
     for name, _ in sets:

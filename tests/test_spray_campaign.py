@@ -100,7 +100,7 @@ def test_a_run_stopped_after_a_chunk_resumes_to_the_sorties_flown_one_by_one(tmp
         alone = fly_field(
             vehicle, gains, mission, conditions=dataclasses.replace(base, wind=wind),
             key=rollout_keys(5, [i])[0],
-        )["metrics"]  # fmt: skip
+        ).metrics  # fmt: skip
         for k in ("max_ez_rows_m", "cross_track_rmse_m", "released_l", "time_s", "liquid_l"):
             np.testing.assert_allclose(float(r[k]), alone[k], rtol=1e-5, atol=1e-7, err_msg=k)
         assert r["diverged"] == str(alone["diverged"]).lower()

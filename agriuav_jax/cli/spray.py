@@ -255,11 +255,11 @@ def run(args) -> int:
     r = fly_field(
         vehicle, gains, mission, conditions=cond, key=jax.random.key(args.seed), cell=args.cell
     )
-    jax.block_until_ready(r["dose"])
+    jax.block_until_ready(r.dose)
     wall = time.perf_counter() - t0
     bar.update()
     bar.set_postfix_str("write")
-    sol, plan, m = r["solution"], r["plan"], r["metrics"]
+    sol, plan, m = r.solution, r.plan, r.metrics
     t = np.asarray(sol.t)
     with output_dir(args.out, args.force) as tmp:
         write_json(
@@ -272,12 +272,12 @@ def run(args) -> int:
                 "vehicle": vehicle.record(),
             },
         )
-        centres = r["grid"].centres()
+        centres = r.grid.centres()
         write_npz(
             tmp / "dose.npz",
-            dose=np.asarray(r["dose"]),
-            field=r["field"],
-            interior=r["interior"],
+            dose=np.asarray(r.dose),
+            field=r.field,
+            interior=r.interior,
             centres=centres,
         )
         write_npz(
@@ -292,7 +292,7 @@ def run(args) -> int:
             f"{vehicle.name}: CV {m['cv']:.1%}, mean {m['mean']:.1f} L/ha (target {args.rate:g})"
         )
         fig = dose_figure(
-            r["dose"], centres, mission.polygon, np.asarray(sol.state)[:, :2], args.rate, title
+            r.dose, centres, mission.polygon, np.asarray(sol.state)[:, :2], args.rate, title
         )
         save_figure(fig, tmp / "dose.png")
     bar.update()

@@ -49,6 +49,8 @@ from .settings import FieldMission as FieldMission
 from .settings import SprayWeather as SprayWeather
 from .spray_campaign import SprayCampaign as SprayCampaign
 from .spray_campaign import run_spray_campaign as run_spray_campaign
+from .spraying import SortieSetup as SortieSetup
+from .spraying import SprayedField as SprayedField
 from .spraying import SprayPlan as SprayPlan
 from .spraying import fly_field as fly_field
 from .spraying import plan_field as plan_field
@@ -66,6 +68,8 @@ __all__ = [
     "FieldMission",
     "SprayWeather",
     "SprayPlan",
+    "SortieSetup",
+    "SprayedField",
     "SprayCampaign",
     "fly_field",
     "plan_field",

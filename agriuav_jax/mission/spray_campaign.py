@@ -189,7 +189,7 @@ def run_spray_campaign(
         vehicle, dataclasses.replace(mission, fill=1.0), worst, pattern, campaign.cell,
         campaign.dt, campaign.save_every,
     )  # fmt: skip
-    plan = setup["plan"]  # the route every draw flies; each fill its own mass history
+    plan = setup.plan  # the route every draw flies; each fill its own mass history
     n = campaign.n
     chunk = chunks.chunk_size(n, campaign.chunk, 1, mesh.devices.size)
     n_chunks = -(-n // chunk)
@@ -252,7 +252,7 @@ def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, mesh):
             dose = f["dose_sum"] if dose is None else dose + f["dose_sum"]
     cols = {k: np.concatenate(v) for k, v in cols.items()}
     n = campaign.n
-    fixed = sortie_metrics(setup["plan"], pattern)
+    fixed = sortie_metrics(setup.plan, pattern)
     summary = {
         **campaign.to_dict(),
         "effective_swath_m": fixed["effective_swath_m"],
@@ -275,8 +275,8 @@ def _finish(out, campaign, setup, pattern, n_chunks, chunk, done, wall, mesh):
     write_json(out / "summary.json", summary)
     write_csv(out / "draws.csv", header, rows)
     write_npz(
-        out / "mean_dose.npz", dose=mean_dose, field=setup["field"], interior=setup["interior"],
-        centres=setup["grid"].centres(),
+        out / "mean_dose.npz", dose=mean_dose, field=setup.field, interior=setup.interior,
+        centres=setup.grid.centres(),
     )  # fmt: skip
     write_json(out / "run.json", run)
     fig = plots.spray_campaign_figure(

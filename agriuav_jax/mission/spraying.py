@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ import numpy as np
 
 from ..field.conditions import with_mean_wind
 from ..model.mass import MassProfile, stack_profiles
-from ..sim.rollout import SimConfig, batch_rollout, initial_state, simulate
+from ..sim.rollout import SimConfig, Solution, batch_rollout, initial_state, simulate
 from .coverage import coverage_rows
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
 from .settings import FieldMission
@@ -35,6 +36,8 @@ __all__ = [
     "FieldMission",
     "Sortie",
     "SprayPlan",
+    "SortieSetup",
+    "SprayedField",
     "pattern_of",
     "plan_field",
     "mission_of_plan",
@@ -71,6 +74,48 @@ class SprayPlan:
     height: float
     liquid: float
     speeds: np.ndarray
+
+
+class SortieSetup(NamedTuple):
+    """What a flight of a field mission needs before it flies (:func:`prepare`); a pytree.
+
+    - ``plan``: the :class:`SprayPlan` (rows, waypoints, trajectory, the sortie's mass history);
+    - ``config``: its :class:`~agriuav_jax.sim.rollout.SimConfig`, 2 s past the sortie's end;
+    - ``wind`` (3,) [m/s]: the conditions' mean wind (the grid's margin for the drift);
+    - ``grid``: the dose map's :class:`Grid`; ``field``, ``interior`` (ny, nx) bool: the
+      cells inside the polygon, and inside it less the headland (where the metrics count);
+    - ``rows``: the saved samples on the rows that the tracking metrics are taken over.
+    """
+
+    plan: SprayPlan
+    config: SimConfig
+    wind: np.ndarray
+    grid: Grid
+    field: np.ndarray
+    interior: np.ndarray
+    rows: dict
+
+
+class SprayedField(NamedTuple):
+    """A field sprayed (:func:`fly_field`): the sortie, its dose map and its metrics; a pytree.
+
+    - ``plan``: the :class:`SprayPlan` flown; ``solution``: the rollout's
+      :class:`~agriuav_jax.sim.rollout.Solution`;
+    - ``grid``: the :class:`Grid`; ``dose`` (ny, nx) [L/ha]; ``field``, ``interior`` (ny, nx)
+      bool;
+    - ``metrics``: JSON-ready: CV, mean dose against target, under- and over-dosed shares of
+      the interior, the liquid released [L] and outside the field [L] with its share, the
+      effective swath [m], the sortie's time [s], liquid [L], sprayed and remaining area
+      [m²], the tracking on the rows (largest |e_z| [m], cross-track RMSE [m]), diverged.
+    """
+
+    plan: SprayPlan
+    solution: Solution
+    grid: Grid
+    dose: jax.Array
+    field: np.ndarray
+    interior: np.ndarray
+    metrics: dict
 
 
 def pattern_of(vehicle) -> Pattern:
@@ -317,11 +362,10 @@ def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, 
 
 
 def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
-            dt: float, save_every: int) -> dict:  # fmt: skip
-    """What a flight of ``mission`` needs before it flies: ``plan`` (:class:`SprayPlan`),
-    ``config`` (its :class:`~agriuav_jax.sim.rollout.SimConfig`, 2 s past the sortie's end),
-    ``wind`` (3,) [m/s] the conditions' mean, ``grid``, the ``field`` and ``interior``
-    masks (ny, nx) and the ``rows`` samples the tracking metrics are taken over."""
+            dt: float, save_every: int) -> SortieSetup:  # fmt: skip
+    """What a flight of ``mission`` needs before it flies (:class:`SortieSetup`), under
+    ``conditions``, with ``pattern`` on a ``cell`` [m] grid, ``dt`` [s] steps and a release
+    every ``save_every`` steps."""
     pattern.check()
     plan = plan_field(vehicle, mission)
     period = save_every * dt
@@ -331,7 +375,7 @@ def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: 
     grid = _grid(plan, mission, pattern, wind, cell)
     field, interior = _masks(grid, mission.polygon, mission.headland)
     rows = _rows_flown(plan, config)
-    return dict(
+    return SortieSetup(
         plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior, rows=rows
     )
 
@@ -347,35 +391,30 @@ def fly_field(
     cell: float = 1.0,
     dt: float = 1e-3,
     save_every: int = 100,
-) -> dict:
+) -> SprayedField:
     """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
     and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
     ``cell`` [m] grid (``save_every · dt`` [s] between releases).
 
-    **Returns:** a dict: ``plan`` (:class:`SprayPlan`), ``solution``
-    (:class:`~agriuav_jax.sim.rollout.Solution`), ``grid`` (:class:`Grid`), ``dose`` (ny, nx)
-    [L/ha], ``field`` and ``interior`` (ny, nx) bool, and ``metrics`` (a JSON-ready dict:
-    CV, mean dose against target, under- and over-dosed shares of the interior, the liquid
-    released [L] and outside the field [L] with its share, the effective swath [m], the
-    sortie's time [s], liquid [L], sprayed and remaining area [m²], and the tracking on
-    the rows: largest |e_z| [m] and cross-track RMSE [m])."""
+    **Returns:** the :class:`SprayedField`: the plan, the rollout, the dose map and its
+    metrics."""
     from ..field.conditions import IDEAL
 
     conditions = IDEAL if conditions is None else conditions
     pattern = pattern_of(vehicle) if pattern is None else pattern
     setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every)
-    plan = setup["plan"]
+    plan = setup.plan
     sol = simulate(
-        vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup["config"],
+        vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup.config,
         conditions=conditions, key=key,
     )  # fmt: skip
-    dose, m = outcome(sol, setup, mission.rate, pattern, setup["wind"])
+    dose, m = outcome(sol, setup, mission.rate, pattern, setup.wind)
     m = {k: float(v) for k, v in m.items()}
     m["diverged"] = bool(m["diverged"])
     m.update(sortie_metrics(plan, pattern))
-    return dict(
-        plan=plan, solution=sol, grid=setup["grid"], dose=dose, field=setup["field"],
-        interior=setup["interior"], metrics=m,
+    return SprayedField(
+        plan=plan, solution=sol, grid=setup.grid, dose=dose, field=setup.field,
+        interior=setup.interior, metrics=m,
     )  # fmt: skip
 
 
@@ -397,7 +436,7 @@ def sortie_metrics(plan: SprayPlan, pattern: Pattern) -> dict:
     )
 
 
-def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.Array, dict]:
+def outcome(sol, setup: SortieSetup, rate: float, pattern: Pattern, wind) -> tuple[jax.Array, dict]:
     """Where a flown sortie's liquid landed and how well it tracked its rows; traceable
     (under ``vmap`` over rollouts and ``grad``).
 
@@ -409,13 +448,13 @@ def outcome(sol, setup: dict, rate: float, pattern: Pattern, wind) -> tuple[jax.
     ``drift_share`` [-], ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples
     flown with the spray on, the whole sortie's height RMSE ``rmse_z_m`` [m], and
     ``diverged``."""
-    grid, field = setup["grid"], jnp.asarray(setup["field"])
+    grid, field = setup.grid, jnp.asarray(setup.field)
     dose, beyond, volume = lay(sol, grid, pattern, wind)
     cells = dose * grid.cell**2 / 1e4
-    m = dose_metrics(dose, setup["interior"], setup["field"], rate)
+    m = dose_metrics(dose, setup.interior, setup.field, rate)
     released = jnp.sum(volume)
     outside = released - jnp.sum(jnp.where(field, cells, 0.0))
-    m.update(_tracking(sol.state, setup["rows"]))
+    m.update(_tracking(sol.state, setup.rows))
     m.update(
         released_l=released,
         on_grid_l=jnp.sum(cells),
@@ -511,14 +550,14 @@ def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
     ``towards`` [deg] (``conditions``' mean wind replaced; where they have turbulence, its
     ``w20`` is the drawn speed: light air, light turbulence), and the noise key's data
     ``key_data``. **Returns:** ``(dose (ny, nx) [L/ha], metrics)`` as :func:`outcome`."""
-    reference = setup["plan"].ref
+    reference = setup.plan.ref
     x0 = initial_state(reference, jnp.result_type(float))
     cond = with_mean_wind(conditions, speed, _heading(towards))
     if conditions.wind.turbulence != "none":
         cond = dataclasses.replace(cond, wind=dataclasses.replace(cond.wind, w20=speed))
     key = jax.random.wrap_key_data(key_data)
     prof = MassProfile(times[None], masses[None])
-    sol = batch_rollout(params, gains, prof, reference, x0, setup["config"], cond, key[None])
+    sol = batch_rollout(params, gains, prof, reference, x0, setup.config, cond, key[None])
     sol = jax.tree.map(lambda x: x[0], sol)
     mean = cond.wind.mean
     drift = jnp.stack([mean[0], mean[1], jnp.zeros_like(speed)])  # horizontal: the drift

@@ -164,8 +164,10 @@ class DepositTask:
         self.setup = prepare(
             vehicle, self.mission, strongest, self.pattern, cfg.cell, dt, cfg.save_every
         )
-        self.setup["config"] = dataclasses.replace(self.setup["config"], checkpoint=True)
-        self.knots = self.setup["plan"].sortie.profile.num_breakpoints
+        self.setup = self.setup._replace(
+            config=dataclasses.replace(self.setup.config, checkpoint=True)
+        )
+        self.knots = self.setup.plan.sortie.profile.num_breakpoints
         #: rollout-equivalents of one step (a reverse-mode gradient: about three forwards)
         self.cost = 3.0 * batch
         self._heldout_draws = self._draws(heldout_seed, heldout_n)
@@ -181,7 +183,7 @@ class DepositTask:
         """Sorties ``0 … n − 1`` of ``seed``: (times, masses) (n, K) [s, kg], wind speed and
         compass heading (n,) [m/s, deg], the noise keys' data (n, 2)."""
         d, prof, _ = sortie_draws(
-            self.vehicle, self.mission, self.setup["plan"], seed, 0, n, self.cfg.wind_max,
+            self.vehicle, self.mission, self.setup.plan, seed, 0, n, self.cfg.wind_max,
             self.cfg.fill_min, self.knots,
         )  # fmt: skip
         dtype = jnp.result_type(float)
@@ -197,7 +199,7 @@ class DepositTask:
         """The outcome's metrics (n,) of every sortie of ``draws`` flown with ``gains``."""
 
         def with_soft(dose, m):
-            soft = soft_under(dose, self.setup["interior"], self.cfg.rate, self.cfg.under_softness)
+            soft = soft_under(dose, self.setup.interior, self.cfg.rate, self.cfg.under_softness)
             return {**m, "under_soft": soft}
 
         return fly_draws(
