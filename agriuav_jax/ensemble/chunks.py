@@ -61,23 +61,25 @@ def chunk_size(n: int, chunk: int, block: int, n_devices: int) -> int:
 
 def map_chunks(
     run: Callable,
-    inputs: Callable[[int, int], Sequence[np.ndarray]],
+    inputs: Callable[[int, int], tuple[Sequence[np.ndarray], object]],
     n: int,
     chunk: int,
     *,
     mesh: Mesh,
     skip: Container[int] = (),
-) -> Iterator[tuple[int, int, int, object]]:
+) -> Iterator[tuple[int, int, int, object, object]]:
     """Map the compiled batch function ``run`` over the chunks of ``n`` draws.
 
-    ``inputs(lo, hi)`` gives the host arrays of draws ``[lo, hi)``, each with a leading axis
-    of ``hi − lo``; they are padded to ``chunk`` rows by repeating the last draw, sharded
-    over ``mesh``'s ``"batch"`` axis, and ``run(*arrays, hi − lo)`` is called on them.
-    ``chunk`` is a multiple of the device count (:func:`chunk_size`). Chunks whose index is
-    in ``skip`` are neither made nor run (a resumed store holds them).
+    ``inputs(lo, hi)`` gives ``(arrays, info)`` for draws ``[lo, hi)``: the host arrays, each
+    with a leading axis of ``hi − lo``, and what else the caller keeps of those draws
+    (``None`` where nothing). The arrays are padded to ``chunk`` rows by repeating the last
+    draw, sharded over ``mesh``'s ``"batch"`` axis, and ``run(*arrays, hi − lo)`` is called on
+    them. ``chunk`` is a multiple of the device count (:func:`chunk_size`). Chunks whose
+    index is in ``skip`` are neither made nor run (a resumed store holds them).
 
-    Yields ``(k, lo, hi, out)`` per chunk ``k`` as it finishes, ``out`` what ``run`` returned
-    (on the devices: :func:`host_rows` brings per-draw results home without the padding).
+    Yields ``(k, lo, hi, out, info)`` per chunk ``k`` as it finishes, ``out`` what ``run``
+    returned (on the devices: :func:`host_rows` brings per-draw results home without the
+    padding).
     """
     if not (isinstance(chunk, int | np.integer) and chunk >= 1):
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
@@ -87,8 +89,9 @@ def map_chunks(
             continue
         hi = min(lo + chunk, n)
         pad = np.minimum(np.arange(chunk), hi - lo - 1)  # the same shape every chunk
-        arrays = [global_array(np.asarray(h)[pad], sharding) for h in inputs(lo, hi)]
-        yield k, lo, hi, run(*arrays, hi - lo)
+        host, info = inputs(lo, hi)
+        arrays = [global_array(np.asarray(h)[pad], sharding) for h in host]
+        yield k, lo, hi, run(*arrays, hi - lo), info
 
 
 def host_rows(tree, keep: int):

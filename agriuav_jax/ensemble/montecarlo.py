@@ -225,16 +225,17 @@ def iter_chunks(
     def inputs(lo, hi):
         part, _ = source.take(lo, hi)
         keys = rollout_keys(seed, lo + np.arange(hi - lo))
-        return (
+        arrays = (
             np.asarray(part.times).astype(dtype),
             np.asarray(part.masses).astype(dtype),
             np.asarray(jax.random.key_data(keys)),
         )
+        return arrays, None
 
     def run_chunk(t_c, m_c, k_c, keep):
         return runner(params, gains, t_c, m_c, k_c, reference, x0, conditions)
 
-    for k, lo, hi, (metrics, z_err) in map_chunks(
+    for k, lo, hi, (metrics, z_err), _ in map_chunks(
         run_chunk, inputs, n, chunk, mesh=mesh, skip=skip
     ):
         yield k, lo, hi, host_rows(metrics, hi - lo), host_rows(z_err, hi - lo)

@@ -289,7 +289,9 @@ def check_output_dir(path: str | os.PathLike, force: bool) -> Path:
         raise ValueError(f"{what} {path} is an existing file, not a directory")
     if path.is_dir():
         if any(path.iterdir()) and not force:
-            raise ValueError(f"{what} {path} exists and is not empty (use force=True to replace it)")
+            raise ValueError(
+                f"{what} {path} exists and is not empty (use force=True to replace it)"
+            )
         if not os.access(path, os.W_OK | os.X_OK):
             raise ValueError(f"{what} {path} cannot be written")
         _check_creatable(path / "probe", what)

@@ -200,34 +200,34 @@ def run_spray_campaign(
     if on_start is not None:
         on_start(store.rollouts_in(done, chunk, n), n)
     dtype = np.dtype(jnp.result_type(float))
-    drawn = {"knots": 0}  # the most knots so far: a chunk's profiles pad to them
+    knots = 0  # the most knots so far: a chunk's profiles pad to them
 
     def inputs(lo, hi):
+        nonlocal knots
         d, prof, sorties = sortie_draws(
             vehicle, mission, plan, campaign.seed, lo, hi, campaign.wind_max,
-            campaign.fill_min, drawn["knots"],
+            campaign.fill_min, knots,
         )  # fmt: skip
-        drawn["knots"] = int(np.shape(prof.times)[1])
+        knots = int(np.shape(prof.times)[1])
         for name, attr in (("time_s", "end"), ("liquid_l", "volume"),
                            ("remaining_area_m2", "remaining_area")):  # fmt: skip
             d[name] = np.array([getattr(x, attr) for x in sorties], float)
-        drawn["draws"] = d
         keys = rollout_keys(campaign.seed, lo + np.arange(hi - lo))
-        return (
+        arrays = (
             np.asarray(prof.times).astype(dtype),
             np.asarray(prof.masses).astype(dtype),
             d["wind_speed"].astype(dtype),
             d["wind_towards_deg"].astype(dtype),
             np.asarray(jax.random.key_data(keys)),
         )
+        return arrays, d  # d: the draws, written with the chunk's metrics
 
     start = time.perf_counter()
-    for k, lo, hi, (m, dose_sum) in chunks.map_chunks(
+    for k, lo, hi, (m, dose_sum), d in chunks.map_chunks(
         runner, inputs, n, chunk, mesh=mesh, skip=set(done)
     ):
         m = chunks.host_rows(m, hi - lo)
         if writer:
-            d = drawn["draws"]
             store.write_npz_chunk(out, k, lo=lo, hi=hi, dose_sum=np.asarray(dose_sum), **d, **m)
         if progress is not None:
             progress(hi - lo)
