@@ -3,7 +3,7 @@
 ideal plant) and ``tuning/results/field_robust`` (tuned under field with the constraints)
 gains.
 
-Runs ``agriuav_jax.certify.certify`` for each gain set and preset over the mass range
+Runs ``agriuav_jax.certify`` for each gain set and preset over the mass range
 (default: the Monte-Carlo families') and rewrites the ``certify`` block of
 ``docs/tuning.md``::
 

@@ -52,7 +52,7 @@ from agriuav_jax.gains.files import load_gains  # noqa: E402
 from agriuav_jax.gains.synthesis import synthesize  # noqa: E402
 from agriuav_jax.io import write_json  # noqa: E402
 from agriuav_jax.mission import fly  # noqa: E402
-from agriuav_jax.mission.spraying import PX4_ACCEL, PX4_JERK  # noqa: E402
+from agriuav_jax.mission.settings import PX4_ACCEL, PX4_JERK  # noqa: E402
 from agriuav_jax.model.vehicle import load_vehicle, vehicle_from_dict  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
