@@ -25,6 +25,7 @@ def test_spray_writes_the_dose_and_conserves_the_liquid(tmp_path, capsys):
     }  # fmt: skip
     m = json.loads((out / "metrics.json").read_text())
     assert not m["diverged"] and not m["dry"] and m["sorties"] == 1
+    assert m["spray_switching"] == "rows"
     np.testing.assert_allclose(m["on_grid_l"] + m["beyond_grid_l"], m["released_l"], rtol=1e-9)
     np.testing.assert_allclose(m["released_l"], m["liquid_l"], rtol=1e-6)
     np.testing.assert_allclose(m["liquid_l"], 20.0 * m["sprayed_area_m2"] / 1e4, rtol=1e-6)
@@ -140,6 +141,31 @@ def test_spray_flies_a_plan_and_sprays_only_where_it_says(tmp_path):
     np.testing.assert_allclose(m["on_grid_l"] + m["beyond_grid_l"], m["released_l"], rtol=1e-9)
     assert m["drift_share"] < 0.2 and not m["diverged"]
     assert 0.5 < m["mean_vs_target"] < 1.2
+    assert m["spray_switching"] == "sprayer"
+
+
+def test_a_camera_survey_is_sprayed_where_its_camera_triggers(tmp_path):
+    """Issue 49 §1: the same survey as QGroundControl saves a camera survey, no sprayer
+    command and the camera triggering on each transect (206 at 5 m at its start, 0 at its
+    end): the pump runs on the three 40 m transects only, (3 · 40) · 9 · 20 / 10⁴ L, and
+    ``metrics.json`` says what switched it."""
+    out = tmp_path / "spray"
+    plan = _sprayer_plan(tmp_path / "field.plan")
+    data = json.loads(plan.read_text())
+    items = data["mission"]["items"]
+    items[:] = [i for i in items if i.get("command") != 216]
+    ts = items[-1]["TransectStyleComplexItem"]
+    trigger = {"type": "SimpleItem", "command": 206, "frame": 2, "autoContinue": True}
+    navs, ts["Items"] = ts["Items"], []
+    for k, nav in enumerate(navs):
+        ts["Items"] += [nav, dict(trigger, params=[5.0 if k % 2 == 0 else 0.0, 0, 1, 0, 0, 0, 0])]
+    plan.write_text(json.dumps(data))
+    assert main(["spray", "--plan", str(plan), "--headland", "0", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["spray_switching"] == "camera"
+    np.testing.assert_allclose(m["liquid_l"], 3 * 40 * 9 * 20 / 1e4, rtol=1e-3)
+    np.testing.assert_allclose(m["on_grid_l"] + m["beyond_grid_l"], m["released_l"], rtol=1e-9)
+    assert not m["diverged"]
 
 
 def _leg_top_speeds(plan):

@@ -117,7 +117,8 @@ def add_parser(sub) -> None:
         type=Path,
         metavar="F.plan",
         help="a QGroundControl plan: its waypoints flown with the sprayer's state it sets "
-        "(DO_SPRAYER/DO_SET_SERVO) and each leg at the speed it sets (DO_CHANGE_SPEED; "
+        "(DO_SPRAYER/DO_SET_SERVO; a survey without them: the pump on its camera triggering, "
+        "or along its transects) and each leg at the speed it sets (DO_CHANGE_SPEED; "
         "the vehicle's [spray] speed before the first), the field and swath of its survey "
         "(docs/missions.md); --angle and --spacing are the survey's",
     )
@@ -152,6 +153,14 @@ def add_parser(sub) -> None:
         type=positive_float("--fill"),
         default=FIELD["fill"],
         help=f"tank fill at take-off (0, 1] ({FIELD['fill']:g})",
+    )
+    s.add_argument(
+        "--height",
+        type=positive_float("--height"),
+        default=None,
+        help="spraying height above home [m]: a --field's rows (default the vehicle's [spray] "
+        "height), or a --plan's survey transects (default the plan's own heights: a camera "
+        "survey flown as a spray job)",
     )
     s.add_argument(
         "--cell", type=positive_float("--cell"), default=1.0, help="dose grid cell [m] (1)"
@@ -227,7 +236,7 @@ def run(args) -> int:
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
     if args.plan is not None:
-        mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill)
+        mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill, args.height)
         mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
         where = f"plan {args.plan.name}"
     else:
@@ -240,6 +249,7 @@ def run(args) -> int:
             fill=args.fill,
             turn=args.turn,
             refill=args.refill,
+            height=args.height,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     if args.gains is None and args.controller is None:
@@ -267,6 +277,7 @@ def run(args) -> int:
             {
                 **m,
                 "target_l_ha": args.rate,
+                "spray_switching": mission.switching,
                 "field": list(args.field) if args.field else str(args.plan),
                 "conditions": conditions_to_dict(cond),
                 "vehicle": vehicle.record(),

@@ -25,7 +25,20 @@ model and are refused.
   ArduPilot's and PX4's users wire it);
 - the camera commands a survey generates (``DO_SET_CAM_TRIGG_DIST`` 206,
   ``DO_DIGICAM_CONTROL`` 203, ``SET_CAMERA_MODE`` 530, ``IMAGE_START_CAPTURE`` 2000,
-  ``IMAGE_STOP_CAPTURE`` 2001) are read and have no effect on the flight.
+  ``IMAGE_STOP_CAPTURE`` 2001) do not change the flight; the camera's triggering
+  (206 at a distance > 0, or 2000, until 206 at 0, or 2001) is kept per waypoint.
+
+**Where the pump runs** (:attr:`Plan.spray_mode`, issue 49 §1). A plan that commands its
+sprayer (``DO_SPRAYER`` or ``DO_SET_SERVO`` anywhere) is sprayed as it commands:
+``"sprayer"``. A survey saved by QGroundControl has no sprayer command, only its camera
+triggering, and sprayer users fly it as it is, the pump on the camera's trigger output:
+``"camera"``, the spray on where the camera triggers. A survey without camera triggering is
+sprayed along each of its transects (its legs between a transect's two ends): ``"transects"``.
+A plan with none of these never sprays: ``"none"``.
+
+**MAVLink's "keep the current value".** A parameter QGroundControl saves as ``null`` (NaN in
+MAVLink) keeps what is in force: a waypoint's altitude keeps the height, a
+``DO_CHANGE_SPEED``'s speed keeps the speed; a waypoint's yaw (``params[3]``) is not read.
 
 Survey complex items (``complexItemType`` "survey"): the ``polygon``, the transect
 ``angle`` [deg, QGroundControl's], the spacing (``CameraCalc.AdjustedFootprintSide`` [m],
@@ -54,7 +67,10 @@ __all__ = ["Plan", "Survey", "Waypoint", "plan_from_dict", "read_plan", "to_loca
 #: MAVLink commands (MAV_CMD) a plan may hold.
 NAV_WAYPOINT, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 20, 21, 22
 DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER = 178, 183, 216
+DO_SET_CAM_TRIGG_DIST, IMAGE_START_CAPTURE, IMAGE_STOP_CAPTURE = 206, 2000, 2001
 CAMERA_COMMANDS = {206, 203, 530, 2000, 2001}
+#: How close [m] a leg's ends must lie to a transect's two ends to be that transect.
+TRANSECT_TOLERANCE = 0.5
 _NAV = {NAV_WAYPOINT: "waypoint", NAV_LAND: "land", NAV_TAKEOFF: "takeoff", NAV_RTL: "rtl"}
 
 #: MAV_FRAME of a position: heights relative to home (3) or above mean sea level (0);
@@ -66,14 +82,16 @@ _FRAMES = {0: "amsl", 3: "relative", 2: "mission"}
 class Waypoint:
     """One position the plan flies through: ``position`` (3,) [m], local North-West-Up from
     home; ``kind`` "takeoff", "waypoint", "land", "rtl" or "survey"; ``speed`` [m/s] in
-    force on the way to it (``None``: the plan's default); ``spray``: the sprayer's state on
-    the way to it; ``item``: the index in ``mission.items`` it comes from."""
+    force on the way to it (``None``: the plan's default); ``spray``: the pump's state on
+    the way to it (:attr:`Plan.spray_mode`); ``item``: the index in ``mission.items`` it
+    comes from; ``camera``: whether the camera was triggering on the way to it."""
 
     position: np.ndarray
     kind: str
     speed: float | None
     spray: bool
     item: int
+    camera: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,13 +115,15 @@ class Survey:
 class Plan:
     """A QGroundControl plan in the local frame: ``home`` ``(lat [deg], lon [deg], alt
     [m AMSL])``; ``waypoints`` in flight order; ``surveys``; ``cruise_speed`` and
-    ``hover_speed`` [m/s] (the plan's defaults)."""
+    ``hover_speed`` [m/s] (the plan's defaults); ``spray_mode`` what switches the pump
+    (module docstring: ``"sprayer"``, ``"camera"``, ``"transects"`` or ``"none"``)."""
 
     home: tuple[float, float, float]
     waypoints: tuple[Waypoint, ...]
     surveys: tuple[Survey, ...]
     cruise_speed: float
     hover_speed: float
+    spray_mode: str = "sprayer"
 
     def positions(self) -> np.ndarray:
         """(N, 3) [m]: every waypoint's position, in flight order."""
@@ -164,15 +184,21 @@ def _home(mission: dict) -> tuple[float, float, float]:
 class _Reader:
     """The flight state while the items are read: the current height, speed and sprayer."""
 
-    def __init__(self, home):
+    def __init__(self, home, survey_height: float | None = None):
         self.home = home
         self.height = 0.0
         self.speed: float | None = None
         self.spray = False
+        self.sprayer = False  # a DO_SPRAYER or DO_SET_SERVO was read
+        self.camera = False  # the camera triggering
+        self.survey_height = survey_height
         self.waypoints: list[Waypoint] = []
         self.surveys: list[Survey] = []
 
-    def position(self, item: dict, where: str, kind: str) -> np.ndarray:
+    def add(self, position: np.ndarray, kind: str, item: int) -> None:
+        self.waypoints.append(Waypoint(position, kind, self.speed, self.spray, item, self.camera))
+
+    def position(self, item: dict, where: str, kind: str, in_survey: bool = False) -> np.ndarray:
         frame = item.get("frame", 3)
         if frame not in (0, 3):
             raise ValueError(
@@ -182,9 +208,14 @@ class _Reader:
         params = _field(item, "params", where, list)
         if len(params) != 7:
             raise ValueError(f"{where}.params must hold 7 values, got {len(params)}")
-        height = as_number(params[6], f"{where}.params[6] (altitude)")
-        if frame == 0:
-            height -= self.home[2]
+        if _unset(params[6]):  # MAVLink's NaN: the height in force
+            height = self.height
+        else:
+            height = as_number(params[6], f"{where}.params[6] (altitude)")
+            if frame == 0:
+                height -= self.home[2]
+        if in_survey and self.survey_height is not None:
+            height = self.survey_height  # the survey flown at another height (--height)
         if kind == "takeoff" and params[4] is None and params[5] is None:
             lat, lon = self.home[0], self.home[1]  # straight up over home
         else:
@@ -200,14 +231,15 @@ class _Reader:
         if command in _NAV:
             kind = "survey" if in_survey is not None else _NAV[command]
             if command == NAV_RTL:  # back over home at the current height, then land there
-                over_home = np.array([0.0, 0.0, self.height])
-                self.waypoints.append(Waypoint(over_home, kind, self.speed, self.spray, i))
+                self.add(np.array([0.0, 0.0, self.height]), kind, i)
                 self.height = 0.0
                 pos, kind = np.zeros(3), "land"
             else:
-                pos = self.position(item, where, kind)
-            self.waypoints.append(Waypoint(pos, kind, self.speed, self.spray, i))
+                pos = self.position(item, where, kind, in_survey is not None)
+            self.add(pos, kind, i)
         elif command == DO_CHANGE_SPEED:
+            if _unset(_param(params, 1, where)):  # MAVLink's NaN: the speed in force
+                return
             speed = as_number(_param(params, 1, where), f"{where}.params[1] (speed)")
             if speed != -1.0 and speed <= 0.0:
                 raise ValueError(f"{where}.params[1] (speed) must be > 0 m/s (or -1), got {speed}")
@@ -216,12 +248,19 @@ class _Reader:
             on = as_number(_param(params, 0, where), f"{where}.params[0] (sprayer)")
             if on not in (0.0, 1.0):
                 raise ValueError(f"{where}.params[0] (sprayer) must be 0 or 1, got {on}")
-            self.spray = on == 1.0
+            self.spray, self.sprayer = on == 1.0, True
         elif command == DO_SET_SERVO:
             pwm = as_number(_param(params, 1, where), f"{where}.params[1] (PWM)")
             if not 0.0 <= pwm <= 3000.0:
                 raise ValueError(f"{where}.params[1] (PWM) must lie in [0, 3000] µs, got {pwm}")
-            self.spray = pwm >= 1500.0
+            self.spray, self.sprayer = pwm >= 1500.0, True
+        elif command == DO_SET_CAM_TRIGG_DIST:
+            distance = as_number(_param(params, 0, where), f"{where}.params[0] (distance)")
+            if distance < 0.0:
+                raise ValueError(f"{where}.params[0] (distance) must be >= 0 m, got {distance}")
+            self.camera = distance > 0.0
+        elif command in (IMAGE_START_CAPTURE, IMAGE_STOP_CAPTURE):
+            self.camera = command == IMAGE_START_CAPTURE
         elif command not in CAMERA_COMMANDS:
             known = sorted({*_NAV, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER, *CAMERA_COMMANDS})
             raise ValueError(f"{where}.command {command} is not one this simulator flies ({known})")
@@ -250,6 +289,8 @@ class _Reader:
             _field(calc, "DistanceToSurface", f"{tw}.CameraCalc"),
             f"{tw}.CameraCalc.DistanceToSurface (height)",
         )
+        if self.survey_height is not None:
+            altitude = self.survey_height
         turnaround = as_number(_field(ts, "TurnAroundDistance", tw), f"{tw}.TurnAroundDistance")
         if turnaround < 0.0:
             raise ValueError(f"{tw}.TurnAroundDistance must be >= 0 m, got {turnaround}")
@@ -278,9 +319,11 @@ def _param(params, k: int, where: str):
     return params[k]
 
 
-def plan_from_dict(data, where: str = "plan") -> Plan:
-    """A :class:`Plan` from a parsed ``.plan`` file (module docstring). **Raises:**
-    ``ValueError`` naming ``mission.items[i]`` and the field of whatever it cannot fly."""
+def plan_from_dict(data, where: str = "plan", survey_height: float | None = None) -> Plan:
+    """A :class:`Plan` from a parsed ``.plan`` file (module docstring), its surveys flown at
+    ``survey_height`` [m] above home where given (their own ``DistanceToSurface`` by
+    default). **Raises:** ``ValueError`` naming ``mission.items[i]`` and the field of
+    whatever it cannot fly."""
     if not isinstance(data, dict):
         raise ValueError(f"{where} must be a JSON object, got {short_repr(data)}")
     if data.get("fileType") != "Plan":
@@ -296,7 +339,9 @@ def plan_from_dict(data, where: str = "plan") -> Plan:
     for name, v in (("cruiseSpeed", cruise), ("hoverSpeed", hover)):
         if v <= 0.0:
             raise ValueError(f"mission.{name} must be > 0 m/s, got {v}")
-    reader = _Reader(home)
+    if survey_height is not None and not as_number(survey_height, "survey_height") > 0.0:
+        raise ValueError(f"survey_height must be > 0 m, got {survey_height!r}")
+    reader = _Reader(home, survey_height)
     for i, item in enumerate(items):
         iw = f"mission.items[{i}]"
         kind = _field(item, "type", iw)
@@ -309,15 +354,53 @@ def plan_from_dict(data, where: str = "plan") -> Plan:
             raise ValueError(f"{iw}.type must be 'SimpleItem' or 'ComplexItem', got {got}")
     if not reader.waypoints:
         raise ValueError("mission.items: the plan has no position to fly to")
-    return Plan(home, tuple(reader.waypoints), tuple(reader.surveys), cruise, hover)
+    mode, waypoints = _switched(reader)
+    return Plan(home, waypoints, tuple(reader.surveys), cruise, hover, mode)
+
+
+def _unset(value) -> bool:
+    """A parameter saved as ``null`` (MAVLink's NaN): keep what is in force."""
+    return value is None or (isinstance(value, float) and value != value)
+
+
+def _switched(reader: _Reader) -> tuple[str, tuple[Waypoint, ...]]:
+    """The plan's spray mode and its waypoints with the pump's state it gives (module
+    docstring, "Where the pump runs")."""
+    wps = reader.waypoints
+    if reader.sprayer:
+        return "sprayer", tuple(wps)
+    if any(w.camera for w in wps):
+        return "camera", tuple(dataclasses.replace(w, spray=w.camera) for w in wps)
+    if reader.surveys:
+        on = [False] + [
+            _along_a_transect(reader.surveys, a, b) for a, b in zip(wps, wps[1:], strict=False)
+        ]
+        return "transects", tuple(
+            dataclasses.replace(w, spray=s) for w, s in zip(wps, on, strict=True)
+        )
+    return "none", tuple(wps)
+
+
+def _along_a_transect(surveys, a: Waypoint, b: Waypoint) -> bool:
+    """Whether the leg from ``a`` to ``b`` runs along one transect of their survey: both
+    survey waypoints of one item, their ends within :data:`TRANSECT_TOLERANCE` of a
+    transect's two ends (``VisualTransectPoints`` in pairs)."""
+    if a.kind != "survey" or b.kind != "survey" or a.item != b.item:
+        return False
+    survey = next(s for s in surveys if s.item == a.item)
+    ends = survey.transects[: len(survey.transects) // 2 * 2].reshape(-1, 2, 2)
+    leg = np.stack([a.position[:2], b.position[:2]])
+    near = lambda x, y: np.all(np.linalg.norm(x - y, axis=-1) < TRANSECT_TOLERANCE)  # noqa: E731
+    return any(near(leg, t) or near(leg, t[::-1]) for t in ends)
 
 
 @user_file("plan file")
-def read_plan(path: str | os.PathLike) -> Plan:
-    """A QGroundControl ``.plan`` file as a :class:`Plan` (module docstring). **Raises:**
-    ``ValueError`` naming the file, the item and the field."""
+def read_plan(path: str | os.PathLike, survey_height: float | None = None) -> Plan:
+    """A QGroundControl ``.plan`` file as a :class:`Plan` (module docstring), its surveys at
+    ``survey_height`` [m] where given. **Raises:** ``ValueError`` naming the file, the item
+    and the field."""
     try:
-        return plan_from_dict(read_json(path, "plan file"))
+        return plan_from_dict(read_json(path, "plan file"), survey_height=survey_height)
     except ValueError as exc:
         if str(exc).startswith("plan file"):
             raise

@@ -19,7 +19,18 @@ import numpy as np
 from ..io import as_number
 from .trajectory import TURNS
 
-__all__ = ["FieldMission", "SprayWeather", "PX4_ACCEL", "PX4_JERK", "WIND_MAX", "default"]
+#: What turns the pump on: a field's rows, or a plan's sprayer, camera or transects.
+SWITCHING = ("rows", "sprayer", "camera", "transects")
+
+__all__ = [
+    "FieldMission",
+    "SWITCHING",
+    "SprayWeather",
+    "PX4_ACCEL",
+    "PX4_JERK",
+    "WIND_MAX",
+    "default",
+]
 
 #: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
 PX4_ACCEL, PX4_JERK = 3.0, 4.0
@@ -39,7 +50,10 @@ class FieldMission:
     flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
     (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
     [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
-    fly on from where it ran dry (``None``: the sortie ends dry)."""
+    fly on from where it ran dry (``None``: the sortie ends dry). ``switching``: what turns
+    the pump on, ``"rows"`` along a field's rows, or a plan's
+    :attr:`~agriuav_jax.mission.plan.Plan.spray_mode` (``"sprayer"``, ``"camera"``,
+    ``"transects"``); written in ``metrics.json``."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -56,10 +70,15 @@ class FieldMission:
     speeds: np.ndarray | None = None
     turn: str = "stop"
     refill: float | None = None
+    switching: str = "rows"
 
     def check(self) -> FieldMission:
         """Itself, or ``ValueError`` naming the field out of range (``FieldMission.turn``
         ...; the CLI says its flag, a recipe its key)."""
+        if self.switching not in SWITCHING:
+            raise ValueError(
+                f"FieldMission.switching must be one of {list(SWITCHING)}, got {self.switching!r}"
+            )
         if self.turn not in TURNS:
             raise ValueError(f"FieldMission.turn must be one of {list(TURNS)}, got {self.turn!r}")
         if self.refill is not None and not as_number(self.refill, "FieldMission.refill") > 0.0:

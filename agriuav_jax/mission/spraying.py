@@ -269,24 +269,28 @@ def _refill_times(ref, waypoints, dwell) -> tuple[float, ...]:
     return tuple(sorted(set(times)))
 
 
-def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float = 1.0):
+def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float = 1.0,
+                    height: float | None = None):  # fmt: skip
     """A QGroundControl ``.plan`` file as a :class:`FieldMission`: its waypoints in flight
-    order with the sprayer's state on the way to each (``DO_SPRAYER``/``DO_SET_SERVO``), the
-    field its survey's polygon (the first survey's), the swath its transect spacing and the
-    dose grid along its transect angle;
-    without a survey, the field is the sprayed legs widened by half the ``--spacing``
-    default (9 m) and that the swath. **Raises:** ``ValueError`` naming the plan's item
-    and field, or a plan that never sprays."""
+    order with the pump's state on the way to each (:attr:`~agriuav_jax.mission.plan.Plan.
+    spray_mode`: its sprayer commands, else its survey's camera triggering, else along its
+    survey's transects; the mission's ``switching``), the field its survey's polygon (the
+    first survey's), the swath its transect spacing and the dose grid along its transect
+    angle; its surveys flown at ``height`` [m] above home where given. Without a survey, the
+    field is the sprayed legs widened by half the spacing default (9 m) and that the swath.
+    **Raises:** ``ValueError`` naming the plan's item and field, or a plan that never
+    sprays."""
     from shapely.geometry import LineString, MultiLineString
 
     from .plan import read_plan
 
-    plan = read_plan(path)
+    plan = read_plan(path, survey_height=height)
     pts = plan.positions()
     spray = np.array([w.spray for w in plan.waypoints[1:]], bool)
     if not spray.any():
         raise ValueError(
-            f"{path}: the plan never turns the sprayer on (DO_SPRAYER or DO_SET_SERVO)"
+            f"{path}: the plan never turns the sprayer on (no DO_SPRAYER or DO_SET_SERVO, no "
+            "camera triggering and no survey)"
         )
     first = int(np.flatnonzero(spray)[0])  # the first sprayed leg's direction, compass
     d = pts[first + 1] - pts[first]
@@ -304,6 +308,7 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
     return FieldMission(
         polygon=np.asarray(polygon, float), angle=angle, spacing=float(spacing), headland=headland,
         rate=rate, fill=fill, waypoints=pts, spray=spray, speeds=speeds,
+        switching=plan.spray_mode,
     )  # fmt: skip
 
 
