@@ -159,3 +159,69 @@ def test_a_bad_camera_trigger_is_refused_naming_the_item():
     ts["Items"][1]["params"][0] = -5.0
     with pytest.raises(ValueError, match=r"Items\[1\]\.params\[0\] \(distance\) must be >= 0"):
         plan_from_dict(data)
+
+
+def _with_loiter(seconds: float, *extra) -> dict:
+    """The saved survey, then a loiter of ``seconds`` over its first waypoint, ``extra``
+    items, and a return to launch (so that the loiter is not the mission's last position)."""
+    data = _data()
+    first = _survey(data)["TransectStyleComplexItem"]["Items"][0]["params"]
+    loiter = {"type": "SimpleItem", "command": 19, "frame": 3,
+              "params": [seconds, 0, 0, 0, first[4], first[5], 100]}  # fmt: skip
+    rtl = {"type": "SimpleItem", "command": 20, "frame": 2, "params": [0] * 7}
+    data["mission"]["items"] += [loiter, *extra, rtl]
+    return data
+
+
+def test_a_loiter_holds_its_seconds_at_rest_there():
+    """``NAV_LOITER_TIME`` (19) holds ``params[0]`` seconds, ``NAV_LOITER_TURNS`` (18) the
+    time of its turns at the hover speed, ``NAV_DELAY`` (93) its seconds where the vehicle
+    is, a waypoint its hold time: the trajectory rests there that long, and flies the rest as
+    before."""
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    delay = {"type": "SimpleItem", "command": 93, "frame": 2, "params": [12.0, -1, -1, -1, 0, 0, 0]}
+    plan = plan_from_dict(_with_loiter(30.0, delay))
+    loiter = next(w for w in plan.waypoints if w.kind == "loiter")
+    assert loiter.hold == 42.0  # 30 s of loiter, then 12 s of delay where it is
+    turns = _with_loiter(0.0)
+    turns["mission"]["items"][-2].update(command=18, params=[2, 0, 10.0, 0] + [
+        turns["mission"]["items"][-2]["params"][k] for k in (4, 5, 6)])  # fmt: skip
+    held = next(w for w in plan_from_dict(turns).waypoints if w.kind == "loiter")
+    assert held.hold == pytest.approx(2 * 2 * np.pi * 10.0 / 5.0)  # 2 turns of 10 m at 5 m/s
+    hold = _data()
+    _survey(hold)["TransectStyleComplexItem"]["Items"][2]["params"][0] = 7.0
+    assert plan_from_dict(hold).waypoints[1].hold == 7.0
+    # the trajectory: at rest over the loiter's point for 42 s, the rest of it as without
+    vehicle = load_vehicle("heavy-sprayer")
+
+    def flown(data):
+        p = plan_from_dict(data)
+        m = FieldMission(
+            polygon=p.surveys[0].polygon, spacing=p.surveys[0].spacing, waypoints=p.positions(),
+            spray=np.array([w.spray for w in p.waypoints[1:]]),
+            holds=np.array([w.hold for w in p.waypoints]),
+        )  # fmt: skip
+        return plan_field(vehicle, m).ref
+
+    a, b = flown(_with_loiter(30.0, delay)), flown(_with_loiter(0.0))
+    assert a.duration - b.duration == pytest.approx(42.0, abs=1e-9)
+    t0, p0 = np.asarray(a.t0), np.asarray(a.p0)
+    rest = np.flatnonzero(np.isclose(np.diff(t0), 42.0))
+    assert len(rest) == 1
+    np.testing.assert_allclose(p0[rest[0]], loiter.position, atol=1e-9)
+    for arr in (a.v0, a.a0, a.j):
+        np.testing.assert_array_equal(np.asarray(arr)[rest[0]], 0.0)
+
+
+def test_a_hold_beyond_a_day_or_negative_is_refused_naming_the_item():
+    data = _with_loiter(1e6)
+    with pytest.raises(
+        ValueError, match=r"items\[2\]\.params\[0\] \(time\) must lie in \[0, 86400\]"
+    ):
+        plan_from_dict(data)
+    data = _with_loiter(10.0, {"type": "SimpleItem", "command": 93, "frame": 2,
+                               "params": [-1, 12, 0, 0, 0, 0, 0]})  # fmt: skip
+    with pytest.raises(ValueError, match=r"items\[3\]\.params\[0\] \(delay\) must lie in"):
+        plan_from_dict(data)

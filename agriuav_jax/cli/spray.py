@@ -88,23 +88,8 @@ def _add_monte_carlo(s) -> None:
     add_distributed(mc)
 
 
-def add_parser(sub) -> None:
-    """The sub-command's arguments."""
-    s = sub.add_parser(
-        "spray",
-        help="spray a WxL field: the rows flown stop-and-turn or through their turns, the "
-        "tank draining, the dose "
-        "map [L/ha] and its CV, under/over-dosed area, drift and effective swath",
-        description="Spray a field end to end (docs/spraying.md): rows along --angle, "
-        "--spacing apart, inside a --headland; a jerk-limited trajectory at "
-        "the vehicle's [spray] speed and height, stop-and-turn or --turn radius; the flow "
-        "proportional to the planned ground speed at --rate L/ha, on along the rows only, "
-        "up to the pump's flow; one rollout; "
-        "the liquid laid on a --cell grid. Writes DIR/metrics.json, DIR/dose.npz (dose "
-        "(ny, nx) [L/ha], field and interior masks, cell centres (ny, nx, 2) [m]), "
-        "DIR/dose.png, DIR/trajectory.npz (t (N,), state (N, 12), ref (N, 3), mass (N,) [kg], "
-        "spray (N,) bool).",
-    )
+def _add_where(s) -> None:
+    """Where to spray: ``--field WxL`` or ``--plan F.plan`` (one of them)."""
     where = s.add_mutually_exclusive_group(required=True)
     where.add_argument(
         "--field",
@@ -122,6 +107,26 @@ def add_parser(sub) -> None:
         "the vehicle's [spray] speed before the first), the field and swath of its survey "
         "(docs/missions.md); --angle and --spacing are the survey's",
     )
+
+
+def add_parser(sub) -> None:
+    """The sub-command's arguments."""
+    s = sub.add_parser(
+        "spray",
+        help="spray a WxL field: the rows flown stop-and-turn or through their turns, the "
+        "tank draining, the dose "
+        "map [L/ha] and its CV, under/over-dosed area, drift and effective swath",
+        description="Spray a field end to end (docs/spraying.md): rows along --angle, "
+        "--spacing apart, inside a --headland; a jerk-limited trajectory at "
+        "the vehicle's [spray] speed and height, stop-and-turn or --turn radius; the flow "
+        "proportional to the planned ground speed at --rate L/ha, on along the rows only, "
+        "up to the pump's flow; one rollout; "
+        "the liquid laid on a --cell grid. Writes DIR/metrics.json, DIR/dose.npz (dose "
+        "(ny, nx) [L/ha], field and interior masks, cell centres (ny, nx, 2) [m]), "
+        "DIR/dose.png, DIR/trajectory.npz (t (N,), state (N, 12), ref (N, 3), mass (N,) [kg], "
+        "spray (N,) bool).",
+    )
+    _add_where(s)
     s.add_argument(
         "--angle",
         type=float,

@@ -18,6 +18,11 @@ model and are refused.
 - ``NAV_TAKEOFF`` (22), ``NAV_WAYPOINT`` (16), ``NAV_LAND`` (21): positions (``params[4:7]``:
   latitude, longitude, altitude); a take-off with no latitude/longitude climbs over home;
   ``NAV_RETURN_TO_LAUNCH`` (20) flies back over home at the current height and lands;
+- ``NAV_LOITER_TIME`` (19) and ``NAV_LOITER_TURNS`` (18): a position held for
+  ``params[0]`` seconds, or for the time of ``params[0]`` turns of radius ``params[2]`` at
+  the speed in force (the plan's hover speed without one), at rest there; a waypoint's hold
+  time (``params[0]``) likewise; ``NAV_DELAY`` (93): a hold of ``params[0]`` seconds where
+  the vehicle is (a hold at the last position ends the mission there);
 - ``DO_CHANGE_SPEED`` (178): the ground speed ``params[1]`` [m/s] from there on (−1: the
   plan's default);
 - ``DO_SPRAYER`` (216): the sprayer on (``params[0]`` 1) or off (0); ``DO_SET_SERVO``
@@ -71,7 +76,11 @@ DO_SET_CAM_TRIGG_DIST, IMAGE_START_CAPTURE, IMAGE_STOP_CAPTURE = 206, 2000, 2001
 CAMERA_COMMANDS = {206, 203, 530, 2000, 2001}
 #: How close [m] a leg's ends must lie to a transect's two ends to be that transect.
 TRANSECT_TOLERANCE = 0.5
-_NAV = {NAV_WAYPOINT: "waypoint", NAV_LAND: "land", NAV_TAKEOFF: "takeoff", NAV_RTL: "rtl"}
+#: The longest hold a plan's item may ask [s] (a day: beyond it, a typo).
+MAX_HOLD = 86400.0
+NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY = 18, 19, 93
+_NAV = {NAV_WAYPOINT: "waypoint", NAV_LAND: "land", NAV_TAKEOFF: "takeoff", NAV_RTL: "rtl",
+        NAV_LOITER_TIME: "loiter", NAV_LOITER_TURNS: "loiter"}  # fmt: skip
 
 #: MAV_FRAME of a position: heights relative to home (3) or above mean sea level (0);
 #: 2 (MISSION) for commands without a position.
@@ -81,10 +90,11 @@ _FRAMES = {0: "amsl", 3: "relative", 2: "mission"}
 @dataclasses.dataclass(frozen=True)
 class Waypoint:
     """One position the plan flies through: ``position`` (3,) [m], local North-West-Up from
-    home; ``kind`` "takeoff", "waypoint", "land", "rtl" or "survey"; ``speed`` [m/s] in
+    home; ``kind`` "takeoff", "waypoint", "loiter", "land", "rtl" or "survey"; ``speed`` [m/s] in
     force on the way to it (``None``: the plan's default); ``spray``: the pump's state on
     the way to it (:attr:`Plan.spray_mode`); ``item``: the index in ``mission.items`` it
-    comes from; ``camera``: whether the camera was triggering on the way to it."""
+    comes from; ``camera``: whether the camera was triggering on the way to it; ``hold``
+    [s]: at rest there before flying on (a waypoint's hold time, a loiter, a delay)."""
 
     position: np.ndarray
     kind: str
@@ -92,6 +102,7 @@ class Waypoint:
     spray: bool
     item: int
     camera: bool = False
+    hold: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,8 +195,9 @@ def _home(mission: dict) -> tuple[float, float, float]:
 class _Reader:
     """The flight state while the items are read: the current height, speed and sprayer."""
 
-    def __init__(self, home, survey_height: float | None = None):
+    def __init__(self, home, survey_height: float | None = None, hover: float = 5.0):
         self.home = home
+        self.hover = hover  # the plan's hover speed [m/s]: a loiter's turns without a speed
         self.height = 0.0
         self.speed: float | None = None
         self.spray = False
@@ -195,8 +207,27 @@ class _Reader:
         self.waypoints: list[Waypoint] = []
         self.surveys: list[Survey] = []
 
-    def add(self, position: np.ndarray, kind: str, item: int) -> None:
-        self.waypoints.append(Waypoint(position, kind, self.speed, self.spray, item, self.camera))
+    def add(self, position: np.ndarray, kind: str, item: int, hold: float = 0.0) -> None:
+        w = Waypoint(position, kind, self.speed, self.spray, item, self.camera, hold)
+        self.waypoints.append(w)
+
+    def hold(self, command: int, params: list, where: str) -> float:
+        """The seconds a navigation item holds at its position: a waypoint's hold time
+        (``params[0]``), a loiter's time (19: ``params[0]`` [s]) or turns (18: ``params[0]``
+        turns of ``params[2]`` [m] radius at the speed in force, else the hover speed)."""
+        if command not in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_TURNS):
+            return 0.0
+        first = _param(params, 0, where)
+        what = {NAV_WAYPOINT: "hold", NAV_LOITER_TIME: "time", NAV_LOITER_TURNS: "turns"}[command]
+        value = 0.0 if _unset(first) else as_number(first, f"{where}.params[0] ({what})")
+        if not 0.0 <= value <= MAX_HOLD:
+            raise ValueError(
+                f"{where}.params[0] ({what}) must lie in [0, {MAX_HOLD:g}], got {value}"
+            )
+        if command != NAV_LOITER_TURNS:
+            return value
+        radius = as_number(_param(params, 2, where), f"{where}.params[2] (radius)")
+        return min(value * 2.0 * np.pi * abs(radius) / (self.speed or self.hover), MAX_HOLD)
 
     def position(self, item: dict, where: str, kind: str, in_survey: bool = False) -> np.ndarray:
         frame = item.get("frame", 3)
@@ -236,7 +267,17 @@ class _Reader:
                 pos, kind = np.zeros(3), "land"
             else:
                 pos = self.position(item, where, kind, in_survey is not None)
-            self.add(pos, kind, i)
+            self.add(pos, kind, i, self.hold(command, params, where))
+        elif command == NAV_DELAY:  # at rest where it is, for params[0] seconds
+            delay = as_number(_param(params, 0, where), f"{where}.params[0] (delay)")
+            if not 0.0 <= delay <= MAX_HOLD:
+                raise ValueError(
+                    f"{where}.params[0] (delay) must lie in [0, {MAX_HOLD:g}] s (a time of day, "
+                    f"-1, is not flown), got {delay}"
+                )
+            if self.waypoints:
+                last = self.waypoints[-1]
+                self.waypoints[-1] = dataclasses.replace(last, hold=last.hold + delay)
         elif command == DO_CHANGE_SPEED:
             if _unset(_param(params, 1, where)):  # MAVLink's NaN: the speed in force
                 return
@@ -262,7 +303,9 @@ class _Reader:
         elif command in (IMAGE_START_CAPTURE, IMAGE_STOP_CAPTURE):
             self.camera = command == IMAGE_START_CAPTURE
         elif command not in CAMERA_COMMANDS:
-            known = sorted({*_NAV, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER, *CAMERA_COMMANDS})
+            known = sorted(
+                {*_NAV, NAV_DELAY, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER, *CAMERA_COMMANDS}
+            )
             raise ValueError(f"{where}.command {command} is not one this simulator flies ({known})")
 
     def survey(self, item: dict, i: int, where: str) -> None:
@@ -341,7 +384,7 @@ def plan_from_dict(data, where: str = "plan", survey_height: float | None = None
             raise ValueError(f"mission.{name} must be > 0 m/s, got {v}")
     if survey_height is not None and not as_number(survey_height, "survey_height") > 0.0:
         raise ValueError(f"survey_height must be > 0 m, got {survey_height!r}")
-    reader = _Reader(home, survey_height)
+    reader = _Reader(home, survey_height, hover)
     for i, item in enumerate(items):
         iw = f"mission.items[{i}]"
         kind = _field(item, "type", iw)

@@ -48,7 +48,9 @@ class FieldMission:
     ``speed`` [m/s] and ``height`` [m] default to the vehicle's ``[spray]``. A plan's own
     path: ``waypoints`` (W, 3) [m] and ``spray`` (W - 1,) per leg (:func:`mission_of_plan`),
     flown instead of the rows, with ``speeds`` (W - 1,) [m/s] the speed limit of each leg
-    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``). ``refill``
+    (a plan's ``DO_CHANGE_SPEED``; NaN, or ``None`` for every leg: ``speed``) and ``holds``
+    (W,) [s] the time at rest at each waypoint (a plan's loiters, delays and hold times;
+    ``None``: none). ``refill``
     [s]: when the tank runs dry, fly home, land, refill the tank (full) for that long and
     fly on from where it ran dry (``None``: the sortie ends dry). ``switching``: what turns
     the pump on, ``"rows"`` along a field's rows, or a plan's
@@ -68,6 +70,7 @@ class FieldMission:
     waypoints: np.ndarray | None = None
     spray: np.ndarray | None = None
     speeds: np.ndarray | None = None
+    holds: np.ndarray | None = None
     turn: str = "stop"
     refill: float | None = None
     switching: str = "rows"
@@ -91,6 +94,14 @@ class FieldMission:
                 raise ValueError(f"FieldMission.{name} must be > 0, got {v!r}")
         if not as_number(self.headland, "FieldMission.headland") >= 0.0:
             raise ValueError(f"FieldMission.headland must be >= 0 m, got {self.headland!r}")
+        if self.holds is not None:
+            h = np.asarray(self.holds, float)
+            n = None if self.waypoints is None else len(self.waypoints)
+            if h.shape != (n,) or not np.all(np.isfinite(h) & (h >= 0.0)):
+                raise ValueError(
+                    f"FieldMission.holds must be one finite time >= 0 s per waypoint ({n},), "
+                    f"got shape {h.shape}"
+                )
         if not 0.0 < as_number(self.fill, "FieldMission.fill") <= 1.0:
             raise ValueError(f"FieldMission.fill must be in (0, 1], got {self.fill!r}")
         return self

@@ -151,15 +151,19 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     limits = dict(accel=mission.accel, jerk=mission.jerk, turn=mission.turn)
     tank = _tank(vehicle, mission)
     liquid = _liquid(vehicle, mission.fill)
-    dwell, refills = None, ()
+    holds = None  # the plan's time at rest at each waypoint (loiters, delays), if any
+    if mission.waypoints is not None and mission.holds is not None and np.any(mission.holds):
+        holds = np.asarray(mission.holds, float)
+    dwell, refills, refill_at = holds, (), None
     if mission.refill is not None:
-        waypoints, spray, speeds, dwell = _with_refills(
-            waypoints, spray, speeds, limits, tank, liquid, (height, speed), mission.refill
-        )
+        waypoints, spray, speeds, dwell, refill_at = _with_refills(
+            waypoints, spray, speeds, limits, tank, liquid, (height, speed), mission.refill,
+            holds,
+        )  # fmt: skip
     ref = fly(waypoints, speeds, spray=spray, dwell=dwell, **limits)
     on = spray_pieces(waypoints, spray, speeds, dwell=dwell, **limits)
-    if dwell is not None:
-        refills = _refill_times(ref, waypoints, dwell)
+    if refill_at is not None:  # the holds at home that refill (not the plan's loiters)
+        refills = _refill_times(ref, waypoints, np.where(refill_at, dwell, 0.0))
     sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
     return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds)
 
@@ -204,40 +208,46 @@ def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: floa
 MAX_SORTIES = 100
 
 
-def _with_refills(waypoints, spray, speeds, limits, tank, liquid, transit, refill):
-    """The waypoints (W', 3), spray flags (W' - 1,), leg speeds (W' - 1,) [m/s] and dwell
-    (W',) [s] of a mission that flies home to land and refill each time the tank runs dry,
-    then back to where it ran dry: each sortie is planned on its own
+def _with_refills(waypoints, spray, speeds, limits, tank, liquid, transit, refill, holds=None):
+    """The waypoints (W', 3), spray flags (W' - 1,), leg speeds (W' - 1,) [m/s], dwell (W',)
+    [s] and which dwells are refills (W',) of a mission that flies home to land and refill
+    each time the tank runs dry, then back to where it ran dry: each sortie is planned on its own
     (:func:`~agriuav_jax.mission.fly`, :func:`~agriuav_jax.mission.drain` with the tank it
     starts with), cut where it runs dry (on a sprayed leg, a straight line, which keeps its
     speed), and joined by the trip home (at the spraying height over home, down to 0 m,
-    the refill, up again) and back, the spray off, at the ``transit = (height, speed)``."""
+    the refill, up again) and back, the spray off, at the ``transit = (height, speed)``;
+    ``holds`` (W,) [s] the plan's own time at rest at each waypoint, kept (``None``: none)."""
     height, v = transit
     home_air, home_ground = np.array([0.0, 0.0, height]), np.zeros(3)
     pts, on = np.asarray(waypoints, float), np.asarray(spray, bool)
     legs = np.asarray(speeds, float)
-    out_pts, out_on, out_v, out_dwell = [pts[:1]], [], [], [0.0]
+    hold = None if holds is None else np.asarray(holds, float)
+    out_pts, out_on, out_v, out_dwell, refill_at = [pts[:1]], [], [], [0.0], [False]
     fill = liquid
     for _ in range(MAX_SORTIES):
-        ref = fly(pts, legs, spray=on, **limits)
-        flags = spray_pieces(pts, on, legs, **limits)
+        ref = fly(pts, legs, spray=on, dwell=hold, **limits)
+        flags = spray_pieces(pts, on, legs, dwell=hold, **limits)
         sortie = drain(ref, flags, tank["app"], liquid=fill, dry_mass=tank["dry_mass"])
+        here = [0.0] * (len(pts) - 1) if hold is None else list(hold[1:])
         if not sortie.dry:
             out_pts.append(pts[1:])
             out_on.append(on)
             out_v.append(legs)
-            out_dwell += [0.0] * (len(pts) - 1)
+            out_dwell += here
+            refill_at += [False] * len(here)
             whole = (np.concatenate(x) for x in (out_pts, out_on, out_v))
-            return (*whole, np.asarray(out_dwell))
+            return (*whole, np.asarray(out_dwell), np.asarray(refill_at))
         p_dry = np.asarray(ref(sortie.end)[0], float)
         k = _leg_of(pts, on, p_dry)
         trip = [p_dry, home_air, home_ground, home_air, p_dry]
         out_pts += [pts[1 : k + 1], np.asarray(trip)]
         out_on += [on[:k], [on[k], False, False, False, False]]
         out_v += [legs[:k], [legs[k], v, v, v, v]]
-        out_dwell += [0.0] * k + [0.0, 0.0, float(refill), 0.0, 0.0]
+        out_dwell += here[:k] + [0.0, 0.0, float(refill), 0.0, 0.0]
+        refill_at += [False] * k + [False, False, True, False, False]
         pts = np.concatenate([[p_dry], pts[k + 1 :]])
         on, legs = on[k:], legs[k:]
+        hold = None if hold is None else np.concatenate([[0.0], hold[k + 1 :]])
         fill = tank["refill_liquid"]
     raise ValueError(f"FieldMission.refill: the field needs more than {MAX_SORTIES} tank fills")
 
@@ -308,7 +318,7 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
     return FieldMission(
         polygon=np.asarray(polygon, float), angle=angle, spacing=float(spacing), headland=headland,
         rate=rate, fill=fill, waypoints=pts, spray=spray, speeds=speeds,
-        switching=plan.spray_mode,
+        holds=np.array([w.hold for w in plan.waypoints], float), switching=plan.spray_mode,
     )  # fmt: skip
 
 

@@ -222,32 +222,8 @@ def _pieces(pts: np.ndarray, speed, accel: float, jerk: float, through=None, dwe
     for k in range(len(pts) - 1):
         delta = pts[k + 1] - pts[k]
         length = float(np.linalg.norm(delta))
-        if length == 0.0:
-            continue  # the same waypoint twice
-        u = delta / length
-        va, vb = through[k], through[k + 1]
-        along = [float(va @ u), float(vb @ u)]
-        if all(np.allclose(v, s * u, atol=1e-9) for v, s in zip((va, vb), along, strict=True)):
-            # along the line (a row, or rest to rest): one axis, the full limits
-            durs, pos, vel, acc, jer = _ruckig(
-                [0.0], [length], along[:1], along[1:], speed[k], accel, jerk
-            )
-            pos = [pts[k] + x[0] * u for x in pos]
-            vel, acc, jer = ([x[0] * u for x in arr] for arr in (vel, acc, jer))
-        else:  # a turn: every moving axis within limit / sqrt(n), the norm within the limit
-            moving = (np.abs(delta) > 0) | (np.abs(va) > 0) | (np.abs(vb) > 0)
-            shrink = 1.0 / math.sqrt(max(1, int(moving.sum())))
-            durs, pos, vel, acc, jer = _ruckig(
-                pts[k], pts[k + 1], va, vb, speed[k], accel * shrink, jerk * shrink
-            )
-        for n, dur in enumerate(durs):
-            t0.append(clock)
-            p0.append(pos[n])
-            v0.append(vel[n])
-            a0.append(acc[n])
-            jj.append(jer[n])
-            legs.append(k)
-            clock += dur
+        if length > 0.0:  # the same waypoint twice: no leg to fly (its hold still kept)
+            clock = _leg(pts, speed, accel, jerk, through, k, clock, (t0, p0, v0, a0, jj, legs))
         if dwell is not None and dwell[k + 1] > 0.0 and k + 1 < len(pts) - 1:
             t0.append(clock)  # at rest at waypoint k + 1 for its dwell
             p0.append(pts[k + 1])
@@ -261,6 +237,40 @@ def _pieces(pts: np.ndarray, speed, accel: float, jerk: float, through=None, dwe
         arr.append(np.zeros(3))
     legs.append(-1)
     return t0, p0, v0, a0, jj, legs
+
+
+def _leg(pts, speed, accel: float, jerk: float, through, k: int, clock: float, out) -> float:
+    """The pieces of leg ``k`` (waypoint k to k + 1, of non-zero length) appended to ``out``
+    (the lists ``t0, p0, v0, a0, j, legs`` of :func:`_pieces`) from ``clock`` [s]; returns
+    the clock at its end."""
+    t0, p0, v0, a0, jj, legs = out
+    delta = pts[k + 1] - pts[k]
+    length = float(np.linalg.norm(delta))
+    u = delta / length
+    va, vb = through[k], through[k + 1]
+    along = [float(va @ u), float(vb @ u)]
+    if all(np.allclose(v, s * u, atol=1e-9) for v, s in zip((va, vb), along, strict=True)):
+        # along the line (a row, or rest to rest): one axis, the full limits
+        durs, pos, vel, acc, jer = _ruckig(
+            [0.0], [length], along[:1], along[1:], speed[k], accel, jerk
+        )
+        pos = [pts[k] + x[0] * u for x in pos]
+        vel, acc, jer = ([x[0] * u for x in arr] for arr in (vel, acc, jer))
+    else:  # a turn: every moving axis within limit / sqrt(n), the norm within the limit
+        moving = (np.abs(delta) > 0) | (np.abs(va) > 0) | (np.abs(vb) > 0)
+        shrink = 1.0 / math.sqrt(max(1, int(moving.sum())))
+        durs, pos, vel, acc, jer = _ruckig(
+            pts[k], pts[k + 1], va, vb, speed[k], accel * shrink, jerk * shrink
+        )
+    for n, dur in enumerate(durs):
+        t0.append(clock)
+        p0.append(pos[n])
+        v0.append(vel[n])
+        a0.append(acc[n])
+        jj.append(jer[n])
+        legs.append(k)
+        clock += dur
+    return clock
 
 
 def _dwell(pts, dwell, through):
