@@ -225,3 +225,62 @@ def test_a_hold_beyond_a_day_or_negative_is_refused_naming_the_item():
                                "params": [-1, 12, 0, 0, 0, 0, 0]})  # fmt: skip
     with pytest.raises(ValueError, match=r"items\[3\]\.params\[0\] \(delay\) must lie in"):
         plan_from_dict(data)
+
+
+def _jump(target: float, repeat: float) -> dict:
+    return {"type": "SimpleItem", "command": 177, "frame": 2, "doJumpId": 99,
+            "params": [target, repeat, 0, 0, 0, 0, 0]}  # fmt: skip
+
+
+def test_a_jump_repeats_the_items_it_goes_back_to_and_is_bounded():
+    """``DO_JUMP`` (177) back to the camera-mode item (doJumpId 1), twice more: the survey
+    flown three times, then on; a jump forward, forever (−1) or past the read bound is
+    refused, naming the item."""
+    data = _data()
+    data["mission"]["items"].append(_jump(1, 2))
+    pts, once = plan_from_dict(data).positions(), read_plan(PLAN).positions()
+    assert len(pts) == 3 * len(once)
+    for k in range(3):
+        np.testing.assert_array_equal(pts[k * len(once) : (k + 1) * len(once)], once)
+    for target, repeat, message in [
+        (7, 1, r"items\[2\]\.params\[0\] \(item\) must be the doJumpId of an earlier item"),
+        (1, -1, r"items\[2\]\.params\[1\] \(repeat\) must be a whole number >= 0"),
+        (1, 2.5, r"items\[2\]\.params\[1\] \(repeat\) must be a whole number >= 0"),
+        (1, 1e9, r"the jumps read more than 10000 items"),
+    ]:
+        data = _data()
+        data["mission"]["items"].append(_jump(target, repeat))
+        with pytest.raises(ValueError, match=message):
+            plan_from_dict(data)
+
+
+def test_heights_above_the_terrain_fly_over_a_flat_ground_or_are_refused():
+    """Frame 10 (above the terrain): refused without a terrain, naming the item; over a flat
+    ground at the home's altitude (``terrain="flat"``, ``--terrain flat``) the heights are
+    above home, as frame 3's."""
+    data = _data()
+    for item in _survey(data)["TransectStyleComplexItem"]["Items"]:
+        if item["command"] == 16:
+            item["frame"] = 10
+    with pytest.raises(
+        ValueError, match=r"Items\[0\]\.frame 10 \(above the terrain\) needs a terrain"
+    ):
+        plan_from_dict(data)
+    flat = plan_from_dict(data, terrain="flat")
+    np.testing.assert_array_equal(flat.positions(), read_plan(PLAN).positions())
+    with pytest.raises(ValueError, match="terrain must be 'flat' or None"):
+        plan_from_dict(data, terrain="dem")
+
+
+def test_the_cli_says_the_terrain_flag(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    data = _data()
+    _survey(data)["TransectStyleComplexItem"]["Items"][0]["frame"] = 10
+    path = tmp_path / "terrain.plan"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "out"
+    assert main(["spray", "--plan", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "frame 10 (above the terrain) needs a terrain: --terrain flat flies it" in err
+    assert not out.exists()

@@ -309,6 +309,7 @@ def flag_names() -> dict[str, str]:
 
     names = {
         "resume=True": "--resume",
+        "terrain='flat'": "--terrain flat",
         "force=True": "--force",
         "init_distributed.coordinator": "--coordinator",
         "init_distributed.num_processes": "--num-processes",

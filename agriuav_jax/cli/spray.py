@@ -168,6 +168,13 @@ def add_parser(sub) -> None:
         "survey flown as a spray job)",
     )
     s.add_argument(
+        "--terrain",
+        choices=("flat",),
+        default=None,
+        help="the ground under a --plan whose heights are above the terrain (frame 10): flat, "
+        "at the home's altitude (without it such a plan is refused)",
+    )
+    s.add_argument(
         "--cell", type=positive_float("--cell"), default=1.0, help="dose grid cell [m] (1)"
     )
     s.add_argument(
@@ -241,7 +248,9 @@ def run(args) -> int:
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
     if args.plan is not None:
-        mission = mission_of_plan(args.plan, args.headland, args.rate, args.fill, args.height)
+        mission = mission_of_plan(
+            args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
+        )
         mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
         where = f"plan {args.plan.name}"
     else:

@@ -9,9 +9,10 @@ the sprayer's state in force at each, and the plan's survey areas.
 **Geodetic to local.** PROJ's topocentric conversion (pyproj): latitude, longitude and
 ellipsoidal height to Earth-centred Cartesian (WGS 84), then to the east-north-up frame
 whose origin is the home position, then turned to north-west-up. Heights are the plan's:
-relative to home (``frame`` 3, QGroundControl's default) or above mean sea level
-(``frame`` 0, taken relative to the home's altitude). Terrain frames (10) need a terrain
-model and are refused.
+relative to home (``frame`` 3, QGroundControl's default), above mean sea level (``frame``
+0, taken relative to the home's altitude), or above the terrain (``frame`` 10) on a flat
+ground at the home's altitude (``terrain="flat"``, the CLI's ``--terrain flat``); without a
+terrain, frame 10 is refused, naming the item.
 
 **Items.** Simple items by their MAVLink command:
 
@@ -23,6 +24,9 @@ model and are refused.
   the speed in force (the plan's hover speed without one), at rest there; a waypoint's hold
   time (``params[0]``) likewise; ``NAV_DELAY`` (93): a hold of ``params[0]`` seconds where
   the vehicle is (a hold at the last position ends the mission there);
+- ``DO_JUMP`` (177): back to the item whose ``doJumpId`` is ``params[0]``, ``params[1]``
+  times more (a repeat of −1, forever, is refused; the items read stay under
+  :data:`MAX_ITEMS_READ`);
 - ``DO_CHANGE_SPEED`` (178): the ground speed ``params[1]`` [m/s] from there on (−1: the
   plan's default);
 - ``DO_SPRAYER`` (216): the sprayer on (``params[0]`` 1) or off (0); ``DO_SET_SERVO``
@@ -78,13 +82,15 @@ CAMERA_COMMANDS = {206, 203, 530, 2000, 2001}
 TRANSECT_TOLERANCE = 0.5
 #: The longest hold a plan's item may ask [s] (a day: beyond it, a typo).
 MAX_HOLD = 86400.0
-NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY = 18, 19, 93
+#: The most items a plan's jumps may make the reader go through (counted before any is read).
+MAX_ITEMS_READ = 10_000
+NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY, DO_JUMP = 18, 19, 93, 177
 _NAV = {NAV_WAYPOINT: "waypoint", NAV_LAND: "land", NAV_TAKEOFF: "takeoff", NAV_RTL: "rtl",
         NAV_LOITER_TIME: "loiter", NAV_LOITER_TURNS: "loiter"}  # fmt: skip
 
 #: MAV_FRAME of a position: heights relative to home (3) or above mean sea level (0);
 #: 2 (MISSION) for commands without a position.
-_FRAMES = {0: "amsl", 3: "relative", 2: "mission"}
+_FRAMES = {0: "amsl", 3: "relative", 2: "mission", 10: "terrain"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,8 +201,10 @@ def _home(mission: dict) -> tuple[float, float, float]:
 class _Reader:
     """The flight state while the items are read: the current height, speed and sprayer."""
 
-    def __init__(self, home, survey_height: float | None = None, hover: float = 5.0):
+    def __init__(self, home, survey_height: float | None = None, hover: float = 5.0,
+                 terrain: str | None = None):  # fmt: skip
         self.home = home
+        self.terrain = terrain  # "flat": heights above the terrain are above home
         self.hover = hover  # the plan's hover speed [m/s]: a loiter's turns without a speed
         self.height = 0.0
         self.speed: float | None = None
@@ -231,10 +239,15 @@ class _Reader:
 
     def position(self, item: dict, where: str, kind: str, in_survey: bool = False) -> np.ndarray:
         frame = item.get("frame", 3)
-        if frame not in (0, 3):
+        if frame == 10 and self.terrain != "flat":
             raise ValueError(
-                f"{where}.frame must be 3 (heights relative to home) or 0 (above mean sea "
-                f"level), got {short_repr(frame)}"
+                f"{where}.frame 10 (above the terrain) needs a terrain: terrain='flat' flies it "
+                "over a flat ground at the home's altitude"
+            )
+        if frame not in (0, 3, 10):
+            raise ValueError(
+                f"{where}.frame must be 3 (heights relative to home), 0 (above mean sea "
+                f"level) or 10 (above the terrain), got {short_repr(frame)}"
             )
         params = _field(item, "params", where, list)
         if len(params) != 7:
@@ -304,8 +317,9 @@ class _Reader:
             self.camera = command == IMAGE_START_CAPTURE
         elif command not in CAMERA_COMMANDS:
             known = sorted(
-                {*_NAV, NAV_DELAY, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER, *CAMERA_COMMANDS}
-            )
+                {*_NAV, NAV_DELAY, DO_JUMP, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER,
+                 *CAMERA_COMMANDS}
+            )  # fmt: skip
             raise ValueError(f"{where}.command {command} is not one this simulator flies ({known})")
 
     def survey(self, item: dict, i: int, where: str) -> None:
@@ -362,11 +376,14 @@ def _param(params, k: int, where: str):
     return params[k]
 
 
-def plan_from_dict(data, where: str = "plan", survey_height: float | None = None) -> Plan:
+def plan_from_dict(
+    data, where: str = "plan", survey_height: float | None = None, terrain: str | None = None
+) -> Plan:
     """A :class:`Plan` from a parsed ``.plan`` file (module docstring), its surveys flown at
     ``survey_height`` [m] above home where given (their own ``DistanceToSurface`` by
-    default). **Raises:** ``ValueError`` naming ``mission.items[i]`` and the field of
-    whatever it cannot fly."""
+    default), heights above the ``terrain`` (``"flat"``, or ``None``: frame 10 refused).
+    **Raises:** ``ValueError`` naming ``mission.items[i]`` and the field of whatever it
+    cannot fly."""
     if not isinstance(data, dict):
         raise ValueError(f"{where} must be a JSON object, got {short_repr(data)}")
     if data.get("fileType") != "Plan":
@@ -384,8 +401,12 @@ def plan_from_dict(data, where: str = "plan", survey_height: float | None = None
             raise ValueError(f"mission.{name} must be > 0 m/s, got {v}")
     if survey_height is not None and not as_number(survey_height, "survey_height") > 0.0:
         raise ValueError(f"survey_height must be > 0 m, got {survey_height!r}")
-    reader = _Reader(home, survey_height, hover)
-    for i, item in enumerate(items):
+    if terrain not in (None, "flat"):
+        raise ValueError(f"terrain must be 'flat' or None, got {terrain!r}")
+    reader = _Reader(home, survey_height, hover, terrain)
+    for _ in _in_flight_order(items):  # the jumps checked and counted first: a refusal is quick
+        pass
+    for i, item in _in_flight_order(items):
         iw = f"mission.items[{i}]"
         kind = _field(item, "type", iw)
         if kind == "SimpleItem":
@@ -399,6 +420,44 @@ def plan_from_dict(data, where: str = "plan", survey_height: float | None = None
         raise ValueError("mission.items: the plan has no position to fly to")
     mode, waypoints = _switched(reader)
     return Plan(home, waypoints, tuple(reader.surveys), cruise, hover, mode)
+
+
+def _in_flight_order(items: list):
+    """``(i, item)`` in the order the vehicle reads them: each ``DO_JUMP`` (177) sends it
+    back to the item whose ``doJumpId`` is its ``params[0]``, ``params[1]`` times more
+    (module docstring); the jumps themselves are not yielded."""
+    ids = {it.get("doJumpId"): k for k, it in enumerate(items) if isinstance(it, dict)}
+    left: dict[int, int] = {}
+    i = read = 0
+    while i < len(items):
+        item = items[i]
+        if not (isinstance(item, dict) and item.get("command") == DO_JUMP):
+            yield i, item
+            i += 1
+            read += 1
+            if read > MAX_ITEMS_READ:
+                raise ValueError(f"mission.items: the jumps read more than {MAX_ITEMS_READ} items")
+            continue
+        where = f"mission.items[{i}]"
+        params = _field(item, "params", where, list)
+        target, repeat = (
+            as_number(_param(params, k, where), f"{where}.params[{k}]") for k in (0, 1)
+        )
+        if target not in ids or ids[target] >= i:
+            raise ValueError(
+                f"{where}.params[0] (item) must be the doJumpId of an earlier item, got {target:g}"
+            )
+        if not (repeat >= 0 and repeat == int(repeat)):
+            raise ValueError(
+                f"{where}.params[1] (repeat) must be a whole number >= 0 (-1, forever, is not "
+                f"flown), got {repeat:g}"
+            )
+        left.setdefault(i, int(repeat))
+        if left[i] > 0:
+            left[i] -= 1
+            i = ids[target]
+        else:
+            i += 1
 
 
 def _unset(value) -> bool:
@@ -438,12 +497,15 @@ def _along_a_transect(surveys, a: Waypoint, b: Waypoint) -> bool:
 
 
 @user_file("plan file")
-def read_plan(path: str | os.PathLike, survey_height: float | None = None) -> Plan:
+def read_plan(
+    path: str | os.PathLike, survey_height: float | None = None, terrain: str | None = None
+) -> Plan:
     """A QGroundControl ``.plan`` file as a :class:`Plan` (module docstring), its surveys at
-    ``survey_height`` [m] where given. **Raises:** ``ValueError`` naming the file, the item
-    and the field."""
+    ``survey_height`` [m] where given, over the ``terrain`` (``"flat"`` or ``None``).
+    **Raises:** ``ValueError`` naming the file, the item and the field."""
     try:
-        return plan_from_dict(read_json(path, "plan file"), survey_height=survey_height)
+        data = read_json(path, "plan file")
+        return plan_from_dict(data, survey_height=survey_height, terrain=terrain)
     except ValueError as exc:
         if str(exc).startswith("plan file"):
             raise

@@ -280,13 +280,14 @@ def _refill_times(ref, waypoints, dwell) -> tuple[float, ...]:
 
 
 def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float = 1.0,
-                    height: float | None = None):  # fmt: skip
+                    height: float | None = None, terrain: str | None = None):  # fmt: skip
     """A QGroundControl ``.plan`` file as a :class:`FieldMission`: its waypoints in flight
     order with the pump's state on the way to each (:attr:`~agriuav_jax.mission.plan.Plan.
     spray_mode`: its sprayer commands, else its survey's camera triggering, else along its
     survey's transects; the mission's ``switching``), the field its survey's polygon (the
     first survey's), the swath its transect spacing and the dose grid along its transect
-    angle; its surveys flown at ``height`` [m] above home where given. Without a survey, the
+    angle; its surveys flown at ``height`` [m] above home where given, its heights above the
+    ``terrain`` (``"flat"``: :func:`~agriuav_jax.mission.plan.read_plan`). Without a survey, the
     field is the sprayed legs widened by half the spacing default (9 m) and that the swath.
     **Raises:** ``ValueError`` naming the plan's item and field, or a plan that never
     sprays."""
@@ -294,7 +295,7 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
 
     from .plan import read_plan
 
-    plan = read_plan(path, survey_height=height)
+    plan = read_plan(path, survey_height=height, terrain=terrain)
     pts = plan.positions()
     spray = np.array([w.spray for w in plan.waypoints[1:]], bool)
     if not spray.any():
