@@ -317,7 +317,7 @@ def flag_names() -> dict[str, str]:
         "SprayWeather.wind_max": "--wind-max",
         "SprayWeather.fill_min": "--fill-min",
     }
-    for field in ("angle", "spacing", "headland", "rate", "fill", "turn", "refill"):
+    for field in ("angle", "spacing", "headland", "rate", "fill", "turn", "refill", "home"):
         names[f"FieldMission.{field}"] = f"--{field}"
     for owner in (Campaign, SprayCampaign):
         for f in dataclasses.fields(owner):

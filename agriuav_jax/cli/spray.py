@@ -88,6 +88,25 @@ def _add_monte_carlo(s) -> None:
     add_distributed(mc)
 
 
+def _home(text: str) -> tuple[float, float, float]:
+    """``LAT,LON[,ALT]`` [deg, deg, m AMSL] as (lat, lon, alt); argparse's error otherwise."""
+    import argparse
+    import math
+
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) == 2:
+        v.append(0.0)
+    if not (len(v) == 3 and all(math.isfinite(x) for x in v)
+            and -90 <= v[0] <= 90 and -180 <= v[1] <= 180):  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"--home must be LAT,LON[,ALT] in [-90, 90] and [-180, 180] deg, got {text!r}"
+        )
+    return v[0], v[1], v[2]
+
+
 def _add_where(s) -> None:
     """Where to spray: ``--field WxL`` or ``--plan F.plan`` (one of them)."""
     where = s.add_mutually_exclusive_group(required=True)
@@ -168,6 +187,14 @@ def add_parser(sub) -> None:
         "survey flown as a spray job)",
     )
     s.add_argument(
+        "--home",
+        type=_home,
+        default=None,
+        metavar="LAT,LON[,ALT]",
+        help="where a --field's home is on the Earth [deg, deg, m AMSL]: the job is then "
+        "also written back as DIR/mission.plan (a --plan's home is its own)",
+    )
+    s.add_argument(
         "--terrain",
         choices=("flat",),
         default=None,
@@ -231,7 +258,8 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
     from ..mission import rectangle_field
-    from ..mission.spraying import FieldMission, fly_field, mission_of_plan, spray_state
+    from ..mission.plan_writer import job_plan
+    from ..mission.spraying import FieldMission, fly_field, mission_of_plan, plan_field, spray_state
     from ..plots import dose_figure, save_figure
 
     if args.n is None and (args.resume or args.distributed or args.coordinator is not None):
@@ -247,6 +275,8 @@ def run(args) -> int:
         args.rate = vehicle.spray.rate or FIELD["rate"]
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
+    if args.plan is not None and args.home is not None:
+        raise ValueError("--home goes with --field: a --plan has its own home")
     if args.plan is not None:
         mission = mission_of_plan(
             args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
@@ -264,6 +294,7 @@ def run(args) -> int:
             turn=args.turn,
             refill=args.refill,
             height=args.height,
+            home=args.home,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     if args.gains is None and args.controller is None:
@@ -320,6 +351,10 @@ def run(args) -> int:
             r.dose, centres, mission.polygon, np.asarray(sol.state)[:, :2], args.rate, title
         )
         save_figure(fig, tmp / "dose.png")
+        if mission.home is not None:  # the job on the Earth, loadable by QGroundControl
+            route = plan if mission.refill is None else plan_field(vehicle, dataclasses.replace(
+                mission, refill=None))  # fmt: skip
+            write_json(tmp / "mission.plan", job_plan(mission.home, route, mission, plan.speed))
     bar.update()
     bar.close()
     sorties = f" in {m['sorties']} sorties" if m["sorties"] > 1 else ""

@@ -71,7 +71,7 @@ import numpy as np
 from ..io import as_number, read_json, short_repr, user_file
 from .coverage import check_polygon
 
-__all__ = ["Plan", "Survey", "Waypoint", "plan_from_dict", "read_plan", "to_local"]
+__all__ = ["Plan", "Survey", "Waypoint", "plan_from_dict", "read_plan", "to_local", "to_geodetic"]
 
 #: MAVLink commands (MAV_CMD) a plan may hold.
 NAV_WAYPOINT, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 20, 21, 22
@@ -163,6 +163,26 @@ def to_local(home, lat, lon, height) -> np.ndarray:
     lat, lon, h = np.broadcast_arrays(*(np.asarray(v, float) for v in (lat, lon, height)))
     east, north, up = Transformer.from_pipeline(pipeline).transform(lat, lon, h0 + h)
     return np.stack([north, -np.asarray(east), up], axis=-1)
+
+
+def to_geodetic(home, local) -> np.ndarray:
+    """Local North-West-Up ``local`` (..., 3) [m] at ``home`` = ``(lat, lon, alt)`` back to
+    geodetic (..., 3): latitude, longitude [deg] and the height [m] above the home's
+    ellipsoidal height; the inverse of :func:`to_local` (the same PROJ pipeline)."""
+    from pyproj import Transformer
+
+    lat0, lon0, h0 = (float(v) for v in home)
+    pipeline = (
+        "+proj=pipeline +step +proj=axisswap +order=2,1 "
+        "+step +proj=unitconvert +xy_in=deg +xy_out=rad "
+        "+step +proj=cart +ellps=WGS84 "
+        f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0!r} +lon_0={lon0!r} +h_0={h0!r}"
+    )
+    p = np.asarray(local, float)
+    lat, lon, h = Transformer.from_pipeline(pipeline).transform(
+        p[..., 1] * -1.0, p[..., 0], p[..., 2], direction="INVERSE"
+    )
+    return np.stack([lat, lon, np.asarray(h) - h0], axis=-1)
 
 
 def _field(obj, key: str, where: str, kind=None):

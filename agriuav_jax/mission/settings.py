@@ -55,7 +55,9 @@ class FieldMission:
     fly on from where it ran dry (``None``: the sortie ends dry). ``switching``: what turns
     the pump on, ``"rows"`` along a field's rows, or a plan's
     :attr:`~agriuav_jax.mission.plan.Plan.spray_mode` (``"sprayer"``, ``"camera"``,
-    ``"transects"``); written in ``metrics.json``."""
+    ``"transects"``); written in ``metrics.json``. ``home``: ``(lat [deg], lon [deg], alt
+    [m AMSL])`` of the local frame's origin where it is known (a plan's, or ``--home``): the
+    job is then written back on the Earth (``mission.plan``)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -74,10 +76,20 @@ class FieldMission:
     turn: str = "stop"
     refill: float | None = None
     switching: str = "rows"
+    home: tuple[float, float, float] | None = None
 
     def check(self) -> FieldMission:
         """Itself, or ``ValueError`` naming the field out of range (``FieldMission.turn``
         ...; the CLI says its flag, a recipe its key)."""
+        if self.home is not None:
+            if len(self.home) != 3:
+                raise ValueError(f"FieldMission.home must be (lat, lon, alt), got {self.home!r}")
+            lat, lon, alt = (as_number(v, "FieldMission.home") for v in self.home)
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise ValueError(
+                    "FieldMission.home must lie in [-90, 90] deg of latitude and [-180, 180] "
+                    f"of longitude, got {self.home!r}"
+                )
         if self.switching not in SWITCHING:
             raise ValueError(
                 f"FieldMission.switching must be one of {list(SWITCHING)}, got {self.switching!r}"

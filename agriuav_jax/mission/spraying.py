@@ -320,6 +320,7 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
         polygon=np.asarray(polygon, float), angle=angle, spacing=float(spacing), headland=headland,
         rate=rate, fill=fill, waypoints=pts, spray=spray, speeds=speeds,
         holds=np.array([w.hold for w in plan.waypoints], float), switching=plan.spray_mode,
+        home=plan.home,
     )  # fmt: skip
 
 
