@@ -144,7 +144,11 @@ def _survey_of(d):
         (lambda d: d["mission"].update(items=[]), r"mission.items is empty"),
         (lambda d: d["mission"]["items"][3].update(command=999), r"items\[3\].command 999"),
         (lambda d: d["mission"]["items"][3]["params"].__setitem__(4, 91.0), r"items\[3\]"),
-        (lambda d: d["mission"]["items"][3].update(frame=10), r"items\[3\].frame must be 3"),
+        (
+            lambda d: d["mission"]["items"][3].update(frame=10),
+            r"items\[3\].frame 10 \(above the terrain\) needs a terrain",
+        ),
+        (lambda d: d["mission"]["items"][3].update(frame=11), r"items\[3\].frame must be 3"),
         (lambda d: d["mission"]["items"][1]["params"].__setitem__(1, 0.0), r"items\[1\].params"),
         (lambda d: d["mission"]["items"][2]["params"].__setitem__(0, 2), "sprayer"),
         (
