@@ -51,15 +51,31 @@ def test_the_written_plan_reads_back_as_the_route_flown():
 
 
 def test_a_field_sprayed_and_written_back_flies_again_the_same(tmp_path):
-    """``--field 20x30 --home …`` writes ``mission.plan``; ``--plan`` of it releases the
+    """``--field 30x30 --home …`` (two rows) writes ``mission.plan`` and ``path.geojson``; ``--plan`` of
+    it releases the
     same liquid (1e-4) with the same CV (0.1 points); without ``--home`` no geo file is
     written, and ``--home`` with ``--plan`` is refused."""
     a, b = tmp_path / "a", tmp_path / "b"
     home = ",".join(str(x) for x in HOME)
     assert (
-        main(["spray", "--field", "20x30", "--headland", "2", "--home", home, "--out", str(a)]) == 0
+        main(["spray", "--field", "30x30", "--headland", "2", "--home", home, "--out", str(a)]) == 0
     )
     assert (a / "mission.plan").exists()
+    # the flown path on the Earth: every saved sample, back to the local frame to 1e-6 m,
+    # and one line per stretch sprayed (per row of the field)
+    gj = json.loads((a / "path.geojson").read_text())
+    traj = np.load(a / "trajectory.npz")
+    path, *sprayed = gj["features"]
+    lon, lat, h = np.array(path["geometry"]["coordinates"]).T
+    np.testing.assert_allclose(to_local(HOME, lat, lon, h), traj["state"][:, :3], atol=1e-6)
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], traj["spray"].astype(int)])) == 1)
+    assert len(sprayed) == len(runs) == len(plan_field(
+        load_vehicle("heavy-sprayer"), FieldMission(polygon=rectangle_field(30.0, 30.0),
+                                                    headland=2.0)).rows)  # fmt: skip
+    assert all(f["properties"]["part"] == "sprayed" for f in sprayed)
+    t_on = traj["t"][traj["spray"]]
+    for f in sprayed:
+        assert t_on.min() <= f["properties"]["start_s"] < f["properties"]["end_s"] <= t_on.max()
     assert (
         main(["spray", "--plan", str(a / "mission.plan"), "--headland", "2", "--out", str(b)]) == 0
     )

@@ -258,6 +258,7 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
     from ..mission import rectangle_field
+    from ..mission.as_applied import path_geojson
     from ..mission.plan_writer import job_plan
     from ..mission.spraying import FieldMission, fly_field, mission_of_plan, plan_field, spray_state
     from ..plots import dose_figure, save_figure
@@ -351,10 +352,12 @@ def run(args) -> int:
             r.dose, centres, mission.polygon, np.asarray(sol.state)[:, :2], args.rate, title
         )
         save_figure(fig, tmp / "dose.png")
-        if mission.home is not None:  # the job on the Earth, loadable by QGroundControl
+        if mission.home is not None:  # the job on the Earth: QGroundControl, QGIS
             route = plan if mission.refill is None else plan_field(vehicle, dataclasses.replace(
                 mission, refill=None))  # fmt: skip
             write_json(tmp / "mission.plan", job_plan(mission.home, route, mission, plan.speed))
+            path = path_geojson(mission.home, t, np.asarray(sol.state)[:, :3], spray_state(plan, t))
+            write_json(tmp / "path.geojson", path)
     bar.update()
     bar.close()
     sorties = f" in {m['sorties']} sorties" if m["sorties"] > 1 else ""
