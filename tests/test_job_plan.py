@@ -50,8 +50,41 @@ def test_the_written_plan_reads_back_as_the_route_flown():
     assert (survey.angle, survey.spacing, survey.altitude) == (0.0, 9.0, route.height)
 
 
+def _check_dose_tif(out, metrics):
+    """``dose.tif``: the dose npz's field cells in float32, nodata elsewhere, summing to the
+    liquid landed on the field; a cell centre's georeference within 0.5 m of where the grid
+    puts it (through pyproj, not the writer's fit), in the field's UTM zone (32632)."""
+    import rasterio
+    from pyproj import Geod, Transformer
+
+    from agriuav_jax.mission.as_applied import NODATA
+
+    npz = np.load(out / "dose.npz")
+    with rasterio.open(out / "dose.tif") as tif:
+        assert tif.crs.to_epsg() == 32632 and tif.nodata == NODATA and tif.count == 1
+        band = tif.read(1)
+        transform = tif.transform
+    field = npz["field"]
+    np.testing.assert_array_equal(band[~field], NODATA)
+    np.testing.assert_allclose(band[field], npz["dose"][field].astype(np.float32))
+    cell = float(np.linalg.norm(npz["centres"][0, 1] - npz["centres"][0, 0]))
+    on_field = band[field].astype(float).sum() * cell**2 / 1e4
+    np.testing.assert_allclose(
+        on_field, metrics["on_grid_l"] - metrics["outside_field_l"], rtol=1e-4
+    )
+    to_wgs84 = Transformer.from_crs(32632, 4326, always_xy=True)
+    ny, nx = band.shape
+    for r, c in [(0, 0), (ny - 1, nx - 1), (ny // 3, 2 * nx // 3)]:
+        east, north = transform @ (c + 0.5, r + 0.5)
+        lon, lat = to_wgs84.transform(east, north)
+        want_lat, want_lon, _ = to_geodetic(HOME, [*npz["centres"][r, c], 0.0])
+        _, _, d = Geod(ellps="WGS84").inv(lon, lat, want_lon, want_lat)
+        assert d < 0.5, (r, c, d)
+
+
 def test_a_field_sprayed_and_written_back_flies_again_the_same(tmp_path):
-    """``--field 30x30 --home …`` (two rows) writes ``mission.plan`` and ``path.geojson``; ``--plan`` of
+    """``--field 30x30 --home …`` (two rows) writes ``mission.plan``, ``path.geojson`` and
+    ``dose.tif``; ``--plan`` of
     it releases the
     same liquid (1e-4) with the same CV (0.1 points); without ``--home`` no geo file is
     written, and ``--home`` with ``--plan`` is refused."""
@@ -80,6 +113,7 @@ def test_a_field_sprayed_and_written_back_flies_again_the_same(tmp_path):
         main(["spray", "--plan", str(a / "mission.plan"), "--headland", "2", "--out", str(b)]) == 0
     )
     ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
+    _check_dose_tif(a, ma)
     assert mb["spray_switching"] == "sprayer" and ma["spray_switching"] == "rows"
     np.testing.assert_allclose(mb["liquid_l"], ma["liquid_l"], rtol=1e-4)
     np.testing.assert_allclose(mb["released_l"], ma["released_l"], rtol=1e-4)

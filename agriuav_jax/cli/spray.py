@@ -258,7 +258,7 @@ def run(args) -> int:
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
     from ..mission import rectangle_field
-    from ..mission.as_applied import path_geojson
+    from ..mission.as_applied import path_geojson, write_dose_tif
     from ..mission.plan_writer import job_plan
     from ..mission.spraying import FieldMission, fly_field, mission_of_plan, plan_field, spray_state
     from ..plots import dose_figure, save_figure
@@ -358,6 +358,7 @@ def run(args) -> int:
             write_json(tmp / "mission.plan", job_plan(mission.home, route, mission, plan.speed))
             path = path_geojson(mission.home, t, np.asarray(sol.state)[:, :3], spray_state(plan, t))
             write_json(tmp / "path.geojson", path)
+            write_dose_tif(tmp / "dose.tif", mission.home, r.grid, r.dose, r.field)
     bar.update()
     bar.close()
     sorties = f" in {m['sorties']} sorties" if m["sorties"] > 1 else ""

@@ -1,5 +1,5 @@
-"""The job on the Earth (issue 49 §4): the flown path as GeoJSON, for QGIS and farm
-software.
+"""The job on the Earth (issue 49 §4): the flown path as GeoJSON and the dose as a GeoTIFF,
+the as-applied map of precision agriculture, for QGIS and farm software.
 
 ``path_geojson`` gives a ``FeatureCollection`` (RFC 7946: WGS 84 longitude, latitude and
 height [m] above home, in that order) of the path the vehicle flew, as its saved samples:
@@ -7,6 +7,13 @@ height [m] above home, in that order) of the path the vehicle flew, as its saved
 - one ``LineString`` of the whole flight (``"part": "path"``);
 - one ``LineString`` per stretch flown with the spray on (``"part": "sprayed"``, with its
   ``start_s`` and ``end_s`` [s]): the as-applied lines.
+
+``write_dose_tif`` writes the dose map (ny, nx) [L/ha] as a single-band float32 GeoTIFF
+(rasterio) in the field's UTM zone (WGS 84, EPSG 326zz north of the equator, 327zz south),
+``nodata`` outside the field; its cells sum to the liquid that landed on the field. The dose
+grid runs along the rows, so the raster's transform is an affine one with rotation: fitted,
+by least squares, to the UTM coordinates of the cell centres' corners and middle. Over a
+field, the map projection is affine to well under a centimetre.
 
 The positions go back to the Earth by :func:`~agriuav_jax.mission.plan.to_geodetic`.
 """
@@ -17,7 +24,10 @@ import numpy as np
 
 from .plan import to_geodetic
 
-__all__ = ["path_geojson"]
+__all__ = ["path_geojson", "utm_epsg", "write_dose_tif", "NODATA"]
+
+#: The GeoTIFF's value outside the field.
+NODATA = -9999.0
 
 
 def _line(geo: np.ndarray, **properties) -> dict:
@@ -49,3 +59,49 @@ def path_geojson(home, t, positions, spray) -> dict:
                 )  # fmt: skip
             )
     return {"type": "FeatureCollection", "features": features}
+
+
+def utm_epsg(lat: float, lon: float) -> int:
+    """The EPSG code of the WGS 84 UTM zone at ``lat``, ``lon`` [deg]."""
+    zone = int((float(lon) + 180.0) // 6.0) % 60 + 1
+    return (32600 if lat >= 0.0 else 32700) + zone
+
+
+def _transform(home, grid, epsg: int):
+    """The raster's affine transform (pixel column, row → UTM easting, northing [m]) of the
+    dose ``grid``: a least-squares fit to the UTM coordinates of its cells' centres at the
+    corners and in the middle."""
+    from affine import Affine
+    from pyproj import Transformer
+
+    ny, nx = grid.shape
+    centres = grid.centres()
+    picks = [(0, 0), (0, nx - 1), (ny - 1, 0), (ny - 1, nx - 1), (ny // 2, nx // 2)]
+    local = np.array([[*centres[r, c], 0.0] for r, c in picks])
+    lat, lon, _ = to_geodetic(home, local).T
+    east, north = Transformer.from_crs(4326, epsg, always_xy=True).transform(lon, lat)
+    pixels = np.array([[c + 0.5, r + 0.5, 1.0] for r, c in picks])
+    m, *_ = np.linalg.lstsq(pixels, np.column_stack([east, north]), rcond=None)
+    return Affine(m[0, 0], m[1, 0], m[2, 0], m[0, 1], m[1, 1], m[2, 1])
+
+
+def write_dose_tif(path, home, grid, dose, field) -> None:
+    """Write ``dose`` (ny, nx) [L/ha] on ``grid`` (a :class:`~agriuav_jax.mission.dose.Grid`
+    at ``home`` = ``(lat, lon, alt)``) to ``path`` as a GeoTIFF (module docstring),
+    :data:`NODATA` where ``field`` (ny, nx) is False; atomically."""
+    import rasterio
+    from rasterio.io import MemoryFile
+
+    from ..io import atomic_write
+
+    epsg = utm_epsg(home[0], home[1])
+    data = np.where(np.asarray(field, bool), np.asarray(dose, float), NODATA).astype(np.float32)
+    profile = dict(driver="GTiff", width=grid.shape[1], height=grid.shape[0], count=1,
+                   dtype="float32", crs=rasterio.crs.CRS.from_epsg(epsg), nodata=NODATA,
+                   transform=_transform(home, grid, epsg))  # fmt: skip
+    with MemoryFile() as mem:
+        with mem.open(**profile) as out:
+            out.write(data, 1)
+            out.update_tags(units="L/ha", cell_m=str(grid.cell))
+        blob = mem.read()
+    atomic_write(path, lambda f: f.write(blob))
