@@ -19,7 +19,10 @@ def test_spray_writes_the_dose_and_conserves_the_liquid(tmp_path, capsys):
     the rows' middle near the target; the vehicle holds its height on the rows."""
     out = tmp_path / "spray"
     assert main(["spray", "--field", "20x30", "--headland", "2", "--out", str(out)]) == 0
-    assert "CV" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert (
+        "CV" in said and "--home LAT,LON gives the field's place" in said
+    )  # no place invented for the field
     assert {p.name for p in out.iterdir()} == {
         "metrics.json", "dose.npz", "dose.png", "trajectory.npz",
     }  # fmt: skip

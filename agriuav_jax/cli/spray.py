@@ -250,32 +250,12 @@ def add_parser(sub) -> None:
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
 
 
-def run(args) -> int:
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from ..field.conditions import conditions_to_dict
-    from ..io import check_output_dir, output_dir, write_json, write_npz
+def _mission_of(args):
+    """The :class:`~agriuav_jax.mission.settings.FieldMission` the flags ask for, and where
+    it is in words (for the summary line)."""
     from ..mission import rectangle_field
-    from ..mission.as_applied import path_geojson, write_dose_tif
-    from ..mission.plan_writer import job_plan
-    from ..mission.spraying import FieldMission, fly_field, mission_of_plan, plan_field, spray_state
-    from ..plots import dose_figure, save_figure
+    from ..mission.spraying import FieldMission, mission_of_plan
 
-    if args.n is None and (args.resume or args.distributed or args.coordinator is not None):
-        flag = "--resume" if args.resume else "--distributed/--coordinator"
-        raise ValueError(f"{flag} is for a Monte-Carlo run: give --n")
-    if args.n is None:
-        check_output_dir(args.out, args.force)
-    vehicle = vehicle_of(args)
-    if vehicle.spray is None:
-        raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
-    cond = conditions_of(args, 1e-3)
-    if args.rate is None:
-        args.rate = vehicle.spray.rate or FIELD["rate"]
-    if args.spacing is None:
-        args.spacing = vehicle.spray.swath or FIELD["spacing"]
     if args.plan is not None and args.home is not None:
         raise ValueError("--home goes with --field: a --plan has its own home")
     if args.plan is not None:
@@ -298,6 +278,53 @@ def run(args) -> int:
             home=args.home,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
+    return mission, where
+
+
+def _on_the_earth(out, vehicle, mission, r) -> None:
+    """The job written back on the Earth into ``out`` (docs/missions.md, "The job written
+    back"): ``mission.plan`` (the route without its refills), ``path.geojson`` and
+    ``dose.tif``, for a mission whose home is known."""
+    import numpy as np
+
+    from ..io import write_json
+    from ..mission.as_applied import path_geojson, write_dose_tif
+    from ..mission.plan_writer import job_plan
+    from ..mission.spraying import plan_field, spray_state
+
+    plan, t = r.plan, np.asarray(r.solution.t)
+    route = plan if mission.refill is None else plan_field(
+        vehicle, dataclasses.replace(mission, refill=None))  # fmt: skip
+    write_json(out / "mission.plan", job_plan(mission.home, route, mission, plan.speed))
+    state = np.asarray(r.solution.state)[:, :3]
+    write_json(out / "path.geojson", path_geojson(mission.home, t, state, spray_state(plan, t)))
+    write_dose_tif(out / "dose.tif", mission.home, r.grid, r.dose, r.field)
+
+
+def run(args) -> int:
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from ..field.conditions import conditions_to_dict
+    from ..io import check_output_dir, output_dir, write_json, write_npz
+    from ..mission.spraying import fly_field, spray_state
+    from ..plots import dose_figure, save_figure
+
+    if args.n is None and (args.resume or args.distributed or args.coordinator is not None):
+        flag = "--resume" if args.resume else "--distributed/--coordinator"
+        raise ValueError(f"{flag} is for a Monte-Carlo run: give --n")
+    if args.n is None:
+        check_output_dir(args.out, args.force)
+    vehicle = vehicle_of(args)
+    if vehicle.spray is None:
+        raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
+    cond = conditions_of(args, 1e-3)
+    if args.rate is None:
+        args.rate = vehicle.spray.rate or FIELD["rate"]
+    if args.spacing is None:
+        args.spacing = vehicle.spray.swath or FIELD["spacing"]
+    mission, where = _mission_of(args)
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it
     if args.n is not None:
@@ -353,12 +380,7 @@ def run(args) -> int:
         )
         save_figure(fig, tmp / "dose.png")
         if mission.home is not None:  # the job on the Earth: QGroundControl, QGIS
-            route = plan if mission.refill is None else plan_field(vehicle, dataclasses.replace(
-                mission, refill=None))  # fmt: skip
-            write_json(tmp / "mission.plan", job_plan(mission.home, route, mission, plan.speed))
-            path = path_geojson(mission.home, t, np.asarray(sol.state)[:, :3], spray_state(plan, t))
-            write_json(tmp / "path.geojson", path)
-            write_dose_tif(tmp / "dose.tif", mission.home, r.grid, r.dose, r.field)
+            _on_the_earth(tmp, vehicle, mission, r)
     bar.update()
     bar.close()
     sorties = f" in {m['sorties']} sorties" if m["sorties"] > 1 else ""
@@ -371,6 +393,8 @@ def run(args) -> int:
         f"{' (ran dry)' if m['dry'] else ''}, diverged={m['diverged']} ({wall:.1f} s)"
     )
     print(f"wrote {args.out}/")
+    if mission.home is None:  # nothing geographic without a place: none is invented
+        print("no mission.plan, path.geojson or dose.tif: --home LAT,LON gives the field's place")
     return 0
 
 

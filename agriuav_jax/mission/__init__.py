@@ -15,6 +15,12 @@ What a ground station plans:
   grid (differentiable), its CV, under- and over-dosed shares, drift and the effective
   swath.
 
+What goes back to the field's software:
+
+- :mod:`~agriuav_jax.mission.plan_writer`: the job as a QGroundControl plan.
+- :mod:`~agriuav_jax.mission.as_applied`: the flown path as GeoJSON, the dose map as a
+  GeoTIFF in the field's UTM zone.
+
 The jobs, flown through :mod:`agriuav_jax.sim`:
 
 - :mod:`~agriuav_jax.mission.settings`: what a spray job is asked, its defaults and checks
