@@ -225,6 +225,13 @@ def test_a_hold_beyond_a_day_or_negative_is_refused_naming_the_item():
                                "params": [-1, 12, 0, 0, 0, 0, 0]})  # fmt: skip
     with pytest.raises(ValueError, match=r"items\[3\]\.params\[0\] \(delay\) must lie in"):
         plan_from_dict(data)
+    turns = _with_loiter(0.0)
+    loiter = turns["mission"]["items"][-2]
+    loiter.update(command=18, params=[1e4, 0, 100.0, 0, *loiter["params"][4:]])
+    with pytest.raises(
+        ValueError, match=r"items\[2\]: 10000 turns of 100 m take \d+ s, over 86400"
+    ):
+        plan_from_dict(turns)
 
 
 def _jump(target: float, repeat: float) -> dict:

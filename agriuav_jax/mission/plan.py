@@ -151,17 +151,9 @@ def to_local(home, lat, lon, height) -> np.ndarray:
     """Geodetic ``lat``, ``lon`` [deg] (arrays of one shape) at ``height`` [m] above the
     home's ellipsoidal height, to local North-West-Up [m] at ``home`` = ``(lat, lon, alt)``:
     (*shape, 3). PROJ's topocentric conversion (module docstring)."""
-    from pyproj import Transformer
-
-    lat0, lon0, h0 = (float(v) for v in home)
-    pipeline = (
-        "+proj=pipeline +step +proj=axisswap +order=2,1 "
-        "+step +proj=unitconvert +xy_in=deg +xy_out=rad "
-        "+step +proj=cart +ellps=WGS84 "
-        f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0!r} +lon_0={lon0!r} +h_0={h0!r}"
-    )
+    h0 = float(home[2])
     lat, lon, h = np.broadcast_arrays(*(np.asarray(v, float) for v in (lat, lon, height)))
-    east, north, up = Transformer.from_pipeline(pipeline).transform(lat, lon, h0 + h)
+    east, north, up = _topocentric(home).transform(lat, lon, h0 + h)
     return np.stack([north, -np.asarray(east), up], axis=-1)
 
 
@@ -169,6 +161,16 @@ def to_geodetic(home, local) -> np.ndarray:
     """Local North-West-Up ``local`` (..., 3) [m] at ``home`` = ``(lat, lon, alt)`` back to
     geodetic (..., 3): latitude, longitude [deg] and the height [m] above the home's
     ellipsoidal height; the inverse of :func:`to_local` (the same PROJ pipeline)."""
+    p = np.asarray(local, float)
+    lat, lon, h = _topocentric(home).transform(
+        p[..., 1] * -1.0, p[..., 0], p[..., 2], direction="INVERSE"
+    )
+    return np.stack([lat, lon, np.asarray(h) - float(home[2])], axis=-1)
+
+
+def _topocentric(home):
+    """PROJ's pipeline from latitude, longitude [deg] and ellipsoidal height [m] to east,
+    north, up [m] at ``home`` = ``(lat, lon, alt)`` (module docstring), as a Transformer."""
     from pyproj import Transformer
 
     lat0, lon0, h0 = (float(v) for v in home)
@@ -178,11 +180,7 @@ def to_geodetic(home, local) -> np.ndarray:
         "+step +proj=cart +ellps=WGS84 "
         f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0!r} +lon_0={lon0!r} +h_0={h0!r}"
     )
-    p = np.asarray(local, float)
-    lat, lon, h = Transformer.from_pipeline(pipeline).transform(
-        p[..., 1] * -1.0, p[..., 0], p[..., 2], direction="INVERSE"
-    )
-    return np.stack([lat, lon, np.asarray(h) - h0], axis=-1)
+    return Transformer.from_pipeline(pipeline)
 
 
 def _field(obj, key: str, where: str, kind=None):
@@ -255,7 +253,13 @@ class _Reader:
         if command != NAV_LOITER_TURNS:
             return value
         radius = as_number(_param(params, 2, where), f"{where}.params[2] (radius)")
-        return min(value * 2.0 * np.pi * abs(radius) / (self.speed or self.hover), MAX_HOLD)
+        seconds = value * 2.0 * np.pi * abs(radius) / (self.speed or self.hover)
+        if seconds > MAX_HOLD:
+            raise ValueError(
+                f"{where}: {value:g} turns of {abs(radius):g} m take {seconds:.0f} s, over "
+                f"{MAX_HOLD:g} s"
+            )
+        return seconds
 
     def position(self, item: dict, where: str, kind: str, in_survey: bool = False) -> np.ndarray:
         frame = item.get("frame", 3)
