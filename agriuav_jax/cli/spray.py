@@ -8,7 +8,7 @@ import re
 import time
 from pathlib import Path
 
-from ..mission.settings import FieldMission, SprayWeather
+from ..mission.settings import FieldMission, SprayWeather, defaults
 from ..mission.trajectory import TURNS
 from ._common import (
     add_conditions,
@@ -25,7 +25,7 @@ from ._common import (
 )
 
 #: The field's and the weather's defaults, as the library writes them (mission.settings).
-FIELD = {f.name: f.default for f in dataclasses.fields(FieldMission)}
+FIELD = defaults(FieldMission)
 WEATHER = SprayWeather()
 
 

@@ -30,6 +30,7 @@ __all__ = [
     "PX4_JERK",
     "WIND_MAX",
     "default",
+    "defaults",
 ]
 
 #: PX4's defaults for auto missions: MPC_ACC_HOR [m/s²] and MPC_JERK_AUTO [m/s³].
@@ -143,6 +144,11 @@ class SprayWeather:
         return self
 
 
+def defaults(cls: type) -> dict:
+    """Every setting's default of the dataclass ``cls``, by name: where the others read them."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}
+
+
 def default(cls: type, name: str):
-    """The default of setting ``name`` of the dataclass ``cls``: where the others read it."""
-    return {f.name: f.default for f in dataclasses.fields(cls)}[name]
+    """The default of setting ``name`` of the dataclass ``cls`` (:func:`defaults`)."""
+    return defaults(cls)[name]
