@@ -30,6 +30,8 @@ The jobs, flown through :mod:`agriuav_jax.sim`:
   sortie → one rollout → dose and its metrics (``agriuav spray``).
 - :mod:`~agriuav_jax.mission.spray_campaign`: N sorties over drawn winds, turbulence and
   fills through the ensemble's chunk store (``agriuav spray --n``).
+- :mod:`~agriuav_jax.mission.plan_flight`: any plan flown as it is, the mass stepping at
+  its payload releases, with per-leg and per-waypoint tracking (``agriuav simulate --plan``).
 - :mod:`~agriuav_jax.mission.paper`: the paper's four mass scenarios (§4) on one batched
   call, and its metrics table (``agriuav reproduce``).
 """
@@ -51,6 +53,8 @@ from .plan import Waypoint as Waypoint
 from .plan import plan_from_dict as plan_from_dict
 from .plan import read_plan as read_plan
 from .plan import to_local as to_local
+from .plan_flight import PlanFlight as PlanFlight
+from .plan_flight import fly_plan as fly_plan
 from .settings import FieldMission as FieldMission
 from .settings import SprayWeather as SprayWeather
 from .spray_campaign import SprayCampaign as SprayCampaign
@@ -78,6 +82,8 @@ __all__ = [
     "SprayedField",
     "SprayCampaign",
     "fly_field",
+    "fly_plan",
+    "PlanFlight",
     "plan_field",
     "run_spray_campaign",
     "run_scenarios",

@@ -27,6 +27,16 @@ terrain, frame 10 is refused, naming the item.
 - ``DO_JUMP`` (177): back to the item whose ``doJumpId`` is ``params[0]``, ``params[1]``
   times more (a repeat of −1, forever, is refused; the items read stay under
   :data:`MAX_ITEMS_READ`);
+- ``CONDITION_YAW`` (115), ``DO_SET_ROI_LOCATION`` (195), ``DO_SET_ROI`` (201, modes 0 and
+  3) and ``DO_SET_ROI_NONE`` (197): the heading asked at each waypoint from there on
+  (:attr:`Waypoint.yaw`: towards the region of interest, or the yaw given; a waypoint's own
+  yaw, ``params[3]``, where no region of interest is set). The controllers of this project
+  hold the paper's yaw setpoint ψ_ref = 0 (SPEC §5): the heading is kept with the plan,
+  in the per-waypoint metrics, not flown;
+- ``DO_GRIPPER`` (211) and ``DO_WINCH`` (42600): a payload released (gripper release,
+  winch deliver or abandon-line) or taken on (grab, load-payload) where the vehicle is,
+  after the time it has held there (:attr:`Waypoint.payload`); the mass comes from the
+  user (``agriuav simulate --plan --payload KG``);
 - ``DO_CHANGE_SPEED`` (178): the ground speed ``params[1]`` [m/s] from there on (−1: the
   plan's default);
 - ``DO_SPRAYER`` (216): the sprayer on (``params[0]`` 1) or off (0); ``DO_SET_SERVO``
@@ -47,7 +57,11 @@ A plan with none of these never sprays: ``"none"``.
 
 **MAVLink's "keep the current value".** A parameter QGroundControl saves as ``null`` (NaN in
 MAVLink) keeps what is in force: a waypoint's altitude keeps the height, a
-``DO_CHANGE_SPEED``'s speed keeps the speed; a waypoint's yaw (``params[3]``) is not read.
+``DO_CHANGE_SPEED``'s speed keeps the speed, a waypoint's latitude and longitude keep the
+position (a take-off's: over home), its yaw (``params[3]``) asks none. A waypoint's
+acceptance radius (``params[1]``, 0 or unset: :data:`ACCEPTANCE_RADIUS`) is how close the
+flight must come to it to have reached it (the per-waypoint metrics of ``agriuav simulate
+--plan``); the reference flies through each waypoint itself.
 
 Survey complex items (``complexItemType`` "survey"): the ``polygon``, the transect
 ``angle`` [deg, QGroundControl's], the spacing (``CameraCalc.AdjustedFootprintSide`` [m],
@@ -85,6 +99,14 @@ MAX_HOLD = 86400.0
 #: The most items a plan's jumps may make the reader go through (counted before any is read).
 MAX_ITEMS_READ = 10_000
 NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY, DO_JUMP = 18, 19, 93, 177
+CONDITION_YAW, DO_SET_ROI_LOCATION, DO_SET_ROI_NONE, DO_SET_ROI = 115, 195, 197, 201
+DO_GRIPPER, DO_WINCH = 211, 42600
+#: ``WINCH_ACTIONS`` that leave the payload behind (DELIVER, ABANDON_LINE) or take one on
+#: (LOAD_PAYLOAD); the others (relax, length, rate, lock, hold, retract, load line) do not
+#: change the mass.
+WINCH_RELEASE, WINCH_LOAD = (4, 8), 9
+#: The acceptance radius [m] of a waypoint that gives none (ArduPilot's ``WPNAV_RADIUS``).
+ACCEPTANCE_RADIUS = 2.0
 _NAV = {NAV_WAYPOINT: "waypoint", NAV_LAND: "land", NAV_TAKEOFF: "takeoff", NAV_RTL: "rtl",
         NAV_LOITER_TIME: "loiter", NAV_LOITER_TURNS: "loiter"}  # fmt: skip
 
@@ -100,7 +122,13 @@ class Waypoint:
     force on the way to it (``None``: the plan's default); ``spray``: the pump's state on
     the way to it (:attr:`Plan.spray_mode`); ``item``: the index in ``mission.items`` it
     comes from; ``camera``: whether the camera was triggering on the way to it; ``hold``
-    [s]: at rest there before flying on (a waypoint's hold time, a loiter, a delay)."""
+    [s]: at rest there before flying on (a waypoint's hold time, a loiter, a delay);
+    ``radius`` [m]: its acceptance radius (``params[1]``; :data:`ACCEPTANCE_RADIUS` where
+    it gives none); ``yaw`` [deg, compass]: the heading asked there (towards the region of
+    interest, a ``CONDITION_YAW`` or the waypoint's own yaw; ``None``: none asked);
+    ``payload``: what the vehicle does with its payload there, ``(seconds after arriving,
+    change, item)``, change −1 a release (``DO_GRIPPER`` release, ``DO_WINCH`` deliver), +1
+    a payload taken on, ``item`` the index of the command in ``mission.items``."""
 
     position: np.ndarray
     kind: str
@@ -109,6 +137,9 @@ class Waypoint:
     item: int
     camera: bool = False
     hold: float = 0.0
+    radius: float = ACCEPTANCE_RADIUS
+    yaw: float | None = None
+    payload: tuple[tuple[float, int, int], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,10 +263,76 @@ class _Reader:
         self.survey_height = survey_height
         self.waypoints: list[Waypoint] = []
         self.surveys: list[Survey] = []
+        self.roi: np.ndarray | None = None  # the region of interest (3,) [m], if one is set
+        self.heading: float | None = None  # a CONDITION_YAW's heading [deg], if one is set
+        self.pending: list[tuple[float, int, int]] = []  # payload changes before any position
 
-    def add(self, position: np.ndarray, kind: str, item: int, hold: float = 0.0) -> None:
-        w = Waypoint(position, kind, self.speed, self.spray, item, self.camera, hold)
+    def add(self, position: np.ndarray, kind: str, item: int, hold: float = 0.0,
+            radius: float = ACCEPTANCE_RADIUS, yaw: float | None = None) -> None:  # fmt: skip
+        if self.roi is not None:  # facing the region of interest from there
+            d = self.roi[:2] - position[:2]
+            yaw = float(np.degrees(np.arctan2(-d[1], d[0]))) if np.any(d) else yaw
+        elif yaw is None:
+            yaw = self.heading
+        payload, self.pending = tuple(self.pending), []
+        w = Waypoint(position, kind, self.speed, self.spray, item, self.camera, hold, radius,
+                     yaw, payload)  # fmt: skip
         self.waypoints.append(w)
+
+    def look(self, command: int, params: list, where: str) -> None:
+        """The heading asked from here on: ``CONDITION_YAW`` (115: ``params[0]`` [deg],
+        absolute, or relative (``params[3]`` 1) in the direction ``params[2]``, −1
+        counter-clockwise), ``DO_SET_ROI_LOCATION`` (195, or ``DO_SET_ROI`` (201) in mode 3,
+        a location: ``params[4:7]``), ``DO_SET_ROI_NONE`` (197, or 201 in mode 0)."""
+        if command == CONDITION_YAW:
+            angle = as_number(_param(params, 0, where), f"{where}.params[0] (angle)")
+            if not 0.0 <= angle <= 360.0:
+                raise ValueError(f"{where}.params[0] (angle) must lie in [0, 360] deg, got {angle}")
+            relative = not _unset(_param(params, 3, where)) and params[3] == 1
+            turn = -1.0 if not _unset(_param(params, 2, where)) and params[2] == -1 else 1.0
+            base = (self.waypoints[-1].yaw if self.waypoints else None) or 0.0
+            self.heading = (base + turn * angle) % 360.0 if relative else angle % 360.0
+            self.roi = None
+            return
+        mode = 3 if command == DO_SET_ROI_LOCATION else 0 if command == DO_SET_ROI_NONE else None
+        if mode is None:
+            mode = as_number(_param(params, 0, where), f"{where}.params[0] (ROI mode)")
+            if mode not in (0.0, 3.0):
+                raise ValueError(
+                    f"{where}.params[0] (ROI mode) must be 0 (none) or 3 (a location), got {mode:g}"
+                )
+        if mode == 0:
+            self.roi = None
+            return
+        height = self.height
+        if not _unset(_param(params, 6, where)):
+            height = as_number(params[6], f"{where}.params[6] (altitude)")
+        lat, lon = _lat_lon(params[4:6], f"{where}.params[4:6]")
+        self.roi = to_local(self.home, lat, lon, height)
+
+    def payload(self, command: int, params: list, i: int, where: str) -> None:
+        """A payload released or taken on where the vehicle is, after the time it has held
+        there so far: ``DO_GRIPPER`` (211: ``params[1]`` 0 release, 1 grab), ``DO_WINCH``
+        (42600: ``params[1]`` a ``WINCH_ACTIONS``, :data:`WINCH_RELEASE` and
+        :data:`WINCH_LOAD` change the mass)."""
+        action = as_number(_param(params, 1, where), f"{where}.params[1] (action)")
+        if command == DO_GRIPPER:
+            if action not in (0.0, 1.0):
+                raise ValueError(f"{where}.params[1] (action) must be 0 (release) or 1 (grab), "
+                                 f"got {action:g}")  # fmt: skip
+            change = -1 if action == 0.0 else 1
+        else:
+            if not (action == int(action) and 0 <= action <= 9):
+                raise ValueError(f"{where}.params[1] (winch action) must be 0 to 9, got {action:g}")
+            change = -1 if action in WINCH_RELEASE else 1 if action == WINCH_LOAD else 0
+        if change == 0:
+            return
+        if not self.waypoints:
+            self.pending.append((0.0, change, i))
+            return
+        last = self.waypoints[-1]
+        event = (last.hold, change, i)
+        self.waypoints[-1] = dataclasses.replace(last, payload=(*last.payload, event))
 
     def hold(self, command: int, params: list, where: str) -> float:
         """The seconds a navigation item holds at its position: a waypoint's hold time
@@ -261,6 +358,27 @@ class _Reader:
             )
         return seconds
 
+    def radius_yaw(self, command: int, params: list, where: str) -> tuple[float, float | None]:
+        """A waypoint's acceptance radius (``params[1]`` [m]; unset or 0: the default) and
+        yaw (``params[3]`` [deg]; unset: none asked); other items' are the defaults."""
+        if command != NAV_WAYPOINT or len(params) < 4:
+            return ACCEPTANCE_RADIUS, None
+        radius = ACCEPTANCE_RADIUS
+        if not _unset(params[1]):
+            radius = as_number(params[1], f"{where}.params[1] (acceptance radius)")
+            if not 0.0 <= radius <= 1000.0:
+                raise ValueError(
+                    f"{where}.params[1] (acceptance radius) must lie in [0, 1000] m, got {radius}"
+                )
+            radius = radius or ACCEPTANCE_RADIUS
+        yaw = None
+        if not _unset(params[3]):
+            yaw = as_number(params[3], f"{where}.params[3] (yaw)")
+            if not -360.0 <= yaw <= 360.0:
+                raise ValueError(f"{where}.params[3] (yaw) must lie in [-360, 360] deg, got {yaw}")
+            yaw %= 360.0
+        return radius, yaw
+
     def position(self, item: dict, where: str, kind: str, in_survey: bool = False) -> np.ndarray:
         frame = item.get("frame", 3)
         if frame == 10 and self.terrain != "flat":
@@ -284,11 +402,12 @@ class _Reader:
                 height -= self.home[2]
         if in_survey and self.survey_height is not None:
             height = self.survey_height  # the survey flown at another height (--height)
-        if kind == "takeoff" and params[4] is None and params[5] is None:
-            lat, lon = self.home[0], self.home[1]  # straight up over home
-        else:
-            lat, lon = _lat_lon(params[4:6], f"{where}.params[4:6]")
         self.height = height
+        if _unset(params[4]) and _unset(params[5]):  # MAVLink's NaN: where the vehicle is
+            if kind == "takeoff" or not self.waypoints:
+                return np.array([0.0, 0.0, height])  # straight up over home
+            return np.array([*self.waypoints[-1].position[:2], height])
+        lat, lon = _lat_lon(params[4:6], f"{where}.params[4:6]")
         return to_local(self.home, lat, lon, height)
 
     def simple(self, item: dict, i: int, where: str, in_survey: int | None = None) -> None:
@@ -304,7 +423,12 @@ class _Reader:
                 pos, kind = np.zeros(3), "land"
             else:
                 pos = self.position(item, where, kind, in_survey is not None)
-            self.add(pos, kind, i, self.hold(command, params, where))
+            radius, yaw = self.radius_yaw(command, params, where)
+            self.add(pos, kind, i, self.hold(command, params, where), radius, yaw)
+        elif command in (CONDITION_YAW, DO_SET_ROI_LOCATION, DO_SET_ROI_NONE, DO_SET_ROI):
+            self.look(command, params, where)
+        elif command in (DO_GRIPPER, DO_WINCH):
+            self.payload(command, params, i, where)
         elif command == NAV_DELAY:  # at rest where it is, for params[0] seconds
             delay = as_number(_param(params, 0, where), f"{where}.params[0] (delay)")
             if not 0.0 <= delay <= MAX_HOLD:
@@ -342,7 +466,8 @@ class _Reader:
         elif command not in CAMERA_COMMANDS:
             known = sorted(
                 {*_NAV, NAV_DELAY, DO_JUMP, DO_CHANGE_SPEED, DO_SET_SERVO, DO_SPRAYER,
-                 *CAMERA_COMMANDS}
+                 *CAMERA_COMMANDS, CONDITION_YAW, DO_SET_ROI_LOCATION, DO_SET_ROI_NONE,
+                 DO_SET_ROI, DO_GRIPPER, DO_WINCH}
             )  # fmt: skip
             raise ValueError(f"{where}.command {command} is not one this simulator flies ({known})")
 

@@ -296,6 +296,12 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
     from .plan import read_plan
 
     plan = read_plan(path, survey_height=height, terrain=terrain)
+    released = [e[2] for w in plan.waypoints for e in w.payload]
+    if released:
+        raise ValueError(
+            f"{path}: mission.items[{released[0]}] releases or takes on a payload (DO_GRIPPER, "
+            "DO_WINCH): a sprayer's mass is its tank's; fly it with 'agriuav simulate --plan'"
+        )
     pts = plan.positions()
     spray = np.array([w.spray for w in plan.waypoints[1:]], bool)
     if not spray.any():

@@ -47,6 +47,7 @@ __all__ = [
     "PiecewiseJerk",
     "TURNS",
     "advance",
+    "arrivals",
     "fly",
     "spray_pieces",
     "stop_and_turn",
@@ -215,15 +216,16 @@ def _pieces(pts: np.ndarray, speed, accel: float, jerk: float, through=None, dwe
     (W, 3) (default: at rest at each, stop-and-turn) and a hold of ``dwell`` (W,) [s] at
     each (default none): lists of ``t0``, ``p0``, ``v0``, ``a0``, ``j`` and the leg (index
     of the waypoint it leaves, a hold the leg's that arrives there; -1: the final hold) of
-    each piece."""
+    each piece; and the time [s] each waypoint is reached (W,)."""
     through = np.zeros_like(pts) if through is None else np.asarray(through, float)
     t0, p0, v0, a0, jj, legs = [], [], [], [], [], []
-    clock = 0.0
+    clock, arrive = 0.0, [0.0]
     for k in range(len(pts) - 1):
         delta = pts[k + 1] - pts[k]
         length = float(np.linalg.norm(delta))
         if length > 0.0:  # the same waypoint twice: no leg to fly (its hold still kept)
             clock = _leg(pts, speed, accel, jerk, through, k, clock, (t0, p0, v0, a0, jj, legs))
+        arrive.append(clock)
         if dwell is not None and dwell[k + 1] > 0.0 and k + 1 < len(pts) - 1:
             t0.append(clock)  # at rest at waypoint k + 1 for its dwell
             p0.append(pts[k + 1])
@@ -236,7 +238,7 @@ def _pieces(pts: np.ndarray, speed, accel: float, jerk: float, through=None, dwe
     for arr in (v0, a0, jj):
         arr.append(np.zeros(3))
     legs.append(-1)
-    return t0, p0, v0, a0, jj, legs
+    return t0, p0, v0, a0, jj, legs, arrive
 
 
 def _leg(pts, speed, accel: float, jerk: float, through, k: int, clock: float, out) -> float:
@@ -318,7 +320,7 @@ def fly(
     pts, legs = _check(waypoints, speed, accel, jerk)
     through = _through(pts, spray, legs, accel, turn)
     hold = _dwell(pts, dwell, through)
-    t0, p0, v0, a0, jj, _ = _pieces(pts, legs, accel, jerk, through, hold)
+    t0, p0, v0, a0, jj, _, _ = _pieces(pts, legs, accel, jerk, through, hold)
     n = len(t0)
     if capacity is not None:
         if capacity < n:
@@ -329,6 +331,15 @@ def fly(
         for arr in (v0, a0, jj):
             arr += [np.zeros(3)] * pad
     return PiecewiseJerk(*(jnp.asarray(np.asarray(x, float)) for x in (t0, p0, v0, a0, jj)))
+
+
+def arrivals(waypoints, speed, accel: float, jerk: float, *, spray=None, turn: str = "stop",
+             dwell=None) -> np.ndarray:  # fmt: skip
+    """When :func:`fly` (same arguments) reaches each waypoint: (W,) [s], the first at 0;
+    a waypoint's hold starts then."""
+    pts, legs = _check(waypoints, speed, accel, jerk)
+    through = _through(pts, spray, legs, accel, turn)
+    return np.asarray(_pieces(pts, legs, accel, jerk, through, _dwell(pts, dwell, through))[6])
 
 
 def stop_and_turn(
