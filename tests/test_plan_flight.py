@@ -88,8 +88,8 @@ def _delivery(action_item=None) -> dict:
     """Take off, fly ~11 m north, hold 2 s, release (DO_GRIPPER), wait 3 s, fly home."""
     release = action_item or _item(211, [1, 0, 0, 0, 0, 0, 0])
     return _plan(
-        TAKEOFF, _wp(HOME[0] + DLAT, HOME[1], hold=2.0), release, _item(93, [3, -1, -1, -1, 0, 0, 0]),
-        _wp(HOME[0], HOME[1]),
+        TAKEOFF, _wp(HOME[0] + DLAT, HOME[1], hold=2.0), release,
+        _item(93, [3, -1, -1, -1, 0, 0, 0]), _wp(HOME[0], HOME[1]),
     )  # fmt: skip
 
 
