@@ -108,13 +108,29 @@ def _home(text: str) -> tuple[float, float, float]:
 
 
 def _add_where(s) -> None:
-    """Where to spray: ``--field WxL`` or ``--plan F.plan`` (one of them)."""
+    """Where to spray: ``--field WxL``, ``--field-file F`` or ``--plan F.plan`` (one of
+    them)."""
     where = s.add_mutually_exclusive_group(required=True)
     where.add_argument(
         "--field",
         type=_field_size,
         metavar="WxL",
         help="a W (east) by L (north) [m] rectangle from home, e.g. 200x100",
+    )
+    where.add_argument(
+        "--field-file",
+        type=Path,
+        metavar="F",
+        help="a field boundary from farm software: GeoJSON (fiboa too), Shapefile, "
+        "GeoPackage, KML (GDAL); holes and multipolygons kept, the rows split around them; "
+        "the local frame at --home, else at the boundary's first vertex (docs/missions.md)",
+    )
+    s.add_argument(
+        "--feature",
+        default=None,
+        metavar="ID",
+        help="with --field-file: the feature that is the field, by its id attribute (fiboa's "
+        "id; a KML placemark's name), else its feature id (default: the file's only polygon)",
     )
     where.add_argument(
         "--plan",
@@ -126,13 +142,23 @@ def _add_where(s) -> None:
         "the vehicle's [spray] speed before the first), the field and swath of its survey "
         "(docs/missions.md); --angle and --spacing are the survey's",
     )
+    s.add_argument(
+        "--home",
+        type=_home,
+        default=None,
+        metavar="LAT,LON[,ALT]",
+        help="where a --field's home is on the Earth [deg, deg, m AMSL] (a --field-file's "
+        "local origin, default its first vertex): the job is then "
+        "also written back as DIR/mission.plan (a --plan's home is its own)",
+    )
 
 
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
         "spray",
-        help="spray a WxL field: the rows flown stop-and-turn or through their turns, the "
+        help="spray a field (WxL, a boundary file or a plan): the rows flown stop-and-turn "
+        "or through their turns, the "
         "tank draining, the dose "
         "map [L/ha] and its CV, under/over-dosed area, drift and effective swath",
         description="Spray a field end to end (docs/spraying.md): rows along --angle, "
@@ -143,7 +169,8 @@ def add_parser(sub) -> None:
         "the liquid laid on a --cell grid. Writes DIR/metrics.json, DIR/dose.npz (dose "
         "(ny, nx) [L/ha], field and interior masks, cell centres (ny, nx, 2) [m]), "
         "DIR/dose.png, DIR/trajectory.npz (t (N,), state (N, 12), ref (N, 3), mass (N,) [kg], "
-        "spray (N,) bool).",
+        "spray (N,) bool); where the field's place is known, DIR/mission.plan, "
+        "DIR/path.geojson, DIR/field.geojson and DIR/dose.tif (docs/missions.md).",
     )
     _add_where(s)
     s.add_argument(
@@ -185,14 +212,6 @@ def add_parser(sub) -> None:
         help="spraying height above home [m]: a --field's rows (default the vehicle's [spray] "
         "height), or a --plan's survey transects (default the plan's own heights: a camera "
         "survey flown as a spray job)",
-    )
-    s.add_argument(
-        "--home",
-        type=_home,
-        default=None,
-        metavar="LAT,LON[,ALT]",
-        help="where a --field's home is on the Earth [deg, deg, m AMSL]: the job is then "
-        "also written back as DIR/mission.plan (a --plan's home is its own)",
     )
     s.add_argument(
         "--terrain",
@@ -251,13 +270,18 @@ def add_parser(sub) -> None:
 
 
 def _mission_of(args):
-    """The :class:`~agriuav_jax.mission.settings.FieldMission` the flags ask for, and where
-    it is in words (for the summary line)."""
+    """The :class:`~agriuav_jax.mission.settings.FieldMission` the flags ask for, where it
+    is in words (for the summary line) and what ``metrics.json`` says of a boundary file's
+    field (its feature, geodesic area [m²], CRS, parts and holes; empty for the others)."""
     from ..mission import rectangle_field
     from ..mission.spraying import FieldMission, mission_of_plan
 
     if args.plan is not None and args.home is not None:
-        raise ValueError("--home goes with --field: a --plan has its own home")
+        raise ValueError("--home goes with --field or --field-file: a --plan has its own home")
+    if args.feature is not None and args.field_file is None:
+        raise ValueError("--feature goes with --field-file")
+    if args.field_file is not None:
+        return _mission_of_file(args)
     if args.plan is not None:
         mission = mission_of_plan(
             args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
@@ -278,7 +302,38 @@ def _mission_of(args):
             home=args.home,
         ).check()
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
-    return mission, where
+    return mission, where, {}
+
+
+def _mission_of_file(args):
+    """``--field-file``: the field of a boundary file
+    (:func:`~agriuav_jax.mission.boundary.read_field`) as a
+    :class:`~agriuav_jax.mission.settings.FieldMission`, where it is in words and its
+    record (:func:`_mission_of`)."""
+    from ..mission.boundary import read_field
+
+    b = read_field(args.field_file, args.feature, args.home)
+    simple = len(b.parts) == 1 and len(b.parts[0]) == 1
+    mission = FieldMission(
+        polygon=b.parts[0][0],
+        parts=None if simple else b.parts,
+        angle=args.angle,
+        spacing=args.spacing,
+        headland=args.headland,
+        rate=args.rate,
+        fill=args.fill,
+        turn=args.turn,
+        refill=args.refill,
+        height=args.height,
+        home=b.home,
+    ).check()
+    holes = sum(len(p) - 1 for p in b.parts)
+    shape = f", {len(b.parts)} parts" if len(b.parts) > 1 else ""
+    shape += f", {holes} hole{'s' * (holes > 1)}" if holes else ""
+    record = {"feature": b.feature, "field_area_m2": b.area_m2, "field_crs": b.crs,
+              "field_parts": len(b.parts), "field_holes": holes}  # fmt: skip
+    where = f"{args.field_file.name} ({b.feature}: {b.area_m2 / 1e4:.2f} ha{shape})"
+    return mission, where, record
 
 
 def _on_the_earth(out, vehicle, mission, r) -> None:
@@ -288,7 +343,7 @@ def _on_the_earth(out, vehicle, mission, r) -> None:
     import numpy as np
 
     from ..io import write_json
-    from ..mission.as_applied import path_geojson, write_dose_tif
+    from ..mission.as_applied import field_geojson, path_geojson, write_dose_tif
     from ..mission.plan_writer import job_plan
     from ..mission.spraying import plan_field, spray_state
 
@@ -299,6 +354,7 @@ def _on_the_earth(out, vehicle, mission, r) -> None:
     state = np.asarray(r.solution.state)[:, :3]
     write_json(out / "path.geojson", path_geojson(mission.home, t, state, spray_state(plan, t)))
     write_dose_tif(out / "dose.tif", mission.home, r.grid, r.dose, r.field)
+    write_json(out / "field.geojson", field_geojson(mission.home, mission.shape()))
 
 
 def run(args) -> int:
@@ -308,6 +364,7 @@ def run(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
+    from ..mission.coverage import rings
     from ..mission.spraying import fly_field, spray_state
     from ..plots import dose_figure, save_figure
 
@@ -324,7 +381,7 @@ def run(args) -> int:
         args.rate = vehicle.spray.rate or FIELD["rate"]
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
-    mission, where = _mission_of(args)
+    mission, where, record = _mission_of(args)
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it
     if args.n is not None:
@@ -351,7 +408,8 @@ def run(args) -> int:
                 **m,
                 "target_l_ha": args.rate,
                 "spray_switching": mission.switching,
-                "field": list(args.field) if args.field else str(args.plan),
+                "field": list(args.field) if args.field else str(args.field_file or args.plan),
+                **record,
                 "conditions": conditions_to_dict(cond),
                 "vehicle": vehicle.record(),
             },
@@ -376,7 +434,7 @@ def run(args) -> int:
             f"{vehicle.name}: CV {m['cv']:.1%}, mean {m['mean']:.1f} L/ha (target {args.rate:g})"
         )
         fig = dose_figure(
-            r.dose, centres, mission.polygon, np.asarray(sol.state)[:, :2], args.rate, title
+            r.dose, centres, rings(mission.shape()), np.asarray(sol.state)[:, :2], args.rate, title
         )
         save_figure(fig, tmp / "dose.png")
         if mission.home is not None:  # the job on the Earth: QGroundControl, QGIS
@@ -394,7 +452,10 @@ def run(args) -> int:
     )
     print(f"wrote {args.out}/")
     if mission.home is None:  # nothing geographic without a place: none is invented
-        print("no mission.plan, path.geojson or dose.tif: --home LAT,LON gives the field's place")
+        print(
+            "no mission.plan, path.geojson, field.geojson or dose.tif: --home LAT,LON gives the "
+            "field's place"
+        )
     return 0
 
 

@@ -5,6 +5,8 @@ What a ground station plans:
 
 - :mod:`~agriuav_jax.mission.plan`: QGroundControl ``.plan`` files (their simple items and
   survey complex items) in this simulator's local frame at the planned home.
+- :mod:`~agriuav_jax.mission.boundary`: a field's boundary as farm software saves it
+  (GeoJSON and fiboa, Shapefile, GeoPackage, KML through GDAL), holes and parts kept.
 - :mod:`~agriuav_jax.mission.coverage`: a field given directly, its coverage rows clipped to
   it (shapely).
 - :mod:`~agriuav_jax.mission.trajectory`: a jerk-limited, time-optimal trajectory through
@@ -36,6 +38,8 @@ The jobs, flown through :mod:`agriuav_jax.sim`:
   call, and its metrics table (``agriuav reproduce``).
 """
 
+from .boundary import FieldBoundary as FieldBoundary
+from .boundary import read_field as read_field
 from .coverage import check_polygon as check_polygon
 from .coverage import coverage_rows as coverage_rows
 from .coverage import rectangle_field as rectangle_field
@@ -98,6 +102,8 @@ __all__ = [
     "Survey",
     "Waypoint",
     "check_polygon",
+    "FieldBoundary",
+    "read_field",
     "coverage_rows",
     "deposit",
     "fly",

@@ -8,6 +8,8 @@ height [m] above home, in that order) of the path the vehicle flew, as its saved
 - one ``LineString`` per stretch flown with the spray on (``"part": "sprayed"``, with its
   ``start_s`` and ``end_s`` [s]): the as-applied lines.
 
+``field_geojson`` gives the field sprayed, holes and parts included, as one feature.
+
 ``write_dose_tif`` writes the dose map (ny, nx) [L/ha] as a single-band float32 GeoTIFF
 (rasterio) in the field's UTM zone (WGS 84, EPSG 326zz north of the equator, 327zz south),
 ``nodata`` outside the field; its cells sum to the liquid that landed on the field. The dose
@@ -24,7 +26,7 @@ import numpy as np
 
 from .plan import to_geodetic
 
-__all__ = ["path_geojson", "utm_epsg", "write_dose_tif", "NODATA"]
+__all__ = ["field_geojson", "path_geojson", "utm_epsg", "write_dose_tif", "NODATA"]
 
 #: The GeoTIFF's value outside the field.
 NODATA = -9999.0
@@ -59,6 +61,32 @@ def path_geojson(home, t, positions, spray) -> dict:
                 )  # fmt: skip
             )
     return {"type": "FeatureCollection", "features": features}
+
+
+def field_geojson(home, shape, **properties) -> dict:
+    """The field sprayed, ``shape`` (a shapely ``Polygon`` or ``MultiPolygon`` [m], local
+    North-West-Up at ``home`` = ``(lat, lon, alt)``), as a GeoJSON ``FeatureCollection`` of
+    one ``Polygon`` or ``MultiPolygon`` feature in WGS 84 longitude and latitude, holes
+    included (RFC 7946: outer rings counter-clockwise, holes clockwise), with
+    ``properties``: what farm software reads back (``agriuav spray --field-file``)."""
+    from shapely.geometry.polygon import orient
+
+    def ring(coords) -> list:
+        pts = np.asarray(coords, float)
+        geo = to_geodetic(home, np.column_stack([pts, np.zeros(len(pts))]))
+        return [[float(lon), float(lat)] for lat, lon, _ in geo]
+
+    polys = []
+    for p in getattr(shape, "geoms", [shape]):
+        p = orient(p, sign=1.0)  # (north, west) to (east, north) is a rotation: turns kept
+        polys.append([ring(p.exterior.coords), *(ring(h.coords) for h in p.interiors)])
+    geometry = (
+        {"type": "Polygon", "coordinates": polys[0]}
+        if len(polys) == 1
+        else {"type": "MultiPolygon", "coordinates": polys}
+    )
+    feature = {"type": "Feature", "geometry": geometry, "properties": properties}
+    return {"type": "FeatureCollection", "features": [feature]}
 
 
 def utm_epsg(lat: float, lon: float) -> int:

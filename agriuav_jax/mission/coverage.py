@@ -7,7 +7,8 @@ polygon as :func:`~agriuav_jax.mission.plan.read_plan` gives it, or
 towards east, as a compass reads), ``spacing`` apart, over the field less a
 ``headland`` strip along its boundary (where the vehicle turns), the first and last half a
 spacing inside what is left (so each swath covers it to its edge); a row that crosses a
-concave field's notch is split into its pieces. The rows are ordered back and forth
+concave field's notch, a hole in the field or the gap between two of its parts is split
+into its pieces (the vehicle crosses the gap with the pump off). The rows are ordered back and forth
 (boustrophedon), from the side of the field nearer home, the first row starting at its end
 nearer home.
 """
@@ -20,27 +21,71 @@ import numpy as np
 
 from ..io import as_number
 
-__all__ = ["check_polygon", "coverage_rows", "rectangle_field"]
+__all__ = ["check_polygon", "coverage_rows", "field_shape", "rectangle_field", "rings"]
 
 
 def check_polygon(polygon, where: str = "field.polygon"):
-    """``polygon`` (M, 2) [m] as a shapely ``Polygon``; ``ValueError`` naming ``where``
-    unless it has three corners or more, finite coordinates, a positive area and no edge
-    that crosses another (shapely's ``explain_validity`` says where)."""
+    """``polygon`` (M, 2) [m] as a shapely ``Polygon``, or a shapely ``Polygon`` or
+    ``MultiPolygon`` (a field with holes, or of several parts: :func:`field_shape`) as it
+    is; ``ValueError`` naming ``where`` unless it has three corners or more, finite
+    coordinates, a positive area and no edge that crosses another (shapely's
+    ``explain_validity`` says where)."""
     from shapely.geometry import Polygon
+    from shapely.geometry.base import BaseGeometry
     from shapely.validation import explain_validity
 
-    pts = np.asarray(polygon, float)
-    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
-        raise ValueError(f"{where} needs at least 3 corners (M, 2), got shape {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError(f"{where} must have finite coordinates")
-    poly = Polygon(pts)
+    if isinstance(polygon, BaseGeometry):
+        if polygon.geom_type not in ("Polygon", "MultiPolygon"):
+            got = polygon.geom_type
+            raise ValueError(f"{where} must be a polygon or a multipolygon, got a {got}")
+        poly = polygon
+    else:
+        pts = np.asarray(polygon, float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
+            raise ValueError(f"{where} needs at least 3 corners (M, 2), got shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError(f"{where} must have finite coordinates")
+        poly = Polygon(pts)
     if not poly.is_valid:
         raise ValueError(f"{where} is not a simple polygon: {explain_validity(poly)}")
     if poly.area <= 0.0:
         raise ValueError(f"{where} has no area")
     return poly
+
+
+def field_shape(polygon, parts=None, where: str = "field"):
+    """The field as a shapely geometry: the one ``polygon`` (M, 2) [m], or its ``parts``
+    where given: each a sequence of rings [m], the outer boundary (M, 2) first and its
+    holes (K, 2) after it, a ``Polygon`` for one part and a ``MultiPolygon`` for several.
+    **Raises:** ``ValueError`` naming ``where`` (:func:`check_polygon`)."""
+    from shapely.geometry import MultiPolygon, Polygon
+
+    if parts is None:
+        return check_polygon(polygon, f"{where}.polygon")
+    polys = []
+    for k, rings in enumerate(parts):
+        rings = [np.asarray(r, float) for r in rings]
+        for j, ring in enumerate(rings):
+            if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3:
+                raise ValueError(
+                    f"{where}.parts[{k}][{j}] needs at least 3 corners (M, 2), got {ring.shape}"
+                )
+        polys.append(Polygon(rings[0], rings[1:]))
+    if not polys:
+        raise ValueError(f"{where}.parts is empty")
+    shape = polys[0] if len(polys) == 1 else MultiPolygon(polys)
+    return check_polygon(shape, f"{where}.parts")
+
+
+def rings(shape) -> list[np.ndarray]:
+    """Every ring (M, 2) [m] of a shapely ``Polygon`` or ``MultiPolygon``: each part's
+    outer boundary, then its holes (closed: the first corner repeated last)."""
+    polys = list(getattr(shape, "geoms", [shape]))
+    out = []
+    for p in polys:
+        out.append(np.asarray(p.exterior.coords))
+        out.extend(np.asarray(h.coords) for h in p.interiors)
+    return out
 
 
 def rectangle_field(width: float, length: float) -> np.ndarray:
@@ -55,7 +100,8 @@ def rectangle_field(width: float, length: float) -> np.ndarray:
 
 
 def coverage_rows(polygon, angle: float, spacing: float, headland: float = 0.0) -> np.ndarray:
-    """The spray rows (K, 2, 2) [m] of the field ``polygon`` (M, 2) [m]: row ``k`` from
+    """The spray rows (K, 2, 2) [m] of the field ``polygon`` (M, 2) [m] (or its shapely
+    geometry, with holes or parts: :func:`field_shape`): row ``k`` from
     ``rows[k, 0]`` to ``rows[k, 1]`` (north, west), along ``angle`` [deg from north towards
     east], ``spacing`` [m] apart, clipped to the field less a ``headland`` [m] strip, in
     flying order (module docstring). **Raises:** ``ValueError`` naming the field for a
@@ -76,7 +122,7 @@ def coverage_rows(polygon, angle: float, spacing: float, headland: float = 0.0) 
     a = math.radians(angle)
     along = np.array([math.cos(a), -math.sin(a)])  # north, west
     across = np.array([math.sin(a), math.cos(a)])
-    corners = np.asarray(poly.exterior.coords)
+    corners = np.concatenate(rings(poly))
     hull = np.asarray(inner.convex_hull.exterior.coords)  # the rows span what is left
     lo, hi = float(np.min(hull @ across)), float(np.max(hull @ across))
     reach = float(np.max(np.abs(corners @ along))) + 1.0  # a line longer than the field

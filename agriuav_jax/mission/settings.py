@@ -17,6 +17,7 @@ import dataclasses
 import numpy as np
 
 from ..io import as_number
+from .coverage import field_shape
 from .trajectory import TURNS
 
 #: What turns the pump on: a field's rows, or a plan's sprayer, camera or transects.
@@ -58,7 +59,10 @@ class FieldMission:
     :attr:`~agriuav_jax.mission.plan.Plan.spray_mode` (``"sprayer"``, ``"camera"``,
     ``"transects"``); written in ``metrics.json``. ``home``: ``(lat [deg], lon [deg], alt
     [m AMSL])`` of the local frame's origin where it is known (a plan's, or ``--home``): the
-    job is then written back on the Earth (``mission.plan``)."""
+    job is then written back on the Earth (``mission.plan``). ``parts``: a field with holes
+    or of several parts (a farm's boundary file, :mod:`~agriuav_jax.mission.boundary`),
+    each part its rings [m], the outer boundary (M, 2) first and its holes after it; then
+    ``polygon`` is the first part's outer boundary (``None``: the field is ``polygon``)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -78,6 +82,12 @@ class FieldMission:
     refill: float | None = None
     switching: str = "rows"
     home: tuple[float, float, float] | None = None
+    parts: tuple | None = None
+
+    def shape(self):
+        """The field as a shapely ``Polygon`` or ``MultiPolygon`` [m] (its ``parts``, else
+        its ``polygon``: :func:`~agriuav_jax.mission.coverage.field_shape`)."""
+        return field_shape(self.polygon, self.parts, "FieldMission")
 
     def check(self) -> FieldMission:
         """Itself, or ``ValueError`` naming the field out of range (``FieldMission.turn``

@@ -81,8 +81,8 @@ class SprayCampaign:
 
     ``n`` draws from ``seed``; ``wind_max`` [m/s] the largest mean wind; ``fill_min`` (0, 1]
     the emptiest tank at take-off; ``chunk`` draws per compiled call; ``mission`` the
-    field's settings (``polygon`` [m] as a list, ``angle``, ``spacing``, ``headland``,
-    ``rate``, ``turn``); ``gains`` their SHA-256
+    field's settings (``polygon`` [m] as a list, its ``parts`` where it has holes,
+    ``angle``, ``spacing``, ``headland``, ``rate``, ``turn``); ``gains`` their SHA-256
     (:func:`~agriuav_jax.ensemble.campaign.gains_digest`);
     ``conditions`` as :func:`~agriuav_jax.field.conditions.conditions_to_dict` writes them;
     ``vehicle`` ``{name, digest}``; ``cell`` [m] the dose grid; ``dt`` [s] and
@@ -118,6 +118,8 @@ def mission_record(mission: FieldMission) -> dict:
     keys = ("angle", "spacing", "headland", "rate", "turn", "accel", "jerk", "speed", "height")
     rec = {k: getattr(mission, k) for k in keys}
     rec["polygon"] = np.asarray(mission.polygon, float).tolist()
+    if mission.parts is not None:  # holes or several parts: every ring of each
+        rec["parts"] = [[np.asarray(r, float).tolist() for r in part] for part in mission.parts]
     return rec
 
 

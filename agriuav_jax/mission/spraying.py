@@ -26,7 +26,7 @@ import numpy as np
 from ..field.conditions import with_mean_wind
 from ..model.mass import MassProfile, stack_profiles
 from ..sim.rollout import SimConfig, Solution, batch_rollout, initial_state, simulate
-from .coverage import coverage_rows
+from .coverage import coverage_rows, rings
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
 from .settings import FieldMission
 from .tank import Application, Sortie, drain
@@ -140,7 +140,7 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         waypoints, spray = np.asarray(mission.waypoints, float), np.asarray(mission.spray, bool)
         height = float(np.mean(waypoints[1:][spray, 2])) if spray.any() else height
     else:
-        rows = coverage_rows(mission.polygon, mission.angle, mission.spacing, mission.headland)
+        rows = coverage_rows(mission.shape(), mission.angle, mission.spacing, mission.headland)
         pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
         spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
@@ -336,7 +336,7 @@ def _grid(plan: SprayPlan, mission: FieldMission, pattern: Pattern, wind, cell: 
     drift."""
     angle = -math.radians(mission.angle)  # compass degrees (towards east = -west) to NWU
     c, s = math.cos(angle), math.sin(angle)
-    poly = np.asarray(mission.polygon, float)
+    poly = np.concatenate(rings(mission.shape()))
     gx = c * poly[:, 0] + s * poly[:, 1]
     gy = -s * poly[:, 0] + c * poly[:, 1]
     drift = float(np.hypot(wind[0], wind[1])) * plan.height * 1.5 / pattern.settling
@@ -348,13 +348,11 @@ def _grid(plan: SprayPlan, mission: FieldMission, pattern: Pattern, wind, cell: 
     return Grid(origin=origin, angle=angle, cell=cell, shape=(ny, nx))
 
 
-def _masks(grid: Grid, polygon, headland: float) -> tuple[np.ndarray, np.ndarray]:
-    """The cells (ny, nx) whose centres lie in the field, and in its interior (less the
-    headland)."""
+def _masks(grid: Grid, poly, headland: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells (ny, nx) whose centres lie in the field ``poly`` (a shapely geometry, holes
+    and parts included), and in its interior (less the headland)."""
     import shapely
-    from shapely.geometry import Polygon
 
-    poly = Polygon(np.asarray(polygon, float))
     inner = poly.buffer(-headland, join_style="mitre") if headland > 0.0 else poly
     xy = grid.centres()
     field = shapely.contains_xy(poly, xy[..., 0], xy[..., 1])
@@ -396,7 +394,7 @@ def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: 
     config = SimConfig(T=T, dt=dt, save_every=save_every)
     wind = np.asarray(conditions.wind.mean, float) if conditions.wind.on else np.zeros(3)
     grid = _grid(plan, mission, pattern, wind, cell)
-    field, interior = _masks(grid, mission.polygon, mission.headland)
+    field, interior = _masks(grid, mission.shape(), mission.headland)
     rows = _rows_flown(plan, config)
     return SortieSetup(
         plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior, rows=rows

@@ -345,16 +345,18 @@ def falsification_figure(result: dict, t: np.ndarray, z_error: np.ndarray) -> Fi
 
 def dose_figure(dose, centres, polygon, path, target: float, title: str = "") -> Figure:
     """The dose map [L/ha] as a heat map (``dose`` (ny, nx) on cell ``centres`` (ny, nx, 2)
-    [m], local north-west), the field ``polygon`` (M, 2) [m] outlined and the flown
-    ``path`` (S, 2) [m] over it; colours from 0 to twice the ``target`` [L/ha]."""
+    [m], local north-west), the field ``polygon`` (M, 2) [m] (or a list of its rings: a
+    field with holes or parts) outlined and the flown ``path`` (S, 2) [m] over it; colours
+    from 0 to twice the ``target`` [L/ha]."""
     fig, ax = plt.subplots(figsize=(9, 6))
     # east to the right, north up: plot (−west, north)
     mesh = ax.pcolormesh(
         -centres[..., 1], centres[..., 0], np.asarray(dose), shading="nearest",
         cmap="viridis", vmin=0.0, vmax=2.0 * target,
     )  # fmt: skip
-    poly = np.vstack([polygon, polygon[:1]])
-    ax.plot(-poly[:, 1], poly[:, 0], color="white", lw=1.5, label="field")
+    for k, ring in enumerate(polygon if isinstance(polygon, list) else [polygon]):
+        ring = np.vstack([ring, ring[:1]])
+        ax.plot(-ring[:, 1], ring[:, 0], color="white", lw=1.5, label="field" if k == 0 else None)
     ax.plot(-path[:, 1], path[:, 0], color="red", lw=0.6, alpha=0.8, label="flown path")
     ax.set_aspect("equal")
     ax.set_xlabel("east [m]")
