@@ -159,6 +159,14 @@ def test_spray_field_file_writes_the_field_back_or_refuses_with_nothing_written(
     centres, field = dose["centres"], dose["field"]
     pond = Polygon(read_field(path).parts[0][1])
     assert not np.any(field & shapely.contains_xy(pond, centres[..., 0], centres[..., 1]))
+    # the round trip: the plan written back, flown again and judged on the field written back
+    again = tmp_path / "again"
+    plan_args = ["--plan", str(out / "mission.plan"), "--field-file", str(out / "field.geojson")]
+    assert main(["spray", *plan_args, *args[3:], "--out", str(again)]) == 0
+    m2 = json.loads((again / "metrics.json").read_text())
+    assert m2["field_holes"] == 1 and m2["spray_switching"] == "sprayer"
+    assert m2["liquid_l"] == pytest.approx(m["liquid_l"], rel=1e-3)
+    assert abs(m2["cv"] - m["cv"]) < 1e-3  # 0.1 points
     for extra, message in (
         (["--feature", "other"], "has no feature 'other' (its polygons: pond-field)"),
         (["--field-file", str(tmp_path / "none.kml")], "none.kml: does not exist"),

@@ -109,21 +109,22 @@ def _home(text: str) -> tuple[float, float, float]:
 
 def _add_where(s) -> None:
     """Where to spray: ``--field WxL``, ``--field-file F`` or ``--plan F.plan`` (one of
-    them)."""
-    where = s.add_mutually_exclusive_group(required=True)
+    them; a ``--plan`` may take its field from a ``--field-file``)."""
+    where = s.add_mutually_exclusive_group()
     where.add_argument(
         "--field",
         type=_field_size,
         metavar="WxL",
         help="a W (east) by L (north) [m] rectangle from home, e.g. 200x100",
     )
-    where.add_argument(
+    s.add_argument(
         "--field-file",
         type=Path,
         metavar="F",
         help="a field boundary from farm software: GeoJSON (fiboa too), Shapefile, "
         "GeoPackage, KML (GDAL); holes and multipolygons kept, the rows split around them; "
-        "the local frame at --home, else at the boundary's first vertex (docs/missions.md)",
+        "the local frame at --home, else at the boundary's first vertex; with --plan, the "
+        "field the plan's flight is judged on (docs/missions.md)",
     )
     s.add_argument(
         "--feature",
@@ -280,6 +281,10 @@ def _mission_of(args):
         raise ValueError("--home goes with --field or --field-file: a --plan has its own home")
     if args.feature is not None and args.field_file is None:
         raise ValueError("--feature goes with --field-file")
+    if args.field is None and args.field_file is None and args.plan is None:
+        raise ValueError("where to spray: give --field WxL, --field-file F or --plan F.plan")
+    if args.field is not None and args.field_file is not None:
+        raise ValueError("--field and --field-file are two fields: give one")
     if args.field_file is not None:
         return _mission_of_file(args)
     if args.plan is not None:
@@ -311,28 +316,38 @@ def _mission_of_file(args):
     :class:`~agriuav_jax.mission.settings.FieldMission`, where it is in words and its
     record (:func:`_mission_of`)."""
     from ..mission.boundary import read_field
+    from ..mission.spraying import mission_of_plan
 
-    b = read_field(args.field_file, args.feature, args.home)
+    plan = None
+    if args.plan is not None:  # the plan flown, judged on the file's field at its home
+        plan = mission_of_plan(
+            args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
+        )
+    b = read_field(args.field_file, args.feature, args.home if plan is None else plan.home)
     simple = len(b.parts) == 1 and len(b.parts[0]) == 1
-    mission = FieldMission(
-        polygon=b.parts[0][0],
-        parts=None if simple else b.parts,
-        angle=args.angle,
-        spacing=args.spacing,
-        headland=args.headland,
-        rate=args.rate,
-        fill=args.fill,
-        turn=args.turn,
-        refill=args.refill,
-        height=args.height,
-        home=b.home,
-    ).check()
+    field = dict(polygon=b.parts[0][0], parts=None if simple else b.parts, home=b.home)
+    if plan is not None:
+        mission = dataclasses.replace(plan, **field, turn=args.turn, refill=args.refill).check()
+    else:
+        mission = FieldMission(
+            **field,
+            angle=args.angle,
+            spacing=args.spacing,
+            headland=args.headland,
+            rate=args.rate,
+            fill=args.fill,
+            turn=args.turn,
+            refill=args.refill,
+            height=args.height,
+        ).check()
     holes = sum(len(p) - 1 for p in b.parts)
     shape = f", {len(b.parts)} parts" if len(b.parts) > 1 else ""
     shape += f", {holes} hole{'s' * (holes > 1)}" if holes else ""
     record = {"feature": b.feature, "field_area_m2": b.area_m2, "field_crs": b.crs,
               "field_parts": len(b.parts), "field_holes": holes}  # fmt: skip
     where = f"{args.field_file.name} ({b.feature}: {b.area_m2 / 1e4:.2f} ha{shape})"
+    if plan is not None:
+        where = f"plan {args.plan.name} on {where}"
     return mission, where, record
 
 
@@ -409,6 +424,7 @@ def run(args) -> int:
                 "target_l_ha": args.rate,
                 "spray_switching": mission.switching,
                 "field": list(args.field) if args.field else str(args.field_file or args.plan),
+                **({"plan": str(args.plan)} if args.plan and args.field_file else {}),
                 **record,
                 "conditions": conditions_to_dict(cond),
                 "vehicle": vehicle.record(),
