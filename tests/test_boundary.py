@@ -178,3 +178,16 @@ def test_spray_field_file_writes_the_field_back_or_refuses_with_nothing_written(
         assert main(call) == 2
         assert message in capsys.readouterr().err
         assert not bad.exists()
+
+
+def test_the_field_with_a_pond_in_tests_data_reads_as_its_sources_line_says():
+    """``tests/data/field_with_pond.geojson`` (tests/data/SOURCES.md): the docs' example."""
+    import pathlib
+
+    path = pathlib.Path(__file__).parent / "data" / "field_with_pond.geojson"
+    b = read_field(path)
+    declared = json.loads(path.read_text())["features"][0]["properties"]
+    assert b.feature == declared["id"] == "CH-ZH-0042"
+    assert len(b.parts) == 1 and len(b.parts[0]) == 2 and len(b.parts[0][0]) == 5
+    assert b.area_m2 / 1e4 == pytest.approx(declared["area"], abs=1e-4)
+    assert b.shape.area == pytest.approx(b.area_m2, rel=1e-3)

@@ -199,3 +199,23 @@ def test_simulate_plan_writes_its_legs_and_waypoints_or_refuses_naming_the_item(
     assert not out2.exists()
     assert main(["simulate", "--scenario", "constant", "--payload", "1", "--out", str(out2)]) == 2
     assert "--payload and --terrain go with --plan" in capsys.readouterr().err
+
+
+def test_the_delivery_plan_in_tests_data_reads_as_its_sources_line_says(lmi_gains):
+    """``tests/data/delivery.plan`` (tests/data/SOURCES.md): the docs' example, flown."""
+    import pathlib
+
+    from agriuav_jax.mission import read_plan
+
+    plan = read_plan(pathlib.Path(__file__).parent / "data" / "delivery.plan")
+    w = plan.waypoints
+    assert [x.kind for x in w] == ["takeoff", "waypoint", "waypoint", "waypoint", "rtl", "land"]
+    assert w[2].radius == 1.5 and w[2].hold == 8.0  # 3 s hold, then the 5 s delay
+    assert w[2].payload == ((3.0, -1, 4),)  # the winch delivers after the 3 s hold
+    assert w[1].yaw is not None and w[2].yaw == pytest.approx(w[1].yaw, abs=1e-5)  # one ROI
+    assert w[3].yaw == 270.0 and w[3].speed == 3.0
+    np.testing.assert_allclose(w[3].position, [*w[2].position[:2], 15.0], atol=1e-12)  # in place
+    flight = fly_plan(load_vehicle("paper"), lmi_gains[0], plan, dt=2e-3)
+    assert flight.payload == pytest.approx(3.0 - 1.121)
+    assert flight.metrics["reached"] == len(flight.path.waypoints)
+    assert not bool(flight.solution.metrics.diverged)
