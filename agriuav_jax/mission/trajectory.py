@@ -85,9 +85,10 @@ class PiecewiseJerk:
 
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
         t = jnp.asarray(t)
-        i = jnp.clip(jnp.searchsorted(self.t0, t, side="right") - 1, 0, self.t0.shape[0] - 1)
-        tau = jnp.maximum(t - self.t0[i], 0.0)
-        return advance(self.p0[i], self.v0[i], self.a0[i], self.j[i], tau)
+        t0, p0, v0, a0, j = (jnp.asarray(x) for x in (self.t0, self.p0, self.v0, self.a0, self.j))
+        i = jnp.clip(jnp.searchsorted(t0, t, side="right") - 1, 0, t0.shape[0] - 1)
+        tau = jnp.maximum(t - t0[i], 0.0)
+        return advance(p0[i], v0[i], a0[i], j[i], tau)
 
     @property
     def duration(self) -> float:
@@ -330,7 +331,9 @@ def fly(
         p0 += [pts[-1]] * pad
         for arr in (v0, a0, jj):
             arr += [np.zeros(3)] * pad
-    return PiecewiseJerk(*(jnp.asarray(np.asarray(x, float)) for x in (t0, p0, v0, a0, jj)))
+    # NumPy float64 leaves: the host's planning (the tank, the refills, the rows flown) keeps
+    # the times exact over hours of flight; a jitted rollout takes them in its own precision
+    return PiecewiseJerk(*(np.asarray(x, float) for x in (t0, p0, v0, a0, jj)))
 
 
 def arrivals(waypoints, speed, accel: float, jerk: float, *, spray=None, turn: str = "stop",
