@@ -520,3 +520,22 @@ def test_a_sortie_refuses_an_empty_tank_and_flags_of_the_wrong_length():
         drain(ref, on[:-1], app, 10.0, 50.0)
     with pytest.raises(ValueError, match="one flag per leg"):
         spray_pieces(pts, [True, False], **_LIMITS)
+
+
+def test_a_hold_hours_into_a_mission_keeps_its_exact_time_on_the_host():
+    """A refill hold 1.4 h into a mission starts and ends where the planner put it (the
+    reference keeps its piece times in float64 on the host, whatever JAX's precision:
+    float32's step at 5 000 s is 0.5 ms, at 16 000 s 2 ms: a 55 ha field lost its refills)."""
+    from agriuav_jax.mission import fly
+    from agriuav_jax.mission.trajectory import arrivals
+
+    pts = np.array([[0.0, 0.0, 3.0], [50_000.0, 0.0, 3.0], [0.0, 0.0, 3.0]])
+    dwell = np.array([0.0, 120.0, 0.0])
+    ref = fly(pts, 10.0, 3.0, 4.0, dwell=dwell)
+    t0 = np.asarray(ref.t0)
+    assert t0.dtype == np.float64
+    arrive = arrivals(pts, 10.0, 3.0, 4.0, dwell=dwell)
+    k = int(np.flatnonzero(np.isclose(t0, arrive[1], rtol=0.0, atol=1e-9))[0])
+    assert arrive[1] > 5000.0 and t0[k + 1] - t0[k] == pytest.approx(120.0, abs=1e-9)
+    p, v, _ = ref(arrive[1] + 60.0)
+    np.testing.assert_allclose(np.asarray(v), 0.0, atol=1e-3)
