@@ -2,7 +2,7 @@
 
 Each strategy starts from a valid file (a preset's vehicle and conditions, every
 controller's default gains, a ``.params`` file, a mass file, a QGroundControl ``.plan``, a
-tuning recipe, an STL
+field boundary, a tuning recipe, an STL
 requirement) and mutates it: a value replaced by a wrong type, NaN/inf, a huge or tiny
 number, unicode; a key deleted or added; a table nested where a number belongs; the text
 truncated. The property, for every loader: it returns a valid object that round-trips
@@ -267,9 +267,30 @@ _PLAN = {
                  "VisualTransectPoints": [[47.3979, 8.5455], [47.3979, 8.5462]],
                  "Items": [{"type": "SimpleItem", "command": 16, "frame": 3,
                             "params": [0, 0, 0, None, 47.3979, 8.5455, 3.0]}]}},
+            {"type": "SimpleItem", "command": 195, "frame": 3,
+             "params": [0, 0, 0, 0, 47.3990, 8.5460, 0]},
+            {"type": "SimpleItem", "command": 16, "frame": 3,
+             "params": [2, 1.5, 0, 90, 47.3987, 8.5457, None]},
+            {"type": "SimpleItem", "command": 211, "frame": 2, "params": [1, 0, 0, 0, 0, 0, 0]},
+            {"type": "SimpleItem", "command": 42600, "frame": 2, "params": [1, 4, 5, 1, 0, 0, 0]},
+            {"type": "SimpleItem", "command": 197, "frame": 2, "params": [0, 0, 0, 0, 0, 0, 0]},
+            {"type": "SimpleItem", "command": 115, "frame": 2, "params": [90, 10, -1, 1, 0, 0, 0]},
             {"type": "SimpleItem", "command": 20, "frame": 3, "params": [0, 0, 0, 0, 0, 0, 0]},
         ],
     },
+}  # fmt: skip
+
+#: A fiboa field boundary with a hole (GeoJSON, WGS 84), the seed of the boundary fuzz.
+_FIELD = {
+    "type": "FeatureCollection",
+    "features": [{
+        "type": "Feature", "id": "f-1",
+        "properties": {"id": "f-1", "determination_datetime": "2026-04-01T00:00:00Z"},
+        "geometry": {"type": "Polygon", "coordinates": [
+            [[8.0, 47.0], [8.002, 47.0], [8.002, 47.001], [8.0, 47.001], [8.0, 47.0]],
+            [[8.0008, 47.0004], [8.0008, 47.0006], [8.0012, 47.0006], [8.0012, 47.0004],
+             [8.0008, 47.0004]]]},
+    }],
 }  # fmt: skip
 
 
@@ -287,6 +308,21 @@ def test_a_mutated_plan_is_a_plan_or_a_value_error(tmp_path_factory, data):
     assert all(w.speed is None or w.speed > 0 for w in plan.waypoints)
     for s in plan.surveys:
         assert s.spacing > 0 and s.turnaround >= 0 and len(s.polygon) >= 3
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_mutated_field_boundary_is_a_field_or_a_value_error(tmp_path_factory, data):
+    from agriuav_jax.mission.boundary import read_field
+
+    raw = data.draw(mutated(_FIELD))
+    field = _load_or_refused(
+        read_field, _json_file(tmp_path_factory, "f.geojson", raw), "field file"
+    )
+    if field is None:
+        return
+    assert field.shape.is_valid and field.shape.area > 0.0 and field.area_m2 > 0.0
+    assert field.shape.area == pytest.approx(field.area_m2, rel=1e-3)
 
 
 @FUZZ

@@ -68,15 +68,21 @@ def _features(path) -> list[tuple[str, object, str | None]]:
     """Every polygon feature of ``path``: ``(id, lon/lat geometry, crs)``, across its layers."""
     import pyogrio
     import shapely
-    from pyogrio.errors import DataSourceError
+    from pyogrio import errors
 
+    gdal = (errors.DataSourceError, errors.DataLayerError, errors.GeometryError,
+            errors.FieldError, errors.FeatureError, errors.CRSError,
+            shapely.errors.GEOSException, OSError)  # fmt: skip
     try:
         layers = pyogrio.list_layers(path)
-    except (DataSourceError, OSError) as exc:
+    except gdal as exc:
         raise ValueError(f"GDAL cannot read it as a vector file ({exc})") from None
     out, kinds = [], set()
     for name, _ in layers:
-        meta, fids, wkb, values = pyogrio.raw.read(path, layer=name, return_fids=True)
+        try:
+            meta, fids, wkb, values = pyogrio.raw.read(path, layer=name, return_fids=True)
+        except gdal as exc:
+            raise ValueError(f"GDAL cannot read its layer {name!r} ({exc})") from None
         if wkb is None:
             continue
         fields = [str(f) for f in meta["fields"]]
@@ -99,9 +105,13 @@ def _to_lonlat(geom, crs: str | None):
     """``geom`` from ``crs`` into WGS 84 longitude and latitude (module docstring)."""
     import shapely
     from pyproj import CRS, Transformer
+    from pyproj.exceptions import CRSError
 
     if crs is not None:
-        source = CRS.from_user_input(crs)
+        try:
+            source = CRS.from_user_input(crs)
+        except CRSError as exc:
+            raise ValueError(f"its CRS {crs!r} is not one PROJ knows ({exc})") from None
         if not source.equals(CRS.from_epsg(4326), ignore_axis_order=True):
             to = Transformer.from_crs(source, 4326, always_xy=True)
             geom = shapely.transform(geom, lambda xy: np.column_stack(to.transform(*xy.T)))
