@@ -191,3 +191,29 @@ def test_the_field_with_a_pond_in_tests_data_reads_as_its_sources_line_says():
     assert len(b.parts) == 1 and len(b.parts[0]) == 2 and len(b.parts[0][0]) == 5
     assert b.area_m2 / 1e4 == pytest.approx(declared["area"], abs=1e-4)
     assert b.shape.area == pytest.approx(b.area_m2, rel=1e-3)
+
+
+def test_every_bad_boundary_file_exits_2_through_the_cli_with_nothing_written(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    lost = tmp_path / "lost_prj.shp"
+    with pytest.warns(UserWarning, match="'crs' was not provided"):
+        _write(lost, [FIELD], ["a"], "ESRI Shapefile", crs=None, to=32632)
+    points = tmp_path / "points.kml"
+    from pyogrio.raw import write
+
+    write(str(points), np.array(shapely.to_wkb([shapely.Point(8.0, 47.0)]), dtype=object),
+          [np.array(["p"], dtype=object)], ["id"], driver="KML", geometry_type="Point",
+          crs="EPSG:4326")  # fmt: skip
+    two = tmp_path / "two.gpkg"
+    _write(two, [FIELD, EAST], ["a", "b"], "GPKG")
+    for path, message in (
+        (lost, "are not WGS 84 longitude and latitude and it carries no CRS"),
+        (points, "holds no polygon (its geometries: Point)"),
+        (two, "holds 2 polygons (a, b): give --feature ID for one"),
+    ):
+        out = tmp_path / f"out-{path.stem}"
+        assert main(["spray", "--field-file", str(path), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"field file {path}: " in err and message in err, err
+        assert not out.exists()
