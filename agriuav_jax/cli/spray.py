@@ -275,7 +275,7 @@ def _mission_of(args):
     is in words (for the summary line) and what ``metrics.json`` says of a boundary file's
     field (its feature, geodesic area [m²], CRS, parts and holes; empty for the others)."""
     from ..mission import rectangle_field
-    from ..mission.spraying import FieldMission, mission_of_plan
+    from ..mission.spraying import mission_of_plan
 
     if args.plan is not None and args.home is not None:
         raise ValueError("--home goes with --field or --field-file: a --plan has its own home")
@@ -294,20 +294,18 @@ def _mission_of(args):
         mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
         where = f"plan {args.plan.name}"
     else:
-        mission = FieldMission(
-            polygon=rectangle_field(*args.field),
-            angle=args.angle,
-            spacing=args.spacing,
-            headland=args.headland,
-            rate=args.rate,
-            fill=args.fill,
-            turn=args.turn,
-            refill=args.refill,
-            height=args.height,
-            home=args.home,
-        ).check()
+        mission = _flagged(args, polygon=rectangle_field(*args.field), home=args.home)
         where = f"{args.field[0]:g} x {args.field[1]:g} m"
     return mission, where, {}
+
+
+def _flagged(args, **field) -> FieldMission:
+    """The :class:`~agriuav_jax.mission.settings.FieldMission` of ``field`` (its polygon,
+    parts, home) with the rows, tank and limits the flags set, checked."""
+    return FieldMission(
+        **field, angle=args.angle, spacing=args.spacing, headland=args.headland,
+        rate=args.rate, fill=args.fill, turn=args.turn, refill=args.refill, height=args.height,
+    ).check()  # fmt: skip
 
 
 def _mission_of_file(args):
@@ -329,17 +327,7 @@ def _mission_of_file(args):
     if plan is not None:
         mission = dataclasses.replace(plan, **field, turn=args.turn, refill=args.refill).check()
     else:
-        mission = FieldMission(
-            **field,
-            angle=args.angle,
-            spacing=args.spacing,
-            headland=args.headland,
-            rate=args.rate,
-            fill=args.fill,
-            turn=args.turn,
-            refill=args.refill,
-            height=args.height,
-        ).check()
+        mission = _flagged(args, **field)
     holes = sum(len(p) - 1 for p in b.parts)
     shape = f", {len(b.parts)} parts" if len(b.parts) > 1 else ""
     shape += f", {holes} hole{'s' * (holes > 1)}" if holes else ""
