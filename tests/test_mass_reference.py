@@ -108,3 +108,41 @@ def test_helix_matches_spec():
     np.testing.assert_allclose(v, [0.0, 2 * 2 * np.pi / 20, 0.1])
     # centripetal acceleration R w^2 toward the axis
     np.testing.assert_allclose(a, [-2 * (2 * np.pi / 20) ** 2, 0.0, 0.0])
+
+
+def test_a_long_profile_is_searched_and_agrees_with_the_dense_sum():
+    """Above ``DENSE_MAX`` breakpoints (a draining tank's sortie) the mass is found by a
+    binary search: the same values as the dense sum, jumps right-continuous, before and
+    after the ends, batched, and the same gradient in the masses."""
+    import jax
+    import jax.numpy as jnp
+
+    from agriuav_jax.model import mass as mass_mod
+
+    rng = np.random.default_rng(3)
+    k = 3 * mass_mod.DENSE_MAX
+    times = np.sort(rng.uniform(0.0, 100.0, (k, 2)), axis=0)
+    times[40:42] = times[40]  # a jump (a refill) in each profile
+    times[-2:] = times[-2]  # and one at the very end
+    masses = rng.uniform(1.0, 3.0, (k, 2))
+    t_probe = np.concatenate(
+        [[-1.0, 0.0, 101.0], times[:, 0], times[:, 1], rng.uniform(0, 100, 50)]
+    )
+
+    def dense(tm, ms, t):  # the dense sum, whatever K
+        t0, t1 = tm[:-1], tm[1:]
+        span = t1 - t0
+        ramp = jnp.clip((t - t0) / jnp.where(span > 0, span, 1.0), 0.0, 1.0)
+        ramp = jnp.where(span > 0, ramp, (t >= t0).astype(ramp.dtype))
+        return ms[0] + jnp.sum((ms[1:] - ms[:-1]) * ramp, axis=0)
+
+    tm, ms = jnp.asarray(times), jnp.asarray(masses)
+    for t in t_probe:
+        np.testing.assert_allclose(
+            mass_mod.evaluate_kfirst(tm, ms, t), dense(tm, ms, t), rtol=1e-5, atol=1e-5
+        )
+    g_search = jax.grad(lambda m: mass_mod.evaluate_kfirst(tm, m, 37.3).sum())(ms)
+    g_dense = jax.grad(lambda m: dense(tm, m, 37.3).sum())(ms)
+    np.testing.assert_allclose(g_search, g_dense, atol=1e-6)
+    jitted = jax.jit(mass_mod.evaluate_kfirst)
+    np.testing.assert_allclose(jitted(tm, ms, 12.5), mass_mod.evaluate_kfirst(tm, ms, 12.5))

@@ -121,19 +121,47 @@ def evaluate(profile: MassProfile, t: ArrayLike) -> Array:
     )
 
 
+#: The most breakpoints a profile is evaluated at by the dense sum of
+#: :func:`evaluate_kfirst`; above, by a binary search. A paper scenario has 2 to 6; a
+#: draining tank's sortie one every 0.25 s (67 000 for a 55 ha job), where the dense sum's
+#: O(K) per step made the rollout 3.5 times slower.
+DENSE_MAX = 64
+
+
 def evaluate_kfirst(times: Array, masses: Array, t: ArrayLike) -> Array:
     """As :func:`evaluate` for breakpoints laid out (K, *batch), the rollout's layout.
 
-    ``m(t) = m_0 + sum_k (m_{k+1} - m_k) * ramp_k(t)`` with ``ramp_k`` rising from 0 to 1 over
-    ``[t_k, t_{k+1}]`` (a unit step at ``t_k`` when the two are equal): no search and no
-    gather, so it vectorises across a batch, and it is differentiable in the masses.
+    Up to :data:`DENSE_MAX` breakpoints, ``m(t) = m_0 + sum_k (m_{k+1} - m_k) * ramp_k(t)``
+    with ``ramp_k`` rising from 0 to 1 over ``[t_k, t_{k+1}]`` (a unit step at ``t_k`` when
+    the two are equal): no search and no gather, so it vectorises across a batch. Above, the
+    segment of ``t`` by a binary search (O(log K)) and the same interpolation on it. Both
+    are differentiable in the masses and agree to rounding (``tests/test_mass_reference.py``).
     """
+    if times.shape[0] > DENSE_MAX:
+        return _searched(times, masses, t)
     t0, t1 = times[:-1], times[1:]
     span = t1 - t0
     has_span = span > 0.0
     ramp = jnp.clip((t - t0) / jnp.where(has_span, span, 1.0), 0.0, 1.0)
     ramp = jnp.where(has_span, ramp, (t >= t0).astype(ramp.dtype))
     return masses[0] + jnp.sum((masses[1:] - masses[:-1]) * ramp, axis=0)
+
+
+def _searched(times: Array, masses: Array, t: ArrayLike) -> Array:
+    """:func:`evaluate_kfirst` by a binary search for the segment of ``t`` in each profile
+    (K ≥ 2 breakpoints, (K, *batch); right-continuous at a jump, as the dense sum)."""
+    k, batch = times.shape[0], times.shape[1:]
+    tt = jnp.moveaxis(times.reshape(k, -1), 0, -1)  # (B, K)
+    mm = jnp.moveaxis(masses.reshape(k, -1), 0, -1)
+    tb = jnp.broadcast_to(jnp.asarray(t, times.dtype), batch).reshape(-1)
+    i = jax.vmap(lambda row, x: jnp.searchsorted(row, x, side="right"))(tt, tb) - 1
+    i = jnp.clip(i, 0, k - 2)[:, None]
+    t0, t1 = jnp.take_along_axis(tt, i, 1)[:, 0], jnp.take_along_axis(tt, i + 1, 1)[:, 0]
+    m0, m1 = jnp.take_along_axis(mm, i, 1)[:, 0], jnp.take_along_axis(mm, i + 1, 1)[:, 0]
+    span = t1 - t0
+    ramp = jnp.clip((tb - t0) / jnp.where(span > 0.0, span, 1.0), 0.0, 1.0)
+    ramp = jnp.where(span > 0.0, ramp, (tb >= t1).astype(ramp.dtype))
+    return (m0 + (m1 - m0) * ramp).reshape(batch)
 
 
 def stack_profiles(profiles: list[MassProfile]) -> MassProfile:
