@@ -158,12 +158,14 @@ def test_a_release_in_flight_lifts_the_vehicle_by_its_size_and_every_waypoint_is
         m = flight.metrics
         assert m["reached"] == len(path.waypoints)  # within 2 m of each
         assert m["waypoints"][1]["closest_m"] < 0.5  # met before the drop
+        assert m["waypoints"][1]["hold_s"] == 5.0 and m["waypoints"][0]["hold_max_m"] is None
         assert [leg["to_item"] for leg in m["legs"]] == [1, 4]
         # at rest over the drop, the lighter vehicle climbs before the loop takes it back
         hold = (t > t_release) & (t < path.arrivals[1] + 5.0)
         z = np.asarray(sol.state)[hold, 2] - path.waypoints[1, 2]
         assert z[-1] < z.max()
         lifts.append(z.max())
+        assert m["waypoints"][1]["hold_max_m"] >= z.max() - 1e-9  # the lift is in the hold
     assert 0.1 < lifts[0] < lifts[1] < ACCEPTANCE_RADIUS  # the bigger step, the bigger lift
 
 

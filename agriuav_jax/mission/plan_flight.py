@@ -20,7 +20,8 @@ the most payloads on board at once.
 **The metrics** (:func:`leg_metrics`). Per leg (from leaving a waypoint, its hold over, to
 reaching the next): the RMSE and largest distance [m] of the flown position from the
 reference. Per waypoint: the closest approach [m] while the vehicle is on its way to it or
-holding there, when, and whether it came within the waypoint's acceptance radius; the
+holding there, when, and whether it came within the waypoint's acceptance radius; where it
+holds (a loiter, a delay, a drop), the farthest it strayed from it in the hold [m]; the
 heading the plan asks there and the heading flown then [deg, compass].
 """
 
@@ -153,10 +154,13 @@ def leg_metrics(t, position, ref, path: PlanPath) -> dict:
         d = np.linalg.norm(p[on] - w, axis=1)
         j = int(np.argmin(d))
         yaw = path.yaw[k]
+        held = (t >= path.arrivals[k]) & (t <= leave[k])
+        drift = float(np.linalg.norm(p[held] - w, axis=1).max()) if held.any() else None
         waypoints.append({
             "waypoint": k, "item": int(path.item[k]), "closest_m": float(d[j]),
             "at_s": float(t[on][j]), "radius_m": float(path.radius[k]),
             "reached": bool(d[j] <= path.radius[k]),
+            "hold_s": float(path.holds[k]), "hold_max_m": drift if path.holds[k] > 0 else None,
             "yaw_asked_deg": None if np.isnan(yaw) else float(yaw),
             "yaw_flown_deg": float(np.round(np.degrees(-psi[on][j]), 6) % 360.0),
         })  # fmt: skip
