@@ -138,7 +138,7 @@ def test_bad_boundary_files_are_refused_naming_them(tmp_path):
     garbage.write_text("{not json")
     with pytest.raises(ValueError, match=r"field file .*garbage.geojson: GDAL cannot read it"):
         read_field(garbage)
-    with pytest.raises(ValueError, match=r"field file .*missing.gpkg: does not exist"):
+    with pytest.raises(ValueError, match=r"field file .*missing.gpkg does not exist"):
         read_field(tmp_path / "missing.gpkg")
 
 
@@ -169,7 +169,7 @@ def test_spray_field_file_writes_the_field_back_or_refuses_with_nothing_written(
     assert abs(m2["cv"] - m["cv"]) < 1e-3  # 0.1 points
     for extra, message in (
         (["--feature", "other"], "has no feature 'other' (its polygons: pond-field)"),
-        (["--field-file", str(tmp_path / "none.kml")], "none.kml: does not exist"),
+        (["--field-file", str(tmp_path / "none.kml")], "none.kml does not exist"),
     ):
         bad = tmp_path / "bad"
         call = [*args, *extra, "--out", str(bad)]

@@ -249,8 +249,12 @@ def test_a_second_writer_of_one_output_is_refused_naming_the_lock(tmp_path, caps
         check=True,
     )
     lock.write_text(f"{gone.stdout.strip()} {socket.gethostname()}\n")
+    capsys.readouterr()
     assert main(argv) == 0  # the stale lock is taken over, and removed at the end
     assert (out / "metrics.json").exists() and not lock.exists()
+    err = capsys.readouterr().err  # said in one line of its own
+    line = f"taking over the stale lock {lock}: process {gone.stdout.strip()} on "
+    assert sum(x.startswith(line) and x.endswith(" is gone") for x in err.splitlines()) == 1
 
 
 def _cli_env() -> dict:

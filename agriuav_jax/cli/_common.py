@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 __all__ = [
+    "out_path",
     "positive_float",
     "nonneg_float",
     "positive_int",
@@ -44,6 +45,14 @@ def number(name: str, kind: type, minimum: float, strict: bool):
         return v
 
     return parse
+
+
+def out_path(text: str) -> Path:
+    """An argparse type for ``--out``: a path, never empty (an empty one would be the
+    working directory, found out only when the results are written)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("--out must name a file or directory, got ''")
+    return Path(text)
 
 
 def positive_float(name: str):
@@ -316,6 +325,11 @@ def flag_names() -> dict[str, str]:
         "init_distributed.process_id": "--process-id",
         "SprayWeather.wind_max": "--wind-max",
         "SprayWeather.fill_min": "--fill-min",
+        "fly_field.cell": "--cell",
+        "Budget.max_cells": "--max-cells",
+        "Budget.max_waypoints": "--max-waypoints",
+        "Budget.max_steps": "--max-steps",
+        "Budget.max_memory_gib": "--max-memory",
     }
     for field in ("angle", "spacing", "headland", "rate", "fill", "turn", "refill", "home"):
         names[f"FieldMission.{field}"] = f"--{field}"

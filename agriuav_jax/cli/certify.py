@@ -12,6 +12,7 @@ from ._common import (
     conditions_of,
     gains_of,
     number,
+    out_path,
     positive_float,
     vehicle_of,
 )
@@ -70,7 +71,7 @@ def add_parser(sub) -> None:
     )
     s.add_argument(
         "--out",
-        type=Path,
+        type=out_path,
         default=Path("out/certify"),
         help="output directory (default out/certify)",
     )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_vehicle, gains_of, vehicle_of
+from ._common import add_vehicle, gains_of, out_path, vehicle_of
 
 
 def add_parser(sub) -> None:
@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
     )
     s.add_argument("--gains", type=Path, required=True, help="px4 gains (JSON or .params)")
     s.add_argument("--format", choices=("px4",), default="px4", help="the autopilot (default px4)")
-    s.add_argument("--out", type=Path, required=True, help="output file, FILE.params")
+    s.add_argument("--out", type=out_path, required=True, help="output file, FILE.params")
     s.add_argument("--force", action="store_true", help="replace an existing --out file")
     add_vehicle(s)
 

@@ -12,6 +12,7 @@ from ._common import (
     conditions_of,
     gains_of,
     number,
+    out_path,
     positive_int,
     sim_config_of,
     vehicle_of,
@@ -81,7 +82,7 @@ def add_parser(sub) -> None:
     add_sim_args(s)
     s.add_argument(
         "--out",
-        type=Path,
+        type=out_path,
         default=Path("out/falsify"),
         help="output directory (default out/falsify)",
     )

@@ -12,6 +12,7 @@ from ._common import (
     gains_of,
     join_distributed,
     nonneg_int,
+    out_path,
     positive_int,
     sim_config_of,
     vehicle_of,
@@ -61,7 +62,7 @@ def add_parser(sub) -> None:
     add_distributed(s)
     s.add_argument(
         "--out",
-        type=Path,
+        type=out_path,
         default=Path("out/montecarlo"),
         help="output directory (default out/montecarlo); finished chunks are kept in "
         "DIR/chunks until the run completes",

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_sim_args, conditions_of, gains_of, sim_config_of, vehicle_of, write_case
+from ._common import (
+    add_sim_args,
+    conditions_of,
+    gains_of,
+    out_path,
+    sim_config_of,
+    vehicle_of,
+    write_case,
+)
 
 
 def add_parser(sub) -> None:
@@ -22,7 +30,7 @@ def add_parser(sub) -> None:
     add_sim_args(s)
     s.add_argument(
         "--out",
-        type=Path,
+        type=out_path,
         default=Path("out/reproduce"),
         help="output directory (default out/reproduce)",
     )

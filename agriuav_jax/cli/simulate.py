@@ -9,6 +9,7 @@ from ._common import (
     add_sim_args,
     conditions_of,
     gains_of,
+    out_path,
     positive_float,
     sim_config_of,
     vehicle_of,
@@ -55,6 +56,13 @@ def add_parser(sub) -> None:
         "among the most on board at once)",
     )
     s.add_argument(
+        "--max-steps",
+        type=positive_float("--max-steps"),
+        default=2e8,
+        help="with --plan: the most rollout steps its path may take, checked before anything "
+        "is compiled (2e8: 55 h of flight at --dt 0.001)",
+    )
+    s.add_argument(
         "--terrain",
         choices=("flat",),
         default=None,
@@ -63,7 +71,10 @@ def add_parser(sub) -> None:
     )
     add_sim_args(s)
     s.add_argument(
-        "--out", type=Path, default=None, help="output directory (default out/SCENARIO-TRAJECTORY)"
+        "--out",
+        type=out_path,
+        default=None,
+        help="output directory (default out/SCENARIO-TRAJECTORY)",
     )
 
 
@@ -129,20 +140,23 @@ def _run_plan(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
+    from ..mission.budget import Budget
     from ..mission.plan import read_plan
-    from ..mission.plan_flight import fly_plan
+    from ..mission.plan_flight import check_steps, fly_plan, plan_path
 
     name = args.plan.stem
     out = args.out or Path("out") / f"{name}-plan"
     check_output_dir(out, args.force)
     plan = read_plan(args.plan, terrain=args.terrain)
+    budget = Budget(max_steps=args.max_steps)
+    check_steps(plan_path(plan), args.dt, budget)  # before gains and compilation
     vehicle = vehicle_of(args)
     gains, _ = gains_of(args)
     save_every = args.save_every or 10
     cond = conditions_of(args, args.dt)
     t0 = time.perf_counter()
     flight = fly_plan(vehicle, gains, plan, args.payload, conditions=cond, dt=args.dt,
-                      save_every=save_every)  # fmt: skip
+                      save_every=save_every, budget=budget)  # fmt: skip
     jax.block_until_ready(flight.solution)
     wall = time.perf_counter() - t0
     path = flight.path

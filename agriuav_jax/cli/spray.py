@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from ._common import (
     join_distributed,
     nonneg_float,
     nonneg_int,
+    out_path,
     positive_float,
     positive_int,
     vehicle_of,
@@ -154,6 +156,55 @@ def _add_where(s) -> None:
     )
 
 
+def _add_limits(s) -> None:
+    """The job's limits (:class:`~agriuav_jax.mission.budget.Budget`), checked before the
+    work starts, and ``--yes`` for a long Monte-Carlo."""
+    from ..mission.budget import Budget
+
+    b = Budget()
+    lim = s.add_argument_group(
+        "limits",
+        "what the job may cost, estimated from its inputs before anything is planned, "
+        "compiled or flown (docs/spraying.md, 'Limits'); raise one to run a bigger job",
+    )
+    lim.add_argument(
+        "--max-cells",
+        type=positive_float("--max-cells"),
+        default=b.max_cells,
+        help=f"cells of the dose grid ({b.max_cells:.2g})",
+    )
+    lim.add_argument(
+        "--max-waypoints",
+        type=positive_int("--max-waypoints"),
+        default=b.max_waypoints,
+        help=f"waypoints of the route ({b.max_waypoints:,})",
+    )
+    lim.add_argument(
+        "--max-steps",
+        type=positive_float("--max-steps"),
+        default=b.max_steps,
+        help=f"rollout steps, every sortie together ({b.max_steps:.2g})",
+    )
+    lim.add_argument(
+        "--max-memory",
+        type=positive_float("--max-memory"),
+        default=b.max_memory_gib,
+        metavar="GIB",
+        help=f"memory of the largest arrays [GiB] ({b.max_memory_gib:g})",
+    )
+    lim.add_argument(
+        "--yes",
+        action="store_true",
+        help=f"start a --n run estimated to take more than {LONG_RUN_H:g} h",
+    )
+
+
+def _budget_of(args):
+    from ..mission.budget import Budget
+
+    return Budget(args.max_cells, args.max_waypoints, args.max_steps, args.max_memory).check()
+
+
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
@@ -266,7 +317,8 @@ def add_parser(sub) -> None:
         help="PRNG seed of the noise and turbulence, and of the draws with --n (0)",
     )
     _add_monte_carlo(s)
-    s.add_argument("--out", type=Path, default=Path("out/spray"), help="output directory")
+    _add_limits(s)
+    s.add_argument("--out", type=out_path, default=Path("out/spray"), help="output directory")
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
 
 
@@ -385,21 +437,26 @@ def run(args) -> int:
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
     mission, where, record = _mission_of(args)
+    _sized(args, vehicle, mission, cond)  # before any gains, planning or compilation
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it
     if args.n is not None:
         return _monte_carlo(args, vehicle, mission, cond, where)
     bar = tqdm(total=3, desc="spray", unit="stage")
-    bar.set_postfix_str("gains")
-    gains, _ = gains_of(args)
-    bar.update()
-    bar.set_postfix_str("fly (compiles first)")
-    t0 = time.perf_counter()
-    r = fly_field(
-        vehicle, gains, mission, conditions=cond, key=jax.random.key(args.seed), cell=args.cell
-    )
-    jax.block_until_ready(r.dose)
-    wall = time.perf_counter() - t0
+    try:  # an error on a line of its own, not on the end of the bar's
+        bar.set_postfix_str("gains")
+        gains, _ = gains_of(args)
+        bar.update()
+        bar.set_postfix_str("fly (compiles first)")
+        t0 = time.perf_counter()
+        r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(args.seed),
+                      cell=args.cell, budget=_budget_of(args))  # fmt: skip
+        jax.block_until_ready(r.dose)
+        wall = time.perf_counter() - t0
+        _finite_or_refused(r.metrics)
+    except BaseException:
+        bar.close()
+        raise
     bar.update()
     bar.set_postfix_str("write")
     sol, plan, m = r.solution, r.plan, r.metrics
@@ -411,6 +468,7 @@ def run(args) -> int:
                 **m,
                 "target_l_ha": args.rate,
                 "spray_switching": mission.switching,
+                "angle_deg": float(mission.angle % 360.0),
                 "field": list(args.field) if args.field else str(args.field_file or args.plan),
                 **({"plan": str(args.plan)} if args.plan and args.field_file else {}),
                 **record,
@@ -455,12 +513,65 @@ def run(args) -> int:
         f"{' (ran dry)' if m['dry'] else ''}, diverged={m['diverged']} ({wall:.1f} s)"
     )
     print(f"wrote {args.out}/")
+    if m["capped_share"] > 0.01:  # the pump cannot keep up: said, not only in metrics.json
+        print(
+            f"warning: the pump's {vehicle.spray.flow_rate:g} L/min cannot deliver --rate "
+            f"{args.rate:g} L/ha at the planned speed over {m['capped_share']:.0%} of the "
+            "sprayed distance: that part is under-dosed (a lower speed or rate, or a wider pump)",
+            file=sys.stderr,
+        )
     if mission.home is None:  # nothing geographic without a place: none is invented
         print(
             "no mission.plan, path.geojson, field.geojson or dose.tif: --home LAT,LON gives the "
             "field's place"
         )
     return 0
+
+
+def _finite_or_refused(metrics: dict) -> None:
+    """``ValueError`` naming the metrics of a sortie that are not finite: a result is never
+    NaN with exit 0 (issue 51 §3)."""
+    import math
+
+    bad = [k for k, v in metrics.items() if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        raise ValueError(
+            f"the sortie's {', '.join(sorted(bad))} came out non-finite: nothing is written "
+            "(the field, --cell and --spacing leave it nothing to measure)"
+        )
+
+
+#: A ``--n`` run estimated longer than this [h] needs ``--yes``.
+LONG_RUN_H = 1.0
+#: This CPU's cost of one rollout step of the heavy sprayer [s] (docs/performance.md,
+#: "A big job": 16.8 million steps in 95.7 s), what ``--n`` estimates its time from.
+STEP_COST_S = 6e-6
+
+
+def _sized(args, vehicle, mission, cond) -> None:
+    """The job's size (:func:`~agriuav_jax.mission.spraying.sized`) against the flags'
+    limits, and for ``--n`` its estimated time, said up front and refused beyond
+    :data:`LONG_RUN_H` without ``--yes``; before gains are synthesized."""
+    import sys
+
+    from ..mission.spraying import pattern_of, sized
+
+    n = args.n or 1
+    e = sized(vehicle, mission, cond, pattern_of(vehicle), args.cell, 1e-3, 100, n,
+              _budget_of(args))  # fmt: skip
+    if args.n is None:
+        return
+    hours = e.steps * STEP_COST_S / 3600.0
+    print(
+        f"--n {n}: {n} sorties of about {e.flight_s:.0f} s of flight, {e.steps:.2g} steps: "
+        f"about {hours * 60:.0f} min on this machine's CPU",
+        file=sys.stderr,
+    )
+    if hours > LONG_RUN_H and not args.yes:
+        raise ValueError(
+            f"--n {n} is estimated to take {hours:.3g} h (over {LONG_RUN_H:g} h): give --yes "
+            "to start it, or fewer sorties"
+        )
 
 
 def _advance(bar, k: int) -> None:

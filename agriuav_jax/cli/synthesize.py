@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import add_controller, add_vehicle, nonneg_float, vehicle_of
+from ._common import add_controller, add_vehicle, nonneg_float, out_path, vehicle_of
 
 
 def add_parser(sub) -> None:
@@ -32,7 +32,10 @@ def add_parser(sub) -> None:
         help="position-loop decay rate [1/s] (default 0.3)",
     )
     s.add_argument(
-        "--out", type=Path, default=Path("gains.json"), help="output JSON file (default gains.json)"
+        "--out",
+        type=out_path,
+        default=Path("gains.json"),
+        help="output JSON file (default gains.json)",
     )
     s.add_argument("--force", action="store_true", help="replace an existing --out file")
     add_controller(s)

@@ -15,6 +15,7 @@ from ._common import (
     add_controller,
     add_vehicle,
     gains_of,
+    out_path,
     positive_int,
     recipe_conditions,
     recipe_constraints,
@@ -73,7 +74,7 @@ def add_parser(sub) -> None:
     add_controller(s)
     add_vehicle(s)
     s.add_argument(
-        "--out", type=Path, default=Path("out/tune"), help="output directory (default out/tune)"
+        "--out", type=out_path, default=Path("out/tune"), help="output directory (default out/tune)"
     )
     s.add_argument(
         "--no-adversary",

@@ -7,9 +7,11 @@ results written atomically (docs/architecture.md).
   library, said in a front end's own words by :func:`in_own_words`).
 """
 
+from .files import MAX_INPUT_BYTES as MAX_INPUT_BYTES
 from .files import as_number as as_number
 from .files import as_numbers as as_numbers
 from .files import atomic_write as atomic_write
+from .files import check_input_file as check_input_file
 from .files import check_output_dir as check_output_dir
 from .files import check_output_file as check_output_file
 from .files import claim_output as claim_output
@@ -41,6 +43,8 @@ __all__ = [
     "short_repr",
     "user_file",
     "read_text_file",
+    "check_input_file",
+    "MAX_INPUT_BYTES",
     "read_json",
     "read_tables",
     "load_settings",

@@ -47,6 +47,8 @@ __all__ = [
     "short_repr",
     "user_file",
     "read_text_file",
+    "check_input_file",
+    "MAX_INPUT_BYTES",
     "read_json",
     "read_tables",
     "load_settings",
@@ -190,13 +192,48 @@ def user_file(what: str):
     return wrap
 
 
-def read_text_file(path: str | os.PathLike, what: str) -> str:
-    """The UTF-8 text of an input file ``path``, or a ``ValueError`` naming ``what`` and the
-    path when it is missing, a directory, unreadable or not text (a binary file)."""
+#: The largest input file read [bytes] (64 MiB: a plan of 100 000 items is under 40 MiB).
+MAX_INPUT_BYTES = 64 * 2**20
+
+
+def check_input_file(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a ``Path``, or a ``ValueError`` naming ``what`` and the path unless it is
+    a regular file (not a device such as ``/dev/zero``, a pipe or a directory) of at most
+    :data:`MAX_INPUT_BYTES`; links are followed."""
+    import stat
+
     path = Path(path)
     try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path} does not exist") from None
+    except OSError as exc:
+        raise ValueError(f"{what} {path} cannot be read: {exc.strerror}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{what} {path} is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{what} {path} is not a regular file (a device, a pipe or a socket)")
+    if st.st_size > MAX_INPUT_BYTES:
+        raise ValueError(
+            f"{what} {path} is {st.st_size / 2**20:.1f} MiB, over the {MAX_INPUT_BYTES // 2**20} "
+            "MiB an input file may be"
+        )
+    return path
+
+
+def read_text_file(path: str | os.PathLike, what: str) -> str:
+    """The UTF-8 text of an input file ``path``, or a ``ValueError`` naming ``what`` and the
+    path when it is missing, a directory, not a regular file, over
+    :data:`MAX_INPUT_BYTES`, unreadable or not text (a binary file)."""
+    path = check_input_file(path, what)
+    try:
         # utf-8-sig: a leading byte-order mark (as Windows editors save UTF-8) is dropped
-        return path.read_bytes().decode("utf-8-sig")
+        with open(path, "rb") as f:
+            data = f.read(MAX_INPUT_BYTES + 1)
+        if len(data) > MAX_INPUT_BYTES:  # grown since it was looked at
+            raise ValueError(f"{what} {path} is over the {MAX_INPUT_BYTES // 2**20} MiB an input "
+                             "file may be")  # fmt: skip
+        return data.decode("utf-8-sig")
     except FileNotFoundError:
         raise ValueError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
@@ -219,9 +256,11 @@ def read_tables(path: str | os.PathLike, what: str, presets) -> dict:
     text = read_text_file(path, what)
     if path.suffix == ".json":
         try:
-            raw = json.loads(text)
+            raw = json.loads(text, object_pairs_hook=_unique_keys)
         except json.JSONDecodeError as exc:
             raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
+        except _DuplicateKey as exc:
+            raise ValueError(f"{what} {path}: {exc}") from None
     else:
         try:
             raw = tomllib.loads(text)
@@ -255,10 +294,31 @@ def read_json(path: str | os.PathLike, what: str):
     path = Path(path)
     text = read_text_file(path, what)
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         hint = " (truncated?)" if exc.pos >= len(text.rstrip()) else ""
         raise ValueError(f"{what} {path} is not valid JSON{hint}: {exc}") from None
+    except _DuplicateKey as exc:
+        raise ValueError(f"{what} {path}: {exc}") from None
+
+
+class _DuplicateKey(ValueError):
+    """A JSON object that holds one key twice (JSON's parsers keep the last silently)."""
+
+
+def _unique_keys(pairs: list) -> dict:
+    """``json``'s ``object_pairs_hook``: the object, or :class:`_DuplicateKey` naming the
+    key that appears twice and the object it is in."""
+    out = {}
+    for key, value in pairs:
+        if key in out:
+            others = ", ".join(repr(k) for k in list(out)[:4])
+            raise _DuplicateKey(
+                f"the key {key!r} appears twice in one object (with {others}): JSON keeps the "
+                "last one silently, so say which you mean"
+            )
+        out[key] = value
+    return out
 
 
 def _check_creatable(path: Path, what: str) -> None:
@@ -324,6 +384,13 @@ def claim_output(path: str | os.PathLike) -> None:
         except FileExistsError:
             holder = _lock_holder(lock)
             if holder is None:  # stale: its process is gone
+                with contextlib.suppress(OSError):
+                    left = lock.read_text().split()
+                    if left and left[0] != str(os.getpid()):  # said once, on a line of its own
+                        import sys
+
+                        by = f"process {left[0]}" + (f" on {left[1]}" if len(left) > 1 else "")
+                        print(f"taking over the stale lock {lock}: {by} is gone", file=sys.stderr)
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(lock)
                 continue

@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..io import user_file
+from ..io import check_input_file, user_file
 from .coverage import check_polygon, rings
 from .plan import to_local
 
@@ -155,9 +155,8 @@ def read_field(
     alt)`` (``None``: its first vertex). **Raises:** ``ValueError`` naming the file."""
     from shapely.geometry import MultiPolygon, Polygon
 
+    check_input_file(path, "field file")  # a regular file, of a size that can be read
     try:
-        if not os.path.isfile(path):
-            raise ValueError("does not exist" if not os.path.exists(path) else "is not a file")
         fid, geom, crs = _choose(_features(os.fspath(path)), feature)
         lonlat = _to_lonlat(geom, crs)
         check_polygon(lonlat, "its boundary")

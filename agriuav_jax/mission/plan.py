@@ -96,6 +96,12 @@ CAMERA_COMMANDS = {206, 203, 530, 2000, 2001}
 TRANSECT_TOLERANCE = 0.5
 #: The longest hold a plan's item may ask [s] (a day: beyond it, a typo).
 MAX_HOLD = 86400.0
+#: The highest a plan may fly above home [m]: a multicopter's mission ceiling, ten times
+#: the 120 m most regulators allow (a plan at 100 km is a typo, not a flight).
+MAX_HEIGHT = 1200.0
+#: The fastest a plan may ask [m/s] (``DO_CHANGE_SPEED``, its cruise and hover speeds):
+#: twice PX4's ``MPC_XY_VEL_MAX`` default (12 m/s).
+MAX_SPEED = 24.0
 #: The most items a plan's jumps may make the reader go through (counted before any is read).
 MAX_ITEMS_READ = 10_000
 NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY, DO_JUMP = 18, 19, 93, 177
@@ -402,6 +408,16 @@ class _Reader:
                 height -= self.home[2]
         if in_survey and self.survey_height is not None:
             height = self.survey_height  # the survey flown at another height (--height)
+        if not height >= 0.0:
+            raise ValueError(
+                f"{where}.params[6] (altitude) puts the vehicle {-height:.4g} m under the "
+                "ground at home: the ground is flat at z = 0 and a path may not go under it"
+            )
+        if height > MAX_HEIGHT:
+            raise ValueError(
+                f"{where}.params[6] (altitude) is {height:.4g} m above home, over the "
+                f"{MAX_HEIGHT:g} m a plan may fly (a typo? QGroundControl's heights are metres)"
+            )
         self.height = height
         if _unset(params[4]) and _unset(params[5]):  # MAVLink's NaN: where the vehicle is
             if kind == "takeoff" or not self.waypoints:
@@ -443,8 +459,11 @@ class _Reader:
             if _unset(_param(params, 1, where)):  # MAVLink's NaN: the speed in force
                 return
             speed = as_number(_param(params, 1, where), f"{where}.params[1] (speed)")
-            if speed != -1.0 and speed <= 0.0:
-                raise ValueError(f"{where}.params[1] (speed) must be > 0 m/s (or -1), got {speed}")
+            if speed != -1.0 and not 0.0 < speed <= MAX_SPEED:
+                raise ValueError(
+                    f"{where}.params[1] (speed) must be in (0, {MAX_SPEED:g}] m/s (or -1), got "
+                    f"{speed}"
+                )
             self.speed = None if speed == -1.0 else speed
         elif command == DO_SPRAYER:
             on = as_number(_param(params, 0, where), f"{where}.params[0] (sprayer)")
@@ -497,6 +516,11 @@ class _Reader:
         )
         if self.survey_height is not None:
             altitude = self.survey_height
+        if not 0.0 < altitude <= MAX_HEIGHT:
+            raise ValueError(
+                f"{tw}.CameraCalc.DistanceToSurface (height) must be in (0, {MAX_HEIGHT:g}] m, "
+                f"got {altitude}"
+            )
         turnaround = as_number(_field(ts, "TurnAroundDistance", tw), f"{tw}.TurnAroundDistance")
         if turnaround < 0.0:
             raise ValueError(f"{tw}.TurnAroundDistance must be >= 0 m, got {turnaround}")
@@ -546,8 +570,8 @@ def plan_from_dict(
     cruise = as_number(mission.get("cruiseSpeed", 15.0), "mission.cruiseSpeed")
     hover = as_number(mission.get("hoverSpeed", 5.0), "mission.hoverSpeed")
     for name, v in (("cruiseSpeed", cruise), ("hoverSpeed", hover)):
-        if v <= 0.0:
-            raise ValueError(f"mission.{name} must be > 0 m/s, got {v}")
+        if not 0.0 < v <= MAX_SPEED:
+            raise ValueError(f"mission.{name} must be in (0, {MAX_SPEED:g}] m/s, got {v}")
     if survey_height is not None and not as_number(survey_height, "survey_height") > 0.0:
         raise ValueError(f"survey_height must be > 0 m, got {survey_height!r}")
     if terrain not in (None, "flat"):

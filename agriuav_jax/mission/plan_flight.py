@@ -33,11 +33,20 @@ from typing import NamedTuple
 import numpy as np
 
 from ..model.mass import MassProfile
+from .budget import Budget
 from .plan import Plan
 from .settings import PX4_ACCEL, PX4_JERK
 from .trajectory import PiecewiseJerk, arrivals, fly
 
-__all__ = ["PlanPath", "PlanFlight", "plan_path", "plan_mass", "fly_plan", "leg_metrics"]
+__all__ = [
+    "PlanPath",
+    "PlanFlight",
+    "plan_path",
+    "plan_mass",
+    "check_steps",
+    "fly_plan",
+    "leg_metrics",
+]
 
 
 class PlanPath(NamedTuple):
@@ -172,17 +181,33 @@ def leg_metrics(t, position, ref, path: PlanPath) -> dict:
     }
 
 
+def check_steps(path: PlanPath, dt: float, budget: Budget | None = None) -> PlanPath:
+    """``path``, or a ``ValueError`` when flying it (2 s past its end) in steps of ``dt``
+    [s] takes more than ``budget``'s ``max_steps`` (default
+    :class:`~agriuav_jax.mission.budget.Budget`'s)."""
+    budget = (Budget() if budget is None else budget).check()
+    steps = (path.end + 2.0) / dt
+    if steps > budget.max_steps:
+        raise ValueError(
+            f"the plan's path asks for {path.end / 3600:.3g} h of flight ({steps:.2g} steps of "
+            f"{dt:g} s); the limit is {budget.max_steps:.2g} steps (Budget.max_steps)"
+        )
+    return path
+
+
 def fly_plan(vehicle, gains, plan: Plan, payload: float | None = None, *, conditions=None,
              dt: float = 1e-3, save_every: int = 10, accel: float = PX4_ACCEL,
-             jerk: float = PX4_JERK, key=None) -> PlanFlight:  # fmt: skip
+             jerk: float = PX4_JERK, key=None, budget: Budget | None = None,
+             ) -> PlanFlight:  # fmt: skip
     """Fly ``plan`` with ``gains`` on ``vehicle`` (a
     :class:`~agriuav_jax.model.vehicle.Vehicle`) under ``conditions`` (default ideal), each
     released payload ``payload`` [kg] (module docstring), ``dt`` [s] steps, a sample every
-    ``save_every``, 2 s past the plan's end. **Returns:** the :class:`PlanFlight`."""
+    ``save_every``, 2 s past the plan's end, its steps within ``budget``'s ``max_steps``
+    (checked before anything is compiled). **Returns:** the :class:`PlanFlight`."""
     from ..field.conditions import IDEAL
     from ..sim.rollout import SimConfig, simulate
 
-    path = plan_path(plan, accel, jerk)
+    path = check_steps(plan_path(plan, accel, jerk), dt, budget)
     profile, payload = plan_mass(
         plan, path, vehicle.mass_range[0], payload, vehicle.max_takeoff_mass,
         vehicle.profile_range,

@@ -107,10 +107,17 @@ class FieldMission:
             )
         if self.turn not in TURNS:
             raise ValueError(f"FieldMission.turn must be one of {list(TURNS)}, got {self.turn!r}")
-        if self.refill is not None and not as_number(self.refill, "FieldMission.refill") > 0.0:
-            # > 0: the refill is the hold at home, which a zero dwell would not make
-            raise ValueError(f"FieldMission.refill must be a time > 0 s, got {self.refill!r}")
-        as_number(self.angle, "FieldMission.angle")
+        if self.refill is not None and not (
+            0.0 < as_number(self.refill, "FieldMission.refill") <= 86400.0
+        ):  # > 0: the refill is the hold at home, which a zero dwell would not make
+            raise ValueError(
+                f"FieldMission.refill must be a time in (0, 86400] s, got {self.refill!r}"
+            )
+        if not abs(as_number(self.angle, "FieldMission.angle")) <= 3600.0:
+            raise ValueError(
+                "FieldMission.angle must lie in [-3600, 3600] deg (it is taken modulo 360: "
+                f"beyond, a typo), got {self.angle!r}"
+            )
         for name in ("spacing", "rate", "accel", "jerk", "speed", "height"):
             v = getattr(self, name)
             if v is not None and not as_number(v, f"FieldMission.{name}") > 0.0:

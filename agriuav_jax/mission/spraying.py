@@ -24,8 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..field.conditions import with_mean_wind
+from ..io import as_number
 from ..model.mass import MassProfile, stack_profiles
 from ..sim.rollout import SimConfig, Solution, batch_rollout, initial_state, simulate
+from .budget import Budget, Estimate, check, estimate
 from .coverage import coverage_rows, rings
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
 from .settings import FieldMission
@@ -204,6 +206,20 @@ def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: floa
     )  # fmt: skip
 
 
+#: The widest row spacing, as a multiple of the pattern's effective swath at the spraying
+#: height (a camera survey's spacing, 4.5 times a sprayer's swath, is flown as it is).
+SWATH_FACTOR = 10.0
+#: The farthest a field may reach from home [m]: an agricultural multicopter's radio and
+#: endurance range, several times over.
+MAX_REACH = 50_000.0
+
+#: The shortest a plan's sprayed legs may be over the ground, all together [m].
+MIN_SPRAYED = 1.0
+
+#: The fewest dose-grid cells the field's interior must cover for its metrics to mean
+#: anything (a CV over fewer is noise, over none NaN).
+MIN_CELLS = 16
+
 #: The most tank fills one mission may need with ``refill``.
 MAX_SORTIES = 100
 
@@ -309,6 +325,12 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
             f"{path}: the plan never turns the sprayer on (no DO_SPRAYER or DO_SET_SERVO, no "
             "camera triggering and no survey)"
         )
+    sprayed = float(sum(np.linalg.norm(pts[k + 1, :2] - pts[k, :2]) for k in np.flatnonzero(spray)))
+    if sprayed < MIN_SPRAYED:
+        raise ValueError(
+            f"{path}: the plan's sprayed legs have no length ({sprayed:.3g} m over the ground in "
+            f"all, under {MIN_SPRAYED:g} m: its waypoints lie at one point): nothing to spray"
+        )
     first = int(np.flatnonzero(spray)[0])  # the first sprayed leg's direction, compass
     d = pts[first + 1] - pts[first]
     angle = float(np.degrees(np.arctan2(-d[1], d[0])))  # north-west to degrees towards east
@@ -318,8 +340,8 @@ def mission_of_plan(path, headland: float = 0.0, rate: float = 20.0, fill: float
     else:
         spacing = FieldMission.spacing
         legs = MultiLineString([LineString(pts[k : k + 2, :2]) for k in np.flatnonzero(spray)])
-        hull = legs.buffer(spacing / 2.0, cap_style="flat", join_style="mitre")
-        polygon = np.asarray(hull.convex_hull.exterior.coords)[:-1]
+        hull = legs.buffer(spacing / 2.0, cap_style="flat", join_style="mitre").convex_hull
+        polygon = np.asarray(hull.exterior.coords)[:-1]
     # the speed in force on the way to each waypoint (DO_CHANGE_SPEED); NaN: the default
     speeds = np.array([np.nan if w.speed is None else w.speed for w in plan.waypoints[1:]])
     return FieldMission(
@@ -382,12 +404,68 @@ def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, 
     return cells / grid.cell**2 * 1e4, beyond, volume
 
 
+def sized(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
+          dt: float, save_every: int, sorties: int = 1, budget: Budget | None = None,
+          ) -> Estimate:  # fmt: skip
+    """The size of ``sorties`` flights of ``mission`` (:func:`prepare`'s arguments) before
+    any is planned (:func:`~agriuav_jax.mission.budget.estimate`), checked against
+    ``budget`` (default :class:`~agriuav_jax.mission.budget.Budget`'s limits).
+    **Raises:** ``ValueError`` saying what was asked, what it costs and the limit."""
+    if vehicle.spray is None:
+        raise ValueError(f"vehicle {vehicle.name} has no [spray]: it does not spray")
+    mission.check()
+    pattern.check()
+    if not (as_number(cell, "fly_field.cell") > 0.0 and math.isfinite(cell)):
+        raise ValueError(f"fly_field.cell must be a finite size > 0 m, got {cell!r}")
+    height = mission.height or vehicle.spray.height
+    speed = mission.speed or vehicle.spray.speed
+    wind = (
+        float(np.hypot(*np.asarray(conditions.wind.mean, float)[:2])) if conditions.wind.on else 0.0
+    )
+    e = estimate(
+        mission, height=height, speed=speed, spread=pattern.spread, along=pattern.along,
+        settling=pattern.settling, wind=wind, cell=cell, tank_l=_liquid(vehicle, 1.0), dt=dt,
+        save_every=save_every, sorties=sorties,
+    )  # fmt: skip
+    swath = effective_swath(pattern, height)
+    if mission.spacing > SWATH_FACTOR * swath:
+        raise ValueError(
+            f"FieldMission.spacing {mission.spacing:g} m is over {SWATH_FACTOR:g} times the "
+            f"pattern's effective swath ({swath:.3g} m at {height:g} m): the rows would leave "
+            "the field bare between them"
+        )
+    shape = mission.shape()
+    reach = max(float(np.max(np.linalg.norm(r, axis=1))) for r in rings(shape))
+    if reach > MAX_REACH:
+        raise ValueError(
+            f"the field reaches {reach / 1e3:.4g} km from home, over the {MAX_REACH / 1e3:g} km "
+            "a sprayer flies out: is the home (FieldMission.home) the field's?"
+        )
+    inner = shape.buffer(-mission.headland, join_style="mitre") if mission.headland else shape
+    if inner.area < MIN_CELLS * cell**2:  # the dose's mean and CV would be NaN
+        raise ValueError(
+            f"fly_field.cell {cell:g} m: the field less its headland ({inner.area:.4g} m²) "
+            f"covers under {MIN_CELLS} cells of the dose grid, the fewest a dose map is "
+            "measured on (finer cells, a narrower headland or a larger field)"
+        )
+    field = f"a {e.grid[1] * cell:.4g} × {e.grid[0] * cell:.4g} m field with its margins"
+    route = (f"the plan's {e.waypoints:,.0f} waypoints" if mission.waypoints is not None else
+             f"FieldMission.spacing {mission.spacing:g} m")  # fmt: skip
+    asked = {
+        "cells": f"fly_field.cell {cell:g} m on {field}",
+        "waypoints": route,
+        "steps": "the route",
+        "memory": f"the job ({field}, {e.samples:.2g} samples)",
+    }
+    return check(e, Budget() if budget is None else budget, asked)
+
+
 def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
-            dt: float, save_every: int) -> SortieSetup:  # fmt: skip
+            dt: float, save_every: int, budget: Budget | None = None) -> SortieSetup:  # fmt: skip
     """What a flight of ``mission`` needs before it flies (:class:`SortieSetup`), under
     ``conditions``, with ``pattern`` on a ``cell`` [m] grid, ``dt`` [s] steps and a release
-    every ``save_every`` steps."""
-    pattern.check()
+    every ``save_every`` steps; its size checked first against ``budget`` (:func:`sized`)."""
+    sized(vehicle, mission, conditions, pattern, cell, dt, save_every, budget=budget)
     plan = plan_field(vehicle, mission)
     period = save_every * dt
     T = math.ceil((plan.sortie.end + 2.0) / period) * period
@@ -395,6 +473,12 @@ def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: 
     wind = np.asarray(conditions.wind.mean, float) if conditions.wind.on else np.zeros(3)
     grid = _grid(plan, mission, pattern, wind, cell)
     field, interior = _masks(grid, mission.shape(), mission.headland)
+    if int(interior.sum()) < MIN_CELLS:  # the dose's mean and CV would be NaN
+        raise ValueError(
+            f"fly_field.cell {cell:g} m: the field less its headland covers "
+            f"{int(interior.sum())} cells of the dose grid, and a dose map needs at least "
+            f"{MIN_CELLS} (finer cells, a narrower headland or a larger field)"
+        )
     rows = _rows_flown(plan, config)
     return SortieSetup(
         plan=plan, config=config, wind=wind, grid=grid, field=field, interior=interior, rows=rows
@@ -412,10 +496,12 @@ def fly_field(
     cell: float = 1.0,
     dt: float = 1e-3,
     save_every: int = 100,
+    budget: Budget | None = None,
 ) -> SprayedField:
     """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
     and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
-    ``cell`` [m] grid (``save_every · dt`` [s] between releases).
+    ``cell`` [m] grid (``save_every · dt`` [s] between releases), within ``budget``
+    (:func:`sized`: refused before anything is planned when it is over).
 
     **Returns:** the :class:`SprayedField`: the plan, the rollout, the dose map and its
     metrics."""
@@ -423,7 +509,7 @@ def fly_field(
 
     conditions = IDEAL if conditions is None else conditions
     pattern = pattern_of(vehicle) if pattern is None else pattern
-    setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every)
+    setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every, budget)
     plan = setup.plan
     sol = simulate(
         vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup.config,

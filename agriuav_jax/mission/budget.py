@@ -1,0 +1,169 @@
+"""What a spray job will cost, estimated from its inputs before any of it is planned,
+compiled or flown (issue 51 §1; docs/spraying.md, "Limits"), and checked against limits.
+
+:func:`estimate` gives, from the field's geometry, the spacing, the speed, the tank and
+the grid's cell alone (no row is cut, no trajectory planned):
+
+- the dose grid's shape and cells (the field's extent along and across the rows, plus the
+  footprint's and the drift's margin of :func:`~agriuav_jax.mission.spraying.prepare`);
+- the rows (the extent across the rows over the spacing, each split once per hole or part
+  it may meet) and the waypoints (two per row, or a plan's own);
+- the flight: the path (the rows' length and the crossings, or a plan's legs), flown at
+  the speed with a stop at each waypoint, the tank's fills and their trips home; its steps
+  of ``dt`` and its saved samples;
+- the memory [bytes] of its largest arrays: the deposit's weights (two per saved sample
+  and grid line), the grid's maps and the saved trajectory.
+
+:class:`Budget` holds the limits, whose defaults fit this project's 2-core, 24 GiB
+machine (docs/performance.md: a 55 ha job of 16.8 million steps and a 784 × 784 grid
+flies in 111 s in 5 GiB); :func:`check` refuses an estimate over any of them with a
+``ValueError`` that says what was asked, what it costs, and which limit (``Budget.<name>``,
+the CLI's ``--max-...``) to raise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..io import as_number
+from .coverage import rings
+from .settings import FieldMission
+
+__all__ = ["Budget", "Estimate", "estimate", "check"]
+
+#: float32 [bytes].
+_F32 = 4
+#: The floats a saved sample carries (state, reference, mass, rotor speeds, estimates...).
+_SAMPLE_FLOATS = 48
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """The limits of a job (module docstring): ``max_cells`` of the dose grid,
+    ``max_waypoints`` of the route, ``max_steps`` of the rollout (of ``dt``, all sorties of
+    a Monte-Carlo together) and ``max_memory_gib`` [GiB] of its largest arrays."""
+
+    max_cells: float = 5e7
+    max_waypoints: int = 50_000
+    max_steps: float = 2e8
+    max_memory_gib: float = 8.0
+
+    def check(self) -> Budget:
+        """Itself, or ``ValueError`` naming the limit that is not > 0."""
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not as_number(v, f"Budget.{f.name}") > 0.0:
+                raise ValueError(f"Budget.{f.name} must be > 0, got {v!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """A job's size (module docstring): ``grid`` ``(ny, nx)``, ``cells``, ``rows``,
+    ``waypoints``, ``flight_s`` [s], ``fills``, ``steps``, ``samples`` and ``memory``
+    [bytes]; ``sorties`` the Monte-Carlo's (1 for one job)."""
+
+    grid: tuple[int, int]
+    cells: float
+    rows: float
+    waypoints: float
+    flight_s: float
+    fills: float
+    steps: float
+    samples: float
+    memory: float
+    sorties: int = 1
+
+
+def _extent(mission: FieldMission) -> tuple[float, float, int, np.ndarray]:
+    """The field's extent along and across its rows [m], its holes and parts beyond the
+    first (each may split a row once more), and its corners (M, 2) [m]."""
+    corners = np.concatenate(rings(mission.shape()))
+    a = math.radians(as_number(mission.angle, "FieldMission.angle"))
+    along = corners @ np.array([math.cos(a), -math.sin(a)])
+    across = corners @ np.array([math.sin(a), math.cos(a)])
+    pieces = len(rings(mission.shape()))
+    return float(np.ptp(along)), float(np.ptp(across)), pieces, corners
+
+
+def estimate(mission: FieldMission, *, height: float, speed: float, spread: float,
+             along: float, settling: float, wind: float, cell: float, tank_l: float,
+             dt: float, save_every: int, sorties: int = 1) -> Estimate:  # fmt: skip
+    """The size of ``mission`` flown at ``height`` [m] and ``speed`` [m/s] with the pattern
+    ``spread`` [-], ``along`` [m], ``settling`` [m/s] in a mean ``wind`` [m/s], its dose on
+    ``cell`` [m] cells, a tank of ``tank_l`` [L], steps of ``dt`` [s], a sample every
+    ``save_every``, ``sorties`` of them (a Monte-Carlo). NumPy arithmetic on the inputs
+    only: instant whatever they ask (module docstring)."""
+    length, width, pieces, corners = _extent(mission)
+    margin = 5.0 * max(spread * height * 1.5, along) + wind * height * 1.5 / settling + cell
+    ny = (width + 2.0 * margin) / cell
+    nx = (length + 2.0 * margin) / cell
+    cells = nx * ny
+    reach = float(np.max(np.linalg.norm(corners, axis=1)))  # the farthest corner from home
+    if mission.waypoints is not None:
+        pts = np.asarray(mission.waypoints, float)
+        rows = float(np.sum(mission.spray)) if mission.spray is not None else 0.0
+        waypoints = float(len(pts))
+        path = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        holds = float(np.sum(mission.holds)) if mission.holds is not None else 0.0
+        sprayed = path
+    else:
+        rows = max(1.0, width / mission.spacing) * pieces
+        waypoints = 2.0 * rows
+        sprayed = rows / pieces * length
+        path, holds = sprayed + width + 2.0 * reach, 0.0
+    area = sprayed * mission.spacing
+    fills = max(1.0, math.ceil(area * mission.rate / 1e4 / tank_l)) if tank_l > 0 else 1.0
+    if mission.refill is None:
+        fills = 1.0
+    stop = speed / mission.accel + mission.accel / mission.jerk  # a rest-to-rest leg's extra
+    flight = path / speed + waypoints * stop + holds
+    flight += (fills - 1.0) * (2.0 * reach / speed + as_number(mission.refill or 0.0, "refill"))
+    steps = flight / dt * sorties
+    samples = steps / save_every
+    memory = _F32 * (2.0 * samples * (nx + ny) + 4.0 * cells * sorties + samples * _SAMPLE_FLOATS)
+    return Estimate((math.ceil(ny), math.ceil(nx)), cells, rows, waypoints, flight, fills,
+                    steps, samples, memory, sorties)  # fmt: skip
+
+
+def _count(x: float) -> str:
+    return f"{x:,.0f}" if x < 1e7 else f"{x:.2g}"
+
+
+def _bytes(b: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b / 2**10:.3g} KiB"
+
+
+def check(e: Estimate, budget: Budget, asked: dict[str, str]) -> Estimate:
+    """``e``, or a ``ValueError`` for the first limit of ``budget`` it is over, saying what
+    was asked (``asked``: the settings that set each size, ``{"cells": "fly_field.cell 1e-04
+    m", ...}``), what it costs and which limit to raise."""
+    budget.check()
+    ny, nx = e.grid
+    over = [
+        (e.cells > budget.max_cells, "cells",
+         f"a {_count(ny)} × {_count(nx)} grid ({e.cells:.2g} cells, "
+         f"{_bytes(_F32 * e.cells)} a map)", f"{budget.max_cells:.2g} cells", "max_cells"),
+        (e.waypoints > budget.max_waypoints, "waypoints",
+         f"{_count(e.rows)} rows and {_count(e.waypoints)} waypoints",
+         f"{budget.max_waypoints:,} waypoints", "max_waypoints"),
+        (e.steps > budget.max_steps, "steps",
+         f"{e.flight_s / 3600:.3g} h of flight{' per sortie' if e.sorties > 1 else ''}"
+         f"{f', {e.sorties} sorties' if e.sorties > 1 else ''} ({e.steps:.2g} steps)",
+         f"{budget.max_steps:.2g} steps", "max_steps"),
+        (e.memory > budget.max_memory_gib * 2**30, "memory",
+         f"about {_bytes(e.memory)} of arrays", f"{budget.max_memory_gib:g} GiB",
+         "max_memory_gib"),
+    ]  # fmt: skip
+    for bad, key, cost, limit, name in over:
+        if bad:
+            raise ValueError(
+                f"{asked.get(key, 'the job')} asks for {cost}; the limit is {limit} (Budget.{name})"
+            )
+    return e

@@ -1,0 +1,210 @@
+"""Every input sized before the work starts (issue 51): files that are not regular files or
+are too big, duplicate JSON keys, a job's grid, rows and flight estimated and refused
+before anything is planned or compiled, heights under the ground, degenerate plans, and a
+result never NaN with exit 0."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from agriuav_jax.io import MAX_INPUT_BYTES, read_json
+from agriuav_jax.mission import read_plan
+from agriuav_jax.mission.boundary import read_field
+
+
+def _plan(**mission) -> dict:
+    base = {"plannedHomePosition": [47.0, 8.0, 500.0], "hoverSpeed": 5.0, "items": [
+        {"type": "SimpleItem", "command": 22, "frame": 3, "params": [0, 0, 0, None, None, None, 5]},
+        {"type": "SimpleItem", "command": 16, "frame": 3,
+         "params": [0, 0, 0, None, 47.0001, 8.0, 5]},
+    ]}  # fmt: skip
+    return {"fileType": "Plan", "mission": {**base, **mission}}
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
+def test_a_device_is_refused_before_it_is_read(tmp_path, device):
+    link = tmp_path / "field.plan"
+    os.symlink(device, link)
+    with pytest.raises(ValueError, match=r"plan file .*field.plan is not a regular file"):
+        read_plan(link)
+    with pytest.raises(ValueError, match=r"field file .*f.geojson is not a regular file"):
+        os.symlink(device, tmp_path / "f.geojson")
+        read_field(tmp_path / "f.geojson")
+
+
+def test_a_file_over_the_limit_is_refused_saying_the_limit(tmp_path):
+    big = tmp_path / "big.plan"
+    with open(big, "wb") as f:  # sparse: nothing is written to the disk
+        f.truncate(MAX_INPUT_BYTES + 1)
+    with pytest.raises(ValueError, match=r"is 64.0 MiB, over the 64 MiB an input file may be"):
+        read_plan(big)
+
+
+def test_a_duplicate_json_key_is_refused_naming_it(tmp_path):
+    path = tmp_path / "twice.plan"
+    text = json.dumps(_plan()).replace('"hoverSpeed": 5.0', '"hoverSpeed": 5.0, "hoverSpeed": 50')
+    path.write_text(text)
+    with pytest.raises(ValueError, match=r"the key 'hoverSpeed' appears twice in one object"):
+        read_plan(path)
+    gains = tmp_path / "g.json"
+    gains.write_text('{"controller": "paper", "controller": "px4"}')
+    with pytest.raises(ValueError, match=r"gains file .*g.json: the key 'controller' appears"):
+        read_json(gains, "gains file")
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--field", "200x100", "--cell", "1e-4"],
+         r"--cell 0.0001 m on a .* field with its margins asks for a 2,412,502 × 1,412,502 grid "
+         r"\(3.4e\+12 cells, 12.4 TiB a map\); the limit is 5e\+07 cells \(--max-cells\)"),
+        (["--field", "200x100", "--spacing", "1e-9"],
+         r"--spacing 1e-09 m asks for 2e\+11 rows and 4e\+11 waypoints; the limit is 50,000 "
+         r"waypoints \(--max-waypoints\)"),
+        (["--field", "99999x99999"], r"the field reaches 141.4 km from home, over the 50 km"),
+        (["--field", "30000x30000"], r"asks for a 30,044 × 30,044 grid .* \(--max-cells\)"),
+        (["--field", "200x100", "--max-steps", "1000"],
+         r"the route asks for .* h of flight \(.* steps\); the limit is 1e\+03 steps "
+         r"\(--max-steps\)"),
+        (["--field", "200x100", "--max-memory", "0.001"],
+         r"the limit is 0.001 GiB \(--max-memory\)"),
+        (["--field", "0.1x0.1", "--headland", "0"], r"--cell 1 m: the field less its headland "
+         r"\(0.01 m²\) covers under 16 cells"),
+        (["--field", "200x100", "--cell", "1e6"], r"covers under 16 cells of the dose grid"),
+        (["--field", "200x100", "--angle", "nan"], r"--angle must be finite"),
+        (["--field", "200x100", "--angle", "1e300"], r"--angle must lie in \[-3600, 3600\] deg"),
+        (["--field", "200x100", "--out", ""], r"--out must name a file or directory, got ''"),
+        (["--field", "200x100", "--spacing", "1e9"],
+         r"--spacing 1e\+09 m is over 10 times the pattern's effective swath \(9.27 m at 2.5 m\)"),
+        (["--field", "200x100", "--home", "47,8", "--refill", "1e308"],
+         r"--refill must be a time in \(0, 86400\] s"),
+    ],
+)  # fmt: skip
+def test_a_job_too_big_or_degenerate_is_refused_before_any_work(tmp_path, capsys, flags, message):
+    """Refused before gains, planning or compilation (each in well under a second), on a
+    line of its own, naming the flag, with nothing written."""
+    import re
+    import time
+
+    from agriuav_jax.cli import main
+
+    out = tmp_path / "out"
+    argv = ["spray", "--vehicle", "heavy-sprayer", *flags]
+    if "--out" not in flags:
+        argv += ["--out", str(out)]
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) if "--out" in flags else _no_exit():
+        assert main(argv) == 2
+    assert time.perf_counter() - t0 < 5.0
+    err = capsys.readouterr().err
+    line = next(x for x in err.splitlines() if "error:" in x)
+    assert line.startswith("agriuav spray: error: ") and re.search(message, line), err
+    assert not out.exists()
+
+
+class _no_exit:  # noqa: N801 - a context that expects no exception
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_a_long_monte_carlo_says_its_time_and_needs_yes(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    out = tmp_path / "mc"
+    argv = ["spray", "--field", "200x100", "--vehicle", "heavy-sprayer", "--conditions", "field",
+            "--n", "100000", "--max-steps", "1e12", "--max-memory", "1e6",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--n 100000: 100000 sorties of about " in err and " min on this machine's CPU" in err
+    assert "is estimated to take" in err and "give --yes to start it" in err
+    assert not out.exists()
+
+
+def test_heights_under_the_ground_or_beyond_the_ceiling_and_wild_speeds_are_refused(tmp_path):
+    from agriuav_jax.mission import plan_from_dict
+
+    def with_item(params: list, command: int = 16) -> dict:
+        plan = _plan()
+        plan["mission"]["items"].append(
+            {"type": "SimpleItem", "command": command, "frame": 3, "params": params}
+        )
+        return plan
+
+    cases = [
+        (with_item([0, 0, 0, None, 47.0002, 8.0, -2.5]),
+         r"items\[2\].params\[6\] \(altitude\) puts the vehicle 2.5 m under the ground at home"),
+        (with_item([0, 0, 0, None, 47.0002, 8.0, 1e5]),
+         r"items\[2\].params\[6\] \(altitude\) is 1e\+05 m above home, over the 1200 m"),
+        (with_item([1, 1e6, -1, 0, 0, 0, 0], command=178),
+         r"items\[2\].params\[1\] \(speed\) must be in \(0, 24\] m/s"),
+        (_plan(hoverSpeed=100.0), r"mission.hoverSpeed must be in \(0, 24\] m/s, got 100.0"),
+    ]  # fmt: skip
+    for data, message in cases:
+        with pytest.raises(ValueError, match=message):
+            plan_from_dict(data)
+
+
+def test_a_plan_whose_sprayed_legs_have_no_length_is_refused(tmp_path):
+    from agriuav_jax.mission.spraying import mission_of_plan
+
+    plan = _plan()
+    items = plan["mission"]["items"]
+    items[1]["params"][4] = 47.0  # over home, where the take-off climbed
+    items.insert(
+        1, {"type": "SimpleItem", "command": 216, "frame": 2, "params": [1, 0, 0, 0, 0, 0, 0]}
+    )
+    items.append({"type": "SimpleItem", "command": 16, "frame": 3,
+                  "params": [0, 0, 0, None, 47.0, 8.0, 5]})  # fmt: skip
+    path = tmp_path / "point.plan"
+    path.write_text(json.dumps(plan))
+    with pytest.raises(ValueError, match=r"the plan's sprayed legs have no length"):
+        mission_of_plan(path)
+
+
+def test_a_field_far_from_its_home_is_refused(tmp_path, capsys):
+    """A boundary 10 000 km from the --home given (a wrong home, not a flight)."""
+    from agriuav_jax.cli import main
+
+    path = tmp_path / "f.geojson"
+    ring = [[8.0, 47.0], [8.002, 47.0], [8.002, 47.001], [8.0, 47.001], [8.0, 47.0]]
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon",
+                                                           "coordinates": [ring]}}]}))  # fmt: skip
+    out = tmp_path / "out"
+    argv = ["spray", "--field-file", str(path), "--home=-30,150", "--out", str(out)]
+    assert main([*argv, "--vehicle", "heavy-sprayer"]) == 2
+    err = capsys.readouterr().err
+    assert "from home, over the 50 km a sprayer flies out: is the home (--home) the field's?" in err
+    assert not out.exists()
+
+
+def test_simulate_plan_refuses_a_path_over_its_steps_before_compiling(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    path = tmp_path / "p.plan"
+    path.write_text(json.dumps(_plan()))
+    out = tmp_path / "out"
+    assert main(["simulate", "--plan", str(path), "--max-steps", "100", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "the plan's path asks for" in err and "the limit is 1e+02 steps (--max-steps)" in err
+    assert not out.exists()
+
+
+def test_a_pump_that_cannot_keep_up_is_said(tmp_path, capsys):
+    from agriuav_jax.cli import main
+
+    out = tmp_path / "out"
+    argv = ["spray", "--field", "30x30", "--headland", "2", "--vehicle", "heavy-sprayer",
+            "--rate", "500", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "warning: the pump's 24 L/min cannot deliver --rate 500 L/ha" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["capped_share"] > 0.9 and m["under"] > 0.9
