@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
 
 from agriuav_jax.io import MAX_INPUT_BYTES, read_json
@@ -208,3 +209,51 @@ def test_a_pump_that_cannot_keep_up_is_said(tmp_path, capsys):
     assert "warning: the pump's 24 L/min cannot deliver --rate 500 L/ha" in err
     m = json.loads((out / "metrics.json").read_text())
     assert m["capped_share"] > 0.9 and m["under"] > 0.9
+
+
+def test_any_spray_options_are_sized_or_refused_within_a_second():
+    """Hypothesis over the options that set a job's size (the field, spacing, headland,
+    angle, cell, rate, refill, height, speed): the gate before the work either sizes the
+    job within the limits or refuses it with a ``ValueError``, never another exception, and
+    in well under a second."""
+    import time
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from agriuav_jax.field.conditions import IDEAL
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.budget import Budget
+    from agriuav_jax.mission.settings import FieldMission
+    from agriuav_jax.mission.spraying import pattern_of, sized
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    vehicle = load_vehicle("heavy-sprayer")
+    pattern = pattern_of(vehicle)
+    wild = st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.sampled_from([0.0, -1.0, 1e-300, 1e-9, 1e-4, 0.1, 1.0, 9.0, 200.0, 1e5, 1e9, 1e300]),
+    )
+
+    @settings(max_examples=150, derandomize=True, database=None, deadline=None,
+              suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+    @given(w=wild, length=wild, spacing=wild, headland=wild, angle=wild, cell=wild, rate=wild,
+           refill=st.one_of(st.none(), wild), height=st.one_of(st.none(), wild))  # fmt: skip
+    def gate(w, length, spacing, headland, angle, cell, rate, refill, height):
+        t0 = time.perf_counter()
+        try:
+            mission = FieldMission(
+                polygon=rectangle_field(w, length), spacing=spacing, headland=headland,
+                angle=angle, rate=rate, refill=refill, height=height,
+            )  # fmt: skip
+            e = sized(vehicle, mission, IDEAL, pattern, cell, 1e-3, 100, budget=Budget())
+        except ValueError:
+            pass
+        else:
+            assert e.cells <= 5e7 and e.waypoints <= 50_000 and e.steps <= 2e8
+            assert all(np.isfinite([e.cells, e.flight_s, e.memory]))
+        assert time.perf_counter() - t0 < 1.0
+
+    warm = FieldMission(polygon=rectangle_field(50.0, 50.0))  # compile what the gate uses once
+    sized(vehicle, warm, IDEAL, pattern, 1.0, 1e-3, 100)
+    gate()

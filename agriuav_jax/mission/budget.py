@@ -116,9 +116,8 @@ def estimate(mission: FieldMission, *, height: float, speed: float, spread: floa
         sprayed = rows / pieces * length
         path, holds = sprayed + width + 2.0 * reach, 0.0
     area = sprayed * mission.spacing
-    fills = max(1.0, math.ceil(area * mission.rate / 1e4 / tank_l)) if tank_l > 0 else 1.0
-    if mission.refill is None:
-        fills = 1.0
+    needed = area * mission.rate / 1e4 / tank_l if tank_l > 0 else 1.0  # tank fills
+    fills = 1.0 if mission.refill is None else max(1.0, float(np.ceil(needed)))
     stop = speed / mission.accel + mission.accel / mission.jerk  # a rest-to-rest leg's extra
     flight = path / speed + waypoints * stop + holds
     flight += (fills - 1.0) * (2.0 * reach / speed + as_number(mission.refill or 0.0, "refill"))
