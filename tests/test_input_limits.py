@@ -257,3 +257,20 @@ def test_any_spray_options_are_sized_or_refused_within_a_second():
     warm = FieldMission(polygon=rectangle_field(50.0, 50.0))  # compile what the gate uses once
     sized(vehicle, warm, IDEAL, pattern, 1.0, 1e-3, 100)
     gate()
+
+
+def test_a_plan_of_more_positions_than_it_is_read_for_is_refused():
+    from agriuav_jax.mission import plan_from_dict
+    from agriuav_jax.mission.plan import MAX_WAYPOINTS
+
+    plan = _plan()
+    wp = plan["mission"]["items"][1]
+    survey = {"type": "ComplexItem", "complexItemType": "survey", "angle": 0.0,
+              "polygon": [[47.0, 8.0], [47.0, 8.001], [47.001, 8.001]],
+              "TransectStyleComplexItem": {
+                  "CameraCalc": {"AdjustedFootprintSide": 9.0, "DistanceToSurface": 3.0},
+                  "TurnAroundDistance": 0.0, "VisualTransectPoints": [],
+                  "Items": [wp] * MAX_WAYPOINTS}}  # fmt: skip
+    plan["mission"]["items"].append(survey)  # one item, its survey's positions past the limit
+    with pytest.raises(ValueError, match=rf"items\[2\]: the plan holds more than {MAX_WAYPOINTS}"):
+        plan_from_dict(plan)

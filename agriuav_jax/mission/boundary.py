@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..io import check_input_file, user_file
+from ..io import check_input_file, read_json, user_file
 from .coverage import check_polygon, rings
 from .plan import to_local
 
@@ -156,6 +156,8 @@ def read_field(
     from shapely.geometry import MultiPolygon, Polygon
 
     check_input_file(path, "field file")  # a regular file, of a size that can be read
+    if os.fspath(path).lower().endswith((".geojson", ".json")):
+        read_json(path, "field file")  # JSON's own refusals first: a key twice, a truncation
     try:
         fid, geom, crs = _choose(_features(os.fspath(path)), feature)
         lonlat = _to_lonlat(geom, crs)

@@ -78,6 +78,7 @@ corners or one whose edges cross, a latitude beyond ±90°...).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import numpy as np
@@ -102,6 +103,9 @@ MAX_HEIGHT = 1200.0
 #: The fastest a plan may ask [m/s] (``DO_CHANGE_SPEED``, its cruise and hover speeds):
 #: twice PX4's ``MPC_XY_VEL_MAX`` default (12 m/s).
 MAX_SPEED = 24.0
+#: The most positions a plan may hold, its surveys' items included (a route's own limit,
+#: ``agriuav spray --max-waypoints``, is checked after).
+MAX_WAYPOINTS = 50_000
 #: The most items a plan's jumps may make the reader go through (counted before any is read).
 MAX_ITEMS_READ = 10_000
 NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_DELAY, DO_JUMP = 18, 19, 93, 177
@@ -207,10 +211,15 @@ def to_geodetic(home, local) -> np.ndarray:
 
 def _topocentric(home):
     """PROJ's pipeline from latitude, longitude [deg] and ellipsoidal height [m] to east,
-    north, up [m] at ``home`` = ``(lat, lon, alt)`` (module docstring), as a Transformer."""
+    north, up [m] at ``home`` = ``(lat, lon, alt)`` (module docstring), as a Transformer
+    (one per home, kept: a plan converts each of its items at one home)."""
+    return _topocentric_at(*(float(v) for v in home))
+
+
+@functools.lru_cache(maxsize=16)
+def _topocentric_at(lat0: float, lon0: float, h0: float):
     from pyproj import Transformer
 
-    lat0, lon0, h0 = (float(v) for v in home)
     pipeline = (
         "+proj=pipeline +step +proj=axisswap +order=2,1 "
         "+step +proj=unitconvert +xy_in=deg +xy_out=rad "
@@ -280,6 +289,11 @@ class _Reader:
             yaw = float(np.degrees(np.arctan2(-d[1], d[0]))) if np.any(d) else yaw
         elif yaw is None:
             yaw = self.heading
+        if len(self.waypoints) >= MAX_WAYPOINTS:
+            raise ValueError(
+                f"mission.items[{item}]: the plan holds more than {MAX_WAYPOINTS} positions (its "
+                "surveys' items and its jumps included), more than a plan is read for"
+            )
         payload, self.pending = tuple(self.pending), []
         w = Waypoint(position, kind, self.speed, self.spray, item, self.camera, hold, radius,
                      yaw, payload)  # fmt: skip
