@@ -14,6 +14,7 @@ import json
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from shapely.geometry import MultiPolygon, Polygon
 
 from agriuav_jax.mission.boundary import geodesic_area, read_field
@@ -24,6 +25,8 @@ OUTER = [(LON0, LAT0), (LON0 + 2 * D, LAT0), (LON0 + 2 * D, LAT0 + D), (LON0, LA
 POND = [(LON0 + 0.8 * D, LAT0 + 0.4 * D), (LON0 + 1.2 * D, LAT0 + 0.4 * D),
         (LON0 + 1.2 * D, LAT0 + 0.6 * D), (LON0 + 0.8 * D, LAT0 + 0.6 * D)]  # fmt: skip
 FIELD = Polygon(OUTER, [POND])
+#: The same field at 0.4 of its size (61 × 44 m, the pond 12 × 9 m): quick to fly.
+SMALL = shapely.affinity.scale(FIELD, 0.4, 0.4, origin=(LON0, LAT0))
 #: A second parcel 50 m east of the first, across a track: the field in two parts.
 EAST = Polygon([(x + 2.5 * D, y) for x, y in OUTER])
 
@@ -154,15 +157,16 @@ def test_spray_field_file_writes_the_field_back_or_refuses_with_nothing_written(
     from agriuav_jax.cli import main
 
     path = tmp_path / "field.geojson"
-    _write(path, [FIELD], ["pond-field"], "GeoJSON")
+    _write(path, [SMALL], ["pond-field"], "GeoJSON")
     out = tmp_path / "out"
-    args = ["spray", "--field-file", str(path), "--vehicle", "heavy-sprayer", "--cell", "2"]
+    args = ["spray", "--field-file", str(path), "--vehicle", "heavy-sprayer", "--cell", "2",
+            "--headland", "2"]  # fmt: skip
     assert main([*args, "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["feature"] == "pond-field" and m["field_holes"] == 1
-    assert m["field_area_m2"] == pytest.approx(geodesic_area(FIELD), rel=1e-12)
+    assert m["field_area_m2"] == pytest.approx(geodesic_area(SMALL), rel=1e-12)
     back = read_field(out / "field.geojson")  # the field sprayed, as farm software reads it
-    assert _same(back.lonlat, FIELD)
+    assert _same(back.lonlat, SMALL)
     dose = np.load(out / "dose.npz")
     centres, field = dose["centres"], dose["field"]
     pond = Polygon(read_field(path).parts[0][1])

@@ -63,7 +63,9 @@ def test_a_duplicate_json_key_is_refused_naming_it(tmp_path):
          r"--cell 0.0001 m on a .* field with its margins asks for a 2,412,502 × 1,412,502 grid "
          r"\(3.4e\+12 cells, 12.4 TiB a map\); the limit is 5e\+07 cells \(--max-cells\)"),
         (["--field", "200x100", "--spacing", "1e-9"],
-         r"--spacing 1e-09 m asks for 2e\+11 rows and 4e\+11 waypoints; the limit is 50,000 "
+         r"--spacing 1e-09 m is under 1/100 of the pattern's effective swath \(9.27 m at 2.5 m\)"),
+        (["--field", "200x100", "--spacing", "0.1", "--max-waypoints", "1000"],
+         r"--spacing 0.1 m asks for 2,000 rows and 4,000 waypoints; the limit is 1,000 "
          r"waypoints \(--max-waypoints\)"),
         (["--field", "99999x99999"], r"the field reaches 141.4 km from home, over the 50 km"),
         (["--field", "30000x30000"], r"asks for a 30,044 × 30,044 grid .* \(--max-cells\)"),

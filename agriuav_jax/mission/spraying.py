@@ -209,6 +209,8 @@ def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: floa
 #: The widest row spacing, as a multiple of the pattern's effective swath at the spraying
 #: height (a camera survey's spacing, 4.5 times a sprayer's swath, is flown as it is).
 SWATH_FACTOR = 10.0
+#: The most passes a row spacing may lay over each strip (its effective swath over it).
+OVERLAP_MAX = 100.0
 #: The farthest a field may reach from home [m]: an agricultural multicopter's radio and
 #: endurance range, several times over.
 MAX_REACH = 50_000.0
@@ -428,6 +430,12 @@ def sized(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: fl
         save_every=save_every, sorties=sorties,
     )  # fmt: skip
     swath = effective_swath(pattern, height)
+    if mission.spacing < swath / OVERLAP_MAX:
+        raise ValueError(
+            f"FieldMission.spacing {mission.spacing:g} m is under 1/{OVERLAP_MAX:g} of the "
+            f"pattern's effective swath ({swath:.3g} m at {height:g} m): {OVERLAP_MAX:g} passes "
+            "over every strip (a survey's spacing, or --spacing, in metres?)"
+        )
     if mission.spacing > SWATH_FACTOR * swath:
         raise ValueError(
             f"FieldMission.spacing {mission.spacing:g} m is over {SWATH_FACTOR:g} times the "
