@@ -662,3 +662,51 @@ def test_recertify_bad_input_exits_2(tmp_path, capsys):
         assert exc.value.code == 2
         assert message in capsys.readouterr().err
         assert path.read_text() == text
+
+
+def test_the_lyapunov_rate_is_the_slosh_requirements_where_the_slosh_is_slower():
+    """Issue 52 §1: the common Lyapunov matrix is asked the rate the decay requirements ask
+    of the modes: ``min_decay_rate`` without payload modes (the paper's airframe, exactly
+    as before), ``min_payload_damping`` × the slowest own decay of a payload mode where
+    that is slower, 0 (stable) for a mode with no damping of its own."""
+    from agriuav_jax.analysis.certificate import Requirements, lyapunov_rate
+
+    req = Requirements()
+    paper = [{"decay_rate": 0.3}, {"decay_rate": 0.2}]
+    assert lyapunov_rate(paper, req) == (0.1, "min_decay_rate")
+
+    def rows(*owns):
+        return [{"payload_modes": [{"own_decay_rate": o, "decay_rate": 2 * o} for o in owns]}]
+
+    rate, basis = lyapunov_rate(rows(0.016, 0.032), req)
+    assert rate == pytest.approx(0.5 * 0.016) and "min_payload_damping 0.5" in basis
+    assert lyapunov_rate(rows(0.4, 0.6), req) == (0.1, "min_decay_rate")  # a fast slosh
+    assert lyapunov_rate(rows(0.0, 0.02), req)[0] == 0.0  # a pendulum: stable is all
+
+
+def test_the_lyapunov_matrix_of_a_sloshing_tank_holds_at_its_rate_and_not_above_its_decay(
+    lmi_gains,
+):
+    """On the paper airframe with a bare tank, the slosh decays at about its own ζω (0.016
+    /s at 1.2 kg): no common matrix exists at 0.1 /s, one does at half the slosh's own
+    decay (what the requirement asks), and none above the slosh's actual decay, however
+    slight the excess: the matrix proves what the modes' requirements say, no more."""
+    from agriuav_jax.analysis.certificate import Requirements, lyapunov_rate, payload_modes
+    from agriuav_jax.analysis.linearize import closed_loop, jacobian, trim
+    from agriuav_jax.analysis.lyapunov import common_lyapunov
+    from agriuav_jax.model.vehicle import vehicle_from_dict
+
+    v = vehicle_from_dict({"tank": {"radius": 0.06, "height": 0.3}})
+    loop = closed_loop(params=v.params)
+    As, rows = [], []
+    for mass in (1.2, 1.6):
+        z, _ = trim(loop, mass, lmi_gains[0])
+        A = np.asarray(jacobian(loop, z, mass, lmi_gains[0]))
+        As.append(A)
+        rows.append(payload_modes(A, loop.names, loop.period, v.params, mass))
+    rate, _ = lyapunov_rate(rows, Requirements())
+    slowest = min(m["decay_rate"] for r in rows for m in r["payload_modes"])
+    assert 0.0 < rate < slowest < 0.1
+    assert common_lyapunov(As, loop.period, 0.1)["holds_on_grid"] is not True
+    assert common_lyapunov(As, loop.period, rate)["holds_on_grid"] is True
+    assert common_lyapunov(As, loop.period, 1.05 * slowest)["holds_on_grid"] is not True

@@ -63,6 +63,7 @@ __all__ = [
     "Requirements",
     "certify",
     "certify_work",
+    "lyapunov_rate",
     "mode_decay",
     "payload_modes",
     "split_payload_modes",
@@ -245,7 +246,10 @@ def certify(
     with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
         rows, As, omega = _per_mass(loop, masses, gains, params, dt, progress)
         if requirements.lyapunov:
-            lyap = common_lyapunov(As, loop.period, requirements.min_decay_rate, progress)
+            rate, basis = lyapunov_rate(rows, requirements)
+            lyap = common_lyapunov(As, loop.period, rate, progress)
+            if basis != "min_decay_rate":  # the paper's airframe: its report as it was
+                lyap["rate_basis"] = basis
         else:  # not asked for: no LMI solved
             lyap = {
                 "status": "not asked",
@@ -254,6 +258,26 @@ def certify(
                 "holds_on_grid": None,
             }
     return _report(rows, lyap, loop, conditions, requirements, omega)
+
+
+def lyapunov_rate(rows, requirements: Requirements) -> tuple[float, str]:
+    """The decay rate [1/s] the common Lyapunov matrix is asked (issue 52 §1;
+    docs/certificate.md, "The Lyapunov requirement"), and why: ``min_decay_rate`` for a
+    loop without payload modes (the paper's airframe: as before), else the smaller of it
+    and ``min_payload_damping`` × the slowest own decay of a payload mode over the masses
+    (0 where a mode has no damping of its own, a slung load's pendulum: stable is all it is
+    asked). What the decay requirements ask of each frozen loop, the matrix proves of the
+    loop that moves between the masses, at the slowest of those rates."""
+    owns = [m["own_decay_rate"] for r in rows for m in r.get("payload_modes", ())]
+    if not owns:
+        return requirements.min_decay_rate, "min_decay_rate"
+    slosh = requirements.min_payload_damping * max(0.0, min(owns))
+    if slosh >= requirements.min_decay_rate:
+        return requirements.min_decay_rate, "min_decay_rate"
+    return slosh, (
+        f"min_payload_damping {requirements.min_payload_damping:g} × the slowest payload "
+        f"mode's own decay {min(owns):.4g} /s"
+    )
 
 
 def certify_work(n_masses: int, requirements: Requirements = Requirements()) -> int:
@@ -436,14 +460,17 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
         req["decay_rate"]["modes"] = "all but the payload's (payload_damping)"
         req["payload_damping"] = _payload_requirement(rows, requirements.min_payload_damping)
     if requirements.lyapunov:
+        basis = lyap.get("rate_basis")
+        at = "" if basis is None else f" at {lyap['decay_rate']:.4g} /s ({basis})"
         if lyap["window_s"] is None:
-            text = f"none found for the end points ({status})"
+            text = f"none found for the end points{at} ({status})"
         else:
             grid = "holds" if holds else "fails"
             text = (
-                f"found for the end points over {lyap['window_s']:g} s windows, {grid} on the grid"
+                f"found for the end points{at} over {lyap['window_s']:g} s windows, {grid} on "
+                "the grid"
                 if not status.startswith("lyapunov equation")
-                else f"found over {lyap['window_s']:g} s windows ({status}), holds on the grid"
+                else f"found{at} over {lyap['window_s']:g} s windows ({status}), holds on the grid"
             )
         req["lyapunov"] = {"required": True, "value": text, "pass": bool(holds)}
     disk = [r.get("disk_margins") for r in rows]
