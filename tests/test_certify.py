@@ -710,3 +710,37 @@ def test_the_lyapunov_matrix_of_a_sloshing_tank_holds_at_its_rate_and_not_above_
     assert common_lyapunov(As, loop.period, 0.1)["holds_on_grid"] is not True
     assert common_lyapunov(As, loop.period, rate)["holds_on_grid"] is True
     assert common_lyapunov(As, loop.period, 1.05 * slowest)["holds_on_grid"] is not True
+
+
+def test_a_mass_that_only_falls_has_a_parameter_dependent_lyapunov_matrix_where_no_common_one():
+    """Issue 52 §2 on an analytic loop: a lightly damped oscillator whose stiffness falls
+    with the mass, ω²(m) = 1 + 15m, ζ = 0.01, sampled every 0.1 s at m = 0, 0.5, 1. Its
+    energy diag(ω²(m), 1) is affine in m and only shrinks as m falls, so P(m) = P₀ + m P₁
+    exists for a falling mass at any rate; a common P for ω = 1 and 4 does not (the fast
+    oscillator turns the slow one's ellipse), nor a P(m) for the mass rising. Both found by the certificate's own search, each checked
+    by its eigenvalue test."""
+    import scipy.linalg
+
+    from agriuav_jax.analysis.lyapunov import common_lyapunov, parameter_dependent_p
+
+    period, zeta, masses = 0.1, 0.01, np.array([0.0, 0.5, 1.0])
+
+    def A(m):
+        w = np.sqrt(1.0 + 15.0 * m)
+        return scipy.linalg.expm(period * np.array([[0.0, 1.0], [-(w**2), -2 * zeta * w]]))
+
+    As = [A(m) for m in masses]
+    rate = 0.005  # under ζω at the slowest (0.01 /s)
+    common = common_lyapunov(As, period, rate)
+    assert common["holds_on_grid"] is not True and "kind" not in common
+    found = common_lyapunov(As, period, rate, masses=masses, drain=0.05)
+    assert found["holds_on_grid"] is True and found["kind"] == "parameter-dependent"
+    assert found["drain_kg_s"] == 0.05
+    # the energy metric itself passes the same check: what the SDP found is no accident
+    n = round(found["window_s"] / period)
+    gamma = np.exp(-rate * n * period)
+    Aw = [np.linalg.matrix_power(a, n) for a in As]
+    assert parameter_dependent_p(Aw, masses, gamma, 0.05 * found["window_s"])["holds_on_grid"]
+    # a mass that may rise again (the same loop read backwards) has no such matrix
+    rising = common_lyapunov(As[::-1], period, rate, masses=masses, drain=0.05)
+    assert rising["holds_on_grid"] is not True

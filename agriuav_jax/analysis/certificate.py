@@ -88,12 +88,18 @@ class Requirements:
     - ``min_payload_damping`` [-]: with a payload part that moves, each payload mode's decay
       rate at least this fraction of the part's own damping on a held vehicle (0.5: half of
       it), and the mode stable; the ``min_decay_rate`` then applies to the other modes.
+    - ``drain_rate`` [kg/s]: the fastest the mass falls (a draining tank). Where no common
+      Lyapunov matrix exists, one that depends on the mass, P(m) = P₀ + m P₁, with the mass
+      falling at most this fast, proves the loop (issue 52 §2,
+      :func:`~agriuav_jax.analysis.lyapunov.parameter_dependent_p`). ``None``: arbitrary
+      changes of the mass, a common matrix only.
     """
 
     min_decay_rate: float = 0.1
     min_gain_margin_db: float = 6.0
     lyapunov: bool = True
     min_payload_damping: float = 0.5
+    drain_rate: float | None = None
 
 
 def _loop_transfer(loop, z, mass, gains, params, channels):
@@ -247,7 +253,8 @@ def certify(
         rows, As, omega = _per_mass(loop, masses, gains, params, dt, progress)
         if requirements.lyapunov:
             rate, basis = lyapunov_rate(rows, requirements)
-            lyap = common_lyapunov(As, loop.period, rate, progress)
+            lyap = common_lyapunov(As, loop.period, rate, progress, masses=masses,
+                                   drain=requirements.drain_rate)  # fmt: skip
             if basis != "min_decay_rate":  # the paper's airframe: its report as it was
                 lyap["rate_basis"] = basis
         else:  # not asked for: no LMI solved
@@ -284,7 +291,8 @@ def certify_work(n_masses: int, requirements: Requirements = Requirements()) -> 
     """The most ``progress`` calls :func:`certify` makes: ``2 n_masses`` (a trim and the
     margins per mass) plus two per Lyapunov window when the matrix is asked for (its
     Lyapunov equations, then its SDP where they fail)."""
-    return 2 * n_masses + (2 * len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0)
+    windows = len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0
+    return 2 * n_masses + 2 * windows + (windows if requirements.drain_rate else 0)
 
 
 def _per_mass(
@@ -462,6 +470,8 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
     if requirements.lyapunov:
         basis = lyap.get("rate_basis")
         at = "" if basis is None else f" at {lyap['decay_rate']:.4g} /s ({basis})"
+        if lyap.get("kind") == "parameter-dependent":
+            at += f", P(m) = P0 + m P1 for a drain of at most {lyap['drain_kg_s']:.4g} kg/s"
         if lyap["window_s"] is None:
             text = f"none found for the end points{at} ({status})"
         else:

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-__all__ = ["LYAPUNOV_WINDOWS", "common_lyapunov", "common_p"]
+__all__ = ["LYAPUNOV_WINDOWS", "common_lyapunov", "common_p", "parameter_dependent_p"]
 
 
 #: Windows [s] tried, shortest first, for the common Lyapunov matrix (whole hyperperiods).
@@ -224,9 +224,85 @@ def common_p(Aw: list[np.ndarray], gamma: float, *, sdp: bool = True, tried: boo
     return status, P, keep, all(_holds(A, P, keep, gamma) for A in Aw)
 
 
+def _solve_pd_lmi(Bs, masses, gamma: float, delta: float):
+    """P(m) = P₀ + (m − m̄)/span · P₁ ≻ 0 on [m₀, m_end] with ``Bᵢᵀ P(m′) Bᵢ ⪯ γ² P(mᵢ)``
+    (strictly, by 1e-8) at every grid mass mᵢ for m′ = mᵢ and m′ = max(m₀, mᵢ − ``delta``):
+    a mass that only falls, by at most ``delta`` [kg] a window (cvxpy + Clarabel, balanced
+    coordinates of the centre matrix). The LMI is linear in P(m′) and P is affine in m′, so
+    the two ends of [mᵢ − δ, mᵢ] give every m′ between. **Returns:** ``(status, P0, P1)``
+    in the original coordinates (P1 per unit of the normalised mass), or ``(status, None,
+    None)``."""
+    import cvxpy as cp
+    import scipy.linalg
+
+    _, (scale, _) = scipy.linalg.matrix_balance(Bs[len(Bs) // 2], permute=False, separate=True)
+    T, Ti = np.diag(scale), np.diag(1.0 / scale)
+    Cs = [Ti @ B @ T for B in Bs]
+    n = Bs[0].shape[0]
+    lo, hi = float(masses[0]), float(masses[-1])
+    mid, span = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    P0 = cp.Variable((n, n), symmetric=True)
+    P1 = cp.Variable((n, n), symmetric=True)
+
+    def at(m):
+        return P0 + ((m - mid) / span) * P1
+
+    cons = [at(lo) >> np.eye(n), at(hi) >> np.eye(n)]
+    for C, m in zip(Cs, masses, strict=True):
+        for m_next in {float(m), max(lo, float(m) - delta)}:
+            M = C.T @ at(m_next) @ C - gamma**2 * at(float(m))
+            cons.append(0.5 * (M + M.T) << -1e-8 * np.eye(n))
+    prob = cp.Problem(cp.Minimize(cp.trace(P0)), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError:
+        return "solver_error", None, None
+    if prob.status not in ("optimal", "optimal_inaccurate") or P0.value is None:
+        return str(prob.status), None, None
+    return str(prob.status), Ti.T @ P0.value @ Ti, Ti.T @ P1.value @ Ti
+
+
+def parameter_dependent_p(Aw: list[np.ndarray], masses, gamma: float, delta: float) -> dict:
+    """Issue 52 §2: a Lyapunov matrix that depends on the mass, P(m) = P₀ + m P₁, for a
+    mass that falls by at most ``delta`` [kg] over a window (a tank draining at a bounded
+    rate), where no common P exists: the standard LPV condition ``A(m)ᵀ P(m′) A(m) ⪯ γ²
+    P(m)`` for m′ ∈ [m − δ, m] at every grid mass (:func:`_solve_pd_lmi`, on the states that
+    influence the future), then checked by the same eigenvalue test as a common P
+    (:func:`_lmi_value`) at every grid mass and both ends of its m′, and P(m) ≻ 0 at the
+    ends. **Returns:** ``{"status", "holds_on_grid"}`` (``holds_on_grid`` None when the
+    SDP finds nothing)."""
+    keep = np.flatnonzero(sum(np.abs(A).sum(axis=0) for A in Aw) > 1e-12)
+    rest = np.setdiff1d(np.arange(Aw[0].shape[0]), keep)
+    if rest.size and any(np.max(np.abs(A[:, rest])) > 1e-12 for A in Aw):
+        return {"status": "held states feed others", "holds_on_grid": None}
+    Bs = [A[np.ix_(keep, keep)] for A in Aw]
+    status, P0, P1 = _solve_pd_lmi(Bs, masses, gamma, delta)
+    if P0 is None:
+        return {"status": status, "holds_on_grid": None}
+    lo, hi = float(masses[0]), float(masses[-1])
+    mid, span = 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+    def P(m):
+        return P0 + ((m - mid) / span) * P1
+
+    def value(B, m, m_next):
+        M = B.T @ P(m_next) @ B - gamma**2 * P(m)
+        top = float(np.max(np.linalg.eigvalsh(P(m))))
+        return float(np.max(np.linalg.eigvalsh(0.5 * (M + M.T)))) / top
+
+    positive = all(float(np.min(np.linalg.eigvalsh(P(m)))) > 0.0 for m in (lo, hi))
+    holds = positive and all(
+        value(B, float(m), m_next) < 0.0
+        for B, m in zip(Bs, masses, strict=True)
+        for m_next in (float(m), max(lo, float(m) - delta))
+    )
+    return {"status": status, "holds_on_grid": bool(holds)}
+
+
 def common_lyapunov(
-    As: list[np.ndarray], period: float, decay_rate: float, progress=None, shortest=False
-) -> dict:
+    As: list[np.ndarray], period: float, decay_rate: float, progress=None, shortest=False,
+    masses=None, drain: float | None = None,
+) -> dict:  # fmt: skip
     """A common quadratic Lyapunov function for the hyperperiod matrices ``As`` of a mass
     grid (its ends first and last), decaying at ``decay_rate`` [1/s], over a window of
     :data:`LYAPUNOV_WINDOWS`.
@@ -248,9 +324,15 @@ def common_lyapunov(
     and then its SDP before the next window: the SDPs of the short windows are paid even
     where a longer window's candidate holds).
 
-    **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid"}`` (``window_s``
-    None when no window works). ``progress(label)``, when given, is called after each
-    window tried, at most twice per window.
+    Where no common P is found and the mass can only fall at a bounded rate (``drain``
+    [kg/s] > 0, with the grid's ``masses`` [kg]: a draining tank), a parameter-dependent
+    P(m) is looked for at each window in turn (:func:`parameter_dependent_p`, δ = drain ×
+    window); the result then says ``"kind": "parameter-dependent"`` and the drain rate.
+
+    **Returns:** ``{"status", "decay_rate", "window_s", "holds_on_grid", "kind"}``
+    (``window_s`` None when no window works; ``kind`` "common" or "parameter-dependent").
+    ``progress(label)``, when given, is called after each window tried, at most twice per
+    window (and once more per window for the parameter-dependent matrix).
     """
     lyap = {
         "status": "infeasible",
@@ -287,4 +369,13 @@ def common_lyapunov(
         lyap = {**lyap, "status": status, "window_s": n_win * period, "holds_on_grid": bool(holds)}
         if holds:
             break
+    if lyap["holds_on_grid"] or not drain or masses is None:
+        return lyap
+    for n_win, gamma, Aw in windows:  # a mass that falls at a bounded rate (issue 52 §2)
+        pd = parameter_dependent_p(Aw, masses, gamma, drain * n_win * period)
+        tick(f"Lyapunov {n_win * period:g} s window, P(m) for a drain of {drain:g} kg/s")
+        if pd["holds_on_grid"]:
+            return {**lyap, "status": pd["status"], "window_s": n_win * period,
+                    "holds_on_grid": True, "kind": "parameter-dependent",
+                    "drain_kg_s": drain}  # fmt: skip
     return lyap

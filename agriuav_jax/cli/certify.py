@@ -67,6 +67,16 @@ def add_parser(sub) -> None:
         "(docs/certificate.md)",
     )
     s.add_argument(
+        "--drain-rate",
+        type=number("--drain-rate", float, 0.0, strict=False),
+        default=None,
+        metavar="KG_S",
+        help="the fastest the mass falls [kg/s] (a draining tank): where no common Lyapunov "
+        "matrix exists, one that depends on the mass, P(m) = P0 + m P1, is looked for with "
+        "the mass falling at most this fast (default: a sprayer's pump flow x density; 0 "
+        "or a vehicle without [spray]: arbitrary changes, a common matrix only)",
+    )
+    s.add_argument(
         "--trajectory", choices=("hover",), default="hover", help="trim: hover (the only one)"
     )
     s.add_argument(
@@ -95,7 +105,14 @@ def run(args) -> int:
     vehicle.check_masses(lo, hi, f"--mass-range {lo:g} {hi:g}", "default")
     check_output_dir(args.out, args.force)
     gains, _ = gains_of(args)
-    req = Requirements(lyapunov=not args.no_lyapunov, min_payload_damping=args.min_payload_damping)
+    drain = args.drain_rate
+    if drain is None and vehicle.spray is not None:
+        drain = vehicle.spray.drain_rate  # the pump's flow × the liquid's density
+    req = Requirements(
+        lyapunov=not args.no_lyapunov,
+        min_payload_damping=args.min_payload_damping,
+        drain_rate=drain or None,
+    )
     with tqdm(total=certify_work(args.masses, req), desc="certify", unit="task") as bar:
 
         def progress(label):
