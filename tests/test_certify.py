@@ -717,8 +717,8 @@ def test_a_mass_that_only_falls_has_a_parameter_dependent_lyapunov_matrix_where_
     with the mass, ω²(m) = 1 + 15m, ζ = 0.01, sampled every 0.1 s at m = 0, 0.5, 1. Its
     energy diag(ω²(m), 1) is affine in m and only shrinks as m falls, so P(m) = P₀ + m P₁
     exists for a falling mass at any rate; a common P for ω = 1 and 4 does not (the fast
-    oscillator turns the slow one's ellipse), nor a P(m) for the mass rising. Both found by the certificate's own search, each checked
-    by its eigenvalue test."""
+    oscillator turns the slow one's ellipse), nor a P(m) for the mass rising. Each found
+    or not by the certificate's own search, and checked by its eigenvalue test."""
     import scipy.linalg
 
     from agriuav_jax.analysis.lyapunov import common_lyapunov, parameter_dependent_p
