@@ -137,18 +137,15 @@ def test_bad_boundary_files_are_refused_naming_them(tmp_path):
                                                            "coordinates": [ring]}}]}))  # fmt: skip
     with pytest.raises(ValueError, match=r"bowtie.geojson: its boundary is not a simple polygon"):
         read_field(bowtie)
-    garbage = tmp_path / "garbage.geojson"
-    garbage.write_text("{not json")
-    with pytest.raises(ValueError, match=r"field file .*garbage.geojson is not valid JSON"):
-        read_field(garbage)
-    garbage_gpkg = tmp_path / "garbage.gpkg"
-    garbage_gpkg.write_bytes(b"SQLite format 3\x00 but not really")
-    with pytest.raises(ValueError, match=r"field file .*garbage.gpkg: GDAL cannot read it"):
-        read_field(garbage_gpkg)
-    twice = tmp_path / "twice.geojson"
-    twice.write_text('{"type": "FeatureCollection", "type": "Feature", "features": []}')
-    with pytest.raises(ValueError, match=r"twice.geojson: the key 'type' appears twice"):
-        read_field(twice)
+    for name, content, message in (
+        ("garbage.geojson", b"{not json", r"garbage.geojson is not valid JSON"),
+        ("garbage.gpkg", b"SQLite format 3\x00 but not really", r"garbage.gpkg: GDAL cannot read"),
+        ("twice.geojson", b'{"type": "FeatureCollection", "type": "Feature", "features": []}',
+         r"twice.geojson: the key 'type' appears twice"),
+    ):  # fmt: skip
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(ValueError, match=rf"field file .*{message}"):
+            read_field(tmp_path / name)
     with pytest.raises(ValueError, match=r"field file .*missing.gpkg does not exist"):
         read_field(tmp_path / "missing.gpkg")
 

@@ -167,31 +167,17 @@ def _add_limits(s) -> None:
         "what the job may cost, estimated from its inputs before anything is planned, "
         "compiled or flown (docs/spraying.md, 'Limits'); raise one to run a bigger job",
     )
-    lim.add_argument(
-        "--max-cells",
-        type=positive_float("--max-cells"),
-        default=b.max_cells,
-        help=f"cells of the dose grid ({b.max_cells:.2g})",
-    )
-    lim.add_argument(
-        "--max-waypoints",
-        type=positive_int("--max-waypoints"),
-        default=b.max_waypoints,
-        help=f"waypoints of the route ({b.max_waypoints:,})",
-    )
-    lim.add_argument(
-        "--max-steps",
-        type=positive_float("--max-steps"),
-        default=b.max_steps,
-        help=f"rollout steps, every sortie together ({b.max_steps:.2g})",
-    )
-    lim.add_argument(
-        "--max-memory",
-        type=positive_float("--max-memory"),
-        default=b.max_memory_gib,
-        metavar="GIB",
-        help=f"memory of the largest arrays [GiB] ({b.max_memory_gib:g})",
-    )
+    for flag, kind, default, what in (
+        ("--max-cells", positive_float, b.max_cells, f"cells of the dose grid ({b.max_cells:.2g})"),
+        ("--max-waypoints", positive_int, b.max_waypoints,
+         f"waypoints of the route ({b.max_waypoints:,})"),
+        ("--max-steps", positive_float, b.max_steps,
+         f"rollout steps, every sortie together ({b.max_steps:.2g})"),
+        ("--max-memory", positive_float, b.max_memory_gib,
+         f"memory of the largest arrays [GiB] ({b.max_memory_gib:g})"),
+    ):  # fmt: skip
+        metavar = "GIB" if flag == "--max-memory" else None
+        lim.add_argument(flag, type=kind(flag), default=default, metavar=metavar, help=what)
     lim.add_argument(
         "--yes",
         action="store_true",
