@@ -371,6 +371,7 @@ def common_lyapunov(
             break
     if lyap["holds_on_grid"] or not drain or masses is None:
         return lyap
+    tries = []  # what each window's P(m) came to: the report says it where none holds
     for n_win, gamma, Aw in windows:  # a mass that falls at a bounded rate (issue 52 §2)
         pd = parameter_dependent_p(Aw, masses, gamma, drain * n_win * period)
         tick(f"Lyapunov {n_win * period:g} s window, P(m) for a drain of {drain:g} kg/s")
@@ -378,4 +379,5 @@ def common_lyapunov(
             return {**lyap, "status": pd["status"], "window_s": n_win * period,
                     "holds_on_grid": True, "kind": "parameter-dependent",
                     "drain_kg_s": drain}  # fmt: skip
-    return lyap
+        tries.append({"window_s": n_win * period, **pd})
+    return {**lyap, "parameter_dependent_tries": tries, "drain_kg_s": drain}
