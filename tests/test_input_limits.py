@@ -225,9 +225,9 @@ def test_any_spray_options_are_sized_or_refused_within_a_second():
 
     from agriuav_jax.field.conditions import IDEAL
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.mission.budget import Budget
+    from agriuav_jax.mission.budget import Budget, sized
     from agriuav_jax.mission.settings import FieldMission
-    from agriuav_jax.mission.spraying import pattern_of, sized
+    from agriuav_jax.mission.spraying import pattern_of
     from agriuav_jax.model.vehicle import load_vehicle
 
     vehicle = load_vehicle("heavy-sprayer")

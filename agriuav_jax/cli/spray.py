@@ -535,12 +535,11 @@ STEP_COST_S = 6e-6
 
 
 def _sized(args, vehicle, mission, cond) -> None:
-    """The job's size (:func:`~agriuav_jax.mission.spraying.sized`) against the flags'
+    """The job's size (:func:`~agriuav_jax.mission.budget.sized`) against the flags'
     limits, and for ``--n`` its estimated time, said up front and refused beyond
     :data:`LONG_RUN_H` without ``--yes``; before gains are synthesized."""
-    import sys
-
-    from ..mission.spraying import pattern_of, sized
+    from ..mission.budget import sized
+    from ..mission.spraying import pattern_of
 
     n = args.n or 1
     e = sized(vehicle, mission, cond, pattern_of(vehicle), args.cell, 1e-3, 100, n,
@@ -610,6 +609,7 @@ def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
         summary, run = run_spray_campaign(
             args.out, campaign, vehicle, gains, mission, cond, resume=args.resume,
             force=args.force, progress=lambda k: _advance(bars[0], k), on_start=on_start,
+            budget=_budget_of(args),
         )  # fmt: skip
     finally:
         for bar in bars:

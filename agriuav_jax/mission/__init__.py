@@ -28,6 +28,8 @@ The jobs, flown through :mod:`agriuav_jax.sim`:
 - :mod:`~agriuav_jax.mission.settings`: what a spray job is asked, its defaults and checks
   written once: :class:`FieldMission` (the field, rows, tank, limits) and
   :class:`SprayWeather` (the draws' wind and fill).
+- :mod:`~agriuav_jax.mission.budget`: what a spray job will cost, estimated from its
+  inputs before it is planned, against limits; whether a sprayer can fly it at all.
 - :mod:`~agriuav_jax.mission.spraying`: a field sprayed end to end: rows → trajectory →
   sortie → one rollout → dose and its metrics (``agriuav spray``).
 - :mod:`~agriuav_jax.mission.spray_campaign`: N sorties over drawn winds, turbulence and

@@ -1,5 +1,7 @@
 """What a spray job will cost, estimated from its inputs before any of it is planned,
-compiled or flown (issue 51 §1; docs/spraying.md, "Limits"), and checked against limits.
+compiled or flown (issue 51 §1; docs/spraying.md, "Limits"), checked against limits, and
+whether a sprayer can fly it at all (:func:`sized`: the spacing against the pattern's
+swath, the field's reach from home, enough grid cells to measure a dose on).
 
 :func:`estimate` gives, from the field's geometry, the spacing, the speed, the tank and
 the grid's cell alone (no row is cut, no trajectory planned):
@@ -30,9 +32,24 @@ import numpy as np
 
 from ..io import as_number
 from .coverage import rings
+from .dose import Pattern, effective_swath
 from .settings import FieldMission
 
-__all__ = ["Budget", "Estimate", "estimate", "check"]
+__all__ = ["Budget", "Estimate", "estimate", "check", "sized"]
+
+#: The widest row spacing, as a multiple of the pattern's effective swath at the spraying
+#: height (a camera survey's spacing, 4.5 times a sprayer's swath, is flown as it is).
+SWATH_FACTOR = 10.0
+#: The most passes a row spacing may lay over each strip (its effective swath over it).
+OVERLAP_MAX = 100.0
+#: The farthest a field may reach from home [m]: an agricultural multicopter's radio and
+#: endurance range, several times over.
+MAX_REACH = 50_000.0
+
+#: The fewest dose-grid cells the field's interior must cover for its metrics to mean
+#: anything (a CV over fewer is noise, over none NaN).
+MIN_CELLS = 16
+
 
 #: float32 [bytes].
 _F32 = 4
@@ -166,3 +183,76 @@ def check(e: Estimate, budget: Budget, asked: dict[str, str]) -> Estimate:
                 f"{asked.get(key, 'the job')} asks for {cost}; the limit is {limit} (Budget.{name})"
             )
     return e
+
+
+def _tank_liquid(vehicle) -> float:
+    """A full tank of ``vehicle`` [L]: its mass range over the liquid's density."""
+    from ..model.vehicle import LIQUID_DENSITY
+
+    dry, full = vehicle.mass_range
+    return (full - dry) / LIQUID_DENSITY
+
+
+def sized(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
+          dt: float, save_every: int, sorties: int = 1, budget: Budget | None = None,
+          ) -> Estimate:  # fmt: skip
+    """The size of ``sorties`` flights of ``mission`` (the arguments of
+    :func:`~agriuav_jax.mission.spraying.prepare`) before
+    any is planned (:func:`~agriuav_jax.mission.budget.estimate`), checked against
+    ``budget`` (default :class:`~agriuav_jax.mission.budget.Budget`'s limits).
+    **Raises:** ``ValueError`` saying what was asked, what it costs and the limit."""
+    if vehicle.spray is None:
+        raise ValueError(f"vehicle {vehicle.name} has no [spray]: it does not spray")
+    mission.check()
+    pattern.check()
+    if not (as_number(cell, "fly_field.cell") > 0.0 and math.isfinite(cell)):
+        raise ValueError(f"fly_field.cell must be a finite size > 0 m, got {cell!r}")
+    height = mission.height or vehicle.spray.height
+    speed = mission.speed or vehicle.spray.speed
+    wind = (
+        float(np.hypot(*np.asarray(conditions.wind.mean, float)[:2])) if conditions.wind.on else 0.0
+    )
+    e = estimate(
+        mission, height=height, speed=speed, spread=pattern.spread, along=pattern.along,
+        settling=pattern.settling, wind=wind, cell=cell, tank_l=_tank_liquid(vehicle), dt=dt,
+        save_every=save_every, sorties=sorties,
+    )  # fmt: skip
+    swath = effective_swath(pattern, height)
+    if mission.spacing < swath / OVERLAP_MAX:
+        raise ValueError(
+            f"FieldMission.spacing {mission.spacing:g} m is under 1/{OVERLAP_MAX:g} of the "
+            f"pattern's effective swath ({swath:.3g} m at {height:g} m): {OVERLAP_MAX:g} passes "
+            "over every strip (a survey's spacing, or --spacing, in metres?)"
+        )
+    if mission.spacing > SWATH_FACTOR * swath:
+        raise ValueError(
+            f"FieldMission.spacing {mission.spacing:g} m is over {SWATH_FACTOR:g} times the "
+            f"pattern's effective swath ({swath:.3g} m at {height:g} m): the rows would leave "
+            "the field bare between them"
+        )
+    shape = mission.shape()
+    reach = max(float(np.max(np.linalg.norm(r, axis=1))) for r in rings(shape))
+    if reach > MAX_REACH:
+        raise ValueError(
+            f"the field reaches {reach / 1e3:.4g} km from home, over the {MAX_REACH / 1e3:g} km "
+            "a sprayer flies out: is the home (FieldMission.home) the field's?"
+        )
+    inner = shape.buffer(-mission.headland, join_style="mitre") if mission.headland else shape
+    if inner.is_empty or inner.area <= 0.0:  # coverage_rows' own words, said before the work
+        raise ValueError(f"field.headland {float(mission.headland)} m leaves no field to spray")
+    if inner.area < MIN_CELLS * cell**2:  # the dose's mean and CV would be NaN
+        raise ValueError(
+            f"fly_field.cell {cell:g} m: the field less its headland ({inner.area:.4g} m²) "
+            f"covers under {MIN_CELLS} cells of the dose grid, the fewest a dose map is "
+            "measured on (finer cells, a narrower headland or a larger field)"
+        )
+    field = f"a {e.grid[1] * cell:.4g} × {e.grid[0] * cell:.4g} m field with its margins"
+    route = (f"the plan's {e.waypoints:,.0f} waypoints" if mission.waypoints is not None else
+             f"FieldMission.spacing {mission.spacing:g} m")  # fmt: skip
+    asked = {
+        "cells": f"fly_field.cell {cell:g} m on {field}",
+        "waypoints": route,
+        "steps": "the route",
+        "memory": f"the job ({field}, {e.samples:.2g} samples)",
+    }
+    return check(e, Budget() if budget is None else budget, asked)

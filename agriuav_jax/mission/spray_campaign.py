@@ -43,6 +43,7 @@ from ..ensemble import montecarlo as mc
 from ..field.conditions import Conditions
 from ..field.noise import rollout_keys
 from ..io import write_csv, write_json, write_npz
+from .budget import Budget
 from .settings import SprayWeather
 from .spraying import (
     FieldMission,
@@ -163,10 +164,13 @@ def run_spray_campaign(
     mesh=None,
     progress: Callable[[int], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    budget: Budget | None = None,
 ) -> tuple[dict, dict] | tuple[None, None]:
     """Run (or finish, ``resume``) the campaign into ``out`` (module docstring); on several
     processes every one calls it with the same arguments and only process 0 writes.
-    ``progress(k)`` after each chunk with its draw count, ``on_start(done, total)`` once.
+    ``progress(k)`` after each chunk with its draw count, ``on_start(done, total)`` once;
+    the sortie within ``budget`` (:func:`~agriuav_jax.mission.budget.sized`, default its
+    limits).
 
     **Returns:** ``(summary, run)`` on process 0, ``(None, None)`` elsewhere.
     **Raises:** ``ValueError`` naming the option: a mission that refills (each fill would
@@ -189,7 +193,7 @@ def run_spray_campaign(
         conditions.wind, mean=(campaign.wind_max, 0.0, 0.0)))  # fmt: skip
     setup = prepare(
         vehicle, dataclasses.replace(mission, fill=1.0), worst, pattern, campaign.cell,
-        campaign.dt, campaign.save_every,
+        campaign.dt, campaign.save_every, budget,
     )  # fmt: skip
     plan = setup.plan  # the route every draw flies; each fill its own mass history
     n = campaign.n

@@ -24,10 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..field.conditions import with_mean_wind
-from ..io import as_number
 from ..model.mass import MassProfile, stack_profiles
 from ..sim.rollout import SimConfig, Solution, batch_rollout, initial_state, simulate
-from .budget import Budget, Estimate, check, estimate
+from .budget import MIN_CELLS, Budget, sized
 from .coverage import coverage_rows, rings
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
 from .settings import FieldMission
@@ -206,21 +205,8 @@ def sortie_with_fill(vehicle, mission: FieldMission, plan: SprayPlan, fill: floa
     )  # fmt: skip
 
 
-#: The widest row spacing, as a multiple of the pattern's effective swath at the spraying
-#: height (a camera survey's spacing, 4.5 times a sprayer's swath, is flown as it is).
-SWATH_FACTOR = 10.0
-#: The most passes a row spacing may lay over each strip (its effective swath over it).
-OVERLAP_MAX = 100.0
-#: The farthest a field may reach from home [m]: an agricultural multicopter's radio and
-#: endurance range, several times over.
-MAX_REACH = 50_000.0
-
 #: The shortest a plan's sprayed legs may be over the ground, all together [m].
 MIN_SPRAYED = 1.0
-
-#: The fewest dose-grid cells the field's interior must cover for its metrics to mean
-#: anything (a CV over fewer is noise, over none NaN).
-MIN_CELLS = 16
 
 #: The most tank fills one mission may need with ``refill``.
 MAX_SORTIES = 100
@@ -406,73 +392,12 @@ def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, 
     return cells / grid.cell**2 * 1e4, beyond, volume
 
 
-def sized(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
-          dt: float, save_every: int, sorties: int = 1, budget: Budget | None = None,
-          ) -> Estimate:  # fmt: skip
-    """The size of ``sorties`` flights of ``mission`` (:func:`prepare`'s arguments) before
-    any is planned (:func:`~agriuav_jax.mission.budget.estimate`), checked against
-    ``budget`` (default :class:`~agriuav_jax.mission.budget.Budget`'s limits).
-    **Raises:** ``ValueError`` saying what was asked, what it costs and the limit."""
-    if vehicle.spray is None:
-        raise ValueError(f"vehicle {vehicle.name} has no [spray]: it does not spray")
-    mission.check()
-    pattern.check()
-    if not (as_number(cell, "fly_field.cell") > 0.0 and math.isfinite(cell)):
-        raise ValueError(f"fly_field.cell must be a finite size > 0 m, got {cell!r}")
-    height = mission.height or vehicle.spray.height
-    speed = mission.speed or vehicle.spray.speed
-    wind = (
-        float(np.hypot(*np.asarray(conditions.wind.mean, float)[:2])) if conditions.wind.on else 0.0
-    )
-    e = estimate(
-        mission, height=height, speed=speed, spread=pattern.spread, along=pattern.along,
-        settling=pattern.settling, wind=wind, cell=cell, tank_l=_liquid(vehicle, 1.0), dt=dt,
-        save_every=save_every, sorties=sorties,
-    )  # fmt: skip
-    swath = effective_swath(pattern, height)
-    if mission.spacing < swath / OVERLAP_MAX:
-        raise ValueError(
-            f"FieldMission.spacing {mission.spacing:g} m is under 1/{OVERLAP_MAX:g} of the "
-            f"pattern's effective swath ({swath:.3g} m at {height:g} m): {OVERLAP_MAX:g} passes "
-            "over every strip (a survey's spacing, or --spacing, in metres?)"
-        )
-    if mission.spacing > SWATH_FACTOR * swath:
-        raise ValueError(
-            f"FieldMission.spacing {mission.spacing:g} m is over {SWATH_FACTOR:g} times the "
-            f"pattern's effective swath ({swath:.3g} m at {height:g} m): the rows would leave "
-            "the field bare between them"
-        )
-    shape = mission.shape()
-    reach = max(float(np.max(np.linalg.norm(r, axis=1))) for r in rings(shape))
-    if reach > MAX_REACH:
-        raise ValueError(
-            f"the field reaches {reach / 1e3:.4g} km from home, over the {MAX_REACH / 1e3:g} km "
-            "a sprayer flies out: is the home (FieldMission.home) the field's?"
-        )
-    inner = shape.buffer(-mission.headland, join_style="mitre") if mission.headland else shape
-    if inner.area < MIN_CELLS * cell**2:  # the dose's mean and CV would be NaN
-        raise ValueError(
-            f"fly_field.cell {cell:g} m: the field less its headland ({inner.area:.4g} m²) "
-            f"covers under {MIN_CELLS} cells of the dose grid, the fewest a dose map is "
-            "measured on (finer cells, a narrower headland or a larger field)"
-        )
-    field = f"a {e.grid[1] * cell:.4g} × {e.grid[0] * cell:.4g} m field with its margins"
-    route = (f"the plan's {e.waypoints:,.0f} waypoints" if mission.waypoints is not None else
-             f"FieldMission.spacing {mission.spacing:g} m")  # fmt: skip
-    asked = {
-        "cells": f"fly_field.cell {cell:g} m on {field}",
-        "waypoints": route,
-        "steps": "the route",
-        "memory": f"the job ({field}, {e.samples:.2g} samples)",
-    }
-    return check(e, Budget() if budget is None else budget, asked)
-
-
 def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
             dt: float, save_every: int, budget: Budget | None = None) -> SortieSetup:  # fmt: skip
     """What a flight of ``mission`` needs before it flies (:class:`SortieSetup`), under
     ``conditions``, with ``pattern`` on a ``cell`` [m] grid, ``dt`` [s] steps and a release
-    every ``save_every`` steps; its size checked first against ``budget`` (:func:`sized`)."""
+    every ``save_every`` steps; its size checked first against ``budget``
+    (:func:`~agriuav_jax.mission.budget.sized`)."""
     sized(vehicle, mission, conditions, pattern, cell, dt, save_every, budget=budget)
     plan = plan_field(vehicle, mission)
     period = save_every * dt
@@ -509,7 +434,8 @@ def fly_field(
     """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
     and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
     ``cell`` [m] grid (``save_every · dt`` [s] between releases), within ``budget``
-    (:func:`sized`: refused before anything is planned when it is over).
+    (:func:`~agriuav_jax.mission.budget.sized`: refused before anything is planned when it
+    is over).
 
     **Returns:** the :class:`SprayedField`: the plan, the rollout, the dose map and its
     metrics."""
