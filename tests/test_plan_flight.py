@@ -134,8 +134,10 @@ def test_the_reference_reaches_each_waypoint_at_its_arrival_and_holds_there():
             np.testing.assert_allclose(p, w, atol=1e-6)
             np.testing.assert_allclose(v, 0.0, atol=1e-6)
     # a perfect flight: no error on any leg, every waypoint met exactly
+    import jax
+
     t = np.linspace(0.0, path.end, 2001)
-    ref = np.stack([np.asarray(path.ref(x)[0]) for x in t])
+    ref = np.asarray(jax.vmap(path.ref)(t)[0], float)  # one call, not 2001
     m = leg_metrics(t, ref, ref, path)
     assert max(leg["max_m"] for leg in m["legs"]) == 0.0
     assert m["max_closest_m"] < 1e-6 and m["reached"] == len(path.waypoints)
