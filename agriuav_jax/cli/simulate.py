@@ -149,17 +149,16 @@ def _run_plan(args) -> int:
     check_output_dir(out, args.force)
     plan = read_plan(args.plan, terrain=args.terrain)
     budget = Budget(max_steps=args.max_steps)
-    check_steps(plan_path(plan), args.dt, budget)  # before gains and compilation
+    path = check_steps(plan_path(plan), args.dt, budget)  # before gains and compilation
     vehicle = vehicle_of(args)
     gains, _ = gains_of(args)
     save_every = args.save_every or 10
     cond = conditions_of(args, args.dt)
     t0 = time.perf_counter()
     flight = fly_plan(vehicle, gains, plan, args.payload, conditions=cond, dt=args.dt,
-                      save_every=save_every, budget=budget)  # fmt: skip
+                      save_every=save_every, budget=budget, path=path)  # fmt: skip
     jax.block_until_ready(flight.solution)
     wall = time.perf_counter() - t0
-    path = flight.path
     record = {
         "file": str(args.plan),
         "waypoints": len(path.waypoints),

@@ -98,12 +98,12 @@ class Estimate:
 def _extent(mission: FieldMission) -> tuple[float, float, int, np.ndarray]:
     """The field's extent along and across its rows [m], its holes and parts beyond the
     first (each may split a row once more), and its corners (M, 2) [m]."""
-    corners = np.concatenate(rings(mission.shape()))
+    every = rings(mission.shape())
+    corners = np.concatenate(every)
     a = math.radians(as_number(mission.angle, "FieldMission.angle"))
     along = corners @ np.array([math.cos(a), -math.sin(a)])
     across = corners @ np.array([math.sin(a), math.cos(a)])
-    pieces = len(rings(mission.shape()))
-    return float(np.ptp(along)), float(np.ptp(across)), pieces, corners
+    return float(np.ptp(along)), float(np.ptp(across)), len(every), corners
 
 
 def estimate(mission: FieldMission, *, height: float, speed: float, spread: float,

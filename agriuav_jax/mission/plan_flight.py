@@ -198,16 +198,18 @@ def check_steps(path: PlanPath, dt: float, budget: Budget | None = None) -> Plan
 def fly_plan(vehicle, gains, plan: Plan, payload: float | None = None, *, conditions=None,
              dt: float = 1e-3, save_every: int = 10, accel: float = PX4_ACCEL,
              jerk: float = PX4_JERK, key=None, budget: Budget | None = None,
-             ) -> PlanFlight:  # fmt: skip
+             path: PlanPath | None = None) -> PlanFlight:  # fmt: skip
     """Fly ``plan`` with ``gains`` on ``vehicle`` (a
     :class:`~agriuav_jax.model.vehicle.Vehicle`) under ``conditions`` (default ideal), each
     released payload ``payload`` [kg] (module docstring), ``dt`` [s] steps, a sample every
     ``save_every``, 2 s past the plan's end, its steps within ``budget``'s ``max_steps``
-    (checked before anything is compiled). **Returns:** the :class:`PlanFlight`."""
+    (checked before anything is compiled); ``path`` the plan's :func:`plan_path` where it
+    is planned already (within ``accel`` and ``jerk``). **Returns:** the
+    :class:`PlanFlight`."""
     from ..field.conditions import IDEAL
     from ..sim.rollout import SimConfig, simulate
 
-    path = check_steps(plan_path(plan, accel, jerk), dt, budget)
+    path = check_steps(plan_path(plan, accel, jerk) if path is None else path, dt, budget)
     profile, payload = plan_mass(
         plan, path, vehicle.mass_range[0], payload, vehicle.max_takeoff_mass,
         vehicle.profile_range,
