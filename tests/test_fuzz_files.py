@@ -357,3 +357,87 @@ def test_a_mutated_requirement_parses_or_raises_a_value_error(data):
     if req is None:
         return
     assert parse(req.text) == req
+
+
+#: Numbers a user's plan may hold where a number belongs: NaN, infinities, huge, tiny,
+#: negative, and the ordinary.
+WILD = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -1.0, -1e9, 1e-300, 1e-9, 0.5, 3.0, 25.0, 150.0, 1e5, 1e9, 1e300]),
+)
+
+
+@st.composite
+def renumbered(draw, valid: dict):
+    """``valid`` with one to four of its numbers (a param, a frame, a command, a survey's
+    field) replaced by a :data:`WILD` number: plans that parse more often than
+    :func:`mutated`'s, so the gates after reading are reached."""
+    tree = copy.deepcopy(valid)
+    numeric = [p for p in _paths(tree) if _leaf_is_number(tree, p)]
+    for path in draw(st.lists(st.sampled_from(numeric), min_size=1, max_size=4)):
+        parent = tree
+        for k in path[:-1]:
+            parent = parent[k]
+        parent[path[-1]] = draw(WILD)
+    return tree
+
+
+def _leaf_is_number(tree, path) -> bool:
+    for k in path:
+        tree = tree[k]
+    return isinstance(tree, int | float) and not isinstance(tree, bool)
+
+
+#: The spray plan: ``_PLAN`` without its payload items (a sprayer's mass is its tank's).
+_SPRAY_PLAN = copy.deepcopy(_PLAN)
+_SPRAY_PLAN["mission"]["items"] = [
+    i for i in _PLAN["mission"]["items"] if i.get("command") not in (211, 42600)
+]
+
+
+def _gated(gate, *args):
+    """``gate(*args)`` within a second, or ``None`` where it raises ``ValueError``."""
+    import time
+
+    t0 = time.perf_counter()
+    try:
+        return gate(*args)
+    except ValueError:
+        return None
+    finally:
+        assert time.perf_counter() - t0 < 1.0
+
+
+@FUZZ
+@given(data=st.data())
+def test_a_plan_with_wild_numbers_is_sized_for_both_commands_or_refused(tmp_path_factory, data):
+    """Issue 51 §6: a plan's numbers replaced by NaN, infinities, huge and negative values,
+    through everything ``simulate --plan`` and ``spray --plan`` check before gains or
+    compilation (read, the vehicle's limits, the path's steps; the spray job's mission, its
+    capped speeds and its budget): each gate refuses with a ``ValueError`` within a second
+    or passes a path and a job of finite sizes within the limits. Never another error."""
+    from agriuav_jax.field.conditions import IDEAL
+    from agriuav_jax.mission import read_plan
+    from agriuav_jax.mission.budget import Budget, capped, sized
+    from agriuav_jax.mission.plan_flight import check_steps, plan_path
+    from agriuav_jax.mission.spraying import mission_of_plan, pattern_of
+
+    paper, heavy = load_vehicle("paper"), load_vehicle("heavy-sprayer")
+    raw = data.draw(renumbered(_PLAN))
+    plan = _gated(read_plan, _json_file(tmp_path_factory, "f.plan", raw))
+    if plan is not None:  # simulate --plan's gates
+        path = _gated(lambda: check_steps(plan_path(plan, limits=paper.limits), 1e-3))
+        if path is not None:
+            assert np.all(np.isfinite(path.arrivals)) and path.end <= 2e5
+            assert np.all(path.waypoints[:, 2] <= paper.limits.ceiling)
+            assert np.nanmax(path.speeds) <= paper.limits.speed
+    raw = data.draw(renumbered(_SPRAY_PLAN))
+    f = _json_file(tmp_path_factory, "s.plan", raw)
+    mission = _gated(mission_of_plan, f)
+    fitted = mission and _gated(capped, heavy, mission)
+    if fitted:  # spray --plan's gates
+        e = _gated(sized, heavy, fitted[0], IDEAL, pattern_of(heavy), 1.0, 1e-3, 100, 1,
+                   Budget())  # fmt: skip
+        if e is not None:
+            assert e.cells <= 5e7 and e.waypoints <= 50_000 and e.steps <= 2e8
+            assert all(np.isfinite([e.cells, e.flight_s, e.memory, e.steps]))

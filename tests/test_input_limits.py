@@ -78,6 +78,8 @@ def test_a_duplicate_json_key_is_refused_naming_it(tmp_path):
          r"\(0.01 m²\) covers under 16 cells"),
         (["--field", "200x100", "--cell", "1e6"], r"covers under 16 cells of the dose grid"),
         (["--field", "200x100", "--angle", "nan"], r"--angle must be finite"),
+        (["--field", "200x100", "--height", "200"],
+         r"--height 200 m is over vehicle heavy-sprayer's ceiling limits.ceiling 120 m"),
         (["--field", "200x100", "--angle", "1e300"], r"--angle must lie in \[-3600, 3600\] deg"),
         (["--field", "200x100", "--out", ""], r"--out must name a file or directory, got ''"),
         (["--field", "200x100", "--spacing", "1e9"],
@@ -276,3 +278,68 @@ def test_a_plan_of_more_positions_than_it_is_read_for_is_refused():
     plan["mission"]["items"].append(survey)  # one item, its survey's positions past the limit
     with pytest.raises(ValueError, match=rf"items\[2\]: the plan holds more than {MAX_WAYPOINTS}"):
         plan_from_dict(plan)
+
+
+def test_a_plan_over_the_vehicles_ceiling_is_refused_before_any_work(tmp_path, capsys):
+    """150 m is within a plan's 1200 m but over the default vehicle's 120 m ceiling: refused
+    by both commands that fly a plan, naming the waypoint and the limit, nothing written."""
+    from agriuav_jax.cli import main
+
+    plan = _plan()
+    plan["mission"]["items"].insert(1, {"type": "SimpleItem", "command": 216, "frame": 2,
+                                        "params": [1, 0, 0, 0, 0, 0, 0]})  # fmt: skip
+    plan["mission"]["items"].append({"type": "SimpleItem", "command": 16, "frame": 3,
+                                     "params": [0, 0, 0, None, 47.0002, 8.0, 150]})  # fmt: skip
+    path = tmp_path / "high.plan"
+    path.write_text(json.dumps(plan))
+    out = tmp_path / "out"
+    for argv in (["simulate", "--plan", str(path)], ["spray", "--plan", str(path)]):
+        assert main([*argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "is 150 m above home, over the vehicle's ceiling limits.ceiling 120 m" in err
+        assert ("mission.items[3]" if argv[0] == "simulate" else "the plan's waypoint 2") in err
+        assert not out.exists()
+
+
+def test_a_leg_faster_than_the_vehicle_is_capped_and_said(tmp_path, capsys):
+    """A ``DO_CHANGE_SPEED`` of 20 m/s (a plan may ask up to 24) on the paper vehicle
+    (12 m/s): the leg is planned at 12 m/s, and the user is told."""
+    from agriuav_jax.cli import main
+    from agriuav_jax.mission import plan_from_dict
+    from agriuav_jax.mission.budget import capped
+    from agriuav_jax.mission.plan_flight import plan_path
+    from agriuav_jax.model.vehicle import Limits, load_vehicle
+
+    plan = _plan()
+    items = plan["mission"]["items"]
+    items.insert(1, {"type": "SimpleItem", "command": 178, "frame": 2,
+                     "params": [1, 20, -1, 0, 0, 0, 0]})  # fmt: skip
+    items[-1]["params"][4] = 47.0006  # 67 m north: room to reach the speed
+    p = plan_from_dict(plan)
+    path = plan_path(p, limits=Limits(speed=12.0))
+    assert path.capped == (0,) and path.speeds[0] == 12.0
+    import jax
+
+    _, v, _ = jax.vmap(path.ref)(np.linspace(0.0, path.end, 2001))
+    assert np.linalg.norm(np.asarray(v), axis=1).max() == pytest.approx(12.0, rel=1e-3)
+    free = plan_path(p)  # without a vehicle's limits: the plan's own
+    assert free.capped == () and free.end < path.end
+    # the spray job's mission: its legs capped with the warning the CLI prints
+    heavy = load_vehicle("heavy-sprayer")
+    wps = np.asarray(path.waypoints)
+    from agriuav_jax.mission.settings import FieldMission
+
+    mission = FieldMission(polygon=np.array([[0, -5], [70, -5], [70, 5], [0, 5.0]]),
+                           waypoints=wps, spray=np.ones(len(wps) - 1, bool),
+                           speeds=np.array([20.0] * (len(wps) - 1)))  # fmt: skip
+    fitted, warning = capped(heavy, mission)
+    assert np.all(fitted.speeds == 10.0)
+    assert warning.startswith("warning: 1 of the plan's legs ask up to 20 m/s, over vehicle")
+    assert capped(heavy, fitted) == (fitted, None)
+    f = tmp_path / "fast.plan"
+    f.write_text(json.dumps(plan))
+    out = tmp_path / "out"
+    assert main(["simulate", "--plan", str(f), "--out", str(out)]) == 0
+    assert "limits.speed 12 m/s: flown at 12 m/s" in capsys.readouterr().err
+    record = json.loads((out / "metrics.json").read_text())["plan"]
+    assert record["speed_capped_legs"] == [0] and record["speed_limit_m_s"] == 12.0

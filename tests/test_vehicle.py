@@ -124,6 +124,16 @@ def test_paper_synthesis_is_unchanged_by_the_inertia_scaled_weight():
         ("[spray]\nflow_rate = 10.0", "[spray] needs spray.height"),
         ("[spray]\nflow_rate = 10.0\nheight = 2.0\nspeed = inf", "spray.speed must be"),
         ("[airframe", "is not valid TOML"),
+        ("[limits]\nspeed = 0", "limits.speed must be > 0"),
+        ("[limits]\nceiling = 1e5", "limits.ceiling must be > 0 and <= 10000"),
+        (
+            'preset = "heavy-sprayer"\n[limits]\nspeed = 5.0',
+            "spray.speed 7 m/s is over limits.speed 5",
+        ),
+        (
+            'preset = "heavy-sprayer"\n[limits]\nceiling = 2.0',
+            "spray.height 2.5 m is over limits.ceiling",
+        ),
     ],
 )
 def test_bad_vehicle_files_exit_2_naming_the_key(tmp_path, capsys, text, message):
@@ -135,6 +145,20 @@ def test_bad_vehicle_files_exit_2_naming_the_key(tmp_path, capsys, text, message
     assert rc == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "g.json").exists()
+
+
+def test_limits_are_the_envelope_not_the_airframe(tmp_path):
+    """A ``[limits]`` table is read and written back, and does not change the digest that
+    gains files record: the same airframe with another envelope flies the same gains."""
+    paper, heavy = load_vehicle("paper"), load_vehicle("heavy-sprayer")
+    assert (paper.limits.ceiling, paper.limits.speed) == (120.0, 12.0)  # the defaults
+    assert heavy.limits.speed == 10.0  # a T40's operating speed
+    f = tmp_path / "v.toml"
+    f.write_text('preset = "heavy-sprayer"\nname = "mine"\n[limits]\nceiling = 30.0\n')
+    v = load_vehicle(f)
+    assert (v.limits.ceiling, v.limits.speed) == (30.0, 10.0)  # the rest from the preset
+    assert v.digest() == heavy.digest()
+    assert vehicle_from_dict(vehicle_to_dict(v)) == v
 
 
 def test_gains_record_their_vehicle_and_another_vehicle_refuses_them(tmp_path, capsys):

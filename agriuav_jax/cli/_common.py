@@ -331,7 +331,17 @@ def flag_names() -> dict[str, str]:
         "Budget.max_steps": "--max-steps",
         "Budget.max_memory_gib": "--max-memory",
     }
-    for field in ("angle", "spacing", "headland", "rate", "fill", "turn", "refill", "home"):
+    for field in (
+        "angle",
+        "spacing",
+        "headland",
+        "rate",
+        "fill",
+        "turn",
+        "refill",
+        "home",
+        "height",
+    ):
         names[f"FieldMission.{field}"] = f"--{field}"
     for owner in (Campaign, SprayCampaign):
         for f in dataclasses.fields(owner):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -140,7 +141,7 @@ def _run_plan(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json
-    from ..mission.budget import Budget
+    from ..mission.budget import Budget, speed_warning
     from ..mission.plan import read_plan
     from ..mission.plan_flight import check_steps, fly_plan, plan_path
 
@@ -149,8 +150,11 @@ def _run_plan(args) -> int:
     check_output_dir(out, args.force)
     plan = read_plan(args.plan, terrain=args.terrain)
     budget = Budget(max_steps=args.max_steps)
-    path = check_steps(plan_path(plan), args.dt, budget)  # before gains and compilation
     vehicle = vehicle_of(args)
+    path = check_steps(plan_path(plan, limits=vehicle.limits), args.dt, budget)  # before gains
+    if path.capped:  # said, and written in metrics.json
+        top = max(plan.waypoints[k + 1].speed or plan.hover_speed for k in path.capped)
+        print(speed_warning(vehicle, len(path.capped), top), file=sys.stderr)
     gains, _ = gains_of(args)
     save_every = args.save_every or 10
     cond = conditions_of(args, args.dt)
@@ -163,6 +167,8 @@ def _run_plan(args) -> int:
         "file": str(args.plan),
         "waypoints": len(path.waypoints),
         "duration_s": path.end,
+        "speed_capped_legs": list(path.capped),
+        "speed_limit_m_s": vehicle.limits.speed,
         "payload_kg": flight.payload,
         "mass_breakpoints": {
             "times_s": flight.mass.times.tolist(),

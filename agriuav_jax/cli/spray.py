@@ -405,6 +405,7 @@ def run(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
+    from ..mission.budget import capped
     from ..mission.coverage import rings
     from ..mission.spraying import fly_field, spray_state
     from ..plots import dose_figure, save_figure
@@ -423,6 +424,10 @@ def run(args) -> int:
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
     mission, where, record = _mission_of(args)
+    mission, warning = capped(vehicle, mission)  # a plan's legs within the vehicle's speed
+    if warning:
+        print(warning, file=sys.stderr)
+        record = {**record, "speed_limit_m_s": vehicle.limits.speed}
     _sized(args, vehicle, mission, cond)  # before any gains, planning or compilation
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it

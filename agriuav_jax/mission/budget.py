@@ -35,7 +35,16 @@ from .coverage import rings
 from .dose import Pattern, effective_swath
 from .settings import FieldMission
 
-__all__ = ["Budget", "Estimate", "estimate", "check", "sized"]
+__all__ = [
+    "Budget",
+    "Estimate",
+    "estimate",
+    "check",
+    "sized",
+    "within_limits",
+    "capped",
+    "speed_warning",
+]
 
 #: The widest row spacing, as a multiple of the pattern's effective swath at the spraying
 #: height (a camera survey's spacing, 4.5 times a sprayer's swath, is flown as it is).
@@ -185,6 +194,75 @@ def check(e: Estimate, budget: Budget, asked: dict[str, str]) -> Estimate:
     return e
 
 
+def within_limits(limits, heights, speeds, where: str, items=None) -> tuple[np.ndarray, list[int]]:
+    """A path's ``speeds`` (L,) [m/s] capped at ``limits.speed`` (a vehicle's
+    :class:`~agriuav_jax.model.vehicle.Limits`; NaN, a default speed, kept) and the indices
+    of the legs capped; ``heights`` (W,) [m above home] checked against ``limits.ceiling``.
+    **Raises:** ``ValueError`` naming the first waypoint over the ceiling: ``where[item]``
+    (``items`` (W,) the plan's item of each), else ``where``'s waypoint ``k``."""
+    z = np.asarray(heights, float)
+    over = np.flatnonzero(z > limits.ceiling)
+    if over.size:
+        k = int(over[0])
+        name = f"{where}[{int(items[k])}]" if items is not None else f"{where}'s waypoint {k}"
+        raise ValueError(
+            f"{name} is {z[k]:.6g} m above home, over the vehicle's ceiling "
+            f"limits.ceiling {limits.ceiling:g} m (a vehicle file's [limits] raises it)"
+        )
+    v = np.asarray(speeds, float)
+    fast = np.flatnonzero(v > limits.speed)  # NaN compares False: kept
+    return np.where(v > limits.speed, limits.speed, v), [int(k) for k in fast]
+
+
+def capped(vehicle, mission: FieldMission) -> tuple[FieldMission, str | None]:
+    """``mission`` with its plan's leg speeds (``FieldMission.speeds``) capped at
+    ``vehicle.limits.speed`` (:func:`within_limits`), and the warning a user is shown
+    (``None``: nothing capped). **Raises:** ``ValueError`` for a height over the ceiling."""
+    if mission.waypoints is None:
+        return mission, None
+    speeds = (
+        mission.speeds
+        if mission.speeds is not None
+        else np.full(len(mission.waypoints) - 1, np.nan)
+    )
+    v, fast = within_limits(vehicle.limits, np.asarray(mission.waypoints)[:, 2], speeds, "the plan")
+    if not fast:
+        return mission, None
+    top = float(np.nanmax(np.asarray(speeds, float)[fast]))
+    return dataclasses.replace(mission, speeds=v), speed_warning(vehicle, len(fast), top)
+
+
+def speed_warning(vehicle, legs: int, top: float) -> str:
+    """The line a user is shown when ``legs`` of a plan's legs, asking up to ``top`` [m/s],
+    are capped at ``vehicle.limits.speed``."""
+    limit = vehicle.limits.speed
+    return (
+        f"warning: {legs} of the plan's legs ask up to {top:g} m/s, over vehicle "
+        f"{vehicle.name}'s limits.speed {limit:g} m/s: flown at {limit:g} m/s"
+    )
+
+
+def _envelope(vehicle, mission: FieldMission, height: float, speed: float) -> None:
+    """``ValueError`` for a job outside ``vehicle.limits``: the rows' ``height`` [m] or a
+    plan's waypoints over the ceiling, the ``speed`` [m/s] or a plan's legs over the speed
+    (:func:`capped` caps those first where a warning is wanted instead)."""
+    limits = vehicle.limits
+    if mission.waypoints is None and height > limits.ceiling:
+        raise ValueError(
+            f"FieldMission.height {height:g} m is over vehicle {vehicle.name}'s ceiling "
+            f"limits.ceiling {limits.ceiling:g} m"
+        )
+    speeds = [speed] if mission.speeds is None else [speed, *np.asarray(mission.speeds, float)]
+    if mission.waypoints is not None:
+        within_limits(limits, np.asarray(mission.waypoints)[:, 2], [], "the plan")
+    top = float(np.nanmax(speeds))
+    if top > limits.speed:
+        raise ValueError(
+            f"the job flies at {top:g} m/s, over vehicle {vehicle.name}'s limits.speed "
+            f"{limits.speed:g} m/s (budget.capped caps a plan's legs)"
+        )
+
+
 def _tank_liquid(vehicle) -> float:
     """A full tank of ``vehicle`` [L]: its mass range over the liquid's density."""
     from ..model.vehicle import LIQUID_DENSITY
@@ -209,6 +287,7 @@ def sized(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: fl
         raise ValueError(f"fly_field.cell must be a finite size > 0 m, got {cell!r}")
     height = mission.height or vehicle.spray.height
     speed = mission.speed or vehicle.spray.speed
+    _envelope(vehicle, mission, height, speed)
     wind = (
         float(np.hypot(*np.asarray(conditions.wind.mean, float)[:2])) if conditions.wind.on else 0.0
     )

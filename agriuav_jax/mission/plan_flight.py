@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..model.mass import MassProfile
-from .budget import Budget
+from .budget import Budget, within_limits
 from .plan import Plan
 from .settings import PX4_ACCEL, PX4_JERK
 from .trajectory import PiecewiseJerk, arrivals, fly
@@ -54,7 +54,8 @@ class PlanPath(NamedTuple):
     [m/s] each leg's limit, ``holds`` (W,) [s], ``arrivals`` (W,) [s] when the reference
     reaches each, ``ref`` the :class:`~agriuav_jax.mission.PiecewiseJerk`, ``end`` [s] the
     last arrival and hold; ``radius`` (W,) [m] the acceptance radii, ``yaw`` (W,) [deg]
-    the headings asked (NaN: none); ``item`` (W,) the plan's item of each."""
+    the headings asked (NaN: none); ``item`` (W,) the plan's item of each; ``capped`` the
+    legs whose speed was capped at the vehicle's (:func:`plan_path`'s ``limits``)."""
 
     waypoints: np.ndarray
     speeds: np.ndarray
@@ -65,6 +66,7 @@ class PlanPath(NamedTuple):
     radius: np.ndarray
     yaw: np.ndarray
     item: np.ndarray
+    capped: tuple = ()
 
 
 class PlanFlight(NamedTuple):
@@ -80,9 +82,13 @@ class PlanFlight(NamedTuple):
     metrics: dict
 
 
-def plan_path(plan: Plan, accel: float = PX4_ACCEL, jerk: float = PX4_JERK) -> PlanPath:
-    """The path of ``plan`` (module docstring) within ``accel`` [m/s²] and ``jerk`` [m/s³].
-    **Raises:** ``ValueError`` naming the limit or a plan with a single position."""
+def plan_path(plan: Plan, accel: float = PX4_ACCEL, jerk: float = PX4_JERK,
+              limits=None) -> PlanPath:  # fmt: skip
+    """The path of ``plan`` (module docstring) within ``accel`` [m/s²] and ``jerk`` [m/s³],
+    and within a vehicle's ``limits`` where given (:class:`~agriuav_jax.model.vehicle.
+    Limits`: its legs' speeds capped, listed in ``PlanPath.capped``). **Raises:**
+    ``ValueError`` naming the limit, a waypoint over the ceiling or a plan with a single
+    position."""
     wps = list(plan.waypoints)
     pts = [w.position for w in wps]
     items = [w.item for w in wps]
@@ -93,12 +99,15 @@ def plan_path(plan: Plan, accel: float = PX4_ACCEL, jerk: float = PX4_JERK) -> P
     if len(pts) < 2:
         raise ValueError("mission.items: the plan has a single position, no leg to fly")
     pts, speeds, holds = np.asarray(pts, float), np.asarray(speeds, float), np.asarray(holds)
+    fast = []
+    if limits is not None:
+        speeds, fast = within_limits(limits, pts[:, 2], speeds, "mission.items", items)
     ref = fly(pts, speeds, accel, jerk, dwell=holds)
     times = arrivals(pts, speeds, accel, jerk, dwell=holds)
     end = float(times[-1] + holds[-1])
     return PlanPath(
         pts, speeds, holds, times, ref, end, np.asarray(radius, float), np.asarray(yaw, float),
-        np.asarray(items),
+        np.asarray(items), tuple(fast),
     )  # fmt: skip
 
 
@@ -204,12 +213,14 @@ def fly_plan(vehicle, gains, plan: Plan, payload: float | None = None, *, condit
     released payload ``payload`` [kg] (module docstring), ``dt`` [s] steps, a sample every
     ``save_every``, 2 s past the plan's end, its steps within ``budget``'s ``max_steps``
     (checked before anything is compiled); ``path`` the plan's :func:`plan_path` where it
-    is planned already (within ``accel`` and ``jerk``). **Returns:** the
-    :class:`PlanFlight`."""
+    is planned already (else planned within ``accel``, ``jerk`` and ``vehicle.limits``).
+    **Returns:** the :class:`PlanFlight`."""
     from ..field.conditions import IDEAL
     from ..sim.rollout import SimConfig, simulate
 
-    path = check_steps(plan_path(plan, accel, jerk) if path is None else path, dt, budget)
+    if path is None:
+        path = plan_path(plan, accel, jerk, vehicle.limits)
+    path = check_steps(path, dt, budget)
     profile, payload = plan_mass(
         plan, path, vehicle.mass_range[0], payload, vehicle.max_takeoff_mass,
         vehicle.profile_range,

@@ -31,6 +31,10 @@ conditions files do::
     baffled = true             # or damping_ratio = 0.01 (default bare wall: 0.002)
     slosh = true               # simulate its first slosh mode (default true; presets false)
 
+    [limits]                   # its flight envelope: not the dynamics (not in the digest)
+    ceiling = 120.0            # [m] the highest above home it may be planned (default 120)
+    speed = 12.0               # [m/s] the fastest ground speed (default 12; T40-class 10)
+
 :func:`load_vehicle` reads a preset name or a file; every key is checked (unknown section or
 key, a wrong type, a non-finite or non-physical value: a ``ValueError`` naming
 ``section.key``). ``paper`` is today's model unchanged: ``UAVParams()`` and the Monte-Carlo's
@@ -53,6 +57,7 @@ from .params import UAVParams
 from .payload import BAFFLED_DAMPING, BARE_DAMPING, Parts, Slung, Tank, split_parts
 
 __all__ = [
+    "Limits",
     "Spray",
     "Vehicle",
     "PRESETS",
@@ -64,6 +69,26 @@ __all__ = [
 
 #: Density of the spray liquid (water-based mixtures) [kg/L].
 LIQUID_DENSITY = 1.0
+
+
+#: The default ceiling above home [m]: the open category's 120 m (EU 2019/947, and the
+#: FAA's 400 ft of 14 CFR 107.51), where agricultural multicopters are flown.
+CEILING = 120.0
+#: The default fastest ground speed [m/s]: PX4's ``MPC_XY_VEL_MAX``.
+SPEED_MAX = 12.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """A vehicle's flight envelope (``[limits]``, issue 51 §2): ``ceiling`` [m] the highest
+    above home a path may take it, ``speed`` [m/s] its fastest ground speed. What a plan is
+    checked against before it is flown (:func:`~agriuav_jax.mission.budget.within_limits`):
+    a height over the ceiling is refused, a leg faster than ``speed`` capped with a
+    warning. Not part of the airframe's dynamics, so not of its :meth:`Vehicle.digest`:
+    gains synthesized for an airframe hold whatever its envelope."""
+
+    ceiling: float = CEILING
+    speed: float = SPEED_MAX
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,13 +125,15 @@ class Vehicle:
     heaviest total mass it flies: the top of its Monte-Carlo families, its falsifier boxes
     and its certificate range), an optional :class:`Spray`, an optional ``tank``
     (:class:`~agriuav_jax.model.payload.Tank`, whose slosh is simulated when ``params.payload`` is
-    it: ``[tank] slosh = false`` keeps the payload rigid), and its ``name``."""
+    it: ``[tank] slosh = false`` keeps the payload rigid), its flight envelope ``limits``
+    (:class:`Limits`) and its ``name``."""
 
     name: str
     params: UAVParams
     max_takeoff_mass: float
     spray: Spray | None = None
     tank: object = None  # payload.Tank: the payload is its liquid (params.payload when sloshing)
+    limits: Limits = Limits()
 
     @property
     def mass_range(self) -> tuple[float, float]:
@@ -185,10 +212,12 @@ class Vehicle:
         return {"name": self.name, "digest": self.digest()}
 
     def digest(self) -> str:
-        """16 hex digits of the SHA-256 of :func:`vehicle_to_dict` without the name: two
-        files of the same airframe have the same digest."""
+        """16 hex digits of the SHA-256 of :func:`vehicle_to_dict` without the name and the
+        ``[limits]`` (the envelope, not the airframe): two files of the same airframe have
+        the same digest."""
         d = vehicle_to_dict(self)
         d.pop("name")
+        d.pop("limits")
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -220,6 +249,7 @@ _HEAVY = {
     # a 0.45 × 0.35 × 0.30 m bare-walled box (47 L; 40 L fill 0.25 m); slosh off unless
     # asked (new effects default to off): [tank] slosh = true
     "tank": {"shape": "box", "length": 0.45, "width": 0.35, "height": 0.30, "slosh": False},
+    "limits": {"speed": 10.0},  # T40's largest operating speed (DJI specification)
 }
 
 PRESETS: dict[str, dict] = {"paper": _PAPER, "heavy-sprayer": _HEAVY}
@@ -263,11 +293,13 @@ _TANK_NUM = {
 _TANK = {**_TANK_NUM, "shape": None, "baffled": None, "slosh": None}
 _TANK_DIMS = ("radius", "length", "width", "height")
 _SLUNG = {"length": (0.0, 100.0), "fraction": (0.0, 1.0), "hinge": (-1e-300, 10.0)}
+_LIMITS = {"ceiling": (0.0, 10_000.0), "speed": (0.0, 100.0)}
 _SCHEMA = {
     "airframe": _AIRFRAME,
     "spray": {**_SPRAY, **_SPRAY_OPTIONAL},
     "tank": _TANK,
     "slung": _SLUNG,
+    "limits": _LIMITS,
 }
 _TOP = ("preset", "name", *_SCHEMA)
 
@@ -362,7 +394,9 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
         spray = Spray(
             **{k: _number(f"spray.{k}", v, *bounds[k]) for k, v in merged["spray"].items()}
         )
-    vehicle = Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank)
+    limits = _limits(merged["limits"], spray)
+    vehicle = Vehicle(name=name, params=params, max_takeoff_mass=mtow, spray=spray, tank=tank,
+                      limits=limits)  # fmt: skip
     payload = mtow - params.m_hat
     if not payload <= vehicle.largest_payload * (1.0 + 1e-12):
         need = tank.height * payload / vehicle.largest_payload
@@ -378,6 +412,21 @@ def vehicle_from_dict(raw: dict) -> Vehicle:
             "give it a name of its own"
         )
     return vehicle
+
+
+def _limits(keys: dict, spray: Spray | None) -> Limits:
+    """The :class:`Limits` of a ``[limits]`` table, which the ``[spray]``'s speed and height
+    must lie within (``ValueError`` naming ``limits.key`` or ``spray.key``)."""
+    limits = Limits(**{k: _number(f"limits.{k}", v, *_LIMITS[k]) for k, v in keys.items()})
+    if spray is not None and spray.speed > limits.speed:
+        raise ValueError(
+            f"vehicle: spray.speed {spray.speed:g} m/s is over limits.speed {limits.speed:g} m/s"
+        )
+    if spray is not None and spray.height > limits.ceiling:
+        raise ValueError(
+            f"vehicle: spray.height {spray.height:g} m is over limits.ceiling {limits.ceiling:g} m"
+        )
+    return limits
 
 
 def _tank(keys: dict):
@@ -429,6 +478,7 @@ def vehicle_to_dict(v: Vehicle) -> dict:
     for p in parts:
         if isinstance(p, Slung):
             out["slung"] = {k: float(x) for k, x in dataclasses.asdict(p).items()}
+    out["limits"] = {k: float(x) for k, x in dataclasses.asdict(v.limits).items()}
     return out
 
 
