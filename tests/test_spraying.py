@@ -363,3 +363,40 @@ def test_every_presets_mission_asks_a_tilt_within_the_sprayers_limit(turn):
         a = np.asarray(a)
         tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), 9.81 + a[:, 2]))
         assert tilt.max() <= 35.0, (name, float(tilt.max()))
+
+
+def test_a_sortie_under_loop_rates_is_flown_at_2_ms_as_at_1_ms():
+    """Issue 50 §5: where the conditions set the loops' rates the physics step is 2 ms
+    (the flight software runs at its own rates whatever the step); a step they do not
+    allow falls back to 1 ms, and ideal conditions keep the paper's 1 ms. On the same
+    field, without the noise (whose draws are per step), 2 ms flies the path of 1 ms to
+    well under a millimetre and lays the same dose."""
+    from agriuav_jax.field.conditions import IDEAL, conditions_from_dict, load_conditions
+    from agriuav_jax.flight import get_controller
+    from agriuav_jax.gains.synthesis import synthesize
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.spraying import FieldMission, fly_field, sortie_step
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    assert sortie_step(load_conditions("field")) == 2e-3
+    assert sortie_step(IDEAL) == 1e-3
+    kilohertz = conditions_from_dict({"preset": "field", "rates": {"attitude_hz": 1000.0}})
+    assert sortie_step(kilohertz) == 1e-3
+    calm = conditions_from_dict({
+        "preset": "field",
+        "gnss": {"position_noise": [0.0] * 3, "velocity_noise": [0.0] * 3},
+        "imu": {"rate_noise": 0.0, "attitude_noise_deg": 0.0, "accel_noise": 0.0},
+        "wind": {"turbulence": "none"},
+    })  # fmt: skip
+    v = load_vehicle("heavy-sprayer")
+    gains = get_controller("paper-adaptive").seed(synthesize(v.params)[0], v.params)
+    mission = FieldMission(polygon=rectangle_field(20.0, 30.0), headland=2.0)
+    fine = fly_field(v, gains, mission, conditions=calm, dt=1e-3, save_every=100)
+    fast = fly_field(v, gains, mission, conditions=calm)  # 2 ms, a release every 50 steps
+    np.testing.assert_array_equal(np.asarray(fine.solution.t), np.asarray(fast.solution.t))
+    gap = np.linalg.norm(
+        np.asarray(fine.solution.state)[:, :3] - np.asarray(fast.solution.state)[:, :3], axis=1
+    )  # noqa: E501
+    assert gap.max() < 1e-3
+    assert abs(fine.metrics["cv"] - fast.metrics["cv"]) < 1e-3
+    assert fine.metrics["released_l"] == pytest.approx(fast.metrics["released_l"], rel=1e-4)

@@ -185,6 +185,32 @@ def _add_limits(s) -> None:
     )
 
 
+def _add_step(s) -> None:
+    """``--dt``: the sortie's physics step (:func:`~agriuav_jax.mission.spraying.sortie_step`)."""
+    s.add_argument(
+        "--dt",
+        type=positive_float("--dt"),
+        default=None,
+        metavar="SECONDS",
+        help="the physics step [s], at most 0.1 (default: 2 ms where the conditions set the "
+        "loops' rates, as field does, else 1 ms; docs/performance.md, 'A spray sortie's "
+        "time'); the liquid is laid every 0.1 s whatever the step",
+    )
+
+
+def _step_of(args, cond) -> tuple[float, int]:
+    """``(dt [s], save_every)``: ``--dt`` (or the conditions' :func:`sortie_step`) checked
+    against the conditions' loop rates, and the steps between two releases."""
+    from ..field.conditions import schedule
+    from ..mission.spraying import RELEASE_S, sortie_step
+
+    dt = sortie_step(cond) if args.dt is None else args.dt
+    if not dt <= RELEASE_S:
+        raise ValueError(f"--dt must be in (0, {RELEASE_S:g}] s, got {dt!r}")
+    schedule(cond, dt)
+    return dt, max(1, round(RELEASE_S / dt))
+
+
 def _budget_of(args):
     from ..mission.budget import Budget
 
@@ -303,6 +329,7 @@ def add_parser(sub) -> None:
         help="PRNG seed of the noise and turbulence, and of the draws with --n (0)",
     )
     _add_monte_carlo(s)
+    _add_step(s)
     _add_limits(s)
     s.add_argument("--out", type=out_path, default=Path("out/spray"), help="output directory")
     s.add_argument("--force", action="store_true", help="replace a non-empty output directory")
@@ -405,7 +432,6 @@ def run(args) -> int:
 
     from ..field.conditions import conditions_to_dict
     from ..io import check_output_dir, output_dir, write_json, write_npz
-    from ..mission.budget import capped
     from ..mission.coverage import rings
     from ..mission.spraying import fly_field, spray_state
     from ..plots import dose_figure, save_figure
@@ -418,16 +444,14 @@ def run(args) -> int:
     vehicle = vehicle_of(args)
     if vehicle.spray is None:
         raise ValueError(f"--vehicle {vehicle.name} has no [spray]: it does not spray")
-    cond = conditions_of(args, 1e-3)
+    cond = conditions_of(args)
+    args.dt, args.save_every = _step_of(args, cond)
     if args.rate is None:
         args.rate = vehicle.spray.rate or FIELD["rate"]
     if args.spacing is None:
         args.spacing = vehicle.spray.swath or FIELD["spacing"]
     mission, where, record = _mission_of(args)
-    mission, warning = capped(vehicle, mission)  # a plan's legs within the vehicle's speed
-    if warning:
-        print(warning, file=sys.stderr)
-        record = {**record, "speed_limit_m_s": vehicle.limits.speed}
+    mission, record = _within_speed(vehicle, mission, record)
     _sized(args, vehicle, mission, cond)  # before any gains, planning or compilation
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"  # the payload changes: a controller that estimates it
@@ -441,7 +465,8 @@ def run(args) -> int:
         bar.set_postfix_str("fly (compiles first)")
         t0 = time.perf_counter()
         r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(args.seed),
-                      cell=args.cell, budget=_budget_of(args))  # fmt: skip
+                      cell=args.cell, dt=args.dt, save_every=args.save_every,
+                      budget=_budget_of(args))  # fmt: skip
         jax.block_until_ready(r.dose)
         wall = time.perf_counter() - t0
         _finite_or_refused(r.metrics)
@@ -460,6 +485,7 @@ def run(args) -> int:
                 "target_l_ha": args.rate,
                 "spray_switching": mission.switching,
                 "angle_deg": float(mission.angle % 360.0),
+                "dt_s": args.dt,
                 "field": list(args.field) if args.field else str(args.field_file or args.plan),
                 **({"plan": str(args.plan)} if args.plan and args.field_file else {}),
                 **record,
@@ -519,6 +545,19 @@ def run(args) -> int:
     return 0
 
 
+def _within_speed(vehicle, mission, record: dict):
+    """``(mission, record)`` with a plan's legs capped at the vehicle's ``limits.speed``
+    (:func:`~agriuav_jax.mission.budget.capped`), the warning said on stderr and the limit
+    written into the record where any was."""
+    from ..mission.budget import capped
+
+    mission, warning = capped(vehicle, mission)
+    if warning:
+        print(warning, file=sys.stderr)
+        record = {**record, "speed_limit_m_s": vehicle.limits.speed}
+    return mission, record
+
+
 def _finite_or_refused(metrics: dict) -> None:
     """``ValueError`` naming the metrics of a sortie that are not finite: a result is never
     NaN with exit 0 (issue 51 §3)."""
@@ -547,7 +586,7 @@ def _sized(args, vehicle, mission, cond) -> None:
     from ..mission.spraying import pattern_of
 
     n = args.n or 1
-    e = sized(vehicle, mission, cond, pattern_of(vehicle), args.cell, 1e-3, 100, n,
+    e = sized(vehicle, mission, cond, pattern_of(vehicle), args.cell, args.dt, args.save_every, n,
               _budget_of(args))  # fmt: skip
     if args.n is None:
         return
@@ -598,6 +637,8 @@ def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
         conditions=conditions_to_dict(cond),
         vehicle=vehicle.record(),
         cell=args.cell,
+        dt=args.dt,
+        save_every=args.save_every,
     ).check()
     bars = []
 

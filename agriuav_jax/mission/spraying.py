@@ -54,7 +54,34 @@ __all__ = [
     "sortie_draws",
     "fly_draws",
     "fly_draw",
+    "sortie_step",
+    "RELEASE_S",
 ]
+
+#: The time between two releases of the deposit [s]: the saved samples' spacing.
+RELEASE_S = 0.1
+#: The largest physics step a sortie is flown at [s] (docs/performance.md, "A spray
+#: sortie's time"): under ``field`` the heavy sprayer's path at 2 ms stays within a micrometre
+#: of 0.5 ms's (float64), where the loops' rates, not the step, set the flight software.
+MAX_SORTIE_STEP = 2e-3
+
+
+def sortie_step(conditions) -> float:
+    """The physics step [s] a sortie under ``conditions`` is flown at (issue 50 §5): where
+    the conditions set the loops' rates (``[rates]``: the flight software runs at its own
+    rates whatever the step), the longest of :data:`MAX_SORTIE_STEP` and 1 ms that their
+    periods allow (:func:`~agriuav_jax.field.conditions.schedule`); else 1 ms, the paper's,
+    where the controller runs at every step and a longer one would slow it too."""
+    from ..field.conditions import schedule
+
+    if conditions.rates.attitude_hz is not None:
+        for dt in (MAX_SORTIE_STEP, 1e-3):
+            try:
+                schedule(conditions, dt)
+            except ValueError:
+                continue
+            return dt
+    return 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -427,13 +454,14 @@ def fly_field(
     key=None,
     pattern: Pattern | None = None,
     cell: float = 1.0,
-    dt: float = 1e-3,
-    save_every: int = 100,
+    dt: float | None = None,
+    save_every: int | None = None,
     budget: Budget | None = None,
 ) -> SprayedField:
     """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
     and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
-    ``cell`` [m] grid (``save_every · dt`` [s] between releases), within ``budget``
+    ``cell`` [m] grid (``save_every · dt`` [s] between releases; default steps of
+    :func:`sortie_step` and a release every :data:`RELEASE_S`), within ``budget``
     (:func:`~agriuav_jax.mission.budget.sized`: refused before anything is planned when it
     is over).
 
@@ -443,6 +471,8 @@ def fly_field(
 
     conditions = IDEAL if conditions is None else conditions
     pattern = pattern_of(vehicle) if pattern is None else pattern
+    dt = sortie_step(conditions) if dt is None else dt
+    save_every = max(1, round(RELEASE_S / dt)) if save_every is None else save_every
     setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every, budget)
     plan = setup.plan
     sol = simulate(
