@@ -400,3 +400,62 @@ def test_a_sortie_under_loop_rates_is_flown_at_2_ms_as_at_1_ms():
     assert gap.max() < 1e-3
     assert abs(fine.metrics["cv"] - fast.metrics["cv"]) < 1e-3
     assert fine.metrics["released_l"] == pytest.approx(fast.metrics["released_l"], rel=1e-4)
+
+
+def _small_plan():
+    """A 20 × 30 m field's planned route on the heavy sprayer (three rows, stop-and-turn)
+    and its lanes."""
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.plan_params import lanes_of
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    mission = FieldMission(polygon=rectangle_field(30.0, 20.0), headland=2.0, spacing=6.0)
+    plan = plan_field(load_vehicle("heavy-sprayer"), mission)
+    return plan, lanes_of(plan, mission)
+
+
+def test_the_plan_moved_by_its_parameters_is_a_smooth_flyable_route():
+    """Issue 50 §1: zero parameters are the route as planned; on row k the route sits
+    offsets[k] + k·spacing across and height higher; the blend through the crossings
+    keeps the reference's velocity and acceleration the exact time derivatives of its
+    position (jacfwd), and at rest at each end."""
+    import jax
+    import jax.numpy as jnp
+
+    from agriuav_jax.mission.plan_params import PlanParams, nominal, shifted
+
+    plan, lanes = _small_plan()
+    assert lanes.rows == len(plan.rows) >= 3
+    t = jnp.linspace(0.0, float(lanes.times[-1]) + 1.0, 701)
+    same = jax.vmap(shifted(plan.ref, lanes, nominal(lanes)))(t)
+    for a, b in zip(same, jax.vmap(plan.ref)(t), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    p = PlanParams(jnp.array([0.5, -1.0, 2.0] + [0.0] * (lanes.rows - 3)), jnp.array(0.3),
+                   jnp.array(0.8))  # fmt: skip
+    moved = shifted(plan.ref, lanes, p)
+    for k in range(3):  # the middle of row k's leg
+        tm = 0.5 * (lanes.times[2 * k] + lanes.times[2 * k + 1])
+        dp = np.asarray(moved(tm)[0]) - np.asarray(plan.ref(tm)[0])
+        want = float(p.offsets[k]) + 0.3 * k
+        np.testing.assert_allclose(dp, want * lanes.across + [0, 0, 0.8], atol=1e-5)
+    cross = jnp.linspace(lanes.times[1], lanes.times[2], 41)[1:-1]  # the first crossing
+    pos = lambda s: moved(s)[0]  # noqa: E731
+    dv = jax.vmap(jax.jacfwd(pos))(cross)
+    da = jax.vmap(jax.jacfwd(jax.jacfwd(pos)))(cross)
+    _, v, a = jax.vmap(moved)(cross)
+    np.testing.assert_allclose(np.asarray(v), np.asarray(dv), atol=2e-4)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(da), atol=2e-3)
+    for end in (lanes.times[1], lanes.times[2]):  # at rest where the crossing starts, ends
+        assert np.abs(np.asarray(moved(end)[1])).max() < 1e-4
+
+
+def test_the_spacing_meters_the_liquid_for_its_swath():
+    from agriuav_jax.mission.plan_params import nominal, scaled_masses
+
+    plan, lanes = _small_plan()
+    masses = np.asarray(plan.sortie.profile.masses)
+    p = nominal(lanes)._replace(spacing=np.float32(3.0))  # 6 -> 9 m: 1.5 times the liquid
+    out = np.asarray(scaled_masses(masses, lanes, p, dry=50.0))
+    np.testing.assert_allclose(masses[0] - out, 1.5 * (masses[0] - masses), rtol=1e-5)
+    assert out.min() >= 50.0

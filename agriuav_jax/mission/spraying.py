@@ -612,7 +612,8 @@ def _heading(towards_deg):
 
 
 def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
-             times, masses, speed, towards, key_data) -> tuple[jax.Array, dict]:  # fmt: skip
+             times, masses, speed, towards, key_data, reference=None,
+             ) -> tuple[jax.Array, dict]:  # fmt: skip
     """One sortie of ``setup``'s plan (:func:`prepare`) in one draw's weather, and where its
     liquid landed (:func:`outcome`); traceable, and ``vmap``-able over the draws.
 
@@ -620,8 +621,10 @@ def fly_draw(setup, params, gains, conditions, pattern: Pattern, rate: float,
     fill, :func:`sortie_with_fill`), the mean wind's ``speed`` [m/s] and compass heading
     ``towards`` [deg] (``conditions``' mean wind replaced; where they have turbulence, its
     ``w20`` is the drawn speed: light air, light turbulence), and the noise key's data
-    ``key_data``. **Returns:** ``(dose (ny, nx) [L/ha], metrics)`` as :func:`outcome`."""
-    reference = setup.plan.ref
+    ``key_data``; ``reference`` the route flown where it is not the plan's (``t -> (p, v,
+    a)``: the plan moved by its parameters, :func:`~agriuav_jax.mission.plan_params.
+    shifted`). **Returns:** ``(dose (ny, nx) [L/ha], metrics)`` as :func:`outcome`."""
+    reference = setup.plan.ref if reference is None else reference
     x0 = initial_state(reference, jnp.result_type(float))
     cond = with_mean_wind(conditions, speed, _heading(towards))
     if conditions.wind.turbulence != "none":

@@ -1,0 +1,153 @@
+"""A field's plan as continuous parameters the sortie is differentiable in (issue 50 §1;
+docs/plan-optimisation.md).
+
+The route is planned once (:func:`~agriuav_jax.mission.spraying.plan_field`: rows,
+stop-and-turn ruckig trajectory, tank) for the nominal spacing and height. The parameters
+then move it, as traceable JAX functions, without planning it again:
+
+- ``offsets`` (K,) [m]: row ``k`` shifted across the track by ``offsets[k]`` (along the
+  unit vector ``across`` from the first row towards the second): drift compensation, a
+  row placed upwind of where its swath should land;
+- ``spacing`` [m]: the change of the row spacing, row ``k`` moved ``k · spacing`` across
+  (the rows fan out from the first); the pump meters for the new swath, so the liquid per
+  metre of track scales with it (:func:`scaled_masses`);
+- ``height`` [m]: the change of the spraying height, everywhere.
+
+On a row the shift is that row's; on the crossing from row ``k`` to row ``k + 1`` it
+blends from one to the other along a quintic ``S(u) = 10u³ − 15u⁴ + 6u⁵`` of the
+crossing's time, so the reference stays at rest at both ends (``S' = S'' = 0``) and its
+velocity and acceleration are the route's plus the blend's exact derivatives. The number
+of rows is the plan's: a discrete choice left to an outer search (docs/decisions.md).
+
+:func:`shifted` gives the reference, :func:`scaled_masses` the mass history, both
+``(params) →`` traceable, so ``jax.grad`` of a sortie's loss reaches the parameters
+through the rollout and the deposit (:func:`~agriuav_jax.mission.spraying.fly_draw` with
+``reference``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .trajectory import arrivals
+
+__all__ = ["PlanParams", "Lanes", "lanes_of", "shifted", "scaled_masses", "nominal"]
+
+
+class PlanParams(NamedTuple):
+    """The plan's continuous parameters (module docstring), a pytree: ``offsets`` (K,) [m],
+    ``spacing`` [m] and ``height`` [m], each a change from the planned route (zeros: the
+    route as planned)."""
+
+    offsets: jax.Array
+    spacing: jax.Array
+    height: jax.Array
+
+
+class Lanes(NamedTuple):
+    """What :func:`shifted` needs of a planned route, computed once in NumPy: ``times``
+    (W,) [s] when the reference reaches each waypoint, ``row`` (W - 1,) the row each leg
+    belongs to (a crossing: the row it leaves), ``crossing`` (W - 1,) bool, ``across`` (3,)
+    the unit vector from the first row towards the second (horizontal), ``rows`` K,
+    ``spacing`` [m] and ``height`` [m] the route's own."""
+
+    times: np.ndarray
+    row: np.ndarray
+    crossing: np.ndarray
+    across: np.ndarray
+    rows: int
+    spacing: float
+    height: float
+
+
+def lanes_of(plan, mission) -> Lanes:
+    """The :class:`Lanes` of ``plan`` (a field's :class:`~agriuav_jax.mission.spraying.
+    SprayPlan` from ``mission``, its rows flown stop-and-turn, without refills).
+    **Raises:** ``ValueError`` for a plan's own path, turns flown through or refills
+    (their legs are not a field's rows and crossings)."""
+    if mission.waypoints is not None or mission.turn != "stop" or mission.refill is not None:
+        raise ValueError(
+            "plan parameters move a field's rows flown stop-and-turn without refills "
+            "(FieldMission.waypoints, .turn, .refill)"
+        )
+    wps = np.asarray(plan.waypoints, float)
+    times = arrivals(wps, plan.speeds, mission.accel, mission.jerk)
+    legs = len(wps) - 1
+    crossing = np.arange(legs) % 2 == 1  # row, crossing, row, ...
+    row = np.arange(legs) // 2
+    k = len(plan.rows)
+    mid = np.asarray(plan.rows, float).mean(axis=1)  # (K, 2)
+    if k > 1:
+        d = mid[1] - mid[0]
+        along = plan.rows[0, 1] - plan.rows[0, 0]
+        along = along / max(np.linalg.norm(along), 1e-12)
+        d = d - (d @ along) * along  # across the track
+        across = d / max(np.linalg.norm(d), 1e-12)
+    else:  # one row: across is its left
+        along = plan.rows[0, 1] - plan.rows[0, 0]
+        across = np.array([-along[1], along[0]]) / max(np.linalg.norm(along), 1e-12)
+    return Lanes(times, row, crossing, np.array([across[0], across[1], 0.0]), k,
+                 float(mission.spacing), float(plan.height))  # fmt: skip
+
+
+def nominal(lanes: Lanes, dtype=None) -> PlanParams:
+    """The route as planned: every change zero."""
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    zero = jnp.zeros((), dtype)
+    return PlanParams(jnp.zeros(lanes.rows, dtype), zero, zero)
+
+
+def _blend(u):
+    """``S(u) = 10u³ − 15u⁴ + 6u⁵`` and its first two derivatives in ``u``."""
+    s = u**3 * (10.0 + u * (-15.0 + 6.0 * u))
+    ds = 30.0 * u**2 * (1.0 - u) ** 2
+    dds = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+    return s, ds, dds
+
+
+def shifted(ref, lanes: Lanes, params: PlanParams):
+    """The reference ``ref`` (the planned route's, ``t -> (p, v, a)`` each (3,)) moved by
+    ``params`` (module docstring): a callable of the same signature, traceable in ``t``
+    and ``params``."""
+    times = jnp.asarray(lanes.times)
+    row = jnp.asarray(lanes.row)
+    crossing = jnp.asarray(lanes.crossing)
+    across = jnp.asarray(lanes.across)
+    up = jnp.array([0.0, 0.0, 1.0])
+    k = jnp.arange(lanes.rows)
+    shift = params.offsets + k * params.spacing  # (K,) [m] across, per row
+    last = lanes.rows - 1
+
+    def moved(t):
+        p, v, a = ref(t)
+        dtype = p.dtype
+        j = jnp.clip(jnp.searchsorted(times, t, side="right") - 1, 0, row.shape[0] - 1)
+        r = row[j]
+        start, end = times[j], times[j + 1]
+        span = jnp.maximum(end - start, 1e-9)
+        u = jnp.clip((t - start) / span, 0.0, 1.0)
+        s, ds, dds = _blend(u)
+        here = shift[r]
+        step = shift[jnp.minimum(r + 1, last)] - here
+        on = crossing[j]
+        d = here + jnp.where(on, step * s, 0.0)
+        dv = jnp.where(on, step * ds / span, 0.0)
+        da = jnp.where(on, step * dds / span**2, 0.0)
+        p = p + (d * across + params.height * up).astype(dtype)
+        return p, v + (dv * across).astype(dtype), a + (da * across).astype(dtype)
+
+    return moved
+
+
+def scaled_masses(masses, lanes: Lanes, params: PlanParams, dry: float):
+    """A mass history's masses (K,) [kg] (the planned route's, full at take-off) with the
+    liquid released so far scaled by the spacing's change (the pump meters for the new
+    swath: ``(spacing + Δ) / spacing``), never below the ``dry`` mass [kg]; traceable."""
+    masses = jnp.asarray(masses)
+    scale = (lanes.spacing + params.spacing) / lanes.spacing
+    released = masses[..., :1] - masses
+    return jnp.maximum(masses[..., :1] - scale * released, dry)

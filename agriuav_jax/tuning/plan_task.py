@@ -1,0 +1,310 @@
+"""Optimising the spray plan against the deposit (issue 50 §1, §2, §4; docs/plan-optimisation.md).
+
+The gains barely move the deposit (docs/spraying.md: tuning them for it moved the CV by
+0.03 points); the plan does. :class:`PlanProblem` flies a field's route moved by its
+continuous parameters (:mod:`agriuav_jax.mission.plan_params`: per-row cross-track
+offsets, the spacing's and the height's changes) through the closed-loop sortie and the
+deposit, in draws of a wind :class:`Forecast`, and scores it with :class:`PlanLoss`:
+
+    cv · CV + under · under~ + drift · drift share
+
+(under~ the soft under-dosed share, :func:`~agriuav_jax.mission.soft_under`; the drift
+share the liquid landing outside the field). Its gradient reaches the parameters in
+reverse mode through the deposit, the rollout (checkpointed) and the reference.
+
+:func:`optimise` runs Adam (optax) on the same ``n`` draws at every step (common random
+numbers), each step projected onto :class:`PlanBounds` (limits are constraints, never
+penalties that can lose), keeping the best plan seen. :func:`grid_search` is the baseline a
+user would try, spacing × height at the same number of sortie evaluations; the rule of
+thumb is the route as planned (spacing the pattern's effective swath, rows across the
+wind: :func:`rule_of_thumb`). Each is judged on held-out draws (:meth:`PlanProblem.evaluate`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..field.conditions import Conditions
+from ..field.noise import rollout_keys
+from ..io import as_number
+from ..mission import soft_under
+from ..mission.dose import effective_swath
+from ..mission.plan_params import PlanParams, lanes_of, nominal, scaled_masses, shifted
+from ..mission.settings import WIND_MAX, FieldMission
+from ..mission.spraying import RELEASE_S, fly_draw, pattern_of, prepare, sortie_step
+
+__all__ = [
+    "Forecast",
+    "PlanLoss",
+    "PlanBounds",
+    "PlanProblem",
+    "optimise",
+    "grid_search",
+    "rule_of_thumb",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Forecast:
+    """The winds a plan is flown in: a forecast mean wind of ``speed`` [m/s] blowing
+    towards ``towards`` [deg, compass], each draw's speed uniform within ``± speed_spread``
+    [m/s] of it (never below 0) and its heading within ``± heading_spread`` [deg]; or,
+    with ``speed = None``, the spray Monte-Carlo's: uniform in [0, ``wind_max``] [m/s],
+    any heading."""
+
+    speed: float | None = None
+    towards: float = 0.0
+    speed_spread: float = 1.0
+    heading_spread: float = 20.0
+    wind_max: float = 6.0
+
+    def check(self) -> Forecast:
+        """Itself, or ``ValueError`` naming ``Forecast.field``."""
+        if self.speed is not None:
+            if not 0.0 <= as_number(self.speed, "Forecast.speed") <= WIND_MAX:
+                raise ValueError(
+                    f"Forecast.speed must be in [0, {WIND_MAX:g}] m/s, got {self.speed!r}"
+                )
+            if not abs(as_number(self.towards, "Forecast.towards")) <= 360.0:
+                raise ValueError(
+                    f"Forecast.towards must be in [-360, 360] deg, got {self.towards!r}"
+                )
+        for name, hi in (
+            ("speed_spread", WIND_MAX),
+            ("heading_spread", 180.0),
+            ("wind_max", WIND_MAX),
+        ):
+            if not 0.0 <= as_number(getattr(self, name), f"Forecast.{name}") <= hi:
+                raise ValueError(
+                    f"Forecast.{name} must be in [0, {hi:g}], got {getattr(self, name)!r}"
+                )
+        return self
+
+    @property
+    def strongest(self) -> float:
+        """The strongest mean wind a draw may have [m/s]."""
+        return self.wind_max if self.speed is None else self.speed + self.speed_spread
+
+    def draws(self, seed: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Draws ``0 … n − 1`` of ``seed``: the mean wind's speed [m/s] and compass heading
+        [deg], each (n,); draw ``i`` from ``(seed, i)`` alone."""
+        u = np.array([np.random.default_rng([seed, i]).random(2) for i in range(n)]).reshape(n, 2)
+        if self.speed is None:
+            return self.wind_max * u[:, 0], 360.0 * u[:, 1]
+        speed = np.maximum(self.speed + self.speed_spread * (2.0 * u[:, 0] - 1.0), 0.0)
+        return speed, self.towards + self.heading_spread * (2.0 * u[:, 1] - 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanLoss:
+    """The loss's weights [-] (≥ 0, not all 0) on the CV, the soft under-dosed share
+    (``softness`` of the target wide) and the drift share (module docstring)."""
+
+    cv: float = 1.0
+    under: float = 1.0
+    drift: float = 1.0
+    softness: float = 0.05
+
+    def check(self) -> PlanLoss:
+        """Itself, or ``ValueError`` naming ``PlanLoss.field``."""
+        for name in ("cv", "under", "drift"):
+            if not as_number(getattr(self, name), f"PlanLoss.{name}") >= 0.0:
+                raise ValueError(f"PlanLoss.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.cv + self.under + self.drift > 0.0:
+            raise ValueError("PlanLoss: one of cv, under, drift must be > 0")
+        if not as_number(self.softness, "PlanLoss.softness") > 0.0:
+            raise ValueError(f"PlanLoss.softness must be > 0, got {self.softness!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanBounds:
+    """Where the parameters may go [m]: each row's offset within ``± offset``, the
+    spacing's change within ``spacing`` (lo, hi) and the height's within ``height`` (lo,
+    hi) (of the planned route's). Kept by projection after every step."""
+
+    offset: float = 5.0
+    spacing: tuple[float, float] = (-3.0, 3.0)
+    height: tuple[float, float] = (-1.0, 1.5)
+
+    def check(self, spacing: float, height: float) -> PlanBounds:
+        """Itself, or ``ValueError`` naming ``PlanBounds.field``: the route's own
+        ``spacing`` and ``height`` [m] must stay > 0 within the bounds."""
+        if not 0.0 <= as_number(self.offset, "PlanBounds.offset") <= 50.0:
+            raise ValueError(f"PlanBounds.offset must be in [0, 50] m, got {self.offset!r}")
+        for name, base in (("spacing", spacing), ("height", height)):
+            lo, hi = (as_number(x, f"PlanBounds.{name}") for x in getattr(self, name))
+            if not (lo <= 0.0 <= hi and base + lo > 0.0):
+                raise ValueError(
+                    f"PlanBounds.{name} ({lo:g}, {hi:g}) m must hold 0 and keep the route's "
+                    f"{name} {base:g} m above 0"
+                )
+        return self
+
+    def project(self, p: PlanParams) -> PlanParams:
+        """``p`` clipped into the bounds."""
+        return PlanParams(
+            jnp.clip(p.offsets, -self.offset, self.offset),
+            jnp.clip(p.spacing, *self.spacing),
+            jnp.clip(p.height, *self.height),
+        )
+
+
+def rule_of_thumb(vehicle, mission: FieldMission, forecast: Forecast) -> FieldMission:
+    """The plan an operator draws by hand: the spacing the pattern's effective swath at
+    the spraying height, and, for a forecast, the rows across the wind (along the
+    forecast's heading + 90°)."""
+    height = mission.height or vehicle.spray.height
+    swath = effective_swath(pattern_of(vehicle), height)
+    angle = mission.angle if forecast.speed is None else (forecast.towards + 90.0) % 180.0
+    return dataclasses.replace(mission, spacing=float(swath), angle=float(angle)).check()
+
+
+class PlanProblem:
+    """A field's plan to optimise (module docstring): ``vehicle`` (with a ``[spray]``),
+    ``gains``, ``mission`` (a field's rows, stop-and-turn, no refills), ``conditions``
+    (with a ``[wind]``: each draw replaces its mean), the ``forecast``, the ``loss`` and
+    the ``bounds``; the sortie at ``dt`` [s] (default
+    :func:`~agriuav_jax.mission.spraying.sortie_step`), released every 0.1 s, on a
+    ``cell`` [m] grid. **Raises:** ``ValueError`` naming the field."""
+
+    def __init__(self, vehicle, gains, mission: FieldMission, conditions: Conditions,
+                 forecast: Forecast, loss: PlanLoss = PlanLoss(),
+                 bounds: PlanBounds = PlanBounds(), *, dt: float | None = None,
+                 cell: float = 1.0, budget=None):  # fmt: skip
+        if not conditions.wind.on:
+            raise ValueError("a plan is optimised in winds: the conditions need a [wind]")
+        self.vehicle, self.mission, self.conditions = vehicle, mission, conditions
+        self.forecast, self.loss_weights = forecast.check(), loss.check()
+        self.pattern = pattern_of(vehicle)
+        dt = sortie_step(conditions) if dt is None else dt
+        strongest = dataclasses.replace(conditions, wind=dataclasses.replace(
+            conditions.wind, mean=(forecast.strongest, 0.0, 0.0)))  # fmt: skip
+        setup = prepare(vehicle, mission, strongest, self.pattern, cell, dt,
+                        max(1, round(RELEASE_S / dt)), budget)  # fmt: skip
+        self.setup = setup._replace(config=dataclasses.replace(setup.config, checkpoint=True))
+        self.lanes = lanes_of(self.setup.plan, mission)
+        self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
+        self.dry = float(vehicle.mass_range[0])
+        dtype = jnp.result_type(float)
+        self.gains = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
+        self._value = jax.jit(self.loss)
+        self._value_and_grad = jax.jit(jax.value_and_grad(self.loss))
+        self._metrics = jax.jit(self._per_draw)
+
+    @property
+    def start(self) -> PlanParams:
+        """The route as planned."""
+        return nominal(self.lanes)
+
+    def draws(self, seed: int, n: int) -> tuple:
+        """Sorties ``0 … n − 1`` of ``seed`` (the forecast's winds, a full tank, their noise
+        keys), as :meth:`loss` takes them."""
+        speed, towards = self.forecast.draws(seed, n)
+        prof = self.setup.plan.sortie.profile
+        dtype = jnp.result_type(float)
+        times = jnp.broadcast_to(jnp.asarray(prof.times, dtype), (n, prof.num_breakpoints))
+        masses = jnp.broadcast_to(jnp.asarray(prof.masses, dtype), (n, prof.num_breakpoints))
+        keys = jax.random.key_data(rollout_keys(seed, range(n)))
+        return times, masses, jnp.asarray(speed, dtype), jnp.asarray(towards, dtype), keys
+
+    def _one(self, params: PlanParams, times, masses, speed, towards, key_data):
+        """One draw flown on the moved route: its dose (ny, nx) [L/ha] and metrics."""
+        ref = shifted(self.setup.plan.ref, self.lanes, params)
+        masses = scaled_masses(masses, self.lanes, params, self.dry)
+        return fly_draw(
+            self.setup, self.vehicle.params, self.gains, self.conditions, self.pattern,
+            self.mission.rate, times, masses, speed, towards, key_data, reference=ref,
+        )  # fmt: skip
+
+    def loss(self, params: PlanParams, draws) -> jax.Array:
+        """The mean over ``draws`` of the loss (module docstring); traceable."""
+        w = self.loss_weights
+
+        def one(*d):
+            dose, m = self._one(params, *d)
+            soft = soft_under(dose, self.setup.interior, self.mission.rate, w.softness)
+            return w.cv * m["cv"] + w.under * soft + w.drift * m["drift_share"]
+
+        return jnp.mean(jax.vmap(one)(*draws))
+
+    def _per_draw(self, params: PlanParams, draws) -> dict:
+        def one(*d):
+            _, m = self._one(params, *d)
+            return {k: m[k] for k in ("cv", "under", "over", "drift_share", "diverged")}
+
+        return jax.vmap(one)(*draws)
+
+    def value(self, params: PlanParams, draws) -> float:
+        """The loss over ``draws`` (jitted)."""
+        return float(self._value(params, draws))
+
+    def value_and_grad(self, params: PlanParams, draws):
+        """The loss over ``draws`` and its gradient in ``params`` (jitted)."""
+        return self._value_and_grad(params, draws)
+
+    def evaluate(self, params: PlanParams, draws) -> dict:
+        """Per-draw metrics (n,) of ``params`` over ``draws``: the CV, the under- and
+        over-dosed shares (the hard ones, :func:`~agriuav_jax.mission.dose_metrics`),
+        the drift share and whether it diverged; NumPy."""
+        return {k: np.asarray(v) for k, v in self._metrics(params, draws).items()}
+
+
+def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: float = 0.2,
+             progress: Callable[[int, float], None] | None = None,
+             ) -> tuple[PlanParams, list[dict]]:  # fmt: skip
+    """Adam (optax) from the route as planned on the loss over ``draws`` (the same at every
+    step: common random numbers), each step projected onto the bounds; ``learning_rate``
+    [m per step]. **Returns:** the best parameters seen (by that loss) and the history
+    ``[{"step", "loss"}, ...]``; ``progress(step, loss)`` after each."""
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"optimise.steps must be an integer >= 1, got {steps!r}")
+    opt = optax.adam(learning_rate)
+    params = problem.start
+    state = opt.init(params)
+    best, best_loss, history = params, math.inf, []
+    for k in range(steps + 1):
+        value, grad = problem.value_and_grad(params, draws)
+        value = float(value)
+        history.append({"step": k, "loss": value})
+        if progress is not None:
+            progress(k, value)
+        if math.isfinite(value) and value < best_loss:
+            best, best_loss = params, value
+        if k == steps:
+            break
+        grad = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grad)
+        updates, state = opt.update(grad, state, params)
+        params = problem.bounds.project(optax.apply_updates(params, updates))
+    return best, history
+
+
+def grid_search(problem: PlanProblem, draws, evaluations: int,
+                progress: Callable[[int, float], None] | None = None,
+                ) -> tuple[PlanParams, list[dict]]:  # fmt: skip
+    """The baseline a user would try: a square grid of the spacing's × the height's changes
+    within the bounds (no offsets), ``evaluations`` points at most (the gradient's budget in
+    loss evaluations), each scored on ``draws``. **Returns:** the best and every point
+    ``[{"spacing", "height", "loss"}, ...]``."""
+    side = max(1, math.isqrt(max(1, evaluations)))
+    grid = itertools.product(np.linspace(*problem.bounds.spacing, side),
+                             np.linspace(*problem.bounds.height, side))  # fmt: skip
+    dtype = jnp.result_type(float)
+    best, best_loss, points = problem.start, math.inf, []
+    for k, (ds, dh) in enumerate(grid):
+        p = problem.start._replace(spacing=jnp.asarray(ds, dtype), height=jnp.asarray(dh, dtype))
+        value = problem.value(p, draws)
+        points.append({"spacing": float(ds), "height": float(dh), "loss": value})
+        if progress is not None:
+            progress(k, value)
+        if math.isfinite(value) and value < best_loss:
+            best, best_loss = p, value
+    return best, points
