@@ -416,8 +416,8 @@ def _small_plan():
 
 
 def test_the_plan_moved_by_its_parameters_is_a_smooth_flyable_route():
-    """Issue 50 §1: zero parameters are the route as planned; on row k the route sits
-    offsets[k] + k·spacing across and height higher; the blend through the crossings
+    """Issue 50 §1: zero parameters are the route as planned; on row k of K the route sits
+    offsets[k] + (k − (K − 1)/2)·spacing across and height higher; the blend through the crossings
     keeps the reference's velocity and acceleration the exact time derivatives of its
     position (jacfwd), and at rest at each end."""
     import jax
@@ -437,7 +437,7 @@ def test_the_plan_moved_by_its_parameters_is_a_smooth_flyable_route():
     for k in range(3):  # the middle of row k's leg
         tm = 0.5 * (lanes.times[2 * k] + lanes.times[2 * k + 1])
         dp = np.asarray(moved(tm)[0]) - np.asarray(plan.ref(tm)[0])
-        want = float(p.offsets[k]) + 0.3 * k
+        want = float(p.offsets[k]) + 0.3 * (k - 0.5 * (lanes.rows - 1))
         np.testing.assert_allclose(dp, want * lanes.across + [0, 0, 0.8], atol=1e-5)
     cross = jnp.linspace(lanes.times[1], lanes.times[2], 41)[1:-1]  # the first crossing
     pos = lambda s: moved(s)[0]  # noqa: E731

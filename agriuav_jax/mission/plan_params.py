@@ -8,9 +8,10 @@ then move it, as traceable JAX functions, without planning it again:
 - ``offsets`` (K,) [m]: row ``k`` shifted across the track by ``offsets[k]`` (along the
   unit vector ``across`` from the first row towards the second): drift compensation, a
   row placed upwind of where its swath should land;
-- ``spacing`` [m]: the change of the row spacing, row ``k`` moved ``k · spacing`` across
-  (the rows fan out from the first); the pump meters for the new swath, so the liquid per
-  metre of track scales with it (:func:`scaled_masses`);
+- ``spacing`` [m]: the change of the row spacing, row ``k`` of ``K`` moved
+  ``(k − (K − 1)/2) · spacing`` across (the rows fan out from the middle one, so the route
+  stays centred on the field); the pump meters for the new swath, so the liquid per metre
+  of track scales with it (:func:`scaled_masses`);
 - ``height`` [m]: the change of the spraying height, everywhere.
 
 On a row the shift is that row's; on the crossing from row ``k`` to row ``k + 1`` it
@@ -119,7 +120,7 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
     across = jnp.asarray(lanes.across)
     up = jnp.array([0.0, 0.0, 1.0])
     k = jnp.arange(lanes.rows)
-    shift = params.offsets + k * params.spacing  # (K,) [m] across, per row
+    shift = params.offsets + (k - 0.5 * (lanes.rows - 1)) * params.spacing  # (K,) [m] across
     last = lanes.rows - 1
 
     def moved(t):
