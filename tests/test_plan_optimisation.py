@@ -4,6 +4,8 @@ lower it within the bounds."""
 
 from __future__ import annotations
 
+import re
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -14,7 +16,7 @@ from agriuav_jax.gains.synthesis import synthesize
 from agriuav_jax.mission import rectangle_field
 from agriuav_jax.mission.spraying import FieldMission
 from agriuav_jax.model.vehicle import load_vehicle
-from agriuav_jax.tuning.plan_task import Forecast, PlanBounds, PlanProblem, optimise
+from agriuav_jax.tuning.plan_task import Forecast, PlanBounds, PlanProblem
 
 
 @pytest.fixture(scope="module")
@@ -49,14 +51,66 @@ def test_the_loss_gradient_in_the_plan_matches_finite_differences(problem):
     assert np.all(np.asarray(grad.offsets) != 0.0)  # every row's offset moves the deposit
 
 
-def test_adam_on_common_draws_lowers_the_loss_within_the_bounds(problem):
-    draws = problem.draws(1, 1)
-    best, history = optimise(problem, draws, steps=2, learning_rate=0.3)
-    assert [h["step"] for h in history] == [0, 1, 2]
-    assert min(h["loss"] for h in history[1:]) < history[0]["loss"]
-    assert problem.value(best, draws) == pytest.approx(min(h["loss"] for h in history),
-                                                             rel=1e-5)  # fmt: skip
-    b = problem.bounds
-    assert np.abs(np.asarray(best.offsets)).max() <= b.offset
-    assert b.spacing[0] <= float(best.spacing) <= b.spacing[1]
-    assert b.height[0] <= float(best.height) <= b.height[1]
+def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_path, capsys):
+    """``agriuav plan`` end to end on the small field in a forecast wind (ideal sensing:
+    a quick compile): Adam on common draws lowers the training loss, the parameters stay
+    within the bounds, the held-out report covers both plans and the job is written back
+    as a QGroundControl plan whose rows are the moved ones."""
+    import json
+
+    from agriuav_jax.cli import main
+    from agriuav_jax.mission import read_plan
+
+    windy = tmp_path / "windy.toml"
+    windy.write_text("[wind]\nmean = [3.0, 0.0, 0.0]\n")
+    out = tmp_path / "plan"
+    argv = ["plan", "--field", "30x20", "--headland", "2", "--spacing", "6", "--wind", "3@90",
+            "--conditions", str(windy), "--steps", "2", "--n", "1", "--heldout", "2",
+            "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert "held-out CV" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    losses = [h["loss"] for h in report["history"]]
+    assert len(losses) == 3 and min(losses[1:]) < losses[0]
+    assert set(report["heldout"]) == {"rule of thumb", "optimised"}
+    assert report["dt_s"] == 1e-3  # no loop rates in these conditions: the paper's step
+    plan = json.loads((out / "plan.json").read_text())
+    assert max(abs(x) for x in plan["offsets_m"]) <= 1.5
+    assert -3.0 <= plan["spacing_change_m"] <= 3.0 and -1.0 <= plan["height_change_m"] <= 1.5
+    assert plan["angle_deg"] == 0.0  # rows across the wind blowing east
+    flown = read_plan(out / "mission.plan").positions()  # the moved rows, then home and land
+    moved = np.asarray(plan["waypoints"])
+    np.testing.assert_allclose(flown[: len(moved)], moved, atol=0.01)
+    assert (out / "plan.png").exists() and (out / "history.csv").exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--wind", "4"], r"--wind must be SPEED@TOWARDS"),
+        (["--wind", "40@90"], r"--wind \(its speed\) must be in \[0, 30\] m/s"),
+        (["--wind", "4@90", "--wind-spread", "1"], r"--wind-spread must be DSPEED,DDEG"),
+        (["--wind", "4@90", "--wind-spread", "1,500"], r"--wind-spread \(its heading\) must be"),
+        (["--wind-max", "50"], r"--wind-max must be in \[0, 30\]"),
+        (["--conditions", "ideal"], r"a plan is optimised in winds"),
+        (["--vehicle", "paper"], r"--vehicle paper has no \[spray\]"),
+        (["--cv-weight", "0", "--under-weight", "0", "--drift-weight", "0"],
+         r"one of cv, under, drift must be > 0"),
+        (["--spacing", "1e-9"], r"--spacing 1e-09 m is under 1/100"),
+        (["--height", "500"], r"--height 500 m is over vehicle heavy-sprayer's ceiling"),
+        (["--steps", "0"], r"--steps"),
+    ],
+)  # fmt: skip
+def test_agriuav_plan_refuses_bad_input_naming_the_flag(tmp_path, capsys, extra, message):
+    from agriuav_jax.cli import main
+
+    out = tmp_path / "out"
+    try:
+        rc = main(["plan", "--field", "30x20", *extra, "--out", str(out)])
+    except SystemExit as exc:  # argparse's own refusal of a malformed value
+        rc = exc.code
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err), err
+    assert not out.exists()

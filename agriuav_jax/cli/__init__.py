@@ -18,6 +18,7 @@ from . import (
     export_params,
     falsify,
     montecarlo,
+    plan,
     recertify,
     reproduce,
     simulate,
@@ -40,6 +41,7 @@ _MODULES = (
     falsify,
     tune,
     spray,
+    plan,
     export_params,
 )
 

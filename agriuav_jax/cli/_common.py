@@ -330,6 +330,17 @@ def flag_names() -> dict[str, str]:
         "Budget.max_waypoints": "--max-waypoints",
         "Budget.max_steps": "--max-steps",
         "Budget.max_memory_gib": "--max-memory",
+        "Forecast.speed": "--wind (its speed)",
+        "Forecast.towards": "--wind (its heading)",
+        "Forecast.speed_spread": "--wind-spread (its speed)",
+        "Forecast.heading_spread": "--wind-spread (its heading)",
+        "Forecast.wind_max": "--wind-max",
+        "PlanLoss.cv": "--cv-weight",
+        "PlanLoss.under": "--under-weight",
+        "PlanLoss.drift": "--drift-weight",
+        "PlanLoss": "the loss (--cv-weight, --under-weight, --drift-weight)",
+        "PlanBounds.offset": "--max-offset",
+        "optimise.steps": "--steps",
     }
     for field in (
         "angle",

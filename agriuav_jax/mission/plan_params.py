@@ -36,7 +36,16 @@ import numpy as np
 
 from .trajectory import arrivals
 
-__all__ = ["PlanParams", "Lanes", "lanes_of", "shifted", "scaled_masses", "nominal"]
+__all__ = [
+    "PlanParams",
+    "Lanes",
+    "lanes_of",
+    "shifted",
+    "scaled_masses",
+    "nominal",
+    "row_shifts",
+    "moved_route",
+]
 
 
 class PlanParams(NamedTuple):
@@ -110,6 +119,27 @@ def _blend(u):
     return s, ds, dds
 
 
+def row_shifts(lanes: Lanes, params: PlanParams) -> jax.Array:
+    """Each row's shift across the track (K,) [m]: its offset and its share of the
+    spacing's change (module docstring)."""
+    k = jnp.arange(lanes.rows)
+    return params.offsets + (k - 0.5 * (lanes.rows - 1)) * params.spacing
+
+
+def moved_route(plan, lanes: Lanes, params: PlanParams):
+    """``plan`` (a :class:`~agriuav_jax.mission.spraying.SprayPlan` of a field's rows)
+    with its rows, waypoints and height where ``params`` move them: what a ground station
+    flies (:func:`~agriuav_jax.mission.plan_writer.job_plan`); NumPy."""
+    import dataclasses
+
+    shift = np.asarray(row_shifts(lanes, params), float)
+    across, up = lanes.across, float(params.height)
+    rows = np.asarray(plan.rows, float) + (shift[:, None, None] * across[None, None, :2])
+    wps = np.asarray(plan.waypoints, float).copy()
+    wps[:, :3] += np.repeat(shift, 2)[:, None] * across + np.array([0.0, 0.0, up])
+    return dataclasses.replace(plan, rows=rows, waypoints=wps, height=plan.height + up)
+
+
 def shifted(ref, lanes: Lanes, params: PlanParams):
     """The reference ``ref`` (the planned route's, ``t -> (p, v, a)`` each (3,)) moved by
     ``params`` (module docstring): a callable of the same signature, traceable in ``t``
@@ -119,8 +149,7 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
     crossing = jnp.asarray(lanes.crossing)
     across = jnp.asarray(lanes.across)
     up = jnp.array([0.0, 0.0, 1.0])
-    k = jnp.arange(lanes.rows)
-    shift = params.offsets + (k - 0.5 * (lanes.rows - 1)) * params.spacing  # (K,) [m] across
+    shift = row_shifts(lanes, params)
     last = lanes.rows - 1
 
     def moved(t):

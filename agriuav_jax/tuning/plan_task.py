@@ -199,6 +199,9 @@ class PlanProblem:
         self._value = jax.jit(self.loss)
         self._value_and_grad = jax.jit(jax.value_and_grad(self.loss))
         self._metrics = jax.jit(self._per_draw)
+        self._mean_dose = jax.jit(
+            lambda p, d: jnp.mean(jax.vmap(lambda *x: self._one(p, *x)[0])(*d), axis=0)
+        )
 
     @property
     def start(self) -> PlanParams:
@@ -242,6 +245,11 @@ class PlanProblem:
             return {k: m[k] for k in ("cv", "under", "over", "drift_share", "diverged")}
 
         return jax.vmap(one)(*draws)
+
+    def mean_dose(self, params: PlanParams, draws) -> np.ndarray:
+        """The dose (ny, nx) [L/ha] of ``params`` averaged over ``draws`` (on the problem's
+        grid, ``setup.grid``)."""
+        return np.asarray(self._mean_dose(params, draws))
 
     def value(self, params: PlanParams, draws) -> float:
         """The loss over ``draws`` (jitted)."""
