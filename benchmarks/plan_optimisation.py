@@ -66,7 +66,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--n", type=int, default=8, help="draws per step")
     ap.add_argument("--heldout", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=0.2)
+    ap.add_argument("--lr", type=float, default=0.3)
     args = ap.parse_args()
     t_start = time.perf_counter()
     vehicle = load_vehicle("heavy-sprayer")
@@ -117,7 +117,8 @@ def main() -> None:
     lines += [
         "",
         f"The optimised plan: spacing {float(p.spacing):+.2f} m, height {float(p.height):+.2f} "
-        f"m, row offsets across the track [m] {np.round(np.asarray(p.offsets), 2).tolist()}; "
+        f"m, row offsets across the track [m] "
+        f"{', '.join(f'{x:+.2f}' for x in np.asarray(p.offsets))}; "
         f"the grid's best: spacing {float(grid.spacing):+.2f} m, height "
         f"{float(grid.height):+.2f} m.",
     ]

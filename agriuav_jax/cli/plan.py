@@ -70,12 +70,13 @@ def add_parser(sub) -> None:
         "(drift compensation), the spacing and the height, within bounds, on --n wind "
         "draws per step (the same draws each step), differentiating the loss "
         "(--cv-weight · CV + --under-weight · soft under-dosed share + --drift-weight · "
-        "drift share) through the deposit, the closed-loop rollout and the route. "
-        "under --conditions (default field). --heldout other draws judge it against the rule of thumb (and with --grid a "
-        "spacing × height grid search at the same cost). Writes DIR/plan.json (the "
-        "parameters and the plan they give), DIR/report.json (held-out metrics, the "
-        "history), DIR/history.csv, DIR/plan.png (dose maps before and after, the CV "
-        "against the wind) and, where the field's place is known, DIR/mission.plan.",
+        "drift share) through the deposit, the closed-loop rollout and the route, under "
+        "--conditions (default field). --heldout other draws judge it against the rule of "
+        "thumb (and with --grid a spacing × height grid search at the same cost). Writes "
+        "DIR/plan.json (the parameters and the plan they give), DIR/report.json "
+        "(held-out metrics, the history), DIR/history.csv, DIR/plan.png (dose maps "
+        "before and after, the CV against the wind) and, where the field's place is "
+        "known, DIR/mission.plan.",
     )
     add_where(s)
     s.add_argument("--angle", type=float, default=None,
@@ -173,8 +174,9 @@ def _add_search(s) -> None:
     g.add_argument(
         "--lr",
         type=positive_float("--lr"),
-        default=0.2,
-        help="Adam's learning rate [m per step] (0.2)",
+        default=0.3,
+        help="Adam's learning rate [m per step] at the start, decaying along a cosine "
+        "to 5 %% of it (0.3)",
     )
     g.add_argument(
         "--max-offset",

@@ -266,16 +266,18 @@ class PlanProblem:
         return {k: np.asarray(v) for k, v in self._metrics(params, draws).items()}
 
 
-def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: float = 0.2,
+def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: float = 0.3,
              progress: Callable[[int, float], None] | None = None,
              ) -> tuple[PlanParams, list[dict]]:  # fmt: skip
     """Adam (optax) from the route as planned on the loss over ``draws`` (the same at every
     step: common random numbers), each step projected onto the bounds; ``learning_rate``
-    [m per step]. **Returns:** the best parameters seen (by that loss) and the history
+    [m per step] at the start, decaying along a cosine to 5 % of it by the last step.
+    **Returns:** the best parameters seen (by that loss) and the history
     ``[{"step", "loss"}, ...]``; ``progress(step, loss)`` after each."""
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"optimise.steps must be an integer >= 1, got {steps!r}")
-    opt = optax.adam(learning_rate)
+    # the step decays along a cosine to 5 % of it: large moves first, then settling
+    opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05))
     params = problem.start
     state = opt.init(params)
     best, best_loss, history = params, math.inf, []
