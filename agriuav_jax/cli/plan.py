@@ -198,10 +198,11 @@ def _add_search(s) -> None:
 
 
 def _problem(args):
-    """The vehicle, the rule of thumb's mission, where it is, its record and the
-    :class:`~agriuav_jax.tuning.plan_task.PlanProblem` (sized before anything compiles)."""
+    """The vehicle, the conditions, the rule of thumb's mission, where it is, its record
+    and the :class:`~agriuav_jax.tuning.plan_task.PlanProblem` (every input checked and the
+    job sized before the gains are made or anything compiles)."""
     from ..mission.budget import Budget, sized
-    from ..mission.spraying import pattern_of, sortie_step
+    from ..mission.spraying import RELEASE_S, pattern_of, sortie_step
     from ..tuning.plan_task import Forecast, PlanBounds, PlanLoss, PlanProblem, rule_of_thumb
 
     vehicle = vehicle_of(args)
@@ -227,7 +228,8 @@ def _problem(args):
     dt = sortie_step(cond)
 
     def sized_or_refused(m):  # the job's size and the vehicle's envelope, before the work
-        sized(vehicle, m, cond, pattern_of(vehicle), 1.0, dt, round(0.1 / dt), 1, Budget())
+        save_every = round(RELEASE_S / dt)
+        sized(vehicle, m, cond, pattern_of(vehicle), 1.0, dt, save_every, 1, Budget())
 
     sized_or_refused(mission)  # as asked, before the rule of thumb sizes the swath
     thumb = rule_of_thumb(vehicle, mission, forecast if angle is None else Forecast())
@@ -235,8 +237,17 @@ def _problem(args):
         mission, spacing=thumb.spacing if spacing is None else spacing, angle=thumb.angle
     ).check()
     sized_or_refused(mission)
-    bounds = PlanBounds(offset=args.max_offset)
-    return vehicle, cond, forecast, loss, bounds, mission, where, record, PlanProblem
+    height = mission.height or vehicle.spray.height  # the bounds keep both above 0
+    bounds = PlanBounds(
+        offset=args.max_offset,
+        spacing=(max(-3.0, -0.5 * mission.spacing), 3.0),
+        height=(max(-1.0, -0.5 * height), 1.5),
+    ).check(mission.spacing, height)
+    if args.gains is None and args.controller is None:
+        args.controller = "paper-adaptive"
+    gains, _ = gains_of(args)
+    problem = PlanProblem(vehicle, gains, mission, cond, forecast, loss, bounds)
+    return vehicle, cond, mission, where, record, problem
 
 
 def run(args) -> int:
@@ -247,14 +258,10 @@ def run(args) -> int:
     from ..tuning.plan_task import grid_search, optimise
 
     check_output_dir(args.out, args.force)
-    vehicle, cond, forecast, loss, bounds, mission, where, record, Problem = _problem(args)
-    if args.gains is None and args.controller is None:
-        args.controller = "paper-adaptive"
-    gains, _ = gains_of(args)
+    vehicle, cond, mission, where, record, problem = _problem(args)
     bar = tqdm(total=args.steps + 1, desc="plan", unit="step")
     try:  # an error on a line of its own, not on the end of the bar's
         bar.set_postfix_str("compiles the sortie and its gradient")
-        problem = Problem(vehicle, gains, mission, cond, forecast, loss, bounds)
         train = problem.draws(args.seed, args.n)
         held = problem.draws(args.seed + HELDOUT_SEED, args.heldout)
 
