@@ -43,6 +43,7 @@ from agriuav_jax.tuning.plan_task import (
     grid_search,
     optimise,
     rule_of_thumb,
+    warm_start,
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -67,6 +68,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=8, help="draws per step")
     ap.add_argument("--heldout", type=int, default=16)
     ap.add_argument("--lr", type=float, default=0.3)
+    ap.add_argument("--warm-start", type=int, default=3, help="N: Adam from an N × N grid's best")
     args = ap.parse_args()
     t_start = time.perf_counter()
     vehicle = load_vehicle("heavy-sprayer")
@@ -77,16 +79,18 @@ def main() -> None:
     problem = PlanProblem(vehicle, gains, mission, load_conditions("field"), forecast)
     train, heldout = problem.draws(1, args.n), problem.draws(1000, args.heldout)
     t0 = time.perf_counter()
+    start = warm_start(problem, train, args.warm_start)
     best, history = optimise(
         problem,
         train,
         steps=args.steps,
         learning_rate=args.lr,
         progress=lambda k, v: print(f"step {k}: loss {v:.4f}", flush=True),
+        start=start,
     )
     t_opt = time.perf_counter() - t0
     t0 = time.perf_counter()
-    grid, points = grid_search(problem, train, 3 * args.steps)
+    grid, points = grid_search(problem, train, 3 * args.steps + args.warm_start**2)
     t_grid = time.perf_counter() - t0
     plans = {"rule of thumb": problem.start, "grid search": grid, "optimised": best}
     judged = {name: _stats(problem.evaluate(p, heldout)) for name, p in plans.items()}
@@ -96,11 +100,14 @@ def main() -> None:
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({jax.devices()[0].platform}), JAX {jax.__version__}, `python "
         f"benchmarks/plan_optimisation.py --wind {args.wind:g} --towards {args.towards:g} "
-        f"--steps {args.steps} --n {args.n} --heldout {args.heldout}`: the heavy sprayer "
+        f"--steps {args.steps} --n {args.n} --heldout {args.heldout} --warm-start "
+        f"{args.warm_start}`: the heavy sprayer "
         f"over the 200 × 100 m field, `field` conditions, 2 ms; rows along "
         f"{mission.angle:g}° {mission.spacing:.2f} m apart (the rule of thumb: the effective "
         f"swath, across the wind), {problem.lanes.rows} rows. {args.steps} Adam steps on "
-        f"{args.n} draws in {t_opt:.0f} s; the grid of {len(points)} points in {t_grid:.0f} s; "
+        f"{args.n} draws from the best of a {args.warm_start} × {args.warm_start} grid "
+        f"(the grid search gets as many loss evaluations, a gradient counted as three) in "
+        f"{t_opt:.0f} s; the grid of {len(points)} points in {t_grid:.0f} s; "
         f"all of it, with the held-out flights, {wall:.0f} s.",
         "",
         f"Held out: {args.heldout} draws of seed 1000 (loss = CV + soft under-dosed + drift).",

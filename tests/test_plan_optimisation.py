@@ -16,7 +16,7 @@ from agriuav_jax.gains.synthesis import synthesize
 from agriuav_jax.mission import rectangle_field
 from agriuav_jax.mission.spraying import FieldMission
 from agriuav_jax.model.vehicle import load_vehicle
-from agriuav_jax.tuning.plan_task import Forecast, PlanBounds, PlanProblem
+from agriuav_jax.tuning.plan_task import Forecast, PlanBounds, PlanProblem, warm_start
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +49,17 @@ def test_the_loss_gradient_in_the_plan_matches_finite_differences(problem):
     for analytic, replace in cases:
         assert float(analytic) == pytest.approx(fd(replace), rel=0.03, abs=1e-3)
     assert np.all(np.asarray(grad.offsets) != 0.0)  # every row's offset moves the deposit
+    # the optimiser's warm start: the best corner of a 2 × 2 spacing × height grid
+    start = warm_start(problem, draws, 2)
+    b = problem.bounds
+    corners = [p._replace(spacing=jnp.float32(ds), height=jnp.float32(dh))
+               for ds in b.spacing for dh in b.height]  # fmt: skip
+    assert problem.value(start, draws) == pytest.approx(
+        min(problem.value(c, draws) for c in corners), rel=1e-6
+    )
+    assert float(start.spacing) in b.spacing and float(start.height) in b.height
+    thumb = warm_start(problem, draws, 1)  # no grid: the rule of thumb itself
+    assert all(not np.any(np.asarray(x)) for x in thumb)
 
 
 def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_path, capsys):
@@ -66,7 +77,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     out = tmp_path / "plan"
     argv = ["plan", "--field", "30x20", "--headland", "2", "--spacing", "6", "--wind", "3@90",
             "--conditions", str(windy), "--steps", "2", "--n", "1", "--heldout", "2",
-            "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3",
+            "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3", "--warm-start", "0",
             "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     assert "held-out CV" in capsys.readouterr().out

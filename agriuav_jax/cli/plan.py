@@ -185,6 +185,14 @@ def _add_search(s) -> None:
         help="the farthest a row may move across the track [m] (5)",
     )
     g.add_argument(
+        "--warm-start",
+        type=nonneg_int("--warm-start"),
+        default=3,
+        metavar="N",
+        help="start Adam from the best of an N × N spacing × height grid (N² loss "
+        "evaluations; 0 or 1: from the rule of thumb) (3)",
+    )
+    g.add_argument(
         "--grid",
         action="store_true",
         help="also the grid search over spacing × height at the same cost",
@@ -255,7 +263,7 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from ..io import check_output_dir
-    from ..tuning.plan_task import grid_search, optimise
+    from ..tuning.plan_task import grid_search, optimise, warm_start
 
     check_output_dir(args.out, args.force)
     vehicle, cond, mission, where, record, problem = _problem(args)
@@ -269,13 +277,17 @@ def run(args) -> int:
             bar.update()
             bar.set_postfix_str(f"loss {value:.4f}")
 
+        if args.warm_start > 1:
+            bar.set_postfix_str(f"a {args.warm_start} × {args.warm_start} grid to start from")
+        start = warm_start(problem, train, args.warm_start)
         best, history = optimise(problem, train, steps=args.steps, learning_rate=args.lr,
-                                 progress=progress)  # fmt: skip
+                                 progress=progress, start=start)  # fmt: skip
         plans = {"rule of thumb": problem.start, "optimised": best}
         points = None
         if args.grid:
             bar.set_postfix_str("grid search")
-            plans["grid search"], points = grid_search(problem, train, 3 * args.steps)
+            cost = 3 * args.steps + args.warm_start**2  # the optimiser's, in loss evaluations
+            plans["grid search"], points = grid_search(problem, train, cost)
         judged = {name: problem.evaluate(p, held) for name, p in plans.items()}
         losses = {name: problem.value(p, held) for name, p in plans.items()}
         jax.block_until_ready(best)

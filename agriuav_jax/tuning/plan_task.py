@@ -48,6 +48,7 @@ __all__ = [
     "PlanProblem",
     "optimise",
     "grid_search",
+    "warm_start",
     "rule_of_thumb",
 ]
 
@@ -268,17 +269,18 @@ class PlanProblem:
 
 def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: float = 0.3,
              progress: Callable[[int, float], None] | None = None,
-             ) -> tuple[PlanParams, list[dict]]:  # fmt: skip
-    """Adam (optax) from the route as planned on the loss over ``draws`` (the same at every
-    step: common random numbers), each step projected onto the bounds; ``learning_rate``
-    [m per step] at the start, decaying along a cosine to 5 % of it by the last step.
-    **Returns:** the best parameters seen (by that loss) and the history
-    ``[{"step", "loss"}, ...]``; ``progress(step, loss)`` after each."""
+             start: PlanParams | None = None) -> tuple[PlanParams, list[dict]]:  # fmt: skip
+    """Adam (optax) from ``start`` (default the route as planned; :func:`warm_start` gives
+    a coarse grid's best) on the loss over ``draws`` (the same at every step: common random
+    numbers), each step projected onto the bounds; ``learning_rate`` [m per step] at the
+    start, decaying along a cosine to 5 % of it by the last step. **Returns:** the best
+    parameters seen (by that loss) and the history ``[{"step", "loss"}, ...]``;
+    ``progress(step, loss)`` after each."""
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"optimise.steps must be an integer >= 1, got {steps!r}")
     # the step decays along a cosine to 5 % of it: large moves first, then settling
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05))
-    params = problem.start
+    params = problem.start if start is None else problem.bounds.project(start)
     state = opt.init(params)
     best, best_loss, history = params, math.inf, []
     for k in range(steps + 1):
@@ -295,6 +297,17 @@ def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: flo
         updates, state = opt.update(grad, state, params)
         params = problem.bounds.project(optax.apply_updates(params, updates))
     return best, history
+
+
+def warm_start(problem: PlanProblem, draws, side: int = 3) -> PlanParams:
+    """Where :func:`optimise` starts: the best of a ``side`` × ``side`` grid of the spacing's
+    × the height's changes (:func:`grid_search`, ``side²`` loss evaluations), the rule of
+    thumb with ``side`` 0 or 1. The gradient then refines what a coarse look finds: the two
+    parameters that decide most of the loss are bounded, and the gradient's steps are
+    small next to their range."""
+    if side <= 1:
+        return problem.start
+    return grid_search(problem, draws, side * side)[0]
 
 
 def grid_search(problem: PlanProblem, draws, evaluations: int,
