@@ -49,7 +49,13 @@ from agriuav_jax.flight import get_controller
 from agriuav_jax.gains.synthesis import synthesize
 from agriuav_jax.mission import rectangle_field
 from agriuav_jax.mission.settings import FieldMission
-from agriuav_jax.mission.spraying import fly_draws, pattern_of, prepare, sortie_draws
+from agriuav_jax.mission.spraying import (
+    fly_draws,
+    pattern_of,
+    prepare,
+    release_every,
+    sortie_draws,
+)
 from agriuav_jax.model.families import sample_profiles
 from agriuav_jax.model.mass import MassProfile
 from agriuav_jax.model.reference import make_reference
@@ -64,8 +70,6 @@ ROOT = Path(__file__).resolve().parents[1]
 ACCEPT_M = 1e-3
 #: ... and the CV within this many points.
 ACCEPT_CV = 0.1
-#: The spacing of the saved samples [s] (the deposit's release interval) at every step.
-SAMPLE_S = 0.1
 
 
 def _best(f, *args, repeats: int):
@@ -97,7 +101,7 @@ class Job:
                 cond, wind=dataclasses.replace(cond.wind, mean=(wind_max, 0.0, 0.0))
             )
         t0 = time.perf_counter()
-        self.setup = prepare(v, self.mission, worst, self.pattern, 1.0, dt, round(SAMPLE_S / dt))
+        self.setup = prepare(v, self.mission, worst, self.pattern, 1.0, dt, release_every(dt))
         self.plan_s = time.perf_counter() - t0
         self.run = jax.jit(
             lambda *d: fly_draws(

@@ -210,7 +210,7 @@ def _problem(args):
     and the :class:`~agriuav_jax.tuning.plan_task.PlanProblem` (every input checked and the
     job sized before the gains are made or anything compiles)."""
     from ..mission.budget import Budget, sized
-    from ..mission.spraying import RELEASE_S, pattern_of, sortie_step
+    from ..mission.spraying import pattern_of, release_every, sortie_step
     from ..tuning.plan_task import Forecast, PlanBounds, PlanLoss, PlanProblem, rule_of_thumb
 
     vehicle = vehicle_of(args)
@@ -236,8 +236,7 @@ def _problem(args):
     dt = sortie_step(cond)
 
     def sized_or_refused(m):  # the job's size and the vehicle's envelope, before the work
-        save_every = round(RELEASE_S / dt)
-        sized(vehicle, m, cond, pattern_of(vehicle), 1.0, dt, save_every, 1, Budget())
+        sized(vehicle, m, cond, pattern_of(vehicle), 1.0, dt, release_every(dt), 1, Budget())
 
     sized_or_refused(mission)  # as asked, before the rule of thumb sizes the swath
     thumb = rule_of_thumb(vehicle, mission, forecast if angle is None else Forecast())

@@ -118,13 +118,13 @@ def _step_of(args, cond) -> tuple[float, int]:
     """``(dt [s], save_every)``: ``--dt`` (or the conditions' :func:`sortie_step`) checked
     against the conditions' loop rates, and the steps between two releases."""
     from ..field.conditions import schedule
-    from ..mission.spraying import RELEASE_S, sortie_step
+    from ..mission.spraying import RELEASE_S, release_every, sortie_step
 
     dt = sortie_step(cond) if args.dt is None else args.dt
     if not dt <= RELEASE_S:
         raise ValueError(f"--dt must be in (0, {RELEASE_S:g}] s, got {dt!r}")
     schedule(cond, dt)
-    return dt, max(1, round(RELEASE_S / dt))
+    return dt, release_every(dt)
 
 
 def _budget_of(args):

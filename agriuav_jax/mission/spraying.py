@@ -55,6 +55,7 @@ __all__ = [
     "fly_draws",
     "fly_draw",
     "sortie_step",
+    "release_every",
     "RELEASE_S",
 ]
 
@@ -64,6 +65,12 @@ RELEASE_S = 0.1
 #: sortie's time"): under ``field`` the heavy sprayer's path at 2 ms stays within a micrometre
 #: of 0.5 ms's (float64), where the loops' rates, not the step, set the flight software.
 MAX_SORTIE_STEP = 2e-3
+
+
+def release_every(dt: float) -> int:
+    """The steps of ``dt`` [s] between two releases of the deposit (every :data:`RELEASE_S`,
+    at least one step)."""
+    return max(1, round(RELEASE_S / dt))
 
 
 def sortie_step(conditions) -> float:
@@ -472,7 +479,7 @@ def fly_field(
     conditions = IDEAL if conditions is None else conditions
     pattern = pattern_of(vehicle) if pattern is None else pattern
     dt = sortie_step(conditions) if dt is None else dt
-    save_every = max(1, round(RELEASE_S / dt)) if save_every is None else save_every
+    save_every = release_every(dt) if save_every is None else save_every
     setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every, budget)
     plan = setup.plan
     sol = simulate(

@@ -39,7 +39,7 @@ from ..mission import soft_under
 from ..mission.dose import effective_swath
 from ..mission.plan_params import PlanParams, lanes_of, nominal, scaled_masses, shifted
 from ..mission.settings import WIND_MAX, FieldMission
-from ..mission.spraying import RELEASE_S, fly_draw, pattern_of, prepare, sortie_step
+from ..mission.spraying import fly_draw, pattern_of, prepare, release_every, sortie_step
 
 __all__ = [
     "Forecast",
@@ -190,7 +190,7 @@ class PlanProblem:
         strongest = dataclasses.replace(conditions, wind=dataclasses.replace(
             conditions.wind, mean=(forecast.strongest, 0.0, 0.0)))  # fmt: skip
         setup = prepare(vehicle, mission, strongest, self.pattern, cell, dt,
-                        max(1, round(RELEASE_S / dt)), budget)  # fmt: skip
+                        release_every(dt), budget)  # fmt: skip
         self.setup = setup._replace(config=dataclasses.replace(setup.config, checkpoint=True))
         self.lanes = lanes_of(self.setup.plan, mission)
         self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
