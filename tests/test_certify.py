@@ -744,3 +744,64 @@ def test_a_mass_that_only_falls_has_a_parameter_dependent_lyapunov_matrix_where_
     # a mass that may rise again (the same loop read backwards) has no such matrix
     rising = common_lyapunov(As[::-1], period, rate, masses=masses, drain=0.05)
     assert rising["holds_on_grid"] is not True
+
+
+def _rigid_and_oscillator(m, kappa=0.0, period=0.1, zeta=0.02):
+    """A hyperperiod matrix (3, 3): a rigid state decaying at 1 /s, coupled both ways to an
+    oscillator (the payload: states 1, 2) with ω²(m) = 1 + 3m and damping ζ, of which a
+    controller feeds back ``kappa`` ζω in phase with the velocity (its decay is then
+    (1 − κ/2) ζω)."""
+    import scipy.linalg
+
+    w = np.sqrt(1.0 + 3.0 * m)
+    Ac = np.array(
+        [[-1.0, 0.05, 0.0], [0.0, 0.0, 1.0], [0.3, -(w**2), (kappa - 2.0) * zeta * w]]
+    )
+    return scipy.linalg.expm(period * Ac)
+
+
+def test_the_modal_split_decouples_the_payload_in_its_own_coordinates():
+    """``modal_split``: Ti A T is block-diagonal, the payload's columns of T are the identity
+    on the payload's states (so its block is the oscillator's motion in ξ, ξ̇) and the
+    payload block has the oscillator's eigenvalues."""
+    from agriuav_jax.analysis.block_lyapunov import modal_split
+
+    A = _rigid_and_oscillator(0.5)
+    T, Ti = modal_split(A, np.array([1, 2]))
+    D = Ti @ A @ T
+    assert np.max(np.abs(D[0, 1:])) < 1e-12 and np.max(np.abs(D[1:, 0])) < 1e-12
+    np.testing.assert_allclose(T[1:, 1:], np.eye(2), atol=1e-12)
+    lam = np.linalg.eigvals(A)
+    payload = lam[np.abs(lam.imag) > 0]
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(D[1:, 1:])), np.sort_complex(payload))
+
+
+@pytest.mark.parametrize(
+    ("kappa", "holds"), [(0.0, True), (0.8, True), (1.2, False)], ids=["own", "0.6", "0.4"]
+)
+def test_rates_per_block_hold_while_the_payload_keeps_half_its_damping(kappa, holds):
+    """Issue 52 §1-§2 on an analytic loop with a mass that falls at 0.05 /s: the rigid state
+    asked 0.1 /s, the oscillator half its own ζω(m), P following the mass. A controller
+    that leaves the payload its own damping, or 0.6 of it, has the matrix, on the grid and
+    at the midpoints (checked there, not asked); one that leaves 0.4 of it has none."""
+    from agriuav_jax.analysis.block_lyapunov import BlockRates, block_rate_lyapunov
+
+    masses = np.array([0.0, 0.5, 1.0])
+    own = tuple(0.02 * np.sqrt(1.0 + 3.0 * m) for m in masses)
+    rates = BlockRates(rigid=0.1, payload=tuple(0.5 * o for o in own), drain=0.05)
+    found = block_rate_lyapunov(
+        [_rigid_and_oscillator(m, kappa) for m in masses],
+        masses,
+        0.1,
+        np.array([1, 2]),
+        rates,
+        between=lambda mids: [_rigid_and_oscillator(m, kappa) for m in mids],
+    )
+    assert found["kind"] == "rates per block" and found["drain_kg_s"] == 0.05
+    if holds:
+        assert found["holds_on_grid"] is True and found["holds_between"] is True
+        assert [b["mass"] for b in found["between"]] == [0.25, 0.75]
+        assert all(b["value"] < 0.0 for b in found["between"])
+    else:
+        assert found["holds_on_grid"] is None and found["window_s"] is None
+        assert found["tries"][0]["status"] == "infeasible"

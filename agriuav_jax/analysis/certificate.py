@@ -9,7 +9,10 @@ hover trim. From its transition matrix A(m):
   frequency [Hz] and the states that dominate it;
 - **robust quadratic stability**: a common Lyapunov matrix P ≻ 0 with
   ``(A(m)^N)ᵀ P A(m)^N ⪯ γ² P`` over a window, checked at every mass of the grid
-  (:mod:`agriuav_jax.analysis.lyapunov`);
+  (:mod:`agriuav_jax.analysis.lyapunov`); for a loop with payload modes whose mass falls at
+  a bounded rate (a draining tank), a matrix that follows the mass with a rate per block
+  of modes, checked on the grid and at its midpoints
+  (:mod:`agriuav_jax.analysis.block_lyapunov`);
 - **margins with the loop broken at the plant input** (the wrench channels U1, τx, τy, τz),
   from the loop lifted over the hyperperiod
   (:func:`agriuav_jax.analysis.linearize.lifted_sensitivity`,
@@ -57,6 +60,7 @@ from ..model.dynamics import mixer_matrix
 from ..model.params import UAVParams
 from . import linearize as lin
 from . import margins
+from .block_lyapunov import BlockRates, block_rate_lyapunov
 from .lyapunov import LYAPUNOV_WINDOWS, common_lyapunov
 
 __all__ = [
@@ -251,7 +255,9 @@ def certify(
     masses = np.linspace(lo, hi, n_masses)
     with threadpool_limits(1, "blas"):  # small matrices: one BLAS thread each, a thread per core
         rows, As, omega = _per_mass(loop, masses, gains, params, dt, progress)
-        if requirements.lyapunov:
+        if requirements.lyapunov and params.payload is not None and requirements.drain_rate:
+            lyap = _block_lyapunov(loop, rows, As, masses, gains, requirements, progress)
+        elif requirements.lyapunov:
             rate, basis = lyapunov_rate(rows, requirements)
             lyap = common_lyapunov(As, loop.period, rate, progress, masses=masses,
                                    drain=requirements.drain_rate)  # fmt: skip
@@ -287,12 +293,45 @@ def lyapunov_rate(rows, requirements: Requirements) -> tuple[float, str]:
     )
 
 
+def _block_lyapunov(loop, rows, As, masses, gains, requirements, progress) -> dict:
+    """The Lyapunov matrix of a loop with payload modes and a bounded drain rate: a rate per
+    mode block, P following the mass (:mod:`agriuav_jax.analysis.block_lyapunov`), the rigid
+    modes asked ``min_decay_rate`` and each mass's payload modes ``min_payload_damping`` ×
+    the slowest own decay there; checked between the grid masses on the loop linearised at
+    the midpoints."""
+    tick = progress or (lambda label: None)
+    payload = np.array([k for k, name in enumerate(loop.names) if name.startswith("payload")])
+    fraction = requirements.min_payload_damping
+    rates = BlockRates(
+        rigid=requirements.min_decay_rate,
+        payload=tuple(
+            fraction * max(0.0, min(m["own_decay_rate"] for m in r["payload_modes"])) for r in rows
+        ),
+        drain=float(requirements.drain_rate),
+    )
+
+    def between(mids):
+        found = []
+        for m in mids:
+            z, _ = lin.trim(loop, float(m), gains)
+            found.append(np.asarray(lin.jacobian(loop, z, float(m), gains)))
+            tick(f"trim {m:.4g} kg (between the grid masses)")
+        return found
+
+    return block_rate_lyapunov(
+        As, masses, loop.period, payload, rates, between=between, progress=progress
+    )
+
+
 def certify_work(n_masses: int, requirements: Requirements = Requirements()) -> int:
     """The most ``progress`` calls :func:`certify` makes: ``2 n_masses`` (a trim and the
     margins per mass) plus two per Lyapunov window when the matrix is asked for (its
-    Lyapunov equations, then its SDP where they fail)."""
+    Lyapunov equations, then its SDP where they fail); with a drain rate, one more per
+    window (the matrix that follows the mass) and a trim per midpoint of the grid and the
+    check between (a loop with payload modes)."""
     windows = len(LYAPUNOV_WINDOWS) if requirements.lyapunov else 0
-    return 2 * n_masses + 2 * windows + (windows if requirements.drain_rate else 0)
+    drain = windows + n_masses if requirements.lyapunov and requirements.drain_rate else 0
+    return 2 * n_masses + 2 * windows + drain
 
 
 def _per_mass(
@@ -426,6 +465,31 @@ def _payload_requirement(rows, fraction: float) -> dict:
     }
 
 
+def _block_requirement(lyap) -> dict:
+    """The ``lyapunov`` requirement's row for a matrix with rates per block: found over which
+    window, at which rates, and whether it holds on the grid and between its masses."""
+    pay = lyap["rates"]["payload"]
+    at = (
+        f"rates per block (rigid modes {lyap['rates']['rigid']:g} /s, payload modes "
+        f"{min(pay):.4g}-{max(pay):.4g} /s), P(m) interpolated in modal blocks for a drain "
+        f"of at most {lyap['drain_kg_s']:.4g} kg/s"
+    )
+    if lyap["window_s"] is None:
+        text = f"none found at {at} ({lyap['status']})"
+    else:
+        text = f"found at {at} over {lyap['window_s']:g} s windows, holds on the grid"
+        if lyap["holds_between"] is False:
+            worst = max(lyap["between"], key=lambda b: b["value"])
+            text += (
+                f", fails between its masses (worst at {worst['mass']:.4g} kg: "
+                f"{worst['value']:.3g} of P's scale)"
+            )
+        elif lyap["holds_between"]:
+            text += " and between its masses"
+    holds = bool(lyap["holds_on_grid"]) and lyap["holds_between"] is not False
+    return {"required": True, "value": text, "pass": holds}
+
+
 def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
     """The certificate's report from the per-mass rows and the Lyapunov result."""
     status = lyap["status"]
@@ -467,7 +531,9 @@ def _report(rows, lyap, loop, conditions, requirements, omega) -> dict:
     if moving:
         req["decay_rate"]["modes"] = "all but the payload's (payload_damping)"
         req["payload_damping"] = _payload_requirement(rows, requirements.min_payload_damping)
-    if requirements.lyapunov:
+    if requirements.lyapunov and lyap.get("kind") == "rates per block":
+        req["lyapunov"] = _block_requirement(lyap)
+    elif requirements.lyapunov:
         basis = lyap.get("rate_basis")
         at = "" if basis is None else f" at {lyap['decay_rate']:.4g} /s ({basis})"
         if lyap.get("kind") == "parameter-dependent":

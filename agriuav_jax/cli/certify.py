@@ -71,10 +71,12 @@ def add_parser(sub) -> None:
         type=number("--drain-rate", float, 0.0, strict=False),
         default=None,
         metavar="KG_S",
-        help="the fastest the mass falls [kg/s] (a draining tank): where no common Lyapunov "
-        "matrix exists, one that depends on the mass, P(m) = P0 + m P1, is looked for with "
-        "the mass falling at most this fast (default: a sprayer's pump flow x density; 0 "
-        "or a vehicle without [spray]: arbitrary changes, a common matrix only)",
+        help="the fastest the mass falls [kg/s] (a draining tank). With a payload that "
+        "moves: a Lyapunov matrix that follows the mass, each block of modes at its own rate "
+        "(the rigid modes the decay requirement, the payload's its damping requirement), "
+        "checked on the grid and at its midpoints; without: where no common matrix exists, "
+        "P(m) = P0 + m P1 (default: a sprayer's pump flow x density; 0 or a vehicle without "
+        "[spray]: arbitrary changes, a common matrix only; docs/certificate.md)",
     )
     s.add_argument(
         "--trajectory", choices=("hover",), default="hover", help="trim: hover (the only one)"
