@@ -62,6 +62,34 @@ def test_the_loss_gradient_in_the_plan_matches_finite_differences(problem):
     assert all(not np.any(np.asarray(x)) for x in thumb)
 
 
+def test_the_row_offsets_move_the_deposit_by_the_offset(problem):
+    """Issue 50 §7, analytic: the flight is the same in a shifted frame (a uniform wind, the
+    same noise), so every row moved by d across the track moves the deposit's centroid by
+    d along ``across`` and nothing along the track, the liquid unchanged; one row of K
+    moved by d moves it by d / K (the rows are of one length and one flow)."""
+    draws = problem.draws(0, 1)
+    p = problem.start
+    xy = problem.setup.grid.centres().reshape(-1, 2)
+    across = np.asarray(problem.lanes.across[:2])
+    along = np.array([-across[1], across[0]])
+    base = problem.mean_dose(p, draws).reshape(-1)
+
+    def moved(offsets):
+        dose = problem.mean_dose(p._replace(offsets=jnp.asarray(offsets, p.offsets.dtype)), draws)
+        dose = dose.reshape(-1)
+        assert dose.sum() == pytest.approx(base.sum(), rel=1e-5)  # nothing lost off the grid
+        return (dose @ xy - base @ xy) / base.sum()  # the centroid's move (2,) [m]
+
+    K = p.offsets.size
+    for d in (1.0, -0.7):
+        shift = moved(np.full(K, d))
+        assert shift @ across == pytest.approx(d, abs=1e-3)
+        assert shift @ along == pytest.approx(0.0, abs=1e-3)
+    one = moved(np.eye(K)[1] * 1.0)
+    assert one @ across == pytest.approx(1.0 / K, abs=0.01)
+    assert one @ along == pytest.approx(0.0, abs=1e-3)
+
+
 def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_path, capsys):
     """``agriuav plan`` end to end on the small field in a forecast wind (ideal sensing:
     a quick compile): Adam on common draws lowers the training loss, the parameters stay
