@@ -773,7 +773,8 @@ def test_the_modal_split_decouples_the_payload_in_its_own_coordinates():
     np.testing.assert_allclose(T[1:, 1:], np.eye(2), atol=1e-12)
     lam = np.linalg.eigvals(A)
     payload = lam[np.abs(lam.imag) > 0]
-    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(D[1:, 1:])), np.sort_complex(payload))
+    block = np.linalg.eigvals(D[1:, 1:])
+    np.testing.assert_allclose(np.sort_complex(block), np.sort_complex(payload))
 
 
 @pytest.mark.parametrize(
