@@ -754,9 +754,7 @@ def _rigid_and_oscillator(m, kappa=0.0, period=0.1, zeta=0.02):
     import scipy.linalg
 
     w = np.sqrt(1.0 + 3.0 * m)
-    Ac = np.array(
-        [[-1.0, 0.05, 0.0], [0.0, 0.0, 1.0], [0.3, -(w**2), (kappa - 2.0) * zeta * w]]
-    )
+    Ac = np.array([[-1.0, 0.05, 0.0], [0.0, 0.0, 1.0], [0.3, -(w**2), (kappa - 2.0) * zeta * w]])
     return scipy.linalg.expm(period * Ac)
 
 
