@@ -804,3 +804,28 @@ def test_rates_per_block_hold_while_the_payload_keeps_half_its_damping(kappa, ho
     else:
         assert found["holds_on_grid"] is None and found["window_s"] is None
         assert found["tries"][0]["status"] == "infeasible"
+
+
+def test_the_retry_with_p_above_the_identity_finds_a_matrix_too(monkeypatch):
+    """Where Clarabel fails on the blocks' floors (c ≥ 1, Y ⪰ I) the SDP is solved again with
+    P ⪰ I in the loop's own coordinates: on the analytic loop that floor alone finds a
+    matrix that holds on the grid, and the midpoints are still checked (there it misses the
+    one at 0.25, which the blocks' floors' matrix holds: the retry is a second chance on the
+    grid, not a better matrix)."""
+    from agriuav_jax.analysis import block_lyapunov as bl
+
+    solve = bl._solve
+    monkeypatch.setattr(bl, "_solve", lambda c, f, d, floor="blocks": solve(c, f, d, "states"))
+    masses = np.array([0.0, 0.5, 1.0])
+    own = tuple(0.02 * np.sqrt(1.0 + 3.0 * m) for m in masses)
+    found = bl.block_rate_lyapunov(
+        [_rigid_and_oscillator(m) for m in masses],
+        masses,
+        0.1,
+        np.array([1, 2]),
+        bl.BlockRates(rigid=0.1, payload=tuple(0.5 * o for o in own), drain=0.05),
+        between=lambda mids: [_rigid_and_oscillator(m) for m in mids],
+    )
+    assert found["holds_on_grid"] is True and found["status"] == "optimal"
+    assert [b["mass"] for b in found["between"]] == [0.25, 0.75]
+    assert found["holds_between"] is (max(b["value"] for b in found["between"]) < 0.0)

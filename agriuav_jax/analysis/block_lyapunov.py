@@ -218,9 +218,12 @@ class _Family:
         return sum(np.tensordot(x[j], stack, 1) for j, stack in self.terms(m, which))
 
 
-def _solve(conditions, family: _Family, delta: float):
+def _solve(conditions, family: _Family, delta: float, floor: str = "blocks"):
     """The SDP (module docstring) asked at ``conditions``, ``(m, A)`` pairs: a mass [kg] and
-    its window matrix. **Returns:** ``(status, x)``, x (M, nv) or None."""
+    its window matrix; P's scale fixed by ``floor``: "blocks" (c ≥ 1 and Y ⪰ I) or "states"
+    (P ⪰ I at every grid mass, in the loop's own coordinates: the retry where Clarabel
+    fails on the first, whose two floors can be far from the scales the blocks need).
+    **Returns:** ``(status, x)``, x (M, nv) or None."""
     import cvxpy as cp
 
     M, nv = len(family.masses), family.nv
@@ -228,8 +231,6 @@ def _solve(conditions, family: _Family, delta: float):
     x = cp.Variable((M, nv))
     eye = np.eye(family.k)
     cons = []
-    for i in range(M):
-        cons += [x[i, 0] >= 1.0, sum(x[i, 1 + j] * E for j, E in enumerate(family.sym)) >> eye]
 
     def linear(pairs, A=None):
         out = []
@@ -239,13 +240,26 @@ def _solve(conditions, family: _Family, delta: float):
             out.append(stack.reshape(nv, -1).T @ x[j])
         return sum(out)
 
+    for i in range(M):
+        Y = sum(x[i, 1 + j] * E for j, E in enumerate(family.sym))
+        if floor == "blocks":
+            cons += [x[i, 0] >= 1.0, Y >> eye]
+        else:
+            P = linear(family.terms(float(family.masses[i]), "P"))
+            P = cp.reshape(P, (n, n), order="C")
+            cons += [x[i, 0] >= 0.0, Y >> 0, 0.5 * (P + P.T) >> np.eye(n)]
+
     for m, A in conditions:
         rhs = linear(family.terms(m, "R"))
         for m_next in _nexts(family.masses, m, delta):
             lhs = cp.reshape(linear(family.terms(m_next, "P"), A) - rhs, (n, n), order="C")
             cons.append(0.5 * (lhs + lhs.T) << -STRICT * np.eye(n))
-    diagonal = [1 + j for j, E in enumerate(family.sym) if E.trace()]
-    trace = cp.sum(x[:, 0]) + sum(cp.sum(x[:, j]) for j in diagonal)
+    if floor == "blocks":
+        diagonal = [1 + j for j, E in enumerate(family.sym) if E.trace()]
+        trace = cp.sum(x[:, 0]) + sum(cp.sum(x[:, j]) for j in diagonal)
+    else:
+        trace = sum(cp.trace(cp.reshape(linear(family.terms(float(m), "P")), (n, n), order="C"))
+                    for m in family.masses)  # fmt: skip
     prob = cp.Problem(cp.Minimize(trace), cons)
     try:
         prob.solve(solver=cp.CLARABEL)
@@ -331,7 +345,10 @@ def block_rate_lyapunov(
         asked = _asked(rates, splits, Bs, payload.size, period, SLACK)
         asking = _Family(masses, splits, Aw, payload.size, W, asked)
         family = asking.at_rates(rates)
-        status, x = _solve(list(zip(masses.tolist(), Aw, strict=True)), asking, delta)
+        conditions = list(zip(masses.tolist(), Aw, strict=True))
+        status, x = _solve(conditions, asking, delta)
+        if status == "solver_error":
+            status, x = _solve(conditions, asking, delta, floor="states")
         tick(f"Lyapunov {W:g} s window, rates per block")
         if x is None:
             tries.append({"window_s": W, "status": status})
