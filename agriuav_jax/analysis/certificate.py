@@ -475,7 +475,8 @@ def _block_requirement(lyap) -> dict:
         f"of at most {lyap['drain_kg_s']:.4g} kg/s"
     )
     if lyap["window_s"] is None:
-        text = f"none found at {at} ({lyap['status']})"
+        why = ", ".join(f"{t['window_s']:g} s: {t['status']}" for t in lyap.get("tries", ()))
+        text = f"none found at {at} ({why or lyap['status']})"
     else:
         text = f"found at {at} over {lyap['window_s']:g} s windows, holds on the grid"
         if lyap["holds_between"] is False:
