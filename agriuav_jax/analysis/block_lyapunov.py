@@ -302,8 +302,8 @@ def block_rate_lyapunov(
     grid ``masses`` [kg] (increasing), hyperperiod ``period`` [s], the payload's state indices
     ``payload``, asked ``rates``; ``windows`` [s] tried in turn until one holds on the grid
     and between its masses. ``between(masses) -> list of (n, n)``, when given, linearises
-    the loop at the midpoints of the grid, where the same check is made (masses the SDP did
-    not see). ``progress(label)`` is called after each window.
+    the loop at the midpoints of the grid (once, when a window first holds on the grid),
+    where the same check is made (masses the SDP did not see). ``progress(label)`` is called after each window.
 
     **Returns:** ``{"status", "kind", "window_s", "holds_on_grid", "holds_between",
     "between", "rates", "drain_kg_s", "decay_rate"}``: ``kind`` "rates per block";
@@ -335,14 +335,14 @@ def block_rate_lyapunov(
     if any(s is None for s in splits):
         return {**report, "status": "payload modes not separable"}
     mids = 0.5 * (masses[:-1] + masses[1:])
-    off = [] if between is None else [np.asarray(A)[np.ix_(keep, keep)] for A in between(mids)]
+    off = None  # the midpoints' matrices, linearised once a window holds on the grid
+    asked = _asked(rates, splits, Bs, payload.size, period, SLACK)
     tries, best = [], None
     for window in windows:
         N = max(1, round(window / period))
         W = round(N * period, 9)
         delta = rates.drain * W
         Aw = [np.linalg.matrix_power(B, N) for B in Bs]
-        asked = _asked(rates, splits, Bs, payload.size, period, SLACK)
         asking = _Family(masses, splits, Aw, payload.size, W, asked)
         family = asking.at_rates(rates)
         conditions = list(zip(masses.tolist(), Aw, strict=True))
@@ -359,6 +359,9 @@ def block_rate_lyapunov(
         tries.append({"window_s": W, "status": status, "worst_on_grid": grid})
         if not (positive and grid < 0.0):
             continue
+        if off is None:
+            found = [] if between is None else between(mids)
+            off = [np.asarray(A)[np.ix_(keep, keep)] for A in found]
         found = [
             {"mass": float(m), "value": _worst(np.linalg.matrix_power(A, N), family, x, m, delta)}
             for m, A in zip(mids.tolist(), off, strict=False)  # off: empty without between
