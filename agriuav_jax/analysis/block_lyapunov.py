@@ -303,7 +303,8 @@ def block_rate_lyapunov(
     ``payload``, asked ``rates``; ``windows`` [s] tried in turn until one holds on the grid
     and between its masses. ``between(masses) -> list of (n, n)``, when given, linearises
     the loop at the midpoints of the grid (once, when a window first holds on the grid),
-    where the same check is made (masses the SDP did not see). ``progress(label)`` is called after each window.
+    where the same check is made (masses the SDP did not see). ``progress(label)`` is
+    called after each window.
 
     **Returns:** ``{"status", "kind", "window_s", "holds_on_grid", "holds_between",
     "between", "rates", "drain_kg_s", "decay_rate"}``: ``kind`` "rates per block";
