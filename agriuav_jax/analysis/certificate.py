@@ -305,7 +305,8 @@ def _block_lyapunov(loop, rows, As, masses, gains, requirements, progress) -> di
     rates = BlockRates(
         rigid=requirements.min_decay_rate,
         payload=tuple(
-            fraction * max(0.0, min(m["own_decay_rate"] for m in r["payload_modes"])) for r in rows
+            fraction * max(0.0, min((m["own_decay_rate"] for m in r["payload_modes"]), default=0.0))
+            for r in rows
         ),
         drain=float(requirements.drain_rate),
     )
