@@ -45,7 +45,7 @@ import math
 
 import numpy as np
 
-__all__ = ["BlockRates", "block_rate_lyapunov", "modal_split"]
+__all__ = ["BlockRates", "block_rate_lyapunov", "modal_split", "participation"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +58,19 @@ class BlockRates:
     drain: float
 
 
+def participation(A: np.ndarray):
+    """The eigenvalues of ``A`` (n, n), its left and right eigenvectors and each mode's
+    participation factors per state (|left* · right|, each mode's summing to 1): the rule
+    that tells payload modes from the rest here and in
+    :func:`agriuav_jax.analysis.certificate.split_payload_modes`. **Returns:**
+    ``(lam (n,), left (n, n), right (n, n), share (n states, n modes))``."""
+    import scipy.linalg
+
+    lam, left, right = scipy.linalg.eig(A, left=True, right=True)
+    share = np.abs(np.conj(left) * right)
+    return lam, left, right, share / np.maximum(share.sum(axis=0, keepdims=True), 1e-300)
+
+
 def modal_split(A: np.ndarray, payload: np.ndarray):
     """``A`` (n, n) split into its payload modes and the others (module docstring).
     ``payload``: the indices of the payload's states (k of them). **Returns:** ``(T, Ti)``
@@ -68,9 +81,7 @@ def modal_split(A: np.ndarray, payload: np.ndarray):
 
     n, k = A.shape[0], payload.size
     rigid = np.setdiff1d(np.arange(n), payload)
-    lam, left, right = scipy.linalg.eig(A, left=True, right=True)
-    share = np.abs(np.conj(left) * right)
-    share = share / np.maximum(share.sum(axis=0, keepdims=True), 1e-300)
+    _, left, right, share = participation(A)
     mine = np.flatnonzero(share[payload].sum(axis=0) > 0.5)
     if mine.size != k:
         return None

@@ -60,7 +60,7 @@ from ..model.dynamics import mixer_matrix
 from ..model.params import UAVParams
 from . import linearize as lin
 from . import margins
-from .block_lyapunov import BlockRates, block_rate_lyapunov
+from .block_lyapunov import BlockRates, block_rate_lyapunov, participation
 from .lyapunov import LYAPUNOV_WINDOWS, common_lyapunov
 
 __all__ = [
@@ -391,14 +391,10 @@ def split_payload_modes(A, names, period: float, params: UAVParams, mass: float)
     ``modes`` a list of ``(part, axis, eigenvalue, own)`` with the part's own decay on a
     held vehicle there ``own`` = ``damping_per_mass / 2`` = ζω [1/s], and ``rigid`` the
     other modes' eigenvalue of largest modulus (``None`` without any)."""
-    import scipy.linalg
-
     from ..model.payload.coupling import each_moving, split_parts
 
     parts = split_parts(params.payload)
-    lam, left, right = scipy.linalg.eig(A, left=True, right=True)
-    share = np.abs(np.conj(left) * right)  # (n states, n modes): participation factors
-    share = share / np.maximum(share.sum(axis=0, keepdims=True), 1e-300)
+    lam, _, _, share = participation(A)  # share (n states, n modes): participation factors
     slots = {}  # (part, axis) -> state rows (displacement and velocity)
     for k, name in enumerate(names):
         if name.startswith("payload"):
