@@ -70,6 +70,12 @@ def test_a_crosswind_moves_liquid_off_the_field(tmp_path):
         (["--field", "20x30", "--turn", "loop"], r"--turn: invalid choice"),
         (["--field", "20x30", "--refill", "-5"], r"--refill"),
         (["--field", "20x30", "--refill", "0"], r"--refill"),
+        (["--field", "20x30", "--headland-passes", "-1"], r"--headland-passes must be an int"),
+        (
+            ["--field", "20x30", "--headland-passes", "1", "--headland", "2"],
+            r"--headland must be headland_passes × spacing = 9 m",
+        ),  # fmt: skip
+        (["--field", "20x30", "--headland-passes", "2"], r"headland 18.0 m leaves no field"),
     ],
 )
 def test_bad_spray_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):
@@ -459,3 +465,108 @@ def test_the_spacing_meters_the_liquid_for_its_swath():
     out = np.asarray(scaled_masses(masses, lanes, p, dry=50.0))
     np.testing.assert_allclose(masses[0] - out, 1.5 * (masses[0] - masses), rtol=1e-5)
     assert out.min() >= 50.0
+
+
+def test_headland_laps_ring_the_field_and_its_holes_half_a_spacing_in():
+    """Issue 50 §1: lap i flies every ring of the field (the outer boundary and each hole)
+    (i + 1/2) spacings inside it, outermost first, each ring closed and started nearest
+    where the last one ended; the rows then start past the laps' strip, and the planned
+    route flies the laps with the spray on before the first row."""
+    from shapely.geometry import Point, Polygon
+
+    from agriuav_jax.mission import FieldMission, headland_laps, rectangle_field
+    from agriuav_jax.mission.spraying import plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    field = rectangle_field(60.0, 40.0)  # 0..40 m north, 0..-60 m (east)
+    laps = headland_laps(field, 6.0, 2)
+    assert len(laps) == 2
+    for i, ring in enumerate(laps):
+        inset = (i + 0.5) * 6.0
+        np.testing.assert_array_equal(ring[0], ring[-1])
+        assert np.allclose(np.sort(np.unique(ring[:, 0])), [inset, 40.0 - inset])
+        assert np.allclose(np.sort(np.unique(ring[:, 1])), [-60.0 + inset, -inset])
+    assert np.linalg.norm(laps[1][0] - laps[0][-1]) == pytest.approx(6.0 * np.sqrt(2.0))
+    pond = Polygon(field, [[(15, -25), (25, -25), (25, -35), (15, -35)]])
+    rings = headland_laps(pond, 3.0, 1)
+    assert len(rings) == 2  # around the boundary and around the hole
+    hole = Polygon(rings[1])
+    assert hole.contains(Point(20, -30)) and hole.area == pytest.approx(13.0**2)  # 10 m + 2 × 1.5 m
+    with pytest.raises(ValueError, match="headland_passes must be an integer in"):
+        headland_laps(field, 6.0, 11)
+    mission = FieldMission(polygon=field, spacing=9.0, headland=9.0, headland_passes=1)
+    plan = plan_field(load_vehicle("heavy-sprayer"), mission)
+    assert plan.lead == 5 and plan.spray[:4].all() and not plan.spray[4]  # the lap, a transit
+    np.testing.assert_allclose(plan.waypoints[5, :2], plan.rows[0, 0])
+    assert np.min(np.abs(plan.rows[..., 0] - 20.0)) == pytest.approx(20.0 - 9.0)  # past the strip
+    with pytest.raises(ValueError, match="headland must be headland_passes × spacing"):
+        FieldMission(polygon=field, spacing=9.0, headland=4.5, headland_passes=1).check()
+    with pytest.raises(ValueError, match="headland_passes must be an integer"):
+        FieldMission(polygon=field, headland_passes=1.0).check()
+
+
+def test_headland_laps_bring_the_edge_dose_to_the_interiors():
+    """Issue 50 §7: in calm air, one headland lap brings the dose of the strip along the
+    boundary to the interior's within the pattern's ripple (the interior's CV), where the
+    same strip left unsprayed gets under a fifth of it; the whole field's mean dose comes
+    to the target but for what the outer lap's tail lays beyond the boundary."""
+    from agriuav_jax.flight import get_controller
+    from agriuav_jax.gains.synthesis import synthesize
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.spraying import FieldMission, fly_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    v = load_vehicle("heavy-sprayer")
+    gains = get_controller("paper-adaptive").seed(synthesize(v.params)[0], v.params)
+    out = {}
+    for laps in (0, 1):
+        mission = FieldMission(polygon=rectangle_field(45.0, 36.0), spacing=9.0, headland=9.0,
+                               headland_passes=laps)  # fmt: skip
+        r = fly_field(v, gains, mission, cell=1.5)
+        dose, strip = np.asarray(r.dose), r.field & ~r.interior
+        out[laps] = (dose[strip].mean() / dose[r.interior].mean(), r.metrics)
+    (bare, m0), (lapped, m1) = out[0], out[1]
+    assert bare < 0.2
+    assert abs(lapped - 1.0) < m1["cv"]
+    assert m1["field_mean_vs_target"] > 0.9 > 0.6 > m0["field_mean_vs_target"]
+    assert m1["field_under"] < 0.5 * m0["field_under"]
+    assert m1["released_l"] > m0["released_l"]
+
+
+def test_the_plan_parameters_move_the_rows_and_leave_the_headland_laps():
+    """Issue 50 §1 with headland laps: the row offsets and the spacing move the rows and not
+    the laps (only the height moves those), the transit from the laps into the first row
+    blends into its shift at rest at both ends, and the moved route's waypoints are where
+    the moved reference flies."""
+    import jax
+    import jax.numpy as jnp
+
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.plan_params import PlanParams, lanes_of, moved_route, shifted
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    mission = FieldMission(polygon=rectangle_field(30.0, 24.0), spacing=6.0, headland=6.0,
+                           headland_passes=1)  # fmt: skip
+    plan = plan_field(load_vehicle("heavy-sprayer"), mission)
+    lanes = lanes_of(plan, mission)
+    assert lanes.lead == 5 and lanes.rows == len(plan.rows) == 3
+    assert list(lanes.row[:5]) == [-1] * 5 and list(lanes.crossing[:5]) == [False] * 4 + [True]
+    p = PlanParams(jnp.array([1.0, -0.5, 0.25]), jnp.array(0.5), jnp.array(0.4))
+    moved = shifted(plan.ref, lanes, p)
+    t_lap = jnp.linspace(0.0, lanes.times[4], 57)  # the lap
+    lap, ref = jax.vmap(moved)(t_lap)[0], jax.vmap(plan.ref)(t_lap)[0]
+    np.testing.assert_allclose(np.asarray(lap - ref), np.tile([0.0, 0.0, 0.4], (57, 1)), atol=1e-6)
+    for k in range(3):  # the middle of row k
+        a, b = lanes.times[5 + 2 * k], lanes.times[6 + 2 * k]
+        dp = np.asarray(moved(0.5 * (a + b))[0] - plan.ref(0.5 * (a + b))[0])
+        want = float(p.offsets[k]) + 0.5 * (k - 1)
+        np.testing.assert_allclose(dp, want * lanes.across + [0, 0, 0.4], atol=1e-6)
+    transit = jnp.linspace(lanes.times[4], lanes.times[5], 32)[1:-1]  # off its knots
+    dv = jax.vmap(jax.jacfwd(lambda s: moved(s)[0]))(transit)
+    np.testing.assert_allclose(np.asarray(jax.vmap(moved)(transit)[1]), np.asarray(dv), atol=2e-4)
+    for end in (lanes.times[4], lanes.times[5]):
+        assert np.abs(np.asarray(moved(end)[1])).max() < 1e-4
+    route = moved_route(plan, lanes, p)
+    flown = np.asarray(jax.vmap(lambda s: moved(s)[0])(jnp.asarray(lanes.times)))
+    np.testing.assert_allclose(route.waypoints, flown, atol=1e-5)

@@ -352,8 +352,9 @@ def flag_names() -> dict[str, str]:
         "refill",
         "home",
         "height",
+        "headland_passes",
     ):
-        names[f"FieldMission.{field}"] = f"--{field}"
+        names[f"FieldMission.{field}"] = f"--{field.replace('_', '-')}"
     for owner in (Campaign, SprayCampaign):
         for f in dataclasses.fields(owner):
             names[f"{owner.__name__}.{f.name}"] = f"--{f.name.replace('_', '-')}"

@@ -95,10 +95,69 @@ def add_where(s) -> None:
     )
 
 
+def laps(text: str) -> int:
+    """``--headland-passes``: an integer in [0, 10]; argparse's error otherwise."""
+    import argparse
+
+    from ..mission.coverage import MAX_LAPS
+
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= MAX_LAPS:
+        raise argparse.ArgumentTypeError(
+            f"--headland-passes must be an integer in [0, {MAX_LAPS}], got {text!r}"
+        )
+    return n
+
+
+def add_headland(s, default: float, what: str) -> None:
+    """``--headland`` [m] (``default`` without laps, ``what`` says what the strip is) and
+    ``--headland-passes N``: laps around the boundary with the spray on, the strip then
+    ``N × --spacing`` wide (:attr:`~agriuav_jax.mission.settings.FieldMission.headland_passes`)."""
+    from ._common import nonneg_float
+
+    s.add_argument(
+        "--headland",
+        type=nonneg_float("--headland"),
+        default=None,
+        help=f"strip left along the boundary [m], {what} (default {default:g}; with "
+        "--headland-passes N, N × --spacing: the laps' strip)",
+    )
+    s.add_argument(
+        "--headland-passes",
+        type=laps,
+        default=0,
+        metavar="N",
+        help="laps flown around the boundary (and each hole) with the spray on before the "
+        "rows, lap i at (i + 1/2) × --spacing inside it, so that the field's edges get their "
+        "dose; the metrics then also cover the whole field (field_cv ...), and agriuav plan's "
+        "loss is taken over it (default 0: none)",
+    )
+
+
+def headland_of(args, spacing: float) -> float:
+    """The headland [m] the flags ask: ``--headland``, else the laps' strip
+    (``--headland-passes × spacing``), else :class:`FieldMission`'s default."""
+    if args.headland is not None:
+        return args.headland
+    if args.headland_passes:
+        return args.headland_passes * spacing
+    return FieldMission.headland
+
+
 def mission_of(args):
     """The :class:`~agriuav_jax.mission.settings.FieldMission` the flags ask for, where it
-    is in words (for the summary line) and what ``metrics.json`` says of a boundary file's
-    field (its feature, geodesic area [m²], CRS, parts and holes; empty for the others)."""
+    is in words (for the summary line) and what ``metrics.json`` records of the field: its
+    headland [m] and laps, and a boundary file's feature, geodesic area [m²], CRS, parts
+    and holes."""
+    mission, where, record = _mission_and_record(args)
+    laps = {"headland_m": mission.headland, "headland_passes": mission.headland_passes}
+    return mission, where, {**laps, **record}
+
+
+def _mission_and_record(args):
     from ..mission import rectangle_field
     from ..mission.spraying import mission_of_plan
 
@@ -110,11 +169,15 @@ def mission_of(args):
         raise ValueError("where to spray: give --field WxL, --field-file F or --plan F.plan")
     if args.field is not None and args.field_file is not None:
         raise ValueError("--field and --field-file are two fields: give one")
+    if args.plan is not None and args.headland_passes:
+        raise ValueError(
+            "--headland-passes goes with --field or --field-file: a --plan flies its own path"
+        )
     if args.field_file is not None:
         return _mission_of_file(args)
     if args.plan is not None:
         mission = mission_of_plan(
-            args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
+            args.plan, headland_of(args, 0.0), args.rate, args.fill, args.height, args.terrain
         )
         mission = dataclasses.replace(mission, turn=args.turn, refill=args.refill).check()
         where = f"plan {args.plan.name}"
@@ -128,7 +191,8 @@ def _flagged(args, **field) -> FieldMission:
     """The :class:`~agriuav_jax.mission.settings.FieldMission` of ``field`` (its polygon,
     parts, home) with the rows, tank and limits the flags set, checked."""
     return FieldMission(
-        **field, angle=args.angle, spacing=args.spacing, headland=args.headland,
+        **field, angle=args.angle, spacing=args.spacing,
+        headland=headland_of(args, args.spacing), headland_passes=args.headland_passes,
         rate=args.rate, fill=args.fill, turn=args.turn, refill=args.refill, height=args.height,
     ).check()  # fmt: skip
 
@@ -144,7 +208,7 @@ def _mission_of_file(args):
     plan = None
     if args.plan is not None:  # the plan flown, judged on the file's field at its home
         plan = mission_of_plan(
-            args.plan, args.headland, args.rate, args.fill, args.height, args.terrain
+            args.plan, headland_of(args, 0.0), args.rate, args.fill, args.height, args.terrain
         )
     b = read_field(args.field_file, args.feature, args.home if plan is None else plan.home)
     simple = len(b.parts) == 1 and len(b.parts[0]) == 1

@@ -21,7 +21,7 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
-from ._where import add_where, mission_of
+from ._where import add_headland, add_where, mission_of
 
 FIELD = defaults(FieldMission)
 #: The held-out draws' seed is the training seed plus this (draws never shared).
@@ -88,12 +88,7 @@ def add_parser(sub) -> None:
         default=None,
         help="the starting row spacing [m] (default: the pattern's effective swath)",
     )
-    s.add_argument(
-        "--headland",
-        type=nonneg_float("--headland"),
-        default=FIELD["headland"],
-        help=f"strip left along the boundary [m] ({FIELD['headland']:g})",
-    )
+    add_headland(s, FIELD["headland"], "where the vehicle turns, outside the loss's interior")
     s.add_argument("--rate", type=positive_float("--rate"), default=None,
                    help="application rate [L/ha] (default the vehicle's [spray] rate, else "
                    f"{FIELD['rate']:g})")  # fmt: skip
@@ -240,9 +235,11 @@ def _problem(args):
 
     sized_or_refused(mission)  # as asked, before the rule of thumb sizes the swath
     thumb = rule_of_thumb(vehicle, mission, forecast if angle is None else Forecast())
-    mission = dataclasses.replace(
-        mission, spacing=thumb.spacing if spacing is None else spacing, angle=thumb.angle
-    ).check()
+    moved = dict(spacing=thumb.spacing if spacing is None else spacing, angle=thumb.angle)
+    if mission.headland_passes and args.headland is None:  # the laps' strip at that spacing
+        moved["headland"] = mission.headland_passes * moved["spacing"]
+    mission = dataclasses.replace(mission, **moved).check()
+    record = {**record, "headland_m": mission.headland}
     sized_or_refused(mission)
     height = mission.height or vehicle.spray.height  # the bounds keep both above 0
     bounds = PlanBounds(
@@ -343,7 +340,7 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
             "spacing_change_m": float(best.spacing), "height_change_m": float(best.height),
             "spacing_m": spacing, "height_m": float(route.height), "angle_deg": mission.angle,
             "rows": route.rows.tolist(), "waypoints": route.waypoints.tolist(),
-            "rate_l_ha": mission.rate, "headland_m": mission.headland,
+            "rate_l_ha": mission.rate,
             "vehicle": vehicle.record(), "conditions": conditions_to_dict(cond), **record,
         })  # fmt: skip
         write_json(tmp / "report.json", {

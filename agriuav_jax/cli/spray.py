@@ -24,7 +24,7 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
-from ._where import add_where, mission_of
+from ._where import add_headland, add_where, mission_of
 
 #: The field's and the weather's defaults, as the library writes them (mission.settings).
 FIELD = defaults(FieldMission)
@@ -165,13 +165,7 @@ def add_parser(sub) -> None:
         default=None,
         help=f"row spacing [m] (default the vehicle's [spray] swath, else {FIELD['spacing']:g})",
     )
-    s.add_argument(
-        "--headland",
-        type=nonneg_float("--headland"),
-        default=FIELD["headland"],
-        help=f"strip left along the boundary [m], excluded from the metrics "
-        f"({FIELD['headland']:g})",
-    )
+    add_headland(s, FIELD["headland"], "excluded from the interior's metrics")
     s.add_argument(
         "--rate",
         type=positive_float("--rate"),
@@ -371,7 +365,8 @@ def run(args) -> int:
     print(
         f"{vehicle.name} on {where}: CV {m['cv']:.1%}, mean "
         f"{m['mean']:.2f} L/ha (target {args.rate:g}), under-dosed {m['under']:.1%}, over-dosed "
-        f"{m['over']:.1%}, drift {m['drift_share']:.2%}, effective swath "
+        f"{m['over']:.1%}, drift {m['drift_share']:.2%}, "
+        f"{_whole_field(m) if mission.headland_passes else ''}effective swath "
         f"{m['effective_swath_m']:.2f} m; {m['time_s']:.0f} s, {m['liquid_l']:.2f} L"
         f"{sorties}"
         f"{' (ran dry)' if m['dry'] else ''}, diverged={m['diverged']} ({wall:.1f} s)"
@@ -403,6 +398,12 @@ def _within_speed(vehicle, mission, record: dict):
         print(warning, file=sys.stderr)
         record = {**record, "speed_limit_m_s": vehicle.limits.speed}
     return mission, record
+
+
+def _whole_field(m: dict) -> str:
+    """The whole field's CV and under-dosed share (the headland laps' strip included), for
+    the summary line."""
+    return f"whole field CV {m['field_cv']:.1%}, under-dosed {m['field_under']:.1%}; "
 
 
 def _finite_or_refused(metrics: dict) -> None:

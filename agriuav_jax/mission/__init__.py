@@ -44,6 +44,7 @@ from .boundary import FieldBoundary as FieldBoundary
 from .boundary import read_field as read_field
 from .coverage import check_polygon as check_polygon
 from .coverage import coverage_rows as coverage_rows
+from .coverage import headland_laps as headland_laps
 from .coverage import rectangle_field as rectangle_field
 from .dose import Grid as Grid
 from .dose import Pattern as Pattern
@@ -107,6 +108,7 @@ __all__ = [
     "FieldBoundary",
     "read_field",
     "coverage_rows",
+    "headland_laps",
     "deposit",
     "fly",
     "dose_metrics",

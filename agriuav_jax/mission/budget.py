@@ -141,6 +141,11 @@ def estimate(mission: FieldMission, *, height: float, speed: float, spread: floa
         waypoints = 2.0 * rows
         sprayed = rows / pieces * length
         path, holds = sprayed + width + 2.0 * reach, 0.0
+        if mission.headland_passes:  # each lap at most the boundary's length, a stop a corner
+            laps = float(mission.headland_passes)
+            sprayed += laps * float(mission.shape().length)
+            path += laps * float(mission.shape().length)
+            waypoints += laps * (len(corners) + 1.0)
     area = sprayed * mission.spacing
     needed = area * mission.rate / 1e4 / tank_l if tank_l > 0 else 1.0  # tank fills
     fills = 1.0 if mission.refill is None else max(1.0, float(np.ceil(needed)))

@@ -11,6 +11,11 @@ concave field's notch, a hole in the field or the gap between two of its parts i
 into its pieces (the vehicle crosses the gap with the pump off). The rows are ordered back and forth
 (boustrophedon), from the side of the field nearer home, the first row starting at its end
 nearer home.
+
+Headland laps (:func:`headland_laps`, issue 50 §1) fly the strip the rows leave along the
+boundary with the spray on: lap ``i`` half a spacing and ``i`` spacings inside every ring
+(the outer boundary and each hole), so that with the headland ``laps × spacing`` wide the
+laps and the rows are one pattern at one spacing, and the field's edges get their dose.
 """
 
 from __future__ import annotations
@@ -21,7 +26,18 @@ import numpy as np
 
 from ..io import as_number
 
-__all__ = ["check_polygon", "coverage_rows", "field_shape", "rectangle_field", "rings"]
+__all__ = [
+    "check_polygon",
+    "coverage_rows",
+    "field_shape",
+    "headland_laps",
+    "rectangle_field",
+    "rings",
+]
+
+#: The most headland laps a field mission may fly (a strip wider than ten swaths is a
+#: field of its own).
+MAX_LAPS = 10
 
 
 def check_polygon(polygon, where: str = "field.polygon"):
@@ -147,3 +163,36 @@ def coverage_rows(polygon, angle: float, spacing: float, headland: float = 0.0) 
     if np.linalg.norm(rows[0, 1]) < np.linalg.norm(rows[0, 0]):  # first row from home's end
         rows = rows[:, ::-1]
     return rows
+
+
+def headland_laps(polygon, spacing: float, laps: int) -> list[np.ndarray]:
+    """The headland laps of the field ``polygon`` (M, 2) [m] (or its shapely geometry):
+    lap ``i`` of ``laps`` flown around every ring of the field shrunk by
+    ``(i + 1/2) · spacing`` [m] (mitred corners), outermost first. Each ring is closed (its
+    first corner repeated last) and starts at the corner nearest the previous ring's end
+    (the first: nearest home, the origin). **Returns:** the rings (M, 2) [m] in flying
+    order. **Raises:** ``ValueError`` naming the field for a spacing ≤ 0, ``laps`` outside
+    [0, :data:`MAX_LAPS`] or laps that leave no ring (the field too narrow for them)."""
+    poly = check_polygon(polygon)
+    spacing = as_number(spacing, "field.spacing")
+    if spacing <= 0.0:
+        raise ValueError(f"field.spacing must be > 0 m, got {spacing}")
+    if not (float(laps) == int(laps) and 0 <= int(laps) <= MAX_LAPS):
+        raise ValueError(
+            f"field.headland_passes must be an integer in [0, {MAX_LAPS}], got {laps!r}"
+        )
+    out, here = [], np.zeros(2)
+    for i in range(int(laps)):
+        inner = poly.buffer(-(i + 0.5) * spacing, join_style="mitre")
+        if inner.is_empty or inner.area <= 0.0:
+            raise ValueError(
+                f"field.headland_passes {laps}: lap {i + 1} at {(i + 0.5) * spacing:g} m inside "
+                "the boundary leaves no ring (the field is too narrow for that many laps)"
+            )
+        for ring in rings(inner):
+            ring = ring[:-1]  # open: the start is chosen, then closed again
+            k = int(np.argmin(np.linalg.norm(ring - here, axis=1)))
+            ring = np.concatenate([ring[k:], ring[:k], ring[k : k + 1]])
+            out.append(ring)
+            here = ring[-1]
+    return out

@@ -19,6 +19,8 @@ blends from one to the other along a quintic ``S(u) = 10u³ − 15u⁴ + 6u⁵``
 crossing's time, so the reference stays at rest at both ends (``S' = S'' = 0``) and its
 velocity and acceleration are the route's plus the blend's exact derivatives. The number
 of rows is the plan's: a discrete choice left to an outer search (docs/decisions.md).
+The headland laps (``FieldMission.headland_passes``), flown before the rows, are moved by
+the height alone; the transit from them into the first row blends into its shift.
 
 :func:`shifted` gives the reference, :func:`scaled_masses` the mass history, both
 ``(params) →`` traceable, so ``jax.grad`` of a sortie's loss reaches the parameters
@@ -61,9 +63,11 @@ class PlanParams(NamedTuple):
 class Lanes(NamedTuple):
     """What :func:`shifted` needs of a planned route, computed once in NumPy: ``times``
     (W,) [s] when the reference reaches each waypoint, ``row`` (W - 1,) the row each leg
-    belongs to (a crossing: the row it leaves), ``crossing`` (W - 1,) bool, ``across`` (3,)
-    the unit vector from the first row towards the second (horizontal), ``rows`` K,
-    ``spacing`` [m] and ``height`` [m] the route's own."""
+    belongs to (a crossing: the row it leaves; −1 for the headland laps and the transit
+    from them into the first row), ``crossing`` (W - 1,) bool, ``across`` (3,) the unit
+    vector from the first row towards the second (horizontal), ``rows`` K, ``spacing`` [m]
+    and ``height`` [m] the route's own, and ``lead`` the waypoints before the first row's
+    start (the headland laps', which the row offsets and the spacing do not move)."""
 
     times: np.ndarray
     row: np.ndarray
@@ -72,6 +76,7 @@ class Lanes(NamedTuple):
     rows: int
     spacing: float
     height: float
+    lead: int = 0
 
 
 def lanes_of(plan, mission) -> Lanes:
@@ -86,9 +91,11 @@ def lanes_of(plan, mission) -> Lanes:
         )
     wps = np.asarray(plan.waypoints, float)
     times = arrivals(wps, plan.speeds, mission.accel, mission.jerk)
-    legs = len(wps) - 1
-    crossing = np.arange(legs) % 2 == 1  # row, crossing, row, ...
-    row = np.arange(legs) // 2
+    legs, lead = len(wps) - 1, int(plan.lead)
+    rel = np.arange(legs) - lead  # the legs from the first row's start
+    # row, crossing, row, ...; and the transit from the laps into the first row
+    crossing = ((rel >= 0) & (rel % 2 == 1)) | (rel == -1)
+    row = np.where(rel >= 0, rel // 2, -1)  # the headland laps': -1, not moved
     k = len(plan.rows)
     mid = np.asarray(plan.rows, float).mean(axis=1)  # (K, 2)
     if k > 1:
@@ -101,7 +108,7 @@ def lanes_of(plan, mission) -> Lanes:
         along = plan.rows[0, 1] - plan.rows[0, 0]
         across = np.array([-along[1], along[0]]) / max(np.linalg.norm(along), 1e-12)
     return Lanes(times, row, crossing, np.array([across[0], across[1], 0.0]), k,
-                 float(mission.spacing), float(plan.height))  # fmt: skip
+                 float(mission.spacing), float(plan.height), lead)  # fmt: skip
 
 
 def nominal(lanes: Lanes, dtype=None) -> PlanParams:
@@ -136,7 +143,8 @@ def moved_route(plan, lanes: Lanes, params: PlanParams):
     across, up = lanes.across, float(params.height)
     rows = np.asarray(plan.rows, float) + (shift[:, None, None] * across[None, None, :2])
     wps = np.asarray(plan.waypoints, float).copy()
-    wps[:, :3] += np.repeat(shift, 2)[:, None] * across + np.array([0.0, 0.0, up])
+    per_point = np.concatenate([np.zeros(lanes.lead), np.repeat(shift, 2)])  # laps: unmoved
+    wps[:, :3] += per_point[:, None] * across + np.array([0.0, 0.0, up])
     return dataclasses.replace(plan, rows=rows, waypoints=wps, height=plan.height + up)
 
 
@@ -149,8 +157,9 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
     crossing = jnp.asarray(lanes.crossing)
     across = jnp.asarray(lanes.across)
     up = jnp.array([0.0, 0.0, 1.0])
-    shift = row_shifts(lanes, params)
-    last = lanes.rows - 1
+    # index r + 1: the headland laps' legs (row −1) keep shift 0
+    shift = jnp.concatenate([jnp.zeros(1, params.offsets.dtype), row_shifts(lanes, params)])
+    last = lanes.rows
 
     def moved(t):
         p, v, a = ref(t)
@@ -161,8 +170,8 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
         span = jnp.maximum(end - start, 1e-9)
         u = jnp.clip((t - start) / span, 0.0, 1.0)
         s, ds, dds = _blend(u)
-        here = shift[r]
-        step = shift[jnp.minimum(r + 1, last)] - here
+        here = shift[r + 1]
+        step = shift[jnp.minimum(r + 2, last)] - here
         on = crossing[j]
         d = here + jnp.where(on, step * s, 0.0)
         dv = jnp.where(on, step * ds / span, 0.0)

@@ -62,7 +62,12 @@ class FieldMission:
     job is then written back on the Earth (``mission.plan``). ``parts``: a field with holes
     or of several parts (a farm's boundary file, :mod:`~agriuav_jax.mission.boundary`),
     each part its rings [m], the outer boundary (M, 2) first and its holes after it; then
-    ``polygon`` is the first part's outer boundary (``None``: the field is ``polygon``)."""
+    ``polygon`` is the first part's outer boundary (``None``: the field is ``polygon``).
+    ``headland_passes``: laps flown around the boundary (and each hole) with the spray on
+    before the rows, lap ``i`` at ``(i + 1/2) · spacing`` inside it
+    (:func:`~agriuav_jax.mission.coverage.headland_laps`); the headland is then their strip,
+    so ``headland`` must be ``headland_passes × spacing`` (0, default: no laps, the
+    headland left unsprayed where the vehicle turns)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -83,6 +88,7 @@ class FieldMission:
     switching: str = "rows"
     home: tuple[float, float, float] | None = None
     parts: tuple | None = None
+    headland_passes: int = 0
 
     def shape(self):
         """The field as a shapely ``Polygon`` or ``MultiPolygon`` [m] (its ``parts``, else
@@ -124,6 +130,7 @@ class FieldMission:
                 raise ValueError(f"FieldMission.{name} must be > 0, got {v!r}")
         if not as_number(self.headland, "FieldMission.headland") >= 0.0:
             raise ValueError(f"FieldMission.headland must be >= 0 m, got {self.headland!r}")
+        self._check_laps()
         if self.holds is not None:
             h = np.asarray(self.holds, float)
             n = None if self.waypoints is None else len(self.waypoints)
@@ -135,6 +142,32 @@ class FieldMission:
         if not 0.0 < as_number(self.fill, "FieldMission.fill") <= 1.0:
             raise ValueError(f"FieldMission.fill must be in (0, 1], got {self.fill!r}")
         return self
+
+    def _check_laps(self) -> None:
+        """``ValueError`` naming ``FieldMission.headland_passes`` or ``.headland`` unless the
+        laps are an integer in [0, 10] and, where there are laps, the headland is their
+        strip (``headland_passes × spacing``, to 1e-6 of the spacing)."""
+        from .coverage import MAX_LAPS
+
+        n = self.headland_passes
+        if isinstance(n, bool) or not (
+            isinstance(n, (int, np.integer)) and 0 <= int(n) <= MAX_LAPS
+        ):
+            raise ValueError(
+                f"FieldMission.headland_passes must be an integer in [0, {MAX_LAPS}], got {n!r}"
+            )
+        if n and self.waypoints is not None:
+            raise ValueError(
+                "FieldMission.headland_passes: a plan's own path (waypoints) has no headland "
+                "laps; they belong to a field's rows"
+            )
+        strip = int(n) * float(self.spacing)
+        if n and abs(float(self.headland) - strip) > 1e-6 * float(self.spacing):
+            raise ValueError(
+                f"FieldMission.headland must be headland_passes × spacing = {strip:g} m with "
+                f"{n} headland laps (they fill the strip at the rows' spacing), got "
+                f"{self.headland!r}"
+            )
 
 
 #: The strongest mean wind a campaign may draw [m/s] (Beaufort 11: no one sprays in it).

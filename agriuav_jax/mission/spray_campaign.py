@@ -64,6 +64,8 @@ METRICS = (
     "mean_vs_target",
     "under",
     "over",
+    "field_cv",
+    "field_under",
     "drift_share",
     "released_l",
     "outside_field_l",
@@ -118,6 +120,8 @@ def mission_record(mission: FieldMission) -> dict:
     """The settings of ``mission`` that a campaign records (JSON-ready)."""
     keys = ("angle", "spacing", "headland", "rate", "turn", "accel", "jerk", "speed", "height")
     rec = {k: getattr(mission, k) for k in keys}
+    if mission.headland_passes:  # recorded where flown (a campaign before laps had none)
+        rec["headland_passes"] = int(mission.headland_passes)
     rec["polygon"] = np.asarray(mission.polygon, float).tolist()
     if mission.parts is not None:  # holes or several parts: every ring of each
         rec["parts"] = [[np.asarray(r, float).tolist() for r in part] for part in mission.parts]

@@ -27,7 +27,7 @@ from ..field.conditions import with_mean_wind
 from ..model.mass import MassProfile, stack_profiles
 from ..sim.rollout import SimConfig, Solution, batch_rollout, initial_state, simulate
 from .budget import MIN_CELLS, Budget, sized
-from .coverage import coverage_rows, rings
+from .coverage import coverage_rows, headland_laps, rings
 from .dose import Grid, Pattern, deposit, dose_metrics, effective_swath
 from .settings import FieldMission
 from .tank import Application, Sortie, drain
@@ -96,8 +96,9 @@ class SprayPlan:
     """A field's sortie before it is flown: ``rows`` (K, 2, 2) [m], ``waypoints`` (W, 3)
     [m], ``spray`` (W - 1,) per leg, the trajectory ``ref`` and its pieces' spray flags
     ``on``, the :class:`Sortie` (mass history, end, area), the ``speed`` (the rows' and the
-    transits'), ``height`` and the ``liquid`` [L] at take-off, and each leg's speed limit
-    ``speeds`` (W - 1,) [m/s]."""
+    transits'), ``height`` and the ``liquid`` [L] at take-off, each leg's speed limit
+    ``speeds`` (W - 1,) [m/s], and ``lead``: the waypoints before the first row's start
+    (the headland laps', ``FieldMission.headland_passes``; 0 without)."""
 
     rows: np.ndarray
     waypoints: np.ndarray
@@ -109,6 +110,7 @@ class SprayPlan:
     height: float
     liquid: float
     speeds: np.ndarray
+    lead: int = 0
 
 
 class SortieSetup(NamedTuple):
@@ -171,14 +173,15 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     speed = mission.speed or vehicle.spray.speed
     height = mission.height or vehicle.spray.height
     if mission.waypoints is not None:  # a plan's path
-        rows = np.zeros((0, 2, 2))
+        rows, lead = np.zeros((0, 2, 2)), 0
         waypoints, spray = np.asarray(mission.waypoints, float), np.asarray(mission.spray, bool)
         height = float(np.mean(waypoints[1:][spray, 2])) if spray.any() else height
     else:
         rows = coverage_rows(mission.shape(), mission.angle, mission.spacing, mission.headland)
         pts = np.concatenate([rows[:, 0], rows[:, 1]], axis=1).reshape(-1, 2)  # start, end
+        spray = np.arange(len(pts) - 1) % 2 == 0  # the rows; the crossings off
+        pts, spray, lead = _laps_first(mission, pts, spray)
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
-        spray = np.arange(len(waypoints) - 1) % 2 == 0  # the rows; the crossings off
     speeds = np.full(len(waypoints) - 1, float(speed))  # every leg at the one speed
     if mission.waypoints is not None and mission.speeds is not None:  # the plan's own
         legs = np.asarray(mission.speeds, float)
@@ -200,7 +203,20 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     if refill_at is not None:  # the holds at home that refill (not the plan's loiters)
         refills = _refill_times(ref, waypoints, np.where(refill_at, dwell, 0.0))
     sortie = drain(ref, on, liquid=liquid, refills=refills, **tank)
-    return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds)
+    return SprayPlan(rows, waypoints, spray, ref, on, sortie, speed, height, liquid, speeds, lead)
+
+
+def _laps_first(mission: FieldMission, pts, spray):
+    """The rows' route ``pts`` (W, 2) [m] with its legs' ``spray`` (W − 1,) after the
+    mission's headland laps (:func:`~agriuav_jax.mission.coverage.headland_laps`: spray on
+    around each lap, off between laps and into the first row). **Returns:** the points,
+    the flags and the number of points before the first row's start."""
+    if not mission.headland_passes:
+        return pts, spray, 0
+    laps = headland_laps(mission.shape(), mission.spacing, mission.headland_passes)
+    lap_pts = np.concatenate(laps)
+    lap_on = np.concatenate([np.r_[np.ones(len(r) - 1, bool), False] for r in laps])
+    return np.concatenate([lap_pts, pts]), np.concatenate([lap_on, spray]), len(lap_pts)
 
 
 def _tank(vehicle, mission: FieldMission) -> dict:
@@ -521,15 +537,18 @@ def outcome(sol, setup: SortieSetup, rate: float, pattern: Pattern, wind) -> tup
     ``sol`` a :class:`~agriuav_jax.sim.rollout.Solution` of ``setup``'s plan (:func:`prepare`:
     its ``plan``, ``config``, ``grid`` and masks), ``rate`` [L/ha] the target, ``wind`` (3,)
     [m/s] the mean wind the droplets drift in. **Returns:** ``(dose (ny, nx) [L/ha],
-    metrics)``, the metrics JAX scalars: :func:`~agriuav_jax.mission.dose_metrics`'s,
-    ``released_l``, ``on_grid_l``, ``beyond_grid_l``, ``outside_field_l`` [L] and
-    ``drift_share`` [-], ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples
-    flown with the spray on, the whole sortie's height RMSE ``rmse_z_m`` [m], and
-    ``diverged``."""
+    metrics)``, the metrics JAX scalars: :func:`~agriuav_jax.mission.dose_metrics`'s over
+    the interior, and ``field_cv``, ``field_mean_vs_target``, ``field_under`` and
+    ``field_over`` over the whole field (its headland included), ``released_l``,
+    ``on_grid_l``, ``beyond_grid_l``, ``outside_field_l`` [L] and ``drift_share`` [-],
+    ``max_ez_rows_m`` and ``cross_track_rmse_m`` [m] over the samples flown with the spray
+    on, the whole sortie's height RMSE ``rmse_z_m`` [m], and ``diverged``."""
     grid, field = setup.grid, jnp.asarray(setup.field)
     dose, beyond, volume = lay(sol, grid, pattern, wind)
     cells = dose * grid.cell**2 / 1e4
     m = dose_metrics(dose, setup.interior, setup.field, rate)
+    whole = dose_metrics(dose, setup.field, setup.field, rate)  # the headland included
+    m.update({f"field_{k}": whole[k] for k in ("cv", "mean_vs_target", "under", "over")})
     released = jnp.sum(volume)
     outside = released - jnp.sum(jnp.where(field, cells, 0.0))
     m.update(_tracking(sol.state, setup.rows))

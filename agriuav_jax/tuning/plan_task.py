@@ -9,7 +9,9 @@ deposit, in draws of a wind :class:`Forecast`, and scores it with :class:`PlanLo
     cv · CV + under · under~ + drift · drift share
 
 (under~ the soft under-dosed share, :func:`~agriuav_jax.mission.soft_under`; the drift
-share the liquid landing outside the field). Its gradient reaches the parameters in
+share the liquid landing outside the field), over the field's interior, or over the whole
+field where the mission flies headland laps (``FieldMission.headland_passes``: they are
+there to dose the edges, so the edges are judged). Its gradient reaches the parameters in
 reverse mode through the deposit, the rollout (checkpointed) and the reference.
 
 :func:`optimise` runs Adam (optax) on the same ``n`` draws at every step (common random
@@ -162,11 +164,13 @@ class PlanBounds:
 def rule_of_thumb(vehicle, mission: FieldMission, forecast: Forecast) -> FieldMission:
     """The plan an operator draws by hand: the spacing the pattern's effective swath at
     the spraying height, and, for a forecast, the rows across the wind (along the
-    forecast's heading + 90°)."""
+    forecast's heading + 90°). A mission with headland laps keeps them at that spacing (its
+    headland ``headland_passes × spacing``)."""
     height = mission.height or vehicle.spray.height
-    swath = effective_swath(pattern_of(vehicle), height)
+    swath = float(effective_swath(pattern_of(vehicle), height))
     angle = mission.angle if forecast.speed is None else (forecast.towards + 90.0) % 180.0
-    return dataclasses.replace(mission, spacing=float(swath), angle=float(angle)).check()
+    strip = mission.headland_passes * swath if mission.headland_passes else mission.headland
+    return dataclasses.replace(mission, spacing=swath, angle=float(angle), headland=strip).check()
 
 
 class PlanProblem:
@@ -233,17 +237,22 @@ class PlanProblem:
         """The mean over ``draws`` of the loss (module docstring); traceable."""
         w = self.loss_weights
 
+        laps = bool(self.mission.headland_passes)  # the laps dose the edges: judge them too
+        cells = self.setup.field if laps else self.setup.interior
+
         def one(*d):
             dose, m = self._one(params, *d)
-            soft = soft_under(dose, self.setup.interior, self.mission.rate, w.softness)
-            return w.cv * m["cv"] + w.under * soft + w.drift * m["drift_share"]
+            soft = soft_under(dose, cells, self.mission.rate, w.softness)
+            cv = m["field_cv"] if laps else m["cv"]
+            return w.cv * cv + w.under * soft + w.drift * m["drift_share"]
 
         return jnp.mean(jax.vmap(one)(*draws))
 
     def _per_draw(self, params: PlanParams, draws) -> dict:
         def one(*d):
             _, m = self._one(params, *d)
-            return {k: m[k] for k in ("cv", "under", "over", "drift_share", "diverged")}
+            keys = ("cv", "under", "over", "field_cv", "field_under", "drift_share", "diverged")
+            return {k: m[k] for k in keys}
 
         return jax.vmap(one)(*draws)
 
@@ -263,7 +272,8 @@ class PlanProblem:
     def evaluate(self, params: PlanParams, draws) -> dict:
         """Per-draw metrics (n,) of ``params`` over ``draws``: the CV, the under- and
         over-dosed shares (the hard ones, :func:`~agriuav_jax.mission.dose_metrics`),
-        the drift share and whether it diverged; NumPy."""
+        the whole field's CV and under-dosed share (``field_cv``, ``field_under``: the
+        headland included), the drift share and whether it diverged; NumPy."""
         return {k: np.asarray(v) for k, v in self._metrics(params, draws).items()}
 
 
