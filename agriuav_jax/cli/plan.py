@@ -254,6 +254,17 @@ def _problem(args):
     return vehicle, cond, mission, where, record, problem
 
 
+def _whole_field(before: dict, after: dict, mission) -> str:
+    """With headland laps, the whole field's held-out CV and under-dosed share before and
+    after (what the loss was taken over), for the summary line; else nothing."""
+    if not mission.headland_passes:
+        return ""
+    return (
+        f"; whole field CV {before['field_cv'].mean():.1%} -> {after['field_cv'].mean():.1%}, "
+        f"under-dosed {before['field_under'].mean():.1%} -> {after['field_under'].mean():.1%}"
+    )
+
+
 def run(args) -> int:
     import jax
     from tqdm import tqdm
@@ -298,7 +309,8 @@ def run(args) -> int:
         f"{vehicle.name} on {where}: held-out CV {before['cv'].mean():.1%} -> "
         f"{after['cv'].mean():.1%}, under-dosed {before['under'].mean():.1%} -> "
         f"{after['under'].mean():.1%}, drift {before['drift_share'].mean():.2%} -> "
-        f"{after['drift_share'].mean():.2%} (loss {losses['rule of thumb']:.4f} -> "
+        f"{after['drift_share'].mean():.2%}{_whole_field(before, after, mission)} (loss "
+        f"{losses['rule of thumb']:.4f} -> "
         f"{losses['optimised']:.4f}); spacing {float(best.spacing):+.2f} m, height "
         f"{float(best.height):+.2f} m"
     )
