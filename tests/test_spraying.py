@@ -76,6 +76,8 @@ def test_a_crosswind_moves_liquid_off_the_field(tmp_path):
             r"--headland must be headland_passes × spacing = 9 m",
         ),  # fmt: skip
         (["--field", "20x30", "--headland-passes", "2"], r"headland 18.0 m leaves no field"),
+        (["--field", "20x30", "--lead-in", "-1"], r"--lead-in must be"),
+        (["--field", "20x30", "--lead-in", "700"], r"--lead-in must be in \[0, 600\] s"),
     ],
 )
 def test_bad_spray_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):

@@ -353,6 +353,7 @@ def flag_names() -> dict[str, str]:
         "home",
         "height",
         "headland_passes",
+        "lead_in",
     ):
         names[f"FieldMission.{field}"] = f"--{field.replace('_', '-')}"
     for owner in (Campaign, SprayCampaign):

@@ -147,6 +147,20 @@ def headland_of(args, spacing: float) -> float:
     return FieldMission.headland
 
 
+#: The hover before the route that ``--drift-compensation`` gives by default [s]: the wind
+#: estimate's time to settle and the route's shift's to reach it (docs/plan-optimisation.md).
+LEAD_IN = 30.0
+
+
+def lead_in_of(args) -> float:
+    """The hover before the route [s] the flags ask: ``--lead-in``, else :data:`LEAD_IN`
+    with ``--drift-compensation``, else none."""
+    given = getattr(args, "lead_in", None)
+    if given is not None:
+        return given
+    return LEAD_IN if getattr(args, "drift_compensation", False) else 0.0
+
+
 def mission_of(args):
     """The :class:`~agriuav_jax.mission.settings.FieldMission` the flags ask for, where it
     is in words (for the summary line) and what ``metrics.json`` records of the field: its
@@ -193,6 +207,7 @@ def _flagged(args, **field) -> FieldMission:
     return FieldMission(
         **field, angle=args.angle, spacing=args.spacing,
         headland=headland_of(args, args.spacing), headland_passes=args.headland_passes,
+        lead_in=lead_in_of(args),
         rate=args.rate, fill=args.fill, turn=args.turn, refill=args.refill, height=args.height,
     ).check()  # fmt: skip
 

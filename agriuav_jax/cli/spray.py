@@ -24,7 +24,7 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
-from ._where import add_headland, add_where, mission_of
+from ._where import LEAD_IN, add_headland, add_where, mission_of
 
 #: The field's and the weather's defaults, as the library writes them (mission.settings).
 FIELD = defaults(FieldMission)
@@ -133,6 +133,26 @@ def _budget_of(args):
     return Budget(args.max_cells, args.max_waypoints, args.max_steps, args.max_memory).check()
 
 
+def _add_guidance(s) -> None:
+    """``--drift-compensation`` and its ``--lead-in`` (issue 50 §3)."""
+    s.add_argument(
+        "--drift-compensation",
+        action="store_true",
+        help="the flight software moves the route upwind by the drift its own wind "
+        "estimate predicts (the wind from the drag it holds against, × height / the "
+        "pattern's settling speed; never the true wind), after a --lead-in hover for that "
+        "estimate (default off)",
+    )
+    s.add_argument(
+        "--lead-in",
+        type=nonneg_float("--lead-in"),
+        default=None,
+        metavar="SECONDS",
+        help="hover at the first row's start before the route, the spray off [s] (default "
+        f"{LEAD_IN:g} with --drift-compensation, else 0)",
+    )
+
+
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
@@ -208,6 +228,7 @@ def add_parser(sub) -> None:
         "given without a value) and fly on from where it ran dry; without it the sortie "
         "ends dry and the area left is reported",
     )
+    _add_guidance(s)
     s.add_argument(
         "--turn",
         choices=TURNS,
@@ -307,7 +328,8 @@ def run(args) -> int:
         t0 = time.perf_counter()
         r = fly_field(vehicle, gains, mission, conditions=cond, key=jax.random.key(args.seed),
                       cell=args.cell, dt=args.dt, save_every=args.save_every,
-                      budget=_budget_of(args))  # fmt: skip
+                      budget=_budget_of(args),
+                      drift_compensation=args.drift_compensation)  # fmt: skip
         jax.block_until_ready(r.dose)
         wall = time.perf_counter() - t0
         _finite_or_refused(r.metrics)
@@ -487,6 +509,7 @@ def _monte_carlo(args, vehicle, mission, cond, where: str) -> int:
         cell=args.cell,
         dt=args.dt,
         save_every=args.save_every,
+        drift_compensation=args.drift_compensation,
     ).check()
     bars = []
 

@@ -140,7 +140,7 @@ def estimate(mission: FieldMission, *, height: float, speed: float, spread: floa
         rows = max(1.0, width / mission.spacing) * pieces
         waypoints = 2.0 * rows
         sprayed = rows / pieces * length
-        path, holds = sprayed + width + 2.0 * reach, 0.0
+        path, holds = sprayed + width + 2.0 * reach, float(mission.lead_in)
         if mission.headland_passes:  # each lap at most the boundary's length, a stop a corner
             laps = float(mission.headland_passes)
             sprayed += laps * float(mission.shape().length)

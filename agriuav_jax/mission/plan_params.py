@@ -84,10 +84,11 @@ def lanes_of(plan, mission) -> Lanes:
     SprayPlan` from ``mission``, its rows flown stop-and-turn, without refills).
     **Raises:** ``ValueError`` for a plan's own path, turns flown through or refills
     (their legs are not a field's rows and crossings)."""
-    if mission.waypoints is not None or mission.turn != "stop" or mission.refill is not None:
+    if (mission.waypoints is not None or mission.turn != "stop" or mission.refill is not None
+            or mission.lead_in):  # fmt: skip
         raise ValueError(
-            "plan parameters move a field's rows flown stop-and-turn without refills "
-            "(FieldMission.waypoints, .turn, .refill)"
+            "plan parameters move a field's rows flown stop-and-turn without refills or a "
+            "lead-in (FieldMission.waypoints, .turn, .refill, .lead_in)"
         )
     wps = np.asarray(plan.waypoints, float)
     times = arrivals(wps, plan.speeds, mission.accel, mission.jerk)

@@ -67,7 +67,10 @@ class FieldMission:
     before the rows, lap ``i`` at ``(i + 1/2) · spacing`` inside it
     (:func:`~agriuav_jax.mission.coverage.headland_laps`); the headland is then their strip,
     so ``headland`` must be ``headland_passes × spacing`` (0, default: no laps, the
-    headland left unsprayed where the vehicle turns)."""
+    headland left unsprayed where the vehicle turns). ``lead_in`` [s]: a hover at the
+    route's first waypoint before it sets off, the spray off (time for the flight software's
+    own wind estimate when it compensates the drift; 0, default: none; a field's rows
+    only)."""
 
     polygon: np.ndarray
     angle: float = 0.0
@@ -89,6 +92,7 @@ class FieldMission:
     home: tuple[float, float, float] | None = None
     parts: tuple | None = None
     headland_passes: int = 0
+    lead_in: float = 0.0
 
     def shape(self):
         """The field as a shapely ``Polygon`` or ``MultiPolygon`` [m] (its ``parts``, else
@@ -131,6 +135,13 @@ class FieldMission:
         if not as_number(self.headland, "FieldMission.headland") >= 0.0:
             raise ValueError(f"FieldMission.headland must be >= 0 m, got {self.headland!r}")
         self._check_laps()
+        if not 0.0 <= as_number(self.lead_in, "FieldMission.lead_in") <= 600.0:
+            raise ValueError(f"FieldMission.lead_in must be in [0, 600] s, got {self.lead_in!r}")
+        if self.lead_in and self.waypoints is not None:
+            raise ValueError(
+                "FieldMission.lead_in: a plan's own path keeps its own holds; the lead-in is "
+                "a field's rows'"
+            )
         if self.holds is not None:
             h = np.asarray(self.holds, float)
             n = None if self.waypoints is None else len(self.waypoints)

@@ -47,6 +47,7 @@ from .budget import Budget
 from .settings import SprayWeather
 from .spraying import (
     FieldMission,
+    drift_guidance,
     fly_draws,
     pattern_of,
     prepare,
@@ -89,7 +90,10 @@ class SprayCampaign:
     (:func:`~agriuav_jax.ensemble.campaign.gains_digest`);
     ``conditions`` as :func:`~agriuav_jax.field.conditions.conditions_to_dict` writes them;
     ``vehicle`` ``{name, digest}``; ``cell`` [m] the dose grid; ``dt`` [s] and
-    ``save_every`` steps between releases."""
+    ``save_every`` steps between releases; ``drift_compensation``: the flight software
+    moves the route upwind by its own wind estimate's drift
+    (:func:`~agriuav_jax.mission.spraying.drift_guidance`; written only when on, so a
+    campaign from before it resumes as it was)."""
 
     n: int
     seed: int
@@ -103,9 +107,13 @@ class SprayCampaign:
     cell: float = 1.0
     dt: float = 1e-3
     save_every: int = 100
+    drift_compensation: bool = False
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if not d["drift_compensation"]:
+            del d["drift_compensation"]
+        return d
 
     def check(self) -> SprayCampaign:
         """Itself, or ``ValueError`` naming the setting out of range (``SprayCampaign.n``,
@@ -198,6 +206,7 @@ def run_spray_campaign(
     setup = prepare(
         vehicle, dataclasses.replace(mission, fill=1.0), worst, pattern, campaign.cell,
         campaign.dt, campaign.save_every, budget,
+        drift_guidance(pattern) if campaign.drift_compensation else None,
     )  # fmt: skip
     plan = setup.plan  # the route every draw flies; each fill its own mass history
     n = campaign.n

@@ -47,6 +47,7 @@ __all__ = [
     "lay",
     "spray_state",
     "fly_field",
+    "drift_guidance",
     "outcome",
     "sortie_metrics",
     "sortie_with_fill",
@@ -163,6 +164,15 @@ def pattern_of(vehicle) -> Pattern:
     return Pattern(**{k: getattr(base, k) if v is None else v for k, v in pick.items()})
 
 
+def drift_guidance(pattern: Pattern):
+    """The flight software's drift compensation for the spray ``pattern``
+    (:class:`~agriuav_jax.flight.drift_guidance.DriftGuidance` at its settling speed, the
+    filter's defaults): what ``SimConfig.guidance`` takes (issue 50 §3)."""
+    from ..flight.drift_guidance import DriftGuidance
+
+    return DriftGuidance(settling=float(pattern.settling)).check()
+
+
 def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     """The sortie of ``mission`` for ``vehicle`` (a :class:`~agriuav_jax.model.vehicle.Vehicle`
     with a ``[spray]``): its dry mass is the low end of its mass range, a full tank the
@@ -182,6 +192,12 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
         spray = np.arange(len(pts) - 1) % 2 == 0  # the rows; the crossings off
         pts, spray, lead = _laps_first(mission, pts, spray)
         waypoints = np.column_stack([pts, np.full(len(pts), height)])
+        if mission.lead_in:  # the first waypoint twice: a hold there, then the route
+            waypoints, spray, lead = (
+                np.vstack([waypoints[:1], waypoints]),
+                np.r_[False, spray],
+                lead + 1,
+            )
     speeds = np.full(len(waypoints) - 1, float(speed))  # every leg at the one speed
     if mission.waypoints is not None and mission.speeds is not None:  # the plan's own
         legs = np.asarray(mission.speeds, float)
@@ -192,6 +208,9 @@ def plan_field(vehicle, mission: FieldMission) -> SprayPlan:
     holds = None  # the plan's time at rest at each waypoint (loiters, delays), if any
     if mission.waypoints is not None and mission.holds is not None and np.any(mission.holds):
         holds = np.asarray(mission.holds, float)
+    if mission.lead_in:
+        holds = np.zeros(len(waypoints))
+        holds[1] = float(mission.lead_in)
     dwell, refills, refill_at = holds, (), None
     if mission.refill is not None:
         waypoints, spray, speeds, dwell, refill_at = _with_refills(
@@ -443,16 +462,18 @@ def lay(sol, grid: Grid, pattern: Pattern, wind) -> tuple[jax.Array, jax.Array, 
 
 
 def prepare(vehicle, mission: FieldMission, conditions, pattern: Pattern, cell: float,
-            dt: float, save_every: int, budget: Budget | None = None) -> SortieSetup:  # fmt: skip
+            dt: float, save_every: int, budget: Budget | None = None,
+            guidance=None) -> SortieSetup:  # fmt: skip
     """What a flight of ``mission`` needs before it flies (:class:`SortieSetup`), under
     ``conditions``, with ``pattern`` on a ``cell`` [m] grid, ``dt`` [s] steps and a release
-    every ``save_every`` steps; its size checked first against ``budget``
+    every ``save_every`` steps, the flight software's ``guidance`` (``SimConfig.guidance``:
+    ``None``, or drift compensation); its size checked first against ``budget``
     (:func:`~agriuav_jax.mission.budget.sized`)."""
     sized(vehicle, mission, conditions, pattern, cell, dt, save_every, budget=budget)
     plan = plan_field(vehicle, mission)
     period = save_every * dt
     T = math.ceil((plan.sortie.end + 2.0) / period) * period
-    config = SimConfig(T=T, dt=dt, save_every=save_every)
+    config = SimConfig(T=T, dt=dt, save_every=save_every, guidance=guidance)
     wind = np.asarray(conditions.wind.mean, float) if conditions.wind.on else np.zeros(3)
     grid = _grid(plan, mission, pattern, wind, cell)
     field, interior = _masks(grid, mission.shape(), mission.headland)
@@ -480,13 +501,15 @@ def fly_field(
     dt: float | None = None,
     save_every: int | None = None,
     budget: Budget | None = None,
+    drift_compensation: bool = False,
 ) -> SprayedField:
     """Fly ``mission`` with ``gains`` on ``vehicle`` under ``conditions`` (default ideal)
     and lay its liquid with ``pattern`` (default the vehicle's, :func:`pattern_of`) on a
     ``cell`` [m] grid (``save_every · dt`` [s] between releases; default steps of
     :func:`sortie_step` and a release every :data:`RELEASE_S`), within ``budget``
     (:func:`~agriuav_jax.mission.budget.sized`: refused before anything is planned when it
-    is over).
+    is over). ``drift_compensation``: the flight software moves the route upwind by the
+    drift its own wind estimate predicts (:func:`drift_guidance`; default off).
 
     **Returns:** the :class:`SprayedField`: the plan, the rollout, the dose map and its
     metrics."""
@@ -496,7 +519,8 @@ def fly_field(
     pattern = pattern_of(vehicle) if pattern is None else pattern
     dt = sortie_step(conditions) if dt is None else dt
     save_every = release_every(dt) if save_every is None else save_every
-    setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every, budget)
+    guidance = drift_guidance(pattern) if drift_compensation else None
+    setup = prepare(vehicle, mission, conditions, pattern, cell, dt, save_every, budget, guidance)
     plan = setup.plan
     sol = simulate(
         vehicle.params, gains, plan.sortie.profile, plan.ref, config=setup.config,

@@ -63,6 +63,9 @@ class SimConfig:
     - ``control_every``: the controller runs every ``control_every`` steps (ZOH between).
     - ``controller``: :class:`ControllerConfig`; ``metrics``: :class:`MetricsConfig`.
     - ``checkpoint``: rematerialise each block in the reverse pass (memory ∝ samples).
+    - ``guidance``: what the flight software does to the reference before its position
+      loop (:mod:`agriuav_jax.sim.pipeline.guide`): ``None`` (default) nothing, or a
+      :class:`~agriuav_jax.flight.drift_guidance.DriftGuidance` (drift compensation).
     """
 
     T: float = 50.0
@@ -74,6 +77,7 @@ class SimConfig:
     controller: ControllerConfig = ControllerConfig()
     metrics: MetricsConfig = MetricsConfig()
     checkpoint: bool = True
+    guidance: object = None
 
     def __post_init__(self):
         if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0.0):
@@ -151,6 +155,7 @@ class _Field(NamedTuple):
     sens: object  # field.sensors.SensorState or None
     est: object  # flight.state_estimator.KalmanState or None
     rotor: Array | None  # shape=(4, *batch), rotor speeds under motor lag [rad/s]
+    guide: object = None  # flight.drift_guidance.GuidanceState or None
 
 
 class _Carry(NamedTuple):
@@ -217,7 +222,8 @@ def make_stepper(
         keys = jax.random.key(0) if not batch_shape else rollout_keys(0, range(batch_shape[0]))
     # what the controller computes once from its parameters (an LQR's gain matrix)
     gains = fsw.prepare(gains, params, dt * sched.attitude)
-    needs_accel = fsw.reads_accel(gains)
+    guide = pipeline.make_guidance(config.guidance, params)
+    needs_accel = fsw.reads_accel(gains) or guide.reads_accel  # an accelerometer is read
 
     def ref_at(t):
         return tuple(x.astype(dtype).reshape((3,) + col) for x in reference(t))
@@ -230,7 +236,7 @@ def make_stepper(
     estimate = pipeline.make_estimator(cond, sched, dt)
     allocate = pipeline.make_allocation(params, wrench_map, fsw.allocation_of(gains))
     flight = pipeline.make_flight_software(
-        fsw, gains, params, config.controller, sched, dt, sense, estimate, allocate
+        fsw, gains, params, config.controller, sched, dt, sense, estimate, allocate, guide
     )
     actuators = pipeline.make_actuators(cond)
     plant = pipeline.make_plant(params, layout, INTEGRATORS[config.integrator], dt)

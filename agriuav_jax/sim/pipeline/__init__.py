@@ -1,6 +1,6 @@
 """The simulator's step as a pipeline of named pure stages (SPEC §2, §6, §7)::
 
-    environment → sense → estimate → control → allocate → actuate → integrate → record
+    environment → sense → estimate → guide → control → allocate → actuate → integrate → record
 
 One module a stage. Each has a ``make_*`` that takes the static settings once (the
 conditions and their loop rates, the vehicle, the controller) and returns the stage's pure
@@ -14,6 +14,8 @@ So the paper's ideal plant and the field plant are one pipeline, and
   fixes with their rate and delay, the accelerometer, the IMU).
 - :mod:`.estimate`: what the flight software believes the position and velocity are (the
   latest fix, or the Kalman filter).
+- :mod:`.guide`: what the flight software does to the mission's reference before its
+  position loop reads it (nothing, or drift compensation from its own wind estimate).
 - :mod:`.control`: the flight software at its loop rates: sense → estimate → position loop
   at a position update, IMU → attitude loop → allocate at an attitude update, held between
   (the controller is any registered one, called through its interface).
@@ -37,6 +39,8 @@ from .environment import Environment as Environment
 from .environment import make_environment as make_environment
 from .estimate import Estimator as Estimator
 from .estimate import make_estimator as make_estimator
+from .guide import Guidance as Guidance
+from .guide import make_guidance as make_guidance
 from .integrate import Plant as Plant
 from .integrate import make_plant as make_plant
 from .record import Recorder as Recorder

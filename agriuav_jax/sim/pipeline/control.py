@@ -1,10 +1,12 @@
 """Stage ``control``: the flight software at its loop rates (SPEC §6; docs/controllers.md).
 
-At a position-loop update: sense (GNSS, accelerometer) → estimate → the controller's
-position loop, whose setpoint is held until the next one. At an attitude-loop update: the
-IMU → the controller's attitude loop → allocate, whose rotor commands are held (ZOH) until
-the next one. The controller is any registered :class:`~agriuav_jax.flight.Controller`,
-called through its interface: this stage never branches on which one runs.
+At a position-loop update: sense (GNSS, accelerometer) → estimate → guide (the mission's
+reference as the flight software flies it) → the controller's position loop, whose
+setpoint is held until the next one. At an attitude-loop update: the IMU → the
+controller's attitude loop → allocate, whose rotor commands are held (ZOH) until the next
+one (and the guidance sees them). The controller is any registered
+:class:`~agriuav_jax.flight.Controller`, called through its interface: this stage never
+branches on which one runs.
 
 The rates are the conditions' ``[rates]`` (:func:`~agriuav_jax.field.conditions.schedule`)
 or, under ideal conditions, ``SimConfig.control_every`` for both loops; at one update per
@@ -23,21 +25,23 @@ from ...field.conditions import Schedule
 from ...flight import AttitudeInput, Controller, PositionInput
 from ...model.params import UAVParams
 from .estimate import Estimator
+from .guide import Guidance, make_guidance
 from .sense import Sensors, Truth
 
 __all__ = ["FlightSoftware", "make_flight_software"]
 
 
 class FlightSoftware(NamedTuple):
-    """``init(x0, batch_shape, dtype) -> {"hold", "sens", "est"}``, the flight software's
-    carry at t = 0 (hovering at m̂) besides the controller's state: the held setpoint and
-    saturation (``None`` when nothing is held), the sensors' and the estimator's states
-    (``None`` when off); and ``step(ctrl, speeds, sw, truth, k) -> (speeds, saturated,
-    setpoint, ctrl, sw)``: the rotor commands (4, *batch) [rad/s] and their saturation
-    (*batch) over step ``k``, the setpoint they answer and the new states. ``ctrl`` and
-    ``speeds`` are the controller's state and the commands held from the step before;
+    """``init(x0, batch_shape, dtype) -> {"hold", "sens", "est", "guide"}``, the flight
+    software's carry at t = 0 (hovering at m̂) besides the controller's state: the held
+    setpoint and saturation (``None`` when nothing is held), the sensors', the estimator's
+    and the guidance's states (``None`` when off); and ``step(ctrl, speeds, sw, truth, k)
+    -> (speeds, saturated, setpoint, ctrl, sw)``: the rotor commands (4, *batch) [rad/s]
+    and their saturation (*batch) over step ``k``, the setpoint they answer and the new
+    states. ``ctrl`` and ``speeds`` are the controller's state and the commands held
+    from the step before;
     ``sw`` is the rollout's carry of that part, a NamedTuple with (at least) the fields
-    ``hold``, ``sens`` and ``est``."""
+    ``hold``, ``sens``, ``est`` and ``guide``."""
 
     init: Callable
     step: Callable
@@ -53,12 +57,15 @@ def make_flight_software(
     sense: Sensors,
     estimate: Estimator,
     allocate: Callable,
+    guide: Guidance | None = None,
 ) -> FlightSoftware:
     """The flight software of controller ``fsw`` with parameters ``gains`` (prepared,
     batch last) on airframe ``params`` (``ccfg``: its static
     :class:`~agriuav_jax.flight.laws.ControllerConfig`), its loops every ``sched.position``
-    and ``sched.attitude`` steps of ``dt`` [s], reading the stages ``sense`` and
-    ``estimate`` and commanding through ``allocate``."""
+    and ``sched.attitude`` steps of ``dt`` [s], reading the stages ``sense``, ``estimate``
+    and ``guide`` (default none: the reference as it is) and commanding through
+    ``allocate``."""
+    guide = make_guidance(None, params) if guide is None else guide
     P, A = sched.position, sched.attitude
     dt_pos, dt_att = dt * P, dt * A
     held = A > 1 or P > A  # something is held between updates
@@ -70,18 +77,22 @@ def make_flight_software(
             hover = fsw.hover_setpoint(gains, params, params.m_hat, batch_shape, dtype)
             hold = (hover, jnp.zeros(batch_shape, bool))
         return dict(
-            hold=hold, sens=sense.init(x0[0:3], x0[3:6]), est=estimate.init(x0[0:3], x0[3:6])
+            hold=hold,
+            sens=sense.init(x0[0:3], x0[3:6]),
+            est=estimate.init(x0[0:3], x0[3:6]),
+            guide=guide.init(batch_shape, dtype),
         )
 
     def position_update(ctrl, sw, truth: Truth, k):
-        """sense → estimate → position loop."""
+        """sense → estimate → guide → position loop."""
         meas, sens = sense.position(sw.sens, truth, k)
         (pos, vel), est = estimate.update(sw.est, meas, k)
+        ref, guided = guide.reference(sw.guide, vel, meas.accel, truth.ref, dt_pos)
         accel = meas.accel if needs_accel else None
         ctrl, sp = fsw.position(
-            gains, params, ccfg, ctrl, PositionInput(pos, vel, accel), truth.ref, dt_pos
+            gains, params, ccfg, ctrl, PositionInput(pos, vel, accel), ref, dt_pos
         )
-        return ctrl, sp, sw._replace(sens=sens, est=est)
+        return ctrl, sp, sw._replace(sens=sens, est=est, guide=guided)
 
     def attitude_update(ctrl, sw, truth: Truth, k):
         """(the position update when due) → IMU → attitude loop → allocate."""
@@ -99,6 +110,7 @@ def make_flight_software(
             gains, params, ccfg, ctrl, sp, AttitudeInput(ang, rates, ang_rate), dt_att
         )
         speeds, saturated = allocate(wrench, k)
+        sw = sw._replace(guide=guide.thrust(sw.guide, speeds, ang))
         return speeds, saturated, sp, ctrl, sw
 
     def step(ctrl, speeds, sw, truth: Truth, k):
