@@ -48,13 +48,19 @@ def _run(params, wind, vel, v_ref, n, noise=0.0, g=G, seed=0):
 
 def test_the_wind_estimate_from_the_drag_converges_and_the_route_moves_upwind():
     """At rest in a known wind, the filter finds it from the drag alone (within 0.05 m/s
-    after 60 s of updates), and the shift of the route goes to −ŵ h / v_s: upwind, by the
-    drift the pattern would have."""
+    after 60 s of updates), and the shift of the route goes to −ŵ h / v_s, upwind by the
+    drift the pattern would have, shrunk where the estimate is not yet sure of it."""
     params = load_vehicle("heavy-sprayer").params
     wind = np.array([1.5, -4.0])
     s = _run(params, wind, [0.0, 0.0], [0.0, 0.0, 0.0], 3000)
-    np.testing.assert_allclose(np.asarray(dg.estimate(G, s)), wind, atol=0.05)
-    np.testing.assert_allclose(np.asarray(s.shift), -wind * 2.5 / 1.5, rtol=0.03)
+    w, var = np.asarray(dg.estimate(G, s)), np.asarray(s.var)
+    np.testing.assert_allclose(w, wind, atol=0.05)
+    # the shift: the drift of the estimate shrunk by ŵ² / (ŵ² + var), the estimate's own
+    # confidence (0.995 across this wind, 0.84 along its weak 1.5 m/s, after 60 s)
+    shrunk = -w * w**2 / (w**2 + var) * 2.5 / 1.5
+    np.testing.assert_allclose(np.asarray(s.shift), shrunk, rtol=0.01)
+    assert s.shift[1] == pytest.approx(-wind[1] * 2.5 / 1.5, rel=0.01)
+    assert 0.75 < s.shift[0] / (-wind[0] * 2.5 / 1.5) < 0.95
     # flying along the row at 7 m/s (the air speed large along x: the estimate still holds)
     s = _run(params, wind, [7.0, 0.0], [7.0, 0.0, 0.0], 3000)
     np.testing.assert_allclose(np.asarray(dg.estimate(G, s)), wind, atol=0.05)

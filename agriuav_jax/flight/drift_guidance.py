@@ -25,17 +25,20 @@ Updates are made only while the reference's horizontal acceleration is under ``g
 row, not in a turn, where ``m a`` dwarfs the drag). The estimate starts at zero, its
 standard deviation at 3 m/s, and its speed is saturated (smoothly) at ``max_wind``.
 
-**The guidance.** Droplets released at height ``h`` fall for ``h / v_s`` (the settling speed
-``settling``) and land ``ŵ h / v_s`` downwind (:mod:`agriuav_jax.mission.dose`'s drift). So
-the position reference is moved towards ``−ŵ h / v_s`` horizontally, ``h`` the reference's
-own height: the whole route. The shift approaches that target in 2 s and at most at ``rate``
-[m/s] (its velocity added to the velocity reference), and only off the lines: on a row at
-cruise it holds, so each row is flown straight where the estimate at its start put it: the
-drag the estimate reads is a small part of the thrust (1.8 N of 700 N for the heavy sprayer
-in a 4 m/s wind), and a shift that followed the estimate at once would tilt the vehicle,
-whose transient the filter would read as drag (measured: without the limit the loop diverged
-within 2 s at hover). Everything is a JAX function of the flight software's signals, never
-of the true wind.
+**The guidance.** Droplets released at height ``h`` fall for ``h / v_s`` (the settling
+speed ``settling``) and land ``ŵ h / v_s`` downwind (:mod:`agriuav_jax.mission.dose`'s
+drift). So the position reference is moved towards ``−ŵ h / v_s`` horizontally (``h`` the
+reference's own height: the whole route), each axis's ``ŵ`` shrunk by ``ŵ² / (ŵ² + var)``,
+its own confidence: a light wind the drag hardly shows is not acted on (in calm air the
+estimate wanders by a few tenths of a m/s, and a shift by its drift moved the rows apart).
+The shift approaches its target in 2 s and at most at ``rate`` [m/s], its position alone
+(the velocity reference left as it is), and only off the lines: on a row at cruise it
+holds, so each row is flown straight where the estimate at its start put it. The drag the
+estimate reads is a small part of the thrust (1.8 N of 700 N for the heavy sprayer in a
+4 m/s wind), and a shift that followed the estimate at once would move the vehicle, whose
+transient the filter would read as drag (measured: without these limits the loop diverged
+within 2 s at hover, or drifted its estimate to half the wind). Everything is a JAX function
+of the flight software's signals, never of the true wind.
 
 :class:`DriftGuidance` holds the settings (static); :func:`init`, :func:`hold_force`,
 :func:`update`, :func:`estimate` and :func:`guided` are the filter and the guidance, batch
@@ -107,15 +110,13 @@ class GuidanceState(NamedTuple):
     ``R e3`` and ``thrust`` (*batch) [N] the commanded thrust held from the last attitude
     update, ``wind`` (2, *batch) [m/s] the horizontal wind estimate
     and ``var`` (2, *batch) [m²/s²] its variance per axis, ``shift`` (2, *batch) [m] the
-    reference's horizontal shift and ``shift_rate`` (2, *batch) [m/s] its velocity over the
-    last position-loop period."""
+    reference's horizontal shift."""
 
     axis: Array
     thrust: Array
     wind: Array
     var: Array
     shift: Array
-    shift_rate: Array
 
 
 def init(batch_shape, dtype) -> GuidanceState:
@@ -123,7 +124,7 @@ def init(batch_shape, dtype) -> GuidanceState:
     shape = tuple(batch_shape)
     zero = jnp.zeros((2,) + shape, dtype)
     axis = jnp.zeros((3,) + shape, dtype).at[2].set(1.0)
-    return GuidanceState(axis, jnp.zeros(shape, dtype), zero, zero + _PRIOR**2, zero, zero)
+    return GuidanceState(axis, jnp.zeros(shape, dtype), zero, zero + _PRIOR**2, zero)
 
 
 def hold_force(params: UAVParams, s: GuidanceState, speeds: Array, ang: Array) -> GuidanceState:
@@ -166,12 +167,14 @@ def update(g: DriftGuidance, params: UAVParams, s: GuidanceState, vel: Array, ac
     gain = jnp.where(steady, var * h / (h * h * var + g.drag_noise**2), 0.0)
     wind = s.wind + gain * (drag - k * air * speed)
     s = s._replace(wind=wind, var=(1.0 - gain * h) * var)
-    target = -estimate(g, s) * (ref[0][2] / g.settling)
+    w = estimate(g, s)
+    confident = w * w / (w * w + s.var)  # shrunk where the estimate is within its noise
+    target = -w * confident * (ref[0][2] / g.settling)
     v_ref = ref[1]
     on_row = steady & (v_ref[0] ** 2 + v_ref[1] ** 2 > _CRUISE**2)  # the line held
     step = jnp.clip((target - s.shift) * (dt / _SHIFT_TAU), -g.rate * dt, g.rate * dt)
     step = jnp.where(on_row, 0.0, step)
-    return s._replace(shift=s.shift + step, shift_rate=step / dt)
+    return s._replace(shift=s.shift + step)
 
 
 def estimate(g: DriftGuidance, s: GuidanceState) -> Array:
@@ -182,11 +185,13 @@ def estimate(g: DriftGuidance, s: GuidanceState) -> Array:
 
 
 def guided(s: GuidanceState, ref):
-    """The reference ``ref`` = (p, v, a) (each (3, ...)) moved by the state's shift (its
-    position) and the shift's rate (its velocity): (3, *batch) each."""
+    """The reference ``ref`` = (p, v, a) (each (3, ...)) with its position moved by the
+    state's shift: (3, *batch) each. The velocity and acceleration references are left
+    as they are: the shift's rate follows the estimate's updates, and a velocity reference
+    that jumped with them would shake the attitude (measured: the estimate then drifted
+    from 4 m/s to 1–2 m/s at hover)."""
     p, v, a = ref
     batch = (3,) + s.shift.shape[1:]
     zero = jnp.zeros((1,) + s.shift.shape[1:], s.shift.dtype)
     p = jnp.broadcast_to(p, batch) + jnp.concatenate([s.shift, zero])
-    v = jnp.broadcast_to(v, batch) + jnp.concatenate([s.shift_rate, zero])
-    return p, v, jnp.broadcast_to(a, batch)
+    return p, jnp.broadcast_to(v, batch), jnp.broadcast_to(a, batch)
