@@ -572,3 +572,38 @@ def test_the_plan_parameters_move_the_rows_and_leave_the_headland_laps():
     route = moved_route(plan, lanes, p)
     flown = np.asarray(jax.vmap(lambda s: moved(s)[0])(jnp.asarray(lanes.times)))
     np.testing.assert_allclose(route.waypoints, flown, atol=1e-5)
+
+
+def test_a_lead_in_hovers_at_the_first_rows_start_where_the_parameters_move_it():
+    """``FieldMission.lead_in``: the route holds at the first row's start, the spray off,
+    then flies as without; the plan's parameters move that hold with the first row (the
+    vehicle starts where the moved route does, at rest), and the lanes' times carry it."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.plan_params import PlanParams, lanes_of, moved_route, shifted
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    v = load_vehicle("heavy-sprayer")
+    base = FieldMission(polygon=rectangle_field(30.0, 24.0), spacing=6.0, headland=3.0)
+    held = dataclasses.replace(base, lead_in=5.0)
+    a, b = plan_field(v, base), plan_field(v, held)
+    assert b.lead == 1 and not b.spray[0] and b.ref.duration == pytest.approx(a.ref.duration + 5)
+    assert b.sortie.volume == pytest.approx(a.sortie.volume, rel=1e-6)
+    lanes = lanes_of(b, held)
+    assert lanes.times[2] == pytest.approx(5.0 + lanes_of(a, base).times[1])
+    p = PlanParams(jnp.array([1.0, 0.0, 0.0, 0.0]), jnp.array(0.0), jnp.array(0.0))
+    moved = shifted(b.ref, lanes, p)
+    for t in (0.0, 2.5, 5.0):  # at rest at the first row's start, moved by its offset
+        pos, vel, _ = moved(jnp.asarray(t))
+        np.testing.assert_allclose(np.asarray(pos), b.waypoints[0] + lanes.across, atol=1e-6)
+        assert np.abs(np.asarray(vel)).max() < 1e-9
+    route = moved_route(b, lanes, p)
+    flown = np.asarray(jax.vmap(lambda s: moved(s)[0])(jnp.asarray(lanes.times)))
+    np.testing.assert_allclose(route.waypoints, flown, atol=1e-5)
+    with pytest.raises(ValueError, match="FieldMission.lead_in must be in"):
+        dataclasses.replace(base, lead_in=-1.0).check()

@@ -152,6 +152,28 @@ def headland_of(args, spacing: float) -> float:
 LEAD_IN = 30.0
 
 
+def add_guidance(s) -> None:
+    """``--drift-compensation`` and its ``--lead-in`` (issue 50 §3)."""
+    from ._common import nonneg_float
+
+    s.add_argument(
+        "--drift-compensation",
+        action="store_true",
+        help="the flight software moves the route upwind by the drift its own wind "
+        "estimate predicts (the wind from the drag it holds against, × height / the "
+        "pattern's settling speed; never the true wind), after a --lead-in hover for that "
+        "estimate (default off)",
+    )
+    s.add_argument(
+        "--lead-in",
+        type=nonneg_float("--lead-in"),
+        default=None,
+        metavar="SECONDS",
+        help="hover at the first row's start before the route, the spray off [s] (default "
+        f"{LEAD_IN:g} with --drift-compensation, else 0)",
+    )
+
+
 def lead_in_of(args) -> float:
     """The hover before the route [s] the flags ask: ``--lead-in``, else :data:`LEAD_IN`
     with ``--drift-compensation``, else none."""

@@ -21,7 +21,7 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
-from ._where import add_headland, add_where, mission_of
+from ._where import add_guidance, add_headland, add_where, mission_of
 
 FIELD = defaults(FieldMission)
 #: The held-out draws' seed is the training seed plus this (draws never shared).
@@ -89,6 +89,7 @@ def add_parser(sub) -> None:
         help="the starting row spacing [m] (default: the pattern's effective swath)",
     )
     add_headland(s, FIELD["headland"], "where the vehicle turns, outside the loss's interior")
+    add_guidance(s)
     s.add_argument("--rate", type=positive_float("--rate"), default=None,
                    help="application rate [L/ha] (default the vehicle's [spray] rate, else "
                    f"{FIELD['rate']:g})")  # fmt: skip
@@ -250,7 +251,8 @@ def _problem(args):
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"
     gains, _ = gains_of(args)
-    problem = PlanProblem(vehicle, gains, mission, cond, forecast, loss, bounds)
+    problem = PlanProblem(vehicle, gains, mission, cond, forecast, loss, bounds,
+                          drift_compensation=args.drift_compensation)  # fmt: skip
     return vehicle, cond, mission, where, record, problem
 
 
@@ -366,6 +368,7 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
             "loss": dataclasses.asdict(problem.loss_weights),
             "bounds": dataclasses.asdict(problem.bounds), "steps": args.steps, "n": args.n,
             "heldout_n": args.heldout, "seed": args.seed, "dt_s": problem.setup.config.dt,
+            "drift_compensation": args.drift_compensation, "lead_in_s": mission.lead_in,
         })  # fmt: skip
         write_csv(tmp / "history.csv", ["step", "loss"], ([h["step"], h["loss"]] for h in history))
         centres = problem.setup.grid.centres()

@@ -24,7 +24,7 @@ from ._common import (
     positive_int,
     vehicle_of,
 )
-from ._where import LEAD_IN, add_headland, add_where, mission_of
+from ._where import add_guidance, add_headland, add_where, mission_of
 
 #: The field's and the weather's defaults, as the library writes them (mission.settings).
 FIELD = defaults(FieldMission)
@@ -133,26 +133,6 @@ def _budget_of(args):
     return Budget(args.max_cells, args.max_waypoints, args.max_steps, args.max_memory).check()
 
 
-def _add_guidance(s) -> None:
-    """``--drift-compensation`` and its ``--lead-in`` (issue 50 §3)."""
-    s.add_argument(
-        "--drift-compensation",
-        action="store_true",
-        help="the flight software moves the route upwind by the drift its own wind "
-        "estimate predicts (the wind from the drag it holds against, × height / the "
-        "pattern's settling speed; never the true wind), after a --lead-in hover for that "
-        "estimate (default off)",
-    )
-    s.add_argument(
-        "--lead-in",
-        type=nonneg_float("--lead-in"),
-        default=None,
-        metavar="SECONDS",
-        help="hover at the first row's start before the route, the spray off [s] (default "
-        f"{LEAD_IN:g} with --drift-compensation, else 0)",
-    )
-
-
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
@@ -228,7 +208,7 @@ def add_parser(sub) -> None:
         "given without a value) and fly on from where it ran dry; without it the sortie "
         "ends dry and the area left is reported",
     )
-    _add_guidance(s)
+    add_guidance(s)
     s.add_argument(
         "--turn",
         choices=TURNS,

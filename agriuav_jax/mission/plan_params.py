@@ -84,14 +84,17 @@ def lanes_of(plan, mission) -> Lanes:
     SprayPlan` from ``mission``, its rows flown stop-and-turn, without refills).
     **Raises:** ``ValueError`` for a plan's own path, turns flown through or refills
     (their legs are not a field's rows and crossings)."""
-    if (mission.waypoints is not None or mission.turn != "stop" or mission.refill is not None
-            or mission.lead_in):  # fmt: skip
+    if mission.waypoints is not None or mission.turn != "stop" or mission.refill is not None:
         raise ValueError(
-            "plan parameters move a field's rows flown stop-and-turn without refills or a "
-            "lead-in (FieldMission.waypoints, .turn, .refill, .lead_in)"
+            "plan parameters move a field's rows flown stop-and-turn without refills "
+            "(FieldMission.waypoints, .turn, .refill)"
         )
     wps = np.asarray(plan.waypoints, float)
-    times = arrivals(wps, plan.speeds, mission.accel, mission.jerk)
+    hold = None  # the lead-in: a hold at the route's first waypoint, planned twice
+    if mission.lead_in:
+        hold = np.zeros(len(wps))
+        hold[1] = float(mission.lead_in)
+    times = arrivals(wps, plan.speeds, mission.accel, mission.jerk, dwell=hold)
     legs, lead = len(wps) - 1, int(plan.lead)
     rel = np.arange(legs) - lead  # the legs from the first row's start
     # row, crossing, row, ...; and the transit from the laps into the first row
@@ -143,9 +146,11 @@ def moved_route(plan, lanes: Lanes, params: PlanParams):
     shift = np.asarray(row_shifts(lanes, params), float)
     across, up = lanes.across, float(params.height)
     rows = np.asarray(plan.rows, float) + (shift[:, None, None] * across[None, None, :2])
+    # each waypoint where the moved reference is when it gets there (the laps unmoved, a
+    # lead-in's hold with the first row)
+    at = jax.vmap(lambda t: shifted(plan.ref, lanes, params)(t)[0])
     wps = np.asarray(plan.waypoints, float).copy()
-    per_point = np.concatenate([np.zeros(lanes.lead), np.repeat(shift, 2)])  # laps: unmoved
-    wps[:, :3] += per_point[:, None] * across + np.array([0.0, 0.0, up])
+    wps[:, :3] = np.asarray(at(jnp.asarray(lanes.times)), float)
     return dataclasses.replace(plan, rows=rows, waypoints=wps, height=plan.height + up)
 
 

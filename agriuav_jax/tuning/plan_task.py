@@ -41,7 +41,14 @@ from ..mission import soft_under
 from ..mission.dose import effective_swath
 from ..mission.plan_params import PlanParams, lanes_of, nominal, scaled_masses, shifted
 from ..mission.settings import WIND_MAX, FieldMission
-from ..mission.spraying import fly_draw, pattern_of, prepare, release_every, sortie_step
+from ..mission.spraying import (
+    drift_guidance,
+    fly_draw,
+    pattern_of,
+    prepare,
+    release_every,
+    sortie_step,
+)
 
 __all__ = [
     "Forecast",
@@ -179,12 +186,15 @@ class PlanProblem:
     (with a ``[wind]``: each draw replaces its mean), the ``forecast``, the ``loss`` and
     the ``bounds``; the sortie at ``dt`` [s] (default
     :func:`~agriuav_jax.mission.spraying.sortie_step`), released every 0.1 s, on a
-    ``cell`` [m] grid. **Raises:** ``ValueError`` naming the field."""
+    ``cell`` [m] grid; ``drift_compensation``: the flight software moves the rows upwind by
+    its own wind estimate's drift (:mod:`agriuav_jax.flight.drift_guidance`; give the
+    mission a ``lead_in``). **Raises:** ``ValueError`` naming the field."""
 
     def __init__(self, vehicle, gains, mission: FieldMission, conditions: Conditions,
                  forecast: Forecast, loss: PlanLoss = PlanLoss(),
                  bounds: PlanBounds = PlanBounds(), *, dt: float | None = None,
-                 cell: float = 1.0, budget=None):  # fmt: skip
+                 cell: float = 1.0, budget=None,
+                 drift_compensation: bool = False):  # fmt: skip
         if not conditions.wind.on:
             raise ValueError("a plan is optimised in winds: the conditions need a [wind]")
         self.vehicle, self.mission, self.conditions = vehicle, mission, conditions
@@ -193,8 +203,9 @@ class PlanProblem:
         dt = sortie_step(conditions) if dt is None else dt
         strongest = dataclasses.replace(conditions, wind=dataclasses.replace(
             conditions.wind, mean=(forecast.strongest, 0.0, 0.0)))  # fmt: skip
+        guidance = drift_guidance(self.pattern) if drift_compensation else None
         setup = prepare(vehicle, mission, strongest, self.pattern, cell, dt,
-                        release_every(dt), budget)  # fmt: skip
+                        release_every(dt), budget, guidance)  # fmt: skip
         self.setup = setup._replace(config=dataclasses.replace(setup.config, checkpoint=True))
         self.lanes = lanes_of(self.setup.plan, mission)
         self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
