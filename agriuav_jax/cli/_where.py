@@ -8,7 +8,7 @@ import dataclasses
 import re
 from pathlib import Path
 
-from ..mission.settings import FieldMission
+from ..mission.settings import DRIFT_LEAD_IN, FieldMission
 
 
 def field_size(text: str) -> tuple[float, float]:
@@ -147,9 +147,8 @@ def headland_of(args, spacing: float) -> float:
     return FieldMission.headland
 
 
-#: The hover before the route that ``--drift-compensation`` gives by default [s]: the wind
-#: estimate's time to settle and the route's shift's to reach it (docs/plan-optimisation.md).
-LEAD_IN = 30.0
+#: The hover before the route that ``--drift-compensation`` gives by default [s].
+LEAD_IN = DRIFT_LEAD_IN
 
 
 def add_guidance(s) -> None:

@@ -373,7 +373,8 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
         write_csv(tmp / "history.csv", ["step", "loss"], ([h["step"], h["loss"]] for h in history))
         centres = problem.setup.grid.centres()
         maps = {n: (problem.mean_dose(plans[n], held), centres) for n in plans}
-        cv = {n: (speed[order], judged[n]["cv"][order]) for n in plans}
+        key = "field_cv" if mission.headland_passes else "cv"  # what the loss was over
+        cv = {n: (speed[order], judged[n][key][order]) for n in plans}
         fig = dose_comparison_figure(maps, rings(mission.shape())[0], mission.rate, cv)
         save_figure(fig, tmp / "plan.png")
         if mission.home is not None:

@@ -181,6 +181,11 @@ class FieldMission:
             )
 
 
+#: The hover before the route that drift compensation is given by default [s]: the flight
+#: software's wind estimate settles, and the route's shift reaches it, before the first row
+#: (docs/plan-optimisation.md: without it the first row sprayed where the second did).
+DRIFT_LEAD_IN = 30.0
+
 #: The strongest mean wind a campaign may draw [m/s] (Beaufort 11: no one sprays in it).
 WIND_MAX = 30.0
 

@@ -1,0 +1,132 @@
+"""Issue 50 §6: the plan's targets on the heavy sprayer, under winds whose heading the plan
+cannot know, with and without drift compensation in flight.
+
+The 200 × 100 m field under ``field`` (``paper-adaptive``'s seed, 2 ms), the Monte-Carlo's
+winds: uniform in [0, ``--wind-max``] m/s at any heading. For each of drift compensation
+off and on (:mod:`agriuav_jax.flight.drift_guidance`, with its 30 s lead-in), the rule of
+thumb (the effective swath, rows along 0°) and the plan optimised by gradient through the
+sortie (the 3 × 3 warm start, ``--steps`` Adam steps on ``--n`` draws), all four judged on
+the same ``--heldout`` draws of a seed the optimiser never saw (1000), against §6's
+targets: mean CV ≤ 15 %, p95 ≤ 22 %, under-dosed ≤ 10 %, drift ≤ 1 %, time ≤ 1.3 × the
+default plan's. Prints and writes the ``plan-targets`` block of ``docs/spraying.md`` and
+``docs/results/plan_targets.json``::
+
+    python benchmarks/plan.py
+    python benchmarks/plan.py --steps 2 --n 2 --heldout 2 --no-doc   # a look
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from agriuav_jax.field.conditions import load_conditions
+from agriuav_jax.flight import get_controller
+from agriuav_jax.gains.synthesis import synthesize
+from agriuav_jax.io import write_json
+from agriuav_jax.mission import rectangle_field
+from agriuav_jax.mission.settings import DRIFT_LEAD_IN, FieldMission
+from agriuav_jax.model.vehicle import load_vehicle
+from agriuav_jax.tuning.plan_task import (
+    Forecast,
+    PlanProblem,
+    optimise,
+    rule_of_thumb,
+    warm_start,
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _docblock import bench_parser, publish  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+#: (metric, label, target on the mean, target on the p95)
+TARGETS = (("cv", "CV", 0.15, 0.22), ("under", "under-dosed", 0.10, None),
+           ("drift_share", "drift", 0.01, None))  # fmt: skip
+TIME_MAX = 1.3
+
+
+def _judge(problem: PlanProblem, params, heldout) -> dict:
+    m = problem.evaluate(params, heldout)
+    out = {k: {"mean": float(np.mean(m[k])), "p95": float(np.percentile(m[k], 95))}
+           for k, *_ in TARGETS}  # fmt: skip
+    out["diverged"] = int(np.sum(m["diverged"]))
+    out["time_s"] = float(problem.setup.plan.sortie.end)
+    return out
+
+
+def main() -> None:
+    ap = bench_parser(__doc__)
+    ap.add_argument("--wind-max", type=float, default=6.0, help="the strongest wind [m/s]")
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--n", type=int, default=4, help="draws per step")
+    ap.add_argument("--heldout", type=int, default=16)
+    args = ap.parse_args()
+    t_start = time.perf_counter()
+    vehicle = load_vehicle("heavy-sprayer")
+    gains = get_controller("paper-adaptive").seed(synthesize(vehicle.params)[0], vehicle.params)
+    forecast = Forecast(wind_max=args.wind_max)
+    field = rule_of_thumb(vehicle, FieldMission(polygon=rectangle_field(200.0, 100.0)), forecast)
+    rows, walls, default_time = {}, {}, None
+    for comp in (False, True):
+        t0 = time.perf_counter()
+        mission = dataclasses.replace(field, lead_in=DRIFT_LEAD_IN if comp else 0.0)
+        problem = PlanProblem(vehicle, gains, mission, load_conditions("field"), forecast,
+                              drift_compensation=comp)  # fmt: skip
+        train, heldout = problem.draws(1, args.n), problem.draws(1000, args.heldout)
+        best, _ = optimise(problem, train, steps=args.steps,
+                           start=warm_start(problem, train, 3))  # fmt: skip
+        tag = "on" if comp else "off"
+        rows[f"rule of thumb, compensation {tag}"] = _judge(problem, problem.start, heldout)
+        rows[f"optimised, compensation {tag}"] = _judge(problem, best, heldout)
+        rows[f"optimised, compensation {tag}"]["plan"] = {
+            "spacing_change_m": float(best.spacing),
+            "height_change_m": float(best.height),
+        }
+        default_time = default_time or float(problem.setup.plan.sortie.end)
+        walls[tag] = time.perf_counter() - t0
+        print(f"compensation {tag}: {walls[tag]:.0f} s", flush=True)
+    wall = time.perf_counter() - t_start
+    lines = [
+        f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
+        f"({jax.devices()[0].platform}), JAX {jax.__version__}, `python benchmarks/plan.py "
+        f"--wind-max {args.wind_max:g} --steps {args.steps} --n {args.n} --heldout "
+        f"{args.heldout}`: the heavy sprayer over the 200 × 100 m field under `field`, winds "
+        f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
+        f"{field.spacing:.2f} m apart (the rule of thumb); each optimisation a 3 × 3 start "
+        f"and {args.steps} Adam steps on {args.n} draws ({walls['off']:.0f} s without "
+        f"compensation, {walls['on']:.0f} s with); held out: {args.heldout} draws of seed "
+        f"1000, the same for all four; {wall:.0f} s in all.",
+        "",
+        "| plan | "
+        + " | ".join(f"{label} mean | p95" for _, label, *_ in TARGETS)
+        + " | time | diverged | meets §6 |",
+        "|---|" + "---|---|" * len(TARGETS) + "---|---|---|",
+    ]
+    for name, r in rows.items():
+        ok = all(r[k]["mean"] <= mean and (p95 is None or r[k]["p95"] <= p95)
+                 for k, _, mean, p95 in TARGETS)  # fmt: skip
+        ok = ok and r["time_s"] <= TIME_MAX * default_time and not r["diverged"]
+        cells = " | ".join(f"{r[k]['mean']:.1%} | {r[k]['p95']:.1%}" for k, *_ in TARGETS)
+        ratio = r["time_s"] / default_time
+        lines.append(f"| {name} | {cells} | {r['time_s']:.0f} s ({ratio:.2f} ×) | "
+                     f"{r['diverged']} | {'yes' if ok else 'no'} |")  # fmt: skip
+    lines += [
+        "",
+        "Targets (§6): CV mean ≤ 15 % and p95 ≤ 22 %, under-dosed ≤ 10 %, drift ≤ 1 %, time "
+        f"≤ {TIME_MAX:g} × the default plan's ({default_time:.0f} s).",
+    ]
+    publish(args, lines, ROOT / "docs" / "spraying.md", "plan-targets",
+            "## The plan's targets (issue 50 §6, `benchmarks/plan.py`)")  # fmt: skip
+    if not args.no_doc:
+        write_json(ROOT / "docs" / "results" / "plan_targets.json",
+                   {"args": vars(args), "plans": rows, "wall_s": wall})  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
