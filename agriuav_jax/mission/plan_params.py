@@ -67,7 +67,8 @@ class Lanes(NamedTuple):
     from them into the first row), ``crossing`` (W - 1,) bool, ``across`` (3,) the unit
     vector from the first row towards the second (horizontal), ``rows`` K, ``spacing`` [m]
     and ``height`` [m] the route's own, and ``lead`` the waypoints before the first row's
-    start (the headland laps', which the row offsets and the spacing do not move)."""
+    start (the headland laps', which the row offsets and the spacing do not move, and a
+    lead-in's first point, its hold flown where the first row's shift puts it)."""
 
     times: np.ndarray
     row: np.ndarray

@@ -99,7 +99,8 @@ class SprayPlan:
     ``on``, the :class:`Sortie` (mass history, end, area), the ``speed`` (the rows' and the
     transits'), ``height`` and the ``liquid`` [L] at take-off, each leg's speed limit
     ``speeds`` (W - 1,) [m/s], and ``lead``: the waypoints before the first row's start
-    (the headland laps', ``FieldMission.headland_passes``; 0 without)."""
+    (the headland laps', ``FieldMission.headland_passes``, and the lead-in's first point,
+    ``FieldMission.lead_in``; 0 without either)."""
 
     rows: np.ndarray
     waypoints: np.ndarray
