@@ -5,8 +5,9 @@ The 200 × 100 m field under ``field`` (``paper-adaptive``'s seed, 2 ms), the Mo
 winds: uniform in [0, ``--wind-max``] m/s at any heading. For each of drift compensation
 off and on (:mod:`agriuav_jax.flight.drift_guidance`, with its 30 s lead-in), the rule of
 thumb (the effective swath, rows along 0°) and the plan optimised by gradient through the
-sortie (the 3 × 3 warm start, ``--steps`` Adam steps on ``--n`` draws), all four judged on
-the same ``--heldout`` draws of a seed the optimiser never saw (1000), against §6's
+sortie (the 3 × 3 warm start, ``--steps`` Adam steps on ``--n`` draws), and a third
+optimisation, compensated, whose loss weighs the drift ``--drift-weight`` times; all judged
+on the same ``--heldout`` draws of a seed the optimiser never saw (1000), against §6's
 targets: mean CV ≤ 15 %, p95 ≤ 22 %, under-dosed ≤ 10 %, drift ≤ 1 %, time ≤ 1.3 × the
 default plan's. Prints and writes the ``plan-targets`` block of ``docs/spraying.md`` and
 ``docs/results/plan_targets.json``::
@@ -35,6 +36,7 @@ from agriuav_jax.mission.settings import DRIFT_LEAD_IN, FieldMission
 from agriuav_jax.model.vehicle import load_vehicle
 from agriuav_jax.tuning.plan_task import (
     Forecast,
+    PlanLoss,
     PlanProblem,
     optimise,
     rule_of_thumb,
@@ -66,6 +68,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--n", type=int, default=4, help="draws per step")
     ap.add_argument("--heldout", type=int, default=16)
+    ap.add_argument(
+        "--drift-weight",
+        type=float,
+        default=5.0,
+        help="the drift's weight in the loss of a third optimisation (compensated)",
+    )
     args = ap.parse_args()
     t_start = time.perf_counter()
     vehicle = load_vehicle("heavy-sprayer")
@@ -73,35 +81,39 @@ def main() -> None:
     forecast = Forecast(wind_max=args.wind_max)
     field = rule_of_thumb(vehicle, FieldMission(polygon=rectangle_field(200.0, 100.0)), forecast)
     rows, walls, default_time = {}, {}, None
-    for comp in (False, True):
+    for comp, weight in ((False, 1.0), (True, 1.0), (True, args.drift_weight)):
         t0 = time.perf_counter()
         mission = dataclasses.replace(field, lead_in=DRIFT_LEAD_IN if comp else 0.0)
         problem = PlanProblem(vehicle, gains, mission, load_conditions("field"), forecast,
-                              drift_compensation=comp)  # fmt: skip
+                              PlanLoss(drift=weight), drift_compensation=comp)  # fmt: skip
         train, heldout = problem.draws(1, args.n), problem.draws(1000, args.heldout)
         best, _ = optimise(problem, train, steps=args.steps,
                            start=warm_start(problem, train, 3))  # fmt: skip
-        tag = "on" if comp else "off"
-        rows[f"rule of thumb, compensation {tag}"] = _judge(problem, problem.start, heldout)
-        rows[f"optimised, compensation {tag}"] = _judge(problem, best, heldout)
-        rows[f"optimised, compensation {tag}"]["plan"] = {
+        tag = f"compensation {'on' if comp else 'off'}"
+        rows.setdefault(f"rule of thumb, {tag}", _judge(problem, problem.start, heldout))
+        name = f"optimised, {tag}" + (f", drift weight {weight:g}" if weight != 1.0 else "")
+        rows[name] = _judge(problem, best, heldout)
+        rows[name]["plan"] = {
             "spacing_change_m": float(best.spacing),
             "height_change_m": float(best.height),
         }
         default_time = default_time or float(problem.setup.plan.sortie.end)
-        walls[tag] = time.perf_counter() - t0
-        print(f"compensation {tag}: {walls[tag]:.0f} s", flush=True)
+        walls[name] = time.perf_counter() - t0
+        print(f"{name}: {walls[name]:.0f} s", flush=True)
     wall = time.perf_counter() - t_start
     lines = [
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({jax.devices()[0].platform}), JAX {jax.__version__}, `python benchmarks/plan.py "
         f"--wind-max {args.wind_max:g} --steps {args.steps} --n {args.n} --heldout "
-        f"{args.heldout}`: the heavy sprayer over the 200 × 100 m field under `field`, winds "
+        f"{args.heldout} --drift-weight {args.drift_weight:g}`: the heavy sprayer over the "
+        f"200 × 100 m field under `field`, winds "
         f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
         f"{field.spacing:.2f} m apart (the rule of thumb); each optimisation a 3 × 3 start "
-        f"and {args.steps} Adam steps on {args.n} draws ({walls['off']:.0f} s without "
-        f"compensation, {walls['on']:.0f} s with); held out: {args.heldout} draws of seed "
-        f"1000, the same for all four; {wall:.0f} s in all.",
+        f"and {args.steps} Adam steps on {args.n} draws, its loss CV + soft under-dosed + "
+        f"drift × a weight (1 unless said; "
+        + ", ".join(f"{n}: {w:.0f} s" for n, w in walls.items())
+        + f"); held out: {args.heldout} draws of seed 1000, the same for every plan; "
+        f"{wall:.0f} s in all.",
         "",
         "| plan | "
         + " | ".join(f"{label} mean | p95" for _, label, *_ in TARGETS)
