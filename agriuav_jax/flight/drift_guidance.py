@@ -54,7 +54,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from ..model.dynamics import thrust_direction
+from ..model.dynamics import drag_gains, thrust_direction
 from ..model.params import UAVParams
 
 __all__ = ["DriftGuidance", "GuidanceState", "init", "hold_force", "update", "estimate", "guided"]
@@ -138,8 +138,9 @@ def hold_force(params: UAVParams, s: GuidanceState, speeds: Array, ang: Array) -
 
 
 def _drag_gain(params: UAVParams, like: Array) -> Array:
-    """``k_i = ½ ρ C S_i`` (2, 1, ...) [N s²/m²] of the horizontal axes (SPEC §2)."""
-    k = 0.5 * params.rho * params.drag_coeff * jnp.stack([params.Sx, params.Sy])
+    """:func:`~agriuav_jax.model.dynamics.drag_gains` of the horizontal axes, (2, 1, ...)
+    [N s²/m²], shaped to broadcast against ``like``."""
+    k = jnp.stack(drag_gains(params)[0:2])
     return k.reshape((2,) + (1,) * (like.ndim - 1)).astype(like.dtype)
 
 

@@ -34,6 +34,7 @@ __all__ = [
     "euler_rate_matrix",
     "euler_rates",
     "drag_force",
+    "drag_gains",
     "gyroscopic_torque",
     "mixer_matrix",
     "mixer_inverse",
@@ -117,20 +118,22 @@ def euler_rate_matrix(euler: ArrayLike) -> Array:
     )
 
 
+def drag_gains(params: UAVParams) -> tuple:
+    """The drag's gain per inertial axis, ``k_i = ½ rho C S_i`` [N s²/m²] (SPEC §2): what
+    :func:`drag_force` multiplies ``v_i |v_i|`` by, and what a wind estimate from the drag
+    inverts (:mod:`agriuav_jax.flight.drift_guidance`). **Returns:** ``(k_x, k_y, k_z)``."""
+    k = 0.5 * params.rho * params.drag_coeff
+    return tuple(k * area for area in (params.Sx, params.Sy, params.Sz))
+
+
 def drag_force(params: UAVParams, velocity: ArrayLike) -> Array:
     """Aerodynamic drag ``D_i = ½ rho C S_i v_i |v_i|`` per inertial axis (SPEC §2) [N].
 
     ``velocity`` (3, *batch) [m/s] -> (3, *batch). It enters as ``-D/m`` in the translational
     dynamics, so it always opposes the velocity.
     """
-    k = 0.5 * params.rho * params.drag_coeff
     v = jnp.asarray(velocity)
-    return jnp.stack(
-        [
-            k * area * v[i] * jnp.abs(v[i])
-            for i, area in enumerate((params.Sx, params.Sy, params.Sz))
-        ]
-    )
+    return jnp.stack([k * v[i] * jnp.abs(v[i]) for i, k in enumerate(drag_gains(params))])
 
 
 def gyroscopic_torque(params: UAVParams, body_rates: ArrayLike, rotor_speeds: ArrayLike) -> Array:
