@@ -23,8 +23,9 @@ Compiled programs are shared through JAX's persistent compilation cache in a tem
 directory of this session (removed at the end; ``JAX_COMPILATION_CACHE_DIR`` set by the user
 wins): the tuner, the falsifier and the notebooks each build their jitted functions afresh,
 and identical programs (same HLO) then compile once per run instead of once per test, on
-every pytest-xdist worker and notebook kernel (they inherit the environment). The cache
-starts empty, so a fresh clone's run still compiles everything once.
+every pytest-xdist worker and notebook kernel (they inherit the environment), each program
+that took 0.1 s or more to compile (``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``). The
+cache starts empty, so a fresh clone's run still compiles everything once.
 """
 
 import atexit
@@ -78,6 +79,11 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process: the xdis
     _cache = tempfile.mkdtemp(prefix="agriuav-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+#: Programs that compile in 0.1 s or more are cached, not only JAX's default 1 s: at -O0
+#: most of the suite's programs compile in under a second, and with the default only the
+#: longest were shared (a notebook wrote one entry). Measured on the whole suite, 843 s →
+#: 797 s (docs/performance.md, "The test suite").
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -88,13 +88,19 @@ def test_the_row_offsets_move_the_deposit_by_the_offset(problem):
     one = moved(np.eye(K)[1] * 1.0)
     assert one @ across == pytest.approx(1.0 / K, abs=0.01)
     assert one @ along == pytest.approx(0.0, abs=1e-3)
+    # agriuav plan's one-program judgement: the loss, the metrics and the mean dose
+    loss, metrics, dose = problem.judge(p, draws)
+    assert loss == pytest.approx(problem.value(p, draws), rel=1e-6)
+    np.testing.assert_allclose(dose.reshape(-1), base, rtol=1e-6, atol=1e-9)
+    assert metrics["cv"].shape == (1,) and not metrics["diverged"].any()
 
 
 def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_path, capsys):
     """``agriuav plan`` end to end on the small field in a forecast wind (ideal sensing:
     a quick compile): Adam on common draws lowers the training loss, the parameters stay
     within the bounds, the held-out report covers both plans and the job is written back
-    as a QGroundControl plan whose rows are the moved ones."""
+    as a QGroundControl plan whose rows are the moved ones. With the row search and a time
+    limit of 0.9 × the rule of thumb's four rows, 3 rows are flown and 4 and 5 refused."""
     import json
 
     from agriuav_jax.cli import main
@@ -106,10 +112,20 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     argv = ["plan", "--field", "30x20", "--headland", "2", "--spacing", "6", "--wind", "3@90",
             "--conditions", str(windy), "--steps", "2", "--n", "1", "--heldout", "2",
             "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3", "--warm-start", "0",
-            "--out", str(out)]  # fmt: skip
+            "--rows-search", "1", "--time-max", "0.9", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
-    assert "held-out CV" in capsys.readouterr().out
+    assert "3 rows (the row search's pick)" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
+    search = report["rows_search"]
+    assert [r["rows"] for r in search] == [3, 4, 5]
+    assert [r["chosen"] for r in search] == [True, False, False]
+    assert all("over the limit" in r["refused"] for r in search[1:])
+    limit = 0.9 * report["time_s"]["rule of thumb"]
+    assert search[0]["time_s"] <= limit < min(r["time_s"] for r in search[1:])
+    assert report["time_s"]["optimised"] == search[0]["time_s"]
+    chosen = report["heldout"]["optimised"]["cv"]["mean"]
+    assert search[0]["heldout_cv_mean"] == pytest.approx(chosen)
+    assert (out / "front.png").exists() and (out / "front.csv").read_text().startswith("rows,")
     losses = [h["loss"] for h in report["history"]]
     assert len(losses) == 3 and min(losses[1:]) < losses[0]
     assert set(report["heldout"]) == {"rule of thumb", "optimised"}
@@ -139,6 +155,10 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
         (["--spacing", "1e-9"], r"--spacing 1e-09 m is under 1/100"),
         (["--height", "500"], r"--height 500 m is over vehicle heavy-sprayer's ceiling"),
         (["--steps", "0"], r"--steps"),
+        (["--time-max", "0.8"], r"--time-max 0.8 is under 1: without --rows-search"),
+        (["--rows-search", "11"], r"--rows-search must be in \[0, 10\]"),
+        (["--rows-search", "1", "--time-max", "0.1"],
+         r"--time-max 0.1 \(of the rule of thumb's \d+ s\): no number of rows can be flown"),
     ],
 )  # fmt: skip
 def test_agriuav_plan_refuses_bad_input_naming_the_flag(tmp_path, capsys, extra, message):
@@ -153,3 +173,79 @@ def test_agriuav_plan_refuses_bad_input_naming_the_flag(tmp_path, capsys, extra,
     err = capsys.readouterr().err
     assert re.search(message, err), err
     assert not out.exists()
+
+
+def test_rows_spacing_lays_exactly_that_many_rows_filling_the_field():
+    """The outer row search's spacing: ``K`` rows, the first and last half a spacing inside
+    the headland on either side (none left over), on a rectangle at any angle, on a
+    notched field, and with headland laps whose strip is the spacing's own multiple."""
+    from shapely.geometry import Polygon
+
+    from agriuav_jax.mission import coverage_rows, rows_spacing
+
+    notched = np.array([[0.0, 0.0], [60.0, 0.0], [60.0, -40.0], [30.0, -40.0], [30.0, -20.0],
+                        [0.0, -20.0]])  # fmt: skip
+    for poly in (rectangle_field(30.0, 20.0), notched):
+        for angle in (0.0, 90.0, 35.0):
+            for K, headland, passes in ((1, 0.0, 0), (4, 2.0, 0), (7, 0.0, 1), (9, 0.0, 2)):
+                s = rows_spacing(poly, angle, K, headland, passes)
+                strip = passes * s if passes else headland
+                rows = coverage_rows(poly, angle, s, strip)
+                a = np.radians(angle)
+                across = np.array([np.sin(a), np.cos(a)])
+                lines = np.unique(np.round(rows[:, 0] @ across, 6))  # one per line, pieces merged
+                assert len(lines) == K
+                inner = Polygon(poly).buffer(-strip, join_style="mitre").convex_hull
+                hull = np.asarray(inner.exterior.coords) @ across
+                assert lines.min() - hull.min() == pytest.approx(0.5 * s, abs=1e-6)
+                assert hull.max() - lines.max() == pytest.approx(0.5 * s, abs=1e-6)
+    with pytest.raises(ValueError, match="rows must be an integer >= 1"):
+        rows_spacing(rectangle_field(30.0, 20.0), 0.0, 0)
+    with pytest.raises(ValueError, match="2 headland laps leave no field for 1 rows"):
+        rows_spacing(rectangle_field(30.0, 20.0), 0.0, 1, passes=2)
+
+
+def test_pareto_keeps_the_points_nothing_beats_in_time_and_cost():
+    from agriuav_jax.tuning.plan_task import pareto
+
+    t = [100.0, 120.0, 110.0, 130.0, np.nan, 100.0]
+    c = [0.30, 0.20, 0.25, 0.20, 0.10, 0.35]
+    # 130 s ties 120 s's cost and is slower; 100 s at 0.35 is beaten by 100 s at 0.30
+    assert pareto(t, c).tolist() == [True, True, True, False, False, False]
+
+
+def test_the_row_search_refuses_over_time_candidates_unflown_and_picks_the_lowest_loss(problem):
+    """Issue 50 §1-§2: the candidates around the mission's rows, each at the spacing that
+    fills the field; more rows take longer; one over the time limit is refused before it
+    is built or flown; of the flown ones the lowest loss is picked (here each scored at its
+    own start on one draw)."""
+    from agriuav_jax.tuning.plan_task import row_candidates, search_rows
+
+    v, mission = problem.vehicle, problem.mission  # 4 rows 6 m apart over 26 m
+    every = row_candidates(v, mission, 1)
+    assert [c.rows for c in every] == [3, 4, 5] and not any(c.refused for c in every)
+    assert [c.spacing for c in every] == pytest.approx([26.0 / 3, 6.5, 5.2])
+    times = [c.time for c in every]
+    assert times[0] < times[1] < times[2]
+    limit = 0.5 * (times[1] + times[2])
+    candidates = row_candidates(v, mission, 1, limit)
+    assert [c.refused is None for c in candidates] == [True, True, False]
+    assert "over the limit" in candidates[2].refused
+
+    built = []
+
+    def build(m):
+        built.append(m.spacing)
+        return PlanProblem(v, problem.gains, m, problem.conditions, problem.forecast,
+                           bounds=problem.bounds, dt=2e-3)  # fmt: skip
+
+    def fly(pr):
+        return pr.start, pr.value(pr.start, pr.draws(0, 1)), []
+
+    pick, out = search_rows(candidates, build, fly)
+    assert built == pytest.approx([26.0 / 3, 6.5])  # the refused one never built
+    flown = [c for c in out if c.problem is not None]
+    assert pick.loss == min(c.loss for c in flown) and np.isfinite(pick.loss)
+    assert pick.problem.lanes.rows == pick.rows
+    with pytest.raises(ValueError, match="no number of rows can be flown"):
+        search_rows(row_candidates(v, mission, 1, 0.5 * times[0]), build, fly)

@@ -189,6 +189,26 @@ def _add_search(s) -> None:
         "evaluations; 0 or 1: from the rule of thumb) (3)",
     )
     g.add_argument(
+        "--rows-search",
+        type=nonneg_int("--rows-search"),
+        default=0,
+        metavar="R",
+        help="also search the number of rows in an outer loop: K - R ... K + R rows (K "
+        "what the starting spacing lays), each at the spacing that fills the field, "
+        "optimised in turn; the lowest training loss wins, and the candidates' held-out "
+        "CV against their time is the front (DIR/front.csv, DIR/front.png) (0: off; at "
+        "most 10)",
+    )
+    g.add_argument(
+        "--time-max",
+        type=positive_float("--time-max"),
+        default=None,
+        metavar="F",
+        help="the longest sortie a plan may take, as a factor of the rule of thumb's time: "
+        "a row count over it (or whose tank runs dry) is refused unflown (the row offsets, "
+        "the spacing's and the height's changes keep the route's time; default: no limit)",
+    )
+    g.add_argument(
         "--grid",
         action="store_true",
         help="also the grid search over spacing × height at the same cost",
@@ -203,8 +223,9 @@ def _add_search(s) -> None:
 
 def _problem(args):
     """The vehicle, the conditions, the rule of thumb's mission, where it is, its record
-    and the :class:`~agriuav_jax.tuning.plan_task.PlanProblem` (every input checked and the
-    job sized before the gains are made or anything compiles)."""
+    and ``build(mission)``, which gives a mission's
+    :class:`~agriuav_jax.tuning.plan_task.PlanProblem` (every input checked and the job
+    sized before the gains are made or anything compiles)."""
     from ..mission.budget import Budget, sized
     from ..mission.spraying import pattern_of, release_every, sortie_step
     from ..tuning.plan_task import Forecast, PlanBounds, PlanLoss, PlanProblem, rule_of_thumb
@@ -222,6 +243,13 @@ def _problem(args):
         forecast = Forecast(wind_max=args.wind_max)
     forecast.check()
     loss = PlanLoss(args.cv_weight, args.under_weight, args.drift_weight).check()
+    if args.rows_search > 10:
+        raise ValueError(f"--rows-search must be in [0, 10], got {args.rows_search}")
+    if args.time_max is not None and args.time_max < 1.0 and not args.rows_search:
+        raise ValueError(
+            f"--time-max {args.time_max:g} is under 1: without --rows-search the plan flies "
+            "the rule of thumb's route in its own time"
+        )
     args.rate = args.rate or vehicle.spray.rate or FIELD["rate"]
     angle, spacing = args.angle, args.spacing
     args.angle, args.spacing = angle or 0.0, spacing or FIELD["spacing"]
@@ -242,18 +270,21 @@ def _problem(args):
     mission = dataclasses.replace(mission, **moved).check()
     record = {**record, "headland_m": mission.headland}
     sized_or_refused(mission)
-    height = mission.height or vehicle.spray.height  # the bounds keep both above 0
-    bounds = PlanBounds(
-        offset=args.max_offset,
-        spacing=(max(-3.0, -0.5 * mission.spacing), 3.0),
-        height=(max(-1.0, -0.5 * height), 1.5),
-    ).check(mission.spacing, height)
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"
     gains, _ = gains_of(args)
-    problem = PlanProblem(vehicle, gains, mission, cond, forecast, loss, bounds,
-                          drift_compensation=args.drift_compensation)  # fmt: skip
-    return vehicle, cond, mission, where, record, problem
+
+    def build(m) -> PlanProblem:
+        height = m.height or vehicle.spray.height  # the bounds keep both above 0
+        bounds = PlanBounds(
+            offset=args.max_offset,
+            spacing=(max(-3.0, -0.5 * m.spacing), 3.0),
+            height=(max(-1.0, -0.5 * height), 1.5),
+        ).check(m.spacing, height)
+        return PlanProblem(vehicle, gains, m, cond, forecast, loss, bounds,
+                           drift_compensation=args.drift_compensation)  # fmt: skip
+
+    return vehicle, cond, mission, where, record, build
 
 
 def _whole_field(before: dict, after: dict, mission) -> str:
@@ -267,46 +298,89 @@ def _whole_field(before: dict, after: dict, mission) -> str:
     )
 
 
+def _candidates(args, vehicle, mission, base_time: float):
+    """The outer row search's candidates (``--rows-search``, ``--time-max``), their routes
+    planned and the over-time ones refused, before anything compiles; None without it."""
+    import math
+
+    from ..tuning.plan_task import row_candidates
+
+    if not args.rows_search:
+        return None
+    limit = math.inf if args.time_max is None else args.time_max * base_time
+    candidates = row_candidates(vehicle, mission, args.rows_search, limit)
+    if all(c.refused for c in candidates):
+        why = "; ".join(f"{c.rows} rows: {c.refused}" for c in candidates)
+        raise ValueError(
+            f"--time-max {args.time_max:g} (of the rule of thumb's {base_time:.0f} s): no "
+            f"number of rows can be flown ({why})"
+        )
+    return candidates
+
+
 def run(args) -> int:
+    import math
+
     import jax
     from tqdm import tqdm
 
     from ..io import check_output_dir
-    from ..tuning.plan_task import grid_search, optimise, warm_start
+    from ..tuning.plan_task import grid_search, optimise, search_rows, warm_start
 
     check_output_dir(args.out, args.force)
-    vehicle, cond, mission, where, record, problem = _problem(args)
-    bar = tqdm(total=args.steps + 1, desc="plan", unit="step")
+    vehicle, cond, mission, where, record, build = _problem(args)
+    problem = build(mission)
+    base_time = float(problem.setup.plan.sortie.end)
+    candidates = _candidates(args, vehicle, mission, base_time)
+    flown = 1 if candidates is None else sum(c.refused is None for c in candidates)
+    bar = tqdm(total=flown * (args.steps + 1), desc="plan", unit="step")
     try:  # an error on a line of its own, not on the end of the bar's
         bar.set_postfix_str("compiles the sortie and its gradient")
-        train = problem.draws(args.seed, args.n)
-        held = problem.draws(args.seed + HELDOUT_SEED, args.heldout)
 
         def progress(k, value):
             bar.update()
             bar.set_postfix_str(f"loss {value:.4f}")
 
-        if args.warm_start > 1:
-            bar.set_postfix_str(f"a {args.warm_start} × {args.warm_start} grid to start from")
-        start = warm_start(problem, train, args.warm_start)
-        best, history = optimise(problem, train, steps=args.steps, learning_rate=args.lr,
-                                 progress=progress, start=start)  # fmt: skip
-        plans = {"rule of thumb": problem.start, "optimised": best}
+        def fly(pr):  # the warm start, then Adam on the problem's training draws
+            train = pr.draws(args.seed, args.n)
+            if args.warm_start > 1:
+                bar.set_postfix_str(f"a {args.warm_start} × {args.warm_start} grid to start from")
+            start = warm_start(pr, train, args.warm_start)
+            best, history = optimise(pr, train, steps=args.steps, learning_rate=args.lr,
+                                     progress=progress, start=start)  # fmt: skip
+            finite = [h["loss"] for h in history if math.isfinite(h["loss"])]
+            return best, min(finite, default=math.inf), history
+
+        pick = None
+        if candidates is None:
+            best, _, history = fly(problem)
+            chosen = problem
+        else:
+            pick, candidates = search_rows(candidates, build, fly)
+            chosen, best, history = pick.problem, pick.params, list(pick.history)
+        plans = {"rule of thumb": (problem, problem.start), "optimised": (chosen, best)}
         points = None
         if args.grid:
             bar.set_postfix_str("grid search")
             cost = 3 * args.steps + args.warm_start**2  # the optimiser's, in loss evaluations
-            plans["grid search"], points = grid_search(problem, train, cost)
-        judged = {name: problem.evaluate(p, held) for name, p in plans.items()}
-        losses = {name: problem.value(p, held) for name, p in plans.items()}
+            gs, points = grid_search(problem, problem.draws(args.seed, args.n), cost)
+            plans["grid search"] = (problem, gs)
+        held = {id(pr): pr.draws(args.seed + HELDOUT_SEED, args.heldout)
+                for pr, _ in plans.values()}  # fmt: skip
+        verdicts = {n: pr.judge(p, held[id(pr)]) for n, (pr, p) in plans.items()}
+        losses = {n: v[0] for n, v in verdicts.items()}
+        judged = {n: v[1] for n, v in verdicts.items()}
+        doses = {n: v[2] for n, v in verdicts.items()}
+        front = None if candidates is None else _front(args, candidates, plans, judged)
         jax.block_until_ready(best)
     except BaseException:
         bar.close()
         raise
     bar.close()
-    _write(args, vehicle, cond, problem, mission, plans, judged, losses, history, points, held,
-           record)  # fmt: skip
+    _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, points,
+           held[id(problem)], record, front, base_time)  # fmt: skip
     before, after = judged["rule of thumb"], judged["optimised"]
+    rows = "" if pick is None else f"; {pick.rows} rows (the row search's pick)"
     print(
         f"{vehicle.name} on {where}: held-out CV {before['cv'].mean():.1%} -> "
         f"{after['cv'].mean():.1%}, under-dosed {before['under'].mean():.1%} -> "
@@ -314,7 +388,7 @@ def run(args) -> int:
         f"{after['drift_share'].mean():.2%}{_whole_field(before, after, mission)} (loss "
         f"{losses['rule of thumb']:.4f} -> "
         f"{losses['optimised']:.4f}); spacing {float(best.spacing):+.2f} m, height "
-        f"{float(best.height):+.2f} m"
+        f"{float(best.height):+.2f} m{rows}"
     )
     if losses["optimised"] >= losses["rule of thumb"]:
         print("warning: the optimised plan does not beat the rule of thumb on the held-out "
@@ -323,8 +397,39 @@ def run(args) -> int:
     return 0
 
 
-def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history, points,
-           held, record) -> None:  # fmt: skip
+def _front(args, candidates, plans, judged) -> list[dict]:
+    """Each candidate of the row search as a row of DIR/front.csv: its rows, spacing,
+    time, why it was refused, its training loss and its best plan's held-out metrics (the
+    chosen one's are the "optimised" plan's), and whether it is on the front of the
+    held-out CV (the whole field's, with laps) against the time."""
+    import numpy as np
+
+    from ..tuning.plan_task import pareto
+
+    key = "field_cv" if args.headland_passes else "cv"
+    chosen = plans["optimised"][0]
+    out = []
+    for c in candidates:
+        row = {"rows": c.rows, "spacing_m": c.spacing, "time_s": c.time,
+               "refused": c.refused or "",
+               "train_loss": c.loss if c.problem is not None else None}  # fmt: skip
+        if c.problem is not None:
+            held = c.problem.draws(args.seed + HELDOUT_SEED, args.heldout)
+            m = judged["optimised"] if c.problem is chosen else c.problem.evaluate(c.params, held)
+            for k in ("cv", "under", "field_cv", "field_under", "drift_share"):
+                row[f"heldout_{k}_mean"] = float(np.mean(m[k]))
+            for k in ("cv", "field_cv"):
+                row[f"heldout_{k}_p95"] = float(np.percentile(m[k], 95))
+        out.append(row)
+    cv = [r.get(f"heldout_{key}_mean", float("nan")) for r in out]
+    on = pareto([r["time_s"] for r in out], cv)
+    for r, c, o in zip(out, candidates, on, strict=True):
+        r["on_front"], r["chosen"] = bool(o), c.problem is chosen
+    return out
+
+
+def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, points, held,
+           record, front, base_time) -> None:  # fmt: skip
     """Everything ``run`` writes (the module's description), atomically."""
     import math
 
@@ -335,12 +440,13 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
     from ..mission.coverage import rings
     from ..mission.plan_params import moved_route
     from ..mission.plan_writer import job_plan
-    from ..plots import dose_comparison_figure, save_figure
+    from ..plots import dose_comparison_figure, plan_front_figure, save_figure
 
     bad = [n for n, v in losses.items() if not math.isfinite(v)]
     if bad:
         raise ValueError(f"the held-out loss of {bad[0]} came out non-finite: nothing is written")
-    best, lanes = plans["optimised"], problem.lanes
+    problem, best = plans["optimised"]
+    lanes = problem.lanes
     route = moved_route(problem.setup.plan, lanes, best)
     spacing = lanes.spacing + float(best.spacing)
     summary = {name: {k: {"mean": float(np.mean(v)), "p95": float(np.percentile(v, 95))}
@@ -348,13 +454,14 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
                for name, m in judged.items()}  # fmt: skip
     speed = np.asarray(held[2])
     order = np.argsort(speed)
+    times = {n: float(pr.setup.plan.sortie.end) for n, (pr, _) in plans.items()}
     with output_dir(args.out, args.force) as tmp:
         write_json(tmp / "plan.json", {
             "offsets_m": np.asarray(best.offsets).tolist(),
             "spacing_change_m": float(best.spacing), "height_change_m": float(best.height),
             "spacing_m": spacing, "height_m": float(route.height), "angle_deg": mission.angle,
             "rows": route.rows.tolist(), "waypoints": route.waypoints.tolist(),
-            "rate_l_ha": mission.rate,
+            "rate_l_ha": mission.rate, "time_s": times["optimised"],
             "vehicle": vehicle.record(), "conditions": conditions_to_dict(cond), **record,
         })  # fmt: skip
         write_json(tmp / "report.json", {
@@ -364,6 +471,7 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
                               **{f"cv_{n.replace(' ', '_')}": m["cv"].tolist()
                                  for n, m in judged.items()}},
             "diverged": {n: int(np.sum(m["diverged"])) for n, m in judged.items()},
+            "time_s": times, "time_max": args.time_max, "rows_search": front,
             "history": history, "grid": points, "forecast": dataclasses.asdict(problem.forecast),
             "loss": dataclasses.asdict(problem.loss_weights),
             "bounds": dataclasses.asdict(problem.bounds), "steps": args.steps, "n": args.n,
@@ -371,12 +479,28 @@ def _write(args, vehicle, cond, problem, mission, plans, judged, losses, history
             "drift_compensation": args.drift_compensation, "lead_in_s": mission.lead_in,
         })  # fmt: skip
         write_csv(tmp / "history.csv", ["step", "loss"], ([h["step"], h["loss"]] for h in history))
-        centres = problem.setup.grid.centres()
-        maps = {n: (problem.mean_dose(plans[n], held), centres) for n in plans}
+        maps = {n: (doses[n], pr.setup.grid.centres()) for n, (pr, _) in plans.items()}
         key = "field_cv" if mission.headland_passes else "cv"  # what the loss was over
         cv = {n: (speed[order], judged[n][key][order]) for n in plans}
         fig = dose_comparison_figure(maps, rings(mission.shape())[0], mission.rate, cv)
         save_figure(fig, tmp / "plan.png")
+        if front is not None:
+            write_csv(tmp / "front.csv", list(_FRONT), ([r.get(k, "") for k in _FRONT]
+                                                          for r in front))  # fmt: skip
+            flown = [r for r in front if "heldout_cv_mean" in r]
+            cvk = f"heldout_{key}_mean"
+            limit = None if args.time_max is None else args.time_max * base_time
+            thumb = (base_time, float(np.mean(judged["rule of thumb"][key])))
+            fig = plan_front_figure([r["time_s"] for r in flown], [r[cvk] for r in flown],
+                                    [r["rows"] for r in flown],
+                                    [r["on_front"] for r in flown], limit, thumb)  # fmt: skip
+            save_figure(fig, tmp / "front.png")
         if mission.home is not None:
-            moved = dataclasses.replace(mission, spacing=spacing)
+            moved = dataclasses.replace(problem.mission, spacing=spacing)
             write_json(tmp / "mission.plan", job_plan(mission.home, route, moved, route.speed))
+
+
+#: DIR/front.csv's columns, in order.
+_FRONT = ("rows", "spacing_m", "time_s", "refused", "train_loss", "heldout_cv_mean",
+          "heldout_cv_p95", "heldout_under_mean", "heldout_field_cv_mean", "heldout_field_cv_p95",
+          "heldout_field_under_mean", "heldout_drift_share_mean", "on_front", "chosen")  # fmt: skip

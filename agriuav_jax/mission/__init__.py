@@ -46,6 +46,7 @@ from .coverage import check_polygon as check_polygon
 from .coverage import coverage_rows as coverage_rows
 from .coverage import headland_laps as headland_laps
 from .coverage import rectangle_field as rectangle_field
+from .coverage import rows_spacing as rows_spacing
 from .dose import Grid as Grid
 from .dose import Pattern as Pattern
 from .dose import deposit as deposit
@@ -117,6 +118,7 @@ __all__ = [
     "plan_from_dict",
     "read_plan",
     "rectangle_field",
+    "rows_spacing",
     "soft_under",
     "spray_pieces",
     "stop_and_turn",

@@ -33,6 +33,7 @@ __all__ = [
     "headland_laps",
     "rectangle_field",
     "rings",
+    "rows_spacing",
 ]
 
 #: The most headland laps a field mission may fly (a strip wider than ten swaths is a
@@ -132,15 +133,12 @@ def coverage_rows(polygon, angle: float, spacing: float, headland: float = 0.0) 
         raise ValueError(f"field.spacing must be > 0 m, got {spacing}")
     if headland < 0.0:
         raise ValueError(f"field.headland must be >= 0 m, got {headland}")
-    inner = poly.buffer(-headland, join_style="mitre") if headland > 0.0 else poly
-    if inner.is_empty or inner.area <= 0.0:
+    inner = _inset(poly, headland)
+    if inner is None:
         raise ValueError(f"field.headland {headland} m leaves no field to spray")
-    a = math.radians(angle)
-    along = np.array([math.cos(a), -math.sin(a)])  # north, west
-    across = np.array([math.sin(a), math.cos(a)])
+    along, across = _axes(angle)
     corners = np.concatenate(rings(poly))
-    hull = np.asarray(inner.convex_hull.exterior.coords)  # the rows span what is left
-    lo, hi = float(np.min(hull @ across)), float(np.max(hull @ across))
+    lo, hi = _span(inner, across)
     reach = float(np.max(np.abs(corners @ along))) + 1.0  # a line longer than the field
     offsets = np.arange(lo + 0.5 * spacing, hi - 0.5 * spacing + 1e-9 * spacing, spacing)
     if len(offsets) == 0:  # narrower than a swath: one row down the middle
@@ -163,6 +161,60 @@ def coverage_rows(polygon, angle: float, spacing: float, headland: float = 0.0) 
     if np.linalg.norm(rows[0, 1]) < np.linalg.norm(rows[0, 0]):  # first row from home's end
         rows = rows[:, ::-1]
     return rows
+
+
+def _inset(poly, headland: float):
+    """The field less a ``headland`` [m] strip (mitred corners), or None where none is left."""
+    inner = poly.buffer(-headland, join_style="mitre") if headland > 0.0 else poly
+    return None if inner.is_empty or inner.area <= 0.0 else inner
+
+
+def _axes(angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """The unit vectors (north, west) along rows at ``angle`` [deg] and across them."""
+    a = math.radians(angle)
+    return np.array([math.cos(a), -math.sin(a)]), np.array([math.sin(a), math.cos(a)])
+
+
+def _span(inner, across: np.ndarray) -> tuple[float, float]:
+    """The extent [m] of ``inner``'s convex hull along ``across``: what the rows span."""
+    hull = np.asarray(inner.convex_hull.exterior.coords)
+    return float(np.min(hull @ across)), float(np.max(hull @ across))
+
+
+def rows_spacing(polygon, angle: float, rows: int, headland: float = 0.0,
+                 passes: int = 0) -> float:  # fmt: skip
+    """The spacing [m] at which :func:`coverage_rows` lays exactly ``rows`` rows along
+    ``angle`` [deg] that fill the field ``polygon`` across (the first and last half a
+    spacing inside the headland, none left over): the span across divided by ``rows``. The
+    headland is ``headland`` [m], or, with ``passes`` headland laps, ``passes ×`` the
+    spacing itself (solved by bisection: the span shrinks as the spacing grows). The outer
+    search over the number of rows (issue 50 §1, docs/decisions.md) plans each candidate at
+    it. **Raises:** ``ValueError`` naming the field for ``rows`` < 1 or a headland that
+    leaves no field."""
+    poly = check_polygon(polygon)
+    if not (float(rows) == int(rows) and int(rows) >= 1):
+        raise ValueError(f"field rows must be an integer >= 1, got {rows!r}")
+    rows, across = int(rows), _axes(as_number(angle, "field.angle"))[1]
+
+    def fill(strip: float) -> float:  # the spacing that fills what a strip leaves
+        inner = _inset(poly, strip)
+        if inner is None:
+            return 0.0
+        lo, hi = _span(inner, across)
+        return (hi - lo) / rows
+
+    if not passes:
+        spacing = fill(as_number(headland, "field.headland"))
+        if spacing <= 0.0:
+            raise ValueError(f"field.headland {headland} m leaves no field to spray")
+        return spacing
+    lo, hi = 0.0, fill(0.0)  # fill(passes · s) − s falls from > 0 at 0 to ≤ 0 at hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if fill(passes * mid) > mid else (lo, mid)
+    if not (lo > 0.0 and abs(fill(passes * lo) - lo) <= 1e-6 * lo):  # no fixed point
+        raise ValueError(f"field: {passes} headland laps leave no field for {rows} rows")
+    return lo
 
 
 def headland_laps(polygon, spacing: float, laps: int) -> list[np.ndarray]:

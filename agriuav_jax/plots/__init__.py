@@ -15,6 +15,7 @@ from .figures import fan_chart_percentiles as fan_chart_percentiles
 from .figures import histograms as histograms
 from .figures import loss_curves as loss_curves
 from .figures import mass_profile as mass_profile
+from .figures import plan_front_figure as plan_front_figure
 from .figures import position_tracking as position_tracking
 from .figures import save_figure as save_figure
 from .figures import scenario_figures as scenario_figures
@@ -29,6 +30,7 @@ __all__ = [
     "position_tracking",
     "attitude",
     "mass_profile",
+    "plan_front_figure",
     "scenario_figures",
     "z_error_comparison",
     "save_figure",

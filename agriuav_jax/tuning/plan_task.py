@@ -20,6 +20,13 @@ penalties that can lose), keeping the best plan seen. :func:`grid_search` is the
 user would try, spacing × height at the same number of sortie evaluations; the rule of
 thumb is the route as planned (spacing the pattern's effective swath, rows across the
 wind: :func:`rule_of_thumb`). Each is judged on held-out draws (:meth:`PlanProblem.evaluate`).
+
+The number of rows is a discrete choice, searched in an outer loop (:func:`search_rows`,
+docs/decisions.md): each candidate number is planned at the spacing that fills the field
+with it (:func:`~agriuav_jax.mission.coverage.rows_spacing`), refused unflown where its
+sortie takes longer than the time limit or runs its tank dry (a constraint, not a term),
+and the others optimised; the lowest training loss wins, and the candidates' held-out CV
+against their time is the front (:func:`pareto`).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from ..field.conditions import Conditions
 from ..field.noise import rollout_keys
 from ..io import as_number
 from ..mission import soft_under
+from ..mission.coverage import rows_spacing
 from ..mission.dose import effective_swath
 from ..mission.plan_params import PlanParams, lanes_of, nominal, scaled_masses, shifted
 from ..mission.settings import WIND_MAX, FieldMission
@@ -45,6 +53,7 @@ from ..mission.spraying import (
     drift_guidance,
     fly_draw,
     pattern_of,
+    plan_field,
     prepare,
     release_every,
     sortie_step,
@@ -59,6 +68,10 @@ __all__ = [
     "grid_search",
     "warm_start",
     "rule_of_thumb",
+    "RowCandidate",
+    "row_candidates",
+    "search_rows",
+    "pareto",
 ]
 
 
@@ -218,6 +231,7 @@ class PlanProblem:
         self._mean_dose = jax.jit(
             lambda p, d: jnp.mean(jax.vmap(lambda *x: self._one(p, *x)[0])(*d), axis=0)
         )
+        self._judge = jax.jit(self._judged)
 
     @property
     def start(self) -> PlanParams:
@@ -244,28 +258,35 @@ class PlanProblem:
             self.mission.rate, times, masses, speed, towards, key_data, reference=ref,
         )  # fmt: skip
 
-    def loss(self, params: PlanParams, draws) -> jax.Array:
-        """The mean over ``draws`` of the loss (module docstring); traceable."""
+    def _draw_loss(self, dose, m) -> jax.Array:
+        """One draw's loss (module docstring) from its dose and metrics."""
         w = self.loss_weights
-
         laps = bool(self.mission.headland_passes)  # the laps dose the edges: judge them too
         cells = self.setup.field if laps else self.setup.interior
+        soft = soft_under(dose, cells, self.mission.rate, w.softness)
+        cv = m["field_cv"] if laps else m["cv"]
+        return w.cv * cv + w.under * soft + w.drift * m["drift_share"]
 
-        def one(*d):
-            dose, m = self._one(params, *d)
-            soft = soft_under(dose, cells, self.mission.rate, w.softness)
-            cv = m["field_cv"] if laps else m["cv"]
-            return w.cv * cv + w.under * soft + w.drift * m["drift_share"]
+    def loss(self, params: PlanParams, draws) -> jax.Array:
+        """The mean over ``draws`` of the loss (module docstring); traceable."""
+        return jnp.mean(jax.vmap(lambda *d: self._draw_loss(*self._one(params, *d)))(*draws))
 
-        return jnp.mean(jax.vmap(one)(*draws))
+    _KEYS = ("cv", "under", "over", "field_cv", "field_under", "drift_share", "diverged")
 
     def _per_draw(self, params: PlanParams, draws) -> dict:
         def one(*d):
             _, m = self._one(params, *d)
-            keys = ("cv", "under", "over", "field_cv", "field_under", "drift_share", "diverged")
-            return {k: m[k] for k in keys}
+            return {k: m[k] for k in self._KEYS}
 
         return jax.vmap(one)(*draws)
+
+    def _judged(self, params: PlanParams, draws):
+        def one(*d):
+            dose, m = self._one(params, *d)
+            return self._draw_loss(dose, m), {k: m[k] for k in self._KEYS}, dose
+
+        loss, metrics, dose = jax.vmap(one)(*draws)
+        return jnp.mean(loss), metrics, jnp.mean(dose, axis=0)
 
     def mean_dose(self, params: PlanParams, draws) -> np.ndarray:
         """The dose (ny, nx) [L/ha] of ``params`` averaged over ``draws`` (on the problem's
@@ -279,6 +300,13 @@ class PlanProblem:
     def value_and_grad(self, params: PlanParams, draws):
         """The loss over ``draws`` and its gradient in ``params`` (jitted)."""
         return self._value_and_grad(params, draws)
+
+    def judge(self, params: PlanParams, draws) -> tuple[float, dict, np.ndarray]:
+        """:meth:`value`, :meth:`evaluate` and :meth:`mean_dose` of ``params`` over
+        ``draws`` from one flight of each (one program: what ``agriuav plan`` judges a
+        plan with)."""
+        loss, metrics, dose = self._judge(params, draws)
+        return float(loss), {k: np.asarray(v) for k, v in metrics.items()}, np.asarray(dose)
 
     def evaluate(self, params: PlanParams, draws) -> dict:
         """Per-draw metrics (n,) of ``params`` over ``draws``: the CV, the under- and
@@ -352,3 +380,94 @@ def grid_search(problem: PlanProblem, draws, evaluations: int,
         if math.isfinite(value) and value < best_loss:
             best, best_loss = p, value
     return best, points
+
+
+# --- the outer search over the number of rows (issue 50 §1, §2, §6) ---------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class RowCandidate:
+    """One number of ``rows`` of the outer search, planned at the ``spacing`` [m] that
+    fills the field with them: its sortie's ``time`` [s], and ``refused`` (why it was not
+    flown: over the time limit, or its tank runs dry; None where it was). A flown one has
+    its ``problem``, the best ``params`` and their training ``loss``, and the ``history``
+    of its optimisation."""
+
+    rows: int
+    spacing: float
+    time: float
+    mission: FieldMission
+    refused: str | None = None
+    problem: PlanProblem | None = None
+    params: PlanParams | None = None
+    loss: float = math.inf
+    history: tuple = ()
+
+
+def row_candidates(vehicle, mission: FieldMission, reach: int,
+                   time_limit: float = math.inf) -> list[RowCandidate]:  # fmt: skip
+    """The candidates ``K − reach … K + reach`` rows (at least 1), ``K`` the rows
+    ``mission``'s spacing lays across its field (rounded), each a mission at the spacing that
+    fills the field (with headland laps, the headland ``headland_passes ×`` it), its route
+    planned (:func:`~agriuav_jax.mission.spraying.plan_field`: its time [s]) and refused
+    where that time is over ``time_limit`` [s] or the tank runs dry; nothing flown.
+    **Raises:** ``ValueError`` naming ``reach``."""
+    if not (float(reach) == int(reach) and 0 <= int(reach) <= 10):
+        raise ValueError(f"row search reach must be an integer in [0, 10], got {reach!r}")
+    shape, passes = mission.shape(), mission.headland_passes
+    span = rows_spacing(shape, mission.angle, 1, mission.headland)  # what the rows span
+    middle = max(1, round(span / mission.spacing))
+    out = []
+    for rows in range(max(1, middle - int(reach)), middle + int(reach) + 1):
+        try:
+            spacing = rows_spacing(shape, mission.angle, rows, mission.headland, passes)
+        except ValueError as exc:  # laps that leave no field for these rows
+            out.append(RowCandidate(rows, math.nan, math.nan, mission, refused=str(exc)))
+            continue
+        moved = dict(spacing=spacing, headland=passes * spacing if passes else mission.headland)
+        m = dataclasses.replace(mission, **moved).check()
+        plan = plan_field(vehicle, m)
+        time, refused = float(plan.sortie.end), None
+        if plan.sortie.dry:
+            refused = f"its tank runs dry at {time:.0f} s"
+        elif time > time_limit:
+            refused = f"its {time:.0f} s are over the limit of {time_limit:.0f} s"
+        out.append(RowCandidate(rows, spacing, time, m, refused))
+    return out
+
+
+def search_rows(candidates: list[RowCandidate], build: Callable[[FieldMission], PlanProblem],
+                fly: Callable[[PlanProblem], tuple[PlanParams, float, list]],
+                ) -> tuple[RowCandidate, list[RowCandidate]]:  # fmt: skip
+    """Flies every candidate :func:`row_candidates` did not refuse: ``build(mission)`` its
+    problem, ``fly(problem)`` its best parameters, their training loss and the history
+    (the CLI's: the warm start and :func:`optimise` on its draws). **Returns:** the flown
+    candidate of the lowest finite loss, and every candidate. **Raises:** ``ValueError``
+    where every candidate was refused (each named with its reason)."""
+    if all(c.refused for c in candidates):
+        why = "; ".join(f"{c.rows} rows: {c.refused}" for c in candidates)
+        raise ValueError(f"no number of rows can be flown ({why})")
+    out = []
+    for c in candidates:
+        if c.refused is None:
+            problem = build(c.mission)
+            params, loss, history = fly(problem)
+            c = dataclasses.replace(c, problem=problem, params=params, loss=float(loss),
+                                    history=tuple(history))  # fmt: skip
+        out.append(c)
+    flown = [c for c in out if c.problem is not None and math.isfinite(c.loss)]
+    if not flown:
+        raise ValueError("every number of rows flown gave a non-finite loss")
+    return min(flown, key=lambda c: c.loss), out
+
+
+def pareto(time, cost) -> np.ndarray:
+    """Which points (n,) of ``time`` and ``cost`` are on the front: no other point is at
+    least as good in both and better in one (NaNs never)."""
+    t, c = np.asarray(time, float), np.asarray(cost, float)
+    ok = np.isfinite(t) & np.isfinite(c)
+    on = np.zeros(len(t), bool)
+    for i in np.flatnonzero(ok):
+        better = ok & (t <= t[i]) & (c <= c[i]) & ((t < t[i]) | (c < c[i]))
+        on[i] = not better.any()
+    return on
