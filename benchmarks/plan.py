@@ -10,9 +10,13 @@ optimisation, compensated, whose loss weighs the drift ``--drift-weight`` times;
 on the same ``--heldout`` draws of a seed the optimiser never saw (1000), against §6's
 targets: mean CV ≤ 15 %, p95 ≤ 22 %, under-dosed ≤ 10 %, drift ≤ 1 %, time ≤ 1.3 × the
 default plan's. Prints and writes the ``plan-targets`` block of ``docs/spraying.md`` and
-``docs/results/plan_targets.json``::
+``docs/results/plan_targets.json`` (``--field notched``: the 200 × 100 m field less its
+notch, ``benchmarks/spray_field.py``'s, block ``plan-targets-notched``; ``--field FILE``: a
+field boundary file, block ``plan-targets-`` its name)::
 
     python benchmarks/plan.py
+    python benchmarks/plan.py --field notched
+    python benchmarks/plan.py --field tests/data/field_with_pond.geojson
     python benchmarks/plan.py --steps 2 --n 2 --heldout 2 --no-doc   # a look
 """
 
@@ -45,6 +49,7 @@ from agriuav_jax.tuning.plan_task import (
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docblock import bench_parser, publish  # noqa: E402
+from spray_field import notched  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 #: (metric, label, target on the mean, target on the p95)
@@ -62,8 +67,27 @@ def _judge(problem: PlanProblem, params, heldout) -> dict:
     return out
 
 
+def _field(which: str) -> tuple[FieldMission, str, str]:
+    """The field ``--field`` names: its mission (no spacing yet), its words for the docs
+    and the docs block's suffix."""
+    if which == "rectangle":
+        return FieldMission(polygon=rectangle_field(200.0, 100.0)), "the 200 × 100 m field", ""
+    if which == "notched":
+        m = FieldMission(polygon=notched(200.0, 100.0))
+        return m, "the 200 × 100 m field less its 30 m notch", "-notched"
+    from agriuav_jax.mission.boundary import read_field
+
+    b = read_field(which)
+    simple = len(b.parts) == 1 and len(b.parts[0]) == 1
+    m = FieldMission(polygon=b.parts[0][0], parts=None if simple else b.parts, home=b.home)
+    return m, f"the field of `{which}`", "-" + Path(which).stem.replace("_", "-")
+
+
 def main() -> None:
     ap = bench_parser(__doc__)
+    ap.add_argument(
+        "--field", default="rectangle", help="rectangle (200 × 100 m), notched, or a field file"
+    )
     ap.add_argument("--wind-max", type=float, default=6.0, help="the strongest wind [m/s]")
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--n", type=int, default=4, help="draws per step")
@@ -79,7 +103,8 @@ def main() -> None:
     vehicle = load_vehicle("heavy-sprayer")
     gains = get_controller("paper-adaptive").seed(synthesize(vehicle.params)[0], vehicle.params)
     forecast = Forecast(wind_max=args.wind_max)
-    field = rule_of_thumb(vehicle, FieldMission(polygon=rectangle_field(200.0, 100.0)), forecast)
+    base, words, suffix = _field(args.field)
+    field = rule_of_thumb(vehicle, base, forecast)
     rows, walls, default_time = {}, {}, None
     for comp, weight in ((False, 1.0), (True, 1.0), (True, args.drift_weight)):
         t0 = time.perf_counter()
@@ -105,8 +130,9 @@ def main() -> None:
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
         f"({jax.devices()[0].platform}), JAX {jax.__version__}, `python benchmarks/plan.py "
         f"--wind-max {args.wind_max:g} --steps {args.steps} --n {args.n} --heldout "
-        f"{args.heldout} --drift-weight {args.drift_weight:g}`: the heavy sprayer over the "
-        f"200 × 100 m field under `field`, winds "
+        f"{args.heldout} --drift-weight {args.drift_weight:g}"
+        + ("" if args.field == "rectangle" else f" --field {args.field}")
+        + f"`: the heavy sprayer over {words} under `field`, winds "
         f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
         f"{field.spacing:.2f} m apart (the rule of thumb); each optimisation a 3 × 3 start "
         f"and {args.steps} Adam steps on {args.n} draws, its loss CV + soft under-dosed + "
@@ -133,10 +159,11 @@ def main() -> None:
         "Targets (§6): CV mean ≤ 15 % and p95 ≤ 22 %, under-dosed ≤ 10 %, drift ≤ 1 %, time "
         f"≤ {TIME_MAX:g} × the default plan's ({default_time:.0f} s).",
     ]
-    publish(args, lines, ROOT / "docs" / "spraying.md", "plan-targets",
-            "## The plan's targets (issue 50 §6, `benchmarks/plan.py`)")  # fmt: skip
+    title = f"### The same on {words}" if suffix else "## The plan's targets (issue 50 §6)"
+    publish(args, lines, ROOT / "docs" / "spraying.md", "plan-targets" + suffix, title)
     if not args.no_doc:
-        write_json(ROOT / "docs" / "results" / "plan_targets.json",
+        name = "plan_targets" + suffix.replace("-", "_")
+        write_json(ROOT / "docs" / "results" / f"{name}.json",
                    {"args": vars(args), "plans": rows, "wall_s": wall})  # fmt: skip
 
 

@@ -76,7 +76,9 @@ def add_parser(sub) -> None:
         "DIR/plan.json (the parameters and the plan they give), DIR/report.json "
         "(held-out metrics, the history), DIR/history.csv, DIR/plan.png (dose maps "
         "before and after, the CV against the wind) and, where the field's place is "
-        "known, DIR/mission.plan.",
+        "known, DIR/mission.plan; with --rows-search, the number of rows is searched too "
+        "(DIR/front.csv and DIR/front.png: each candidate's held-out CV against its time), "
+        "within --time-max.",
     )
     add_where(s)
     s.add_argument("--angle", type=float, default=None,
