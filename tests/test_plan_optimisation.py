@@ -114,7 +114,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
             "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3", "--warm-start", "0",
             "--rows-search", "1", "--time-max", "0.9", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
-    assert "3 rows (the row search's pick)" in capsys.readouterr().out
+    assert "3 rows at 7 m/s (the search's pick)" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
     search = report["rows_search"]
     assert [r["rows"] for r in search] == [3, 4, 5]
@@ -158,7 +158,9 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
         (["--time-max", "0.8"], r"--time-max 0.8 is under 1: without --rows-search"),
         (["--rows-search", "11"], r"--rows-search must be in \[0, 10\]"),
         (["--rows-search", "1", "--time-max", "0.1"],
-         r"--time-max 0.1 \(of the rule of thumb's \d+ s\): no number of rows can be flown"),
+         r"--time-max 0.1 \(the rule of thumb's \d+ s\): no candidate of the search can be"),
+        (["--speeds", "0"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
+        (["--speeds", "5,x"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
     ],
 )  # fmt: skip
 def test_agriuav_plan_refuses_bad_input_naming_the_flag(tmp_path, capsys, extra, message):
@@ -249,3 +251,9 @@ def test_the_row_search_refuses_over_time_candidates_unflown_and_picks_the_lowes
     assert pick.problem.lanes.rows == pick.rows
     with pytest.raises(ValueError, match="no number of rows can be flown"):
         search_rows(row_candidates(v, mission, 1, 0.5 * times[0]), build, fly)
+    # the speed, searched with the rows: slower is longer, faster than the vehicle refused
+    fastest = v.limits.speed
+    slow, fast, over = row_candidates(v, mission, 0, speeds=(3.0, 6.0, fastest + 1.0))
+    assert [c.rows for c in (slow, fast, over)] == [4, 4, 4]
+    assert slow.time > fast.time and slow.refused is None and fast.refused is None
+    assert slow.mission.speed == 3.0 and "limits.speed" in over.refused

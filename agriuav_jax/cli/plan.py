@@ -57,6 +57,23 @@ def _spread(text: str) -> tuple[float, float]:
     return ds, dh
 
 
+def _speeds(text: str) -> tuple[float, ...]:
+    """``V1,V2,...`` [m/s] as a tuple of speeds, each finite and > 0; argparse's error
+    otherwise."""
+    import argparse
+    import math
+
+    try:
+        speeds = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        speeds = ()
+    if not speeds or not all(math.isfinite(v) and v > 0.0 for v in speeds) or len(speeds) > 10:
+        raise argparse.ArgumentTypeError(
+            f"--speeds must be 1 to 10 speeds > 0 m/s, comma-separated (e.g. 5,7), got {text!r}"
+        )
+    return speeds
+
+
 def add_parser(sub) -> None:
     """The sub-command's arguments."""
     s = sub.add_parser(
@@ -202,6 +219,16 @@ def _add_search(s) -> None:
         "most 10)",
     )
     g.add_argument(
+        "--speeds",
+        type=_speeds,
+        default=None,
+        metavar="V1,V2,...",
+        help="also search the ground speed in the outer loop: each number of rows at each "
+        "of these speeds [m/s] (a speed sets the sortie's length, so it is searched, not "
+        "differentiated; one over the vehicle's limits.speed is refused unflown; default "
+        "the vehicle's [spray] speed)",
+    )
+    g.add_argument(
         "--time-max",
         type=positive_float("--time-max"),
         default=None,
@@ -247,10 +274,10 @@ def _problem(args):
     loss = PlanLoss(args.cv_weight, args.under_weight, args.drift_weight).check()
     if args.rows_search > 10:
         raise ValueError(f"--rows-search must be in [0, 10], got {args.rows_search}")
-    if args.time_max is not None and args.time_max < 1.0 and not args.rows_search:
+    if args.time_max is not None and args.time_max < 1.0 and not _searched(args):
         raise ValueError(
-            f"--time-max {args.time_max:g} is under 1: without --rows-search the plan flies "
-            "the rule of thumb's route in its own time"
+            f"--time-max {args.time_max:g} is under 1: without --rows-search or --speeds the "
+            "plan flies the rule of thumb's route in its own time"
         )
     args.rate = args.rate or vehicle.spray.rate or FIELD["rate"]
     angle, spacing = args.angle, args.spacing
@@ -300,22 +327,29 @@ def _whole_field(before: dict, after: dict, mission) -> str:
     )
 
 
+def _searched(args) -> bool:
+    """Whether the outer search runs (``--rows-search`` or ``--speeds``)."""
+    return bool(args.rows_search) or args.speeds is not None
+
+
 def _candidates(args, vehicle, mission, base_time: float):
-    """The outer row search's candidates (``--rows-search``, ``--time-max``), their routes
-    planned and the over-time ones refused, before anything compiles; None without it."""
+    """The outer search's candidates (``--rows-search``, ``--speeds``, ``--time-max``),
+    their routes planned and the refused ones said, before anything compiles; None
+    without a search."""
     import math
 
     from ..tuning.plan_task import row_candidates
 
-    if not args.rows_search:
+    if not _searched(args):
         return None
     limit = math.inf if args.time_max is None else args.time_max * base_time
-    candidates = row_candidates(vehicle, mission, args.rows_search, limit)
+    candidates = row_candidates(vehicle, mission, args.rows_search, limit, args.speeds or (None,))
     if all(c.refused for c in candidates):
-        why = "; ".join(f"{c.rows} rows: {c.refused}" for c in candidates)
+        why = "; ".join(f"{c.rows} rows at {c.speed:g} m/s: {c.refused}" for c in candidates)
+        limit = "" if args.time_max is None else f"--time-max {args.time_max:g} "
         raise ValueError(
-            f"--time-max {args.time_max:g} (of the rule of thumb's {base_time:.0f} s): no "
-            f"number of rows can be flown ({why})"
+            f"{limit}(the rule of thumb's {base_time:.0f} s): no candidate of the search can "
+            f"be flown ({why})"
         )
     return candidates
 
@@ -382,7 +416,7 @@ def run(args) -> int:
     _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, points,
            held[id(problem)], record, front, base_time)  # fmt: skip
     before, after = judged["rule of thumb"], judged["optimised"]
-    rows = "" if pick is None else f"; {pick.rows} rows (the row search's pick)"
+    rows = "" if pick is None else f"; {pick.rows} rows at {pick.speed:g} m/s (the search's pick)"
     print(
         f"{vehicle.name} on {where}: held-out CV {before['cv'].mean():.1%} -> "
         f"{after['cv'].mean():.1%}, under-dosed {before['under'].mean():.1%} -> "
@@ -412,7 +446,7 @@ def _front(args, candidates, plans, judged) -> list[dict]:
     chosen = plans["optimised"][0]
     out = []
     for c in candidates:
-        row = {"rows": c.rows, "spacing_m": c.spacing, "time_s": c.time,
+        row = {"rows": c.rows, "speed_m_s": c.speed, "spacing_m": c.spacing, "time_s": c.time,
                "refused": c.refused or "",
                "train_loss": c.loss if c.problem is not None else None}  # fmt: skip
         if c.problem is not None:
@@ -494,7 +528,7 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
             limit = None if args.time_max is None else args.time_max * base_time
             thumb = (base_time, float(np.mean(judged["rule of thumb"][key])))
             fig = plan_front_figure([r["time_s"] for r in flown], [r[cvk] for r in flown],
-                                    [r["rows"] for r in flown],
+                                    [f"{r['rows']} rows, {r['speed_m_s']:g} m/s" for r in flown],
                                     [r["on_front"] for r in flown], limit, thumb)  # fmt: skip
             save_figure(fig, tmp / "front.png")
         if mission.home is not None:
@@ -503,6 +537,6 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
 
 
 #: DIR/front.csv's columns, in order.
-_FRONT = ("rows", "spacing_m", "time_s", "refused", "train_loss", "heldout_cv_mean",
+_FRONT = ("rows", "speed_m_s", "spacing_m", "time_s", "refused", "train_loss", "heldout_cv_mean",
           "heldout_cv_p95", "heldout_under_mean", "heldout_field_cv_mean", "heldout_field_cv_p95",
           "heldout_field_under_mean", "heldout_drift_share_mean", "on_front", "chosen")  # fmt: skip

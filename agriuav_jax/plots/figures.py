@@ -427,11 +427,11 @@ def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figu
     return fig
 
 
-def plan_front_figure(time, cv, rows, on_front, limit: float | None = None,
+def plan_front_figure(time, cv, labels, on_front, limit: float | None = None,
                       baseline: tuple[float, float] | None = None) -> Figure:  # fmt: skip
     """The outer row search's front (``agriuav plan --rows-search``): each flown candidate's
-    sortie ``time`` (n,) [s] against its held-out mean ``cv`` (n,) [-], labelled with its
-    ``rows`` (n,), the Pareto-optimal ones (``on_front`` (n,) bool) joined; ``limit`` [s],
+    sortie ``time`` (n,) [s] against its held-out mean ``cv`` (n,) [-], labelled with
+    ``labels`` (n,) (its rows and speed), the Pareto-optimal ones (``on_front`` (n,) bool) joined; ``limit`` [s],
     the time limit, as a dashed line; ``baseline`` (time [s], cv [-]), the rule of thumb's,
     as a star."""
     t, c, on = np.asarray(time, float), 100.0 * np.asarray(cv, float), np.asarray(on_front)
@@ -439,9 +439,8 @@ def plan_front_figure(time, cv, rows, on_front, limit: float | None = None,
     ax.plot(t, c, "o", color="0.6", label="candidates")
     order = np.argsort(t[on])
     ax.plot(t[on][order], c[on][order], "o-", color="C0", label="front")
-    for ti, ci, k in zip(t, c, rows, strict=True):
-        ax.annotate(f"{int(k)} rows", (ti, ci), textcoords="offset points", xytext=(4, 4),
-                    fontsize=7)  # fmt: skip
+    for ti, ci, k in zip(t, c, labels, strict=True):
+        ax.annotate(str(k), (ti, ci), textcoords="offset points", xytext=(4, 4), fontsize=7)
     if baseline is not None:
         ax.plot(baseline[0], 100.0 * baseline[1], "*", color="C3", ms=12, label="rule of thumb")
     if limit is not None and np.isfinite(limit):

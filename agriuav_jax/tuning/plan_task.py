@@ -387,52 +387,71 @@ def grid_search(problem: PlanProblem, draws, evaluations: int,
 
 @dataclasses.dataclass(frozen=True)
 class RowCandidate:
-    """One number of ``rows`` of the outer search, planned at the ``spacing`` [m] that
-    fills the field with them: its sortie's ``time`` [s], and ``refused`` (why it was not
-    flown: over the time limit, or its tank runs dry; None where it was). A flown one has
-    its ``problem``, the best ``params`` and their training ``loss``, and the ``history``
-    of its optimisation."""
+    """One number of ``rows`` of the outer search at one ground ``speed`` [m/s], planned at
+    the ``spacing`` [m] that fills the field with them: its sortie's ``time`` [s], and
+    ``refused`` (why it was not flown: faster than the vehicle, over the time limit, or its
+    tank runs dry; None where it was). A flown one has its ``problem``, the best ``params``
+    and their training ``loss``, and the ``history`` of its optimisation."""
 
     rows: int
     spacing: float
     time: float
     mission: FieldMission
     refused: str | None = None
+    speed: float = math.nan
     problem: PlanProblem | None = None
     params: PlanParams | None = None
     loss: float = math.inf
     history: tuple = ()
 
 
-def row_candidates(vehicle, mission: FieldMission, reach: int,
-                   time_limit: float = math.inf) -> list[RowCandidate]:  # fmt: skip
+def row_candidates(vehicle, mission: FieldMission, reach: int, time_limit: float = math.inf,
+                   speeds=(None,)) -> list[RowCandidate]:  # fmt: skip
     """The candidates ``K − reach … K + reach`` rows (at least 1), ``K`` the rows
-    ``mission``'s spacing lays across its field (rounded), each a mission at the spacing that
-    fills the field (with headland laps, the headland ``headland_passes ×`` it), its route
-    planned (:func:`~agriuav_jax.mission.spraying.plan_field`: its time [s]) and refused
-    where that time is over ``time_limit`` [s] or the tank runs dry; nothing flown.
-    **Raises:** ``ValueError`` naming ``reach``."""
+    ``mission``'s spacing lays across its field (rounded), each at every ground speed of
+    ``speeds`` [m/s] (None: the mission's, else the vehicle's ``[spray]``): a mission at the
+    spacing that fills the field (with headland laps, the headland ``headland_passes ×``
+    it), its route planned (:func:`~agriuav_jax.mission.spraying.plan_field`: its time
+    [s]) and refused where the speed is over the vehicle's ``[limits]``, the time over
+    ``time_limit`` [s] or the tank runs dry; nothing flown. The speed is searched here,
+    not by gradient, because it sets the sortie's length, a static shape of the rollout.
+    **Raises:** ``ValueError`` naming ``reach`` or a speed."""
     if not (float(reach) == int(reach) and 0 <= int(reach) <= 10):
         raise ValueError(f"row search reach must be an integer in [0, 10], got {reach!r}")
+    for v in speeds:
+        if v is not None and not as_number(v, "row search speed") > 0.0:
+            raise ValueError(f"row search speeds must be > 0 m/s, got {v!r}")
     shape, passes = mission.shape(), mission.headland_passes
     span = rows_spacing(shape, mission.angle, 1, mission.headland)  # what the rows span
     middle = max(1, round(span / mission.spacing))
+    fastest = float(vehicle.limits.speed)
     out = []
     for rows in range(max(1, middle - int(reach)), middle + int(reach) + 1):
         try:
             spacing = rows_spacing(shape, mission.angle, rows, mission.headland, passes)
         except ValueError as exc:  # laps that leave no field for these rows
-            out.append(RowCandidate(rows, math.nan, math.nan, mission, refused=str(exc)))
-            continue
-        moved = dict(spacing=spacing, headland=passes * spacing if passes else mission.headland)
-        m = dataclasses.replace(mission, **moved).check()
-        plan = plan_field(vehicle, m)
-        time, refused = float(plan.sortie.end), None
-        if plan.sortie.dry:
-            refused = f"its tank runs dry at {time:.0f} s"
-        elif time > time_limit:
-            refused = f"its {time:.0f} s are over the limit of {time_limit:.0f} s"
-        out.append(RowCandidate(rows, spacing, time, m, refused))
+            spacing, why = math.nan, str(exc)
+        else:
+            why = None
+        for v in speeds:
+            speed = float(v or mission.speed or vehicle.spray.speed)
+            if why is not None:
+                out.append(RowCandidate(rows, spacing, math.nan, mission, why, speed))
+                continue
+            moved = dict(spacing=spacing, speed=speed,
+                         headland=passes * spacing if passes else mission.headland)  # fmt: skip
+            m = dataclasses.replace(mission, **moved).check()
+            if speed > fastest:
+                why = f"{speed:g} m/s is over the vehicle's {fastest:g} m/s (limits.speed)"
+                out.append(RowCandidate(rows, spacing, math.nan, m, why, speed))
+                continue
+            plan = plan_field(vehicle, m)
+            time, refused = float(plan.sortie.end), None
+            if plan.sortie.dry:
+                refused = f"its tank runs dry at {time:.0f} s"
+            elif time > time_limit:
+                refused = f"its {time:.0f} s are over the limit of {time_limit:.0f} s"
+            out.append(RowCandidate(rows, spacing, time, m, refused, speed))
     return out
 
 
