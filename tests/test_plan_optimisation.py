@@ -114,7 +114,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
             "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3", "--warm-start", "0",
             "--rows-search", "1", "--time-max", "0.9", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
-    assert "3 rows at 7 m/s (the search's pick)" in capsys.readouterr().out
+    assert "3 rows at 7 m/s along 0° (the search's pick)" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
     search = report["rows_search"]
     assert [r["rows"] for r in search] == [3, 4, 5]
@@ -133,7 +133,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     plan = json.loads((out / "plan.json").read_text())
     assert max(abs(x) for x in plan["offsets_m"]) <= 1.5
     assert -3.0 <= plan["spacing_change_m"] <= 3.0 and -1.0 <= plan["height_change_m"] <= 1.5
-    assert plan["angle_deg"] == 0.0  # rows across the wind blowing east
+    assert plan["angle_deg"] == 0.0 and plan["speed_m_s"] == 7.0  # across the wind; [spray]
     flown = read_plan(out / "mission.plan").positions()  # the moved rows, then home and land
     moved = np.asarray(plan["waypoints"])
     np.testing.assert_allclose(flown[: len(moved)], moved, atol=0.01)
@@ -161,6 +161,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
          r"--time-max 0.1 \(the rule of thumb's \d+ s\): no candidate of the search can be"),
         (["--speeds", "0"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
         (["--speeds", "5,x"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
+        (["--angles", "0,400"], r"--angles must be 1 to 10 angles in \[-360, 360\] deg"),
     ],
 )  # fmt: skip
 def test_agriuav_plan_refuses_bad_input_naming_the_flag(tmp_path, capsys, extra, message):
@@ -253,7 +254,11 @@ def test_the_row_search_refuses_over_time_candidates_unflown_and_picks_the_lowes
         search_rows(row_candidates(v, mission, 1, 0.5 * times[0]), build, fly)
     # the speed, searched with the rows: slower is longer, faster than the vehicle refused
     fastest = v.limits.speed
-    slow, fast, over = row_candidates(v, mission, 0, speeds=(3.0, 6.0, fastest + 1.0))
+    over, slow, fast = row_candidates(v, mission, 0, speeds=(fastest + 1.0, 3.0, 6.0))
     assert [c.rows for c in (slow, fast, over)] == [4, 4, 4]
     assert slow.time > fast.time and slow.refused is None and fast.refused is None
     assert slow.mission.speed == 3.0 and "limits.speed" in over.refused
+    # the angle, searched too: each re-plans its own rows across its own span
+    across, along = row_candidates(v, mission, 0, angles=(90.0, 0.0))
+    assert (across.rows, along.rows) == (3, 4)  # 16 m / 6 m and 26 m / 6 m, rounded
+    assert across.mission.angle == 90.0 and across.spacing == pytest.approx(16.0 / 3)

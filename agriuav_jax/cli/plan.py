@@ -57,21 +57,27 @@ def _spread(text: str) -> tuple[float, float]:
     return ds, dh
 
 
-def _speeds(text: str) -> tuple[float, ...]:
-    """``V1,V2,...`` [m/s] as a tuple of speeds, each finite and > 0; argparse's error
-    otherwise."""
+def _numbers(flag: str, what: str, ok, example: str):
+    """An argparse type: 1 to 10 comma-separated finite numbers each ``ok``."""
     import argparse
     import math
 
-    try:
-        speeds = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        speeds = ()
-    if not speeds or not all(math.isfinite(v) and v > 0.0 for v in speeds) or len(speeds) > 10:
-        raise argparse.ArgumentTypeError(
-            f"--speeds must be 1 to 10 speeds > 0 m/s, comma-separated (e.g. 5,7), got {text!r}"
-        )
-    return speeds
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(x) for x in text.split(","))
+        except ValueError:
+            values = ()
+        if not (0 < len(values) <= 10 and all(math.isfinite(v) and ok(v) for v in values)):
+            raise argparse.ArgumentTypeError(
+                f"{flag} must be 1 to 10 {what}, comma-separated (e.g. {example}), got {text!r}"
+            )
+        return values
+
+    return parse
+
+
+_speeds = _numbers("--speeds", "speeds > 0 m/s", lambda v: v > 0.0, "5,7")
+_angles = _numbers("--angles", "angles in [-360, 360] deg", lambda a: abs(a) <= 360.0, "0,90")
 
 
 def add_parser(sub) -> None:
@@ -229,6 +235,15 @@ def _add_search(s) -> None:
         "the vehicle's [spray] speed)",
     )
     g.add_argument(
+        "--angles",
+        type=_angles,
+        default=None,
+        metavar="A1,A2,...",
+        help="also search the row angle in the outer loop [deg from north towards east]: "
+        "each angle re-plans the rows, its own K - R ... K + R of them (default the "
+        "starting angle: --angle, or across the --wind)",
+    )
+    g.add_argument(
         "--time-max",
         type=positive_float("--time-max"),
         default=None,
@@ -276,8 +291,8 @@ def _problem(args):
         raise ValueError(f"--rows-search must be in [0, 10], got {args.rows_search}")
     if args.time_max is not None and args.time_max < 1.0 and not _searched(args):
         raise ValueError(
-            f"--time-max {args.time_max:g} is under 1: without --rows-search or --speeds the "
-            "plan flies the rule of thumb's route in its own time"
+            f"--time-max {args.time_max:g} is under 1: without --rows-search, --speeds or "
+            "--angles the plan flies the rule of thumb's route in its own time"
         )
     args.rate = args.rate or vehicle.spray.rate or FIELD["rate"]
     angle, spacing = args.angle, args.spacing
@@ -328,8 +343,8 @@ def _whole_field(before: dict, after: dict, mission) -> str:
 
 
 def _searched(args) -> bool:
-    """Whether the outer search runs (``--rows-search`` or ``--speeds``)."""
-    return bool(args.rows_search) or args.speeds is not None
+    """Whether the outer search runs (``--rows-search``, ``--speeds`` or ``--angles``)."""
+    return bool(args.rows_search) or args.speeds is not None or args.angles is not None
 
 
 def _candidates(args, vehicle, mission, base_time: float):
@@ -343,15 +358,21 @@ def _candidates(args, vehicle, mission, base_time: float):
     if not _searched(args):
         return None
     limit = math.inf if args.time_max is None else args.time_max * base_time
-    candidates = row_candidates(vehicle, mission, args.rows_search, limit, args.speeds or (None,))
+    candidates = row_candidates(vehicle, mission, args.rows_search, limit,
+                                args.speeds or (None,), args.angles or (None,))  # fmt: skip
     if all(c.refused for c in candidates):
-        why = "; ".join(f"{c.rows} rows at {c.speed:g} m/s: {c.refused}" for c in candidates)
+        why = "; ".join(f"{_label(c)}: {c.refused}" for c in candidates)
         limit = "" if args.time_max is None else f"--time-max {args.time_max:g} "
         raise ValueError(
             f"{limit}(the rule of thumb's {base_time:.0f} s): no candidate of the search can "
             f"be flown ({why})"
         )
     return candidates
+
+
+def _label(c) -> str:
+    """A candidate in words: its rows, speed and angle."""
+    return f"{c.rows} rows at {c.speed:g} m/s along {c.mission.angle:g}°"
 
 
 def run(args) -> int:
@@ -416,7 +437,7 @@ def run(args) -> int:
     _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, points,
            held[id(problem)], record, front, base_time)  # fmt: skip
     before, after = judged["rule of thumb"], judged["optimised"]
-    rows = "" if pick is None else f"; {pick.rows} rows at {pick.speed:g} m/s (the search's pick)"
+    rows = "" if pick is None else f"; {_label(pick)} (the search's pick)"
     print(
         f"{vehicle.name} on {where}: held-out CV {before['cv'].mean():.1%} -> "
         f"{after['cv'].mean():.1%}, under-dosed {before['under'].mean():.1%} -> "
@@ -446,7 +467,8 @@ def _front(args, candidates, plans, judged) -> list[dict]:
     chosen = plans["optimised"][0]
     out = []
     for c in candidates:
-        row = {"rows": c.rows, "speed_m_s": c.speed, "spacing_m": c.spacing, "time_s": c.time,
+        row = {"rows": c.rows, "speed_m_s": c.speed, "angle_deg": c.mission.angle,
+               "spacing_m": c.spacing, "time_s": c.time,
                "refused": c.refused or "",
                "train_loss": c.loss if c.problem is not None else None}  # fmt: skip
         if c.problem is not None:
@@ -495,7 +517,8 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
         write_json(tmp / "plan.json", {
             "offsets_m": np.asarray(best.offsets).tolist(),
             "spacing_change_m": float(best.spacing), "height_change_m": float(best.height),
-            "spacing_m": spacing, "height_m": float(route.height), "angle_deg": mission.angle,
+            "spacing_m": spacing, "height_m": float(route.height),
+            "angle_deg": problem.mission.angle, "speed_m_s": float(route.speed),
             "rows": route.rows.tolist(), "waypoints": route.waypoints.tolist(),
             "rate_l_ha": mission.rate, "time_s": times["optimised"],
             "vehicle": vehicle.record(), "conditions": conditions_to_dict(cond), **record,
@@ -527,9 +550,11 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
             cvk = f"heldout_{key}_mean"
             limit = None if args.time_max is None else args.time_max * base_time
             thumb = (base_time, float(np.mean(judged["rule of thumb"][key])))
+            labels = [f"{r['rows']} rows, {r['speed_m_s']:g} m/s, {r['angle_deg']:g}°"
+                      for r in flown]  # fmt: skip
+            on = [r["on_front"] for r in flown]
             fig = plan_front_figure([r["time_s"] for r in flown], [r[cvk] for r in flown],
-                                    [f"{r['rows']} rows, {r['speed_m_s']:g} m/s" for r in flown],
-                                    [r["on_front"] for r in flown], limit, thumb)  # fmt: skip
+                                    labels, on, limit, thumb)  # fmt: skip
             save_figure(fig, tmp / "front.png")
         if mission.home is not None:
             moved = dataclasses.replace(problem.mission, spacing=spacing)
@@ -537,6 +562,7 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
 
 
 #: DIR/front.csv's columns, in order.
-_FRONT = ("rows", "speed_m_s", "spacing_m", "time_s", "refused", "train_loss", "heldout_cv_mean",
-          "heldout_cv_p95", "heldout_under_mean", "heldout_field_cv_mean", "heldout_field_cv_p95",
-          "heldout_field_under_mean", "heldout_drift_share_mean", "on_front", "chosen")  # fmt: skip
+_FRONT = ("rows", "speed_m_s", "angle_deg", "spacing_m", "time_s", "refused", "train_loss",
+          "heldout_cv_mean", "heldout_cv_p95", "heldout_under_mean", "heldout_field_cv_mean",
+          "heldout_field_cv_p95", "heldout_field_under_mean", "heldout_drift_share_mean",
+          "on_front", "chosen")  # fmt: skip

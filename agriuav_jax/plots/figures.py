@@ -429,11 +429,11 @@ def dose_comparison_figure(maps: dict, polygon, target: float, cv: dict) -> Figu
 
 def plan_front_figure(time, cv, labels, on_front, limit: float | None = None,
                       baseline: tuple[float, float] | None = None) -> Figure:  # fmt: skip
-    """The outer row search's front (``agriuav plan --rows-search``): each flown candidate's
+    """The outer search's front (``agriuav plan --rows-search``): each flown candidate's
     sortie ``time`` (n,) [s] against its held-out mean ``cv`` (n,) [-], labelled with
-    ``labels`` (n,) (its rows and speed), the Pareto-optimal ones (``on_front`` (n,) bool) joined; ``limit`` [s],
-    the time limit, as a dashed line; ``baseline`` (time [s], cv [-]), the rule of thumb's,
-    as a star."""
+    ``labels`` (n,) (its rows, speed and angle), the Pareto-optimal ones (``on_front`` (n,)
+    bool) joined; ``limit`` [s], the time limit, as a dashed line; ``baseline`` (time [s],
+    cv [-]), the rule of thumb's, as a star."""
     t, c, on = np.asarray(time, float), 100.0 * np.asarray(cv, float), np.asarray(on_front)
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     ax.plot(t, c, "o", color="0.6", label="candidates")

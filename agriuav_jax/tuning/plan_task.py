@@ -406,53 +406,60 @@ class RowCandidate:
 
 
 def row_candidates(vehicle, mission: FieldMission, reach: int, time_limit: float = math.inf,
-                   speeds=(None,)) -> list[RowCandidate]:  # fmt: skip
-    """The candidates ``K − reach … K + reach`` rows (at least 1), ``K`` the rows
-    ``mission``'s spacing lays across its field (rounded), each at every ground speed of
-    ``speeds`` [m/s] (None: the mission's, else the vehicle's ``[spray]``): a mission at the
+                   speeds=(None,), angles=(None,)) -> list[RowCandidate]:  # fmt: skip
+    """The candidates: for each row angle of ``angles`` [deg] (None: the mission's), the
+    rows ``K − reach … K + reach`` (at least 1), ``K`` the rows ``mission``'s spacing lays
+    across its field at that angle (rounded), each at every ground speed of ``speeds``
+    [m/s] (None: the mission's, else the vehicle's ``[spray]``). Each is a mission at the
     spacing that fills the field (with headland laps, the headland ``headland_passes ×``
     it), its route planned (:func:`~agriuav_jax.mission.spraying.plan_field`: its time
     [s]) and refused where the speed is over the vehicle's ``[limits]``, the time over
-    ``time_limit`` [s] or the tank runs dry; nothing flown. The speed is searched here,
-    not by gradient, because it sets the sortie's length, a static shape of the rollout.
-    **Raises:** ``ValueError`` naming ``reach`` or a speed."""
+    ``time_limit`` [s] or the tank runs dry; nothing flown. The speed and the angle are
+    searched here, not by gradient: the speed sets the sortie's length, a static shape of
+    the rollout, and the angle re-plans the rows. **Raises:** ``ValueError`` naming
+    ``reach``, a speed or an angle."""
     if not (float(reach) == int(reach) and 0 <= int(reach) <= 10):
         raise ValueError(f"row search reach must be an integer in [0, 10], got {reach!r}")
     for v in speeds:
         if v is not None and not as_number(v, "row search speed") > 0.0:
             raise ValueError(f"row search speeds must be > 0 m/s, got {v!r}")
-    shape, passes = mission.shape(), mission.headland_passes
-    span = rows_spacing(shape, mission.angle, 1, mission.headland)  # what the rows span
-    middle = max(1, round(span / mission.spacing))
-    fastest = float(vehicle.limits.speed)
+    for a in angles:
+        if a is not None and not abs(as_number(a, "row search angle")) <= 360.0:
+            raise ValueError(f"row search angles must be in [-360, 360] deg, got {a!r}")
     out = []
-    for rows in range(max(1, middle - int(reach)), middle + int(reach) + 1):
-        try:
-            spacing = rows_spacing(shape, mission.angle, rows, mission.headland, passes)
-        except ValueError as exc:  # laps that leave no field for these rows
-            spacing, why = math.nan, str(exc)
-        else:
-            why = None
-        for v in speeds:
-            speed = float(v or mission.speed or vehicle.spray.speed)
-            if why is not None:
-                out.append(RowCandidate(rows, spacing, math.nan, mission, why, speed))
-                continue
-            moved = dict(spacing=spacing, speed=speed,
-                         headland=passes * spacing if passes else mission.headland)  # fmt: skip
-            m = dataclasses.replace(mission, **moved).check()
-            if speed > fastest:
-                why = f"{speed:g} m/s is over the vehicle's {fastest:g} m/s (limits.speed)"
-                out.append(RowCandidate(rows, spacing, math.nan, m, why, speed))
-                continue
-            plan = plan_field(vehicle, m)
-            time, refused = float(plan.sortie.end), None
-            if plan.sortie.dry:
-                refused = f"its tank runs dry at {time:.0f} s"
-            elif time > time_limit:
-                refused = f"its {time:.0f} s are over the limit of {time_limit:.0f} s"
-            out.append(RowCandidate(rows, spacing, time, m, refused, speed))
+    for a in angles:
+        at = dataclasses.replace(mission, angle=float(mission.angle if a is None else a))
+        span = rows_spacing(at.shape(), at.angle, 1, at.headland)  # what the rows span
+        middle = max(1, round(span / at.spacing))
+        for rows in range(max(1, middle - int(reach)), middle + int(reach) + 1):
+            for v in speeds:
+                speed = float(v or at.speed or vehicle.spray.speed)
+                out.append(_candidate(vehicle, at, rows, speed, time_limit))
     return out
+
+
+def _candidate(vehicle, mission: FieldMission, rows: int, speed: float,
+               time_limit: float) -> RowCandidate:  # fmt: skip
+    """``rows`` rows of ``mission`` at ``speed`` [m/s], planned, or refused (and why)."""
+    passes = mission.headland_passes
+    try:
+        spacing = rows_spacing(mission.shape(), mission.angle, rows, mission.headland, passes)
+    except ValueError as exc:  # laps that leave no field for these rows
+        return RowCandidate(rows, math.nan, math.nan, mission, str(exc), speed)
+    moved = dict(spacing=spacing, speed=speed,
+                 headland=passes * spacing if passes else mission.headland)  # fmt: skip
+    m = dataclasses.replace(mission, **moved).check()
+    fastest = float(vehicle.limits.speed)
+    if speed > fastest:
+        why = f"{speed:g} m/s is over the vehicle's {fastest:g} m/s (limits.speed)"
+        return RowCandidate(rows, spacing, math.nan, m, why, speed)
+    plan = plan_field(vehicle, m)
+    time, refused = float(plan.sortie.end), None
+    if plan.sortie.dry:
+        refused = f"its tank runs dry at {time:.0f} s"
+    elif time > time_limit:
+        refused = f"its {time:.0f} s are over the limit of {time_limit:.0f} s"
+    return RowCandidate(rows, spacing, time, m, refused, speed)
 
 
 def search_rows(candidates: list[RowCandidate], build: Callable[[FieldMission], PlanProblem],
