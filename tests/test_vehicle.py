@@ -3,6 +3,7 @@ sprayer's numbers and its re-synthesized gains, bad files naming ``section.key``
 for one vehicle refused on another."""
 
 import json
+import re
 from pathlib import Path
 
 import jax
@@ -159,6 +160,36 @@ def test_limits_are_the_envelope_not_the_airframe(tmp_path):
     assert (v.limits.ceiling, v.limits.speed) == (30.0, 10.0)  # the rest from the preset
     assert v.digest() == heavy.digest()
     assert vehicle_from_dict(vehicle_to_dict(v)) == v
+
+
+def test_the_spraying_heights_range_is_an_envelope_that_bounds_the_plan(tmp_path, capsys):
+    """``[spray] height_min``/``height_max``: read and written back, out of the digest,
+    the spraying height within them and the top under the ceiling (exit 2 naming the key
+    otherwise); ``agriuav plan``'s height bounds are the range, and a ``--height`` outside
+    it is refused naming the flag before anything is made."""
+    from agriuav_jax.cli.plan import _height_range
+
+    heavy = load_vehicle("heavy-sprayer")
+    f = tmp_path / "v.toml"
+    f.write_text('preset = "heavy-sprayer"\nname = "ranged"\n'
+                 "[spray]\nheight_min = 1.8\nheight_max = 3.5\n")  # fmt: skip
+    v = load_vehicle(f)
+    assert (v.spray.height_min, v.spray.height_max) == (1.8, 3.5)
+    assert v.digest() == heavy.digest() and vehicle_from_dict(vehicle_to_dict(v)) == v
+    assert _height_range(v, 2.5) == (1.8, 3.5)
+    assert _height_range(heavy, 2.5) == (1.5, 4.0)  # no range: 1 m below, 1.5 m above
+    for text, key in (("height_min = 2.6", "spray.height_min"),
+                      ("height_max = 2.4", "spray.height_max"),
+                      ("height_max = 200.0", "spray.height_max")):  # fmt: skip
+        bad = tmp_path / "bad.toml"
+        bad.write_text(f'preset = "heavy-sprayer"\nname = "bad"\n[spray]\n{text}\n')
+        with pytest.raises(ValueError, match=re.escape(key)):
+            load_vehicle(bad)
+    out = tmp_path / "plan"
+    rc = main(["plan", "--vehicle", str(f), "--field", "30x20", "--height", "3.8", "--out",
+               str(out)])  # fmt: skip
+    assert rc == 2 and not out.exists()
+    assert "--height 3.8 m is outside vehicle ranged's spraying heights" in capsys.readouterr().err
 
 
 def test_gains_record_their_vehicle_and_another_vehicle_refuses_them(tmp_path, capsys):

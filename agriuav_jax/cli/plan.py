@@ -314,6 +314,7 @@ def _problem(args):
     mission = dataclasses.replace(mission, **moved).check()
     record = {**record, "headland_m": mission.headland}
     sized_or_refused(mission)
+    heights = _height_range(vehicle, mission.height or vehicle.spray.height)
     if args.gains is None and args.controller is None:
         args.controller = "paper-adaptive"
     gains, _ = gains_of(args)
@@ -323,12 +324,28 @@ def _problem(args):
         bounds = PlanBounds(
             offset=args.max_offset,
             spacing=(max(-3.0, -0.5 * m.spacing), 3.0),
-            height=(max(-1.0, -0.5 * height), 1.5),
+            height=(heights[0] - height, heights[1] - height),
         ).check(m.spacing, height)
         return PlanProblem(vehicle, gains, m, cond, forecast, loss, bounds,
                            drift_compensation=args.drift_compensation)  # fmt: skip
 
     return vehicle, cond, mission, where, record, build
+
+
+def _height_range(vehicle, height: float) -> tuple[float, float]:
+    """The spraying heights [m] the plan may move to from ``height`` [m]: the vehicle's
+    ``[spray]`` ``height_min`` … ``height_max`` where it gives them (each end, else 1 m below
+    or half the height, and 1.5 m above). **Raises:** ``ValueError`` naming ``--height``
+    where the starting height is outside the vehicle's range."""
+    spray = vehicle.spray
+    lo = height - min(1.0, 0.5 * height) if spray.height_min is None else spray.height_min
+    hi = height + 1.5 if spray.height_max is None else spray.height_max
+    if not lo <= height <= hi:
+        raise ValueError(
+            f"--height {height:g} m is outside vehicle {vehicle.name}'s spraying heights "
+            f"(spray.height_min ... spray.height_max: {lo:g} ... {hi:g} m)"
+        )
+    return lo, hi
 
 
 def _whole_field(before: dict, after: dict, mission) -> str:

@@ -101,7 +101,9 @@ class Spray:
       the application rate, ``swath`` [m] the row spacing, and the ground pattern of
       :class:`~agriuav_jax.mission.Pattern`: ``spread`` [-] (cross-track σ per metre of
       height), ``along`` [m] (along-track σ), ``settling`` [m/s] (the droplets' settling
-      speed).
+      speed); ``height_min``, ``height_max`` [m]: the spraying heights the sprayer is
+      flown within (its nozzles' and its label's), which bound ``agriuav plan``'s height
+      (an operating limit like ``[limits]``, left out of the vehicle's digest).
     """
 
     flow_rate: float
@@ -112,6 +114,8 @@ class Spray:
     spread: float | None = None
     along: float | None = None
     settling: float | None = None
+    height_min: float | None = None
+    height_max: float | None = None
 
     @property
     def drain_rate(self) -> float:
@@ -218,6 +222,8 @@ class Vehicle:
         d = vehicle_to_dict(self)
         d.pop("name")
         d.pop("limits")
+        for key in _SPRAY_LIMITS:  # the spraying heights' range: an envelope too
+            d.get("spray", {}).pop(key, None)
         text = json.dumps(d, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -281,7 +287,11 @@ _SPRAY_OPTIONAL = {
     "spread": (0.0, 10.0),
     "along": (0.0, 50.0),
     "settling": (0.0, 20.0),
+    "height_min": (0.0, 100.0),
+    "height_max": (0.0, 100.0),
 }
+#: ``[spray]``'s keys that are an operating envelope, not the airframe (out of the digest).
+_SPRAY_LIMITS = ("height_min", "height_max")
 _TANK_NUM = {
     "radius": (0.0, 10.0),
     "length": (0.0, 20.0),
@@ -426,6 +436,18 @@ def _limits(keys: dict, spray: Spray | None) -> Limits:
         raise ValueError(
             f"vehicle: spray.height {spray.height:g} m is over limits.ceiling {limits.ceiling:g} m"
         )
+    if spray is not None:
+        lo = spray.height if spray.height_min is None else spray.height_min
+        hi = spray.height if spray.height_max is None else spray.height_max
+        if not lo <= spray.height <= hi:
+            raise ValueError(
+                f"vehicle: spray.height {spray.height:g} m must lie within spray.height_min "
+                f"and spray.height_max ({lo:g} ... {hi:g} m)"
+            )
+        if hi > limits.ceiling:
+            raise ValueError(
+                f"vehicle: spray.height_max {hi:g} m is over limits.ceiling {limits.ceiling:g} m"
+            )
     return limits
 
 
