@@ -574,6 +574,61 @@ def test_the_plan_parameters_move_the_rows_and_leave_the_headland_laps():
     np.testing.assert_allclose(route.waypoints, flown, atol=1e-5)
 
 
+def test_a_lap_legs_shift_moves_that_leg_parallel_and_stretches_its_neighbours():
+    """Issue 50 §1, the laps' own parameter: lap leg l shifted by δ along its left normal
+    moves every point of that leg by δ n_l (its corners where the shifted line meets its
+    unmoved neighbours'), its neighbours blend from that move to their far corners', the
+    opposite leg stays; a uniform δ moves each leg's middle by δ n_l (the ring inset or
+    outset); the moved reference's velocity is its position's derivative and it is at rest
+    at the corners; the rows are left where they were."""
+    import jax
+    import jax.numpy as jnp
+
+    from agriuav_jax.mission import rectangle_field
+    from agriuav_jax.mission.plan_params import PlanParams, lanes_of, nominal, shifted
+    from agriuav_jax.mission.spraying import FieldMission, plan_field
+    from agriuav_jax.model.vehicle import load_vehicle
+
+    mission = FieldMission(polygon=rectangle_field(30.0, 24.0), spacing=6.0, headland=6.0,
+                           headland_passes=1)  # fmt: skip
+    plan = plan_field(load_vehicle("heavy-sprayer"), mission)
+    lanes = lanes_of(plan, mission)
+    assert lanes.laps == 4 and nominal(lanes).laps.shape == (4,)
+    n = lanes.lap_normals
+    np.testing.assert_allclose(np.abs(n @ n.T), np.array([[1, 0, 1, 0], [0, 1, 0, 1]] * 2),
+                               atol=1e-12)  # a rectangle: each normal ⊥ its neighbours  # fmt: skip
+    zero = jnp.zeros(3)
+
+    def move(laps, t):
+        p = PlanParams(zero, jnp.array(0.0), jnp.array(0.0), jnp.asarray(laps))
+        return np.asarray(shifted(plan.ref, lanes, p)(t)[0] - plan.ref(t)[0])
+
+    def along_leg(leg, u):  # a time a share u through lap leg `leg`
+        return lanes.times[leg] + u * (lanes.times[leg + 1] - lanes.times[leg])
+
+    d = 0.8
+    for leg in range(4):
+        laps = np.eye(4)[leg] * d
+        for u in (0.0, 0.3, 1.0):
+            np.testing.assert_allclose(move(laps, along_leg(leg, u))[:2], d * n[leg], atol=1e-6)
+        np.testing.assert_allclose(move(laps, along_leg((leg + 2) % 4, 0.5)), 0.0, atol=1e-9)
+        nxt = (leg + 1) % 4  # from the shared corner's move to its far corner's (none)
+        np.testing.assert_allclose(move(laps, along_leg(nxt, 0.5))[:2], 0.5 * d * n[leg],
+                                   atol=1e-6)  # fmt: skip
+    for leg in range(4):
+        np.testing.assert_allclose(move(np.full(4, d), along_leg(leg, 0.5))[:2], d * n[leg],
+                                   atol=1e-6)  # fmt: skip
+    p = PlanParams(zero, jnp.array(0.0), jnp.array(0.0), jnp.array([0.5, -0.3, 0.9, 0.2]))
+    moved = shifted(plan.ref, lanes, p)
+    t = jnp.linspace(lanes.times[0], lanes.times[4], 41)[1:-1]
+    dv = jax.vmap(jax.jacfwd(lambda s: moved(s)[0]))(t)
+    np.testing.assert_allclose(np.asarray(jax.vmap(moved)(t)[1]), np.asarray(dv), atol=2e-4)
+    for corner in lanes.times[1:4]:
+        assert np.abs(np.asarray(moved(corner)[1])).max() < 1e-4
+    mid = 0.5 * (lanes.times[5] + lanes.times[6])  # the first row: not moved by the laps
+    np.testing.assert_allclose(move(p.laps, mid), 0.0, atol=1e-9)
+
+
 def test_a_lead_in_hovers_at_the_first_rows_start_where_the_parameters_move_it():
     """``FieldMission.lead_in``: the route holds at the first row's start, the spray off,
     then flies as without; the plan's parameters move that hold with the first row (the

@@ -533,6 +533,7 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
     with output_dir(args.out, args.force) as tmp:
         write_json(tmp / "plan.json", {
             "offsets_m": np.asarray(best.offsets).tolist(),
+            "lap_shifts_m": None if best.laps is None else np.asarray(best.laps).tolist(),
             "spacing_change_m": float(best.spacing), "height_change_m": float(best.height),
             "spacing_m": spacing, "height_m": float(route.height),
             "angle_deg": problem.mission.angle, "speed_m_s": float(route.speed),

@@ -20,7 +20,17 @@ crossing's time, so the reference stays at rest at both ends (``S' = S'' = 0``) 
 velocity and acceleration are the route's plus the blend's exact derivatives. The number
 of rows is the plan's: a discrete choice left to an outer search (docs/decisions.md).
 The headland laps (``FieldMission.headland_passes``), flown before the rows, are moved by
-the height alone; the transit from them into the first row blends into its shift.
+the height and by their own parameter:
+
+- ``laps`` (L,) [m]: lap leg ``l`` (of every lap's legs, in flying order) shifted by
+  ``laps[l]`` along its left normal. Each corner moves where its two legs' shifted lines
+  meet (``n_a · x = δ_a``, ``n_b · x = δ_b``; a ring's first and last point are one
+  corner), and each leg blends from its start's move to its end's along the same quintic
+  of its time (a lap is flown stop-and-turn, at rest at every corner), so a leg moved
+  alone stays straight and parallel to itself. ``None`` (or no laps): the laps as planned.
+
+The transit from the laps into the first row blends from the last lap corner's move into
+the first row's shift.
 
 :func:`shifted` gives the reference, :func:`scaled_masses` the mass history, both
 ``(params) →`` traceable, so ``jax.grad`` of a sortie's loss reaches the parameters
@@ -47,17 +57,19 @@ __all__ = [
     "nominal",
     "row_shifts",
     "moved_route",
+    "lap_moves",
 ]
 
 
 class PlanParams(NamedTuple):
     """The plan's continuous parameters (module docstring), a pytree: ``offsets`` (K,) [m],
-    ``spacing`` [m] and ``height`` [m], each a change from the planned route (zeros: the
-    route as planned)."""
+    ``spacing`` [m], ``height`` [m] and ``laps`` (L,) [m] (None: no lap is moved), each a
+    change from the planned route (zeros: the route as planned)."""
 
     offsets: jax.Array
     spacing: jax.Array
     height: jax.Array
+    laps: jax.Array | None = None
 
 
 class Lanes(NamedTuple):
@@ -68,7 +80,10 @@ class Lanes(NamedTuple):
     vector from the first row towards the second (horizontal), ``rows`` K, ``spacing`` [m]
     and ``height`` [m] the route's own, and ``lead`` the waypoints before the first row's
     start (the headland laps', which the row offsets and the spacing do not move, and a
-    lead-in's first point, its hold flown where the first row's shift puts it)."""
+    lead-in's first point, its hold flown where the first row's shift puts it);
+    ``lap_normals`` (L, 2) the lap legs' left unit normals (north, west) and
+    ``lap_corners`` (W, 2) the two lap legs whose lines meet at each waypoint (−1: none,
+    a row's or a crossing's)."""
 
     times: np.ndarray
     row: np.ndarray
@@ -78,6 +93,13 @@ class Lanes(NamedTuple):
     spacing: float
     height: float
     lead: int = 0
+    lap_normals: np.ndarray = np.zeros((0, 2))
+    lap_corners: np.ndarray | None = None
+
+    @property
+    def laps(self) -> int:
+        """The number of lap legs L (the ``laps`` parameter's length)."""
+        return len(self.lap_normals)
 
 
 def lanes_of(plan, mission) -> Lanes:
@@ -112,15 +134,51 @@ def lanes_of(plan, mission) -> Lanes:
     else:  # one row: across is its left
         along = plan.rows[0, 1] - plan.rows[0, 0]
         across = np.array([-along[1], along[0]]) / max(np.linalg.norm(along), 1e-12)
+    normals, corners = _lap_legs(wps[:, :2], np.asarray(plan.spray, bool), lead)
     return Lanes(times, row, crossing, np.array([across[0], across[1], 0.0]), k,
-                 float(mission.spacing), float(plan.height), lead)  # fmt: skip
+                 float(mission.spacing), float(plan.height), lead, normals,
+                 corners)  # fmt: skip
+
+
+def _lap_legs(pts: np.ndarray, spray: np.ndarray, lead: int) -> tuple[np.ndarray, np.ndarray]:
+    """The lap legs among the first ``lead`` legs of the route ``pts`` (W, 2) [m] (those
+    sprayed, of non-zero length): their left unit normals (L, 2), and for each waypoint
+    the two lap legs that meet there (W, 2), −1 where none does. A ring's closing point and
+    its start are one corner (its last leg and its first); a lead-in's first point, a
+    hover at the first lap's start, takes that start's legs."""
+    W = len(pts)
+    legs = [j for j in range(min(lead, W - 1))
+            if spray[j] and np.linalg.norm(pts[j + 1] - pts[j]) > 1e-9]  # fmt: skip
+    index = {j: i for i, j in enumerate(legs)}
+    normals = np.zeros((len(legs), 2))
+    for i, j in enumerate(legs):
+        d = (pts[j + 1] - pts[j]) / np.linalg.norm(pts[j + 1] - pts[j])
+        normals[i] = [-d[1], d[0]]
+    corners = np.full((W, 2), -1, int)
+    rings, ring = [], []  # runs of consecutive lap legs: one ring each
+    for j in legs:
+        if ring and j != ring[-1] + 1:
+            rings.append(ring)
+            ring = []
+        ring.append(j)
+    rings += [ring] if ring else []
+    for ring in rings:
+        first, last = index[ring[0]], index[ring[-1]]
+        corners[ring[0]] = (last, first)  # the start: the ring's last leg meets its first
+        for a, b in zip(ring[:-1], ring[1:], strict=True):
+            corners[b] = (index[a], index[b])
+        corners[ring[-1] + 1] = (last, first)  # the closing point: the same corner
+    if rings and rings[0][0] > 0 and corners[rings[0][0] - 1, 0] < 0:  # a lead-in's hover
+        corners[: rings[0][0]] = corners[rings[0][0]]
+    return normals, corners
 
 
 def nominal(lanes: Lanes, dtype=None) -> PlanParams:
     """The route as planned: every change zero."""
     dtype = jnp.result_type(float) if dtype is None else dtype
     zero = jnp.zeros((), dtype)
-    return PlanParams(jnp.zeros(lanes.rows, dtype), zero, zero)
+    laps = jnp.zeros(lanes.laps, dtype) if lanes.laps else None
+    return PlanParams(jnp.zeros(lanes.rows, dtype), zero, zero, laps)
 
 
 def _blend(u):
@@ -167,6 +225,9 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
     # index r + 1: the headland laps' legs (row −1) keep shift 0
     shift = jnp.concatenate([jnp.zeros(1, params.offsets.dtype), row_shifts(lanes, params)])
     last = lanes.rows
+    corner = None
+    if lanes.laps and params.laps is not None:
+        corner = lap_moves(lanes, params.laps)  # (W, 2)
 
     def moved(t):
         p, v, a = ref(t)
@@ -184,9 +245,34 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
         dv = jnp.where(on, step * ds / span, 0.0)
         da = jnp.where(on, step * dds / span**2, 0.0)
         p = p + (d * across + params.height * up).astype(dtype)
+        if corner is not None:  # the laps' legs: each from its start's move to its end's
+            gap = corner[j + 1] - corner[j]
+            lap = jnp.concatenate([corner[j] + gap * s, jnp.zeros(1, gap.dtype)])
+            lap_v = jnp.concatenate([gap * ds / span, jnp.zeros(1, gap.dtype)])
+            lap_a = jnp.concatenate([gap * dds / span**2, jnp.zeros(1, gap.dtype)])
+            p, v, a = p + lap.astype(dtype), v + lap_v.astype(dtype), a + lap_a.astype(dtype)
         return p, v + (dv * across).astype(dtype), a + (da * across).astype(dtype)
 
     return moved
+
+
+def lap_moves(lanes: Lanes, laps) -> jax.Array:
+    """Each waypoint's move (W, 2) [m] (north, west) by the lap legs' shifts ``laps`` (L,)
+    [m]: where its two legs' shifted lines meet (zero for a row's or a crossing's; a corner
+    of two parallel legs moves by their mean shift along their normal); traceable."""
+    n = jnp.asarray(lanes.lap_normals)
+    pairs = jnp.asarray(lanes.lap_corners)
+    a, b = jnp.maximum(pairs[:, 0], 0), jnp.maximum(pairs[:, 1], 0)
+    na, nb = n[a], n[b]  # (W, 2)
+    da, db = laps[a], laps[b]
+    det = na[:, 0] * nb[:, 1] - na[:, 1] * nb[:, 0]
+    par = jnp.abs(det) < 1e-6  # parallel legs (a straight corner): their mean shift
+    safe = jnp.where(par, 1.0, det)
+    x = (da * nb[:, 1] - db * na[:, 1]) / safe
+    y = (na[:, 0] * db - nb[:, 0] * da) / safe
+    mean = 0.5 * (da + db)[:, None] * na
+    move = jnp.where(par[:, None], mean, jnp.stack([x, y], axis=1))
+    return jnp.where((pairs[:, :1] >= 0), move, 0.0)
 
 
 def scaled_masses(masses, lanes: Lanes, params: PlanParams, dry: float):

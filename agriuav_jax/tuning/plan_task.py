@@ -150,9 +150,9 @@ class PlanLoss:
 
 @dataclasses.dataclass(frozen=True)
 class PlanBounds:
-    """Where the parameters may go [m]: each row's offset within ``± offset``, the
-    spacing's change within ``spacing`` (lo, hi) and the height's within ``height`` (lo,
-    hi) (of the planned route's). Kept by projection after every step."""
+    """Where the parameters may go [m]: each row's offset and each lap leg's shift within
+    ``± offset``, the spacing's change within ``spacing`` (lo, hi) and the height's within
+    ``height`` (lo, hi) (of the planned route's). Kept by projection after every step."""
 
     offset: float = 5.0
     spacing: tuple[float, float] = (-3.0, 3.0)
@@ -174,10 +174,12 @@ class PlanBounds:
 
     def project(self, p: PlanParams) -> PlanParams:
         """``p`` clipped into the bounds."""
+        laps = None if p.laps is None else jnp.clip(p.laps, -self.offset, self.offset)
         return PlanParams(
             jnp.clip(p.offsets, -self.offset, self.offset),
             jnp.clip(p.spacing, *self.spacing),
             jnp.clip(p.height, *self.height),
+            laps,
         )
 
 
