@@ -32,7 +32,25 @@ def problem():
                        dt=2e-3)  # fmt: skip
 
 
-def test_the_loss_gradient_in_the_plan_matches_finite_differences(problem):
+@pytest.fixture(scope="module")
+def lapped():
+    """The same field flown with one headland lap (headland 6 m: three rows 6 m apart
+    inside it), so that the laps' own parameter is in the gradient too."""
+    v = load_vehicle("heavy-sprayer")
+    gains = get_controller("paper-adaptive").seed(synthesize(v.params)[0], v.params)
+    mission = FieldMission(polygon=rectangle_field(30.0, 20.0), headland=6.0, spacing=6.0,
+                           headland_passes=1)  # fmt: skip
+    wind = conditions_from_dict({"wind": {"mean": [3.0, 0.0, 0.0]}})
+    bounds = PlanBounds(offset=2.0, spacing=(-1.0, 1.0), height=(-0.5, 0.5))
+    return PlanProblem(v, gains, mission, wind, Forecast(speed=3.0, towards=90.0), bounds=bounds,
+                       dt=2e-3)  # fmt: skip
+
+
+def test_the_loss_gradient_in_the_plan_matches_finite_differences(lapped):
+    """Each parameter's derivative (a row's offset, the spacing, the height, a lap leg's
+    shift) against central differences, on the field with a headland lap (the loss over the
+    whole field)."""
+    problem = lapped
     draws = problem.draws(0, 1)
     _, grad = problem.value_and_grad(problem.start, draws)
     h = 0.1  # [m]: float32 rollouts, a loss of order 1
@@ -41,14 +59,17 @@ def test_the_loss_gradient_in_the_plan_matches_finite_differences(problem):
         return (problem.value(replace(h), draws) - problem.value(replace(-h), draws)) / (2 * h)
 
     p = problem.start
+    assert p.laps.shape == (4,) and p.offsets.shape == (3,)
     cases = [
         (grad.offsets[1], lambda x: p._replace(offsets=p.offsets.at[1].set(x))),
         (grad.spacing, lambda x: p._replace(spacing=jnp.float32(x))),
         (grad.height, lambda x: p._replace(height=jnp.float32(x))),
+        (grad.laps[1], lambda x: p._replace(laps=p.laps.at[1].set(x))),
     ]
     for analytic, replace in cases:
         assert float(analytic) == pytest.approx(fd(replace), rel=0.03, abs=1e-3)
     assert np.all(np.asarray(grad.offsets) != 0.0)  # every row's offset moves the deposit
+    assert np.all(np.asarray(grad.laps) != 0.0)  # and every lap leg's shift
     # the optimiser's warm start: the best corner of a 2 × 2 spacing × height grid
     start = warm_start(problem, draws, 2)
     b = problem.bounds
