@@ -90,7 +90,8 @@ def add_parser(sub) -> None:
         "(docs/plan-optimisation.md). The route starts as an operator draws it (the rows "
         "across the forecast wind, the spacing the pattern's effective swath, unless "
         "--angle or --spacing say otherwise); Adam then moves each row across the track "
-        "(drift compensation), the spacing and the height, within bounds, on --n wind "
+        "(drift compensation), each headland lap's legs (with --headland-passes), the "
+        "spacing and the height, within bounds, on --n wind "
         "draws per step (the same draws each step), differentiating the loss "
         "(--cv-weight · CV + --under-weight · soft under-dosed share + --drift-weight · "
         "drift share) through the deposit, the closed-loop rollout and the route, under "
@@ -203,7 +204,7 @@ def _add_search(s) -> None:
         "--max-offset",
         type=nonneg_float("--max-offset"),
         default=5.0,
-        help="the farthest a row may move across the track [m] (5)",
+        help="the farthest a row, or a headland lap's leg, may move across its track [m] (5)",
     )
     g.add_argument(
         "--warm-start",
