@@ -185,6 +185,7 @@ def pytest_collection_modifyitems(config, items):
 _LONGEST_FIRST = (
     "test_falsify.py",
     "test_tuning.py",
+    "test_plan_optimisation.py",
     "test_certify.py",
     "test_notebooks.py",
     "test_controller_family.py",
