@@ -89,6 +89,9 @@ def main() -> None:
         "--field", default="rectangle", help="rectangle (200 × 100 m), notched, or a field file"
     )
     ap.add_argument("--wind-max", type=float, default=6.0, help="the strongest wind [m/s]")
+    ap.add_argument("--rate", type=float, default=None,
+                    help="the application rate [L/ha] (default the mission's, 20): a field "
+                    "larger than one tank needs a lower one")  # fmt: skip
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--n", type=int, default=4, help="draws per step")
     ap.add_argument("--heldout", type=int, default=16)
@@ -104,6 +107,8 @@ def main() -> None:
     gains = get_controller("paper-adaptive").seed(synthesize(vehicle.params)[0], vehicle.params)
     forecast = Forecast(wind_max=args.wind_max)
     base, words, suffix = _field(args.field)
+    if args.rate is not None:
+        base = dataclasses.replace(base, rate=args.rate)
     field = rule_of_thumb(vehicle, base, forecast)
     rows, walls, default_time = {}, {}, None
     for comp, weight in ((False, 1.0), (True, 1.0), (True, args.drift_weight)):
@@ -132,6 +137,7 @@ def main() -> None:
         f"--wind-max {args.wind_max:g} --steps {args.steps} --n {args.n} --heldout "
         f"{args.heldout} --drift-weight {args.drift_weight:g}"
         + ("" if args.field == "rectangle" else f" --field {args.field}")
+        + ("" if args.rate is None else f" --rate {args.rate:g}")
         + f"`: the heavy sprayer over {words} under `field`, winds "
         f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
         f"{field.spacing:.2f} m apart (the rule of thumb); each optimisation a 3 × 3 start "

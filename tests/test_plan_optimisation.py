@@ -180,6 +180,8 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
         (["--rows-search", "11"], r"--rows-search must be in \[0, 10\]"),
         (["--rows-search", "1", "--time-max", "0.1"],
          r"--time-max 0.1 \(the rule of thumb's \d+ s\): no candidate of the search can be"),
+        (["--field", "200x100", "--rate", "30"],
+         r"the tank runs dry at \d+ s, 0\.35 ha of the field unsprayed .* one sortie without"),
         (["--speeds", "0"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
         (["--speeds", "5,x"], r"--speeds must be 1 to 10 speeds > 0 m/s"),
         (["--angles", "0,400"], r"--angles must be 1 to 10 angles in \[-360, 360\] deg"),

@@ -203,7 +203,8 @@ class PlanProblem:
     :func:`~agriuav_jax.mission.spraying.sortie_step`), released every 0.1 s, on a
     ``cell`` [m] grid; ``drift_compensation``: the flight software moves the rows upwind by
     its own wind estimate's drift (:mod:`agriuav_jax.flight.drift_guidance`; give the
-    mission a ``lead_in``). **Raises:** ``ValueError`` naming the field."""
+    mission a ``lead_in``). **Raises:** ``ValueError`` naming the field, or where the
+    tank runs dry before the route's end (one sortie, no refills)."""
 
     def __init__(self, vehicle, gains, mission: FieldMission, conditions: Conditions,
                  forecast: Forecast, loss: PlanLoss = PlanLoss(),
@@ -221,6 +222,15 @@ class PlanProblem:
         guidance = drift_guidance(self.pattern) if drift_compensation else None
         setup = prepare(vehicle, mission, strongest, self.pattern, cell, dt,
                         release_every(dt), budget, guidance)  # fmt: skip
+        sortie = setup.plan.sortie
+        if sortie.dry:  # one sortie, no refills: the rest of the field would be left bare
+            raise ValueError(
+                f"the tank runs dry at {sortie.end:.0f} s, {sortie.remaining_area / 1e4:.2f} ha "
+                f"of the field unsprayed ({setup.plan.liquid:.1f} L for "
+                f"{sortie.planned_area / 1e4:.2f} ha at {mission.rate:g} L/ha): a plan is "
+                "optimised over one sortie without refills; a lower rate or a smaller field "
+                "fits one tank"
+            )
         self.setup = setup._replace(config=dataclasses.replace(setup.config, checkpoint=True))
         self.lanes = lanes_of(self.setup.plan, mission)
         self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
