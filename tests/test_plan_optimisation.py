@@ -109,10 +109,9 @@ def test_the_row_offsets_move_the_deposit_by_the_offset(problem):
     one = moved(np.eye(K)[1] * 1.0)
     assert one @ across == pytest.approx(1.0 / K, abs=0.01)
     assert one @ along == pytest.approx(0.0, abs=1e-3)
-    # agriuav plan's one-program judgement: the loss, the metrics and the mean dose
-    loss, metrics, dose = problem.judge(p, draws)
+    # the one-program judgement's loss is the training loss's (another program)
+    loss, metrics, _ = problem.judge(p, draws)
     assert loss == pytest.approx(problem.value(p, draws), rel=1e-6)
-    np.testing.assert_allclose(dose.reshape(-1), base, rtol=1e-6, atol=1e-9)
     assert metrics["cv"].shape == (1,) and not metrics["diverged"].any()
 
 

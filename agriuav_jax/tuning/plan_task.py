@@ -239,10 +239,6 @@ class PlanProblem:
         self.gains = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
         self._value = jax.jit(self.loss)
         self._value_and_grad = jax.jit(jax.value_and_grad(self.loss))
-        self._metrics = jax.jit(self._per_draw)
-        self._mean_dose = jax.jit(
-            lambda p, d: jnp.mean(jax.vmap(lambda *x: self._one(p, *x)[0])(*d), axis=0)
-        )
         self._judge = jax.jit(self._judged)
 
     @property
@@ -285,13 +281,6 @@ class PlanProblem:
 
     _KEYS = ("cv", "under", "over", "field_cv", "field_under", "drift_share", "diverged")
 
-    def _per_draw(self, params: PlanParams, draws) -> dict:
-        def one(*d):
-            _, m = self._one(params, *d)
-            return {k: m[k] for k in self._KEYS}
-
-        return jax.vmap(one)(*draws)
-
     def _judged(self, params: PlanParams, draws):
         def one(*d):
             dose, m = self._one(params, *d)
@@ -303,7 +292,7 @@ class PlanProblem:
     def mean_dose(self, params: PlanParams, draws) -> np.ndarray:
         """The dose (ny, nx) [L/ha] of ``params`` averaged over ``draws`` (on the problem's
         grid, ``setup.grid``)."""
-        return np.asarray(self._mean_dose(params, draws))
+        return self.judge(params, draws)[2]
 
     def value(self, params: PlanParams, draws) -> float:
         """The loss over ``draws`` (jitted)."""
@@ -314,9 +303,9 @@ class PlanProblem:
         return self._value_and_grad(params, draws)
 
     def judge(self, params: PlanParams, draws) -> tuple[float, dict, np.ndarray]:
-        """:meth:`value`, :meth:`evaluate` and :meth:`mean_dose` of ``params`` over
-        ``draws`` from one flight of each (one program: what ``agriuav plan`` judges a
-        plan with)."""
+        """The loss (:meth:`value`'s), the per-draw metrics (:meth:`evaluate`) and the mean
+        dose (:meth:`mean_dose`) of ``params`` over ``draws``, from one flight of each: one
+        program, of which :meth:`evaluate` and :meth:`mean_dose` take their parts."""
         loss, metrics, dose = self._judge(params, draws)
         return float(loss), {k: np.asarray(v) for k, v in metrics.items()}, np.asarray(dose)
 
@@ -325,7 +314,7 @@ class PlanProblem:
         over-dosed shares (the hard ones, :func:`~agriuav_jax.mission.dose_metrics`),
         the whole field's CV and under-dosed share (``field_cv``, ``field_under``: the
         headland included), the drift share and whether it diverged; NumPy."""
-        return {k: np.asarray(v) for k, v in self._metrics(params, draws).items()}
+        return self.judge(params, draws)[1]
 
 
 def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: float = 0.3,
