@@ -581,11 +581,19 @@ def test_a_lap_legs_shift_moves_that_leg_parallel_and_stretches_its_neighbours()
     opposite leg stays; a uniform δ moves each leg's middle by δ n_l (the ring inset or
     outset); the moved reference's velocity is its position's derivative and it is at rest
     at the corners; the rows are left where they were."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
     from agriuav_jax.mission import rectangle_field
-    from agriuav_jax.mission.plan_params import PlanParams, lanes_of, nominal, shifted
+    from agriuav_jax.mission.plan_params import (
+        PlanParams,
+        lanes_of,
+        lap_moves,
+        nominal,
+        shifted,
+    )
     from agriuav_jax.mission.spraying import FieldMission, plan_field
     from agriuav_jax.model.vehicle import load_vehicle
 
@@ -627,6 +635,18 @@ def test_a_lap_legs_shift_moves_that_leg_parallel_and_stretches_its_neighbours()
         assert np.abs(np.asarray(moved(corner)[1])).max() < 1e-4
     mid = 0.5 * (lanes.times[5] + lanes.times[6])  # the first row: not moved by the laps
     np.testing.assert_allclose(move(p.laps, mid), 0.0, atol=1e-9)
+    # a lead-in hover at the first lap's start: held at rest where that corner moves, the
+    # first leg's blend after it
+    held = dataclasses.replace(mission, lead_in=10.0)
+    plan_h = plan_field(load_vehicle("heavy-sprayer"), held)
+    lanes_h = lanes_of(plan_h, held)
+    moved_h = shifted(plan_h.ref, lanes_h, p)
+    hover = jnp.linspace(lanes_h.times[1], lanes_h.departs[1], 9)
+    pos, vel = (np.asarray(x) for x in jax.vmap(moved_h)(hover)[:2])
+    start_move = np.asarray(lap_moves(lanes_h, p.laps))[1]
+    np.testing.assert_allclose(pos - np.asarray(plan_h.ref(hover[0])[0]),
+                               np.tile([*start_move, 0.0], (9, 1)), atol=1e-6)  # fmt: skip
+    assert np.abs(vel).max() < 1e-9
 
 
 def test_a_lead_in_hovers_at_the_first_rows_start_where_the_parameters_move_it():

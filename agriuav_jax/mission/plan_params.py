@@ -83,7 +83,8 @@ class Lanes(NamedTuple):
     lead-in's first point, its hold flown where the first row's shift puts it);
     ``lap_normals`` (L, 2) the lap legs' left unit normals (north, west) and
     ``lap_corners`` (W, 2) the two lap legs whose lines meet at each waypoint (−1: none,
-    a row's or a crossing's)."""
+    a row's or a crossing's), and ``departs`` (W,) [s] when the reference leaves each
+    waypoint (its arrival plus its hold: a leg's blend starts then; None: no holds)."""
 
     times: np.ndarray
     row: np.ndarray
@@ -95,6 +96,7 @@ class Lanes(NamedTuple):
     lead: int = 0
     lap_normals: np.ndarray = np.zeros((0, 2))
     lap_corners: np.ndarray | None = None
+    departs: np.ndarray | None = None
 
     @property
     def laps(self) -> int:
@@ -135,9 +137,10 @@ def lanes_of(plan, mission) -> Lanes:
         along = plan.rows[0, 1] - plan.rows[0, 0]
         across = np.array([-along[1], along[0]]) / max(np.linalg.norm(along), 1e-12)
     normals, corners = _lap_legs(wps[:, :2], np.asarray(plan.spray, bool), lead)
+    departs = None if hold is None else times + hold
     return Lanes(times, row, crossing, np.array([across[0], across[1], 0.0]), k,
-                 float(mission.spacing), float(plan.height), lead, normals,
-                 corners)  # fmt: skip
+                 float(mission.spacing), float(plan.height), lead, normals, corners,
+                 departs)  # fmt: skip
 
 
 def _lap_legs(pts: np.ndarray, spray: np.ndarray, lead: int) -> tuple[np.ndarray, np.ndarray]:
@@ -218,6 +221,7 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
     ``params`` (module docstring): a callable of the same signature, traceable in ``t``
     and ``params``."""
     times = jnp.asarray(lanes.times)
+    leave = times if lanes.departs is None else jnp.asarray(lanes.departs)
     row = jnp.asarray(lanes.row)
     crossing = jnp.asarray(lanes.crossing)
     across = jnp.asarray(lanes.across)
@@ -234,7 +238,7 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
         dtype = p.dtype
         j = jnp.clip(jnp.searchsorted(times, t, side="right") - 1, 0, row.shape[0] - 1)
         r = row[j]
-        start, end = times[j], times[j + 1]
+        start, end = leave[j], times[j + 1]  # a hold at the leg's start: the blend after it
         span = jnp.maximum(end - start, 1e-9)
         u = jnp.clip((t - start) / span, 0.0, 1.0)
         s, ds, dds = _blend(u)
