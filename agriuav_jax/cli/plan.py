@@ -481,8 +481,8 @@ def _front(args, candidates, plans, judged) -> list[dict]:
 
     from ..tuning.plan_task import pareto
 
-    key = "field_cv" if args.headland_passes else "cv"
     chosen = plans["optimised"][0]
+    key = chosen.cv_key
     out = []
     for c in candidates:
         row = {"rows": c.rows, "speed_m_s": c.speed, "angle_deg": c.mission.angle,
@@ -558,7 +558,7 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
         })  # fmt: skip
         write_csv(tmp / "history.csv", ["step", "loss"], ([h["step"], h["loss"]] for h in history))
         maps = {n: (doses[n], pr.setup.grid.centres()) for n, (pr, _) in plans.items()}
-        key = "field_cv" if mission.headland_passes else "cv"  # what the loss was over
+        key = problem.cv_key  # what the loss was over
         cv = {n: (speed[order], judged[n][key][order]) for n in plans}
         fig = dose_comparison_figure(maps, rings(mission.shape())[0], mission.rate, cv)
         save_figure(fig, tmp / "plan.png")

@@ -266,14 +266,19 @@ class PlanProblem:
             self.mission.rate, times, masses, speed, towards, key_data, reference=ref,
         )  # fmt: skip
 
+    @property
+    def cv_key(self) -> str:
+        """The CV the loss is taken over: ``"field_cv"`` (the whole field) where the mission
+        flies headland laps (they dose the edges, so the edges are judged), else ``"cv"``
+        (the interior)."""
+        return "field_cv" if self.mission.headland_passes else "cv"
+
     def _draw_loss(self, dose, m) -> jax.Array:
         """One draw's loss (module docstring) from its dose and metrics."""
         w = self.loss_weights
-        laps = bool(self.mission.headland_passes)  # the laps dose the edges: judge them too
-        cells = self.setup.field if laps else self.setup.interior
+        cells = self.setup.field if self.cv_key == "field_cv" else self.setup.interior
         soft = soft_under(dose, cells, self.mission.rate, w.softness)
-        cv = m["field_cv"] if laps else m["cv"]
-        return w.cv * cv + w.under * soft + w.drift * m["drift_share"]
+        return w.cv * m[self.cv_key] + w.under * soft + w.drift * m["drift_share"]
 
     def loss(self, params: PlanParams, draws) -> jax.Array:
         """The mean over ``draws`` of the loss (module docstring); traceable."""
