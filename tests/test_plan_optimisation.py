@@ -35,7 +35,8 @@ def problem():
 @pytest.fixture(scope="module")
 def lapped():
     """The same field flown with one headland lap (headland 6 m: three rows 6 m apart
-    inside it), so that the laps' own parameter is in the gradient too."""
+    inside it), so that the laps' own parameter is in the gradient too, and the row ends'
+    cuts."""
     v = load_vehicle("heavy-sprayer")
     gains = get_controller("paper-adaptive").seed(synthesize(v.params)[0], v.params)
     mission = FieldMission(polygon=rectangle_field(30.0, 20.0), headland=6.0, spacing=6.0,
@@ -43,33 +44,39 @@ def lapped():
     wind = conditions_from_dict({"wind": {"mean": [3.0, 0.0, 0.0]}})
     bounds = PlanBounds(offset=2.0, spacing=(-1.0, 1.0), height=(-0.5, 0.5))
     return PlanProblem(v, gains, mission, wind, Forecast(speed=3.0, towards=90.0), bounds=bounds,
-                       dt=2e-3)  # fmt: skip
+                       dt=2e-3, row_ends=True)  # fmt: skip
 
 
 def test_the_loss_gradient_in_the_plan_matches_finite_differences(lapped):
     """Each parameter's derivative (a row's offset, the spacing, the height, a lap leg's
-    shift) against central differences, on the field with a headland lap (the loss over the
-    whole field)."""
+    shift, a row end's cut at either end) against central differences, on the field with a
+    headland lap (the loss over the whole field), every row's ends cut by 1 m (a cut of 0
+    is at its bound: the cuts only shorten the sprayed line)."""
     problem = lapped
     draws = problem.draws(0, 1)
-    _, grad = problem.value_and_grad(problem.start, draws)
+    assert problem.start.ends.shape == (3, 2) and not np.any(problem.start.ends)
+    p = problem.start._replace(ends=jnp.ones((3, 2), jnp.float32))
+    _, grad = problem.value_and_grad(p, draws)
     h = 0.1  # [m]: float32 rollouts, a loss of order 1
 
     def fd(replace):
         return (problem.value(replace(h), draws) - problem.value(replace(-h), draws)) / (2 * h)
 
-    p = problem.start
     assert p.laps.shape == (4,) and p.offsets.shape == (3,)
     cases = [
         (grad.offsets[1], lambda x: p._replace(offsets=p.offsets.at[1].set(x))),
         (grad.spacing, lambda x: p._replace(spacing=jnp.float32(x))),
         (grad.height, lambda x: p._replace(height=jnp.float32(x))),
         (grad.laps[1], lambda x: p._replace(laps=p.laps.at[1].set(x))),
+        (grad.ends[1, 0], lambda x: p._replace(ends=p.ends.at[1, 0].add(x))),
+        (grad.ends[0, 1], lambda x: p._replace(ends=p.ends.at[0, 1].add(x))),
     ]
     for analytic, replace in cases:
         assert float(analytic) == pytest.approx(fd(replace), rel=0.03, abs=1e-3)
     assert np.all(np.asarray(grad.offsets) != 0.0)  # every row's offset moves the deposit
     assert np.all(np.asarray(grad.laps) != 0.0)  # and every lap leg's shift
+    assert np.all(np.asarray(grad.ends) != 0.0)  # and every row end's cut
+    p = problem.start
     # the optimiser's warm start: the best corner of a 2 × 2 spacing × height grid
     start = warm_start(problem, draws, 2)
     b = problem.bounds
@@ -109,6 +116,26 @@ def test_the_row_offsets_move_the_deposit_by_the_offset(problem):
     one = moved(np.eye(K)[1] * 1.0)
     assert one @ across == pytest.approx(1.0 / K, abs=0.01)
     assert one @ along == pytest.approx(0.0, abs=1e-3)
+    # the row ends' cuts: row 1's start cut by b keeps c b of liquid [L] in the tank (c its
+    # release per metre), and the whole row cut keeps c L; what they keep would have landed
+    # on that row (the same flight, the pump off there): across the track where the whole
+    # row's liquid lands (the crosswind drifts both alike; the cross-track error where the
+    # crossing ends), and along it centred b / 2 from the row's start less the tracking's
+    # lag (the heavy sprayer accelerating from rest)
+    lanes = problem.lanes
+    c, length = lanes.row_release[1], lanes.row_length[1]
+    start = problem.setup.plan.waypoints[lanes.lead + 2, :2]  # row 1's leg: its start
+    u = (problem.setup.plan.waypoints[lanes.lead + 3, :2] - start) / length
+
+    def kept(b):  # the liquid [L] per cell the cut keeps, and its centroid (2,) [m]
+        cut = problem.mean_dose(p._replace(ends=jnp.zeros((K, 2)).at[1, 0].set(b)), draws)
+        liquid = (base - cut.reshape(-1)) * problem.setup.grid.cell**2 / 1e4
+        return liquid.sum(), liquid @ xy / liquid.sum()
+
+    (part, at), (whole, row) = kept(3.0), kept(length + 5.0)  # a cut past the row: clipped
+    assert part == pytest.approx(c * 3.0, rel=2e-3) and whole == pytest.approx(c * length, rel=2e-3)
+    assert (at - row) @ across == pytest.approx(0.0, abs=0.3)  # the crossing's end: 0.2 m
+    assert 0.0 < (at - start) @ u < 1.5  # measured 0.4 m: b / 2 less a lag of 1.1 m
     # the one-program judgement's loss is the training loss's (another program)
     loss, metrics, _ = problem.judge(p, draws)
     assert loss == pytest.approx(problem.value(p, draws), rel=1e-6)
@@ -132,7 +159,8 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     argv = ["plan", "--field", "30x20", "--headland", "2", "--spacing", "6", "--wind", "3@90",
             "--conditions", str(windy), "--steps", "2", "--n", "1", "--heldout", "2",
             "--max-offset", "1.5", "--home", "47.0,8.0", "--lr", "0.3", "--warm-start", "0",
-            "--rows-search", "1", "--time-max", "0.9", "--out", str(out)]  # fmt: skip
+            "--rows-search", "1", "--time-max", "0.9", "--row-ends", "1",
+            "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     assert "3 rows at 7 m/s along 0° (the search's pick)" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
@@ -154,10 +182,41 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     assert max(abs(x) for x in plan["offsets_m"]) <= 1.5
     assert -3.0 <= plan["spacing_change_m"] <= 3.0 and -1.0 <= plan["height_change_m"] <= 1.5
     assert plan["angle_deg"] == 0.0 and plan["speed_m_s"] == 7.0  # across the wind; [spray]
+    cuts = np.asarray(plan["row_ends_m"])  # (K, 2): the spray's on and off points' cuts
+    assert cuts.shape == (3, 2) and np.all((cuts >= 0.0) & (cuts <= 1.0))
+    rows = np.asarray(plan["rows"])  # the sprayed lines: each row less its two cuts
+    length = np.linalg.norm(rows[:, 1] - rows[:, 0], axis=1) + cuts.sum(axis=1)
+    assert np.ptp(length) < 1e-4 and length[0] > 10.0  # the rectangle's rows: one length
     flown = read_plan(out / "mission.plan").positions()  # the moved rows, then home and land
     moved = np.asarray(plan["waypoints"])
     np.testing.assert_allclose(flown[: len(moved)], moved, atol=0.01)
     assert (out / "plan.png").exists() and (out / "history.csv").exists()
+
+
+def test_the_written_route_turns_the_sprayer_on_and_off_at_the_row_ends_cuts(problem):
+    """The job a ground station flies (``moved_route``): each row's leg split where its
+    spray turns on and off, the cut lengths flown with the sprayer off, the rows the
+    sprayed lines; a row cut whole is flown unsprayed. The route itself is unchanged."""
+    from agriuav_jax.mission.plan_params import moved_route
+
+    lanes, plan = problem.lanes, problem.setup.plan
+    K = lanes.rows
+    ends = np.zeros((K, 2))
+    ends[0] = (2.0, 3.0)
+    ends[1] = (0.0, 4.0)
+    ends[2] = (30.0, 1.0)  # past the row: the whole row off
+    route = moved_route(plan, lanes, problem.start._replace(ends=jnp.asarray(ends)))
+    legs = np.linalg.norm(np.diff(route.waypoints[:, :2], axis=0), axis=1)
+    sprayed = float(legs[route.spray].sum())
+    expected = sum(lanes.row_length[k] - min(ends[k].sum(), lanes.row_length[k]) for k in range(K))
+    assert sprayed == pytest.approx(expected, abs=1e-6)
+    assert len(route.waypoints) == len(plan.waypoints) + 3  # row 0: two points, row 1: one
+    line = np.linalg.norm(route.rows[:, 1] - route.rows[:, 0], axis=1)
+    np.testing.assert_allclose(line, [11.0, 12.0, 0.0, 16.0], atol=1e-9)
+    # the route's own corners are all still there, in order
+    kept = [np.flatnonzero(np.all(np.isclose(route.waypoints, w), axis=1))[0]
+            for w in plan.waypoints]  # fmt: skip
+    assert kept == sorted(kept)
 
 
 @pytest.mark.parametrize(
@@ -177,6 +236,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
         (["--steps", "0"], r"--steps"),
         (["--time-max", "0.8"], r"--time-max 0.8 is under 1: without --rows-search"),
         (["--rows-search", "11"], r"--rows-search must be in \[0, 10\]"),
+        (["--row-ends", "200"], r"--row-ends must be in \[0, 100\] m, got 200"),
         (["--rows-search", "1", "--time-max", "0.1"],
          r"--time-max 0.1 \(the rule of thumb's \d+ s\): no candidate of the search can be"),
         (["--field", "200x100", "--rate", "30"],

@@ -207,6 +207,16 @@ def _add_search(s) -> None:
         help="the farthest a row, or a headland lap's leg, may move across its track [m] (5)",
     )
     g.add_argument(
+        "--row-ends",
+        type=nonneg_float("--row-ends"),
+        default=0.0,
+        metavar="M",
+        help="also optimise where the spray turns on and off at each row's two ends, "
+        "within M m of them (the route is flown as planned, the pump off on the cut "
+        "lengths; DIR/plan.json's row_ends_m, and the sprayer's on and off points in "
+        "DIR/mission.plan) (0: off, each row sprayed end to end; at most 100)",
+    )
+    g.add_argument(
         "--warm-start",
         type=nonneg_int("--warm-start"),
         default=3,
@@ -290,6 +300,8 @@ def _problem(args):
     loss = PlanLoss(args.cv_weight, args.under_weight, args.drift_weight).check()
     if args.rows_search > 10:
         raise ValueError(f"--rows-search must be in [0, 10], got {args.rows_search}")
+    if args.row_ends > 100.0:
+        raise ValueError(f"--row-ends must be in [0, 100] m, got {args.row_ends:g}")
     if args.time_max is not None and args.time_max < 1.0 and not _searched(args):
         raise ValueError(
             f"--time-max {args.time_max:g} is under 1: without --rows-search, --speeds or "
@@ -326,9 +338,11 @@ def _problem(args):
             offset=args.max_offset,
             spacing=(max(-3.0, -0.5 * m.spacing), 3.0),
             height=(heights[0] - height, heights[1] - height),
+            row_end=args.row_ends,
         ).check(m.spacing, height)
         return PlanProblem(vehicle, gains, m, cond, forecast, loss, bounds,
-                           drift_compensation=args.drift_compensation)  # fmt: skip
+                           drift_compensation=args.drift_compensation,
+                           row_ends=args.row_ends > 0)  # fmt: skip
 
     return vehicle, cond, mission, where, record, build
 
@@ -514,7 +528,7 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
     from ..field.conditions import conditions_to_dict
     from ..io import output_dir, write_csv, write_json
     from ..mission.coverage import rings
-    from ..mission.plan_params import moved_route
+    from ..mission.plan_params import moved_route, row_cuts
     from ..mission.plan_writer import job_plan
     from ..plots import dose_comparison_figure, plan_front_figure, save_figure
 
@@ -535,6 +549,8 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
         write_json(tmp / "plan.json", {
             "offsets_m": np.asarray(best.offsets).tolist(),
             "lap_shifts_m": None if best.laps is None else np.asarray(best.laps).tolist(),
+            "row_ends_m": None if best.ends is None else np.stack(
+                row_cuts(lanes, best.ends), axis=1).tolist(),  # fmt: skip
             "spacing_change_m": float(best.spacing), "height_change_m": float(best.height),
             "spacing_m": spacing, "height_m": float(route.height),
             "angle_deg": problem.mission.angle, "speed_m_s": float(route.speed),

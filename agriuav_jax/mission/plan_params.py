@@ -30,7 +30,18 @@ the height and by their own parameter:
   alone stays straight and parallel to itself. ``None`` (or no laps): the laps as planned.
 
 The transit from the laps into the first row blends from the last lap corner's move into
-the first row's shift.
+the first row's shift. The spray's extent along each row is the last parameter:
+
+- ``ends`` (K, 2) [m]: row ``k``'s spray turns on ``ends[k, 0]`` past its start and off
+  ``ends[k, 1]`` before its end (each ≥ 0, together at most the row's length: a row may be
+  left unsprayed; clipped there). The route is flown as planned; the pump is off on the
+  cut lengths, so the mass history releases ``c_k (ends[k, 0] + ends[k, 1])`` less on row
+  ``k`` (``c_k`` [kg/m] the row's planned release per metre; the flow follows the ground
+  speed: :mod:`~agriuav_jax.mission.tank`). At a knot of the mass history on row ``k``,
+  ``D`` [m] along it, the row has released ``c_k (clip(D, b, L − e) − b)`` instead of
+  ``c_k D``: piecewise linear in the cuts, so the loss has their gradient. The cuts can
+  only shorten the sprayed line: the row's ends are the route's waypoints, where the
+  vehicle is at rest. ``None``: the spray on along the whole row.
 
 :func:`shifted` gives the reference, :func:`scaled_masses` the mass history, both
 ``(params) →`` traceable, so ``jax.grad`` of a sortie's loss reaches the parameters
@@ -58,18 +69,22 @@ __all__ = [
     "row_shifts",
     "moved_route",
     "lap_moves",
+    "row_cuts",
+    "kept_by_cuts",
 ]
 
 
 class PlanParams(NamedTuple):
     """The plan's continuous parameters (module docstring), a pytree: ``offsets`` (K,) [m],
-    ``spacing`` [m], ``height`` [m] and ``laps`` (L,) [m] (None: no lap is moved), each a
-    change from the planned route (zeros: the route as planned)."""
+    ``spacing`` [m], ``height`` [m], ``laps`` (L,) [m] (None: no lap is moved) and ``ends``
+    (K, 2) [m] (None: each row sprayed end to end), each a change from the planned route
+    (zeros: the route as planned)."""
 
     offsets: jax.Array
     spacing: jax.Array
     height: jax.Array
     laps: jax.Array | None = None
+    ends: jax.Array | None = None
 
 
 class Lanes(NamedTuple):
@@ -84,7 +99,11 @@ class Lanes(NamedTuple):
     ``lap_normals`` (L, 2) the lap legs' left unit normals (north, west) and
     ``lap_corners`` (W, 2) the two lap legs whose lines meet at each waypoint (−1: none,
     a row's or a crossing's), and ``departs`` (W,) [s] when the reference leaves each
-    waypoint (its arrival plus its hold: a leg's blend starts then; None: no holds)."""
+    waypoint (its arrival plus its hold: a leg's blend starts then; None: no holds);
+    for the row ends' cuts, ``row_length`` (K,) [m] and ``row_release`` (K,) [kg/m] (each
+    row's length and planned release per metre), and for each knot of the plan's mass
+    history (its ``sortie.profile``, (N,)) ``knot_row`` (N,) the row it is on or last
+    left (−1: before the first) and ``knot_along`` (N,) [m] how far along that row."""
 
     times: np.ndarray
     row: np.ndarray
@@ -97,6 +116,10 @@ class Lanes(NamedTuple):
     lap_normals: np.ndarray = np.zeros((0, 2))
     lap_corners: np.ndarray | None = None
     departs: np.ndarray | None = None
+    row_length: np.ndarray | None = None
+    row_release: np.ndarray | None = None
+    knot_row: np.ndarray | None = None
+    knot_along: np.ndarray | None = None
 
     @property
     def laps(self) -> int:
@@ -138,9 +161,35 @@ def lanes_of(plan, mission) -> Lanes:
         across = np.array([-along[1], along[0]]) / max(np.linalg.norm(along), 1e-12)
     normals, corners = _lap_legs(wps[:, :2], np.asarray(plan.spray, bool), lead)
     departs = None if hold is None else times + hold
+    cuts = _row_knots(plan, wps, times if departs is None else departs, times, lead)
     return Lanes(times, row, crossing, np.array([across[0], across[1], 0.0]), k,
                  float(mission.spacing), float(plan.height), lead, normals, corners,
-                 departs)  # fmt: skip
+                 departs, *cuts)  # fmt: skip
+
+
+def _row_knots(plan, wps: np.ndarray, leave: np.ndarray, arrive: np.ndarray, lead: int):
+    """For :func:`scaled_masses`' row-end cuts: each row's length (K,) [m] and planned
+    release per metre (K,) [kg/m] (its mass history's drop from leaving the row's start to
+    arriving at its end, over its length), and for each knot of the mass history the row
+    it is on or last left (N,) (−1: before the first row) and how far along that row (N,)
+    [m] (the reference's position projected on it, within [0, length])."""
+    prof = plan.sortie.profile
+    t = np.asarray(prof.times, float)
+    mass = np.asarray(prof.masses, float)
+    k = len(plan.rows)
+    legs = lead + 2 * np.arange(k)  # row r is leg lead + 2r: waypoint j to j + 1
+    start, end = wps[legs, :2], wps[legs + 1, :2]
+    length = np.linalg.norm(end - start, axis=1)
+    unit = (end - start) / np.maximum(length, 1e-12)[:, None]
+    drop = np.interp(leave[legs], t, mass) - np.interp(arrive[legs + 1], t, mass)
+    release = np.where(length > 1e-9, drop / np.maximum(length, 1e-12), 0.0)
+    leg = np.searchsorted(arrive, t, side="right") - 1 - lead  # from the first row's start
+    row = np.where(leg >= 0, np.minimum(leg // 2, k - 1), -1)
+    r = np.maximum(row, 0)
+    p = np.asarray(jax.vmap(lambda s: plan.ref(s)[0])(jnp.asarray(t)), float)[:, :2]
+    on = ((p - start[r]) * unit[r]).sum(axis=1)
+    along = np.where(leg % 2 == 0, np.clip(on, 0.0, length[r]), length[r])  # left: its length
+    return length, release, row.astype(int), np.where(row >= 0, along, 0.0)
 
 
 def _lap_legs(pts: np.ndarray, spray: np.ndarray, lead: int) -> tuple[np.ndarray, np.ndarray]:
@@ -176,12 +225,14 @@ def _lap_legs(pts: np.ndarray, spray: np.ndarray, lead: int) -> tuple[np.ndarray
     return normals, corners
 
 
-def nominal(lanes: Lanes, dtype=None) -> PlanParams:
-    """The route as planned: every change zero."""
+def nominal(lanes: Lanes, dtype=None, ends: bool = False) -> PlanParams:
+    """The route as planned: every change zero (with ``ends``, the row ends' cuts too;
+    without, None: the rows sprayed end to end)."""
     dtype = jnp.result_type(float) if dtype is None else dtype
     zero = jnp.zeros((), dtype)
     laps = jnp.zeros(lanes.laps, dtype) if lanes.laps else None
-    return PlanParams(jnp.zeros(lanes.rows, dtype), zero, zero, laps)
+    cuts = jnp.zeros((lanes.rows, 2), dtype) if ends else None
+    return PlanParams(jnp.zeros(lanes.rows, dtype), zero, zero, laps, cuts)
 
 
 def _blend(u):
@@ -213,7 +264,46 @@ def moved_route(plan, lanes: Lanes, params: PlanParams):
     at = jax.vmap(lambda t: shifted(plan.ref, lanes, params)(t)[0])
     wps = np.asarray(plan.waypoints, float).copy()
     wps[:, :3] = np.asarray(at(jnp.asarray(lanes.times)), float)
-    return dataclasses.replace(plan, rows=rows, waypoints=wps, height=plan.height + up)
+    moved = dataclasses.replace(plan, rows=rows, waypoints=wps, height=plan.height + up)
+    return moved if params.ends is None else _cut_route(moved, lanes, params.ends)
+
+
+def _cut_route(plan, lanes: Lanes, ends):
+    """``plan`` (moved) with each row's leg split where its spray turns on and off
+    (``ends`` (K, 2) [m], :func:`row_cuts`): the cut lengths flown with the spray off, the
+    rows (K, 2, 2) the sprayed lines (a row cut whole: both ends at its on point); NumPy."""
+    import dataclasses
+
+    b, e = (np.asarray(x, float) for x in row_cuts(lanes, jnp.asarray(ends)))
+    wps, spray, speeds = plan.waypoints, plan.spray, plan.speeds
+    rows = np.asarray(plan.rows, float).copy()
+    first = {lanes.lead + 2 * k: k for k in range(lanes.rows)}  # a row's leg: its index
+    out_w, out_s, out_v = [wps[0]], [], []
+    for j in range(len(wps) - 1):
+        k = first.get(j)
+        if k is None:
+            out_w.append(wps[j + 1])
+            out_s.append(spray[j])
+            out_v.append(speeds[j])
+            continue
+        a, z = wps[j], wps[j + 1]
+        length = float(lanes.row_length[k])
+        u = (z - a) / max(length, 1e-12)
+        on, off = a + b[k] * u, z - e[k] * u
+        pieces = [(on, False, b[k]), (off, True, length - b[k] - e[k]), (z, False, e[k])]
+        for point, flag, size in pieces:
+            if size > 1e-6:
+                out_w.append(point)
+                out_s.append(bool(flag and spray[j]))
+                out_v.append(speeds[j])
+        near = np.linalg.norm(rows[k] - a[:2], axis=1)  # which of the row's ends is its start
+        start = int(np.argmin(near))
+        sprayed = length - b[k] - e[k] > 1e-6
+        rows[k, start], rows[k, 1 - start] = on[:2], (off if sprayed else on)[:2]
+    return dataclasses.replace(
+        plan, rows=rows, waypoints=np.asarray(out_w), spray=np.asarray(out_s, bool),
+        speeds=np.asarray(out_v, float),
+    )  # fmt: skip
 
 
 def shifted(ref, lanes: Lanes, params: PlanParams):
@@ -280,10 +370,37 @@ def lap_moves(lanes: Lanes, laps) -> jax.Array:
 
 
 def scaled_masses(masses, lanes: Lanes, params: PlanParams, dry: float):
-    """A mass history's masses (K,) [kg] (the planned route's, full at take-off) with the
-    liquid released so far scaled by the spacing's change (the pump meters for the new
-    swath: ``(spacing + Δ) / spacing``), never below the ``dry`` mass [kg]; traceable."""
+    """A mass history's masses (N,) [kg] (the planned route's, full at take-off, at its
+    knots) with the liquid the row ends' cuts keep in the tank (``params.ends``, module
+    docstring) and the liquid released so far scaled by the spacing's change (the pump
+    meters for the new swath: ``(spacing + Δ) / spacing``), never below the ``dry`` mass
+    [kg]; traceable."""
     masses = jnp.asarray(masses)
     scale = (lanes.spacing + params.spacing) / lanes.spacing
     released = masses[..., :1] - masses
+    if params.ends is not None:
+        released = released - kept_by_cuts(lanes, params.ends).astype(masses.dtype)
     return jnp.maximum(masses[..., :1] - scale * released, dry)
+
+
+def row_cuts(lanes: Lanes, ends) -> tuple[jax.Array, jax.Array]:
+    """The cuts ``ends`` (K, 2) [m] where a row can take them: the start's within [0, L],
+    the end's within [0, L − start's] (L the row's length); traceable."""
+    length = jnp.asarray(lanes.row_length)
+    b = jnp.clip(ends[:, 0], 0.0, length)
+    return b, jnp.clip(ends[:, 1], 0.0, length - b)
+
+
+def kept_by_cuts(lanes: Lanes, ends) -> jax.Array:
+    """The liquid [kg] (N,) the cuts ``ends`` (K, 2) [m] have kept in the tank by each knot
+    of the mass history: ``Σ_k c_k (D_k − (clip(D_k, b_k, L_k − e_k) − b_k))``, ``D_k`` the
+    distance flown along row ``k`` by the knot (module docstring); traceable."""
+    b, e = row_cuts(lanes, ends)
+    length = jnp.asarray(lanes.row_length)
+    k = np.arange(lanes.rows)
+    row = np.asarray(lanes.knot_row)[:, None]
+    flown = np.where(k < row, lanes.row_length, 0.0)  # (N, K): the rows left behind
+    flown = np.where(k == row, np.asarray(lanes.knot_along)[:, None], flown)
+    flown = jnp.asarray(flown, b.dtype)
+    sprayed = jnp.clip(flown, b[None, :], (length - e)[None, :]) - b[None, :]
+    return (flown - sprayed) @ jnp.asarray(lanes.row_release, b.dtype)

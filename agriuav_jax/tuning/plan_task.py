@@ -152,17 +152,22 @@ class PlanLoss:
 class PlanBounds:
     """Where the parameters may go [m]: each row's offset and each lap leg's shift within
     ``± offset``, the spacing's change within ``spacing`` (lo, hi) and the height's within
-    ``height`` (lo, hi) (of the planned route's). Kept by projection after every step."""
+    ``height`` (lo, hi) (of the planned route's), and each row end's cut within
+    ``[0, row_end]`` (and the row's length: :func:`~agriuav_jax.mission.plan_params.
+    row_cuts`). Kept by projection after every step."""
 
     offset: float = 5.0
     spacing: tuple[float, float] = (-3.0, 3.0)
     height: tuple[float, float] = (-1.0, 1.5)
+    row_end: float = 10.0
 
     def check(self, spacing: float, height: float) -> PlanBounds:
         """Itself, or ``ValueError`` naming ``PlanBounds.field``: the route's own
         ``spacing`` and ``height`` [m] must stay > 0 within the bounds."""
         if not 0.0 <= as_number(self.offset, "PlanBounds.offset") <= 50.0:
             raise ValueError(f"PlanBounds.offset must be in [0, 50] m, got {self.offset!r}")
+        if not 0.0 <= as_number(self.row_end, "PlanBounds.row_end") <= 100.0:
+            raise ValueError(f"PlanBounds.row_end must be in [0, 100] m, got {self.row_end!r}")
         for name, base in (("spacing", spacing), ("height", height)):
             lo, hi = (as_number(x, f"PlanBounds.{name}") for x in getattr(self, name))
             if not (lo <= 0.0 <= hi and base + lo > 0.0):
@@ -175,11 +180,13 @@ class PlanBounds:
     def project(self, p: PlanParams) -> PlanParams:
         """``p`` clipped into the bounds."""
         laps = None if p.laps is None else jnp.clip(p.laps, -self.offset, self.offset)
+        ends = None if p.ends is None else jnp.clip(p.ends, 0.0, self.row_end)
         return PlanParams(
             jnp.clip(p.offsets, -self.offset, self.offset),
             jnp.clip(p.spacing, *self.spacing),
             jnp.clip(p.height, *self.height),
             laps,
+            ends,
         )
 
 
@@ -203,14 +210,16 @@ class PlanProblem:
     :func:`~agriuav_jax.mission.spraying.sortie_step`), released every 0.1 s, on a
     ``cell`` [m] grid; ``drift_compensation``: the flight software moves the rows upwind by
     its own wind estimate's drift (:mod:`agriuav_jax.flight.drift_guidance`; give the
-    mission a ``lead_in``). **Raises:** ``ValueError`` naming the field, or where the
-    tank runs dry before the route's end (one sortie, no refills)."""
+    mission a ``lead_in``); ``row_ends``: the spray's on and off positions at each row's
+    ends are parameters too (``PlanParams.ends``, within ``bounds.row_end``; off: each row
+    sprayed end to end). **Raises:** ``ValueError`` naming the field, or where the tank
+    runs dry before the route's end (one sortie, no refills)."""
 
     def __init__(self, vehicle, gains, mission: FieldMission, conditions: Conditions,
                  forecast: Forecast, loss: PlanLoss = PlanLoss(),
                  bounds: PlanBounds = PlanBounds(), *, dt: float | None = None,
                  cell: float = 1.0, budget=None,
-                 drift_compensation: bool = False):  # fmt: skip
+                 drift_compensation: bool = False, row_ends: bool = False):  # fmt: skip
         if not conditions.wind.on:
             raise ValueError("a plan is optimised in winds: the conditions need a [wind]")
         self.vehicle, self.mission, self.conditions = vehicle, mission, conditions
@@ -235,6 +244,7 @@ class PlanProblem:
         self.lanes = lanes_of(self.setup.plan, mission)
         self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
         self.dry = float(vehicle.mass_range[0])
+        self.row_ends = bool(row_ends)
         dtype = jnp.result_type(float)
         self.gains = jax.tree.map(lambda x: jnp.asarray(x, dtype), gains)
         self._value = jax.jit(self.loss)
@@ -243,8 +253,8 @@ class PlanProblem:
 
     @property
     def start(self) -> PlanParams:
-        """The route as planned."""
-        return nominal(self.lanes)
+        """The route as planned (with :attr:`row_ends`, its cuts zero)."""
+        return nominal(self.lanes, ends=self.row_ends)
 
     def draws(self, seed: int, n: int) -> tuple:
         """Sorties ``0 … n − 1`` of ``seed`` (the forecast's winds, a full tank, their noise
