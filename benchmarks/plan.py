@@ -18,6 +18,14 @@ field boundary file, block ``plan-targets-`` its name)::
     python benchmarks/plan.py --field notched
     python benchmarks/plan.py --field tests/data/field_with_pond.geojson
     python benchmarks/plan.py --steps 2 --n 2 --heldout 2 --no-doc   # a look
+
+``--row-ends M`` lets every optimisation cut each row's sprayed line by up to M m at either
+end (``PlanParams.ends``; the rule of thumb sprays end to end), ``--headland-passes N``
+flies N headland laps (their legs' shifts optimised; the targets then judged on the whole
+field, the headland included), and ``--only weighted`` flies only the compensated,
+drift-weighted optimisation (its rule of thumb beside it): the docs block is then
+``plan-targets`` + the field's suffix + ``-laps-N`` and ``-row-ends``. The time is always
+against the rule of thumb without laps or a lead-in.
 """
 
 from __future__ import annotations
@@ -37,9 +45,11 @@ from agriuav_jax.gains.synthesis import synthesize
 from agriuav_jax.io import write_json
 from agriuav_jax.mission import rectangle_field
 from agriuav_jax.mission.settings import DRIFT_LEAD_IN, FieldMission
+from agriuav_jax.mission.spraying import plan_field
 from agriuav_jax.model.vehicle import load_vehicle
 from agriuav_jax.tuning.plan_task import (
     Forecast,
+    PlanBounds,
     PlanLoss,
     PlanProblem,
     optimise,
@@ -58,10 +68,17 @@ TARGETS = (("cv", "CV", 0.15, 0.22), ("under", "under-dosed", 0.10, None),
 TIME_MAX = 1.3
 
 
+#: The same targets over the whole field, its headland included: with headland laps
+#: (``--headland-passes``), which are there to dose the edges.
+FIELD_TARGETS = (("field_cv", "whole-field CV", 0.15, 0.22),
+                 ("field_under", "whole-field under-dosed", 0.10, None), TARGETS[2])  # fmt: skip
+
+
 def _judge(problem: PlanProblem, params, heldout) -> dict:
     m = problem.evaluate(params, heldout)
+    keys = {k for k, *_ in TARGETS + FIELD_TARGETS}
     out = {k: {"mean": float(np.mean(m[k])), "p95": float(np.percentile(m[k], 95))}
-           for k, *_ in TARGETS}  # fmt: skip
+           for k in sorted(keys)}  # fmt: skip
     out["diverged"] = int(np.sum(m["diverged"]))
     out["time_s"] = float(problem.setup.plan.sortie.end)
     return out
@@ -101,6 +118,24 @@ def main() -> None:
         default=5.0,
         help="the drift's weight in the loss of a third optimisation (compensated)",
     )
+    ap.add_argument(
+        "--row-ends",
+        type=float,
+        default=0.0,
+        help="each row end's cut may reach M m (0: the rows sprayed end to end)",
+    )
+    ap.add_argument(
+        "--headland-passes",
+        type=int,
+        default=0,
+        help="headland laps around the field (each its legs' shifts), judged on the whole field",
+    )
+    ap.add_argument(
+        "--only",
+        choices=("all", "weighted"),
+        default="all",
+        help="all three optimisations, or only the compensated drift-weighted one",
+    )
     args = ap.parse_args()
     t_start = time.perf_counter()
     vehicle = load_vehicle("heavy-sprayer")
@@ -110,12 +145,24 @@ def main() -> None:
     if args.rate is not None:
         base = dataclasses.replace(base, rate=args.rate)
     field = rule_of_thumb(vehicle, base, forecast)
-    rows, walls, default_time = {}, {}, None
-    for comp, weight in ((False, 1.0), (True, 1.0), (True, args.drift_weight)):
+    rows, walls = {}, {}
+    default_time = float(plan_field(vehicle, field).sortie.end)  # no lead-in, no laps
+    targets = TARGETS
+    if args.headland_passes:
+        base = dataclasses.replace(base, headland_passes=args.headland_passes)
+        field = rule_of_thumb(vehicle, base, forecast)
+        targets, suffix = FIELD_TARGETS, suffix + f"-laps-{args.headland_passes}"
+    runs = ((False, 1.0), (True, 1.0), (True, args.drift_weight))
+    if args.only == "weighted":
+        runs = runs[2:]
+    suffix += "-row-ends" if args.row_ends else ""
+    for comp, weight in runs:
         t0 = time.perf_counter()
         mission = dataclasses.replace(field, lead_in=DRIFT_LEAD_IN if comp else 0.0)
         problem = PlanProblem(vehicle, gains, mission, load_conditions("field"), forecast,
-                              PlanLoss(drift=weight), drift_compensation=comp)  # fmt: skip
+                              PlanLoss(drift=weight), PlanBounds(row_end=args.row_ends),
+                              drift_compensation=comp,
+                              row_ends=args.row_ends > 0)  # fmt: skip
         train, heldout = problem.draws(1, args.n), problem.draws(1000, args.heldout)
         best, _ = optimise(problem, train, steps=args.steps,
                            start=warm_start(problem, train, 3))  # fmt: skip
@@ -126,8 +173,8 @@ def main() -> None:
         rows[name]["plan"] = {
             "spacing_change_m": float(best.spacing),
             "height_change_m": float(best.height),
+            "row_ends_m": None if best.ends is None else np.asarray(best.ends).tolist(),
         }
-        default_time = default_time or float(problem.setup.plan.sortie.end)
         walls[name] = time.perf_counter() - t0
         print(f"{name}: {walls[name]:.0f} s", flush=True)
     wall = time.perf_counter() - t_start
@@ -138,6 +185,9 @@ def main() -> None:
         f"{args.heldout} --drift-weight {args.drift_weight:g}"
         + ("" if args.field == "rectangle" else f" --field {args.field}")
         + ("" if args.rate is None else f" --rate {args.rate:g}")
+        + ("" if not args.row_ends else f" --row-ends {args.row_ends:g}")
+        + ("" if not args.headland_passes else f" --headland-passes {args.headland_passes}")
+        + ("" if args.only == "all" else f" --only {args.only}")
         + f"`: the heavy sprayer over {words} under `field`, winds "
         f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
         f"{field.spacing:.2f} m apart (the rule of thumb); each optimisation a 3 × 3 start "
@@ -148,15 +198,15 @@ def main() -> None:
         f"{wall:.0f} s in all.",
         "",
         "| plan | "
-        + " | ".join(f"{label} mean | p95" for _, label, *_ in TARGETS)
+        + " | ".join(f"{label} mean | p95" for _, label, *_ in targets)
         + " | time | diverged | meets §6 |",
-        "|---|" + "---|---|" * len(TARGETS) + "---|---|---|",
+        "|---|" + "---|---|" * len(targets) + "---|---|---|",
     ]
     for name, r in rows.items():
         ok = all(r[k]["mean"] <= mean and (p95 is None or r[k]["p95"] <= p95)
-                 for k, _, mean, p95 in TARGETS)  # fmt: skip
+                 for k, _, mean, p95 in targets)  # fmt: skip
         ok = ok and r["time_s"] <= TIME_MAX * default_time and not r["diverged"]
-        cells = " | ".join(f"{r[k]['mean']:.1%} | {r[k]['p95']:.1%}" for k, *_ in TARGETS)
+        cells = " | ".join(f"{r[k]['mean']:.1%} | {r[k]['p95']:.1%}" for k, *_ in targets)
         ratio = r["time_s"] / default_time
         lines.append(f"| {name} | {cells} | {r['time_s']:.0f} s ({ratio:.2f} ×) | "
                      f"{r['diverged']} | {'yes' if ok else 'no'} |")  # fmt: skip
@@ -166,6 +216,10 @@ def main() -> None:
         f"≤ {TIME_MAX:g} × the default plan's ({default_time:.0f} s).",
     ]
     title = f"### The same on {words}" if suffix else "## The plan's targets (issue 50 §6)"
+    extras = [w for w, on in (("headland laps", args.headland_passes),
+                              ("the row ends' cuts", args.row_ends)) if on]  # fmt: skip
+    if extras:
+        title = f"### {words[0].upper()}{words[1:]}, with " + " and ".join(extras)
     publish(args, lines, ROOT / "docs" / "spraying.md", "plan-targets" + suffix, title)
     if not args.no_doc:
         name = "plan_targets" + suffix.replace("-", "_")
