@@ -131,6 +131,14 @@ def main() -> None:
         help="headland laps around the field (each its legs' shifts), judged on the whole field",
     )
     ap.add_argument(
+        "--rows-search",
+        type=int,
+        default=0,
+        metavar="R",
+        help="the drift-weighted optimisation searches K - R ... K + R rows (within 1.3 × "
+        "the time), each optimised; the front of CV against time is written",
+    )
+    ap.add_argument(
         "--only",
         choices=("all", "weighted"),
         default="all",
@@ -145,7 +153,7 @@ def main() -> None:
     if args.rate is not None:
         base = dataclasses.replace(base, rate=args.rate)
     field = rule_of_thumb(vehicle, base, forecast)
-    rows, walls = {}, {}
+    rows, walls, front = {}, {}, None
     default_time = float(plan_field(vehicle, field).sortie.end)  # no lead-in, no laps
     targets = TARGETS
     if args.headland_passes:
@@ -156,18 +164,28 @@ def main() -> None:
     if args.only == "weighted":
         runs = runs[2:]
     suffix += "-row-ends" if args.row_ends else ""
+    suffix += f"-rows-{args.rows_search}" if args.rows_search else ""
     for comp, weight in runs:
         t0 = time.perf_counter()
         mission = dataclasses.replace(field, lead_in=DRIFT_LEAD_IN if comp else 0.0)
-        problem = PlanProblem(vehicle, gains, mission, load_conditions("field"), forecast,
-                              PlanLoss(drift=weight), PlanBounds(row_end=args.row_ends),
-                              drift_compensation=comp,
-                              row_ends=args.row_ends > 0)  # fmt: skip
-        train, heldout = problem.draws(1, args.n), problem.draws(1000, args.heldout)
-        best, _ = optimise(problem, train, steps=args.steps,
-                           start=warm_start(problem, train, 3))  # fmt: skip
+
+        def build(m, comp=comp, weight=weight):
+            return PlanProblem(vehicle, gains, m, load_conditions("field"), forecast,
+                               PlanLoss(drift=weight), PlanBounds(row_end=args.row_ends),
+                               drift_compensation=comp,
+                               row_ends=args.row_ends > 0)  # fmt: skip
+
+        problem = build(mission)
+        heldout = problem.draws(1000, args.heldout)
         tag = f"compensation {'on' if comp else 'off'}"
         rows.setdefault(f"rule of thumb, {tag}", _judge(problem, problem.start, heldout))
+        if args.rows_search and weight != 1.0:  # the outer search: each candidate's front
+            problem, best, front = _search(args, vehicle, mission, build, default_time)
+            heldout = problem.draws(1000, args.heldout)
+        else:
+            train = problem.draws(1, args.n)
+            best, _ = optimise(problem, train, steps=args.steps,
+                               start=warm_start(problem, train, 3))  # fmt: skip
         name = f"optimised, {tag}" + (f", drift weight {weight:g}" if weight != 1.0 else "")
         rows[name] = _judge(problem, best, heldout)
         rows[name]["plan"] = {
@@ -187,6 +205,7 @@ def main() -> None:
         + ("" if args.rate is None else f" --rate {args.rate:g}")
         + ("" if not args.row_ends else f" --row-ends {args.row_ends:g}")
         + ("" if not args.headland_passes else f" --headland-passes {args.headland_passes}")
+        + ("" if not args.rows_search else f" --rows-search {args.rows_search}")
         + ("" if args.only == "all" else f" --only {args.only}")
         + f"`: the heavy sprayer over {words} under `field`, winds "
         f"uniform in [0, {args.wind_max:g}] m/s at any heading; rows along {field.angle:g}° "
@@ -217,14 +236,81 @@ def main() -> None:
     ]
     title = f"### The same on {words}" if suffix else "## The plan's targets (issue 50 §6)"
     extras = [w for w, on in (("headland laps", args.headland_passes),
-                              ("the row ends' cuts", args.row_ends)) if on]  # fmt: skip
+                              ("the row ends' cuts", args.row_ends),
+                              ("the number of rows searched", args.rows_search)) if on]  # fmt: skip
+    if front is not None:
+        lines += _front_lines(front, targets[0][0])
     if extras:
         title = f"### {words[0].upper()}{words[1:]}, with " + " and ".join(extras)
     publish(args, lines, ROOT / "docs" / "spraying.md", "plan-targets" + suffix, title)
     if not args.no_doc:
         name = "plan_targets" + suffix.replace("-", "_")
         write_json(ROOT / "docs" / "results" / f"{name}.json",
-                   {"args": vars(args), "plans": rows, "wall_s": wall})  # fmt: skip
+                   {"args": vars(args), "plans": rows, "front": front, "wall_s": wall})  # fmt: skip
+        if front is not None:
+            _front_figure(front, targets[0][0], default_time, rows, name)
+
+
+def _search(args, vehicle, mission, build, default_time):
+    """The outer search over the number of rows (``tuning.plan_task.search_rows``) within
+    1.3 × ``default_time``: the pick's problem and parameters, and each candidate judged on
+    the held-out draws (its time, refusal, training loss and held-out metrics)."""
+    from agriuav_jax.tuning.plan_task import pareto, row_candidates, search_rows
+
+    def fly(pr):
+        train = pr.draws(1, args.n)
+        best, history = optimise(pr, train, steps=args.steps, start=warm_start(pr, train, 3))
+        return best, min(h["loss"] for h in history), history
+
+    cands = row_candidates(vehicle, mission, args.rows_search, TIME_MAX * default_time)
+    pick, cands = search_rows(cands, build, fly)
+    front = []
+    for c in cands:
+        r = {"rows": c.rows, "spacing_m": c.spacing, "time_s": c.time, "refused": c.refused,
+             "train_loss": c.loss if c.problem is not None else None}  # fmt: skip
+        if c.problem is not None:
+            r.update(_judge(c.problem, c.params, c.problem.draws(1000, args.heldout)))
+        r["chosen"] = c is pick
+        front.append(r)
+        print(f"{c.rows} rows: {c.refused or 'flown'}", flush=True)
+    flown = [r for r in front if r["train_loss"] is not None]
+    key = "field_cv" if mission.headland_passes else "cv"
+    on = pareto([r["time_s"] for r in flown], [r[key]["mean"] for r in flown])
+    for r, o in zip(flown, on, strict=True):
+        r["on_front"] = bool(o)
+    return pick.problem, pick.params, front
+
+
+def _front_lines(front, key: str) -> list[str]:
+    """The search's candidates as a Markdown table."""
+    lines = ["", "| rows | spacing | time | held-out CV mean / p95 | under-dosed | drift | "
+             "on the front | picked |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    under = "field_under" if key == "field_cv" else "under"
+    for r in front:
+        if r["train_loss"] is None:
+            lines.append(f"| {r['rows']} | {r['spacing_m']:.2f} m | {r['time_s']:.0f} s | "
+                         f"refused: {r['refused']} | | | | |")  # fmt: skip
+            continue
+        lines.append(
+            f"| {r['rows']} | {r['spacing_m']:.2f} m | {r['time_s']:.0f} s | "
+            f"{r[key]['mean']:.1%} / {r[key]['p95']:.1%} | {r[under]['mean']:.1%} | "
+            f"{r['drift_share']['mean']:.1%} | {'yes' if r['on_front'] else 'no'} | "
+            f"{'yes' if r['chosen'] else ''} |"
+        )
+    return lines
+
+
+def _front_figure(front, key: str, default_time: float, rows: dict, name: str) -> None:
+    """docs/figures/NAME_front.png: the candidates' held-out CV against their time."""
+    from agriuav_jax.plots import plan_front_figure, save_figure
+
+    flown = [r for r in front if r["train_loss"] is not None]
+    thumb = next(v for k, v in rows.items() if k.startswith("rule of thumb, compensation on"))
+    time_s, cv = [r["time_s"] for r in flown], [r[key]["mean"] for r in flown]
+    labels, on = [f"{r['rows']} rows" for r in flown], [r["on_front"] for r in flown]
+    fig = plan_front_figure(time_s, cv, labels, on, TIME_MAX * default_time,
+                            (thumb["time_s"], thumb[key]["mean"]))  # fmt: skip
+    save_figure(fig, ROOT / "docs" / "figures" / f"{name}_front.png")
 
 
 if __name__ == "__main__":

@@ -178,6 +178,7 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     assert len(losses) == 3 and min(losses[1:]) < losses[0]
     assert set(report["heldout"]) == {"rule of thumb", "optimised"}
     assert report["dt_s"] == 1e-3  # no loop rates in these conditions: the paper's step
+    assert report["accel_peak_m_s2"] <= report["accel_limit_m_s2"] * (1 + 1e-4)
     plan = json.loads((out / "plan.json").read_text())
     assert max(abs(x) for x in plan["offsets_m"]) <= 1.5
     assert -3.0 <= plan["spacing_change_m"] <= 3.0 and -1.0 <= plan["height_change_m"] <= 1.5
@@ -191,6 +192,37 @@ def test_agriuav_plan_lowers_the_loss_within_its_bounds_and_writes_the_job(tmp_p
     moved = np.asarray(plan["waypoints"])
     np.testing.assert_allclose(flown[: len(moved)], moved, atol=0.01)
     assert (out / "plan.png").exists() and (out / "history.csv").exists()
+
+
+def test_the_moved_route_asks_no_more_acceleration_than_the_trajectory_allows(problem):
+    """The tilt the turns ask stays within the trajectory's limit (issue 50 §1): the route
+    is planned at ``accel − reserve`` (2 of 3 m/s²); each crossing's blend adds exactly
+    ``(10/√3) |Δ| / T²`` (sampled: the moved reference's acceleration less the route's);
+    a step that would add more is cut back along its segment to where the largest blend is
+    the reserve, and the moved route's acceleration then stays within 3 m/s²."""
+    import jax
+
+    from agriuav_jax.mission.plan_params import blend_peaks, shifted
+
+    lanes, plan = problem.lanes, problem.setup.plan
+    assert problem.mission.accel == 3.0 and problem.bounds.accel_reserve == 1.0
+    assert problem.peak_accel(problem.start) == pytest.approx(2.0, rel=1e-3)  # the route's
+    K = lanes.rows
+    zigzag = problem.start._replace(offsets=jnp.asarray([2.0, -2.0, 2.0, -2.0][:K]))
+    peaks = np.asarray(blend_peaks(lanes, zigzag))
+    j = int(np.flatnonzero(lanes.crossing)[0])  # the first crossing: |Δ| = 4 m
+    t = jnp.linspace(lanes.times[j], lanes.times[j + 1], 4001)
+    moved = jax.vmap(lambda s: shifted(plan.ref, lanes, zigzag)(s)[2])(t)
+    added = np.linalg.norm(np.asarray(moved - jax.vmap(lambda s: plan.ref(s)[2])(t))[:, :2], axis=1)
+    assert peaks[j] == pytest.approx(added.max(), rel=1e-4)
+    assert peaks[j] > 1.0 and not problem.feasible(zigzag)  # 4 m in a 4.8 s crossing
+    cut = problem.project(zigzag)  # back along the segment from the route as planned
+    np.testing.assert_allclose(np.asarray(cut.offsets) / np.asarray(zigzag.offsets),
+                               float(cut.offsets[0] / zigzag.offsets[0]), rtol=1e-6)  # fmt: skip
+    assert float(jnp.max(blend_peaks(lanes, cut))) == pytest.approx(1.0, rel=1e-5)
+    assert problem.peak_accel(cut) <= 3.0 * (1 + 1e-4)
+    same = problem.start._replace(offsets=jnp.full(K, 2.0))  # every row alike: no blend
+    assert problem.project(same).offsets == pytest.approx(same.offsets)
 
 
 def test_the_written_route_turns_the_sprayer_on_and_off_at_the_row_ends_cuts(problem):
@@ -237,6 +269,7 @@ def test_the_written_route_turns_the_sprayer_on_and_off_at_the_row_ends_cuts(pro
         (["--time-max", "0.8"], r"--time-max 0.8 is under 1: without --rows-search"),
         (["--rows-search", "11"], r"--rows-search must be in \[0, 10\]"),
         (["--row-ends", "200"], r"--row-ends must be in \[0, 100\] m, got 200"),
+        (["--accel-reserve", "3"], r"--accel-reserve must be in \[0, 3\) m/s²"),
         (["--rows-search", "1", "--time-max", "0.1"],
          r"--time-max 0.1 \(the rule of thumb's \d+ s\): no candidate of the search can be"),
         (["--field", "200x100", "--rate", "30"],

@@ -207,6 +207,17 @@ def _add_search(s) -> None:
         help="the farthest a row, or a headland lap's leg, may move across its track [m] (5)",
     )
     g.add_argument(
+        "--accel-reserve",
+        type=nonneg_float("--accel-reserve"),
+        default=1.0,
+        metavar="A",
+        help="the share [m/s²] of the trajectory's acceleration limit (3 m/s², PX4's "
+        "MPC_ACC_HOR) left to the plan's moves: the routes are planned at the limit less "
+        "A, and no crossing or lap leg moved by the plan may add more than A, so the moved "
+        "route never asks more tilt than the trajectory allows (1; 0: the route's own "
+        "crossings only, neighbouring rows moved alike)",
+    )
+    g.add_argument(
         "--row-ends",
         type=nonneg_float("--row-ends"),
         default=0.0,
@@ -302,6 +313,11 @@ def _problem(args):
         raise ValueError(f"--rows-search must be in [0, 10], got {args.rows_search}")
     if args.row_ends > 100.0:
         raise ValueError(f"--row-ends must be in [0, 100] m, got {args.row_ends:g}")
+    if args.accel_reserve >= FIELD["accel"]:
+        raise ValueError(
+            f"--accel-reserve must be in [0, {FIELD['accel']:g}) m/s² (the trajectory's "
+            f"acceleration limit), got {args.accel_reserve:g}"
+        )
     if args.time_max is not None and args.time_max < 1.0 and not _searched(args):
         raise ValueError(
             f"--time-max {args.time_max:g} is under 1: without --rows-search, --speeds or "
@@ -339,6 +355,7 @@ def _problem(args):
             spacing=(max(-3.0, -0.5 * m.spacing), 3.0),
             height=(heights[0] - height, heights[1] - height),
             row_end=args.row_ends,
+            accel_reserve=args.accel_reserve,
         ).check(m.spacing, height)
         return PlanProblem(vehicle, gains, m, cond, forecast, loss, bounds,
                            drift_compensation=args.drift_compensation,
@@ -391,7 +408,8 @@ def _candidates(args, vehicle, mission, base_time: float):
         return None
     limit = math.inf if args.time_max is None else args.time_max * base_time
     candidates = row_candidates(vehicle, mission, args.rows_search, limit,
-                                args.speeds or (None,), args.angles or (None,))  # fmt: skip
+                                args.speeds or (None,), args.angles or (None,),
+                                args.accel_reserve)  # fmt: skip
     if all(c.refused for c in candidates):
         why = "; ".join(f"{_label(c)}: {c.refused}" for c in candidates)
         limit = "" if args.time_max is None else f"--time-max {args.time_max:g} "
@@ -470,6 +488,11 @@ def run(args) -> int:
            held[id(problem)], record, front, base_time)  # fmt: skip
     before, after = judged["rule of thumb"], judged["optimised"]
     rows = "" if pick is None else f"; {_label(pick)} (the search's pick)"
+    if best.ends is not None:  # what the row ends' cuts left unsprayed, all rows together
+        from ..mission.plan_params import row_cuts
+
+        cut = sum(float(x.sum()) for x in row_cuts(chosen.lanes, best.ends))
+        rows += f"; the row ends cut by {cut:.1f} m in all"
     print(
         f"{vehicle.name} on {where}: held-out CV {before['cv'].mean():.1%} -> "
         f"{after['cv'].mean():.1%}, under-dosed {before['under'].mean():.1%} -> "
@@ -571,6 +594,9 @@ def _write(args, vehicle, cond, mission, plans, judged, losses, doses, history, 
             "bounds": dataclasses.asdict(problem.bounds), "steps": args.steps, "n": args.n,
             "heldout_n": args.heldout, "seed": args.seed, "dt_s": problem.setup.config.dt,
             "drift_compensation": args.drift_compensation, "lead_in_s": mission.lead_in,
+            "accel_limit_m_s2": problem.mission.accel,
+            "accel_reserve_m_s2": problem.bounds.accel_reserve,
+            "accel_peak_m_s2": problem.peak_accel(best),
         })  # fmt: skip
         write_csv(tmp / "history.csv", ["step", "loss"], ([h["step"], h["loss"]] for h in history))
         maps = {n: (doses[n], pr.setup.grid.centres()) for n, (pr, _) in plans.items()}

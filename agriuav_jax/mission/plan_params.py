@@ -30,7 +30,12 @@ the height and by their own parameter:
   alone stays straight and parallel to itself. ``None`` (or no laps): the laps as planned.
 
 The transit from the laps into the first row blends from the last lap corner's move into
-the first row's shift. The spray's extent along each row is the last parameter:
+the first row's shift. A blend of a displacement ``Δ`` over a leg of ``T`` seconds adds at
+most ``(10/√3) |Δ| / T²`` to the reference's acceleration (``max |S''| = 10/√3`` at
+``u = (3 − √3)/6``): :func:`blend_peaks`, which the optimiser keeps within the share of the
+trajectory's acceleration limit the route leaves free (``PlanBounds.accel_reserve``), so
+the moved route asks no more tilt than the trajectory allows. The spray's extent along
+each row is the last parameter:
 
 - ``ends`` (K, 2) [m]: row ``k``'s spray turns on ``ends[k, 0]`` past its start and off
   ``ends[k, 1]`` before its end (each ≥ 0, together at most the row's length: a row may be
@@ -71,7 +76,12 @@ __all__ = [
     "lap_moves",
     "row_cuts",
     "kept_by_cuts",
+    "blend_peaks",
+    "BLEND_PEAK",
 ]
+
+#: The largest ``|S''(u)|`` of the quintic blend, at ``u = (3 − √3)/6``: ``10/√3``.
+BLEND_PEAK = 10.0 / 3.0**0.5
 
 
 class PlanParams(NamedTuple):
@@ -348,6 +358,27 @@ def shifted(ref, lanes: Lanes, params: PlanParams):
         return p, v + (dv * across).astype(dtype), a + (da * across).astype(dtype)
 
     return moved
+
+
+def blend_peaks(lanes: Lanes, params: PlanParams) -> jax.Array:
+    """The largest acceleration [m/s²] (W − 1,) each leg's blend adds to the reference's:
+    ``BLEND_PEAK · |Δ| / T²``, ``Δ`` (2,) the horizontal displacement the leg blends
+    through (a crossing's change of row shift along ``across``, a lap leg's change of
+    corner move) and ``T`` [s] the leg's time from leaving its waypoint to reaching the
+    next; 0 on the rows (their shift is constant) and where nothing moves; traceable."""
+    times = jnp.asarray(lanes.times)
+    leave = times if lanes.departs is None else jnp.asarray(lanes.departs)
+    shift = jnp.concatenate([jnp.zeros(1, params.offsets.dtype), row_shifts(lanes, params)])
+    row = np.asarray(lanes.row)
+    here = shift[row + 1]
+    step = jnp.where(jnp.asarray(lanes.crossing), shift[np.minimum(row + 2, lanes.rows)] - here, 0)
+    disp = step[:, None] * jnp.asarray(lanes.across[:2])[None, :]
+    if lanes.laps and params.laps is not None:
+        corner = lap_moves(lanes, params.laps)
+        disp = disp + (corner[1:] - corner[:-1]).astype(disp.dtype)
+    span = jnp.maximum(times[1:] - leave[:-1], 1e-9)
+    size = jnp.sqrt(jnp.sum(disp * disp, axis=1))
+    return BLEND_PEAK * size / span**2
 
 
 def lap_moves(lanes: Lanes, laps) -> jax.Array:

@@ -47,7 +47,14 @@ from ..io import as_number
 from ..mission import soft_under
 from ..mission.coverage import rows_spacing
 from ..mission.dose import effective_swath
-from ..mission.plan_params import PlanParams, lanes_of, nominal, scaled_masses, shifted
+from ..mission.plan_params import (
+    PlanParams,
+    blend_peaks,
+    lanes_of,
+    nominal,
+    scaled_masses,
+    shifted,
+)
 from ..mission.settings import WIND_MAX, FieldMission
 from ..mission.spraying import (
     drift_guidance,
@@ -68,6 +75,7 @@ __all__ = [
     "grid_search",
     "warm_start",
     "rule_of_thumb",
+    "reserved",
     "RowCandidate",
     "row_candidates",
     "search_rows",
@@ -154,12 +162,18 @@ class PlanBounds:
     ``± offset``, the spacing's change within ``spacing`` (lo, hi) and the height's within
     ``height`` (lo, hi) (of the planned route's), and each row end's cut within
     ``[0, row_end]`` (and the row's length: :func:`~agriuav_jax.mission.plan_params.
-    row_cuts`). Kept by projection after every step."""
+    row_cuts`). Kept by projection after every step (:meth:`project`; with
+    :meth:`PlanProblem.project`, the acceleration too). ``accel_reserve`` [m/s²]: the share
+    of the trajectory's acceleration limit (``FieldMission.accel``) the route leaves to the
+    parameters' blends: the route is planned at ``accel − accel_reserve``, and no blend may
+    add more than ``accel_reserve`` (:func:`~agriuav_jax.mission.plan_params.blend_peaks`),
+    so the moved route never asks more than ``accel`` (the tilt ``atan(accel / g)``)."""
 
     offset: float = 5.0
     spacing: tuple[float, float] = (-3.0, 3.0)
     height: tuple[float, float] = (-1.0, 1.5)
     row_end: float = 10.0
+    accel_reserve: float = 1.0
 
     def check(self, spacing: float, height: float) -> PlanBounds:
         """Itself, or ``ValueError`` naming ``PlanBounds.field``: the route's own
@@ -168,6 +182,10 @@ class PlanBounds:
             raise ValueError(f"PlanBounds.offset must be in [0, 50] m, got {self.offset!r}")
         if not 0.0 <= as_number(self.row_end, "PlanBounds.row_end") <= 100.0:
             raise ValueError(f"PlanBounds.row_end must be in [0, 100] m, got {self.row_end!r}")
+        if not as_number(self.accel_reserve, "PlanBounds.accel_reserve") >= 0.0:
+            raise ValueError(
+                f"PlanBounds.accel_reserve must be >= 0 m/s², got {self.accel_reserve!r}"
+            )
         for name, base in (("spacing", spacing), ("height", height)):
             lo, hi = (as_number(x, f"PlanBounds.{name}") for x in getattr(self, name))
             if not (lo <= 0.0 <= hi and base + lo > 0.0):
@@ -188,6 +206,18 @@ class PlanBounds:
             laps,
             ends,
         )
+
+
+def reserved(mission: FieldMission, reserve: float) -> FieldMission:
+    """``mission`` with its route planned at ``accel − reserve`` [m/s²] (the rest of the
+    trajectory's limit left to the plan's blends, :class:`PlanBounds`). **Raises:**
+    ``ValueError`` naming ``PlanBounds.accel_reserve`` where nothing would be left."""
+    if not 0.0 <= reserve < mission.accel:
+        raise ValueError(
+            f"PlanBounds.accel_reserve {reserve:g} m/s² must be in [0, {mission.accel:g}) "
+            "(FieldMission.accel: the trajectory's acceleration limit)"
+        )
+    return dataclasses.replace(mission, accel=mission.accel - reserve) if reserve else mission
 
 
 def rule_of_thumb(vehicle, mission: FieldMission, forecast: Forecast) -> FieldMission:
@@ -212,8 +242,10 @@ class PlanProblem:
     its own wind estimate's drift (:mod:`agriuav_jax.flight.drift_guidance`; give the
     mission a ``lead_in``); ``row_ends``: the spray's on and off positions at each row's
     ends are parameters too (``PlanParams.ends``, within ``bounds.row_end``; off: each row
-    sprayed end to end). **Raises:** ``ValueError`` naming the field, or where the tank
-    runs dry before the route's end (one sortie, no refills)."""
+    sprayed end to end). The route is planned at ``mission.accel −
+    bounds.accel_reserve`` (:func:`reserved`): the moved route's acceleration stays within
+    ``mission.accel`` (:meth:`project`). **Raises:** ``ValueError`` naming the field, or
+    where the tank runs dry before the route's end (one sortie, no refills)."""
 
     def __init__(self, vehicle, gains, mission: FieldMission, conditions: Conditions,
                  forecast: Forecast, loss: PlanLoss = PlanLoss(),
@@ -229,7 +261,8 @@ class PlanProblem:
         strongest = dataclasses.replace(conditions, wind=dataclasses.replace(
             conditions.wind, mean=(forecast.strongest, 0.0, 0.0)))  # fmt: skip
         guidance = drift_guidance(self.pattern) if drift_compensation else None
-        setup = prepare(vehicle, mission, strongest, self.pattern, cell, dt,
+        route = reserved(mission, bounds.accel_reserve)  # the blends' share of the limit
+        setup = prepare(vehicle, route, strongest, self.pattern, cell, dt,
                         release_every(dt), budget, guidance)  # fmt: skip
         sortie = setup.plan.sortie
         if sortie.dry:  # one sortie, no refills: the rest of the field would be left bare
@@ -241,8 +274,9 @@ class PlanProblem:
                 "fits one tank"
             )
         self.setup = setup._replace(config=dataclasses.replace(setup.config, checkpoint=True))
-        self.lanes = lanes_of(self.setup.plan, mission)
+        self.lanes = lanes_of(self.setup.plan, route)
         self.bounds = bounds.check(self.lanes.spacing, self.lanes.height)
+        self._peaks = jax.jit(lambda p: blend_peaks(self.lanes, p))
         self.dry = float(vehicle.mass_range[0])
         self.row_ends = bool(row_ends)
         dtype = jnp.result_type(float)
@@ -250,6 +284,36 @@ class PlanProblem:
         self._value = jax.jit(self.loss)
         self._value_and_grad = jax.jit(jax.value_and_grad(self.loss))
         self._judge = jax.jit(self._judged)
+
+    def feasible(self, params: PlanParams) -> bool:
+        """Whether no blend of ``params`` adds more than ``bounds.accel_reserve`` [m/s²] to
+        the route's acceleration (:func:`~agriuav_jax.mission.plan_params.blend_peaks`)."""
+        peak = float(jnp.max(self._peaks(params), initial=0.0))
+        return peak <= self.bounds.accel_reserve * (1.0 + 1e-6) + 1e-9
+
+    def project(self, params: PlanParams, prev: PlanParams | None = None) -> PlanParams:
+        """``params`` within the bounds (:meth:`PlanBounds.project`) and, where a blend
+        would then ask more than the acceleration reserve, moved back along the segment
+        from ``prev`` (feasible; default the route as planned) to the farthest point that
+        does not (bisection, 1e-6 of the segment: the constraint is convex in the
+        parameters, so that point is the segment's last feasible one)."""
+        params = self.bounds.project(params)
+        if self.feasible(params):
+            return params
+        prev = self.start if prev is None else prev
+        lo, hi = 0.0, 1.0
+        for _ in range(20):
+            mid = 0.5 * (lo + hi)
+            q = jax.tree.map(lambda a, b, m=mid: a + m * (b - a), prev, params)
+            lo, hi = (mid, hi) if self.feasible(q) else (lo, mid)
+        return jax.tree.map(lambda a, b: a + lo * (b - a), prev, params)
+
+    def peak_accel(self, params: PlanParams) -> float:
+        """The moved route's largest horizontal acceleration [m/s²], sampled every 0.02 s
+        (the trajectory's limit: ``mission.accel``)."""
+        t = jnp.arange(0.0, float(self.setup.plan.sortie.end), 0.02)
+        a = jax.jit(jax.vmap(lambda s: shifted(self.setup.plan.ref, self.lanes, params)(s)[2]))(t)
+        return float(jnp.max(jnp.linalg.norm(a[:, :2], axis=1)))
 
     @property
     def start(self) -> PlanParams:
@@ -345,7 +409,7 @@ def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: flo
         raise ValueError(f"optimise.steps must be an integer >= 1, got {steps!r}")
     # the step decays along a cosine to 5 % of it: large moves first, then settling
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.05))
-    params = problem.start if start is None else problem.bounds.project(start)
+    params = problem.start if start is None else problem.project(start)
     state = opt.init(params)
     best, best_loss, history = params, math.inf, []
     for k in range(steps + 1):
@@ -360,7 +424,7 @@ def optimise(problem: PlanProblem, draws, *, steps: int = 20, learning_rate: flo
             break
         grad = jax.tree.map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grad)
         updates, state = opt.update(grad, state, params)
-        params = problem.bounds.project(optax.apply_updates(params, updates))
+        params = problem.project(optax.apply_updates(params, updates), params)
     return best, history
 
 
@@ -389,8 +453,9 @@ def grid_search(problem: PlanProblem, draws, evaluations: int,
     best, best_loss, points = problem.start, math.inf, []
     for k, (ds, dh) in enumerate(grid):
         p = problem.start._replace(spacing=jnp.asarray(ds, dtype), height=jnp.asarray(dh, dtype))
+        p = problem.project(p)  # a spacing whose crossings would ask too much: as far as allowed
         value = problem.value(p, draws)
-        points.append({"spacing": float(ds), "height": float(dh), "loss": value})
+        points.append({"spacing": float(p.spacing), "height": float(p.height), "loss": value})
         if progress is not None:
             progress(k, value)
         if math.isfinite(value) and value < best_loss:
@@ -422,7 +487,8 @@ class RowCandidate:
 
 
 def row_candidates(vehicle, mission: FieldMission, reach: int, time_limit: float = math.inf,
-                   speeds=(None,), angles=(None,)) -> list[RowCandidate]:  # fmt: skip
+                   speeds=(None,), angles=(None,),
+                   reserve: float = PlanBounds.accel_reserve) -> list[RowCandidate]:  # fmt: skip
     """The candidates: for each row angle of ``angles`` [deg] (None: the mission's), the
     rows ``K − reach … K + reach`` (at least 1), ``K`` the rows ``mission``'s spacing lays
     across its field at that angle (rounded), each at every ground speed of ``speeds``
@@ -430,7 +496,9 @@ def row_candidates(vehicle, mission: FieldMission, reach: int, time_limit: float
     spacing that fills the field (with headland laps, the headland ``headland_passes ×``
     it), its route planned (:func:`~agriuav_jax.mission.spraying.plan_field`: its time
     [s]) and refused where the speed is over the vehicle's ``[limits]``, the time over
-    ``time_limit`` [s] or the tank runs dry; nothing flown. The speed and the angle are
+    ``time_limit`` [s] or the tank runs dry; nothing flown. Each route is planned as its
+    :class:`PlanProblem` plans it, at ``mission.accel − reserve`` [m/s²] (the problem's
+    ``PlanBounds.accel_reserve``), so its time is the one it flies. The speed and the angle are
     searched here, not by gradient: the speed sets the sortie's length, a static shape of
     the rollout, and the angle re-plans the rows. **Raises:** ``ValueError`` naming
     ``reach``, a speed or an angle."""
@@ -450,12 +518,12 @@ def row_candidates(vehicle, mission: FieldMission, reach: int, time_limit: float
         for rows in range(max(1, middle - int(reach)), middle + int(reach) + 1):
             for v in speeds:
                 speed = float(v or at.speed or vehicle.spray.speed)
-                out.append(_candidate(vehicle, at, rows, speed, time_limit))
+                out.append(_candidate(vehicle, at, rows, speed, time_limit, reserve))
     return out
 
 
 def _candidate(vehicle, mission: FieldMission, rows: int, speed: float,
-               time_limit: float) -> RowCandidate:  # fmt: skip
+               time_limit: float, reserve: float) -> RowCandidate:  # fmt: skip
     """``rows`` rows of ``mission`` at ``speed`` [m/s], planned, or refused (and why)."""
     passes = mission.headland_passes
     try:
@@ -469,7 +537,7 @@ def _candidate(vehicle, mission: FieldMission, rows: int, speed: float,
     if speed > fastest:
         why = f"{speed:g} m/s is over the vehicle's {fastest:g} m/s (limits.speed)"
         return RowCandidate(rows, spacing, math.nan, m, why, speed)
-    plan = plan_field(vehicle, m)
+    plan = plan_field(vehicle, reserved(m, reserve))
     time, refused = float(plan.sortie.end), None
     if plan.sortie.dry:
         refused = f"its tank runs dry at {time:.0f} s"
