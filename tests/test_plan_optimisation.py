@@ -200,9 +200,11 @@ def test_the_moved_route_asks_no_more_acceleration_than_the_trajectory_allows(pr
     ``(10/√3) |Δ| / T²`` (sampled: the moved reference's acceleration less the route's);
     a step that would add more is cut back along its segment to where the largest blend is
     the reserve, and the moved route's acceleration then stays within 3 m/s²."""
+    import dataclasses
+
     import jax
 
-    from agriuav_jax.mission.plan_params import blend_peaks, shifted
+    from agriuav_jax.mission.plan_params import blend_peaks, nominal, shifted
 
     lanes, plan = problem.lanes, problem.setup.plan
     assert problem.mission.accel == 3.0 and problem.bounds.accel_reserve == 1.0
@@ -223,6 +225,16 @@ def test_the_moved_route_asks_no_more_acceleration_than_the_trajectory_allows(pr
     assert problem.peak_accel(cut) <= 3.0 * (1 + 1e-4)
     same = problem.start._replace(offsets=jnp.full(K, 2.0))  # every row alike: no blend
     assert problem.project(same).offsets == pytest.approx(same.offsets)
+    # with a lead-in (the drift compensation's hover at the first row's start: a repeated
+    # waypoint, a leg of no time) the rows still move: that leg is never flown
+    from agriuav_jax.mission.plan_params import lanes_of
+    from agriuav_jax.mission.spraying import plan_field
+
+    led = dataclasses.replace(problem.mission, accel=2.0, lead_in=5.0)
+    lanes = lanes_of(plan_field(problem.vehicle, led), led)
+    shifted_all = nominal(lanes)._replace(offsets=jnp.full(lanes.rows, 2.0), spacing=0.5)
+    peaks = np.asarray(blend_peaks(lanes, shifted_all))
+    assert np.all(np.isfinite(peaks)) and 0.0 < peaks.max() < 1.0  # the spacing's crossings
 
 
 def test_the_written_route_turns_the_sprayer_on_and_off_at_the_row_ends_cuts(problem):

@@ -365,7 +365,9 @@ def blend_peaks(lanes: Lanes, params: PlanParams) -> jax.Array:
     ``BLEND_PEAK · |Δ| / T²``, ``Δ`` (2,) the horizontal displacement the leg blends
     through (a crossing's change of row shift along ``across``, a lap leg's change of
     corner move) and ``T`` [s] the leg's time from leaving its waypoint to reaching the
-    next; 0 on the rows (their shift is constant) and where nothing moves; traceable."""
+    next; 0 on the rows (their shift is constant), where nothing moves and on a leg of no
+    time (the reference never flies it: a lead-in's first point is its row's start);
+    traceable."""
     times = jnp.asarray(lanes.times)
     leave = times if lanes.departs is None else jnp.asarray(lanes.departs)
     shift = jnp.concatenate([jnp.zeros(1, params.offsets.dtype), row_shifts(lanes, params)])
@@ -376,9 +378,10 @@ def blend_peaks(lanes: Lanes, params: PlanParams) -> jax.Array:
     if lanes.laps and params.laps is not None:
         corner = lap_moves(lanes, params.laps)
         disp = disp + (corner[1:] - corner[:-1]).astype(disp.dtype)
-    span = jnp.maximum(times[1:] - leave[:-1], 1e-9)
+    span = times[1:] - leave[:-1]
     size = jnp.sqrt(jnp.sum(disp * disp, axis=1))
-    return BLEND_PEAK * size / span**2
+    flown = span > 1e-9  # a leg of no time (a lead-in's repeated point) is never flown
+    return jnp.where(flown, BLEND_PEAK * size / jnp.where(flown, span, 1.0) ** 2, 0.0)
 
 
 def lap_moves(lanes: Lanes, laps) -> jax.Array:
