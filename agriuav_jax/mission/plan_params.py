@@ -56,6 +56,7 @@ through the rollout and the deposit (:func:`~agriuav_jax.mission.spraying.fly_dr
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -264,8 +265,6 @@ def moved_route(plan, lanes: Lanes, params: PlanParams):
     """``plan`` (a :class:`~agriuav_jax.mission.spraying.SprayPlan` of a field's rows)
     with its rows, waypoints and height where ``params`` move them: what a ground station
     flies (:func:`~agriuav_jax.mission.plan_writer.job_plan`); NumPy."""
-    import dataclasses
-
     shift = np.asarray(row_shifts(lanes, params), float)
     across, up = lanes.across, float(params.height)
     rows = np.asarray(plan.rows, float) + (shift[:, None, None] * across[None, None, :2])
@@ -282,8 +281,6 @@ def _cut_route(plan, lanes: Lanes, ends):
     """``plan`` (moved) with each row's leg split where its spray turns on and off
     (``ends`` (K, 2) [m], :func:`row_cuts`): the cut lengths flown with the spray off, the
     rows (K, 2, 2) the sprayed lines (a row cut whole: both ends at its on point); NumPy."""
-    import dataclasses
-
     b, e = (np.asarray(x, float) for x in row_cuts(lanes, jnp.asarray(ends)))
     wps, spray, speeds = plan.waypoints, plan.spray, plan.speeds
     rows = np.asarray(plan.rows, float).copy()
