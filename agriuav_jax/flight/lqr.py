@@ -23,6 +23,10 @@ position and velocity), the integral and the feedforward are held; at each attit
 :mod:`~agriuav_jax.flight.belief`, its estimate replaces m̂ in the feedforward).
 **Seed** (Bryson's rule, 1 / the largest acceptable value²): 0.2 m, 0.5 m/s, 0.1 rad,
 0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
+
+**With the payload's states** (``slosh``, issue 52 §3): on a vehicle whose tank sloshes the
+gain is the LQR of the model with the slosh states at a design mass, and a Kalman predictor
+in the controller's state estimates them (:mod:`~agriuav_jax.flight.slosh_design`).
 """
 
 from __future__ import annotations
@@ -38,7 +42,8 @@ from jax import Array
 from ..model import _math
 from ..model.dynamics import mixer_inverse, state_derivative
 from ..model.params import UAVParams
-from . import belief
+from ..model.payload import n_states
+from . import belief, slosh_design
 from ._fields import allocation_field, array_field, check_keys, check_shape
 from .base import Controller
 from .laws import _wrap_angle, integrate_position
@@ -62,7 +67,11 @@ class LQRGains:
       (roll, pitch, yaw);
     - ``r`` (4,): the input weights of U1 [1/N²] and τx, τy, τz [1/(N m)²];
     - ``estimator``: a mass estimator's parameters, whose estimate replaces m̂ in the thrust
-      feedforward (``None``, default: m̂; the gain stays the one designed at m̂).
+      feedforward (``None``, default: m̂; the gain stays the one designed at m̂);
+    - ``slosh``: a :class:`~agriuav_jax.flight.slosh_design.SloshDesign` (``None``, default:
+      the rigid design above): the gain of the model with the vehicle's moving payload
+      states at its design mass, and the Kalman predictor of those states
+      (:mod:`~agriuav_jax.flight.slosh_design`; issue 52 §3).
     """
 
     q_pos: Array = _bryson(0.2, 3)
@@ -74,15 +83,28 @@ class LQRGains:
         default_factory=lambda: jnp.array([1 / 5.0**2, 1 / 0.5**2, 1 / 0.5**2, 1 / 0.5**2])
     )
     estimator: object = None
+    slosh: object = None
     allocation: str | None = allocation_field()
 
 
+class Observer(NamedTuple):
+    """The augmented design's predictor (:mod:`~agriuav_jax.flight.slosh_design`): ``A``
+    (n, n, *batch), ``B`` (n, 4, *batch), ``L`` (n, 15, *batch) and the model's hover wrench
+    ``w0`` (4, *batch) [N, N m]."""
+
+    A: Array
+    B: Array
+    L: Array
+    w0: Array
+
+
 class Prepared(NamedTuple):
-    """What :func:`_prepare` hands the loops: the gain ``K`` (4, 15, *batch) and the mass
-    estimator's parameters (or None)."""
+    """What :func:`_prepare` hands the loops: the gain ``K`` (4, n, *batch), the mass
+    estimator's parameters (or None) and the payload states' predictor (or None)."""
 
     K: Array
     estimator: object = None
+    observer: Observer | None = None
 
 
 class LQRState(NamedTuple):
@@ -90,6 +112,7 @@ class LQRState(NamedTuple):
 
     pos_integral: Array  # shape=(3, *batch), ξ = ∫(p − p_ref) dt [m s], clamped
     belief: object = None  # the mass estimator's (belief.Belief), or None
+    zhat: Array | None = None  # shape=(n, *batch), the predictor's ẑ (with ``slosh``)
 
 
 class LQRSetpoint(NamedTuple):
@@ -180,19 +203,44 @@ def design_model(uav: UAVParams, period: float) -> tuple[Array, Array]:
 
 
 def lqr_gain(gains: LQRGains, uav: UAVParams, period: float) -> Array:
-    """The gain ``K`` (4, 15) of one parameter set for the attitude period ``period`` [s]."""
-    A, B = design_model(uav, period)
+    """The gain ``K`` (4, 15) of one parameter set for the attitude period ``period`` [s];
+    with ``gains.slosh``, the augmented design's (4, 15 + 4P)."""
+    return _design(gains, uav, period)[0]
+
+
+def _design(gains: LQRGains, uav: UAVParams, period: float) -> tuple[Array, Observer | None]:
+    """``(K, observer)`` of one parameter set: the rigid design (no observer) or, with
+    ``gains.slosh``, the augmented one and its predictor (module
+    :mod:`~agriuav_jax.flight.slosh_design`)."""
     q = jnp.concatenate([gains.q_pos, gains.q_vel, gains.q_att, gains.q_rate, gains.q_int])
-    return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype))
+    design = gains.slosh
+    if design is None:
+        A, B = design_model(uav, period)
+        return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype)), None
+    A, B = slosh_design.augmented_model(uav, design.mass, period)
+    Q, W, V = (x.astype(A.dtype) for x in slosh_design.weights(design, q, uav))
+    K = dlqr(A, B, Q, jnp.diag(gains.r).astype(A.dtype))
+    C = jnp.eye(slosh_design.measured, A.shape[0], dtype=A.dtype)
+    L = dlqr(A.T, C.T, W, V).T  # the Kalman predictor's gain, by duality
+    w0 = jnp.zeros(4, A.dtype).at[0].set(design.mass * uav.g)
+    return K, Observer(A, B, L, w0)
 
 
 def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
-    """``K`` (4, 15, *batch) from weights with trailing batch axes (or none)."""
-    design = lambda g: lqr_gain(g, uav, period)  # noqa: E731
+    """``K`` (4, n, *batch) (and the predictor's matrices) from weights with trailing batch
+    axes (or none)."""
+    design = lambda g: _design(g, uav, period)  # noqa: E731
     weights = dataclasses.replace(gains, estimator=None)
+    axes = (2, None if gains.slosh is None else Observer(2, 2, 2, 1))
     for _ in jnp.shape(gains.q_pos)[1:]:
-        design = jax.vmap(design, in_axes=1, out_axes=2)
-    return Prepared(design(weights), gains.estimator)
+        design = jax.vmap(design, in_axes=1, out_axes=axes)
+    K, observer = design(weights)
+    return Prepared(K, gains.estimator, observer)
+
+
+def _matvec(M: Array, x: Array) -> Array:
+    """``M x`` with M (i, j) or (i, j, *batch) and x (j, *batch)."""
+    return jnp.einsum("ij...,j...->i...", M, x) if M.ndim > 2 else jnp.tensordot(M, x, 1)
 
 
 def _feedforward(uav: UAVParams, a_ref: Array, mass) -> tuple[Array, Array]:
@@ -207,7 +255,12 @@ def _feedforward(uav: UAVParams, a_ref: Array, mass) -> tuple[Array, Array]:
 
 def _init(gains, uav: UAVParams, batch_shape, dtype) -> LQRState:
     b = belief.optional_init(gains.estimator, uav, batch_shape, dtype)
-    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype), b)
+    zhat = None
+    # the parameters or their prepared form: either says whether there is a predictor
+    if getattr(gains, "slosh", None) is not None or getattr(gains, "observer", None) is not None:
+        n = slosh_design.measured + n_states(uav.payload)
+        zhat = jnp.zeros((n,) + tuple(batch_shape), dtype)
+    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype), b, zhat)
 
 
 def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> LQRSetpoint:
@@ -235,9 +288,15 @@ def _position(gains: Prepared, uav: UAVParams, cfg, state: LQRState, inp, ref, d
 def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetpoint, inp, dt):
     e_att = (inp.ang - sp.attitude).at[2].set(_wrap_angle(inp.ang[2] - sp.attitude[2]))
     z = jnp.concatenate([sp.error[0:6], e_att, inp.rates, sp.error[6:9]])  # (15, *batch)
-    K = gains.K
-    u = -jnp.einsum("ij...,j...->i...", K, z) if K.ndim > 2 else -jnp.tensordot(K, z, 1)
+    obs = gains.observer
+    full = z if obs is None else jnp.concatenate([z, state.zhat[slosh_design.measured :]])
+    u = -_matvec(gains.K, full)
     u = u.at[0].add(sp.thrust)
+    if obs is not None:  # ẑ⁺ = A ẑ + B (w − w₀) + L (y − C ẑ)
+        w0 = obs.w0.reshape(obs.w0.shape + (1,) * (u.ndim - obs.w0.ndim))
+        innovation = z - state.zhat[: slosh_design.measured]
+        zhat = _matvec(obs.A, state.zhat) + _matvec(obs.B, u - w0) + _matvec(obs.L, innovation)
+        state = state._replace(zhat=zhat)
     if state.belief is not None:
         state = state._replace(belief=belief.record(state.belief, u[0], inp.ang))
     return state, u
@@ -253,7 +312,7 @@ def _trim_guess(gains: LQRGains, uav: UAVParams, mass, state: LQRState, timing):
     """The integral whose thrust carries ``mass`` [kg] (least squares on K's integral
     columns)."""
     period = timing.position_period / timing.attitude_per_position
-    K = lqr_gain(dataclasses.replace(gains, estimator=None), uav, period)
+    K = lqr_gain(dataclasses.replace(gains, estimator=None), uav, period)[:, :15]
     believed = uav.m_hat
     if gains.estimator is not None:  # the estimate at the mass: the feedforward carries it
         state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
@@ -281,20 +340,29 @@ def _check(gains: LQRGains, lead: tuple[int, ...]) -> None:
     for name, n in _FIELDS.items():
         check_shape(name, getattr(gains, name), lead + (n,))
     belief.check_estimator(gains.estimator, lead)
+    slosh_design.check(gains.slosh, lead)
 
 
 def _to_dict(gains: LQRGains) -> dict:
     out = {n: np.asarray(getattr(gains, n), dtype=float).tolist() for n in _FIELDS}
-    return {**out, **belief.estimator_dict(gains.estimator)}
+    return {
+        **out,
+        **belief.estimator_dict(gains.estimator),
+        **slosh_design.slosh_design_dict(gains.slosh),
+    }
 
 
 def _from_dict(data: dict, where: str) -> LQRGains:
-    check_keys(data, set(_FIELDS) | {"estimator"}, where, "lqr")
+    check_keys(data, set(_FIELDS) | {"estimator", "slosh"}, where, "lqr")
     values = {n: array_field(data, n, (k,), where) for n, k in _FIELDS.items()}
     for n, v in values.items():
         if np.any(v <= 0.0):
             raise ValueError(f"{where}: field {n!r} must be > 0 (an LQR weight), got {v}")
-    return LQRGains(**values, estimator=belief.estimator_field(data, where))
+    return LQRGains(
+        **values,
+        estimator=belief.estimator_field(data, where),
+        slosh=slosh_design.slosh_field(data, where),
+    )
 
 
 LQR = Controller.from_hooks(
