@@ -7,12 +7,13 @@ import dataclasses
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from agriuav_jax.analysis import linearize as lin
 from agriuav_jax.cli import main
-from agriuav_jax.flight import get_controller
+from agriuav_jax.flight import get_controller, slosh_design
 from agriuav_jax.flight import lqr as lqr_mod
 from agriuav_jax.flight.slosh_design import SloshDesign, augmented_model
 from agriuav_jax.gains.files import load_gains, save_gains
@@ -34,12 +35,12 @@ def test_the_loop_has_the_eigenvalues_of_the_lqr_and_of_the_kalman_predictor():
     eigenvalues of ``A − BK`` and of ``A − LC`` of the design model (exact ZOH), both
     Schur-stable, and its decay rate is the slower of the two."""
     P, g, h, md = SLOSH.params, _gains(), 1e-3, 70.0
-    K, obs = lqr_mod._design(g, P, h)
-    A, B, L = (np.asarray(x) for x in (obs.A, obs.B, obs.L))
+    K, obs = lqr_mod._design(g, P, h)  # one design mass: G = 1
+    K, A, B, L = (np.asarray(x)[0] for x in (K, obs.A, obs.B, obs.L))
     n = A.shape[0]
     assert n == 15 + 4 and K.shape == (4, n) and L.shape == (n, 15)  # one tank: (ξ, ξ̇) in x, y
     C = np.eye(15, n)
-    control, estimate = np.linalg.eigvals(A - B @ np.asarray(K)), np.linalg.eigvals(A - L @ C)
+    control, estimate = np.linalg.eigvals(A - B @ K), np.linalg.eigvals(A - L @ C)
     assert np.max(np.abs(control)) < 1.0 and np.max(np.abs(estimate)) < 1.0
     loop = lin.closed_loop(gains=g, params=P)
     z, res = lin.trim(loop, md, g)
@@ -73,13 +74,18 @@ def test_a_gains_file_with_the_design_round_trips_and_bad_ones_exit_2(tmp_path, 
     path = tmp_path / "g.json"
     save_gains(path, g)
     back = load_gains(path)
-    assert back.slosh.mass == 70.0
+    assert back.slosh.masses == (70.0,)
     for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(g), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     good = json.loads(path.read_text())
     bad = {
         "slosh.q": (lambda d: d["slosh"].update(q=[1.0, 1.0, 0.0, 1.0]), "field 'q' must be > 0"),
-        "slosh.mass": (lambda d: d["slosh"].update(mass=-1.0), "field 'mass' must be > 0"),
+        "slosh.masses": (lambda d: d["slosh"].update(masses=[80.0, 60.0]), "'masses' must be >"),
+        "slosh.masses, one": (lambda d: d["slosh"].update(masses=70.0), "'masses' must be a list"),
+        "a schedule without an estimate": (
+            lambda d: d["slosh"].update(masses=[60.0, 80.0]),
+            "several masses schedules the design on the mass estimate",
+        ),
         "slosh.noise": (lambda d: d["slosh"].update(noise=[1.0, 2.0]), "field 'noise' must"),
         "slosh.gain": (lambda d: d["slosh"].update(gain=1.0), "field 'gain' is not a param"),
     }
@@ -98,5 +104,43 @@ def test_a_gains_file_with_the_design_round_trips_and_bad_ones_exit_2(tmp_path, 
 def test_the_design_needs_a_moving_payload_and_a_fill():
     with pytest.raises(ValueError, match="needs a vehicle with a moving payload"):
         augmented_model(UAVParams(), 1.5, 1e-3)
-    with pytest.raises(ValueError, match="'slosh.mass' must exceed the airframe's m_hat"):
+    with pytest.raises(ValueError, match="'slosh.masses' must exceed the airframe's m_hat"):
         augmented_model(SLOSH.params, 50.0, 1e-3)
+
+
+def test_the_schedule_is_each_design_at_its_mass_and_linear_between():
+    """The weights of a mass on the design grid: one-hot at a grid mass, linear between its
+    neighbours, clipped outside; the scheduled matrix is the same blend of the designs, for
+    one parameter set (the batch from the masses) and for a batch of sets."""
+    grid = (55.0, 60.0, 70.0)
+    m = jnp.array([55.0, 57.5, 66.0, 70.0, 90.0, 50.0])
+    w = slosh_design.schedule_weights(grid, m)
+    expect = np.array([[1, 0, 0], [0.5, 0.5, 0], [0, 0.4, 0.6], [0, 0, 1], [0, 0, 1], [1, 0, 0]]).T
+    np.testing.assert_allclose(np.asarray(w), expect, atol=1e-12)
+    M = jax.random.normal(jax.random.key(0), (3, 4, 5))
+    one = slosh_design.scheduled(M, w, 2)  # (4, 5, 6)
+    np.testing.assert_allclose(np.asarray(one[..., 2]), 0.4 * M[1] + 0.6 * M[2], rtol=1e-12)
+    batched = jnp.broadcast_to(M[..., None], (3, 4, 5, 6))
+    np.testing.assert_allclose(np.asarray(slosh_design.scheduled(batched, w, 2)), one)
+
+
+def test_the_scheduled_controller_at_a_design_mass_is_that_mass_design(monkeypatch):
+    """A schedule over 60, 70 and 80 kg, the mass estimate at 70 kg: the law's gain and
+    predictor are the one design's at 70 kg; at 75 kg, the mean of 70's and 80's."""
+    P, h = SLOSH.params, 2e-3
+    est = load_gains("tuning/results/paper-adaptive_sprayer/gains.json").estimator
+    sched = dataclasses.replace(_gains(), estimator=est, slosh=SloshDesign.seed(60, 70, 80))
+    prepare = jax.jit(lambda g: lqr_mod._prepare(g, P, h))  # as a rollout prepares them
+    prep = prepare(sched)
+    assert prep.K.shape == (3, 4, 19) and prep.observer.A.shape == (3, 19, 19)
+    one = prepare(_gains(70.0))
+    state = lqr_mod._init(sched, P, (), jnp.float64)
+    for mass, expect in ((70.0, one.K[0]), (75.0, 0.5 * (prep.K[1] + prep.K[2]))):
+        monkeypatch.setattr(lqr_mod, "_mass_belief", lambda g, u, s, m=mass: jnp.asarray(m))
+        K, obs = lqr_mod._at_belief(prep, P, state)
+        scale = float(np.max(np.abs(expect)))  # the decoupled entries are rounding (1e-10 of it)
+        np.testing.assert_allclose(np.asarray(K), np.asarray(expect), atol=1e-9 * scale)
+        if mass == 70.0:
+            for a, b in zip(obs, one.observer, strict=True):
+                scale = float(np.max(np.abs(b[0])))
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b[0]), atol=1e-9 * scale)

@@ -25,8 +25,9 @@ position and velocity), the integral and the feedforward are held; at each attit
 0.5 rad/s, 0.2 m s; 5 N of thrust and 0.5 N m of torque.
 
 **With the payload's states** (``slosh``, issue 52 §3): on a vehicle whose tank sloshes the
-gain is the LQR of the model with the slosh states at a design mass, and a Kalman predictor
-in the controller's state estimates them (:mod:`~agriuav_jax.flight.slosh_design`).
+gain is the LQR of the model with the slosh states at a design mass (or a schedule of
+them on the mass estimate), and a Kalman predictor in the controller's state estimates them
+(:mod:`~agriuav_jax.flight.slosh_design`).
 """
 
 from __future__ import annotations
@@ -204,26 +205,32 @@ def design_model(uav: UAVParams, period: float) -> tuple[Array, Array]:
 
 def lqr_gain(gains: LQRGains, uav: UAVParams, period: float) -> Array:
     """The gain ``K`` (4, 15) of one parameter set for the attitude period ``period`` [s];
-    with ``gains.slosh``, the augmented design's (4, 15 + 4P)."""
+    with ``gains.slosh``, the augmented design's at each design mass (G, 4, 15 + 4P)."""
     return _design(gains, uav, period)[0]
 
 
 def _design(gains: LQRGains, uav: UAVParams, period: float) -> tuple[Array, Observer | None]:
-    """``(K, observer)`` of one parameter set: the rigid design (no observer) or, with
-    ``gains.slosh``, the augmented one and its predictor (module
+    """``(K, observer)`` of one parameter set: the rigid design (4, 15) (no observer) or,
+    with ``gains.slosh``, the augmented one and its predictor at each of its G design masses
+    (K (G, 4, n), the observer's arrays with the same leading G; module
     :mod:`~agriuav_jax.flight.slosh_design`)."""
     q = jnp.concatenate([gains.q_pos, gains.q_vel, gains.q_att, gains.q_rate, gains.q_int])
     design = gains.slosh
     if design is None:
         A, B = design_model(uav, period)
         return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype)), None
-    A, B = slosh_design.augmented_model(uav, design.mass, period)
-    Q, W, V = (x.astype(A.dtype) for x in slosh_design.weights(design, q, uav))
-    K = dlqr(A, B, Q, jnp.diag(gains.r).astype(A.dtype))
-    C = jnp.eye(slosh_design.measured, A.shape[0], dtype=A.dtype)
-    L = dlqr(A.T, C.T, W, V).T  # the Kalman predictor's gain, by duality
-    w0 = jnp.zeros(4, A.dtype).at[0].set(design.mass * uav.g)
-    return K, Observer(A, B, L, w0)
+    slosh_design.check_masses(uav, design.masses, True)  # the estimator: _check's
+
+    def at(mass):  # the design at one mass of the grid
+        A, B = slosh_design.augmented_model(uav, mass, period)
+        Q, W, V = (x.astype(A.dtype) for x in slosh_design.weights(design, q, uav))
+        K = dlqr(A, B, Q, jnp.diag(gains.r).astype(A.dtype))
+        C = jnp.eye(slosh_design.measured, A.shape[0], dtype=A.dtype)
+        L = dlqr(A.T, C.T, W, V).T  # the Kalman predictor's gain, by duality
+        w0 = jnp.zeros(4, A.dtype).at[0].set(mass * uav.g)
+        return K, Observer(A, B, L, w0)
+
+    return jax.vmap(at)(jnp.asarray(design.masses, jnp.result_type(float)))
 
 
 def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
@@ -231,11 +238,26 @@ def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
     axes (or none)."""
     design = lambda g: _design(g, uav, period)  # noqa: E731
     weights = dataclasses.replace(gains, estimator=None)
-    axes = (2, None if gains.slosh is None else Observer(2, 2, 2, 1))
+    axes = (2, None) if gains.slosh is None else (3, Observer(3, 3, 3, 2))
     for _ in jnp.shape(gains.q_pos)[1:]:
         design = jax.vmap(design, in_axes=1, out_axes=axes)
     K, observer = design(weights)
     return Prepared(K, gains.estimator, observer)
+
+
+def _at_belief(gains: Prepared, uav: UAVParams, state: LQRState) -> tuple[Array, Observer]:
+    """The augmented design's ``K`` and predictor at the mass the controller believes: the
+    one design, or the schedule interpolated at the mass estimate
+    (:func:`~agriuav_jax.flight.slosh_design.schedule_weights`)."""
+    K, obs = gains.K, gains.observer
+    if K.shape[0] == 1:
+        return K[0], Observer(*(x[0] for x in obs))
+    grid = obs.w0[:, 0].reshape(K.shape[0], -1)[:, 0] / uav.g  # the design masses [kg]
+    weights = slosh_design.schedule_weights(grid, _mass_belief(gains, uav, state))
+    core = (2, 2, 2, 1)
+    return slosh_design.scheduled(K, weights, 2), Observer(
+        *(slosh_design.scheduled(x, weights, c) for x, c in zip(obs, core, strict=True))
+    )
 
 
 def _matvec(M: Array, x: Array) -> Array:
@@ -288,9 +310,11 @@ def _position(gains: Prepared, uav: UAVParams, cfg, state: LQRState, inp, ref, d
 def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetpoint, inp, dt):
     e_att = (inp.ang - sp.attitude).at[2].set(_wrap_angle(inp.ang[2] - sp.attitude[2]))
     z = jnp.concatenate([sp.error[0:6], e_att, inp.rates, sp.error[6:9]])  # (15, *batch)
-    obs = gains.observer
+    K, obs = gains.K, gains.observer
+    if obs is not None:  # the design at the believed mass (one design: itself)
+        K, obs = _at_belief(gains, uav, state)
     full = z if obs is None else jnp.concatenate([z, state.zhat[slosh_design.measured :]])
-    u = -_matvec(gains.K, full)
+    u = -_matvec(K, full)
     u = u.at[0].add(sp.thrust)
     if obs is not None:  # ẑ⁺ = A ẑ + B (w − w₀) + L (y − C ẑ)
         w0 = obs.w0.reshape(obs.w0.shape + (1,) * (u.ndim - obs.w0.ndim))
@@ -312,7 +336,11 @@ def _trim_guess(gains: LQRGains, uav: UAVParams, mass, state: LQRState, timing):
     """The integral whose thrust carries ``mass`` [kg] (least squares on K's integral
     columns)."""
     period = timing.position_period / timing.attitude_per_position
-    K = lqr_gain(dataclasses.replace(gains, estimator=None), uav, period)[:, :15]
+    if gains.slosh is None:
+        K = lqr_gain(gains, uav, period)
+    else:  # the schedule's gain at the trim's mass (the estimate's, below)
+        Ks = lqr_gain(gains, uav, period)
+        K = slosh_design.scheduled(Ks, slosh_design.schedule_weights(gains.slosh.masses, mass), 2)
     believed = uav.m_hat
     if gains.estimator is not None:  # the estimate at the mass: the feedforward carries it
         state = state._replace(belief=belief.trim(gains.estimator, uav, mass, state.belief, timing))
@@ -341,6 +369,17 @@ def _check(gains: LQRGains, lead: tuple[int, ...]) -> None:
         check_shape(name, getattr(gains, name), lead + (n,))
     belief.check_estimator(gains.estimator, lead)
     slosh_design.check(gains.slosh, lead)
+    _check_schedule(gains)
+
+
+def _check_schedule(gains: LQRGains) -> None:
+    """A schedule (several design masses) reads the mass estimate: **raises**
+    ``ValueError`` naming the field without an estimator."""
+    if gains.slosh is not None and len(gains.slosh.masses) > 1 and gains.estimator is None:
+        raise ValueError(
+            "lqr: field 'slosh.masses' with several masses schedules the design on the mass "
+            "estimate: give the gains an 'estimator'"
+        )
 
 
 def _to_dict(gains: LQRGains) -> dict:
@@ -358,11 +397,13 @@ def _from_dict(data: dict, where: str) -> LQRGains:
     for n, v in values.items():
         if np.any(v <= 0.0):
             raise ValueError(f"{where}: field {n!r} must be > 0 (an LQR weight), got {v}")
-    return LQRGains(
+    gains = LQRGains(
         **values,
         estimator=belief.estimator_field(data, where),
         slosh=slosh_design.slosh_field(data, where),
     )
+    _check_schedule(gains)
+    return gains
 
 
 LQR = Controller.from_hooks(

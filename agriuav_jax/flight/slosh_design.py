@@ -5,8 +5,8 @@ cannot measure (docs/controllers.md, "lqr with the slosh states").
 **Design model.** The plant of :func:`agriuav_jax.model.payload.with_moving_mass` (the 12-state
 rigid body of SPEC §2 and 4 states per moving part, ``(ξx, ξy, ξ̇x, ξ̇y)`` [m, m/s]: a tank's
 slosh mass on its paraboloid, issue 21) with the wrench ``w`` as input, linearised at a level
-hover at the design mass ``mass`` [kg] (the slosh's frequency and moving mass are the fill's,
-``mass − m̂``), held over the attitude period ``h`` and augmented with the position integral
+hover at a design mass ``m`` [kg] (the slosh's frequency and moving mass are the fill's,
+``m − m̂``), held over the attitude period ``h`` and augmented with the position integral
 as :func:`agriuav_jax.flight.lqr.design_model` does. The states are
 
     z = (e_p, e_v, Θ − Θ_ff, ω, ξ, s)      (15 + 4P,  P moving parts)
@@ -18,7 +18,7 @@ design's ``q``.
 **Estimator.** The first 15 states are measured (the flight software's estimates, as plain
 ``lqr`` reads them); the parts' are not. A predictor on the design model,
 
-    ẑ⁺ = A ẑ + B (w − w₀) + L (y − C ẑ),    C = [I₁₅  0],  w₀ = (mass g, 0, 0, 0),
+    ẑ⁺ = A ẑ + B (w − w₀) + L (y − C ẑ),    C = [I₁₅  0],  w₀ = (m g, 0, 0, 0),
 
 with ``L`` the steady-state Kalman gain for process noise ``diag(noise·1₁₅, process (per
 part))`` and measurement noise ``noise·I₁₅`` (the dual ``dlqr``: ``L = dlqr(Aᵀ, Cᵀ, W, V)ᵀ``,
@@ -26,6 +26,12 @@ part))`` and measurement noise ``noise·I₁₅`` (the dual ``dlqr``: ``L = dlqr
 ``w = w_ff − K (y, ŝ)``: the measured states as they are and the parts' estimate. On the
 design model the loop's eigenvalues are those of ``A − BK`` and of ``A − LC``
 (separation), which the tests check on the simulator's own linearised loop.
+
+**Schedule.** One design holds only near its fill (docs/controllers.md). With several design
+masses ``masses`` (ascending) the designs are made at each, and ``K``, ``A``, ``B``, ``L``
+and ``w₀`` are interpolated linearly in the mass the controller believes (its mass
+estimator's estimate; clipped to the grid): a gain schedule on the fill. At a grid mass the
+loop is that mass's design exactly.
 """
 
 from __future__ import annotations
@@ -44,7 +50,10 @@ from ._fields import array_field, check_keys, check_shape
 
 __all__ = [
     "SloshDesign",
+    "check_masses",
     "augmented_model",
+    "schedule_weights",
+    "scheduled",
     "weights",
     "measured",
     "check",
@@ -63,9 +72,10 @@ _FIELDS = {"q": 4, "process": 4, "noise": 1}
 class SloshDesign:
     """The augmented design's parameters (``LQRGains.slosh``), each entry > 0:
 
-    - ``mass`` [kg]: the total mass the model is linearised at (static: its fill sets the
-      slosh's frequency and moving mass); within the vehicle's range, above ``m̂`` (a tank's
-      liquid);
+    - ``masses`` [kg]: the total masses the model is designed at (static, ascending, each
+      above ``m̂``: a tank with liquid; its fill sets the slosh's frequency and moving mass);
+      one mass: a fixed design; several: scheduled on the mass estimate (module docstring),
+      which needs the gains' ``estimator``;
     - ``q`` (4,): the weights of each part's ``(ξx, ξy, ξ̇x, ξ̇y)`` [1/m², s²/m²];
     - ``process`` (4,): the predictor's process-noise variances of the same states
       [m², m²/s²] per attitude period;
@@ -76,31 +86,67 @@ class SloshDesign:
     displacement 1e-4 of the measurement's, of the velocity 1e-2 (the liquid is pushed by
     forces the model does not know: the velocity is where they enter)."""
 
-    mass: float = dataclasses.field(metadata=dict(static=True))
+    masses: tuple = dataclasses.field(metadata=dict(static=True))
     q: Array = dataclasses.field(default_factory=lambda: jnp.array([400.0, 400.0, 25.0, 25.0]))
     process: Array = dataclasses.field(default_factory=lambda: jnp.array([1e-8, 1e-8, 1e-6, 1e-6]))
     noise: Array = dataclasses.field(default_factory=lambda: jnp.array([1e-4]))
 
     @classmethod
-    def seed(cls, mass: float) -> SloshDesign:
-        """The seed weights at design mass ``mass`` [kg]."""
-        return cls(mass=float(mass))
+    def seed(cls, *masses: float) -> SloshDesign:
+        """The seed weights at the design masses ``masses`` [kg]."""
+        return cls(masses=tuple(float(m) for m in masses))
+
+
+def check_masses(uav: UAVParams, masses: tuple, scheduled_on_estimate: bool) -> None:
+    """**Raises:** ``ValueError`` naming ``slosh.masses`` unless they ascend above ``m̂``,
+    and for a schedule (several masses) without a mass estimator."""
+    m = np.asarray(masses, dtype=float)
+    if m.ndim != 1 or m.size < 1 or not np.all(np.isfinite(m)):
+        raise ValueError(f"lqr: field 'slosh.masses' must be one or more masses [kg], got {masses}")
+    if not np.all(m > float(uav.m_hat)):
+        raise ValueError(
+            f"lqr: field 'slosh.masses' must exceed the airframe's m_hat ({float(uav.m_hat):g}"
+            f" kg: an empty tank has no slosh to design on), got {list(m)}"
+        )
+    if np.any(np.diff(m) <= 0.0):
+        raise ValueError(f"lqr: field 'slosh.masses' must ascend, got {list(m)}")
+    if m.size > 1 and not scheduled_on_estimate:
+        raise ValueError(
+            "lqr: field 'slosh.masses' with several masses schedules the design on the mass "
+            "estimate: give the gains an 'estimator'"
+        )
+
+
+def schedule_weights(masses, mass: Array) -> Array:
+    """The linear interpolation's weights (G, *shape) of ``mass`` (*shape) [kg] on the grid
+    ``masses`` (G,) (numbers or an array), clipped to its ends: each column sums to 1."""
+    grid = jnp.asarray(masses, dtype=jnp.result_type(mass, float))
+    eye = jnp.eye(len(masses), dtype=grid.dtype)
+    return jnp.stack([jnp.interp(mass, grid, eye[g]) for g in range(len(masses))])
+
+
+def scheduled(M: Array, weights: Array, core: int) -> Array:
+    """``Σ_g weights[g] M[g]`` (*core, *batch): M (G, *core) or (G, *core, *batch) (the
+    gains' batch), weights (G, *batch) (:func:`schedule_weights`); ``core`` the rank of one
+    design's array (2 for a matrix, 1 for ``w₀``)."""
+    if M.ndim == 1 + core:  # one parameter set for every rollout of the batch
+        return jnp.tensordot(jnp.moveaxis(M, 0, -1), weights, axes=1)
+    w = weights.reshape(weights.shape[:1] + (1,) * core + weights.shape[1:])
+    return jnp.sum(M * w, axis=0)
 
 
 def augmented_model(uav: UAVParams, mass, period: float) -> tuple[Array, Array]:
     """``(A (n, n), B (n, 4))``, ``n = 15 + 4P``: the hover model of the module docstring at
-    total mass ``mass`` [kg], the wrench held over ``period`` [s]. **Raises:** ``ValueError``
-    when ``uav`` has no moving payload part."""
+    total mass ``mass`` [kg] (a number, or traced), the wrench held over ``period`` [s].
+    **Raises:** ``ValueError`` when ``uav`` has no moving payload part, or for a number
+    ``mass`` at or below ``m̂``."""
     if uav.payload is None:
         raise ValueError(
             "lqr: field 'slosh' needs a vehicle with a moving payload ([tank] slosh = true or "
             "[slung]); this airframe has none"
         )
-    if not float(mass) > float(uav.m_hat):
-        raise ValueError(
-            f"lqr: field 'slosh.mass' must exceed the airframe's m_hat ({float(uav.m_hat):g} kg:"
-            f" an empty tank has no slosh to design on), got {float(mass):g}"
-        )
+    if isinstance(mass, int | float):
+        check_masses(uav, (mass,), True)
     dtype = jnp.result_type(float)
     layout = state_layout("euler")
     k = n_states(uav.payload)
@@ -150,7 +196,7 @@ def slosh_design_dict(design) -> dict:
     if design is None:
         return {}
     out = {n: np.asarray(getattr(design, n), dtype=float).tolist() for n in _FIELDS}
-    return {"slosh": {"mass": float(design.mass), **out}}
+    return {"slosh": {"masses": [float(m) for m in design.masses], **out}}
 
 
 def slosh_field(data: dict, where: str):
@@ -161,13 +207,16 @@ def slosh_field(data: dict, where: str):
         return None
     where = f"{where}: slosh"
     if not isinstance(value, dict):
-        raise ValueError(f"{where} must be a table of mass, q, process and noise")
-    check_keys(value, set(_FIELDS) | {"mass"}, where, "lqr")
-    mass = array_field(value, "mass", (), where)
-    if not float(mass) > 0.0:
-        raise ValueError(f"{where}: field 'mass' must be > 0 [kg], got {float(mass)}")
+        raise ValueError(f"{where} must be a table of masses, q, process and noise")
+    check_keys(value, set(_FIELDS) | {"masses"}, where, "lqr")
+    if not isinstance(value.get("masses"), list) or not value["masses"]:
+        raise ValueError(f"{where}: field 'masses' must be a list of one or more masses [kg]")
+    masses = array_field(value, "masses", (len(value["masses"]),), where)
+    if not np.all(masses > 0.0) or np.any(np.diff(masses) <= 0.0):
+        raise ValueError(f"{where}: field 'masses' must be > 0 [kg] and ascend, got {masses}")
     arrays = {n: array_field(value, n, (k,), where) for n, k in _FIELDS.items()}
     for n, v in arrays.items():
         if np.any(v <= 0.0):
             raise ValueError(f"{where}: field {n!r} must be > 0, got {v}")
-    return SloshDesign(mass=float(mass), **{n: jnp.asarray(v) for n, v in arrays.items()})
+    design = {n: jnp.asarray(v) for n, v in arrays.items()}
+    return SloshDesign(masses=tuple(float(m) for m in masses), **design)
