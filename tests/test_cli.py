@@ -1,6 +1,7 @@
 """The command line: outputs in open formats, and bad input refused with exit 2, nothing written."""
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -212,3 +213,28 @@ def test_console_script_help():
         check=True,
     )
     assert "--scenario" in res.stdout and "[s]" in res.stdout
+
+
+def test_a_command_keeps_its_compiled_programs_for_the_next_run(tmp_path, monkeypatch):
+    """``agriuav`` points JAX's persistent compilation cache at ``AGRIUAV_CACHE_DIR`` (when
+    the user gave JAX none): the first run writes its programs there, the second compiles
+    nothing new (every program read back); ``off`` turns it off; the default folder is
+    under ``XDG_CACHE_HOME``."""
+    from agriuav_jax.cli._cache import cache_dir
+
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env.update(AGRIUAV_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    argv = [sys.executable, "-m", "agriuav_jax.cli", "simulate", "--scenario", "constant"]
+    argv += ["--T", "0.02", "--save-every", "10"]
+    kept = []
+    for run in range(2):
+        out = str(tmp_path / f"out{run}")
+        subprocess.run(argv + ["--out", out], env=env, check=True, capture_output=True)
+        kept.append(sorted(p.name for p in cache.rglob("*") if p.is_file()))
+    assert kept[0] and kept[1] == kept[0]
+    monkeypatch.setenv("AGRIUAV_CACHE_DIR", "off")
+    assert cache_dir() is None
+    monkeypatch.delenv("AGRIUAV_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "agriuav-jax" / "xla"

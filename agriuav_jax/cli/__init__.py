@@ -26,6 +26,7 @@ from . import (
     synthesize,
     tune,
 )
+from ._cache import use_compile_cache
 from ._common import flag_names, sim_config_of
 
 __all__ = ["main", "build_parser", "COMMANDS"]
@@ -92,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed
+    use_compile_cache()  # the next run of the same programs reads them from disk
     try:
         if hasattr(args, "T"):
             sim_config_of(args)  # validate T, dt, save_every before any work
