@@ -144,3 +144,32 @@ def test_the_scheduled_controller_at_a_design_mass_is_that_mass_design(monkeypat
             for a, b in zip(obs, one.observer, strict=True):
                 scale = float(np.max(np.abs(b[0])))
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b[0]), atol=1e-9 * scale)
+
+
+def test_a_controllers_estimate_of_the_liquid_counts_with_the_liquids_modes():
+    """The certificate's payload modes (participation more than half on the payload's
+    states): in a loop where the controller carries an estimate ŝ of the liquid's states
+    s, the liquid's own mode participates in s, and the estimate's error mode (ŝ − s, a
+    motion of the liquid the controller has not seen yet) in ŝ alone. Named
+    ``ctrl.payload_hat[i]``, the estimate counts with the liquid: both pairs are payload
+    modes; under another name the error's pair would be asked the rigid modes' decay."""
+    from agriuav_jax.analysis.certificate import split_payload_modes
+
+    def pair(r, th):
+        return r * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+
+    # (x, s, e) with ŝ = s − e: the liquid's mode on (s, ŝ), the error's on ŝ alone
+    core = np.zeros((5, 5))
+    core[0, 0] = 0.9
+    core[1:3, 1:3], core[3:5, 3:5] = pair(0.999, 0.02), pair(0.998, 0.02)
+    T = np.eye(5)
+    T[3:5, 1:3], T[3:5, 3:5] = np.eye(2), -np.eye(2)  # to (x, s, ŝ)
+    A = T @ core @ np.linalg.inv(T)
+    plant = ["state.x", "payload.xi_x", "payload.xi_dot_x"]
+    names = plant + ["ctrl.payload_hat[0]", "ctrl.payload_hat[2]"]
+    modes, rigid = split_payload_modes(A, names, 0.1, SLOSH.params, 70.0)
+    assert len(modes) == 2 and all(m[:2] == (0, "x") for m in modes)
+    assert rigid == pytest.approx(0.9)
+    other = plant + ["ctrl.other[0]", "ctrl.other[1]"]
+    modes, rigid = split_payload_modes(A, other, 0.1, SLOSH.params, 70.0)
+    assert len(modes) == 1 and abs(rigid) == pytest.approx(0.998)

@@ -27,7 +27,8 @@ hover trim. From its transition matrix A(m):
 
 With a payload part that moves (a sloshing tank, a slung load: ``UAVParams.payload``) the
 loop has **payload modes**: the eigenvalues whose participation factors (right times left
-eigenvector, per state) lie more than half on the part's states. A bare-walled tank's
+eigenvector, per state) lie more than half on the part's states (and on a controller's
+estimate of them, ``ctrl.payload_hat``: :func:`split_payload_modes`). A bare-walled tank's
 slosh decays at its own ζω ≈ 0.01 /s, physics that no gain reaches, so the decay
 requirement applies to the other modes, and the payload modes have their own: stable, and
 decaying at least ``min_payload_damping`` of what the part damps itself on a vehicle held
@@ -71,6 +72,7 @@ __all__ = [
     "mode_decay",
     "payload_modes",
     "split_payload_modes",
+    "payload_rows",
     "OMEGA",
 ]
 
@@ -300,7 +302,7 @@ def _block_lyapunov(loop, rows, As, masses, gains, requirements, progress) -> di
     the slowest own decay there; checked between the grid masses on the loop linearised at
     the midpoints."""
     tick = progress or (lambda label: None)
-    payload = np.array([k for k, name in enumerate(loop.names) if name.startswith("payload")])
+    payload = payload_rows(loop.names)
     fraction = requirements.min_payload_damping
     rates = BlockRates(
         rigid=requirements.min_decay_rate,
@@ -383,15 +385,26 @@ def _per_mass(
     return rows, As, omega
 
 
+def payload_rows(names) -> np.ndarray:
+    """The rows of a loop's state ``names`` that are the payload's: the parts' own states
+    and a controller's estimate of them (``ctrl.payload_hat[i]``, :func:`split_payload_modes`)."""
+    rows = [k for k, n in enumerate(names) if n.startswith(("payload", "ctrl.payload_hat["))]
+    return np.array(rows, dtype=int)
+
+
 def split_payload_modes(A, names, period: float, params: UAVParams, mass: float):
     """The eigenvalues of the hyperperiod matrix ``A`` (n, n) of a loop with states ``names``
     at ``mass`` [kg], told apart (module docstring): each whose participation factors lie
     more than half on payload states is a payload mode, given to the part and axis with
-    the largest share (one of each complex pair). **Returns:** ``(modes, rigid)``:
-    ``modes`` a list of ``(part, axis, eigenvalue, own)`` with the part's own decay on a
-    held vehicle there ``own`` = ``damping_per_mass / 2`` = ζω [1/s], and ``rigid`` the
-    other modes' eigenvalue of largest modulus (``None`` without any)."""
-    from ..model.payload.coupling import each_moving, split_parts
+    the largest share (one of each complex pair). A controller's estimate of the payload's
+    states (its state field ``payload_hat``, (4P,) in the plant's order: ``lqr`` with a
+    slosh design) counts with them: the estimate's error (a motion of the liquid the
+    controller has not seen yet) participates in the estimate alone, and is the liquid's.
+    **Returns:** ``(modes, rigid)``: ``modes`` a list of ``(part, axis, eigenvalue, own)``
+    with the part's own decay on a held vehicle there ``own`` = ``damping_per_mass / 2`` =
+    ζω [1/s], and ``rigid`` the other modes' eigenvalue of largest modulus (``None``
+    without any)."""
+    from ..model.payload.coupling import PART_STATES, each_moving, split_parts
 
     parts = split_parts(params.payload)
     lam, _, _, share = participation(A)  # share (n states, n modes): participation factors
@@ -401,6 +414,10 @@ def split_payload_modes(A, names, period: float, params: UAVParams, mass: float)
             head, _, state = name.partition(".")
             part = int(head[len("payload[") : -1]) if "[" in head else 0
             slots.setdefault((part, state[-1]), []).append(k)
+        elif name.startswith("ctrl.payload_hat["):  # a controller's estimate of them
+            i = int(name[len("ctrl.payload_hat[") : -1])
+            part, state = divmod(i, len(PART_STATES))
+            slots.setdefault((part, PART_STATES[state][-1]), []).append(k)
     zero = tuple(jnp.zeros(4) for _ in parts)
     own = [np.asarray(mv[2], float) / 2.0 for mv in each_moving(parts, params, mass, zero)]
     modes, rigid = [], None

@@ -113,7 +113,8 @@ class LQRState(NamedTuple):
 
     pos_integral: Array  # shape=(3, *batch), ξ = ∫(p − p_ref) dt [m s], clamped
     belief: object = None  # the mass estimator's (belief.Belief), or None
-    zhat: Array | None = None  # shape=(n, *batch), the predictor's ẑ (with ``slosh``)
+    zhat: Array | None = None  # shape=(15, *batch), the predictor's measured states (slosh)
+    payload_hat: Array | None = None  # shape=(4P, *batch), its estimate of the payload's
 
 
 class LQRSetpoint(NamedTuple):
@@ -277,12 +278,13 @@ def _feedforward(uav: UAVParams, a_ref: Array, mass) -> tuple[Array, Array]:
 
 def _init(gains, uav: UAVParams, batch_shape, dtype) -> LQRState:
     b = belief.optional_init(gains.estimator, uav, batch_shape, dtype)
-    zhat = None
+    zhat = payload_hat = None
     # the parameters or their prepared form: either says whether there is a predictor
     if getattr(gains, "slosh", None) is not None or getattr(gains, "observer", None) is not None:
         n = slosh_design.measured + n_states(uav.payload)
-        zhat = jnp.zeros((n,) + tuple(batch_shape), dtype)
-    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype), b, zhat)
+        zhat = jnp.zeros((slosh_design.measured,) + tuple(batch_shape), dtype)
+        payload_hat = jnp.zeros((n - slosh_design.measured,) + tuple(batch_shape), dtype)
+    return LQRState(jnp.zeros((3,) + tuple(batch_shape), dtype), b, zhat, payload_hat)
 
 
 def hover_setpoint(gains, uav: UAVParams, mass, batch_shape, dtype) -> LQRSetpoint:
@@ -313,14 +315,15 @@ def _attitude(gains: Prepared, uav: UAVParams, cfg, state: LQRState, sp: LQRSetp
     K, obs = gains.K, gains.observer
     if obs is not None:  # the design at the believed mass (one design: itself)
         K, obs = _at_belief(gains, uav, state)
-    full = z if obs is None else jnp.concatenate([z, state.zhat[slosh_design.measured :]])
+    full = z if obs is None else jnp.concatenate([z, state.payload_hat])
     u = -_matvec(K, full)
     u = u.at[0].add(sp.thrust)
     if obs is not None:  # ẑ⁺ = A ẑ + B (w − w₀) + L (y − C ẑ)
         w0 = obs.w0.reshape(obs.w0.shape + (1,) * (u.ndim - obs.w0.ndim))
-        innovation = z - state.zhat[: slosh_design.measured]
-        zhat = _matvec(obs.A, state.zhat) + _matvec(obs.B, u - w0) + _matvec(obs.L, innovation)
-        state = state._replace(zhat=zhat)
+        zhat = jnp.concatenate([state.zhat, state.payload_hat])
+        zhat = _matvec(obs.A, zhat) + _matvec(obs.B, u - w0) + _matvec(obs.L, z - state.zhat)
+        m = slosh_design.measured
+        state = state._replace(zhat=zhat[:m], payload_hat=zhat[m:])
     if state.belief is not None:
         state = state._replace(belief=belief.record(state.belief, u[0], inp.ang))
     return state, u
