@@ -89,9 +89,10 @@ class LQRGains:
 
 
 class Observer(NamedTuple):
-    """The augmented design's predictor (:mod:`~agriuav_jax.flight.slosh_design`): ``A``
-    (n, n, *batch), ``B`` (n, 4, *batch), ``L`` (n, 15, *batch) and the model's hover wrench
-    ``w0`` (4, *batch) [N, N m]."""
+    """The augmented design's predictor (:mod:`~agriuav_jax.flight.slosh_design`) at each of
+    its G design masses: ``A`` (G, n, n, *batch), ``B`` (G, n, 4, *batch), ``L``
+    (G, n, 15, *batch) and the model's hover wrench ``w0`` (G, 4, *batch) [N, N m] (its
+    thrust is the design mass × g: the schedule's grid)."""
 
     A: Array
     B: Array
@@ -100,8 +101,9 @@ class Observer(NamedTuple):
 
 
 class Prepared(NamedTuple):
-    """What :func:`_prepare` hands the loops: the gain ``K`` (4, n, *batch), the mass
-    estimator's parameters (or None) and the payload states' predictor (or None)."""
+    """What :func:`_prepare` hands the loops: the gain ``K`` (4, 15, *batch), or with a
+    slosh design (G, 4, n, *batch) at its G masses; the mass estimator's parameters (or
+    None) and the payload states' predictor (or None)."""
 
     K: Array
     estimator: object = None
@@ -221,17 +223,19 @@ def _design(gains: LQRGains, uav: UAVParams, period: float) -> tuple[Array, Obse
         A, B = design_model(uav, period)
         return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype)), None
     slosh_design.check_masses(uav, design.masses, True)  # the estimator: _check's
+    dtype = jnp.result_type(float)
+    Q, W, V = (x.astype(dtype) for x in slosh_design.weights(design, q, uav))
+    R = jnp.diag(gains.r).astype(dtype)
 
-    def at(mass):  # the design at one mass of the grid
+    def at(mass):  # the design at one mass of the grid (the weights are every mass's)
         A, B = slosh_design.augmented_model(uav, mass, period)
-        Q, W, V = (x.astype(A.dtype) for x in slosh_design.weights(design, q, uav))
-        K = dlqr(A, B, Q, jnp.diag(gains.r).astype(A.dtype))
+        K = dlqr(A, B, Q, R)
         C = jnp.eye(slosh_design.measured, A.shape[0], dtype=A.dtype)
         L = dlqr(A.T, C.T, W, V).T  # the Kalman predictor's gain, by duality
         w0 = jnp.zeros(4, A.dtype).at[0].set(mass * uav.g)
         return K, Observer(A, B, L, w0)
 
-    return jax.vmap(at)(jnp.asarray(design.masses, jnp.result_type(float)))
+    return jax.vmap(at)(jnp.asarray(design.masses, dtype))
 
 
 def _prepare(gains: LQRGains, uav: UAVParams, period: float) -> Prepared:
