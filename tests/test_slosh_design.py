@@ -173,3 +173,24 @@ def test_a_controllers_estimate_of_the_liquid_counts_with_the_liquids_modes():
     other = plant + ["ctrl.other[0]", "ctrl.other[1]"]
     modes, rigid = split_payload_modes(A, other, 0.1, SLOSH.params, 70.0)
     assert len(modes) == 1 and abs(rigid) == pytest.approx(0.998)
+
+
+def test_the_tuners_log_scale_reaches_the_slosh_designs_weights():
+    """``mode = "log"`` scales the nested design's ``q``, ``process`` and ``noise`` too (its
+    ``LOG_FIELDS``), after lqr's 19 rigid weights; θ = 0 is the seed, and a θ on one entry
+    scales that entry alone."""
+    from agriuav_jax.tuning.parametrization import GainParametrization
+
+    seed = _gains()
+    param = GainParametrization.for_seed(seed, "log", log_bound=1.0)
+    assert param.size == 19 + 4 + 4 + 1
+    assert [n for n in param.names() if "slosh" in n][:2] == ["log_slosh_q_0", "log_slosh_q_1"]
+    same = param.gains(seed, param.init())
+    for a, b in zip(jax.tree.leaves(same), jax.tree.leaves(seed), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b))
+    theta = param.init().at[19 + 4 + 2].set(0.5)  # process[2], the x velocity's
+    moved = param.gains(seed, theta)
+    np.testing.assert_allclose(
+        np.asarray(moved.slosh.process), np.asarray(seed.slosh.process) * [1, 1, np.e**0.5, 1]
+    )
+    assert moved.slosh.masses == seed.slosh.masses and moved.q_pos is not None

@@ -86,6 +86,9 @@ class SloshDesign:
     displacement 1e-4 of the measurement's, of the velocity 1e-2 (the liquid is pushed by
     forces the model does not know: the velocity is where they enter)."""
 
+    #: The weights the tuner's ``log`` parametrization scales (``tuning.parametrization``).
+    LOG_FIELDS = ("q", "process", "noise")
+
     masses: tuple = dataclasses.field(metadata=dict(static=True))
     q: Array = dataclasses.field(default_factory=lambda: jnp.array([400.0, 400.0, 25.0, 25.0]))
     process: Array = dataclasses.field(default_factory=lambda: jnp.array([1e-8, 1e-8, 1e-6, 1e-6]))

@@ -35,9 +35,11 @@ class GainParametrization:
       ``full`` at most ``log_bound`` times its column's seed gain).
     - ``mode = "log"``: any controller's parameters, every entry of every array field of the
       seed scaled by ``exp(θ)`` (``se3``'s gains, ``lqr``'s weights; a zero entry stays
-      zero, an absent optional field absent); ``layout`` the seed's ``(field, size)`` pairs,
-      from :meth:`for_seed`. The ``ts_*`` and ``tune_estimator`` options are for the
-      paper's loops only.
+      zero, an absent optional field absent), and the fields a nested part declares in
+      its ``LOG_FIELDS`` (``lqr``'s slosh design: ``slosh.q``, ``slosh.process``,
+      ``slosh.noise``); ``layout`` the seed's ``(field, size)`` pairs, from
+      :meth:`for_seed`. The ``ts_*`` and ``tune_estimator`` options are for the paper's
+      loops only.
     """
 
     mode: str = "pid9"
@@ -59,6 +61,11 @@ class GainParametrization:
                 if not f.metadata.get("static")
                 and isinstance(getattr(seed, f.name), jax.Array | np.ndarray | float | int)
             ]
+            # a nested design that declares its weights for the log scale (lqr's ``slosh``)
+            for f in dataclasses.fields(seed):
+                part = getattr(seed, f.name)
+                for n in getattr(type(part), "LOG_FIELDS", ()):
+                    fields.append((f"{f.name}.{n}", int(np.size(getattr(part, n)))))
             p = cls(mode, *args, layout=tuple(fields), **kwargs)
             if p.tune_estimator:  # the nested estimator's declared fields too
                 p = dataclasses.replace(p, layout=p.layout + tuple(_estimator_fields(seed)))
@@ -109,18 +116,20 @@ class GainParametrization:
         """The gains at ``theta`` (clipped), for the seed gains ``seed``."""
         theta = self.clip(theta)
         if self.mode == "log":
-            out, est, i = {}, {}, 0
+            out, nested, i = {}, {}, 0
             for name, n in self.layout:
                 outer, _, inner = name.partition(".")
                 v = jnp.asarray(
                     getattr(getattr(seed, outer), inner) if inner else getattr(seed, name)
                 )
-                (est if inner else out)[inner or name] = v * jnp.exp(theta[i : i + n]).reshape(
-                    v.shape
-                )
+                scaled = v * jnp.exp(theta[i : i + n]).reshape(v.shape)
+                if inner:  # a nested part's field: the estimator's, a slosh design's
+                    nested.setdefault(outer, {})[inner] = scaled
+                else:
+                    out[name] = scaled
                 i += n
-            if est:
-                out["estimator"] = dataclasses.replace(seed.estimator, **est)
+            for outer, fields in nested.items():
+                out[outer] = dataclasses.replace(getattr(seed, outer), **fields)
             return dataclasses.replace(seed, **out)
         k_seed = jnp.asarray(seed.K_pid)
         if self.mode == "pid9":
