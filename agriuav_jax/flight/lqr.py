@@ -222,7 +222,7 @@ def _design(gains: LQRGains, uav: UAVParams, period: float) -> tuple[Array, Obse
     if design is None:
         A, B = design_model(uav, period)
         return dlqr(A, B, jnp.diag(q).astype(A.dtype), jnp.diag(gains.r).astype(A.dtype)), None
-    slosh_design.check_masses(uav, design.masses, True)  # the estimator: _check's
+    slosh_design.check_masses(uav, design.masses)
     dtype = jnp.result_type(float)
     Q, W, V = (x.astype(dtype) for x in slosh_design.weights(design, q, uav))
     R = jnp.diag(gains.r).astype(dtype)

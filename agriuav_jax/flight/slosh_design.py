@@ -100,9 +100,9 @@ class SloshDesign:
         return cls(masses=tuple(float(m) for m in masses))
 
 
-def check_masses(uav: UAVParams, masses: tuple, scheduled_on_estimate: bool) -> None:
-    """**Raises:** ``ValueError`` naming ``slosh.masses`` unless they ascend above ``m̂``,
-    and for a schedule (several masses) without a mass estimator."""
+def check_masses(uav: UAVParams, masses: tuple) -> None:
+    """**Raises:** ``ValueError`` naming ``slosh.masses`` unless they ascend above ``m̂``
+    (that a schedule has a mass estimator is the gains' own check, ``lqr._check_schedule``)."""
     m = np.asarray(masses, dtype=float)
     if m.ndim != 1 or m.size < 1 or not np.all(np.isfinite(m)):
         raise ValueError(f"lqr: field 'slosh.masses' must be one or more masses [kg], got {masses}")
@@ -113,11 +113,6 @@ def check_masses(uav: UAVParams, masses: tuple, scheduled_on_estimate: bool) -> 
         )
     if np.any(np.diff(m) <= 0.0):
         raise ValueError(f"lqr: field 'slosh.masses' must ascend, got {list(m)}")
-    if m.size > 1 and not scheduled_on_estimate:
-        raise ValueError(
-            "lqr: field 'slosh.masses' with several masses schedules the design on the mass "
-            "estimate: give the gains an 'estimator'"
-        )
 
 
 def schedule_weights(masses, mass: Array) -> Array:
@@ -149,7 +144,7 @@ def augmented_model(uav: UAVParams, mass, period: float) -> tuple[Array, Array]:
             "[slung]); this airframe has none"
         )
     if isinstance(mass, int | float):
-        check_masses(uav, (mass,), True)
+        check_masses(uav, (mass,))
     dtype = jnp.result_type(float)
     layout = state_layout("euler")
     k = n_states(uav.payload)
